@@ -1,0 +1,104 @@
+//! Core benchmarks (a bench binary, one thread): (1) the merge kernel in uploads per second,
+//! 200x100x3 windows at random yaw; (2) local-map retrieval from tiles in memory, µs per window.
+//!
+//! Run: `cargo bench -p hrmap-core --bench core`
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use hrmap_core::{LocalRaster, PixelMasks, Policy, Pose2, TileMap};
+
+/// A small deterministic generator (xorshift64*), so runs are repeatable.
+struct Rng(u64);
+
+impl Rng {
+    fn next_f64(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn random_masks(rng: &mut Rng, density: f64) -> PixelMasks {
+    let mut raster = LocalRaster::zeros();
+    for k in 0..3 {
+        for r in 0..200 {
+            for c in 0..100 {
+                if rng.next_f64() < density {
+                    raster.set(k, r, c, 1);
+                }
+            }
+        }
+    }
+    raster.pixel_masks()
+}
+
+fn random_pose(rng: &mut Rng, side_m: f64) -> Pose2 {
+    // A square around the origin, negative indices included.
+    Pose2::new(
+        (rng.next_f64() - 0.5) * side_m,
+        (rng.next_f64() - 0.5) * side_m,
+        rng.next_f64() * std::f64::consts::TAU - std::f64::consts::PI,
+    )
+    .expect("finite pose")
+}
+
+fn measure(name: &str, unit_per: &str, min_time: Duration, mut f: impl FnMut(u64)) {
+    // Warm up, then run batches until `min_time` has passed.
+    f(0);
+    let start = Instant::now();
+    let mut n = 0u64;
+    while start.elapsed() < min_time {
+        f(n);
+        n += 1;
+    }
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "{name}: {n} iterations in {secs:.2} s: {:.1} µs/{unit_per}, {:.0} {unit_per}s/s",
+        secs * 1e6 / n as f64,
+        n as f64 / secs
+    );
+}
+
+fn main() {
+    let min_time = Duration::from_secs_f64(
+        std::env::var("BENCH_SECS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(3.0),
+    );
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let masks: Vec<PixelMasks> = (0..16).map(|_| random_masks(&mut rng, 0.1)).collect();
+    let side_m: f64 = std::env::var("BENCH_AREA_M")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(150.0);
+    println!("poses uniform in a {side_m} m square");
+    let poses: Vec<Pose2> = (0..4096).map(|_| random_pose(&mut rng, side_m)).collect();
+
+    let mut map = TileMap::new(Policy::paper());
+    // Pre-populate so the kernel, not tile allocation, is measured.
+    for (n, pose) in poses.iter().enumerate() {
+        map.apply_upload(pose, &masks[n % masks.len()], n as u64 + 1);
+    }
+    println!("map: {} tiles", map.len());
+    measure("merge (paper, random yaw)", "upload", min_time, |n| {
+        let i = n as usize;
+        black_box(map.apply_upload(&poses[i % poses.len()], &masks[i % masks.len()], n));
+    });
+    let mut hmap = TileMap::new(Policy::hrmapnet());
+    for (n, pose) in poses.iter().enumerate() {
+        hmap.apply_upload(pose, &masks[n % masks.len()], n as u64 + 1);
+    }
+    measure("merge (hrmapnet, random yaw)", "upload", min_time, |n| {
+        let i = n as usize;
+        black_box(hmap.apply_upload(&poses[i % poses.len()], &masks[i % masks.len()], n));
+    });
+    let mut out = hrmap_core::LocalValues::filled(0);
+    measure("retrieve local map", "window", min_time, |n| {
+        let pose = &poses[n as usize % poses.len()];
+        hrmap_core::retrieve_local_into(&map, pose, 0, &mut out);
+        black_box(&out);
+    });
+}

@@ -1,0 +1,48 @@
+//! Pure core of HRMap: the normative grids and frames of `docs/DESIGN.md`, tiles, the S+/S-
+//! merge policies, retrieval of the local prior, bit-packing and bounded codecs.
+//!
+//! Nothing here does I/O: no async runtime, no database, no network. The server and the client
+//! only adapt these functions, so both sides compute bit-for-bit the same map.
+//!
+//! ```
+//! use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
+//!
+//! let mut map = TileMap::new(Policy::paper());
+//! let pose = Pose2::new(12.0, -40.0, 0.3).unwrap();
+//! let mut raster = LocalRaster::zeros();
+//! raster.set(0, 100, 50, 1); // a divider pixel at the ego position
+//! map.apply_upload(&pose, &raster.pixel_masks(), 1);
+//! let local = map.local_values(&pose);
+//! assert_eq!(local.get(0, 100, 50), 30); // S+ = 30 after one sighting
+//! ```
+
+mod codec;
+mod error;
+mod grid;
+mod merge;
+mod policy;
+mod pose;
+mod raster;
+mod region;
+mod retrieve;
+mod tile;
+mod tilemap;
+
+pub use codec::{compress, decode_raster_payload, decompress_exact};
+pub use error::CoreError;
+pub use grid::{
+    f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,
+    local_col_centre_y_m, local_row_centre_x_m, PixelIndex, TileKey, CHANNELS, CHANNEL_NAMES,
+    LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PX,
+};
+pub use merge::{footprint_tiles, merge_into_tile};
+pub use policy::{MergeLut, Policy, PolicyKind, PolicyParams};
+pub use pose::{Pose2, MAX_ABS_COORD_M};
+pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};
+pub use region::{read_region, MAX_REGION_PIXELS};
+pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
+pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
+pub use tilemap::TileMap;
+
+/// Result type of this crate.
+pub type Result<T, E = CoreError> = std::result::Result<T, E>;

@@ -1,0 +1,163 @@
+//! The update (paper eqs. 2-3) by inverse mapping: every global pixel whose centre falls in the
+//! local window is updated once per upload and channel from the local value it maps to.
+
+use crate::{
+    f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx_f64, MergeLut, PixelMasks, Pose2,
+    Tile, TileKey, LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M,
+    TILE_PLANE, TILE_PX,
+};
+
+const ROWS_F: f64 = LOCAL_ROWS as f64;
+const COLS_F: f64 = LOCAL_COLS as f64;
+/// Local index marking a tile pixel outside the window.
+const OUTSIDE: u32 = u32::MAX;
+const OUTSIDE_F: f64 = OUTSIDE as f64;
+
+/// Inclusive global pixel bounds `(i_min, i_max, j_min, j_max)` of the window's footprint,
+/// widened by one pixel so every pixel whose centre is inside lies within.
+fn footprint_pixels(pose: &Pose2) -> (i64, i64, i64, i64) {
+    let corners = pose.window_corners_m();
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in corners {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    (
+        floor_div_res(x0) - 1,
+        floor_div_res(x1) + 1,
+        floor_div_res(y0) - 1,
+        floor_div_res(y1) + 1,
+    )
+}
+
+/// The tiles an upload at `pose` may update (a superset: a tile whose pixels all miss the
+/// window is left unchanged by [`merge_into_tile`]).
+pub fn footprint_tiles(pose: &Pose2) -> Vec<TileKey> {
+    let (i0, i1, j0, j1) = footprint_pixels(pose);
+    let mut out = Vec::with_capacity(4);
+    for ty in (j0 >> 8)..=(j1 >> 8) {
+        for tx in (i0 >> 8)..=(i1 >> 8) {
+            out.push(TileKey::new(tx as i32, ty as i32));
+        }
+    }
+    out
+}
+
+/// The range of `dx` (map offset from the ego along x, metres) for which `lo < a*dx + b <= hi`
+/// may hold, widened by a pixel; `None` when it holds for no `dx`.
+fn dx_range(a: f64, b: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
+    const SLACK_M: f64 = RES_M;
+    if a.abs() < 1e-12 {
+        return (b > lo - 1e-9 && b <= hi + 1e-9).then_some((f64::MIN, f64::MAX));
+    }
+    let (u, v) = ((lo - b) / a, (hi - b) / a);
+    Some((u.min(v) - SLACK_M, u.max(v) + SLACK_M))
+}
+
+/// Merges one upload into one tile; returns how many pixels of the tile it updated (0 when the
+/// window misses the tile).
+///
+/// For global pixel centre `g`, `p = R(yaw)^T (g - t)`, `r = floor((30 - p_x) / 0.3)`,
+/// `c = floor((15 - p_y) / 0.3)`; the pixel is updated iff `r` in `[0, 200)` and `c` in
+/// `[0, 100)`, with `table[m][v]` where `m` is the local bit of each channel.
+pub fn merge_into_tile(
+    tile: &mut Tile,
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    lut: &MergeLut,
+) -> usize {
+    let (fi0, fi1, fj0, fj1) = footprint_pixels(pose);
+    let (ti0, tj0) = (key.i0(), key.j0());
+    let i_lo = fi0.max(ti0);
+    let i_hi = fi1.min(ti0 + TILE_PX - 1);
+    let j_lo = fj0.max(tj0);
+    let j_hi = fj1.min(tj0 + TILE_PX - 1);
+    if i_lo > i_hi || j_lo > j_hi {
+        return 0;
+    }
+    let (c, s) = pose.cos_sin();
+    let (tx_m, ty_m) = (pose.x_m, pose.y_m);
+    let masks = masks.as_slice();
+    let table = lut.table.as_flattened();
+    let data = tile.as_mut_bytes();
+    let width = (i_hi - i_lo + 1) as usize;
+    // Local pixel index r * 100 + c per column of the current row, OUTSIDE outside.
+    let mut local_idx = vec![OUTSIDE; width];
+    let mut updated = 0usize;
+    for j in j_lo..=j_hi {
+        let dy = (j as f64 + 0.5) * RES_M - ty_m;
+        // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
+        let Some((ax, bx)) = dx_range(c, s * dy, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M) else {
+            continue;
+        };
+        let Some((ay, by)) = dx_range(-s, c * dy, -LOCAL_HALF_WIDTH_M, LOCAL_HALF_WIDTH_M) else {
+            continue;
+        };
+        let (dx_lo, dx_hi) = (ax.max(ay), bx.min(by));
+        if dx_lo > dx_hi {
+            continue;
+        }
+        let ia = i_lo.max(fast_floor((dx_lo + tx_m) / RES_M) - 1);
+        let ib = i_hi.min(fast_floor((dx_hi + tx_m) / RES_M) + 1);
+        // (Two divisions per row; the per-pixel work below uses `floor_div_res`.)
+        if ia > ib {
+            continue;
+        }
+        let run = &mut local_idx[(ia - i_lo) as usize..=(ib - i_lo) as usize];
+        let mut near = false;
+        let mut any = false;
+        let ia_f = ia as f64;
+        for (n, slot) in run.iter_mut().enumerate() {
+            let dx = ((ia_f + n as f64) + 0.5) * RES_M - tx_m;
+            let (r, nr) = floor_div_res_approx_f64(LOCAL_HALF_LENGTH_M - (c * dx + s * dy));
+            let (cc, nc) = floor_div_res_approx_f64(LOCAL_HALF_WIDTH_M - (-s * dx + c * dy));
+            near |= nr | nc;
+            let inside = (r >= 0.0) & (r < ROWS_F) & (cc >= 0.0) & (cc < COLS_F);
+            any |= inside;
+            let idx = if inside { r * COLS_F + cc } else { OUTSIDE_F };
+            *slot = f64_int_bits(idx) as u32;
+        }
+        if near {
+            any = false;
+            for (n, slot) in run.iter_mut().enumerate() {
+                let dx = ((ia + n as i64) as f64 + 0.5) * RES_M - tx_m;
+                let r = floor_div_res(LOCAL_HALF_LENGTH_M - (c * dx + s * dy));
+                let cc = floor_div_res(LOCAL_HALF_WIDTH_M - (-s * dx + c * dy));
+                let inside =
+                    (0..LOCAL_ROWS as i64).contains(&r) && (0..LOCAL_COLS as i64).contains(&cc);
+                any |= inside;
+                *slot = if inside {
+                    (r * LOCAL_COLS as i64 + cc) as u32
+                } else {
+                    OUTSIDE
+                };
+            }
+        }
+        if !any {
+            continue;
+        }
+        let base = Tile::index(0, (ia - ti0) as usize, (j - tj0) as usize);
+        let len = run.len();
+        let (p0, rest) = data.split_at_mut(TILE_PLANE);
+        let (p1, p2) = rest.split_at_mut(TILE_PLANE);
+        let (r0, r1, r2) = (
+            &mut p0[base..base + len],
+            &mut p1[base..base + len],
+            &mut p2[base..base + len],
+        );
+        for n in 0..len {
+            let idx = run[n];
+            if idx != OUTSIDE {
+                let m = usize::from(masks[idx as usize]);
+                r0[n] = table[((m & 1) << 8) | usize::from(r0[n])];
+                r1[n] = table[(((m >> 1) & 1) << 8) | usize::from(r1[n])];
+                r2[n] = table[(((m >> 2) & 1) << 8) | usize::from(r2[n])];
+            }
+        }
+        updated += run.iter().filter(|&&idx| idx != OUTSIDE).count();
+    }
+    updated
+}

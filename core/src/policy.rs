@@ -1,0 +1,209 @@
+//! Merge policies (normative): the paper's S+/S- counter and the official HRMapNet rule.
+//!
+//! Every parameter is stored with a map; a policy compiles to a [`MergeLut`] so the merge kernel
+//! is a table lookup whatever the rule.
+
+use crate::CoreError;
+
+/// Which update rule a map uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PolicyKind {
+    /// `v = min(v_max, v + S+)` where seen, `v = max(v_min, v - S-)` where not.
+    Paper,
+    /// `n = initial + S+ * m`; `v = max(n, v) - (m ? 0 : S-)`, clamped to `[v_min, v_max]`.
+    Hrmapnet,
+}
+
+impl PolicyKind {
+    /// The name used on the CLI, in the database and in the API (`paper`, `hrmapnet`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Hrmapnet => "hrmapnet",
+        }
+    }
+
+    /// Parses [`PolicyKind::as_str`] names.
+    pub fn parse(name: &str) -> Result<Self, CoreError> {
+        match name {
+            "paper" => Ok(Self::Paper),
+            "hrmapnet" => Ok(Self::Hrmapnet),
+            other => Err(CoreError::InvalidPolicy(format!(
+                "unknown policy '{other}' (expected 'paper' or 'hrmapnet')"
+            ))),
+        }
+    }
+}
+
+/// The parameters of a policy, all u8 like the pixels they act on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct PolicyParams {
+    /// Value of a pixel never updated (and of absent tiles).
+    pub initial: u8,
+    /// Increment where the local raster has the element.
+    pub s_plus: u8,
+    /// Decrement where it does not.
+    pub s_minus: u8,
+    /// A pixel is a prior when `v > s_th`.
+    pub s_th: u8,
+    /// Lower clamp.
+    pub v_min: u8,
+    /// Upper clamp.
+    pub v_max: u8,
+}
+
+/// A merge policy: its rule and parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Policy {
+    /// The rule.
+    pub kind: PolicyKind,
+    /// Its parameters.
+    pub params: PolicyParams,
+}
+
+impl Policy {
+    /// The paper's defaults: initial 0, S+ 30, S- 1, S_th 24, values in `[0, 255]`.
+    pub const fn paper() -> Self {
+        Self {
+            kind: PolicyKind::Paper,
+            params: PolicyParams {
+                initial: 0,
+                s_plus: 30,
+                s_minus: 1,
+                s_th: 24,
+                v_min: 0,
+                v_max: 255,
+            },
+        }
+    }
+
+    /// The official implementation's evaluation mode: initial 100, `n = 100 + 30 m`, S- 1,
+    /// clamp to `[2, 240]`, a prior when `v > 124`.
+    pub const fn hrmapnet() -> Self {
+        Self {
+            kind: PolicyKind::Hrmapnet,
+            params: PolicyParams {
+                initial: 100,
+                s_plus: 30,
+                s_minus: 1,
+                s_th: 124,
+                v_min: 2,
+                v_max: 240,
+            },
+        }
+    }
+
+    /// The defaults of a rule.
+    pub const fn default_for(kind: PolicyKind) -> Self {
+        match kind {
+            PolicyKind::Paper => Self::paper(),
+            PolicyKind::Hrmapnet => Self::hrmapnet(),
+        }
+    }
+
+    /// Checks that the parameters are consistent: `v_min <= initial <= v_max`.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let p = &self.params;
+        if p.v_min > p.v_max {
+            return Err(CoreError::InvalidPolicy(format!(
+                "v_min ({}) > v_max ({})",
+                p.v_min, p.v_max
+            )));
+        }
+        if p.initial < p.v_min || p.initial > p.v_max {
+            return Err(CoreError::InvalidPolicy(format!(
+                "initial ({}) outside [v_min, v_max] = [{}, {}]",
+                p.initial, p.v_min, p.v_max
+            )));
+        }
+        Ok(())
+    }
+
+    /// One update of a pixel holding `v`, with local value `seen`.
+    pub fn update(&self, v: u8, seen: bool) -> u8 {
+        let p = &self.params;
+        let (v, lo, hi) = (i32::from(v), i32::from(p.v_min), i32::from(p.v_max));
+        let out = match self.kind {
+            PolicyKind::Paper => {
+                if seen {
+                    (v + i32::from(p.s_plus)).min(hi)
+                } else {
+                    (v - i32::from(p.s_minus)).max(lo)
+                }
+            }
+            PolicyKind::Hrmapnet => {
+                let n = i32::from(p.initial) + if seen { i32::from(p.s_plus) } else { 0 };
+                let dec = if seen { 0 } else { i32::from(p.s_minus) };
+                (v.max(n) - dec).clamp(lo, hi)
+            }
+        };
+        out as u8
+    }
+
+    /// Whether a stored value is a prior: `v > S_th`.
+    #[inline]
+    pub fn is_prior(&self, v: u8) -> bool {
+        v > self.params.s_th
+    }
+
+    /// The update compiled into lookup tables.
+    pub fn lut(&self) -> MergeLut {
+        let mut table = [[0u8; 256]; 2];
+        for v in 0..=255u8 {
+            table[0][usize::from(v)] = self.update(v, false);
+            table[1][usize::from(v)] = self.update(v, true);
+        }
+        MergeLut { table }
+    }
+}
+
+/// `table[m][v]`: the new value of a pixel holding `v` with local value `m`.
+#[derive(Clone)]
+pub struct MergeLut {
+    /// Indexed by the local bit, then the old value.
+    pub table: [[u8; 256]; 2],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_rule() {
+        let p = Policy::paper();
+        assert_eq!(p.update(0, true), 30);
+        assert_eq!(p.update(240, true), 255);
+        assert_eq!(p.update(0, false), 0);
+        assert_eq!(p.update(30, false), 29);
+        // One sighting stays a prior for the next 5 misses, not 6.
+        let mut v = p.update(0, true);
+        for _ in 0..5 {
+            v = p.update(v, false);
+            assert!(p.is_prior(v));
+        }
+        assert!(!p.is_prior(p.update(v, false)));
+    }
+
+    #[test]
+    fn hrmapnet_rule() {
+        let p = Policy::hrmapnet();
+        assert_eq!(p.update(100, true), 130);
+        assert_eq!(p.update(100, false), 99);
+        assert_eq!(p.update(99, false), 99);
+        assert_eq!(p.update(200, true), 200);
+        assert_eq!(p.update(240, true), 240);
+        assert_eq!(p.update(250, true), 240);
+        assert_eq!(p.update(130, false), 129);
+        assert!(p.is_prior(125) && !p.is_prior(124));
+    }
+
+    #[test]
+    fn validation() {
+        let mut p = Policy::paper();
+        p.params.initial = 3;
+        p.params.v_min = 5;
+        assert!(p.validate().is_err());
+        assert!(Policy::hrmapnet().validate().is_ok());
+        assert!(PolicyKind::parse("nope").is_err());
+    }
+}

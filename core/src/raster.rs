@@ -1,0 +1,214 @@
+//! Local rasters `[3, 200, 100]` and their normative bit-packed wire form
+//! (3 planes x 200 rows x 100 columns, row-major, LSB first: 7,500 bytes).
+
+use crate::{CoreError, CHANNELS, LOCAL_COLS, LOCAL_ROWS};
+
+/// Number of elements of a local raster: 3 x 200 x 100.
+pub const LOCAL_LEN: usize = CHANNELS * LOCAL_ROWS * LOCAL_COLS;
+/// Length of a bit-packed local raster in bytes.
+pub const PACKED_LEN: usize = LOCAL_LEN / 8;
+const PLANE: usize = LOCAL_ROWS * LOCAL_COLS;
+
+#[inline]
+fn flat(k: usize, r: usize, c: usize) -> usize {
+    debug_assert!(k < CHANNELS && r < LOCAL_ROWS && c < LOCAL_COLS);
+    k * PLANE + r * LOCAL_COLS + c
+}
+
+/// A binary local raster, `[3, 200, 100]` of 0/1, channel-major.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LocalRaster {
+    values: Vec<u8>,
+}
+
+impl LocalRaster {
+    /// An empty raster (all 0).
+    pub fn zeros() -> Self {
+        Self {
+            values: vec![0; LOCAL_LEN],
+        }
+    }
+
+    /// From `[3, 200, 100]` values, each 0 or 1.
+    pub fn from_values(values: Vec<u8>) -> Result<Self, CoreError> {
+        if values.len() != LOCAL_LEN {
+            return Err(CoreError::WrongSize {
+                what: "local raster",
+                expected: LOCAL_LEN,
+                got: values.len(),
+            });
+        }
+        if let Some((index, &value)) = values.iter().enumerate().find(|(_, &v)| v > 1) {
+            return Err(CoreError::NotBinary { index, value });
+        }
+        Ok(Self { values })
+    }
+
+    /// Unpacks the bit-packed wire form.
+    pub fn from_packed(bits: &[u8]) -> Result<Self, CoreError> {
+        check_packed(bits)?;
+        let values = (0..LOCAL_LEN)
+            .map(|b| (bits[b >> 3] >> (b & 7)) & 1)
+            .collect();
+        Ok(Self { values })
+    }
+
+    /// The bit-packed wire form (7,500 bytes).
+    pub fn to_packed(&self) -> Vec<u8> {
+        let mut out = vec![0u8; PACKED_LEN];
+        for (byte, chunk) in out.iter_mut().zip(self.values.chunks_exact(8)) {
+            *byte = chunk
+                .iter()
+                .enumerate()
+                .fold(0u8, |acc, (bit, &v)| acc | (v << bit));
+        }
+        out
+    }
+
+    /// Value of channel `k` at row `r`, column `c`.
+    pub fn get(&self, k: usize, r: usize, c: usize) -> u8 {
+        self.values[flat(k, r, c)]
+    }
+
+    /// Sets channel `k` at row `r`, column `c` (any non-zero `v` stores 1).
+    pub fn set(&mut self, k: usize, r: usize, c: usize, v: u8) {
+        self.values[flat(k, r, c)] = u8::from(v != 0);
+    }
+
+    /// The values, `[3, 200, 100]`.
+    pub fn as_slice(&self) -> &[u8] {
+        &self.values
+    }
+
+    /// Per-pixel channel masks for the merge kernel.
+    pub fn pixel_masks(&self) -> PixelMasks {
+        let mut masks = vec![0u8; PLANE];
+        for k in 0..CHANNELS {
+            for (m, &v) in masks
+                .iter_mut()
+                .zip(&self.values[k * PLANE..(k + 1) * PLANE])
+            {
+                *m |= v << k;
+            }
+        }
+        PixelMasks { masks }
+    }
+}
+
+fn check_packed(bits: &[u8]) -> Result<(), CoreError> {
+    if bits.len() != PACKED_LEN {
+        return Err(CoreError::WrongSize {
+            what: "bit-packed raster",
+            expected: PACKED_LEN,
+            got: bits.len(),
+        });
+    }
+    Ok(())
+}
+
+/// For each local pixel `r * 100 + c`, bit `k` set when channel `k` holds 1.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PixelMasks {
+    masks: Vec<u8>,
+}
+
+impl PixelMasks {
+    /// Straight from the bit-packed wire form, without an intermediate raster.
+    pub fn from_packed(bits: &[u8]) -> Result<Self, CoreError> {
+        check_packed(bits)?;
+        let mut masks = vec![0u8; PLANE];
+        for k in 0..CHANNELS {
+            let plane = &bits[k * PLANE / 8..(k + 1) * PLANE / 8];
+            for (chunk, &byte) in masks.chunks_exact_mut(8).zip(plane) {
+                if byte != 0 {
+                    for (bit, m) in chunk.iter_mut().enumerate() {
+                        *m |= ((byte >> bit) & 1) << k;
+                    }
+                }
+            }
+        }
+        Ok(Self { masks })
+    }
+
+    /// The masks, indexed by `r * 100 + c`.
+    #[inline]
+    pub fn as_slice(&self) -> &[u8] {
+        &self.masks
+    }
+}
+
+/// Raw retrieved values of a local window, `[3, 200, 100]` of u8, channel-major.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LocalValues {
+    values: Vec<u8>,
+}
+
+impl LocalValues {
+    /// All pixels at `v`.
+    pub fn filled(v: u8) -> Self {
+        Self {
+            values: vec![v; LOCAL_LEN],
+        }
+    }
+
+    /// Value of channel `k` at row `r`, column `c`.
+    pub fn get(&self, k: usize, r: usize, c: usize) -> u8 {
+        self.values[flat(k, r, c)]
+    }
+
+    /// The values, `[3, 200, 100]`.
+    pub fn as_slice(&self) -> &[u8] {
+        &self.values
+    }
+
+    /// Mutable values, `[3, 200, 100]`.
+    pub fn as_mut_slice(&mut self) -> &mut [u8] {
+        &mut self.values
+    }
+
+    /// Thresholded to 0/1: `v > s_th`.
+    pub fn threshold(&self, s_th: u8) -> LocalRaster {
+        LocalRaster {
+            values: self.values.iter().map(|&v| u8::from(v > s_th)).collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packing_is_lsb_first_row_major() {
+        let mut r = LocalRaster::zeros();
+        r.set(0, 0, 0, 1);
+        r.set(0, 0, 9, 1);
+        r.set(2, 199, 99, 1);
+        let bits = r.to_packed();
+        assert_eq!(bits.len(), 7500);
+        assert_eq!(bits[0], 0b0000_0001);
+        assert_eq!(bits[1], 0b0000_0010);
+        assert_eq!(bits[7499], 0b1000_0000);
+        assert_eq!(LocalRaster::from_packed(&bits).unwrap(), r);
+        let masks = PixelMasks::from_packed(&bits).unwrap();
+        assert_eq!(masks, r.pixel_masks());
+        assert_eq!(masks.as_slice()[19999], 0b100);
+    }
+
+    #[test]
+    fn rejects_bad_sizes_and_values() {
+        assert!(matches!(
+            LocalRaster::from_packed(&[0; 7499]),
+            Err(CoreError::WrongSize { got: 7499, .. })
+        ));
+        let mut v = vec![0u8; LOCAL_LEN];
+        v[42] = 2;
+        assert_eq!(
+            LocalRaster::from_values(v),
+            Err(CoreError::NotBinary {
+                index: 42,
+                value: 2
+            })
+        );
+    }
+}
