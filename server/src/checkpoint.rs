@@ -1,0 +1,68 @@
+//! Checkpoints: periodically write the tiles changed since the last checkpoint and advance each
+//! map's `checkpoint_seq`, which bounds the replay at the next start.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::watch;
+
+use crate::error::Result;
+use crate::metrics::Metrics;
+use crate::state::Registry;
+use crate::store::Store;
+
+/// Writes one checkpoint of every map. Every upload with `seq <= merged_seq` (read first) is in
+/// the tiles collected after it, so stored tiles then include all of them.
+pub async fn checkpoint_all(
+    store: &Store,
+    registry: &Registry,
+    merged_seq: &AtomicU64,
+    metrics: &Metrics,
+) -> Result<usize> {
+    let watermark = merged_seq.load(Ordering::Acquire);
+    let mut written = 0;
+    for map in registry.all() {
+        let dirty = map.dirty_tiles();
+        let encoded = tokio::task::spawn_blocking(move || {
+            dirty
+                .into_iter()
+                .map(|(key, v)| (key, v.version, v.zstd()))
+                .collect::<Vec<_>>()
+        })
+        .await
+        .expect("tile encoding panicked");
+        store.write_checkpoint(map.id, &encoded, watermark).await?;
+        let versions: Vec<_> = encoded.iter().map(|(k, v, _)| (*k, *v)).collect();
+        map.mark_persisted(&versions);
+        written += versions.len();
+    }
+    metrics
+        .tiles_checkpointed
+        .fetch_add(written as u64, Ordering::Relaxed);
+    Ok(written)
+}
+
+/// Runs checkpoints every `interval` until `stop` flips, then writes a final one.
+pub async fn checkpoint_loop(
+    store: Store,
+    registry: Arc<Registry>,
+    merged_seq: Arc<AtomicU64>,
+    metrics: Arc<Metrics>,
+    interval: Duration,
+    mut stop: watch::Receiver<bool>,
+) {
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep(interval) => {}
+            _ = stop.changed() => break,
+        }
+        if let Err(e) = checkpoint_all(&store, &registry, &merged_seq, &metrics).await {
+            tracing::warn!(error = %e, "checkpoint failed; will retry");
+        }
+    }
+    match checkpoint_all(&store, &registry, &merged_seq, &metrics).await {
+        Ok(n) => tracing::info!(tiles = n, "final checkpoint written"),
+        Err(e) => tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload"),
+    }
+}

@@ -1,0 +1,60 @@
+//! The server's error type and its one mapping to gRPC statuses.
+
+use hrmap_core::CoreError;
+use hrmap_proto::ConvertError;
+
+/// Everything a request can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// A malformed field.
+    #[error("{0}")]
+    InvalidArgument(String),
+    /// A wire message that does not convert.
+    #[error(transparent)]
+    Convert(#[from] ConvertError),
+    /// Input the core rejects.
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    /// No map of that name.
+    #[error("map '{0}' not found")]
+    MapNotFound(String),
+    /// A map of that name exists.
+    #[error("map '{0}' already exists")]
+    MapExists(String),
+    /// The database failed; nothing was acknowledged.
+    #[error("storage error: {0}")]
+    Store(#[from] sqlx::Error),
+    /// Stored data that does not decode (a corrupt database).
+    #[error("corrupt stored data: {0}")]
+    Corrupt(String),
+    /// A listener or server failed.
+    #[error("serving failed: {0}")]
+    Serve(String),
+    /// The server is shutting down and takes no more uploads.
+    #[error("server is shutting down")]
+    ShuttingDown,
+}
+
+impl ServerError {
+    /// The gRPC status code of this error.
+    pub fn code(&self) -> tonic::Code {
+        match self {
+            Self::InvalidArgument(_) | Self::Convert(_) | Self::Core(_) => {
+                tonic::Code::InvalidArgument
+            }
+            Self::MapNotFound(_) => tonic::Code::NotFound,
+            Self::MapExists(_) => tonic::Code::AlreadyExists,
+            Self::Store(_) | Self::Corrupt(_) | Self::Serve(_) => tonic::Code::Internal,
+            Self::ShuttingDown => tonic::Code::Unavailable,
+        }
+    }
+}
+
+impl From<ServerError> for tonic::Status {
+    fn from(e: ServerError) -> Self {
+        tonic::Status::new(e.code(), e.to_string())
+    }
+}
+
+/// Result type of the server.
+pub type Result<T, E = ServerError> = std::result::Result<T, E>;

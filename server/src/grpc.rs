@@ -1,0 +1,266 @@
+//! The `hrmap.v1.MapService` gRPC service: validation, then the ingest pipeline or the tiles.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use hrmap_core::{
+    covering_tiles, decode_raster_payload, read_region, PixelMasks, TileKey, MAX_REGION_PIXELS,
+};
+use hrmap_proto::v1::map_service_server::MapService;
+use hrmap_proto::v1::{self, get_tiles_request::Selector};
+use hrmap_proto::{policy_from_wire, policy_to_wire, pose_from_wire};
+use tonic::{Request, Response, Status};
+
+use crate::error::{Result, ServerError};
+use crate::ingest::Ingest;
+use crate::metrics::Metrics;
+use crate::state::{MapState, Registry, Snapshot};
+use crate::store::{NewUpload, Store};
+
+/// Longest map name, upload id or vehicle id, bytes.
+pub const MAX_ID_LEN: usize = 256;
+/// Most tiles one `GetTiles` by list may ask for.
+pub const MAX_TILES_PER_REQUEST: usize = 256;
+
+/// The service state.
+pub struct MapServiceImpl {
+    /// Maps.
+    pub registry: Arc<Registry>,
+    /// Database.
+    pub store: Store,
+    /// Upload pipeline.
+    pub ingest: Ingest,
+    /// Metrics.
+    pub metrics: Arc<Metrics>,
+}
+
+/// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]` (it appears in URLs).
+pub fn validate_map_name(name: &str) -> Result<()> {
+    if name.is_empty() {
+        return Err(ServerError::InvalidArgument("map name is empty".into()));
+    }
+    if name.len() > 128 {
+        return Err(ServerError::InvalidArgument(format!(
+            "map name is {} bytes; at most 128",
+            name.len()
+        )));
+    }
+    if let Some(ch) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-')))
+    {
+        return Err(ServerError::InvalidArgument(format!(
+            "map name '{name}' has '{ch}'; use letters, digits, '.', '_' and '-'"
+        )));
+    }
+    Ok(())
+}
+
+fn validate_id(field: &str, value: &str) -> Result<()> {
+    if value.is_empty() {
+        return Err(ServerError::InvalidArgument(format!("{field} is empty")));
+    }
+    if value.len() > MAX_ID_LEN {
+        return Err(ServerError::InvalidArgument(format!(
+            "{field} is {} bytes; at most {MAX_ID_LEN}",
+            value.len()
+        )));
+    }
+    Ok(())
+}
+
+fn map_to_wire(map: &MapState) -> v1::Map {
+    v1::Map {
+        name: map.name.clone(),
+        policy: Some(policy_to_wire(&map.policy)),
+        uploads: map.uploads(),
+        tiles: map.tile_count() as u64,
+        last_seq: map.last_seq(),
+    }
+}
+
+impl MapServiceImpl {
+    fn fail<T>(&self, e: ServerError) -> std::result::Result<T, Status> {
+        self.metrics.error(e.code());
+        Err(e.into())
+    }
+
+    async fn create_map(&self, req: v1::CreateMapRequest) -> Result<v1::Map> {
+        validate_map_name(&req.name)?;
+        let policy = policy_from_wire(req.policy.as_ref())?;
+        if self.registry.get(&req.name).is_ok() {
+            return Err(ServerError::MapExists(req.name));
+        }
+        let row = self.store.create_map(&req.name, &policy).await?;
+        let map = Arc::new(MapState::new(row.id, row.name, policy, HashMap::new(), 0, 0));
+        self.registry.insert(map.clone());
+        tracing::info!(map = %map.name, policy = policy.kind.as_str(), "map created");
+        Ok(map_to_wire(&map))
+    }
+
+    async fn upload(&self, req: v1::UploadRequest) -> Result<v1::UploadResponse> {
+        let map = self.registry.get(&req.map)?;
+        validate_id("upload_id", &req.upload_id)?;
+        validate_id("vehicle_id", &req.vehicle_id)?;
+        let pose = pose_from_wire(req.pose.as_ref())?;
+        let bits = decode_raster_payload(&req.raster, req.zstd)?;
+        let masks = PixelMasks::from_packed(&bits)?;
+        let row = NewUpload {
+            map_id: map.id,
+            upload_id: req.upload_id,
+            vehicle_id: req.vehicle_id,
+            timestamp_ns: req.timestamp_ns,
+            pose,
+            raster: req.raster,
+            raster_zstd: req.zstd,
+        };
+        let committed = self.ingest.submit(map, row, masks).await?;
+        Ok(v1::UploadResponse {
+            seq: committed.seq,
+            duplicate: committed.duplicate,
+        })
+    }
+
+    fn get_tiles(&self, req: v1::GetTilesRequest) -> Result<v1::GetTilesResponse> {
+        let map = self.registry.get(&req.map)?;
+        let keys: Vec<TileKey> = match req.selector {
+            Some(Selector::Pose(p)) => covering_tiles(&pose_from_wire(Some(&p))?),
+            Some(Selector::Tiles(list)) => {
+                if list.keys.len() > MAX_TILES_PER_REQUEST {
+                    return Err(ServerError::InvalidArgument(format!(
+                        "{} tiles requested; at most {MAX_TILES_PER_REQUEST} per request",
+                        list.keys.len()
+                    )));
+                }
+                list.keys.iter().map(TileKey::from).collect()
+            }
+            None => {
+                return Err(ServerError::InvalidArgument(
+                    "missing selector: give a pose or a tile list".into(),
+                ))
+            }
+        };
+        let have: HashMap<TileKey, u64> = req
+            .have
+            .iter()
+            .filter_map(|h| h.key.as_ref().map(|k| (TileKey::from(k), h.version)))
+            .collect();
+        let mut resp = v1::GetTilesResponse::default();
+        for key in keys {
+            let current = map.tile(key);
+            let version = current.as_ref().map_or(0, |c| c.version);
+            resp.versions.push(v1::TileVersion {
+                key: Some(key.into()),
+                version,
+            });
+            if let Some(c) = current {
+                if have.get(&key) != Some(&version) {
+                    resp.tiles.push(v1::Tile {
+                        key: Some(key.into()),
+                        version,
+                        data_zstd: c.zstd().as_ref().clone(),
+                    });
+                }
+            }
+        }
+        Ok(resp)
+    }
+
+    fn get_region(&self, req: v1::GetRegionRequest) -> Result<v1::GetRegionResponse> {
+        let map = self.registry.get(&req.map)?;
+        let pixels = u64::from(req.width) * u64::from(req.height);
+        if pixels > MAX_REGION_PIXELS {
+            return Err(ServerError::InvalidArgument(format!(
+                "region {}x{} exceeds {MAX_REGION_PIXELS} pixels per request; split it",
+                req.width, req.height
+            )));
+        }
+        let values = {
+            let snapshot = Snapshot(map.tiles());
+            read_region(
+                &snapshot,
+                req.i0,
+                req.j0,
+                req.width,
+                req.height,
+                map.policy.params.initial,
+            )?
+        };
+        Ok(v1::GetRegionResponse {
+            width: req.width,
+            height: req.height,
+            data_zstd: hrmap_core::compress(&values, 1),
+        })
+    }
+}
+
+#[tonic::async_trait]
+impl MapService for MapServiceImpl {
+    async fn create_map(
+        &self,
+        request: Request<v1::CreateMapRequest>,
+    ) -> std::result::Result<Response<v1::Map>, Status> {
+        match MapServiceImpl::create_map(self, request.into_inner()).await {
+            Ok(m) => Ok(Response::new(m)),
+            Err(e) => self.fail(e),
+        }
+    }
+
+    async fn get_map(
+        &self,
+        request: Request<v1::GetMapRequest>,
+    ) -> std::result::Result<Response<v1::Map>, Status> {
+        match self.registry.get(&request.get_ref().name) {
+            Ok(m) => Ok(Response::new(map_to_wire(&m))),
+            Err(e) => self.fail(e),
+        }
+    }
+
+    async fn list_maps(
+        &self,
+        _request: Request<v1::ListMapsRequest>,
+    ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
+        let maps = self.registry.all().iter().map(|m| map_to_wire(m)).collect();
+        Ok(Response::new(v1::ListMapsResponse { maps }))
+    }
+
+    async fn upload(
+        &self,
+        request: Request<v1::UploadRequest>,
+    ) -> std::result::Result<Response<v1::UploadResponse>, Status> {
+        match MapServiceImpl::upload(self, request.into_inner()).await {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => {
+                if !matches!(e, ServerError::Store(_)) {
+                    self.metrics
+                        .uploads_rejected
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                self.fail(e)
+            }
+        }
+    }
+
+    async fn get_tiles(
+        &self,
+        request: Request<v1::GetTilesRequest>,
+    ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
+        let req = request.into_inner();
+        match tokio::task::block_in_place(|| MapServiceImpl::get_tiles(self, req)) {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => self.fail(e),
+        }
+    }
+
+    async fn get_region(
+        &self,
+        request: Request<v1::GetRegionRequest>,
+    ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
+        let req = request.into_inner();
+        let result = tokio::task::block_in_place(|| MapServiceImpl::get_region(self, req));
+        match result {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => self.fail(e),
+        }
+    }
+}

@@ -1,0 +1,89 @@
+//! HTTP (axum): `/healthz`, `/readyz`, `/metrics` and `/maps/{name}/tiles/{tx}/{ty}.png`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use hrmap_core::{Tile, TileKey};
+
+use crate::metrics::Metrics;
+use crate::picture::tile_png;
+use crate::state::Registry;
+use crate::store::Store;
+
+/// Shared state of the HTTP handlers.
+#[derive(Clone)]
+pub struct HttpState {
+    /// Maps.
+    pub registry: Arc<Registry>,
+    /// Database (for readiness).
+    pub store: Store,
+    /// Metrics.
+    pub metrics: Arc<Metrics>,
+    /// False once shutdown begins.
+    pub ready: Arc<AtomicBool>,
+}
+
+/// The router.
+pub fn router(state: HttpState) -> Router {
+    Router::new()
+        .route("/healthz", get(|| async { "ok\n" }))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/maps/{name}/tiles/{tx}/{file}", get(tile_picture))
+        .with_state(state)
+}
+
+async fn readyz(State(s): State<HttpState>) -> Response {
+    if !s.ready.load(Ordering::Acquire) {
+        return (StatusCode::SERVICE_UNAVAILABLE, "shutting down\n").into_response();
+    }
+    match s.store.ping().await {
+        Ok(()) => (StatusCode::OK, "ready\n").into_response(),
+        Err(e) => (StatusCode::SERVICE_UNAVAILABLE, format!("database: {e}\n")).into_response(),
+    }
+}
+
+async fn metrics(State(s): State<HttpState>) -> Response {
+    let maps: Vec<_> = s
+        .registry
+        .all()
+        .iter()
+        .map(|m| (m.name.clone(), m.tile_count(), m.uploads()))
+        .collect();
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        s.metrics.render(&maps),
+    )
+        .into_response()
+}
+
+async fn tile_picture(
+    State(s): State<HttpState>,
+    Path((name, tx, file)): Path<(String, String, String)>,
+) -> Response {
+    let parsed = file
+        .strip_suffix(".png")
+        .and_then(|ty| Some((tx.parse::<i32>().ok()?, ty.parse::<i32>().ok()?)));
+    let Some((tx, ty)) = parsed else {
+        return (
+            StatusCode::BAD_REQUEST,
+            "expected /maps/{name}/tiles/{tx}/{ty}.png with integer tx, ty\n",
+        )
+            .into_response();
+    };
+    let map = match s.registry.get(&name) {
+        Ok(m) => m,
+        Err(e) => return (StatusCode::NOT_FOUND, format!("{e}\n")).into_response(),
+    };
+    let key = TileKey::new(tx, ty);
+    let png = match map.tile(key) {
+        Some(v) => tile_png(&v.tile),
+        None => tile_png(&Tile::filled(map.policy.params.initial)),
+    };
+    ([(header::CONTENT_TYPE, "image/png")], png).into_response()
+}

@@ -1,0 +1,182 @@
+//! The upload pipeline: a committer task writes batches of uploads in one transaction (group
+//! commit: whatever arrived during the previous fsync forms the next batch), and a merger task
+//! merges each committed batch, in commit order, then acknowledges it. Committing batch N+1
+//! overlaps merging batch N.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use hrmap_core::PixelMasks;
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+
+use crate::error::{Result, ServerError};
+use crate::merge::{merge_batch, MergeItem};
+use crate::metrics::Metrics;
+use crate::state::MapState;
+use crate::store::{Committed, NewUpload, Store};
+
+/// An upload waiting for its commit.
+struct Job {
+    map: Arc<MapState>,
+    row: NewUpload,
+    masks: PixelMasks,
+    reply: oneshot::Sender<Result<Committed>>,
+    received: Instant,
+}
+
+enum Msg {
+    Job(Job),
+    Stop,
+}
+
+/// Handle to the pipeline.
+#[derive(Clone)]
+pub struct Ingest {
+    tx: mpsc::Sender<Msg>,
+}
+
+/// Tuning of the pipeline.
+#[derive(Debug, Clone, Copy)]
+pub struct IngestConfig {
+    /// Most uploads per transaction.
+    pub max_batch: usize,
+    /// Threads merging one batch.
+    pub merge_workers: usize,
+}
+
+impl Ingest {
+    /// Starts the tasks. `merged_seq` is advanced once every upload up to it is merged.
+    pub fn start(
+        store: Store,
+        metrics: Arc<Metrics>,
+        merged_seq: Arc<AtomicU64>,
+        config: IngestConfig,
+    ) -> (Self, JoinHandle<()>) {
+        let (tx, rx) = mpsc::channel(config.max_batch * 4);
+        let (merge_tx, merge_rx) = mpsc::channel(2);
+        let committer = tokio::spawn(commit_loop(store, metrics.clone(), rx, merge_tx, config));
+        let merger = tokio::spawn(merge_loop(metrics, merged_seq, merge_rx, config));
+        let handle = tokio::spawn(async move {
+            let _ = committer.await;
+            let _ = merger.await;
+        });
+        (Self { tx }, handle)
+    }
+
+    /// Commits and merges one upload; returns once it is durable and applied.
+    pub async fn submit(&self, map: Arc<MapState>, row: NewUpload, masks: PixelMasks) -> Result<Committed> {
+        let (reply, rx) = oneshot::channel();
+        let job = Job {
+            map,
+            row,
+            masks,
+            reply,
+            received: Instant::now(),
+        };
+        self.tx
+            .send(Msg::Job(job))
+            .await
+            .map_err(|_| ServerError::ShuttingDown)?;
+        rx.await.map_err(|_| ServerError::ShuttingDown)?
+    }
+
+    /// Stops after everything submitted so far is committed and merged.
+    pub async fn stop(&self) {
+        let _ = self.tx.send(Msg::Stop).await;
+    }
+}
+
+async fn commit_loop(
+    store: Store,
+    metrics: Arc<Metrics>,
+    mut rx: mpsc::Receiver<Msg>,
+    merge_tx: mpsc::Sender<(Vec<Job>, Vec<Committed>)>,
+    config: IngestConfig,
+) {
+    let mut stopping = false;
+    while !stopping {
+        let Some(first) = rx.recv().await else {
+            break;
+        };
+        let mut batch = Vec::new();
+        match first {
+            Msg::Job(j) => batch.push(j),
+            Msg::Stop => stopping = true,
+        }
+        while batch.len() < config.max_batch {
+            match rx.try_recv() {
+                Ok(Msg::Job(j)) => batch.push(j),
+                Ok(Msg::Stop) => stopping = true,
+                Err(_) => break,
+            }
+        }
+        if batch.is_empty() {
+            continue;
+        }
+        let rows: Vec<&NewUpload> = batch.iter().map(|j| &j.row).collect();
+        let started = Instant::now();
+        let result = store.commit_uploads(&rows).await;
+        metrics.commit.observe(started.elapsed().as_secs_f64());
+        metrics.commit_batch_size.observe(batch.len() as f64);
+        match result {
+            Ok(committed) => {
+                if merge_tx.send((batch, committed)).await.is_err() {
+                    break;
+                }
+            }
+            Err(e) => {
+                tracing::error!(error = %e, uploads = batch.len(), "group commit failed; nothing acknowledged");
+                let msg = e.to_string();
+                for job in batch {
+                    metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
+                    let _ = job.reply.send(Err(ServerError::Store(sqlx::Error::Protocol(msg.clone()))));
+                }
+            }
+        }
+    }
+}
+
+async fn merge_loop(
+    metrics: Arc<Metrics>,
+    merged_seq: Arc<AtomicU64>,
+    mut rx: mpsc::Receiver<(Vec<Job>, Vec<Committed>)>,
+    config: IngestConfig,
+) {
+    while let Some((batch, committed)) = rx.recv().await {
+        let started = Instant::now();
+        let mut replies = Vec::with_capacity(batch.len());
+        let mut items = Vec::with_capacity(batch.len());
+        for (job, c) in batch.into_iter().zip(&committed) {
+            replies.push((job.reply, job.received));
+            if !c.duplicate {
+                items.push(MergeItem {
+                    map: job.map,
+                    pose: job.row.pose,
+                    masks: job.masks,
+                    seq: c.seq,
+                });
+            }
+        }
+        tokio::task::spawn_blocking(move || merge_batch(&items, config.merge_workers))
+            .await
+            .expect("merge task panicked");
+        metrics.merge_batch.observe(started.elapsed().as_secs_f64());
+        if let Some(max) = committed.iter().filter(|c| !c.duplicate).map(|c| c.seq).max() {
+            merged_seq.fetch_max(max, Ordering::AcqRel);
+        }
+        for ((reply, received), c) in replies.into_iter().zip(committed) {
+            let counter = if c.duplicate {
+                &metrics.uploads_duplicate
+            } else {
+                &metrics.uploads_accepted
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+            metrics
+                .upload_latency
+                .observe(received.elapsed().as_secs_f64());
+            let _ = reply.send(Ok(c));
+        }
+    }
+}

@@ -1,0 +1,89 @@
+//! `hrmap-server`: parse options, bind the listeners, run the service until SIGINT/SIGTERM.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "hrmap-server", version, about = "HRMap map service")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Serve gRPC and HTTP on the given database.
+    Serve {
+        /// Database URL (`sqlite://PATH`; the file is created if missing).
+        #[arg(long, default_value = "sqlite://hrmap.db")]
+        db: String,
+        /// gRPC listen address (port 0 picks a free port).
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        grpc: SocketAddr,
+        /// HTTP listen address (health, metrics, tile pictures).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        http: SocketAddr,
+        /// Milliseconds between checkpoints of changed tiles.
+        #[arg(long, default_value_t = 1000)]
+        checkpoint_interval_ms: u64,
+        /// Largest gRPC request accepted, bytes.
+        #[arg(long, default_value_t = 1 << 20)]
+        max_message_bytes: usize,
+        /// Most uploads per group commit.
+        #[arg(long, default_value_t = 512)]
+        max_batch: usize,
+    },
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let Command::Serve {
+        db,
+        grpc,
+        http,
+        checkpoint_interval_ms,
+        max_message_bytes,
+        max_batch,
+    } = Cli::parse().command;
+    let grpc_listener = tokio::net::TcpListener::bind(grpc)
+        .await
+        .with_context(|| format!("binding gRPC address {grpc}"))?;
+    let http_listener = tokio::net::TcpListener::bind(http)
+        .await
+        .with_context(|| format!("binding HTTP address {http}"))?;
+    let mut config = hrmap_server::Config::new(db);
+    config.checkpoint_interval = Duration::from_millis(checkpoint_interval_ms.max(1));
+    config.max_message_bytes = max_message_bytes;
+    config.max_batch = max_batch;
+    hrmap_server::run(config, grpc_listener, http_listener, shutdown_signal(), |addrs| {
+        // One line on stdout for scripts and tests that bind port 0.
+        println!("hrmap-server ready grpc={} http={}", addrs.grpc, addrs.http);
+    })
+    .await
+    .context("hrmap-server failed")
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("installing the SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
+}

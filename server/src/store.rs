@@ -1,0 +1,326 @@
+//! Durable storage through sqlx on SQLite (WAL, `synchronous = FULL`): maps, the upload log
+//! and checkpointed tiles. Schema in `migrations/`, applied at open.
+
+use std::str::FromStr;
+use std::time::Duration;
+
+use hrmap_core::{Policy, PolicyKind, PolicyParams, Pose2, TileKey};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::Row;
+
+use crate::error::{Result, ServerError};
+
+/// A map as stored.
+#[derive(Debug, Clone)]
+pub struct MapRow {
+    /// Database id.
+    pub id: i64,
+    /// Unique name.
+    pub name: String,
+    /// Merge policy with its parameters.
+    pub policy: Policy,
+    /// All stored tiles include every upload with `seq <= checkpoint_seq`.
+    pub checkpoint_seq: u64,
+}
+
+/// An upload to commit.
+#[derive(Debug, Clone)]
+pub struct NewUpload {
+    /// Map id.
+    pub map_id: i64,
+    /// Client-chosen id, unique per map.
+    pub upload_id: String,
+    /// Uploading vehicle.
+    pub vehicle_id: String,
+    /// Client timestamp, ns.
+    pub timestamp_ns: i64,
+    /// Pose of the ego in the map.
+    pub pose: Pose2,
+    /// The raster payload as received.
+    pub raster: Vec<u8>,
+    /// Whether `raster` is zstd-compressed.
+    pub raster_zstd: bool,
+}
+
+/// What committing one upload did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Committed {
+    /// The upload's sequence number (of the original, for a duplicate).
+    pub seq: u64,
+    /// The id was already stored; nothing new was written.
+    pub duplicate: bool,
+}
+
+/// A stored upload read back for replay.
+#[derive(Debug, Clone)]
+pub struct StoredUpload {
+    /// Commit order.
+    pub seq: u64,
+    /// Pose.
+    pub pose: Pose2,
+    /// Raster payload as received.
+    pub raster: Vec<u8>,
+    /// Whether `raster` is zstd-compressed.
+    pub raster_zstd: bool,
+}
+
+/// Counters of one map.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MapCounts {
+    /// Uploads stored.
+    pub uploads: u64,
+    /// Highest sequence number stored (0 when none).
+    pub last_seq: u64,
+}
+
+/// The database.
+#[derive(Clone)]
+pub struct Store {
+    pool: SqlitePool,
+}
+
+impl Store {
+    /// Opens (creating if missing) the database at `url` (`sqlite://PATH`) and migrates it.
+    pub async fn open(url: &str) -> Result<Self> {
+        let options = SqliteConnectOptions::from_str(url)?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Full)
+            .busy_timeout(Duration::from_secs(30))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(4)
+            .connect_with(options)
+            .await?;
+        sqlx::migrate!("../migrations")
+            .run(&pool)
+            .await
+            .map_err(|e| ServerError::Store(e.into()))?;
+        Ok(Self { pool })
+    }
+
+    /// A round trip to the database.
+    pub async fn ping(&self) -> Result<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    /// Closes the pool (after the last write).
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    /// Creates a map; `MapExists` when the name is taken.
+    pub async fn create_map(&self, name: &str, policy: &Policy) -> Result<MapRow> {
+        let p = &policy.params;
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        let res = sqlx::query(
+            "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
+             created_at_ns) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(name)
+        .bind(policy.kind.as_str())
+        .bind(i64::from(p.initial))
+        .bind(i64::from(p.s_plus))
+        .bind(i64::from(p.s_minus))
+        .bind(i64::from(p.s_th))
+        .bind(i64::from(p.v_min))
+        .bind(i64::from(p.v_max))
+        .bind(now_ns)
+        .fetch_one(&self.pool)
+        .await;
+        match res {
+            Ok(row) => Ok(MapRow {
+                id: row.get(0),
+                name: name.to_owned(),
+                policy: *policy,
+                checkpoint_seq: 0,
+            }),
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                Err(ServerError::MapExists(name.to_owned()))
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// All maps.
+    pub async fn list_maps(&self) -> Result<Vec<MapRow>> {
+        let rows = sqlx::query(
+            "SELECT id, name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
+             checkpoint_seq FROM maps ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                let kind = PolicyKind::parse(row.get::<&str, _>(2))?;
+                let u8_col = |i: usize| -> Result<u8> {
+                    u8::try_from(row.get::<i64, _>(i))
+                        .map_err(|_| ServerError::Corrupt(format!("policy column {i} > 255")))
+                };
+                let policy = Policy {
+                    kind,
+                    params: PolicyParams {
+                        initial: u8_col(3)?,
+                        s_plus: u8_col(4)?,
+                        s_minus: u8_col(5)?,
+                        s_th: u8_col(6)?,
+                        v_min: u8_col(7)?,
+                        v_max: u8_col(8)?,
+                    },
+                };
+                Ok(MapRow {
+                    id: row.get(0),
+                    name: row.get(1),
+                    policy,
+                    checkpoint_seq: row.get::<i64, _>(9) as u64,
+                })
+            })
+            .collect()
+    }
+
+    /// Upload count and last sequence number of a map.
+    pub async fn map_counts(&self, map_id: i64) -> Result<MapCounts> {
+        let row = sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = ?")
+            .bind(map_id)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(MapCounts {
+            uploads: row.get::<i64, _>(0) as u64,
+            last_seq: row.get::<i64, _>(1) as u64,
+        })
+    }
+
+    /// Highest sequence number over all maps.
+    pub async fn max_seq(&self) -> Result<u64> {
+        let row = sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM uploads")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(row.get::<i64, _>(0) as u64)
+    }
+
+    /// Commits a batch of uploads in one transaction (one fsync: the group commit). A repeated
+    /// `(map, upload_id)`, stored before or earlier in the batch, is reported as a duplicate.
+    pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
+        let mut tx = self.pool.begin().await?;
+        let mut out = Vec::with_capacity(batch.len());
+        for u in batch {
+            let inserted = sqlx::query(
+                "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, \
+                 yaw_rad, raster, raster_zstd) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) \
+                 ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING seq",
+            )
+            .bind(u.map_id)
+            .bind(&u.upload_id)
+            .bind(&u.vehicle_id)
+            .bind(u.timestamp_ns)
+            .bind(u.pose.x_m)
+            .bind(u.pose.y_m)
+            .bind(u.pose.yaw_rad)
+            .bind(&u.raster)
+            .bind(u.raster_zstd)
+            .fetch_optional(&mut *tx)
+            .await?;
+            let committed = match inserted {
+                Some(row) => Committed {
+                    seq: row.get::<i64, _>(0) as u64,
+                    duplicate: false,
+                },
+                None => {
+                    let row = sqlx::query("SELECT seq FROM uploads WHERE map_id = ? AND upload_id = ?")
+                        .bind(u.map_id)
+                        .bind(&u.upload_id)
+                        .fetch_one(&mut *tx)
+                        .await?;
+                    Committed {
+                        seq: row.get::<i64, _>(0) as u64,
+                        duplicate: true,
+                    }
+                }
+            };
+            out.push(committed);
+        }
+        tx.commit().await?;
+        Ok(out)
+    }
+
+    /// The stored tiles of a map: `(key, version, zstd planes)`.
+    pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
+        let rows = sqlx::query("SELECT tx, ty, version, data FROM tiles WHERE map_id = ?")
+            .bind(map_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter()
+            .map(|row| {
+                let tx = i32::try_from(row.get::<i64, _>(0))
+                    .map_err(|_| ServerError::Corrupt("tile tx out of range".into()))?;
+                let ty = i32::try_from(row.get::<i64, _>(1))
+                    .map_err(|_| ServerError::Corrupt("tile ty out of range".into()))?;
+                Ok((
+                    TileKey::new(tx, ty),
+                    row.get::<i64, _>(2) as u64,
+                    row.get::<Vec<u8>, _>(3),
+                ))
+            })
+            .collect()
+    }
+
+    /// Uploads of a map after `seq`, in commit order.
+    pub async fn uploads_after(&self, map_id: i64, seq: u64) -> Result<Vec<StoredUpload>> {
+        let rows = sqlx::query(
+            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
+             WHERE map_id = ? AND seq > ? ORDER BY seq",
+        )
+        .bind(map_id)
+        .bind(seq as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                let pose = Pose2::new(row.get(1), row.get(2), row.get(3))
+                    .map_err(|e| ServerError::Corrupt(format!("stored pose: {e}")))?;
+                Ok(StoredUpload {
+                    seq: row.get::<i64, _>(0) as u64,
+                    pose,
+                    raster: row.get(4),
+                    raster_zstd: row.get(5),
+                })
+            })
+            .collect()
+    }
+
+    /// Writes tiles and advances the map's checkpoint, in one transaction.
+    pub async fn write_checkpoint(
+        &self,
+        map_id: i64,
+        tiles: &[(TileKey, u64, std::sync::Arc<Vec<u8>>)],
+        checkpoint_seq: u64,
+    ) -> Result<()> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
+            .bind(checkpoint_seq as i64)
+            .bind(map_id)
+            .execute(&mut *tx)
+            .await?;
+        for (key, version, data) in tiles {
+            sqlx::query(
+                "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES (?, ?, ?, ?, ?) \
+                 ON CONFLICT (map_id, tx, ty) DO UPDATE SET version = excluded.version, \
+                 data = excluded.data WHERE excluded.version > tiles.version",
+            )
+            .bind(map_id)
+            .bind(key.tx)
+            .bind(key.ty)
+            .bind(*version as i64)
+            .bind(data.as_slice())
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+}
