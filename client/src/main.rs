@@ -1,1 +1,286 @@
-fn main() {}
+//! `hrmap`: the HRMap command line (maps, uploads, local priors, regions).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand, ValueEnum};
+use hrmap_client::commands::{self, UploadOptions};
+use hrmap_client::npy::{self, Dtype};
+use hrmap_client::{read_poses, MapConnection, RetryPolicy};
+use hrmap_core::{Policy, PolicyKind, CHANNELS, LOCAL_COLS, LOCAL_ROWS};
+
+#[derive(Parser)]
+#[command(name = "hrmap", version, about = "HRMap client: maps, uploads, priors, regions")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PolicyArg {
+    Paper,
+    Hrmapnet,
+}
+
+#[derive(Subcommand)]
+enum MapCommand {
+    /// Create a map with a merge policy (parameters default to DESIGN.md's).
+    Create {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        name: String,
+        #[arg(long, value_enum, default_value = "paper")]
+        policy: PolicyArg,
+        /// Override S+.
+        #[arg(long)]
+        s_plus: Option<u8>,
+        /// Override S-.
+        #[arg(long)]
+        s_minus: Option<u8>,
+        /// Override S_th (a prior when v > S_th).
+        #[arg(long)]
+        s_th: Option<u8>,
+        /// Override the initial value.
+        #[arg(long)]
+        initial: Option<u8>,
+    },
+    /// List maps.
+    List {
+        #[arg(long)]
+        server: String,
+    },
+    /// Describe a map.
+    Get {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        name: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Manage maps.
+    Map {
+        #[command(subcommand)]
+        command: MapCommand,
+    },
+    /// Upload rasters `[N,3,200,100]` (0/1) at poses (CSV `x,y,yaw`), in file order.
+    Upload {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        #[arg(long)]
+        rasters: PathBuf,
+        /// Vehicle id sent with the uploads.
+        #[arg(long, default_value = "hrmap-cli")]
+        vehicle_id: String,
+        /// Upload ids are PREFIX-ROW; reuse a prefix to make a rerun idempotent
+        /// (default: unique per run).
+        #[arg(long)]
+        id_prefix: Option<String>,
+        /// Send rasters bit-packed without zstd.
+        #[arg(long)]
+        no_zstd: bool,
+    },
+    /// Write the local prior at each pose: uint8 `[Q,3,200,100]`, 0/1 (`v > S_th`) or raw.
+    LocalMap {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the raw u8 values instead of 0/1.
+        #[arg(long)]
+        raw: bool,
+    },
+    /// Write raw values of global pixels: uint8 `[3,H,W]`, element `[k, j-J0, i-I0]`.
+    Region {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        /// First pixel, `I0,J0` (may be negative).
+        #[arg(long, allow_hyphen_values = true)]
+        origin: String,
+        /// Size in pixels, `W,H`.
+        #[arg(long)]
+        size: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn pair<T: std::str::FromStr>(flag: &str, s: &str) -> anyhow::Result<(T, T)> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if let [a, b] = parts[..] {
+        if let (Ok(a), Ok(b)) = (a.parse(), b.parse()) {
+            return Ok((a, b));
+        }
+    }
+    bail!("--{flag} expects two integers 'A,B', got '{s}'")
+}
+
+async fn connect(server: &str) -> anyhow::Result<MapConnection> {
+    Ok(MapConnection::connect(server).await?)
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Runtime::new() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(cli)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Map { command } => map_command(command).await?,
+        Command::Upload {
+            server,
+            map,
+            poses,
+            rasters,
+            vehicle_id,
+            id_prefix,
+            no_zstd,
+        } => {
+            let id_prefix = id_prefix.unwrap_or_else(|| {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos());
+                format!("{vehicle_id}-{now}-{}", std::process::id())
+            });
+            let options = UploadOptions {
+                vehicle_id,
+                id_prefix,
+                compress: !no_zstd,
+                retry: RetryPolicy::default(),
+            };
+            let mut conn = connect(&server).await?;
+            let s = commands::upload_files(&mut conn, &map, &poses, &rasters, &options)
+                .await
+                .context("upload failed")?;
+            println!(
+                "uploaded {} rasters to map '{map}' ({} applied, {} duplicates)",
+                s.applied + s.duplicates,
+                s.applied,
+                s.duplicates
+            );
+        }
+        Command::LocalMap {
+            server,
+            map,
+            poses,
+            out,
+            raw,
+        } => {
+            let poses = read_poses(&poses)?;
+            let mut conn = connect(&server).await?;
+            let data = commands::local_map(&mut conn, &map, &poses, raw).await?;
+            npy::write(
+                &out,
+                &[poses.len(), CHANNELS, LOCAL_ROWS, LOCAL_COLS],
+                Dtype::U8,
+                &data,
+            )?;
+            println!("wrote {} local maps to {}", poses.len(), out.display());
+        }
+        Command::Region {
+            server,
+            map,
+            origin,
+            size,
+            out,
+        } => {
+            let (i0, j0): (i64, i64) = pair("origin", &origin)?;
+            let (w, h): (u32, u32) = pair("size", &size)?;
+            let mut conn = connect(&server).await?;
+            let data = commands::region(&mut conn, &map, i0, j0, w, h).await?;
+            npy::write(&out, &[CHANNELS, h as usize, w as usize], Dtype::U8, &data)?;
+            println!("wrote region {w}x{h} at ({i0}, {j0}) to {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+async fn map_command(command: MapCommand) -> anyhow::Result<()> {
+    match command {
+        MapCommand::Create {
+            server,
+            name,
+            policy,
+            s_plus,
+            s_minus,
+            s_th,
+            initial,
+        } => {
+            let kind = match policy {
+                PolicyArg::Paper => PolicyKind::Paper,
+                PolicyArg::Hrmapnet => PolicyKind::Hrmapnet,
+            };
+            let mut p = Policy::default_for(kind);
+            p.params.s_plus = s_plus.unwrap_or(p.params.s_plus);
+            p.params.s_minus = s_minus.unwrap_or(p.params.s_minus);
+            p.params.s_th = s_th.unwrap_or(p.params.s_th);
+            p.params.initial = initial.unwrap_or(p.params.initial);
+            p.validate()?;
+            let info = connect(&server).await?.create_map(&name, &p).await?;
+            println!("created map '{}' with policy {}", info.name, describe(&info.policy));
+        }
+        MapCommand::List { server } => {
+            for m in connect(&server).await?.list_maps().await? {
+                println!(
+                    "{}\t{}\tuploads={}\ttiles={}",
+                    m.name,
+                    describe(&m.policy),
+                    m.uploads,
+                    m.tiles
+                );
+            }
+        }
+        MapCommand::Get { server, name } => {
+            let m = connect(&server).await?.get_map(&name).await?;
+            println!(
+                "{}\t{}\tuploads={}\ttiles={}\tlast_seq={}",
+                m.name,
+                describe(&m.policy),
+                m.uploads,
+                m.tiles,
+                m.last_seq
+            );
+        }
+    }
+    Ok(())
+}
+
+fn describe(p: &Policy) -> String {
+    let q = &p.params;
+    format!(
+        "{} (initial={} s_plus={} s_minus={} s_th={} v_min={} v_max={})",
+        p.kind.as_str(),
+        q.initial,
+        q.s_plus,
+        q.s_minus,
+        q.s_th,
+        q.v_min,
+        q.v_max
+    )
+}

@@ -1,0 +1,102 @@
+//! `hrmap upload`: poses CSV + rasters `.npy` `[N, 3, 200, 100]` of 0/1, uploaded in file order,
+//! each acknowledged before the next.
+
+use std::path::Path;
+
+use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
+
+use crate::connection::{MapConnection, Upload};
+use crate::error::{ClientError, Result};
+use crate::retry::{upload_with_retry, RetryPolicy};
+use crate::{npy, read_poses};
+
+/// Options of an upload run.
+#[derive(Debug, Clone)]
+pub struct UploadOptions {
+    /// Vehicle id sent with every upload.
+    pub vehicle_id: String,
+    /// Upload ids are `{id_prefix}-{row}`; rerunning with the same prefix is idempotent.
+    pub id_prefix: String,
+    /// zstd-compress the bit-packed rasters.
+    pub compress: bool,
+    /// Retries on transient failures.
+    pub retry: RetryPolicy,
+}
+
+/// What an upload run did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct UploadSummary {
+    /// Uploads applied.
+    pub applied: usize,
+    /// Uploads the server already had.
+    pub duplicates: usize,
+}
+
+/// Reads and validates a rasters file: uint8 (or bool) `[N, 3, 200, 100]` of 0/1.
+pub fn read_rasters(path: &Path) -> Result<Vec<LocalRaster>> {
+    let a = npy::read(path)?;
+    let bad = |reason: String| ClientError::BadFile {
+        path: path.display().to_string(),
+        reason,
+    };
+    if a.shape.len() != 4 || a.shape[1..] != [3, LOCAL_ROWS, LOCAL_COLS] {
+        return Err(bad(format!(
+            "shape {:?}; expected [N, 3, {LOCAL_ROWS}, {LOCAL_COLS}]",
+            a.shape
+        )));
+    }
+    a.data
+        .chunks_exact(LOCAL_LEN)
+        .enumerate()
+        .map(|(n, chunk)| {
+            LocalRaster::from_values(chunk.to_vec()).map_err(|e| bad(format!("raster {n}: {e}")))
+        })
+        .collect()
+}
+
+/// Uploads every `(pose, raster)` pair in file order. Everything is validated before the
+/// first upload, so a bad file uploads nothing.
+pub async fn upload_files(
+    conn: &mut MapConnection,
+    map: &str,
+    poses_path: &Path,
+    rasters_path: &Path,
+    options: &UploadOptions,
+) -> Result<UploadSummary> {
+    let poses: Vec<Pose2> = read_poses(poses_path)?;
+    let rasters = read_rasters(rasters_path)?;
+    if poses.len() != rasters.len() {
+        return Err(ClientError::BadFile {
+            path: rasters_path.display().to_string(),
+            reason: format!(
+                "{} rasters for {} poses in {}",
+                rasters.len(),
+                poses.len(),
+                poses_path.display()
+            ),
+        });
+    }
+    conn.get_map(map).await?;
+    let mut summary = UploadSummary::default();
+    for (n, (pose, raster)) in poses.iter().zip(&rasters).enumerate() {
+        let upload_id = format!("{}-{n}", options.id_prefix);
+        let timestamp_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        let upload = Upload {
+            map,
+            vehicle_id: &options.vehicle_id,
+            upload_id: &upload_id,
+            timestamp_ns,
+            pose: *pose,
+            raster,
+        };
+        let ack = upload_with_retry(conn, &upload, options.compress, options.retry).await?;
+        if ack.duplicate {
+            summary.duplicates += 1;
+        } else {
+            summary.applied += 1;
+        }
+    }
+    Ok(summary)
+}

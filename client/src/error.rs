@@ -1,0 +1,76 @@
+//! The one error type of the client crate.
+
+use hrmap_core::CoreError;
+
+/// Everything the client can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The server URL is malformed or the connection failed.
+    #[error("cannot connect to {url}: {reason}")]
+    Connect {
+        /// The URL.
+        url: String,
+        /// Why.
+        reason: String,
+    },
+    /// The server answered with an error status.
+    #[error("server error ({code:?}): {message}")]
+    Status {
+        /// gRPC code.
+        code: tonic::Code,
+        /// The server's message.
+        message: String,
+    },
+    /// Core validation failed (pose, raster, codec).
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A file with bad contents (CSV, .npy).
+    #[error("{path}: {reason}")]
+    BadFile {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A server reply that breaks the protocol.
+    #[error("protocol error: {0}")]
+    Protocol(String),
+}
+
+impl From<tonic::Status> for ClientError {
+    fn from(s: tonic::Status) -> Self {
+        Self::Status {
+            code: s.code(),
+            message: s.message().to_owned(),
+        }
+    }
+}
+
+impl ClientError {
+    /// Whether retrying the same request may succeed (the server was unreachable or busy).
+    pub fn is_transient(&self) -> bool {
+        match self {
+            Self::Status { code, .. } => matches!(
+                code,
+                tonic::Code::Unavailable
+                    | tonic::Code::DeadlineExceeded
+                    | tonic::Code::Aborted
+                    | tonic::Code::Unknown
+                    | tonic::Code::Internal
+            ),
+            Self::Connect { .. } => true,
+            _ => false,
+        }
+    }
+}
+
+/// Result type of the client.
+pub type Result<T, E = ClientError> = std::result::Result<T, E>;
