@@ -1,2 +1,234 @@
 //! Helpers for the end-to-end tests: find the built binaries, start a real `hrmap-server`
-//! process on loopback port 0, wait until it is ready, and stop it.
+//! process on loopback port 0, wait until it is ready, run `hrmap` CLI commands, stop or
+//! `kill -9` the server.
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
+
+/// Path of a binary of this workspace, built by `cargo test --workspace`.
+pub fn bin_path(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>/<name>
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target directory");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace` so the binaries are built",
+        path.display()
+    );
+    path
+}
+
+/// A running `hrmap-server` process.
+pub struct ServerProcess {
+    child: Child,
+    /// gRPC address.
+    pub grpc: SocketAddr,
+    /// HTTP address.
+    pub http: SocketAddr,
+    /// Everything it printed on stderr, collected by a thread.
+    stderr: mpsc::Receiver<String>,
+}
+
+impl ServerProcess {
+    /// Starts a server on `db` (a file path) with loopback port 0 for both listeners and waits
+    /// for its ready line.
+    pub fn start(db: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(bin_path("hrmap-server"))
+            .arg("serve")
+            .arg("--db")
+            .arg(format!("sqlite://{}", db.display()))
+            .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+            .args(extra)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn hrmap-server");
+        let stdout = child.stdout.take().expect("stdout");
+        let stderr = child.stderr.take().expect("stderr");
+        let (err_tx, err_rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = err_tx.send(line);
+            }
+        });
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        let line = rx
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap_or_else(|_| {
+                let errs: Vec<String> = err_rx.try_iter().collect();
+                panic!("hrmap-server did not become ready: {}", errs.join("\n"))
+            });
+        let field = |name: &str| -> SocketAddr {
+            line.split_whitespace()
+                .find_map(|f| f.strip_prefix(name))
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no {name} in ready line '{line}'"))
+        };
+        let (grpc, http) = (field("grpc="), field("http="));
+        Self {
+            child,
+            grpc,
+            http,
+            stderr: err_rx,
+        }
+    }
+
+    /// The gRPC URL, `http://127.0.0.1:PORT`.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.grpc)
+    }
+
+    /// `kill -9`: no chance to flush or checkpoint.
+    pub fn kill9(mut self) {
+        self.child.kill().expect("SIGKILL");
+        let _ = self.child.wait();
+    }
+
+    /// SIGTERM and wait for a clean exit.
+    pub fn terminate(mut self) {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill -TERM");
+        assert!(status.success());
+        let exit = self.child.wait().expect("wait for hrmap-server");
+        let errs: Vec<String> = self.stderr.try_iter().collect();
+        assert!(exit.success(), "hrmap-server exited with {exit}: {}", errs.join("\n"));
+    }
+
+    /// A plain HTTP/1.1 GET on the server's HTTP port: `(status, body)`.
+    pub fn http_get(&self, path: &str) -> (u16, Vec<u8>) {
+        http_get(self.http, path)
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A minimal HTTP/1.1 GET (no client library needed): `(status, body)`.
+pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect HTTP");
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).expect("read HTTP response");
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("HTTP header end");
+    let head = String::from_utf8_lossy(&buf[..split]).to_string();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .expect("HTTP status");
+    let mut body = buf[split + 4..].to_vec();
+    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+        body = dechunk(&body);
+    }
+    (status, body)
+}
+
+fn dechunk(mut data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let Some(eol) = data.windows(2).position(|w| w == b"\r\n") else {
+            break;
+        };
+        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
+        if size == 0 {
+            break;
+        }
+        out.extend_from_slice(&data[eol + 2..eol + 2 + size]);
+        data = &data[eol + 2 + size + 2..];
+    }
+    out
+}
+
+/// Runs the `hrmap` CLI.
+pub fn hrmap(args: &[&str]) -> Output {
+    Command::new(bin_path("hrmap"))
+        .args(args)
+        .output()
+        .expect("run hrmap")
+}
+
+/// Runs the `hrmap` CLI and asserts success; returns stdout.
+pub fn hrmap_ok(args: &[&str]) -> String {
+    let out = hrmap(args);
+    assert!(
+        out.status.success(),
+        "hrmap {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+/// A deterministic pseudo-random raster with about `per_mille` / 1000 of its pixels set.
+pub fn random_raster(seed: u64, per_mille: u64) -> LocalRaster {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut raster = LocalRaster::zeros();
+    for k in 0..3 {
+        for r in 0..LOCAL_ROWS {
+            for c in 0..LOCAL_COLS {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                if x % 1000 < per_mille {
+                    raster.set(k, r, c, 1);
+                }
+            }
+        }
+    }
+    raster
+}
+
+/// Writes `poses.csv` (`x,y,yaw`) and `rasters.npy` (`[N,3,200,100]` uint8) into `dir`.
+pub fn write_inputs(dir: &Path, poses: &[Pose2], rasters: &[LocalRaster]) -> (PathBuf, PathBuf) {
+    let poses_path = dir.join("poses.csv");
+    let mut csv = String::from("x,y,yaw\n");
+    for p in poses {
+        // `{:?}` prints the shortest text that parses back to the same f64.
+        csv.push_str(&format!("{:?},{:?},{:?}\n", p.x_m, p.y_m, p.yaw_rad));
+    }
+    std::fs::write(&poses_path, csv).unwrap();
+    let rasters_path = dir.join("rasters.npy");
+    let data: Vec<u8> = rasters.iter().flat_map(|r| r.as_slice().to_vec()).collect();
+    std::fs::write(
+        &rasters_path,
+        hrmap_client::npy::encode(
+            &[rasters.len(), 3, LOCAL_ROWS, LOCAL_COLS],
+            hrmap_client::npy::Dtype::U8,
+            &data,
+        ),
+    )
+    .unwrap();
+    (poses_path, rasters_path)
+}
+
+/// Reads a uint8 `.npy` file: `(shape, data)`.
+pub fn read_npy(path: &Path) -> (Vec<usize>, Vec<u8>) {
+    let a = hrmap_client::npy::read(path).expect("read .npy");
+    (a.shape, a.data)
+}
