@@ -1,0 +1,174 @@
+//! Durability end to end: a restart restores the exact map; `kill -9` under concurrent uploads
+//! loses no acknowledged upload and applies none twice.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use hrmap_client::{MapConnection, Upload};
+use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
+use hrmap_e2e::{random_raster, ServerProcess};
+
+const VEHICLES: usize = 16;
+
+/// Vehicle `v`'s `n`-th pose: each vehicle drives its own stretch, 600 m from the next, so the
+/// vehicles' tiles are disjoint and the map does not depend on how they interleave.
+fn pose(v: usize, n: usize) -> Pose2 {
+    Pose2::new(v as f64 * 600.0 - 4000.0 + n as f64 * 1.7, -250.0 + (n as f64 * 0.3).sin() * 4.0, 0.05 * n as f64 - 1.0)
+        .unwrap()
+}
+
+fn raster(v: usize, n: usize) -> LocalRaster {
+    random_raster((v * 100_000 + n) as u64, 80)
+}
+
+async fn upload(conn: &mut MapConnection, v: usize, n: usize) -> hrmap_client::Result<bool> {
+    let id = format!("v{v}-{n}");
+    let vehicle = format!("v{v}");
+    let raster = raster(v, n);
+    let up = Upload {
+        map: "crash",
+        vehicle_id: &vehicle,
+        upload_id: &id,
+        timestamp_ns: n as i64,
+        pose: pose(v, n),
+        raster: &raster,
+    };
+    Ok(conn.upload(&up, true).await?.duplicate)
+}
+
+/// Each vehicle uploads in order until an error (the server died); returns, per vehicle, the
+/// number of uploads acknowledged.
+async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) -> Vec<usize> {
+    let acked = Arc::new(Mutex::new(start.clone()));
+    let mut tasks = Vec::new();
+    for v in 0..VEHICLES {
+        let (url, acked) = (url.clone(), acked.clone());
+        let first = start[v];
+        tasks.push(tokio::spawn(async move {
+            let Ok(mut conn) = MapConnection::connect(&url).await else {
+                return;
+            };
+            let mut n = first;
+            while Instant::now() < deadline {
+                match upload(&mut conn, v, n).await {
+                    Ok(duplicate) => {
+                        assert!(!duplicate || n == first, "v{v}-{n} acknowledged as a duplicate");
+                        n += 1;
+                        acked.lock().unwrap()[v] = n;
+                    }
+                    Err(_) => return,
+                }
+            }
+        }));
+    }
+    for t in tasks {
+        t.await.unwrap();
+    }
+    let out = acked.lock().unwrap().clone();
+    out
+}
+
+fn reference(acked: &[usize]) -> TileMap {
+    let mut map = TileMap::new(Policy::paper());
+    let mut seq = 0;
+    for (v, &count) in acked.iter().enumerate() {
+        for n in 0..count {
+            seq += 1;
+            map.apply_upload(&pose(v, n), &raster(v, n).pixel_masks(), seq);
+        }
+    }
+    map
+}
+
+async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
+    let mut conn = MapConnection::connect(url).await.unwrap();
+    let info = conn.get_map("crash").await.unwrap();
+    assert_eq!(info.uploads as usize, uploads, "uploads applied");
+    for v in 0..VEHICLES {
+        // The stretch vehicle v drives: x from v*600-4000-40 m, 200 m long, y around -250 m.
+        let i0 = ((v as f64 * 600.0 - 4040.0) / 0.3).floor() as i64;
+        let j0 = ((-250.0f64 - 40.0) / 0.3).floor() as i64;
+        let got = hrmap_client::commands::region(&mut conn, "crash", i0, j0, 700, 270).await.unwrap();
+        assert!(got == expected.region(i0, j0, 700, 270).unwrap(), "vehicle {v}'s area differs");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("crash.db");
+    let server = ServerProcess::start(&db, &["--checkpoint-interval-ms", "150"]);
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    conn.create_map("crash", &Policy::paper()).await.unwrap();
+
+    let mut acked = vec![0usize; VEHICLES];
+    let mut server = Some(server);
+    for round in 0..3 {
+        let s = server.take().unwrap();
+        let url = s.url();
+        // Kill the server at a moment unrelated to the uploads' rhythm.
+        let kill_after = Duration::from_millis(700 + 350 * round);
+        let killer = tokio::spawn(async move {
+            tokio::time::sleep(kill_after).await;
+            s.kill9();
+        });
+        acked = drive_until_failure(url, acked.clone(), Instant::now() + Duration::from_secs(30)).await;
+        killer.await.unwrap();
+        eprintln!("round {round}: {} uploads acknowledged before the kill", acked.iter().sum::<usize>());
+        assert!(acked.iter().sum::<usize>() > 0);
+        server = Some(ServerProcess::start(&db, &["--checkpoint-interval-ms", "150"]));
+        // Whatever was in flight at the kill was committed or not: resending it (same id) settles
+        // it either way; the next upload of each vehicle must then be new.
+        let url = server.as_ref().unwrap().url();
+        let mut conn = MapConnection::connect(&url).await.unwrap();
+        for (v, count) in acked.iter_mut().enumerate() {
+            upload(&mut conn, v, *count).await.unwrap();
+            *count += 1;
+            // An upload acknowledged before the kill is a duplicate now.
+            assert!(upload(&mut conn, v, 0).await.unwrap(), "v{v}-0 applied twice");
+        }
+        assert_map_equals(&url, &reference(&acked), acked.iter().sum()).await;
+    }
+    let s = server.take().unwrap();
+    let (status, _) = s.http_get("/readyz");
+    assert_eq!(status, 200);
+    s.terminate();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_restores_the_exact_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("restart.db");
+    // A long checkpoint interval: the clean stop must write the final checkpoint itself.
+    let server = ServerProcess::start(&db, &["--checkpoint-interval-ms", "600000"]);
+    let url = server.url();
+    let mut conn = MapConnection::connect(&url).await.unwrap();
+    conn.create_map("crash", &Policy::paper()).await.unwrap();
+    let acked = vec![12usize; VEHICLES];
+    for (v, &count) in acked.iter().enumerate() {
+        for n in 0..count {
+            assert!(!upload(&mut conn, v, n).await.unwrap());
+        }
+    }
+    let expected = reference(&acked);
+    assert_map_equals(&url, &expected, acked.iter().sum()).await;
+    drop(conn);
+    server.terminate();
+
+    let server = ServerProcess::start(&db, &[]);
+    assert_map_equals(&server.url(), &expected, acked.iter().sum()).await;
+    // The log goes on where it stopped.
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut more = acked.clone();
+    for (v, count) in more.iter_mut().enumerate() {
+        assert!(upload(&mut conn, v, 3).await.unwrap(), "a stored upload id is remembered");
+        assert!(!upload(&mut conn, v, *count).await.unwrap());
+        *count += 1;
+    }
+    assert_map_equals(&server.url(), &reference(&more), more.iter().sum()).await;
+    // A kill -9 right after a clean restart replays from the upload log alone.
+    server.kill9();
+    let server = ServerProcess::start(&db, &[]);
+    assert_map_equals(&server.url(), &reference(&more), more.iter().sum()).await;
+    server.terminate();
+}
