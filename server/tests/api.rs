@@ -1,0 +1,257 @@
+//! The gRPC API against a real in-process server on loopback port 0 and a real SQLite file:
+//! every bad input gets a precise status and changes nothing; uploads are idempotent; tiles
+//! travel only when they changed; health and the HTTP endpoints answer.
+
+use std::time::Duration;
+
+use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
+use hrmap_core::{LocalRaster, Policy, Pose2, PACKED_LEN};
+use hrmap_proto::v1;
+use tokio::sync::oneshot;
+
+struct TestServer {
+    url: String,
+    http: std::net::SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<hrmap_server::Result<()>>,
+    _dir: tempfile::TempDir,
+}
+
+async fn start() -> TestServer {
+    let dir = tempfile::tempdir().unwrap();
+    let db = format!("sqlite://{}", dir.path().join("api.db").display());
+    let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let (grpc_addr, http_addr) = (grpc.local_addr().unwrap(), http.local_addr().unwrap());
+    let (stop_tx, stop_rx) = oneshot::channel::<()>();
+    let (ready_tx, ready_rx) = oneshot::channel();
+    let mut config = hrmap_server::Config::new(db);
+    config.max_message_bytes = 64 * 1024;
+    let task = tokio::spawn(hrmap_server::run(
+        config,
+        grpc,
+        http,
+        async move {
+            let _ = stop_rx.await;
+        },
+        move |_| {
+            let _ = ready_tx.send(());
+        },
+    ));
+    tokio::time::timeout(Duration::from_secs(30), ready_rx)
+        .await
+        .expect("server ready in time")
+        .unwrap();
+    TestServer {
+        url: format!("http://{grpc_addr}"),
+        http: http_addr,
+        stop: Some(stop_tx),
+        task,
+        _dir: dir,
+    }
+}
+
+impl TestServer {
+    async fn stop(mut self) {
+        let _ = self.stop.take().unwrap().send(());
+        self.task.await.unwrap().unwrap();
+    }
+}
+
+fn request(map: &str, id: &str, pose: Option<v1::Pose>, raster: Vec<u8>, zstd: bool) -> v1::UploadRequest {
+    v1::UploadRequest {
+        map: map.into(),
+        vehicle_id: "veh".into(),
+        upload_id: id.into(),
+        timestamp_ns: 1,
+        pose,
+        raster,
+        zstd,
+    }
+}
+
+fn wire_pose(x: f64, y: f64, yaw: f64) -> Option<v1::Pose> {
+    Some(v1::Pose { x_m: x, y_m: y, yaw_rad: yaw })
+}
+
+#[track_caller]
+fn assert_status<T: std::fmt::Debug>(r: hrmap_client::Result<T>, code: tonic::Code, needle: &str) {
+    match r {
+        Err(ClientError::Status { code: c, message }) => {
+            assert_eq!(c, code, "message: {message}");
+            assert!(message.contains(needle), "'{message}' lacks '{needle}'");
+        }
+        other => panic!("expected {code:?}, got {other:?}"),
+    }
+}
+
+fn ones() -> LocalRaster {
+    LocalRaster::from_values(vec![1; 60_000]).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_a_precise_status_and_changes_nothing() {
+    let server = start().await;
+    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let before = conn.get_region("m", -200, -200, 400, 400).await.unwrap();
+    let good = ones().to_packed();
+    let pose = || wire_pose(1.0, -2.0, 0.4);
+    use tonic::Code::*;
+
+    // Map names and policies.
+    assert_status(conn.create_map("", &Policy::paper()).await, InvalidArgument, "empty");
+    assert_status(conn.create_map("a/b", &Policy::paper()).await, InvalidArgument, "'/'");
+    assert_status(conn.create_map("m", &Policy::hrmapnet()).await, AlreadyExists, "already exists");
+    let mut bad_policy = Policy::paper();
+    bad_policy.params.v_min = 10;
+    assert_status(conn.create_map("p", &bad_policy).await, InvalidArgument, "initial");
+    assert_status(conn.get_map("nope").await, NotFound, "'nope' not found");
+
+    // Uploads.
+    let cases: Vec<(v1::UploadRequest, tonic::Code, &str)> = vec![
+        (request("m", "a", pose(), good[..7499].to_vec(), false), InvalidArgument, "7500"),
+        (request("m", "b", pose(), [good.clone(), vec![0]].concat(), false), InvalidArgument, "7500"),
+        (request("m", "c", pose(), b"\x28\xb5\x2f\xfdgarbage".to_vec(), true), InvalidArgument, "zstd"),
+        // A bomb: 40 bytes that expand to 10 MB.
+        (request("m", "d", pose(), hrmap_core::compress(&vec![0; 10_000_000], 19), true), InvalidArgument, "7500"),
+        (request("m", "e", pose(), hrmap_core::compress(&good[..7000], 1), true), InvalidArgument, "7500"),
+        (request("m", "f", wire_pose(f64::NAN, 0.0, 0.0), good.clone(), false), InvalidArgument, "x_m"),
+        (request("m", "g", wire_pose(0.0, f64::INFINITY, 0.0), good.clone(), false), InvalidArgument, "y_m"),
+        (request("m", "h", wire_pose(0.0, 0.0, f64::NEG_INFINITY), good.clone(), false), InvalidArgument, "yaw_rad"),
+        (request("m", "i", wire_pose(1e12, 0.0, 0.0), good.clone(), false), InvalidArgument, "range"),
+        (request("m", "j", None, good.clone(), false), InvalidArgument, "pose"),
+        (request("m", "", pose(), good.clone(), false), InvalidArgument, "upload_id"),
+        (request("missing", "k", pose(), good.clone(), false), NotFound, "'missing' not found"),
+    ];
+    for (req, code, needle) in cases {
+        assert_status(conn.upload_raw(req).await, code, needle);
+    }
+    // Over the message size limit (64 KiB here): refused, the server stays up.
+    let big = request("m", "l", pose(), vec![0; 100_000], false);
+    match conn.upload_raw(big).await {
+        Err(ClientError::Status { code, .. }) => {
+            assert!(matches!(code, OutOfRange | ResourceExhausted), "{code:?}")
+        }
+        other => panic!("oversized message accepted: {other:?}"),
+    }
+
+    // Tiles and regions.
+    assert_status(conn.get_region("m", 0, 0, 0, 5).await, InvalidArgument, "empty");
+    assert_status(conn.get_region("m", 0, 0, 5000, 5000).await, InvalidArgument, "exceeds");
+    assert_status(conn.get_region("m", i64::MAX - 10, 0, 5, 5).await, InvalidArgument, "range");
+    let keys = TileSelector::Keys((0..300).map(|i| hrmap_core::TileKey::new(i, 0)).collect());
+    assert_status(conn.get_tiles("m", &keys, &[]).await, InvalidArgument, "at most");
+    let origin = TileSelector::Pose(Pose2::new(0.0, 0.0, 0.0).unwrap());
+    assert_status(conn.get_tiles("zz", &origin, &[]).await, NotFound, "'zz'");
+
+    // Nothing changed, and a good upload still works.
+    let info = conn.get_map("m").await.unwrap();
+    assert_eq!((info.uploads, info.tiles), (0, 0));
+    assert_eq!(conn.get_region("m", -200, -200, 400, 400).await.unwrap(), before);
+    let raster = ones();
+    let up = Upload {
+        map: "m",
+        vehicle_id: "veh",
+        upload_id: "ok",
+        timestamp_ns: 0,
+        pose: Pose2::new(1.0, -2.0, 0.4).unwrap(),
+        raster: &raster,
+    };
+    assert!(!conn.upload(&up, true).await.unwrap().duplicate);
+    assert_eq!(conn.get_map("m").await.unwrap().uploads, 1);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn uploads_are_idempotent_and_tiles_travel_only_when_changed() {
+    let server = start().await;
+    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let raster = ones();
+    let pose = Pose2::new(0.05, -0.1, 0.6).unwrap();
+    let up = |id: &'static str, pose: Pose2| Upload {
+        map: "m",
+        vehicle_id: "veh",
+        upload_id: id,
+        timestamp_ns: 0,
+        pose,
+        raster: &raster,
+    };
+    let first = conn.upload(&up("u1", pose), true).await.unwrap();
+    let again = conn.upload(&up("u1", pose), false).await.unwrap();
+    assert!(!first.duplicate && again.duplicate);
+    assert_eq!(first.seq, again.seq);
+    // Applied once: S+ = 30, not 60.
+    let region = conn.get_region("m", -1, -1, 1, 1).await.unwrap();
+    assert_eq!(region, vec![30, 30, 30]);
+    assert_eq!(conn.get_map("m").await.unwrap().uploads, 1);
+
+    // By pose: four tiles around the origin; with their versions held, nothing travels.
+    let sel = TileSelector::Pose(pose);
+    let reply = conn.get_tiles("m", &sel, &[]).await.unwrap();
+    assert_eq!(reply.tiles.len(), 4);
+    let have: Vec<_> = reply.tiles.iter().map(|(k, v, _)| (*k, *v)).collect();
+    assert!(conn.get_tiles("m", &sel, &have).await.unwrap().tiles.is_empty());
+    // An upload far east changes only tile (1, 0)... and those it covers; the others stay.
+    let east = Pose2::new(100.0, 30.0, 0.0).unwrap();
+    conn.upload(&up("u2", east), true).await.unwrap();
+    let reply = conn.get_tiles("m", &sel, &have).await.unwrap();
+    let changed: Vec<_> = reply.tiles.iter().map(|(k, _, _)| *k).collect();
+    let east_tiles = hrmap_core::covering_tiles(&east);
+    assert!(changed.iter().all(|k| east_tiles.contains(k)), "{changed:?}");
+    // By list, including a tile never written (version 0, not sent).
+    let far = hrmap_core::TileKey::new(-1000, 1000);
+    let reply = conn
+        .get_tiles("m", &TileSelector::Keys(vec![far, hrmap_core::TileKey::new(0, 0)]), &[])
+        .await
+        .unwrap();
+    assert_eq!(reply.tiles.len(), 1);
+    assert_eq!(reply.versions[0], (far, 0));
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_and_http_endpoints() {
+    let server = start().await;
+    let channel = tonic::transport::Endpoint::from_shared(server.url.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "hrmap.v1.MapService".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status;
+    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    let (code, body) = http_get(server.http, "/readyz").await;
+    assert_eq!((code, body.as_str()), (200, "ready\n"));
+    let (code, body) = http_get(server.http, "/maps/x/tiles/a/b.png").await;
+    assert_eq!(code, 400, "{body}");
+    let (code, body) = http_get(server.http, "/metrics").await;
+    assert_eq!(code, 200);
+    for name in ["hrmap_uploads_total", "hrmap_upload_latency_seconds_bucket", "hrmap_commit_seconds_count"] {
+        assert!(body.contains(name), "{name} missing from /metrics");
+    }
+    assert_eq!(PACKED_LEN, 7500);
+    server.stop().await;
+}
+
+async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let text = String::from_utf8_lossy(&buf).to_string();
+    let code = text.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let body = text.split_once("\r\n\r\n").map(|x| x.1.to_owned()).unwrap_or_default();
+    (code, body)
+}
