@@ -2,10 +2,29 @@
 
 use crate::{CoreError, PACKED_LEN};
 
+use std::cell::RefCell;
+
+thread_local! {
+    /// One compression context per thread and level: creating one costs more than compressing
+    /// a sparse raster.
+    static COMPRESSOR: RefCell<Option<(i32, zstd::bulk::Compressor<'static>)>> =
+        const { RefCell::new(None) };
+    static DECOMPRESSOR: RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+        const { RefCell::new(None) };
+}
+
 /// zstd-compresses `data` at `level` (1 is fast and plenty for sparse rasters).
 pub fn compress(data: &[u8], level: i32) -> Vec<u8> {
-    // Compressing an in-memory buffer cannot fail short of allocation failure.
-    zstd::bulk::compress(data, level).expect("zstd compression of an in-memory buffer")
+    COMPRESSOR.with(|cell| {
+        let mut cell = cell.borrow_mut();
+        if cell.as_ref().is_none_or(|(l, _)| *l != level) {
+            let c = zstd::bulk::Compressor::new(level).expect("zstd compression context");
+            *cell = Some((level, c));
+        }
+        let (_, c) = cell.as_mut().expect("compressor just set");
+        // Compressing an in-memory buffer cannot fail short of allocation failure.
+        c.compress(data).expect("zstd compression of an in-memory buffer")
+    })
 }
 
 /// Decompresses `data`, which must decode to exactly `expected` bytes. At most `expected` bytes
@@ -15,11 +34,19 @@ pub fn decompress_exact(
     expected: usize,
     what: &'static str,
 ) -> Result<Vec<u8>, CoreError> {
-    let out = zstd::bulk::decompress(data, expected).map_err(|e| CoreError::Zstd {
-        what,
-        limit: expected,
-        reason: e.to_string(),
-    })?;
+    let out = DECOMPRESSOR
+        .with(|cell| {
+            let mut cell = cell.borrow_mut();
+            if cell.is_none() {
+                *cell = Some(zstd::bulk::Decompressor::new()?);
+            }
+            cell.as_mut().expect("decompressor just set").decompress(data, expected)
+        })
+        .map_err(|e| CoreError::Zstd {
+            what,
+            limit: expected,
+            reason: e.to_string(),
+        })?;
     if out.len() != expected {
         return Err(CoreError::WrongSize {
             what,

@@ -25,6 +25,8 @@ mod pose;
 mod raster;
 mod region;
 mod retrieve;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 mod tile;
 mod tilemap;
 
@@ -35,8 +37,8 @@ pub use grid::{
     local_col_centre_y_m, local_row_centre_x_m, PixelIndex, TileKey, CHANNELS, CHANNEL_NAMES,
     LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PX,
 };
-pub use merge::{footprint_tiles, merge_into_tile};
-pub use policy::{MergeLut, Policy, PolicyKind, PolicyParams};
+pub use merge::{footprint_tiles, merge_into_tile, merge_into_tile_baseline};
+pub use policy::{ByteOp, MergeLut, Policy, PolicyKind, PolicyParams};
 pub use pose::{Pose2, MAX_ABS_COORD_M};
 pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};
 pub use region::{read_region, MAX_REGION_PIXELS};

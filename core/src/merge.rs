@@ -2,15 +2,21 @@
 //! local window is updated once per upload and channel from the local value it maps to.
 
 use crate::{
-    f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx_f64, MergeLut, PixelMasks, Pose2,
+    f64_int_bits, fast_floor, floor_div_res, MergeLut, PixelMasks, Pose2,
     Tile, TileKey, LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M,
     TILE_PLANE, TILE_PX,
 };
 
+const INV_RES: f64 = 1.0 / RES_M;
+/// 1.5 * 2^52 (see `floor_div_res_approx`).
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+/// Distance from an integer below which the kernel's incremental quotient is not trusted: its
+/// error against the exact expression stays below 1e-7 pixels up to 1e8 m from the origin.
+const NEAR_KERNEL: f64 = 1e-5;
 const ROWS_F: f64 = LOCAL_ROWS as f64;
 const COLS_F: f64 = LOCAL_COLS as f64;
 /// Local index marking a tile pixel outside the window.
-const OUTSIDE: u32 = u32::MAX;
+const OUTSIDE: u32 = PixelMasks::OUTSIDE as u32;
 const OUTSIDE_F: f64 = OUTSIDE as f64;
 
 /// Inclusive global pixel bounds `(i_min, i_max, j_min, j_max)` of the window's footprint,
@@ -69,6 +75,22 @@ pub fn merge_into_tile(
     masks: &PixelMasks,
     lut: &MergeLut,
 ) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(n) = crate::simd::merge_into_tile_x86(tile, key, pose, masks, lut) {
+        return n;
+    }
+    merge_into_tile_impl(tile, key, pose, masks, lut)
+}
+
+/// The kernel; inlined into the dispatcher's per-CPU-feature copies.
+#[inline(always)]
+pub(crate) fn merge_into_tile_impl(
+    tile: &mut Tile,
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    lut: &MergeLut,
+) -> usize {
     let (fi0, fi1, fj0, fj1) = footprint_pixels(pose);
     let (ti0, tj0) = (key.i0(), key.j0());
     let i_lo = fi0.max(ti0);
@@ -81,11 +103,12 @@ pub fn merge_into_tile(
     let (c, s) = pose.cos_sin();
     let (tx_m, ty_m) = (pose.x_m, pose.y_m);
     let masks = masks.as_slice();
-    let table = lut.table.as_flattened();
+    let [unseen, seen] = lut.ops;
     let data = tile.as_mut_bytes();
     let width = (i_hi - i_lo + 1) as usize;
     // Local pixel index r * 100 + c per column of the current row, OUTSIDE outside.
     let mut local_idx = vec![OUTSIDE; width];
+    let mut mask_row = vec![0u8; width];
     let mut updated = 0usize;
     for j in j_lo..=j_hi {
         let dy = (j as f64 + 0.5) * RES_M - ty_m;
@@ -107,14 +130,24 @@ pub fn merge_into_tile(
             continue;
         }
         let run = &mut local_idx[(ia - i_lo) as usize..=(ib - i_lo) as usize];
+        // In units of pixels: q_r = (30 - p_x) / 0.3 and q_c = (15 - p_y) / 0.3 are linear in
+        // the column offset n. Computed this way they differ from DESIGN.md's expression by
+        // far less than NEAR_KERNEL; near an integer the row is recomputed exactly below.
+        let u = (ia as f64 + 0.5) - tx_m * INV_RES;
+        let dyq = (j as f64 + 0.5) - ty_m * INV_RES;
+        let qr0 = ROWS_F / 2.0 - s * dyq - c * u;
+        let qc0 = COLS_F / 2.0 - c * dyq + s * u;
         let mut near = false;
         let mut any = false;
-        let ia_f = ia as f64;
         for (n, slot) in run.iter_mut().enumerate() {
-            let dx = ((ia_f + n as f64) + 0.5) * RES_M - tx_m;
-            let (r, nr) = floor_div_res_approx_f64(LOCAL_HALF_LENGTH_M - (c * dx + s * dy));
-            let (cc, nc) = floor_div_res_approx_f64(LOCAL_HALF_WIDTH_M - (-s * dx + c * dy));
-            near |= nr | nc;
+            let nf = n as f64;
+            let qr = qr0 - c * nf;
+            let qc = qc0 + s * nf;
+            let r = ((qr - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;
+            let cc = ((qc - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;
+            let (fr, fc) = (qr - r, qc - cc);
+            near |= (fr < NEAR_KERNEL) | (fr > 1.0 - NEAR_KERNEL);
+            near |= (fc < NEAR_KERNEL) | (fc > 1.0 - NEAR_KERNEL);
             let inside = (r >= 0.0) & (r < ROWS_F) & (cc >= 0.0) & (cc < COLS_F);
             any |= inside;
             let idx = if inside { r * COLS_F + cc } else { OUTSIDE_F };
@@ -141,23 +174,32 @@ pub fn merge_into_tile(
         }
         let base = Tile::index(0, (ia - ti0) as usize, (j - tj0) as usize);
         let len = run.len();
-        let (p0, rest) = data.split_at_mut(TILE_PLANE);
-        let (p1, p2) = rest.split_at_mut(TILE_PLANE);
-        let (r0, r1, r2) = (
-            &mut p0[base..base + len],
-            &mut p1[base..base + len],
-            &mut p2[base..base + len],
-        );
-        for n in 0..len {
-            let idx = run[n];
-            if idx != OUTSIDE {
-                let m = usize::from(masks[idx as usize]);
-                r0[n] = table[((m & 1) << 8) | usize::from(r0[n])];
-                r1[n] = table[(((m >> 1) & 1) << 8) | usize::from(r1[n])];
-                r2[n] = table[(((m >> 2) & 1) << 8) | usize::from(r2[n])];
+        // Gather each pixel's mask (the sentinel, 0, outside the window).
+        let mrow = &mut mask_row[..len];
+        for (m, &idx) in mrow.iter_mut().zip(run.iter()) {
+            *m = masks[(idx as usize).min(PixelMasks::OUTSIDE)];
+        }
+        // Then the rule, branch-free over contiguous bytes of each plane (vectorizes).
+        for (k, plane) in data.chunks_exact_mut(TILE_PLANE).enumerate() {
+            let bit = 1u8 << k;
+            for (v, &m) in plane[base..base + len].iter_mut().zip(mrow.iter()) {
+                let new = if m & bit != 0 { seen.apply(*v) } else { unseen.apply(*v) };
+                *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
             }
         }
         updated += run.iter().filter(|&&idx| idx != OUTSIDE).count();
     }
     updated
+}
+
+/// [`merge_into_tile`] without CPU-feature dispatch (for tests comparing the two).
+#[doc(hidden)]
+pub fn merge_into_tile_baseline(
+    tile: &mut Tile,
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    lut: &MergeLut,
+) -> usize {
+    merge_into_tile_impl(tile, key, pose, masks, lut)
 }

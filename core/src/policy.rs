@@ -124,13 +124,13 @@ impl Policy {
         let p = &self.params;
         let (v, lo, hi) = (i32::from(v), i32::from(p.v_min), i32::from(p.v_max));
         let out = match self.kind {
-            PolicyKind::Paper => {
-                if seen {
-                    (v + i32::from(p.s_plus)).min(hi)
-                } else {
-                    (v - i32::from(p.s_minus)).max(lo)
-                }
+            // Clamped on both sides; for values a map can hold ([v_min, v_max]) one side binds.
+            PolicyKind::Paper => if seen {
+                v + i32::from(p.s_plus)
+            } else {
+                v - i32::from(p.s_minus)
             }
+            .clamp(lo, hi),
             PolicyKind::Hrmapnet => {
                 let n = i32::from(p.initial) + if seen { i32::from(p.s_plus) } else { 0 };
                 let dec = if seen { 0 } else { i32::from(p.s_minus) };
@@ -146,22 +146,70 @@ impl Policy {
         v > self.params.s_th
     }
 
-    /// The update compiled into lookup tables.
+    /// The update compiled into lookup tables and byte operations.
     pub fn lut(&self) -> MergeLut {
         let mut table = [[0u8; 256]; 2];
         for v in 0..=255u8 {
             table[0][usize::from(v)] = self.update(v, false);
             table[1][usize::from(v)] = self.update(v, true);
         }
-        MergeLut { table }
+        let p = &self.params;
+        let op = |floor: u8, add: u8, sub: u8| ByteOp {
+            floor,
+            add,
+            sub,
+            v_min: p.v_min,
+            v_max: p.v_max,
+        };
+        let ops = match self.kind {
+            PolicyKind::Paper => [op(0, 0, p.s_minus), op(0, p.s_plus, 0)],
+            PolicyKind::Hrmapnet => [
+                op(p.initial, 0, p.s_minus),
+                op(p.initial.saturating_add(p.s_plus), 0, 0),
+            ],
+        };
+        let lut = MergeLut { table, ops };
+        debug_assert!((0..=255u8).all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)])));
+        lut
     }
 }
 
-/// `table[m][v]`: the new value of a pixel holding `v` with local value `m`.
+/// One side of a rule as saturating byte operations (so the kernel vectorizes):
+/// `clamp(max(v, floor) + add - sub, v_min, v_max)`, each step saturating at 0 and 255.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ByteOp {
+    /// Lower bound applied first (hrmapnet's `n`).
+    pub floor: u8,
+    /// Saturating increment.
+    pub add: u8,
+    /// Saturating decrement.
+    pub sub: u8,
+    /// Lower clamp.
+    pub v_min: u8,
+    /// Upper clamp.
+    pub v_max: u8,
+}
+
+impl ByteOp {
+    /// The new value of a pixel holding `v`.
+    #[inline(always)]
+    pub fn apply(&self, v: u8) -> u8 {
+        v.max(self.floor)
+            .saturating_add(self.add)
+            .saturating_sub(self.sub)
+            .max(self.v_min)
+            .min(self.v_max)
+    }
+}
+
+/// A policy compiled for the merge kernel: `table[m][v]` and `ops[m]` both give the new value
+/// of a pixel holding `v` with local value `m` (they agree for every `v`; tests check it).
 #[derive(Clone)]
 pub struct MergeLut {
     /// Indexed by the local bit, then the old value.
     pub table: [[u8; 256]; 2],
+    /// The same rule as byte operations, indexed by the local bit.
+    pub ops: [ByteOp; 2],
 }
 
 #[cfg(test)]
@@ -195,6 +243,24 @@ mod tests {
         assert_eq!(p.update(250, true), 240);
         assert_eq!(p.update(130, false), 129);
         assert!(p.is_prior(125) && !p.is_prior(124));
+    }
+
+    #[test]
+    fn byte_ops_equal_the_table_for_every_value() {
+        for base in [Policy::paper(), Policy::hrmapnet()] {
+            for (s_plus, s_minus, initial) in [(30, 1, 0), (255, 255, 0), (200, 50, 3), (7, 0, 100), (0, 9, 240)] {
+                let mut p = base;
+                p.params.s_plus = s_plus;
+                p.params.s_minus = s_minus;
+                p.params.initial = initial.clamp(p.params.v_min, p.params.v_max);
+                let lut = p.lut();
+                for v in 0..=255u8 {
+                    for m in 0..2 {
+                        assert_eq!(lut.ops[m].apply(v), lut.table[m][usize::from(v)], "{p:?} v={v} m={m}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -56,11 +56,15 @@ impl LocalRaster {
     /// The bit-packed wire form (7,500 bytes).
     pub fn to_packed(&self) -> Vec<u8> {
         let mut out = vec![0u8; PACKED_LEN];
-        for (byte, chunk) in out.iter_mut().zip(self.values.chunks_exact(8)) {
-            *byte = chunk
-                .iter()
-                .enumerate()
-                .fold(0u8, |acc, (bit, &v)| acc | (v << bit));
+        for (byte, v) in out.iter_mut().zip(self.values.chunks_exact(8)) {
+            *byte = v[0]
+                | (v[1] << 1)
+                | (v[2] << 2)
+                | (v[3] << 3)
+                | (v[4] << 4)
+                | (v[5] << 5)
+                | (v[6] << 6)
+                | (v[7] << 7);
         }
         out
     }
@@ -82,7 +86,7 @@ impl LocalRaster {
 
     /// Per-pixel channel masks for the merge kernel.
     pub fn pixel_masks(&self) -> PixelMasks {
-        let mut masks = vec![0u8; PLANE];
+        let mut masks = PixelMasks::empty_masks();
         for k in 0..CHANNELS {
             for (m, &v) in masks
                 .iter_mut()
@@ -106,17 +110,30 @@ fn check_packed(bits: &[u8]) -> Result<(), CoreError> {
     Ok(())
 }
 
-/// For each local pixel `r * 100 + c`, bit `k` set when channel `k` holds 1.
+/// For each local pixel `r * 100 + c`: bit `k` set when channel `k` holds 1, and bit
+/// [`PixelMasks::INSIDE`] set; one more entry, index [`PixelMasks::OUTSIDE`], is 0 and stands
+/// for "not in the window", so the kernel reads masks without a branch.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PixelMasks {
     masks: Vec<u8>,
 }
 
 impl PixelMasks {
+    /// Set in the mask of every pixel of the window.
+    pub const INSIDE: u8 = 1 << 3;
+    /// Index of the sentinel entry (outside the window).
+    pub const OUTSIDE: usize = PLANE;
+
+    fn empty_masks() -> Vec<u8> {
+        let mut masks = vec![Self::INSIDE; PLANE + 1];
+        masks[PLANE] = 0;
+        masks
+    }
+
     /// Straight from the bit-packed wire form, without an intermediate raster.
     pub fn from_packed(bits: &[u8]) -> Result<Self, CoreError> {
         check_packed(bits)?;
-        let mut masks = vec![0u8; PLANE];
+        let mut masks = Self::empty_masks();
         for k in 0..CHANNELS {
             let plane = &bits[k * PLANE / 8..(k + 1) * PLANE / 8];
             for (chunk, &byte) in masks.chunks_exact_mut(8).zip(plane) {
@@ -130,7 +147,7 @@ impl PixelMasks {
         Ok(Self { masks })
     }
 
-    /// The masks, indexed by `r * 100 + c`.
+    /// The masks, indexed by `r * 100 + c`, then the sentinel.
     #[inline]
     pub fn as_slice(&self) -> &[u8] {
         &self.masks
@@ -192,7 +209,8 @@ mod tests {
         assert_eq!(LocalRaster::from_packed(&bits).unwrap(), r);
         let masks = PixelMasks::from_packed(&bits).unwrap();
         assert_eq!(masks, r.pixel_masks());
-        assert_eq!(masks.as_slice()[19999], 0b100);
+        assert_eq!(masks.as_slice()[19999], 0b100 | PixelMasks::INSIDE);
+        assert_eq!(masks.as_slice()[PixelMasks::OUTSIDE], 0);
     }
 
     #[test]

@@ -30,7 +30,22 @@ pub fn retrieve_local<S: TileSource + ?Sized>(
 }
 
 /// [`retrieve_local`] into a caller's buffer (no allocation but the small tile grid).
-pub fn retrieve_local_into<'a, S: TileSource + ?Sized>(
+pub fn retrieve_local_into<S: TileSource + ?Sized>(
+    source: &S,
+    pose: &Pose2,
+    initial: u8,
+    out: &mut LocalValues,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::retrieve_local_x86(source, pose, initial, out) {
+        return;
+    }
+    retrieve_local_impl(source, pose, initial, out);
+}
+
+/// The retrieval loop; inlined into the dispatcher's per-CPU-feature copies.
+#[inline(always)]
+pub(crate) fn retrieve_local_impl<'a, S: TileSource + ?Sized>(
     source: &'a S,
     pose: &Pose2,
     initial: u8,

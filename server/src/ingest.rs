@@ -159,7 +159,7 @@ async fn merge_loop(
                 });
             }
         }
-        tokio::task::spawn_blocking(move || merge_batch(&items, config.merge_workers))
+        tokio::task::spawn_blocking(move || merge_batch(&mut items, config.merge_workers))
             .await
             .expect("merge task panicked");
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());

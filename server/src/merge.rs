@@ -21,13 +21,15 @@ pub struct MergeItem {
     pub seq: u64,
 }
 
-/// Merges `items` (in commit order) and publishes the new tile versions. An upload is skipped
+/// Merges `items` (sorted here into commit order) and publishes the new tile versions. An upload is skipped
 /// for a tile whose version is already at or past its `seq` (it is in that tile already: this
 /// makes replay after a checkpoint exact). Uses up to `workers` threads.
-pub fn merge_batch(items: &[MergeItem], workers: usize) {
+pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
     if items.is_empty() {
         return;
     }
+    items.sort_by_key(|item| item.seq);
+    let items: &[MergeItem] = items;
     let mut groups: HashMap<(i64, TileKey), Vec<usize>> = HashMap::new();
     for (n, item) in items.iter().enumerate() {
         for key in footprint_tiles(&item.pose) {

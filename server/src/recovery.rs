@@ -31,7 +31,7 @@ pub async fn load_map(store: &Store, row: &MapRow, workers: usize) -> Result<(Ar
     let pending = store.uploads_after(row.id, row.checkpoint_seq).await?;
     let replayed = pending.len();
     for chunk in pending.chunks(REPLAY_BATCH) {
-        let items = chunk
+        let mut items = chunk
             .iter()
             .map(|u| {
                 let bits = decode_raster_payload(&u.raster, u.raster_zstd)
@@ -44,7 +44,7 @@ pub async fn load_map(store: &Store, row: &MapRow, workers: usize) -> Result<(Ar
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        tokio::task::block_in_place(|| merge_batch(&items, workers));
+        tokio::task::block_in_place(|| merge_batch(&mut items, workers));
     }
     let counts = store.map_counts(row.id).await?;
     map.set_counts(counts.uploads, counts.last_seq);

@@ -1,6 +1,7 @@
 //! Durable storage through sqlx on SQLite (WAL, `synchronous = FULL`): maps, the upload log
 //! and checkpointed tiles. Schema in `migrations/`, applied at open.
 
+use std::collections::HashMap;
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -11,6 +12,9 @@ use sqlx::sqlite::{
 use sqlx::Row;
 
 use crate::error::{Result, ServerError};
+
+/// Rows per multi-row INSERT (9 parameters each, far below SQLite's limit).
+pub const INSERT_CHUNK: usize = 256;
 
 /// A map as stored.
 #[derive(Debug, Clone)]
@@ -203,49 +207,78 @@ impl Store {
         Ok(row.get::<i64, _>(0) as u64)
     }
 
-    /// Commits a batch of uploads in one transaction (one fsync: the group commit). A repeated
-    /// `(map, upload_id)`, stored before or earlier in the batch, is reported as a duplicate.
+    /// Commits a batch of uploads in one transaction (one fsync: the group commit), inserting
+    /// up to [`INSERT_CHUNK`] rows per statement. A repeated `(map, upload_id)`, stored before
+    /// or earlier in the batch, is reported as a duplicate with the original's `seq`.
     pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
         let mut tx = self.pool.begin().await?;
-        let mut out = Vec::with_capacity(batch.len());
-        for u in batch {
-            let inserted = sqlx::query(
+        let mut out: Vec<Option<Committed>> = vec![None; batch.len()];
+        let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
+        for (n, u) in batch.iter().enumerate() {
+            first_of.entry((u.map_id, u.upload_id.as_str())).or_insert(n);
+        }
+        let mut order: Vec<usize> = first_of.values().copied().collect();
+        order.sort_unstable();
+        for chunk in order.chunks(INSERT_CHUNK) {
+            let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
                 "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, \
-                 yaw_rad, raster, raster_zstd) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) \
-                 ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING seq",
-            )
-            .bind(u.map_id)
-            .bind(&u.upload_id)
-            .bind(&u.vehicle_id)
-            .bind(u.timestamp_ns)
-            .bind(u.pose.x_m)
-            .bind(u.pose.y_m)
-            .bind(u.pose.yaw_rad)
-            .bind(&u.raster)
-            .bind(u.raster_zstd)
-            .fetch_optional(&mut *tx)
-            .await?;
-            let committed = match inserted {
-                Some(row) => Committed {
-                    seq: row.get::<i64, _>(0) as u64,
-                    duplicate: false,
-                },
-                None => {
-                    let row = sqlx::query("SELECT seq FROM uploads WHERE map_id = ? AND upload_id = ?")
-                        .bind(u.map_id)
-                        .bind(&u.upload_id)
-                        .fetch_one(&mut *tx)
-                        .await?;
-                    Committed {
-                        seq: row.get::<i64, _>(0) as u64,
-                        duplicate: true,
-                    }
+                 yaw_rad, raster, raster_zstd) ",
+            );
+            q.push_values(chunk.iter().map(|&n| batch[n]), |mut b, u| {
+                b.push_bind(u.map_id)
+                    .push_bind(u.upload_id.as_str())
+                    .push_bind(u.vehicle_id.as_str())
+                    .push_bind(u.timestamp_ns)
+                    .push_bind(u.pose.x_m)
+                    .push_bind(u.pose.y_m)
+                    .push_bind(u.pose.yaw_rad)
+                    .push_bind(u.raster.as_slice())
+                    .push_bind(u.raster_zstd);
+            });
+            q.push(" ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING map_id, upload_id, seq");
+            for row in q.build().fetch_all(&mut *tx).await? {
+                let key: (i64, String) = (row.get(0), row.get(1));
+                if let Some(&n) = first_of.get(&(key.0, key.1.as_str())) {
+                    out[n] = Some(Committed {
+                        seq: row.get::<i64, _>(2) as u64,
+                        duplicate: false,
+                    });
                 }
-            };
-            out.push(committed);
+            }
+        }
+        // Ids stored before this batch: look up the original sequence number.
+        for &n in &order {
+            if out[n].is_none() {
+                let u = batch[n];
+                let row = sqlx::query("SELECT seq FROM uploads WHERE map_id = ? AND upload_id = ?")
+                    .bind(u.map_id)
+                    .bind(&u.upload_id)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                out[n] = Some(Committed {
+                    seq: row.get::<i64, _>(0) as u64,
+                    duplicate: true,
+                });
+            }
         }
         tx.commit().await?;
-        Ok(out)
+        // Repeats inside the batch share their first occurrence's seq.
+        Ok(batch
+            .iter()
+            .enumerate()
+            .map(|(n, u)| {
+                let first = first_of[&(u.map_id, u.upload_id.as_str())];
+                let c = out[first].expect("every first occurrence is resolved");
+                if first == n {
+                    c
+                } else {
+                    Committed {
+                        duplicate: true,
+                        ..c
+                    }
+                }
+            })
+            .collect())
     }
 
     /// The stored tiles of a map: `(key, version, zstd planes)`.

@@ -1,0 +1,76 @@
+//! Runtime CPU-feature dispatch for the two hot loops (merge and retrieval): the same Rust code
+//! compiled for AVX-512 and AVX2 as well as the baseline, chosen once per call by
+//! `is_x86_feature_detected!`. FMA is never enabled, and LLVM does not contract a multiply and
+//! an add without it being asked to, so every copy computes bit-for-bit the same results.
+
+#![allow(unsafe_code)]
+
+use crate::merge::merge_into_tile_impl;
+use crate::retrieve::retrieve_local_impl;
+use crate::{LocalValues, MergeLut, PixelMasks, Pose2, Tile, TileKey, TileSource};
+
+fn has_avx512() -> bool {
+    is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512dq")
+        && is_x86_feature_detected!("avx512vl")
+        && is_x86_feature_detected!("avx512bw")
+}
+
+/// The merge kernel on the best available features; `None` when only the baseline is.
+pub(crate) fn merge_into_tile_x86(
+    tile: &mut Tile,
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    lut: &MergeLut,
+) -> Option<usize> {
+    if has_avx512() {
+        // SAFETY: the CPU supports every feature `merge_avx512` is compiled for.
+        return Some(unsafe { merge_avx512(tile, key, pose, masks, lut) });
+    }
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2.
+        return Some(unsafe { merge_avx2(tile, key, pose, masks, lut) });
+    }
+    None
+}
+
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw")]
+fn merge_avx512(t: &mut Tile, k: TileKey, p: &Pose2, m: &PixelMasks, l: &MergeLut) -> usize {
+    merge_into_tile_impl(t, k, p, m, l)
+}
+
+#[target_feature(enable = "avx2")]
+fn merge_avx2(t: &mut Tile, k: TileKey, p: &Pose2, m: &PixelMasks, l: &MergeLut) -> usize {
+    merge_into_tile_impl(t, k, p, m, l)
+}
+
+/// Retrieval on the best available features; `false` when only the baseline is.
+pub(crate) fn retrieve_local_x86<S: TileSource + ?Sized>(
+    source: &S,
+    pose: &Pose2,
+    initial: u8,
+    out: &mut LocalValues,
+) -> bool {
+    if has_avx512() {
+        // SAFETY: the CPU supports every feature `retrieve_avx512` is compiled for.
+        unsafe { retrieve_avx512(source, pose, initial, out) };
+        return true;
+    }
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2.
+        unsafe { retrieve_avx2(source, pose, initial, out) };
+        return true;
+    }
+    false
+}
+
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw")]
+fn retrieve_avx512<S: TileSource + ?Sized>(s: &S, p: &Pose2, i: u8, o: &mut LocalValues) {
+    retrieve_local_impl(s, p, i, o)
+}
+
+#[target_feature(enable = "avx2")]
+fn retrieve_avx2<S: TileSource + ?Sized>(s: &S, p: &Pose2, i: u8, o: &mut LocalValues) {
+    retrieve_local_impl(s, p, i, o)
+}

@@ -1,0 +1,89 @@
+//! The optimized merge kernel (every CPU-feature copy) against a naive implementation of
+//! DESIGN.md's update, pixel for pixel, on poses chosen to sit on grid boundaries.
+
+use hrmap_core::{
+    footprint_tiles, merge_into_tile, merge_into_tile_baseline, LocalRaster, Policy, Pose2, Tile,
+    TileKey, RES_M,
+};
+
+/// DESIGN.md's update, literally: for every pixel of the tile, map its centre into the window.
+fn naive(tile: &mut Tile, key: TileKey, pose: &Pose2, raster: &LocalRaster, policy: &Policy) -> usize {
+    let (c, s) = (pose.yaw_rad.cos(), pose.yaw_rad.sin());
+    let mut n = 0;
+    for jl in 0..256usize {
+        for il in 0..256usize {
+            let gx = ((key.i0() + il as i64) as f64 + 0.5) * RES_M;
+            let gy = ((key.j0() + jl as i64) as f64 + 0.5) * RES_M;
+            let (dx, dy) = (gx - pose.x_m, gy - pose.y_m);
+            let (px, py) = (c * dx + s * dy, -s * dx + c * dy);
+            let r = ((30.0 - px) / 0.3).floor();
+            let col = ((15.0 - py) / 0.3).floor();
+            if (0.0..200.0).contains(&r) && (0.0..100.0).contains(&col) {
+                n += 1;
+                for k in 0..3 {
+                    let idx = Tile::index(k, il, jl);
+                    let m = raster.get(k, r as usize, col as usize) == 1;
+                    let v = tile.as_bytes()[idx];
+                    tile.as_mut_bytes()[idx] = policy.update(v, m);
+                }
+            }
+        }
+    }
+    n
+}
+
+fn poses() -> Vec<Pose2> {
+    let mut out = Vec::new();
+    let q = std::f64::consts::FRAC_PI_2;
+    // On pixel corners, centres and edges, axis-aligned and not, near and far from the origin.
+    for &(x, y) in &[
+        (0.0, 0.0),
+        (0.15, 0.15),
+        (0.3, -0.3),
+        (-0.45, 0.6),
+        (12.0, -7.5),
+        (3000.15, -2999.85),
+        (123_456.3, -654_321.0),
+        (4_000_000.05, 2_500_000.35),
+    ] {
+        for yaw in [0.0, q, -q, 2.0 * q, 0.25 * q, 0.5 * q, 1.0e-9, -2.7, 0.61] {
+            out.push(Pose2::new(x, y, yaw).unwrap());
+        }
+    }
+    out
+}
+
+#[test]
+fn optimized_kernel_equals_naive_update_everywhere() {
+    let mut raster = LocalRaster::zeros();
+    let mut x = 0x2545_F491_4F6C_DD1Du64;
+    for k in 0..3 {
+        for r in 0..200 {
+            for c in 0..100 {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                raster.set(k, r, c, u8::from(x % 3 == 0));
+            }
+        }
+    }
+    let masks = raster.pixel_masks();
+    for policy in [Policy::paper(), Policy::hrmapnet()] {
+        let lut = policy.lut();
+        for pose in poses() {
+            for key in footprint_tiles(&pose) {
+                // Start from a non-trivial tile so both ends of the rule are exercised.
+                let start = Tile::from_bytes((0..196_608u32).map(|i| (i * 37 % 256) as u8).collect()).unwrap();
+                let mut expected = start.clone();
+                let n_naive = naive(&mut expected, key, &pose, &raster, &policy);
+                let mut fast = start.clone();
+                let n_fast = merge_into_tile(&mut fast, key, &pose, &masks, &lut);
+                let mut base = start.clone();
+                let n_base = merge_into_tile_baseline(&mut base, key, &pose, &masks, &lut);
+                assert_eq!((n_fast, n_base), (n_naive, n_naive), "pixel count, pose {pose:?} tile {key}");
+                assert!(fast == expected, "dispatched kernel differs: pose {pose:?} tile {key}");
+                assert!(base == expected, "baseline kernel differs: pose {pose:?} tile {key}");
+            }
+        }
+    }
+}
