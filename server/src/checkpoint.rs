@@ -27,15 +27,20 @@ pub async fn checkpoint_all(
         let encoded = tokio::task::spawn_blocking(move || {
             dirty
                 .into_iter()
-                .map(|(key, v)| (key, v.version, v.zstd()))
+                .map(|(key, cell)| {
+                    let (version, zstd) = cell.zstd();
+                    (key, version, zstd, cell)
+                })
                 .collect::<Vec<_>>()
         })
         .await
         .expect("tile encoding panicked");
-        store.write_checkpoint(map.id, &encoded, watermark).await?;
-        let versions: Vec<_> = encoded.iter().map(|(k, v, _)| (*k, *v)).collect();
-        map.mark_persisted(&versions);
-        written += versions.len();
+        let rows: Vec<_> = encoded.iter().map(|(k, v, z, _)| (*k, *v, z.clone())).collect();
+        store.write_checkpoint(map.id, &rows, watermark).await?;
+        for (_, version, _, cell) in &encoded {
+            cell.mark_persisted(*version);
+        }
+        written += rows.len();
     }
     metrics
         .tiles_checkpointed

@@ -147,21 +147,23 @@ impl MapServiceImpl {
             .collect();
         let mut resp = v1::GetTilesResponse::default();
         for key in keys {
-            let current = map.tile(key);
-            let version = current.as_ref().map_or(0, |c| c.version);
+            let cell = map.tile(key);
+            let mut version = cell.as_ref().map_or(0, |c| c.version());
+            if let Some(c) = cell {
+                if version > 0 && have.get(&key) != Some(&version) {
+                    let (v, zstd) = c.zstd();
+                    version = v;
+                    resp.tiles.push(v1::Tile {
+                        key: Some(key.into()),
+                        version,
+                        data_zstd: zstd.as_ref().clone(),
+                    });
+                }
+            }
             resp.versions.push(v1::TileVersion {
                 key: Some(key.into()),
                 version,
             });
-            if let Some(c) = current {
-                if have.get(&key) != Some(&version) {
-                    resp.tiles.push(v1::Tile {
-                        key: Some(key.into()),
-                        version,
-                        data_zstd: c.zstd().as_ref().clone(),
-                    });
-                }
-            }
         }
         Ok(resp)
     }
@@ -176,7 +178,9 @@ impl MapServiceImpl {
             )));
         }
         let values = {
-            let snapshot = Snapshot(map.tiles());
+            let keys = region_tiles(req.i0, req.j0, req.width, req.height);
+            let cells = map.cells(keys);
+            let snapshot = Snapshot::new(&cells);
             read_region(
                 &snapshot,
                 req.i0,
@@ -192,6 +196,22 @@ impl MapServiceImpl {
             data_zstd: hrmap_core::compress(&values, 1),
         })
     }
+}
+
+/// The tiles a region overlaps (empty for an invalid region, which `read_region` rejects).
+fn region_tiles(i0: i64, j0: i64, width: u32, height: u32) -> Vec<TileKey> {
+    let limit = i64::from(i32::MAX) * hrmap_core::TILE_PX;
+    let (i1, j1) = (i0.saturating_add(i64::from(width)), j0.saturating_add(i64::from(height)));
+    if width == 0 || height == 0 || [i0, j0, i1, j1].iter().any(|v| v.abs() > limit) {
+        return Vec::new();
+    }
+    let mut keys = Vec::new();
+    for ty in (j0 >> 8)..=((j1 - 1) >> 8) {
+        for tx in (i0 >> 8)..=((i1 - 1) >> 8) {
+            keys.push(TileKey::new(tx as i32, ty as i32));
+        }
+    }
+    keys
 }
 
 #[tonic::async_trait]

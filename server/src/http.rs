@@ -82,7 +82,7 @@ async fn tile_picture(
     };
     let key = TileKey::new(tx, ty);
     let png = match map.tile(key) {
-        Some(v) => tile_png(&v.tile),
+        Some(cell) => tile_png(&cell.read().tile),
         None => tile_png(&Tile::filled(map.policy.params.initial)),
     };
     ([(header::CONTENT_TYPE, "image/png")], png).into_response()

@@ -3,11 +3,11 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
-use hrmap_core::{footprint_tiles, merge_into_tile, PixelMasks, Pose2, Tile, TileKey};
+use hrmap_core::{footprint_tiles, merge_into_tile, PixelMasks, Pose2, TileKey};
 
-use crate::state::{MapState, TileVersion};
+use crate::state::MapState;
 
 /// A committed upload to merge.
 pub struct MergeItem {
@@ -21,7 +21,7 @@ pub struct MergeItem {
     pub seq: u64,
 }
 
-/// Merges `items` (sorted here into commit order) and publishes the new tile versions. An upload is skipped
+/// Merges `items` (sorted here into commit order) into their tiles, in place. An upload is skipped
 /// for a tile whose version is already at or past its `seq` (it is in that tile already: this
 /// makes replay after a checkpoint exact). Uses up to `workers` threads.
 pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
@@ -37,19 +37,13 @@ pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
         }
     }
     let groups: Vec<((i64, TileKey), Vec<usize>)> = groups.into_iter().collect();
-    let results: Mutex<Vec<(usize, TileKey, Arc<TileVersion>)>> = Mutex::new(Vec::new());
     let next = AtomicUsize::new(0);
     let work = || loop {
         let g = next.fetch_add(1, Ordering::Relaxed);
         let Some(((_, key), members)) = groups.get(g) else {
             break;
         };
-        if let Some(version) = merge_tile(items, *key, members) {
-            results
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .push((members[0], *key, version));
-        }
+        merge_tile(items, *key, members);
     };
     let workers = workers.clamp(1, groups.len());
     if workers == 1 {
@@ -61,49 +55,38 @@ pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
             }
         });
     }
-    publish(items, results.into_inner().unwrap_or_else(|e| e.into_inner()));
+    count(items);
 }
 
-/// Applies the uploads `members` to tile `key`; `None` when none of them changed it.
-fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) -> Option<Arc<TileVersion>> {
+/// Applies the uploads `members` (in commit order) to tile `key`, in place.
+fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
     let map = &items[members[0]].map;
-    let current = map.tile(key);
-    let mut version = current.as_ref().map_or(0, |c| c.version);
-    let mut tile: Option<Tile> = None;
+    let cell = map.tile_or_insert(key);
+    let mut data = cell.write();
     for &n in members {
         let item = &items[n];
-        if item.seq <= version {
-            continue;
-        }
-        let t = tile.get_or_insert_with(|| match &current {
-            Some(c) => c.tile.clone(),
-            None => Tile::filled(map.policy.params.initial),
-        });
-        if merge_into_tile(t, key, &item.pose, &item.masks, &map.lut) > 0 {
-            version = item.seq;
+        if item.seq > data.version
+            && merge_into_tile(&mut data.tile, key, &item.pose, &item.masks, &map.lut) > 0
+        {
+            data.version = item.seq;
         }
     }
-    let changed = version != current.as_ref().map_or(0, |c| c.version);
-    changed.then(|| Arc::new(TileVersion::new(tile.expect("changed tile exists"), version)))
+    let untouched = data.version == 0;
+    drop(data);
+    if untouched {
+        map.remove_if_untouched(key);
+    }
 }
 
-/// Publishes the new versions per map with the number of uploads each map took.
-fn publish(items: &[MergeItem], versions: Vec<(usize, TileKey, Arc<TileVersion>)>) {
-    let mut per_map: HashMap<i64, (Arc<MapState>, Vec<(TileKey, Arc<TileVersion>)>, u64, u64)> =
-        HashMap::new();
+/// Counts the uploads each map took.
+fn count(items: &[MergeItem]) {
+    let mut per_map: HashMap<i64, (&Arc<MapState>, u64, u64)> = HashMap::new();
     for item in items {
-        let e = per_map
-            .entry(item.map.id)
-            .or_insert_with(|| (item.map.clone(), Vec::new(), 0, 0));
-        e.2 += 1;
-        e.3 = e.3.max(item.seq);
+        let e = per_map.entry(item.map.id).or_insert((&item.map, 0, 0));
+        e.1 += 1;
+        e.2 = e.2.max(item.seq);
     }
-    for (n, key, v) in versions {
-        if let Some(e) = per_map.get_mut(&items[n].map.id) {
-            e.1.push((key, v));
-        }
-    }
-    for (_, (map, versions, uploads, last_seq)) in per_map {
-        map.publish(versions, uploads, last_seq);
+    for (map, uploads, last_seq) in per_map.into_values() {
+        map.count_uploads(uploads, last_seq);
     }
 }

@@ -7,7 +7,7 @@ use hrmap_core::{decode_raster_payload, PixelMasks, Tile};
 
 use crate::error::{Result, ServerError};
 use crate::merge::{merge_batch, MergeItem};
-use crate::state::{MapState, Registry, TileSlot, TileTable, TileVersion};
+use crate::state::{MapState, Registry, TileCell, TileTable};
 use crate::store::{MapRow, Store};
 
 /// Uploads replayed per merge batch.
@@ -19,13 +19,7 @@ pub async fn load_map(store: &Store, row: &MapRow, workers: usize) -> Result<(Ar
     for (key, version, zstd) in store.load_tiles(row.id).await? {
         let tile = Tile::decode_zstd(&zstd)
             .map_err(|e| ServerError::Corrupt(format!("map '{}' tile {key}: {e}", row.name)))?;
-        tiles.insert(
-            key,
-            TileSlot {
-                current: Arc::new(TileVersion::with_zstd(tile, version, zstd)),
-                persisted: version,
-            },
-        );
+        tiles.insert(key, Arc::new(TileCell::stored(tile, version, zstd)));
     }
     let map = Arc::new(MapState::new(row.id, row.name.clone(), row.policy, tiles, 0, 0));
     let pending = store.uploads_after(row.id, row.checkpoint_seq).await?;

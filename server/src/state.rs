@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, OnceLock, RwLock, RwLockReadGuard};
+use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
 use hrmap_core::{MergeLut, Policy, Tile, TileKey, TileSource};
 
@@ -12,51 +12,80 @@ use crate::error::{Result, ServerError};
 /// zstd level for tiles on the wire and on disk.
 const TILE_ZSTD_LEVEL: i32 = 1;
 
-/// One version of a tile, immutable once published.
-pub struct TileVersion {
+/// A tile's planes and version (the sequence number of the last upload merged into it).
+pub struct TileData {
     /// The planes.
     pub tile: Tile,
-    /// Sequence number of the last upload merged into it.
+    /// Version; 0 for a tile never updated.
     pub version: u64,
-    zstd: OnceLock<Arc<Vec<u8>>>,
 }
 
-impl TileVersion {
-    /// A published tile version.
-    pub fn new(tile: Tile, version: u64) -> Self {
+/// One tile in memory. The merger updates it in place under the write lock (no copy per
+/// batch); readers hold the read lock only to copy or compress it. The compressed form is
+/// cached per version.
+pub struct TileCell {
+    data: RwLock<TileData>,
+    zstd: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
+    persisted: AtomicU64,
+}
+
+impl TileCell {
+    fn new(tile: Tile, version: u64, zstd: Option<Vec<u8>>, persisted: u64) -> Self {
         Self {
-            tile,
-            version,
-            zstd: OnceLock::new(),
+            data: RwLock::new(TileData { tile, version }),
+            zstd: Mutex::new(zstd.map(|z| (version, Arc::new(z)))),
+            persisted: AtomicU64::new(persisted),
         }
     }
 
-    /// A version whose compressed form is already known (loaded from the database).
-    pub fn with_zstd(tile: Tile, version: u64, zstd: Vec<u8>) -> Self {
-        let v = Self::new(tile, version);
-        let _ = v.zstd.set(Arc::new(zstd));
-        v
+    /// A tile loaded from the database (already compressed and stored).
+    pub fn stored(tile: Tile, version: u64, zstd: Vec<u8>) -> Self {
+        Self::new(tile, version, Some(zstd), version)
     }
 
-    /// The compressed planes, computed once per version.
-    pub fn zstd(&self) -> Arc<Vec<u8>> {
-        self.zstd
-            .get_or_init(|| Arc::new(self.tile.encode_zstd(TILE_ZSTD_LEVEL)))
-            .clone()
+    /// Shared access to the planes.
+    pub fn read(&self) -> RwLockReadGuard<'_, TileData> {
+        self.data.read().unwrap_or_else(|e| e.into_inner())
     }
-}
 
-/// A tile slot: the current version and the version last written to the database.
-#[derive(Clone)]
-pub struct TileSlot {
-    /// Current version.
-    pub current: Arc<TileVersion>,
-    /// Version stored in the database (0 when never).
-    pub persisted: u64,
+    /// Exclusive access to the planes (the merger).
+    pub fn write(&self) -> RwLockWriteGuard<'_, TileData> {
+        self.data.write().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The current version.
+    pub fn version(&self) -> u64 {
+        self.read().version
+    }
+
+    /// The compressed planes and their version, compressed at most once per version.
+    pub fn zstd(&self) -> (u64, Arc<Vec<u8>>) {
+        let data = self.read();
+        let version = data.version;
+        if let Some((v, z)) = self.zstd.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            if *v == version {
+                return (version, z.clone());
+            }
+        }
+        let z = Arc::new(data.tile.encode_zstd(TILE_ZSTD_LEVEL));
+        drop(data);
+        *self.zstd.lock().unwrap_or_else(|e| e.into_inner()) = Some((version, z.clone()));
+        (version, z)
+    }
+
+    /// Whether the current version is not in the database.
+    pub fn is_dirty(&self) -> bool {
+        self.version() != self.persisted.load(Ordering::Acquire)
+    }
+
+    /// Records that `version` is stored.
+    pub fn mark_persisted(&self, version: u64) {
+        self.persisted.fetch_max(version, Ordering::AcqRel);
+    }
 }
 
 /// The tiles of a map.
-pub type TileTable = HashMap<TileKey, TileSlot>;
+pub type TileTable = HashMap<TileKey, Arc<TileCell>>;
 
 /// One map in memory.
 pub struct MapState {
@@ -87,46 +116,58 @@ impl MapState {
         }
     }
 
-    /// Read access to the tiles (hold briefly).
-    pub fn tiles(&self) -> RwLockReadGuard<'_, TileTable> {
+    fn table(&self) -> RwLockReadGuard<'_, TileTable> {
         self.tiles.read().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The current version of a tile.
-    pub fn tile(&self, key: TileKey) -> Option<Arc<TileVersion>> {
-        self.tiles().get(&key).map(|s| s.current.clone())
+    /// A tile, when it exists.
+    pub fn tile(&self, key: TileKey) -> Option<Arc<TileCell>> {
+        self.table().get(&key).cloned()
     }
 
-    /// Publishes new tile versions and counts the uploads they came from.
-    pub fn publish(&self, versions: Vec<(TileKey, Arc<TileVersion>)>, uploads: u64, last_seq: u64) {
-        {
-            let mut tiles = self.tiles.write().unwrap_or_else(|e| e.into_inner());
-            for (key, current) in versions {
-                let persisted = tiles.get(&key).map_or(0, |s| s.persisted);
-                tiles.insert(key, TileSlot { current, persisted });
-            }
+    /// A tile, created at the initial value when absent (for the merger).
+    pub fn tile_or_insert(&self, key: TileKey) -> Arc<TileCell> {
+        if let Some(cell) = self.tile(key) {
+            return cell;
         }
+        let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
+        table
+            .entry(key)
+            .or_insert_with(|| {
+                Arc::new(TileCell::new(Tile::filled(self.policy.params.initial), 0, None, 0))
+            })
+            .clone()
+    }
+
+    /// Removes a tile the merger created but no upload touched.
+    pub fn remove_if_untouched(&self, key: TileKey) {
+        let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
+        if table.get(&key).is_some_and(|c| c.version() == 0) {
+            table.remove(&key);
+        }
+    }
+
+    /// Counts uploads merged.
+    pub fn count_uploads(&self, uploads: u64, last_seq: u64) {
         self.uploads.fetch_add(uploads, Ordering::Relaxed);
         self.last_seq.fetch_max(last_seq, Ordering::Release);
     }
 
     /// Tiles whose current version is not in the database.
-    pub fn dirty_tiles(&self) -> Vec<(TileKey, Arc<TileVersion>)> {
-        self.tiles()
+    pub fn dirty_tiles(&self) -> Vec<(TileKey, Arc<TileCell>)> {
+        self.table()
             .iter()
-            .filter(|(_, s)| s.current.version != s.persisted)
-            .map(|(k, s)| (*k, s.current.clone()))
+            .filter(|(_, c)| c.is_dirty())
+            .map(|(k, c)| (*k, c.clone()))
             .collect()
     }
 
-    /// Records that `versions` are stored.
-    pub fn mark_persisted(&self, versions: &[(TileKey, u64)]) {
-        let mut tiles = self.tiles.write().unwrap_or_else(|e| e.into_inner());
-        for (key, version) in versions {
-            if let Some(slot) = tiles.get_mut(key) {
-                slot.persisted = slot.persisted.max(*version);
-            }
-        }
+    /// The cells of `keys` that exist.
+    pub fn cells(&self, keys: impl IntoIterator<Item = TileKey>) -> Vec<(TileKey, Arc<TileCell>)> {
+        let table = self.table();
+        keys.into_iter()
+            .filter_map(|k| table.get(&k).map(|c| (k, c.clone())))
+            .collect()
     }
 
     /// Uploads applied.
@@ -141,16 +182,33 @@ impl MapState {
 
     /// Number of tiles in memory.
     pub fn tile_count(&self) -> usize {
-        self.tiles().len()
+        self.table().len()
+    }
+
+    /// Sets the counters (after recovery, from the database).
+    pub fn set_counts(&self, uploads: u64, last_seq: u64) {
+        self.uploads.store(uploads, Ordering::Relaxed);
+        self.last_seq.store(last_seq, Ordering::Release);
     }
 }
 
-/// A read view of a map's tiles for the core's retrieval and region functions.
-pub struct Snapshot<'a>(pub RwLockReadGuard<'a, TileTable>);
+/// Read locks on a set of tiles, for the core's retrieval and region functions.
+pub struct Snapshot<'a> {
+    guards: HashMap<TileKey, RwLockReadGuard<'a, TileData>>,
+}
+
+impl<'a> Snapshot<'a> {
+    /// Read-locks `cells`.
+    pub fn new(cells: &'a [(TileKey, Arc<TileCell>)]) -> Self {
+        Self {
+            guards: cells.iter().map(|(k, c)| (*k, c.read())).collect(),
+        }
+    }
+}
 
 impl TileSource for Snapshot<'_> {
     fn tile(&self, key: TileKey) -> Option<&Tile> {
-        self.0.get(&key).map(|s| &s.current.tile)
+        self.guards.get(&key).map(|g| &g.tile)
     }
 }
 
@@ -193,10 +251,3 @@ impl Registry {
     }
 }
 
-impl MapState {
-    /// Sets the counters (after recovery, from the database).
-    pub fn set_counts(&self, uploads: u64, last_seq: u64) {
-        self.uploads.store(uploads, Ordering::Relaxed);
-        self.last_seq.store(last_seq, Ordering::Release);
-    }
-}
