@@ -27,16 +27,30 @@ fn cli_round_trip_matches_reference_for_both_policies() {
     assert_eq!((status, body.as_slice()), (200, b"ok\n".as_slice()));
 
     let poses = poses();
-    let rasters: Vec<_> = (0..poses.len() as u64).map(|s| random_raster(s, 150)).collect();
+    let rasters: Vec<_> = (0..poses.len() as u64)
+        .map(|s| random_raster(s, 150))
+        .collect();
     let (poses_csv, rasters_npy) = write_inputs(dir.path(), &poses, &rasters);
 
-    for (name, policy) in [("boston", Policy::paper()), ("official", Policy::hrmapnet())] {
+    for (name, policy) in [
+        ("boston", Policy::paper()),
+        ("official", Policy::hrmapnet()),
+    ] {
         let kind = policy.kind.as_str();
-        let out = hrmap_ok(&["map", "create", "--server", &url, "--name", name, "--policy", kind]);
+        let out = hrmap_ok(&[
+            "map", "create", "--server", &url, "--name", name, "--policy", kind,
+        ]);
         assert!(out.contains(name), "{out}");
         hrmap_ok(&[
-            "upload", "--server", &url, "--map", name, "--poses",
-            poses_csv.to_str().unwrap(), "--rasters", rasters_npy.to_str().unwrap(),
+            "upload",
+            "--server",
+            &url,
+            "--map",
+            name,
+            "--poses",
+            poses_csv.to_str().unwrap(),
+            "--rasters",
+            rasters_npy.to_str().unwrap(),
         ]);
 
         let mut reference = TileMap::new(policy);
@@ -47,8 +61,17 @@ fn cli_round_trip_matches_reference_for_both_policies() {
         // Region with a negative origin spanning four tiles.
         let region = dir.path().join(format!("{name}-region.npy"));
         hrmap_ok(&[
-            "region", "--server", &url, "--map", name, "--origin", "-300,-250", "--size", "600,420",
-            "--out", region.to_str().unwrap(),
+            "region",
+            "--server",
+            &url,
+            "--map",
+            name,
+            "--origin",
+            "-300,-250",
+            "--size",
+            "600,420",
+            "--out",
+            region.to_str().unwrap(),
         ]);
         let (shape, data) = read_npy(&region);
         assert_eq!(shape, vec![3, 420, 600]);
@@ -59,8 +82,15 @@ fn cli_round_trip_matches_reference_for_both_policies() {
         for raw in [false, true] {
             let out = dir.path().join(format!("{name}-local-{raw}.npy"));
             let mut args = vec![
-                "local-map", "--server", &url, "--map", name, "--poses",
-                poses_csv.to_str().unwrap(), "--out", out.to_str().unwrap(),
+                "local-map",
+                "--server",
+                &url,
+                "--map",
+                name,
+                "--poses",
+                poses_csv.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
             ];
             if raw {
                 args.push("--raw");
@@ -75,14 +105,21 @@ fn cli_round_trip_matches_reference_for_both_policies() {
                 } else {
                     values.threshold(policy.params.s_th).as_slice().to_vec()
                 };
-                assert_eq!(&data[q * 60_000..(q + 1) * 60_000], expected.as_slice(), "pose {q}");
+                assert_eq!(
+                    &data[q * 60_000..(q + 1) * 60_000],
+                    expected.as_slice(),
+                    "pose {q}"
+                );
             }
         }
     }
 
     // The map list and a tile picture.
     let list = hrmap_ok(&["map", "list", "--server", &url]);
-    assert!(list.contains("boston") && list.contains("official"), "{list}");
+    assert!(
+        list.contains("boston") && list.contains("official"),
+        "{list}"
+    );
     let (status, png) = server.http_get("/maps/boston/tiles/-1/-1.png");
     assert_eq!(status, 200);
     assert_eq!(&png[1..4], b"PNG");
@@ -91,7 +128,10 @@ fn cli_round_trip_matches_reference_for_both_policies() {
     let (status, metrics) = server.http_get("/metrics");
     assert_eq!(status, 200);
     let metrics = String::from_utf8(metrics).unwrap();
-    assert!(metrics.contains("hrmap_uploads_total{result=\"accepted\"} 10"), "{metrics}");
+    assert!(
+        metrics.contains("hrmap_uploads_total{result=\"accepted\"} 10"),
+        "{metrics}"
+    );
     server.terminate();
 }
 
@@ -100,14 +140,20 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
     let url = server.url();
-    hrmap_ok(&["map", "create", "--server", &url, "--name", "m", "--policy", "paper"]);
-    let dup = hrmap(&["map", "create", "--server", &url, "--name", "m", "--policy", "paper"]);
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "m", "--policy", "paper",
+    ]);
+    let dup = hrmap(&[
+        "map", "create", "--server", &url, "--name", "m", "--policy", "paper",
+    ]);
     assert!(!dup.status.success());
     assert!(String::from_utf8_lossy(&dup.stderr).contains("already exists"));
 
     let poses = poses();
     // A raster with a 2 in it: rejected before anything is sent.
-    let mut rasters: Vec<_> = (0..poses.len() as u64).map(|s| random_raster(s, 10)).collect();
+    let mut rasters: Vec<_> = (0..poses.len() as u64)
+        .map(|s| random_raster(s, 10))
+        .collect();
     let mut values = rasters[3].as_slice().to_vec();
     values[5] = 2;
     let (poses_csv, _) = write_inputs(dir.path(), &poses, &rasters);
@@ -120,17 +166,34 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
             &rasters
                 .iter()
                 .enumerate()
-                .flat_map(|(n, r)| if n == 3 { values.clone() } else { r.as_slice().to_vec() })
+                .flat_map(|(n, r)| {
+                    if n == 3 {
+                        values.clone()
+                    } else {
+                        r.as_slice().to_vec()
+                    }
+                })
                 .collect::<Vec<_>>(),
         ),
     )
     .unwrap();
     let out = hrmap(&[
-        "upload", "--server", &url, "--map", "m", "--poses", poses_csv.to_str().unwrap(),
-        "--rasters", bad_npy.to_str().unwrap(),
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "m",
+        "--poses",
+        poses_csv.to_str().unwrap(),
+        "--rasters",
+        bad_npy.to_str().unwrap(),
     ]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("raster 3"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("raster 3"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     // Wrong count of rasters (4 rasters for 5 poses).
     rasters.pop();
@@ -138,17 +201,36 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     std::fs::create_dir(&short_dir).unwrap();
     let (_, short_npy) = write_inputs(&short_dir, &poses[..poses.len() - 1], &rasters);
     let out = hrmap(&[
-        "upload", "--server", &url, "--map", "m", "--poses", poses_csv.to_str().unwrap(),
-        "--rasters", short_npy.to_str().unwrap(),
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "m",
+        "--poses",
+        poses_csv.to_str().unwrap(),
+        "--rasters",
+        short_npy.to_str().unwrap(),
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("4 rasters for 5 poses"));
-    let rasters_npy = write_inputs(dir.path(), &poses, &(0..5).map(|s| random_raster(s, 10)).collect::<Vec<_>>()).1;
+    let rasters_npy = write_inputs(
+        dir.path(),
+        &poses,
+        &(0..5).map(|s| random_raster(s, 10)).collect::<Vec<_>>(),
+    )
+    .1;
 
     // Unknown map.
     let out = hrmap(&[
-        "upload", "--server", &url, "--map", "missing", "--poses", poses_csv.to_str().unwrap(),
-        "--rasters", rasters_npy.to_str().unwrap(),
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "missing",
+        "--poses",
+        poses_csv.to_str().unwrap(),
+        "--rasters",
+        rasters_npy.to_str().unwrap(),
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("not found"));
@@ -157,15 +239,31 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     let nan_csv = dir.path().join("nan.csv");
     std::fs::write(&nan_csv, "x,y,yaw\n0,0,0\n1,NaN,0\n0,0,0\n0,0,0\n0,0,0\n").unwrap();
     let out = hrmap(&[
-        "upload", "--server", &url, "--map", "m", "--poses", nan_csv.to_str().unwrap(),
-        "--rasters", rasters_npy.to_str().unwrap(),
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "m",
+        "--poses",
+        nan_csv.to_str().unwrap(),
+        "--rasters",
+        rasters_npy.to_str().unwrap(),
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("line 3"));
 
     // Bad region arguments.
     let out = hrmap(&[
-        "region", "--server", &url, "--map", "m", "--origin", "1;2", "--size", "3,3", "--out",
+        "region",
+        "--server",
+        &url,
+        "--map",
+        "m",
+        "--origin",
+        "1;2",
+        "--size",
+        "3,3",
+        "--out",
         dir.path().join("r.npy").to_str().unwrap(),
     ]);
     assert!(!out.status.success());

@@ -13,8 +13,12 @@ const VEHICLES: usize = 16;
 /// Vehicle `v`'s `n`-th pose: each vehicle drives its own stretch, 600 m from the next, so the
 /// vehicles' tiles are disjoint and the map does not depend on how they interleave.
 fn pose(v: usize, n: usize) -> Pose2 {
-    Pose2::new(v as f64 * 600.0 - 4000.0 + n as f64 * 1.7, -250.0 + (n as f64 * 0.3).sin() * 4.0, 0.05 * n as f64 - 1.0)
-        .unwrap()
+    Pose2::new(
+        v as f64 * 600.0 - 4000.0 + n as f64 * 1.7,
+        -250.0 + (n as f64 * 0.3).sin() * 4.0,
+        0.05 * n as f64 - 1.0,
+    )
+    .unwrap()
 }
 
 fn raster(v: usize, n: usize) -> LocalRaster {
@@ -41,9 +45,8 @@ async fn upload(conn: &mut MapConnection, v: usize, n: usize) -> hrmap_client::R
 async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) -> Vec<usize> {
     let acked = Arc::new(Mutex::new(start.clone()));
     let mut tasks = Vec::new();
-    for v in 0..VEHICLES {
+    for (v, &first) in start.iter().enumerate() {
         let (url, acked) = (url.clone(), acked.clone());
-        let first = start[v];
         tasks.push(tokio::spawn(async move {
             let Ok(mut conn) = MapConnection::connect(&url).await else {
                 return;
@@ -52,7 +55,10 @@ async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) 
             while Instant::now() < deadline {
                 match upload(&mut conn, v, n).await {
                     Ok(duplicate) => {
-                        assert!(!duplicate || n == first, "v{v}-{n} acknowledged as a duplicate");
+                        assert!(
+                            !duplicate || n == first,
+                            "v{v}-{n} acknowledged as a duplicate"
+                        );
                         n += 1;
                         acked.lock().unwrap()[v] = n;
                     }
@@ -88,8 +94,13 @@ async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
         // The stretch vehicle v drives: x from v*600-4000-40 m, 200 m long, y around -250 m.
         let i0 = ((v as f64 * 600.0 - 4040.0) / 0.3).floor() as i64;
         let j0 = ((-250.0f64 - 40.0) / 0.3).floor() as i64;
-        let got = hrmap_client::commands::region(&mut conn, "crash", i0, j0, 700, 270).await.unwrap();
-        assert!(got == expected.region(i0, j0, 700, 270).unwrap(), "vehicle {v}'s area differs");
+        let got = hrmap_client::commands::region(&mut conn, "crash", i0, j0, 700, 270)
+            .await
+            .unwrap();
+        assert!(
+            got == expected.region(i0, j0, 700, 270).unwrap(),
+            "vehicle {v}'s area differs"
+        );
     }
 }
 
@@ -112,11 +123,18 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
             tokio::time::sleep(kill_after).await;
             s.kill9();
         });
-        acked = drive_until_failure(url, acked.clone(), Instant::now() + Duration::from_secs(30)).await;
+        acked =
+            drive_until_failure(url, acked.clone(), Instant::now() + Duration::from_secs(30)).await;
         killer.await.unwrap();
-        eprintln!("round {round}: {} uploads acknowledged before the kill", acked.iter().sum::<usize>());
+        eprintln!(
+            "round {round}: {} uploads acknowledged before the kill",
+            acked.iter().sum::<usize>()
+        );
         assert!(acked.iter().sum::<usize>() > 0);
-        server = Some(ServerProcess::start(&db, &["--checkpoint-interval-ms", "150"]));
+        server = Some(ServerProcess::start(
+            &db,
+            &["--checkpoint-interval-ms", "150"],
+        ));
         // Whatever was in flight at the kill was committed or not: resending it (same id) settles
         // it either way; the next upload of each vehicle must then be new.
         let url = server.as_ref().unwrap().url();
@@ -125,7 +143,10 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
             upload(&mut conn, v, *count).await.unwrap();
             *count += 1;
             // An upload acknowledged before the kill is a duplicate now.
-            assert!(upload(&mut conn, v, 0).await.unwrap(), "v{v}-0 applied twice");
+            assert!(
+                upload(&mut conn, v, 0).await.unwrap(),
+                "v{v}-0 applied twice"
+            );
         }
         assert_map_equals(&url, &reference(&acked), acked.iter().sum()).await;
     }
@@ -161,7 +182,10 @@ async fn restart_restores_the_exact_map() {
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
     let mut more = acked.clone();
     for (v, count) in more.iter_mut().enumerate() {
-        assert!(upload(&mut conn, v, 3).await.unwrap(), "a stored upload id is remembered");
+        assert!(
+            upload(&mut conn, v, 3).await.unwrap(),
+            "a stored upload id is remembered"
+        );
         assert!(!upload(&mut conn, v, *count).await.unwrap());
         *count += 1;
     }

@@ -2,9 +2,7 @@
 
 use std::time::Duration;
 
-use hrmap_core::{
-    decompress_exact, LocalRaster, Policy, PolicyKind, Pose2, TileKey, CHANNELS,
-};
+use hrmap_core::{decompress_exact, LocalRaster, Policy, PolicyKind, Pose2, TileKey, CHANNELS};
 use hrmap_proto::v1::map_service_client::MapServiceClient;
 use hrmap_proto::v1::{self, get_tiles_request::Selector};
 use hrmap_proto::{policy_from_wire, policy_to_wire};
@@ -142,7 +140,12 @@ impl MapConnection {
     /// All maps.
     pub async fn list_maps(&mut self) -> Result<Vec<MapInfo>> {
         let reply = self.inner.list_maps(v1::ListMapsRequest {}).await?;
-        reply.into_inner().maps.into_iter().map(TryInto::try_into).collect()
+        reply
+            .into_inner()
+            .maps
+            .into_iter()
+            .map(TryInto::try_into)
+            .collect()
     }
 
     /// Uploads a raster (bit-packed, zstd-compressed when `compress`); returns once durable.

@@ -10,7 +10,11 @@ use hrmap_client::{read_poses, MapConnection, RetryPolicy};
 use hrmap_core::{Policy, PolicyKind, CHANNELS, LOCAL_COLS, LOCAL_ROWS};
 
 #[derive(Parser)]
-#[command(name = "hrmap", version, about = "HRMap client: maps, uploads, priors, regions")]
+#[command(
+    name = "hrmap",
+    version,
+    about = "HRMap client: maps, uploads, priors, regions"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -243,7 +247,11 @@ async fn map_command(command: MapCommand) -> anyhow::Result<()> {
             p.params.initial = initial.unwrap_or(p.params.initial);
             p.validate()?;
             let info = connect(&server).await?.create_map(&name, &p).await?;
-            println!("created map '{}' with policy {}", info.name, describe(&info.policy));
+            println!(
+                "created map '{}' with policy {}",
+                info.name,
+                describe(&info.policy)
+            );
         }
         MapCommand::List { server } => {
             for m in connect(&server).await?.list_maps().await? {

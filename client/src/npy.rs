@@ -100,7 +100,10 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| bad(path, format!("bad shape entry '{s}'"))))
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| bad(path, format!("bad shape entry '{s}'")))
+        })
         .collect::<Result<Vec<_>>>()?;
     let count: usize = shape.iter().product();
     let data = &bytes[start + header_len..];
@@ -175,7 +178,7 @@ mod tests {
     fn round_trip() {
         let data: Vec<u8> = (0..24).collect();
         let bytes = encode(&[2, 3, 4], Dtype::U8, &data);
-        assert_eq!(bytes.len() % 64, 24 % 64);
+        assert_eq!((bytes.len() - 24) % 64, 0, "data starts on a 64-byte boundary");
         let a = parse(Path::new("x.npy"), &bytes).unwrap();
         assert_eq!(a.shape, vec![2, 3, 4]);
         assert_eq!(a.data, data);

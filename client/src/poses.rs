@@ -12,15 +12,21 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
         path: path.display().to_string(),
         reason: format!("line {line}: {reason}"),
     };
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
     let (_, header) = lines
         .next()
         .ok_or_else(|| bad(1, "empty file; expected the header 'x,y,yaw'".into()))?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
     let find = |name: &str| {
-        cols.iter()
-            .position(|c| *c == name)
-            .ok_or_else(|| bad(1, format!("header '{header}' has no column '{name}' (expected 'x,y,yaw')")))
+        cols.iter().position(|c| *c == name).ok_or_else(|| {
+            bad(
+                1,
+                format!("header '{header}' has no column '{name}' (expected 'x,y,yaw')"),
+            )
+        })
     };
     let (ix, iy, iyaw) = (find("x")?, find("y")?, find("yaw")?);
     lines

@@ -23,7 +23,8 @@ pub fn compress(data: &[u8], level: i32) -> Vec<u8> {
         }
         let (_, c) = cell.as_mut().expect("compressor just set");
         // Compressing an in-memory buffer cannot fail short of allocation failure.
-        c.compress(data).expect("zstd compression of an in-memory buffer")
+        c.compress(data)
+            .expect("zstd compression of an in-memory buffer")
     })
 }
 
@@ -40,7 +41,9 @@ pub fn decompress_exact(
             if cell.is_none() {
                 *cell = Some(zstd::bulk::Decompressor::new()?);
             }
-            cell.as_mut().expect("decompressor just set").decompress(data, expected)
+            cell.as_mut()
+                .expect("decompressor just set")
+                .decompress(data, expected)
         })
         .map_err(|e| CoreError::Zstd {
             what,

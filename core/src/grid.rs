@@ -45,6 +45,7 @@ pub fn floor_div_res_approx(v: f64) -> (i64, bool) {
 
 /// [`floor_div_res_approx`] with the floor as an (integral) f64, for loops that stay in floats.
 #[inline(always)]
+#[allow(clippy::manual_range_contains)] // `|` on comparisons keeps callers' loops branch-free
 pub fn floor_div_res_approx_f64(v: f64) -> (f64, bool) {
     let q = v * INV_RES;
     let f = ((q - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;

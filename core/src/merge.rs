@@ -2,9 +2,8 @@
 //! local window is updated once per upload and channel from the local value it maps to.
 
 use crate::{
-    f64_int_bits, fast_floor, floor_div_res, MergeLut, PixelMasks, Pose2,
-    Tile, TileKey, LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M,
-    TILE_PLANE, TILE_PX,
+    f64_int_bits, fast_floor, floor_div_res, MergeLut, PixelMasks, Pose2, Tile, TileKey,
+    LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
 };
 
 const INV_RES: f64 = 1.0 / RES_M;
@@ -84,6 +83,7 @@ pub fn merge_into_tile(
 
 /// The kernel; inlined into the dispatcher's per-CPU-feature copies.
 #[inline(always)]
+#[allow(clippy::manual_range_contains)] // `&`/`|` on comparisons keep the loop branch-free
 pub(crate) fn merge_into_tile_impl(
     tile: &mut Tile,
     key: TileKey,
@@ -183,7 +183,11 @@ pub(crate) fn merge_into_tile_impl(
         for (k, plane) in data.chunks_exact_mut(TILE_PLANE).enumerate() {
             let bit = 1u8 << k;
             for (v, &m) in plane[base..base + len].iter_mut().zip(mrow.iter()) {
-                let new = if m & bit != 0 { seen.apply(*v) } else { unseen.apply(*v) };
+                let new = if m & bit != 0 {
+                    seen.apply(*v)
+                } else {
+                    unseen.apply(*v)
+                };
                 *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
             }
         }

@@ -169,7 +169,8 @@ impl Policy {
             ],
         };
         let lut = MergeLut { table, ops };
-        debug_assert!((0..=255u8).all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)])));
+        debug_assert!((0..=255u8)
+            .all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)])));
         lut
     }
 }
@@ -248,7 +249,13 @@ mod tests {
     #[test]
     fn byte_ops_equal_the_table_for_every_value() {
         for base in [Policy::paper(), Policy::hrmapnet()] {
-            for (s_plus, s_minus, initial) in [(30, 1, 0), (255, 255, 0), (200, 50, 3), (7, 0, 100), (0, 9, 240)] {
+            for (s_plus, s_minus, initial) in [
+                (30, 1, 0),
+                (255, 255, 0),
+                (200, 50, 3),
+                (7, 0, 100),
+                (0, 9, 240),
+            ] {
                 let mut p = base;
                 p.params.s_plus = s_plus;
                 p.params.s_minus = s_minus;
@@ -256,7 +263,11 @@ mod tests {
                 let lut = p.lut();
                 for v in 0..=255u8 {
                     for m in 0..2 {
-                        assert_eq!(lut.ops[m].apply(v), lut.table[m][usize::from(v)], "{p:?} v={v} m={m}");
+                        assert_eq!(
+                            lut.ops[m].apply(v),
+                            lut.table[m][usize::from(v)],
+                            "{p:?} v={v} m={m}"
+                        );
                     }
                 }
             }

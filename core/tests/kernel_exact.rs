@@ -7,7 +7,13 @@ use hrmap_core::{
 };
 
 /// DESIGN.md's update, literally: for every pixel of the tile, map its centre into the window.
-fn naive(tile: &mut Tile, key: TileKey, pose: &Pose2, raster: &LocalRaster, policy: &Policy) -> usize {
+fn naive(
+    tile: &mut Tile,
+    key: TileKey,
+    pose: &Pose2,
+    raster: &LocalRaster,
+    policy: &Policy,
+) -> usize {
     let (c, s) = (pose.yaw_rad.cos(), pose.yaw_rad.sin());
     let mut n = 0;
     for jl in 0..256usize {
@@ -63,7 +69,7 @@ fn optimized_kernel_equals_naive_update_everywhere() {
                 x ^= x << 13;
                 x ^= x >> 7;
                 x ^= x << 17;
-                raster.set(k, r, c, u8::from(x % 3 == 0));
+                raster.set(k, r, c, u8::from(x.is_multiple_of(3)));
             }
         }
     }
@@ -73,16 +79,28 @@ fn optimized_kernel_equals_naive_update_everywhere() {
         for pose in poses() {
             for key in footprint_tiles(&pose) {
                 // Start from a non-trivial tile so both ends of the rule are exercised.
-                let start = Tile::from_bytes((0..196_608u32).map(|i| (i * 37 % 256) as u8).collect()).unwrap();
+                let start =
+                    Tile::from_bytes((0..196_608u32).map(|i| (i * 37 % 256) as u8).collect())
+                        .unwrap();
                 let mut expected = start.clone();
                 let n_naive = naive(&mut expected, key, &pose, &raster, &policy);
                 let mut fast = start.clone();
                 let n_fast = merge_into_tile(&mut fast, key, &pose, &masks, &lut);
                 let mut base = start.clone();
                 let n_base = merge_into_tile_baseline(&mut base, key, &pose, &masks, &lut);
-                assert_eq!((n_fast, n_base), (n_naive, n_naive), "pixel count, pose {pose:?} tile {key}");
-                assert!(fast == expected, "dispatched kernel differs: pose {pose:?} tile {key}");
-                assert!(base == expected, "baseline kernel differs: pose {pose:?} tile {key}");
+                assert_eq!(
+                    (n_fast, n_base),
+                    (n_naive, n_naive),
+                    "pixel count, pose {pose:?} tile {key}"
+                );
+                assert!(
+                    fast == expected,
+                    "dispatched kernel differs: pose {pose:?} tile {key}"
+                );
+                assert!(
+                    base == expected,
+                    "baseline kernel differs: pose {pose:?} tile {key}"
+                );
             }
         }
     }

@@ -1,8 +1,8 @@
 //! Property tests of the core against DESIGN.md's formulas, written out independently here.
 
 use hrmap_core::{
-    LocalRaster, PixelMasks, Policy, PolicyKind, PolicyParams, Pose2, TileKey, TileMap,
-    LOCAL_COLS, LOCAL_ROWS, RES_M,
+    LocalRaster, PixelMasks, Policy, PolicyKind, PolicyParams, Pose2, TileKey, TileMap, LOCAL_COLS,
+    LOCAL_ROWS, RES_M,
 };
 use proptest::prelude::*;
 
@@ -221,7 +221,11 @@ fn saturation_at_both_ends() {
     let mut h = TileMap::new(strong);
     repeat(&mut h, &pose, &ones, 1, &mut seq);
     assert_eq!(h.value(1, i, j), 203);
-    assert_eq!(h.value(0, i, j), 2, "v = max(3, 3) - 50 clamps to v_min = 2");
+    assert_eq!(
+        h.value(0, i, j),
+        2,
+        "v = max(3, 3) - 50 clamps to v_min = 2"
+    );
     let mut top = strong;
     top.params.initial = 100;
     let mut h = TileMap::new(top);

@@ -13,7 +13,10 @@ use hrmap_core::{LocalRaster, Policy, Pose2};
 use tokio::sync::{oneshot, Mutex};
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
 }
 
 /// A sparse raster like a real one: a few lines of elements (about 4% of the pixels).

@@ -35,7 +35,10 @@ pub async fn checkpoint_all(
         })
         .await
         .expect("tile encoding panicked");
-        let rows: Vec<_> = encoded.iter().map(|(k, v, z, _)| (*k, *v, z.clone())).collect();
+        let rows: Vec<_> = encoded
+            .iter()
+            .map(|(k, v, z, _)| (*k, *v, z.clone()))
+            .collect();
         store.write_checkpoint(map.id, &rows, watermark).await?;
         for (_, version, _, cell) in &encoded {
             cell.mark_persisted(*version);
@@ -68,6 +71,8 @@ pub async fn checkpoint_loop(
     }
     match checkpoint_all(&store, &registry, &merged_seq, &metrics).await {
         Ok(n) => tracing::info!(tiles = n, "final checkpoint written"),
-        Err(e) => tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload"),
+        Err(e) => {
+            tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload")
+        }
     }
 }

@@ -92,7 +92,14 @@ impl MapServiceImpl {
             return Err(ServerError::MapExists(req.name));
         }
         let row = self.store.create_map(&req.name, &policy).await?;
-        let map = Arc::new(MapState::new(row.id, row.name, policy, HashMap::new(), 0, 0));
+        let map = Arc::new(MapState::new(
+            row.id,
+            row.name,
+            policy,
+            HashMap::new(),
+            0,
+            0,
+        ));
         self.registry.insert(map.clone());
         tracing::info!(map = %map.name, policy = policy.kind.as_str(), "map created");
         Ok(map_to_wire(&map))
@@ -201,7 +208,10 @@ impl MapServiceImpl {
 /// The tiles a region overlaps (empty for an invalid region, which `read_region` rejects).
 fn region_tiles(i0: i64, j0: i64, width: u32, height: u32) -> Vec<TileKey> {
     let limit = i64::from(i32::MAX) * hrmap_core::TILE_PX;
-    let (i1, j1) = (i0.saturating_add(i64::from(width)), j0.saturating_add(i64::from(height)));
+    let (i1, j1) = (
+        i0.saturating_add(i64::from(width)),
+        j0.saturating_add(i64::from(height)),
+    );
     if width == 0 || height == 0 || [i0, j0, i1, j1].iter().any(|v| v.abs() > limit) {
         return Vec::new();
     }

@@ -66,7 +66,12 @@ impl Ingest {
     }
 
     /// Commits and merges one upload; returns once it is durable and applied.
-    pub async fn submit(&self, map: Arc<MapState>, row: NewUpload, masks: PixelMasks) -> Result<Committed> {
+    pub async fn submit(
+        &self,
+        map: Arc<MapState>,
+        row: NewUpload,
+        masks: PixelMasks,
+    ) -> Result<Committed> {
         let (reply, rx) = oneshot::channel();
         let job = Job {
             map,
@@ -131,7 +136,9 @@ async fn commit_loop(
                 let msg = e.to_string();
                 for job in batch {
                     metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
-                    let _ = job.reply.send(Err(ServerError::Store(sqlx::Error::Protocol(msg.clone()))));
+                    let _ = job
+                        .reply
+                        .send(Err(ServerError::Store(sqlx::Error::Protocol(msg.clone()))));
                 }
             }
         }
@@ -163,7 +170,12 @@ async fn merge_loop(
             .await
             .expect("merge task panicked");
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());
-        if let Some(max) = committed.iter().filter(|c| !c.duplicate).map(|c| c.seq).max() {
+        if let Some(max) = committed
+            .iter()
+            .filter(|c| !c.duplicate)
+            .map(|c| c.seq)
+            .max()
+        {
             merged_seq.fetch_max(max, Ordering::AcqRel);
         }
         for ((reply, received), c) in replies.into_iter().zip(committed) {

@@ -42,8 +42,7 @@ enum Command {
 async fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -65,10 +64,16 @@ async fn main() -> anyhow::Result<()> {
     config.checkpoint_interval = Duration::from_millis(checkpoint_interval_ms.max(1));
     config.max_message_bytes = max_message_bytes;
     config.max_batch = max_batch;
-    hrmap_server::run(config, grpc_listener, http_listener, shutdown_signal(), |addrs| {
-        // One line on stdout for scripts and tests that bind port 0.
-        println!("hrmap-server ready grpc={} http={}", addrs.grpc, addrs.http);
-    })
+    hrmap_server::run(
+        config,
+        grpc_listener,
+        http_listener,
+        shutdown_signal(),
+        |addrs| {
+            // One line on stdout for scripts and tests that bind port 0.
+            println!("hrmap-server ready grpc={} http={}", addrs.grpc, addrs.http);
+        },
+    )
     .await
     .context("hrmap-server failed")
 }

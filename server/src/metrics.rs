@@ -102,7 +102,10 @@ impl Metrics {
     pub fn render(&self, maps: &[(String, usize, u64)]) -> String {
         let mut out = String::new();
         let counter = |out: &mut String, name: &str, help: &str, v: u64| {
-            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}");
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
+            );
         };
         let _ = writeln!(
             out,
@@ -126,7 +129,11 @@ impl Metrics {
         for (code, c) in self.errors.iter().enumerate() {
             let v = c.load(Ordering::Relaxed);
             if v > 0 {
-                let _ = writeln!(out, "hrmap_grpc_errors_total{{code=\"{:?}\"}} {v}", tonic::Code::from(code as i32));
+                let _ = writeln!(
+                    out,
+                    "hrmap_grpc_errors_total{{code=\"{:?}\"}} {v}",
+                    tonic::Code::from(code as i32)
+                );
             }
         }
         counter(

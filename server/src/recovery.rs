@@ -14,14 +14,25 @@ use crate::store::{MapRow, Store};
 const REPLAY_BATCH: usize = 1024;
 
 /// Loads one map; returns it and how many uploads were replayed.
-pub async fn load_map(store: &Store, row: &MapRow, workers: usize) -> Result<(Arc<MapState>, usize)> {
+pub async fn load_map(
+    store: &Store,
+    row: &MapRow,
+    workers: usize,
+) -> Result<(Arc<MapState>, usize)> {
     let mut tiles = TileTable::new();
     for (key, version, zstd) in store.load_tiles(row.id).await? {
         let tile = Tile::decode_zstd(&zstd)
             .map_err(|e| ServerError::Corrupt(format!("map '{}' tile {key}: {e}", row.name)))?;
         tiles.insert(key, Arc::new(TileCell::stored(tile, version, zstd)));
     }
-    let map = Arc::new(MapState::new(row.id, row.name.clone(), row.policy, tiles, 0, 0));
+    let map = Arc::new(MapState::new(
+        row.id,
+        row.name.clone(),
+        row.policy,
+        tiles,
+        0,
+        0,
+    ));
     let pending = store.uploads_after(row.id, row.checkpoint_seq).await?;
     let replayed = pending.len();
     for chunk in pending.chunks(REPLAY_BATCH) {

@@ -104,7 +104,14 @@ pub struct MapState {
 
 impl MapState {
     /// A map with the given tiles and counters.
-    pub fn new(id: i64, name: String, policy: Policy, tiles: TileTable, uploads: u64, last_seq: u64) -> Self {
+    pub fn new(
+        id: i64,
+        name: String,
+        policy: Policy,
+        tiles: TileTable,
+        uploads: u64,
+        last_seq: u64,
+    ) -> Self {
         Self {
             id,
             name,
@@ -134,7 +141,12 @@ impl MapState {
         table
             .entry(key)
             .or_insert_with(|| {
-                Arc::new(TileCell::new(Tile::filled(self.policy.params.initial), 0, None, 0))
+                Arc::new(TileCell::new(
+                    Tile::filled(self.policy.params.initial),
+                    0,
+                    None,
+                    0,
+                ))
             })
             .clone()
     }
@@ -250,4 +262,3 @@ impl Registry {
         maps
     }
 }
-

@@ -189,10 +189,11 @@ impl Store {
 
     /// Upload count and last sequence number of a map.
     pub async fn map_counts(&self, map_id: i64) -> Result<MapCounts> {
-        let row = sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = ?")
-            .bind(map_id)
-            .fetch_one(&self.pool)
-            .await?;
+        let row =
+            sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = ?")
+                .bind(map_id)
+                .fetch_one(&self.pool)
+                .await?;
         Ok(MapCounts {
             uploads: row.get::<i64, _>(0) as u64,
             last_seq: row.get::<i64, _>(1) as u64,
@@ -215,7 +216,9 @@ impl Store {
         let mut out: Vec<Option<Committed>> = vec![None; batch.len()];
         let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
         for (n, u) in batch.iter().enumerate() {
-            first_of.entry((u.map_id, u.upload_id.as_str())).or_insert(n);
+            first_of
+                .entry((u.map_id, u.upload_id.as_str()))
+                .or_insert(n);
         }
         let mut order: Vec<usize> = first_of.values().copied().collect();
         order.sort_unstable();

@@ -58,7 +58,13 @@ impl TestServer {
     }
 }
 
-fn request(map: &str, id: &str, pose: Option<v1::Pose>, raster: Vec<u8>, zstd: bool) -> v1::UploadRequest {
+fn request(
+    map: &str,
+    id: &str,
+    pose: Option<v1::Pose>,
+    raster: Vec<u8>,
+    zstd: bool,
+) -> v1::UploadRequest {
     v1::UploadRequest {
         map: map.into(),
         vehicle_id: "veh".into(),
@@ -71,7 +77,11 @@ fn request(map: &str, id: &str, pose: Option<v1::Pose>, raster: Vec<u8>, zstd: b
 }
 
 fn wire_pose(x: f64, y: f64, yaw: f64) -> Option<v1::Pose> {
-    Some(v1::Pose { x_m: x, y_m: y, yaw_rad: yaw })
+    Some(v1::Pose {
+        x_m: x,
+        y_m: y,
+        yaw_rad: yaw,
+    })
 }
 
 #[track_caller]
@@ -100,29 +110,117 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing() {
     use tonic::Code::*;
 
     // Map names and policies.
-    assert_status(conn.create_map("", &Policy::paper()).await, InvalidArgument, "empty");
-    assert_status(conn.create_map("a/b", &Policy::paper()).await, InvalidArgument, "'/'");
-    assert_status(conn.create_map("m", &Policy::hrmapnet()).await, AlreadyExists, "already exists");
+    assert_status(
+        conn.create_map("", &Policy::paper()).await,
+        InvalidArgument,
+        "empty",
+    );
+    assert_status(
+        conn.create_map("a/b", &Policy::paper()).await,
+        InvalidArgument,
+        "'/'",
+    );
+    assert_status(
+        conn.create_map("m", &Policy::hrmapnet()).await,
+        AlreadyExists,
+        "already exists",
+    );
     let mut bad_policy = Policy::paper();
     bad_policy.params.v_min = 10;
-    assert_status(conn.create_map("p", &bad_policy).await, InvalidArgument, "initial");
+    assert_status(
+        conn.create_map("p", &bad_policy).await,
+        InvalidArgument,
+        "initial",
+    );
     assert_status(conn.get_map("nope").await, NotFound, "'nope' not found");
 
     // Uploads.
     let cases: Vec<(v1::UploadRequest, tonic::Code, &str)> = vec![
-        (request("m", "a", pose(), good[..7499].to_vec(), false), InvalidArgument, "7500"),
-        (request("m", "b", pose(), [good.clone(), vec![0]].concat(), false), InvalidArgument, "7500"),
-        (request("m", "c", pose(), b"\x28\xb5\x2f\xfdgarbage".to_vec(), true), InvalidArgument, "zstd"),
+        (
+            request("m", "a", pose(), good[..7499].to_vec(), false),
+            InvalidArgument,
+            "7500",
+        ),
+        (
+            request("m", "b", pose(), [good.clone(), vec![0]].concat(), false),
+            InvalidArgument,
+            "7500",
+        ),
+        (
+            request("m", "c", pose(), b"\x28\xb5\x2f\xfdgarbage".to_vec(), true),
+            InvalidArgument,
+            "zstd",
+        ),
         // A bomb: 40 bytes that expand to 10 MB.
-        (request("m", "d", pose(), hrmap_core::compress(&vec![0; 10_000_000], 19), true), InvalidArgument, "7500"),
-        (request("m", "e", pose(), hrmap_core::compress(&good[..7000], 1), true), InvalidArgument, "7500"),
-        (request("m", "f", wire_pose(f64::NAN, 0.0, 0.0), good.clone(), false), InvalidArgument, "x_m"),
-        (request("m", "g", wire_pose(0.0, f64::INFINITY, 0.0), good.clone(), false), InvalidArgument, "y_m"),
-        (request("m", "h", wire_pose(0.0, 0.0, f64::NEG_INFINITY), good.clone(), false), InvalidArgument, "yaw_rad"),
-        (request("m", "i", wire_pose(1e12, 0.0, 0.0), good.clone(), false), InvalidArgument, "range"),
-        (request("m", "j", None, good.clone(), false), InvalidArgument, "pose"),
-        (request("m", "", pose(), good.clone(), false), InvalidArgument, "upload_id"),
-        (request("missing", "k", pose(), good.clone(), false), NotFound, "'missing' not found"),
+        (
+            request(
+                "m",
+                "d",
+                pose(),
+                hrmap_core::compress(&vec![0; 10_000_000], 19),
+                true,
+            ),
+            InvalidArgument,
+            "7500",
+        ),
+        (
+            request(
+                "m",
+                "e",
+                pose(),
+                hrmap_core::compress(&good[..7000], 1),
+                true,
+            ),
+            InvalidArgument,
+            "7500",
+        ),
+        (
+            request("m", "f", wire_pose(f64::NAN, 0.0, 0.0), good.clone(), false),
+            InvalidArgument,
+            "x_m",
+        ),
+        (
+            request(
+                "m",
+                "g",
+                wire_pose(0.0, f64::INFINITY, 0.0),
+                good.clone(),
+                false,
+            ),
+            InvalidArgument,
+            "y_m",
+        ),
+        (
+            request(
+                "m",
+                "h",
+                wire_pose(0.0, 0.0, f64::NEG_INFINITY),
+                good.clone(),
+                false,
+            ),
+            InvalidArgument,
+            "yaw_rad",
+        ),
+        (
+            request("m", "i", wire_pose(1e12, 0.0, 0.0), good.clone(), false),
+            InvalidArgument,
+            "range",
+        ),
+        (
+            request("m", "j", None, good.clone(), false),
+            InvalidArgument,
+            "pose",
+        ),
+        (
+            request("m", "", pose(), good.clone(), false),
+            InvalidArgument,
+            "upload_id",
+        ),
+        (
+            request("missing", "k", pose(), good.clone(), false),
+            NotFound,
+            "'missing' not found",
+        ),
     ];
     for (req, code, needle) in cases {
         assert_status(conn.upload_raw(req).await, code, needle);
@@ -137,18 +235,37 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing() {
     }
 
     // Tiles and regions.
-    assert_status(conn.get_region("m", 0, 0, 0, 5).await, InvalidArgument, "empty");
-    assert_status(conn.get_region("m", 0, 0, 5000, 5000).await, InvalidArgument, "exceeds");
-    assert_status(conn.get_region("m", i64::MAX - 10, 0, 5, 5).await, InvalidArgument, "range");
+    assert_status(
+        conn.get_region("m", 0, 0, 0, 5).await,
+        InvalidArgument,
+        "empty",
+    );
+    assert_status(
+        conn.get_region("m", 0, 0, 5000, 5000).await,
+        InvalidArgument,
+        "exceeds",
+    );
+    assert_status(
+        conn.get_region("m", i64::MAX - 10, 0, 5, 5).await,
+        InvalidArgument,
+        "range",
+    );
     let keys = TileSelector::Keys((0..300).map(|i| hrmap_core::TileKey::new(i, 0)).collect());
-    assert_status(conn.get_tiles("m", &keys, &[]).await, InvalidArgument, "at most");
+    assert_status(
+        conn.get_tiles("m", &keys, &[]).await,
+        InvalidArgument,
+        "at most",
+    );
     let origin = TileSelector::Pose(Pose2::new(0.0, 0.0, 0.0).unwrap());
     assert_status(conn.get_tiles("zz", &origin, &[]).await, NotFound, "'zz'");
 
     // Nothing changed, and a good upload still works.
     let info = conn.get_map("m").await.unwrap();
     assert_eq!((info.uploads, info.tiles), (0, 0));
-    assert_eq!(conn.get_region("m", -200, -200, 400, 400).await.unwrap(), before);
+    assert_eq!(
+        conn.get_region("m", -200, -200, 400, 400).await.unwrap(),
+        before
+    );
     let raster = ones();
     let up = Upload {
         map: "m",
@@ -192,18 +309,30 @@ async fn uploads_are_idempotent_and_tiles_travel_only_when_changed() {
     let reply = conn.get_tiles("m", &sel, &[]).await.unwrap();
     assert_eq!(reply.tiles.len(), 4);
     let have: Vec<_> = reply.tiles.iter().map(|(k, v, _)| (*k, *v)).collect();
-    assert!(conn.get_tiles("m", &sel, &have).await.unwrap().tiles.is_empty());
+    assert!(conn
+        .get_tiles("m", &sel, &have)
+        .await
+        .unwrap()
+        .tiles
+        .is_empty());
     // An upload far east changes only tile (1, 0)... and those it covers; the others stay.
     let east = Pose2::new(100.0, 30.0, 0.0).unwrap();
     conn.upload(&up("u2", east), true).await.unwrap();
     let reply = conn.get_tiles("m", &sel, &have).await.unwrap();
     let changed: Vec<_> = reply.tiles.iter().map(|(k, _, _)| *k).collect();
     let east_tiles = hrmap_core::covering_tiles(&east);
-    assert!(changed.iter().all(|k| east_tiles.contains(k)), "{changed:?}");
+    assert!(
+        changed.iter().all(|k| east_tiles.contains(k)),
+        "{changed:?}"
+    );
     // By list, including a tile never written (version 0, not sent).
     let far = hrmap_core::TileKey::new(-1000, 1000);
     let reply = conn
-        .get_tiles("m", &TileSelector::Keys(vec![far, hrmap_core::TileKey::new(0, 0)]), &[])
+        .get_tiles(
+            "m",
+            &TileSelector::Keys(vec![far, hrmap_core::TileKey::new(0, 0)]),
+            &[],
+        )
         .await
         .unwrap();
     assert_eq!(reply.tiles.len(), 1);
@@ -228,14 +357,21 @@ async fn health_and_http_endpoints() {
         .unwrap()
         .into_inner()
         .status;
-    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    assert_eq!(
+        status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
     let (code, body) = http_get(server.http, "/readyz").await;
     assert_eq!((code, body.as_str()), (200, "ready\n"));
     let (code, body) = http_get(server.http, "/maps/x/tiles/a/b.png").await;
     assert_eq!(code, 400, "{body}");
     let (code, body) = http_get(server.http, "/metrics").await;
     assert_eq!(code, 200);
-    for name in ["hrmap_uploads_total", "hrmap_upload_latency_seconds_bucket", "hrmap_commit_seconds_count"] {
+    for name in [
+        "hrmap_uploads_total",
+        "hrmap_upload_latency_seconds_bucket",
+        "hrmap_commit_seconds_count",
+    ] {
         assert!(body.contains(name), "{name} missing from /metrics");
     }
     assert_eq!(PACKED_LEN, 7500);
@@ -252,6 +388,9 @@ async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
     s.read_to_end(&mut buf).await.unwrap();
     let text = String::from_utf8_lossy(&buf).to_string();
     let code = text.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = text.split_once("\r\n\r\n").map(|x| x.1.to_owned()).unwrap_or_default();
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|x| x.1.to_owned())
+        .unwrap_or_default();
     (code, body)
 }

@@ -109,7 +109,11 @@ impl ServerProcess {
         assert!(status.success());
         let exit = self.child.wait().expect("wait for hrmap-server");
         let errs: Vec<String> = self.stderr.try_iter().collect();
-        assert!(exit.success(), "hrmap-server exited with {exit}: {}", errs.join("\n"));
+        assert!(
+            exit.success(),
+            "hrmap-server exited with {exit}: {}",
+            errs.join("\n")
+        );
     }
 
     /// A plain HTTP/1.1 GET on the server's HTTP port: `(status, body)`.
@@ -130,7 +134,11 @@ pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(addr).expect("connect HTTP");
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).expect("read HTTP response");
     let split = buf
@@ -144,7 +152,10 @@ pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
         .and_then(|s| s.parse().ok())
         .expect("HTTP status");
     let mut body = buf[split + 4..].to_vec();
-    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
         body = dechunk(&body);
     }
     (status, body)
@@ -152,11 +163,9 @@ pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
 
 fn dechunk(mut data: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
-    loop {
-        let Some(eol) = data.windows(2).position(|w| w == b"\r\n") else {
-            break;
-        };
-        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
+    while let Some(eol) = data.windows(2).position(|w| w == b"\r\n") {
+        let size =
+            usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
         if size == 0 {
             break;
         }
