@@ -178,7 +178,11 @@ mod tests {
     fn round_trip() {
         let data: Vec<u8> = (0..24).collect();
         let bytes = encode(&[2, 3, 4], Dtype::U8, &data);
-        assert_eq!((bytes.len() - 24) % 64, 0, "data starts on a 64-byte boundary");
+        assert_eq!(
+            (bytes.len() - 24) % 64,
+            0,
+            "data starts on a 64-byte boundary"
+        );
         let a = parse(Path::new("x.npy"), &bytes).unwrap();
         assert_eq!(a.shape, vec![2, 3, 4]);
         assert_eq!(a.data, data);

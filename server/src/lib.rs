@@ -124,10 +124,17 @@ pub async fn run(
     health_reporter
         .set_serving::<MapServiceServer<grpc::MapServiceImpl>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(hrmap_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(hrmap_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_builder()
         .build_v1()
+        .map_err(|e| ServerError::Serve(e.to_string()))?;
+    // Older tools (grpcurl before v1 support) ask v1alpha.
+    let reflection_alpha = reflection_builder()
+        .build_v1alpha()
         .map_err(|e| ServerError::Serve(e.to_string()))?;
     let ready = Arc::new(AtomicBool::new(true));
     let http_state = http::HttpState {
@@ -149,6 +156,7 @@ pub async fn run(
     let grpc_server = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_alpha)
         .add_service(
             MapServiceServer::new(service)
                 .max_decoding_message_size(config.max_message_bytes)

@@ -361,6 +361,29 @@ async fn health_and_http_endpoints() {
         status,
         tonic_health::pb::health_check_response::ServingStatus::Serving as i32
     );
+    // Reflection lists the API, as grpcurl asks it.
+    use tonic_reflection::pb::v1::{
+        server_reflection_client::ServerReflectionClient,
+        server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+        ServerReflectionRequest,
+    };
+    let mut reflection = ServerReflectionClient::new(channel);
+    let request = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut replies = reflection
+        .server_reflection_info(tokio_stream::iter(vec![request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let reply = replies.message().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
+        panic!("no service list: {reply:?}");
+    };
+    let names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
+    assert!(names.contains(&"hrmap.v1.MapService"), "{names:?}");
+    assert!(names.contains(&"grpc.health.v1.Health"), "{names:?}");
     let (code, body) = http_get(server.http, "/readyz").await;
     assert_eq!((code, body.as_str()), (200, "ready\n"));
     let (code, body) = http_get(server.http, "/maps/x/tiles/a/b.png").await;
