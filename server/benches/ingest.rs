@@ -2,7 +2,8 @@
 //! `synchronous = FULL`) on loopback gRPC, 64 concurrent uploaders each waiting for its durable
 //! acknowledgement before the next upload. Reports uploads/s and p50/p99 latency.
 //!
-//! Run: `cargo bench -p hrmap-server --bench ingest` (`BENCH_SECS`, `BENCH_UPLOADERS` tune it).
+//! Run: `cargo bench -p hrmap-server --bench ingest` (`BENCH_SECS`, `BENCH_UPLOADERS`,
+//! `BENCH_CONNECTIONS`, `BENCH_MERGE_WORKERS` tune it).
 //! The load generator shares the machine's cores with the server.
 
 use std::sync::Arc;
@@ -52,8 +53,10 @@ fn main() {
         let http_addr = http.local_addr().unwrap();
         let (stop_tx, stop_rx) = oneshot::channel::<()>();
         let (ready_tx, ready_rx) = oneshot::channel();
+        let mut config = hrmap_server::Config::new(db);
+        config.merge_workers = env_or("BENCH_MERGE_WORKERS", 0);
         let server = tokio::spawn(hrmap_server::run(
-            hrmap_server::Config::new(db),
+            config,
             grpc,
             http,
             async move {

@@ -12,8 +12,14 @@ use crate::metrics::Metrics;
 use crate::state::Registry;
 use crate::store::Store;
 
+/// Tiles per checkpoint transaction: small, so upload commits interleave with a checkpoint
+/// instead of waiting for all of it.
+const TILES_PER_TRANSACTION: usize = 8;
+
 /// Writes one checkpoint of every map. Every upload with `seq <= merged_seq` (read first) is in
-/// the tiles collected after it, so stored tiles then include all of them.
+/// the tiles collected after it, so once they are all stored the map's checkpoint can advance to
+/// it. A crash between the tile transactions and the advance leaves some tiles newer than the
+/// checkpoint, which replay handles (it skips uploads at or below a tile's version).
 pub async fn checkpoint_all(
     store: &Store,
     registry: &Registry,
@@ -23,27 +29,27 @@ pub async fn checkpoint_all(
     let watermark = merged_seq.load(Ordering::Acquire);
     let mut written = 0;
     for map in registry.all() {
-        let dirty = map.dirty_tiles();
-        let encoded = tokio::task::spawn_blocking(move || {
-            dirty
-                .into_iter()
-                .map(|(key, cell)| {
-                    let (version, zstd) = cell.zstd();
-                    (key, version, zstd, cell)
-                })
-                .collect::<Vec<_>>()
-        })
-        .await
-        .expect("tile encoding panicked");
-        let rows: Vec<_> = encoded
-            .iter()
-            .map(|(k, v, z, _)| (*k, *v, z.clone()))
-            .collect();
-        store.write_checkpoint(map.id, &rows, watermark).await?;
-        for (_, version, _, cell) in &encoded {
-            cell.mark_persisted(*version);
+        for chunk in map.dirty_tiles().chunks(TILES_PER_TRANSACTION) {
+            let cells = chunk.to_vec();
+            let encoded = tokio::task::spawn_blocking(move || {
+                cells
+                    .into_iter()
+                    .map(|(key, cell)| {
+                        let (version, zstd) = cell.zstd();
+                        (key, version, zstd, cell)
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .await
+            .expect("tile encoding panicked");
+            let rows: Vec<_> = encoded.iter().map(|(k, v, z, _)| (*k, *v, z.clone())).collect();
+            store.write_tiles(map.id, &rows).await?;
+            for (_, version, _, cell) in &encoded {
+                cell.mark_persisted(*version);
+            }
+            written += rows.len();
         }
-        written += rows.len();
+        store.advance_checkpoint(map.id, watermark).await?;
     }
     metrics
         .tiles_checkpointed

@@ -329,19 +329,13 @@ impl Store {
             .collect()
     }
 
-    /// Writes tiles and advances the map's checkpoint, in one transaction.
-    pub async fn write_checkpoint(
+    /// Writes tiles (each only if newer than the stored version), in one transaction.
+    pub async fn write_tiles(
         &self,
         map_id: i64,
         tiles: &[(TileKey, u64, std::sync::Arc<Vec<u8>>)],
-        checkpoint_seq: u64,
     ) -> Result<()> {
         let mut tx = self.pool.begin().await?;
-        sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
-            .bind(checkpoint_seq as i64)
-            .bind(map_id)
-            .execute(&mut *tx)
-            .await?;
         for (key, version, data) in tiles {
             sqlx::query(
                 "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES (?, ?, ?, ?, ?) \
@@ -357,6 +351,16 @@ impl Store {
             .await?;
         }
         tx.commit().await?;
+        Ok(())
+    }
+
+    /// Advances a map's checkpoint: every stored tile includes the uploads up to `seq`.
+    pub async fn advance_checkpoint(&self, map_id: i64, seq: u64) -> Result<()> {
+        sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
+            .bind(seq as i64)
+            .bind(map_id)
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 }
