@@ -42,7 +42,10 @@ pub async fn checkpoint_all(
             })
             .await
             .expect("tile encoding panicked");
-            let rows: Vec<_> = encoded.iter().map(|(k, v, z, _)| (*k, *v, z.clone())).collect();
+            let rows: Vec<_> = encoded
+                .iter()
+                .map(|(k, v, z, _)| (*k, *v, z.clone()))
+                .collect();
             store.write_tiles(map.id, &rows).await?;
             for (_, version, _, cell) in &encoded {
                 cell.mark_persisted(*version);
