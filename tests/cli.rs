@@ -273,3 +273,45 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     assert!(info.contains("uploads=0"), "{info}");
     server.terminate();
 }
+
+#[test]
+fn bad_database_url_and_unreachable_server_get_clear_errors() {
+    let serve = |db: &str| {
+        std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
+            .args([
+                "serve",
+                "--db",
+                db,
+                "--grpc",
+                "127.0.0.1:0",
+                "--http",
+                "127.0.0.1:0",
+            ])
+            .output()
+            .unwrap()
+    };
+    let out = serve("postgres://localhost/none");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unsupported database URL"));
+    let out = serve("sqlite:///nonexistent-dir/for/sure/hrmap.db");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open database"));
+
+    let out = hrmap(&["map", "list", "--server", "127.0.0.1:50051"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("http://HOST:PORT"));
+    // A port nothing listens on (bound, then released).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = hrmap(&[
+        "map",
+        "list",
+        "--server",
+        &format!("http://127.0.0.1:{port}"),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Connection refused"));
+}

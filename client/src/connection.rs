@@ -87,6 +87,18 @@ pub struct TilesReply {
     pub versions: Vec<(TileKey, u64)>,
 }
 
+/// An error and its causes, `outer: inner: ...` (tonic's own message is only "transport error").
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
+}
+
 /// A connection to one server.
 #[derive(Clone)]
 pub struct MapConnection {
@@ -100,11 +112,14 @@ impl MapConnection {
             url: url.to_owned(),
             reason,
         };
+        if !(url.starts_with("http://") || url.starts_with("https://")) {
+            return Err(err("the server URL must look like http://HOST:PORT".into()));
+        }
         let endpoint = Endpoint::from_shared(url.to_owned())
             .map_err(|e| err(format!("invalid URL: {e}")))?
             .connect_timeout(Duration::from_secs(5))
             .tcp_nodelay(true);
-        let channel = endpoint.connect().await.map_err(|e| err(e.to_string()))?;
+        let channel = endpoint.connect().await.map_err(|e| err(error_chain(&e)))?;
         Ok(Self::from_channel(channel))
     }
 

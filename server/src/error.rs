@@ -21,9 +21,18 @@ pub enum ServerError {
     /// A map of that name exists.
     #[error("map '{0}' already exists")]
     MapExists(String),
-    /// The database failed; nothing was acknowledged.
+    /// The database failed; nothing was acknowledged. (Not a `source`: the message already
+    /// carries the cause, and chains would print it twice.)
     #[error("storage error: {0}")]
-    Store(#[from] sqlx::Error),
+    Store(sqlx::Error),
+    /// The database could not be opened or migrated.
+    #[error("cannot open database '{url}': {reason}")]
+    Open {
+        /// The URL given.
+        url: String,
+        /// Why.
+        reason: String,
+    },
     /// Stored data that does not decode (a corrupt database).
     #[error("corrupt stored data: {0}")]
     Corrupt(String),
@@ -44,9 +53,17 @@ impl ServerError {
             }
             Self::MapNotFound(_) => tonic::Code::NotFound,
             Self::MapExists(_) => tonic::Code::AlreadyExists,
-            Self::Store(_) | Self::Corrupt(_) | Self::Serve(_) => tonic::Code::Internal,
+            Self::Store(_) | Self::Open { .. } | Self::Corrupt(_) | Self::Serve(_) => {
+                tonic::Code::Internal
+            }
             Self::ShuttingDown => tonic::Code::Unavailable,
         }
+    }
+}
+
+impl From<sqlx::Error> for ServerError {
+    fn from(e: sqlx::Error) -> Self {
+        Self::Store(e)
     }
 }
 

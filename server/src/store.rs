@@ -88,7 +88,17 @@ pub struct Store {
 impl Store {
     /// Opens (creating if missing) the database at `url` (`sqlite://PATH`) and migrates it.
     pub async fn open(url: &str) -> Result<Self> {
-        let options = SqliteConnectOptions::from_str(url)?
+        if !url.starts_with("sqlite:") {
+            return Err(ServerError::InvalidArgument(format!(
+                "unsupported database URL '{url}': use sqlite://PATH"
+            )));
+        }
+        let open_err = |reason: String| ServerError::Open {
+            url: url.to_owned(),
+            reason,
+        };
+        let options = SqliteConnectOptions::from_str(url)
+            .map_err(|e| open_err(e.to_string()))?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
@@ -97,11 +107,12 @@ impl Store {
         let pool = SqlitePoolOptions::new()
             .max_connections(4)
             .connect_with(options)
-            .await?;
+            .await
+            .map_err(|e| open_err(e.to_string()))?;
         sqlx::migrate!("../migrations")
             .run(&pool)
             .await
-            .map_err(|e| ServerError::Store(e.into()))?;
+            .map_err(|e| open_err(format!("migration failed: {e}")))?;
         Ok(Self { pool })
     }
 
