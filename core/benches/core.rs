@@ -44,20 +44,31 @@ fn random_pose(rng: &mut Rng, side_m: f64) -> Pose2 {
     .expect("finite pose")
 }
 
+/// Runs `f` in rounds of about 0.25 s until `min_time` has passed and reports the median and
+/// the best round (the best is the least disturbed by other load on a shared machine).
 fn measure(name: &str, unit_per: &str, min_time: Duration, mut f: impl FnMut(u64)) {
-    // Warm up, then run batches until `min_time` has passed.
     f(0);
     let start = Instant::now();
     let mut n = 0u64;
-    while start.elapsed() < min_time {
-        f(n);
-        n += 1;
+    let mut rounds: Vec<f64> = Vec::new();
+    while start.elapsed() < min_time || rounds.len() < 3 {
+        let round = Instant::now();
+        let mut k = 0u64;
+        while round.elapsed() < Duration::from_millis(250) {
+            f(n);
+            n += 1;
+            k += 1;
+        }
+        rounds.push(round.elapsed().as_secs_f64() * 1e6 / k as f64);
     }
-    let secs = start.elapsed().as_secs_f64();
+    rounds.sort_by(f64::total_cmp);
+    let (best, median) = (rounds[0], rounds[rounds.len() / 2]);
     println!(
-        "{name}: {n} iterations in {secs:.2} s: {:.1} µs/{unit_per}, {:.0} {unit_per}s/s",
-        secs * 1e6 / n as f64,
-        n as f64 / secs
+        "{name}: median {median:.1} µs/{unit_per} ({:.0} {unit_per}s/s), best {best:.1} µs \
+         ({:.0} {unit_per}s/s), {} rounds",
+        1e6 / median,
+        1e6 / best,
+        rounds.len()
     );
 }
 

@@ -50,15 +50,37 @@ pub fn footprint_tiles(pose: &Pose2) -> Vec<TileKey> {
     out
 }
 
-/// The range of `dx` (map offset from the ego along x, metres) for which `lo < a*dx + b <= hi`
-/// may hold, widened by a pixel; `None` when it holds for no `dx`.
-fn dx_range(a: f64, b: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
-    const SLACK_M: f64 = RES_M;
-    if a.abs() < 1e-12 {
-        return (b > lo - 1e-9 && b <= hi + 1e-9).then_some((f64::MIN, f64::MAX));
+/// One side of the window as a constraint on a row: `lo < a*dx + b <= hi`.
+#[derive(Clone, Copy)]
+struct Side {
+    a: f64,
+    inv_a: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl Side {
+    fn new(a: f64, lo: f64, hi: f64) -> Self {
+        Self {
+            a,
+            inv_a: 1.0 / a,
+            lo,
+            hi,
+        }
     }
-    let (u, v) = ((lo - b) / a, (hi - b) / a);
-    Some((u.min(v) - SLACK_M, u.max(v) + SLACK_M))
+
+    /// The range of `dx` (map offset from the ego along x, metres) where the constraint may
+    /// hold for this `b`, widened by a pixel (a bound, not the exact test); `None` when it holds
+    /// for no `dx`.
+    #[inline(always)]
+    fn dx_range(&self, b: f64) -> Option<(f64, f64)> {
+        const SLACK_M: f64 = RES_M;
+        if self.a.abs() < 1e-12 {
+            return (b > self.lo - 1e-9 && b <= self.hi + 1e-9).then_some((f64::MIN, f64::MAX));
+        }
+        let (u, v) = ((self.lo - b) * self.inv_a, (self.hi - b) * self.inv_a);
+        Some((u.min(v) - SLACK_M, u.max(v) + SLACK_M))
+    }
 }
 
 /// Merges one upload into one tile; returns how many pixels of the tile it updated (0 when the
@@ -105,27 +127,26 @@ pub(crate) fn merge_into_tile_impl(
     let masks = masks.as_slice();
     let [unseen, seen] = lut.ops;
     let data = tile.as_mut_bytes();
-    let width = (i_hi - i_lo + 1) as usize;
-    // Local pixel index r * 100 + c per column of the current row, OUTSIDE outside.
-    let mut local_idx = vec![OUTSIDE; width];
-    let mut mask_row = vec![0u8; width];
+    // Local pixel index r * 100 + c per column of the current row (OUTSIDE outside), and the
+    // masks gathered for them; a row of a tile is at most 256 pixels.
+    let mut local_idx = [OUTSIDE; TILE_PX as usize];
+    let mut mask_row = [0u8; TILE_PX as usize];
     let mut updated = 0usize;
+    // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
+    let side_x = Side::new(c, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M);
+    let side_y = Side::new(-s, -LOCAL_HALF_WIDTH_M, LOCAL_HALF_WIDTH_M);
     for j in j_lo..=j_hi {
         let dy = (j as f64 + 0.5) * RES_M - ty_m;
-        // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
-        let Some((ax, bx)) = dx_range(c, s * dy, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M) else {
-            continue;
-        };
-        let Some((ay, by)) = dx_range(-s, c * dy, -LOCAL_HALF_WIDTH_M, LOCAL_HALF_WIDTH_M) else {
+        let (Some((ax, bx)), Some((ay, by))) = (side_x.dx_range(s * dy), side_y.dx_range(c * dy))
+        else {
             continue;
         };
         let (dx_lo, dx_hi) = (ax.max(ay), bx.min(by));
         if dx_lo > dx_hi {
             continue;
         }
-        let ia = i_lo.max(fast_floor((dx_lo + tx_m) / RES_M) - 1);
-        let ib = i_hi.min(fast_floor((dx_hi + tx_m) / RES_M) + 1);
-        // (Two divisions per row; the per-pixel work below uses `floor_div_res`.)
+        let ia = i_lo.max(fast_floor((dx_lo + tx_m) * INV_RES) - 1);
+        let ib = i_hi.min(fast_floor((dx_hi + tx_m) * INV_RES) + 1);
         if ia > ib {
             continue;
         }
@@ -138,7 +159,7 @@ pub(crate) fn merge_into_tile_impl(
         let qr0 = ROWS_F / 2.0 - s * dyq - c * u;
         let qc0 = COLS_F / 2.0 - c * dyq + s * u;
         let mut near = false;
-        let mut any = false;
+        let mut inside_count = 0usize;
         for (n, slot) in run.iter_mut().enumerate() {
             let nf = n as f64;
             let qr = qr0 - c * nf;
@@ -149,19 +170,19 @@ pub(crate) fn merge_into_tile_impl(
             near |= (fr < NEAR_KERNEL) | (fr > 1.0 - NEAR_KERNEL);
             near |= (fc < NEAR_KERNEL) | (fc > 1.0 - NEAR_KERNEL);
             let inside = (r >= 0.0) & (r < ROWS_F) & (cc >= 0.0) & (cc < COLS_F);
-            any |= inside;
+            inside_count += usize::from(inside);
             let idx = if inside { r * COLS_F + cc } else { OUTSIDE_F };
             *slot = f64_int_bits(idx) as u32;
         }
         if near {
-            any = false;
+            inside_count = 0;
             for (n, slot) in run.iter_mut().enumerate() {
                 let dx = ((ia + n as i64) as f64 + 0.5) * RES_M - tx_m;
                 let r = floor_div_res(LOCAL_HALF_LENGTH_M - (c * dx + s * dy));
                 let cc = floor_div_res(LOCAL_HALF_WIDTH_M - (-s * dx + c * dy));
                 let inside =
                     (0..LOCAL_ROWS as i64).contains(&r) && (0..LOCAL_COLS as i64).contains(&cc);
-                any |= inside;
+                inside_count += usize::from(inside);
                 *slot = if inside {
                     (r * LOCAL_COLS as i64 + cc) as u32
                 } else {
@@ -169,7 +190,7 @@ pub(crate) fn merge_into_tile_impl(
                 };
             }
         }
-        if !any {
+        if inside_count == 0 {
             continue;
         }
         let base = Tile::index(0, (ia - ti0) as usize, (j - tj0) as usize);
@@ -191,7 +212,7 @@ pub(crate) fn merge_into_tile_impl(
                 *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
             }
         }
-        updated += run.iter().filter(|&&idx| idx != OUTSIDE).count();
+        updated += inside_count;
     }
     updated
 }
