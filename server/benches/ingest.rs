@@ -131,6 +131,13 @@ fn main() {
             lat.last().unwrap() * 1e3
         );
         print_server_stats(http_addr).await;
+        let wal = dir.path().join("bench.db-wal");
+        let size = |p: &std::path::Path| std::fs::metadata(p).map_or(0, |m| m.len()) / (1 << 20);
+        println!(
+            "database {} MiB, WAL {} MiB",
+            size(&dir.path().join("bench.db")),
+            size(&wal)
+        );
         let _ = stop_tx.send(());
         server.await.unwrap().unwrap();
     });
