@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2};
-use tokio::sync::{oneshot, Mutex};
+use tokio::sync::Mutex;
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name)
@@ -47,26 +47,10 @@ fn main() {
     rt.block_on(async move {
         let dir = tempfile::tempdir().unwrap();
         let db = format!("sqlite://{}", dir.path().join("bench.db").display());
-        let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let http = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let url = format!("http://{}", grpc.local_addr().unwrap());
-        let http_addr = http.local_addr().unwrap();
-        let (stop_tx, stop_rx) = oneshot::channel::<()>();
-        let (ready_tx, ready_rx) = oneshot::channel();
         let mut config = hrmap_server::Config::new(db);
         config.merge_workers = env_or("BENCH_MERGE_WORKERS", 0);
-        let server = tokio::spawn(hrmap_server::run(
-            config,
-            grpc,
-            http,
-            async move {
-                let _ = stop_rx.await;
-            },
-            move |_| {
-                let _ = ready_tx.send(());
-            },
-        ));
-        ready_rx.await.unwrap();
+        let server = hrmap_server::spawn(config).await.unwrap();
+        let (url, http_addr) = (server.url(), server.http);
         let mut conns = Vec::new();
         for _ in 0..connections {
             conns.push(MapConnection::connect(&url).await.unwrap());
@@ -138,8 +122,7 @@ fn main() {
             size(&dir.path().join("bench.db")),
             size(&wal)
         );
-        let _ = stop_tx.send(());
-        server.await.unwrap().unwrap();
+        server.stop().await.unwrap();
     });
 }
 

@@ -14,6 +14,7 @@ mod merge;
 pub mod metrics;
 mod picture;
 mod recovery;
+mod spawn;
 mod state;
 pub mod store;
 
@@ -30,6 +31,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 
 pub use error::{Result, ServerError};
 pub use grpc::validate_map_name;
+pub use spawn::{spawn, RunningServer};
 
 /// Settings of a server.
 #[derive(Debug, Clone)]

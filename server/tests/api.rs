@@ -7,54 +7,34 @@ use std::time::Duration;
 use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, PACKED_LEN};
 use hrmap_proto::v1;
-use tokio::sync::oneshot;
 
 struct TestServer {
     url: String,
     http: std::net::SocketAddr,
-    stop: Option<oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<hrmap_server::Result<()>>,
+    server: hrmap_server::RunningServer,
     _dir: tempfile::TempDir,
 }
 
 async fn start() -> TestServer {
     let dir = tempfile::tempdir().unwrap();
     let db = format!("sqlite://{}", dir.path().join("api.db").display());
-    let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let http = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let (grpc_addr, http_addr) = (grpc.local_addr().unwrap(), http.local_addr().unwrap());
-    let (stop_tx, stop_rx) = oneshot::channel::<()>();
-    let (ready_tx, ready_rx) = oneshot::channel();
     let mut config = hrmap_server::Config::new(db);
     config.max_message_bytes = 64 * 1024;
-    let task = tokio::spawn(hrmap_server::run(
-        config,
-        grpc,
-        http,
-        async move {
-            let _ = stop_rx.await;
-        },
-        move |_| {
-            let _ = ready_tx.send(());
-        },
-    ));
-    tokio::time::timeout(Duration::from_secs(30), ready_rx)
+    let server = tokio::time::timeout(Duration::from_secs(30), hrmap_server::spawn(config))
         .await
         .expect("server ready in time")
         .unwrap();
     TestServer {
-        url: format!("http://{grpc_addr}"),
-        http: http_addr,
-        stop: Some(stop_tx),
-        task,
+        url: server.url(),
+        http: server.http,
+        server,
         _dir: dir,
     }
 }
 
 impl TestServer {
-    async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        self.task.await.unwrap().unwrap();
+    async fn stop(self) {
+        self.server.stop().await.unwrap();
     }
 }
 
@@ -416,4 +396,13 @@ async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
         .map(|x| x.1.to_owned())
         .unwrap_or_default();
     (code, body)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn spawn_reports_why_a_server_cannot_start() {
+    let err = hrmap_server::spawn(hrmap_server::Config::new("sqlite:///no-such-dir/x/y.db"))
+        .await
+        .err()
+        .expect("no server on a missing directory");
+    assert!(err.to_string().contains("cannot open database"), "{err}");
 }
