@@ -2,7 +2,7 @@
 //! local window is updated once per upload and channel from the local value it maps to.
 
 use crate::{
-    f64_int_bits, fast_floor, floor_div_res, MergeLut, PixelMasks, Pose2, Tile, TileKey,
+    f64_int_bits, fast_floor, floor_div_res, ByteOp, MergeLut, PixelMasks, Pose2, Tile, TileKey,
     LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
 };
 
@@ -130,7 +130,10 @@ pub(crate) fn merge_into_tile_impl(
     // Local pixel index r * 100 + c per column of the current row (OUTSIDE outside), and the
     // masks gathered for them; a row of a tile is at most 256 pixels.
     let mut local_idx = [OUTSIDE; TILE_PX as usize];
-    let mut mask_row = [0u8; TILE_PX as usize];
+    let (mut mask_a, mut mask_b) = ([0u8; TILE_PX as usize], [0u8; TILE_PX as usize]);
+    let (mut cur, mut prev) = (&mut mask_a, &mut mask_b);
+    // The row whose masks are gathered but whose rule is not applied yet: (base, len).
+    let mut pending: Option<(usize, usize)> = None;
     let mut updated = 0usize;
     // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
     let side_x = Side::new(c, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M);
@@ -195,26 +198,39 @@ pub(crate) fn merge_into_tile_impl(
         }
         let base = Tile::index(0, (ia - ti0) as usize, (j - tj0) as usize);
         let len = run.len();
-        // Gather each pixel's mask (the sentinel, 0, outside the window).
-        let mrow = &mut mask_row[..len];
-        for (m, &idx) in mrow.iter_mut().zip(run.iter()) {
+        // Gather each pixel's mask (the sentinel, 0, outside the window) into this row's
+        // buffer, then apply the rule to the previous row: reading masks stored a row earlier
+        // avoids a store-to-load forwarding stall on the vector loads.
+        for (m, &idx) in cur[..len].iter_mut().zip(run.iter()) {
             *m = masks[(idx as usize).min(PixelMasks::OUTSIDE)];
         }
-        // Then the rule, branch-free over contiguous bytes of each plane (vectorizes).
-        for (k, plane) in data.chunks_exact_mut(TILE_PLANE).enumerate() {
-            let bit = 1u8 << k;
-            for (v, &m) in plane[base..base + len].iter_mut().zip(mrow.iter()) {
-                let new = if m & bit != 0 {
-                    seen.apply(*v)
-                } else {
-                    unseen.apply(*v)
-                };
-                *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
-            }
+        if let Some((b, l)) = pending.replace((base, len)) {
+            apply_row(data, b, &prev[..l], seen, unseen);
         }
+        std::mem::swap(&mut cur, &mut prev);
         updated += inside_count;
     }
+    if let Some((b, l)) = pending {
+        apply_row(data, b, &prev[..l], seen, unseen);
+    }
     updated
+}
+
+/// The rule over one row of a tile, branch-free over contiguous bytes of each plane
+/// (vectorizes): `masks[n]` is the gathered mask of pixel `base + n`.
+#[inline(always)]
+fn apply_row(data: &mut [u8], base: usize, masks: &[u8], seen: ByteOp, unseen: ByteOp) {
+    for (k, plane) in data.chunks_exact_mut(TILE_PLANE).enumerate() {
+        let bit = 1u8 << k;
+        for (v, &m) in plane[base..base + masks.len()].iter_mut().zip(masks) {
+            let new = if m & bit != 0 {
+                seen.apply(*v)
+            } else {
+                unseen.apply(*v)
+            };
+            *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
+        }
+    }
 }
 
 /// [`merge_into_tile`] without CPU-feature dispatch (for tests comparing the two).
