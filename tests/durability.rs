@@ -196,3 +196,40 @@ async fn restart_restores_the_exact_map() {
     assert_map_equals(&server.url(), &reference(&more), more.iter().sum()).await;
     server.terminate();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("term.db");
+    let server = ServerProcess::start(&db, &[]);
+    let url = server.url();
+    MapConnection::connect(&url)
+        .await
+        .unwrap()
+        .create_map("crash", &Policy::paper())
+        .await
+        .unwrap();
+    let stopper = tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        // A clean stop: in-flight uploads finish, the rest are refused; exit status 0.
+        tokio::task::spawn_blocking(move || server.terminate())
+            .await
+            .unwrap();
+    });
+    let mut acked = drive_until_failure(
+        url,
+        vec![0; VEHICLES],
+        Instant::now() + Duration::from_secs(30),
+    )
+    .await;
+    stopper.await.unwrap();
+    assert!(acked.iter().sum::<usize>() > 0);
+    let server = ServerProcess::start(&db, &[]);
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    for (v, count) in acked.iter_mut().enumerate() {
+        upload(&mut conn, v, *count).await.unwrap();
+        *count += 1;
+    }
+    assert_map_equals(&server.url(), &reference(&acked), acked.iter().sum()).await;
+    server.terminate();
+}
