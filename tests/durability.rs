@@ -108,7 +108,9 @@ async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
 async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("crash.db");
-    let server = ServerProcess::start(&db, &["--checkpoint-interval-ms", "150"]);
+    // Frequent checkpoints, each compacting the upload log, so kills land around both.
+    const ARGS: &[&str] = &["--checkpoint-interval-ms", "150", "--compact-upload-log"];
+    let server = ServerProcess::start(&db, ARGS);
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
     conn.create_map("crash", &Policy::paper()).await.unwrap();
 
@@ -131,10 +133,7 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
             acked.iter().sum::<usize>()
         );
         assert!(acked.iter().sum::<usize>() > 0);
-        server = Some(ServerProcess::start(
-            &db,
-            &["--checkpoint-interval-ms", "150"],
-        ));
+        server = Some(ServerProcess::start(&db, ARGS));
         // Whatever was in flight at the kill was committed or not: resending it (same id) settles
         // it either way; the next upload of each vehicle must then be new.
         let url = server.as_ref().unwrap().url();

@@ -25,6 +25,7 @@ pub async fn checkpoint_all(
     registry: &Registry,
     merged_seq: &AtomicU64,
     metrics: &Metrics,
+    compact: bool,
 ) -> Result<usize> {
     let watermark = merged_seq.load(Ordering::Acquire);
     let mut written = 0;
@@ -53,6 +54,9 @@ pub async fn checkpoint_all(
             written += rows.len();
         }
         store.advance_checkpoint(map.id, watermark).await?;
+        if compact {
+            store.compact_uploads(map.id).await?;
+        }
     }
     metrics
         .tiles_checkpointed
@@ -60,13 +64,15 @@ pub async fn checkpoint_all(
     Ok(written)
 }
 
-/// Runs checkpoints every `interval` until `stop` flips, then writes a final one.
+/// Runs checkpoints every `interval` until `stop` flips, then writes a final one; with `compact`,
+/// each checkpoint also empties the rasters of the uploads it covers.
 pub async fn checkpoint_loop(
     store: Store,
     registry: Arc<Registry>,
     merged_seq: Arc<AtomicU64>,
     metrics: Arc<Metrics>,
     interval: Duration,
+    compact: bool,
     mut stop: watch::Receiver<bool>,
 ) {
     loop {
@@ -74,11 +80,11 @@ pub async fn checkpoint_loop(
             _ = tokio::time::sleep(interval) => {}
             _ = stop.changed() => break,
         }
-        if let Err(e) = checkpoint_all(&store, &registry, &merged_seq, &metrics).await {
+        if let Err(e) = checkpoint_all(&store, &registry, &merged_seq, &metrics, compact).await {
             tracing::warn!(error = %e, "checkpoint failed; will retry");
         }
     }
-    match checkpoint_all(&store, &registry, &merged_seq, &metrics).await {
+    match checkpoint_all(&store, &registry, &merged_seq, &metrics, compact).await {
         Ok(n) => tracing::info!(tiles = n, "final checkpoint written"),
         Err(e) => {
             tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload")

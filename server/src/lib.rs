@@ -46,6 +46,9 @@ pub struct Config {
     pub max_batch: usize,
     /// Threads merging one batch (0 = one per core).
     pub merge_workers: usize,
+    /// Empty the stored rasters of uploads once a checkpoint covers them (ids, poses and times
+    /// stay, so idempotency holds); off by default so the log can rebuild a map.
+    pub compact_upload_log: bool,
 }
 
 impl Config {
@@ -57,6 +60,7 @@ impl Config {
             max_message_bytes: 1 << 20,
             max_batch: 512,
             merge_workers: 0,
+            compact_upload_log: false,
         }
     }
 }
@@ -113,6 +117,7 @@ pub async fn run(
         merged_seq.clone(),
         metrics.clone(),
         config.checkpoint_interval,
+        config.compact_upload_log,
         stop_rx.clone(),
     ));
 

@@ -35,6 +35,10 @@ enum Command {
         /// Most uploads per group commit.
         #[arg(long, default_value_t = 512)]
         max_batch: usize,
+        /// Empty stored rasters of uploads once a checkpoint covers them (keeps ids for
+        /// idempotency; the log can then no longer rebuild the map under another policy).
+        #[arg(long)]
+        compact_upload_log: bool,
     },
 }
 
@@ -65,6 +69,7 @@ async fn serve() -> anyhow::Result<()> {
         checkpoint_interval_ms,
         max_message_bytes,
         max_batch,
+        compact_upload_log,
     } = Cli::parse().command;
     let grpc_listener = tokio::net::TcpListener::bind(grpc)
         .await
@@ -76,6 +81,7 @@ async fn serve() -> anyhow::Result<()> {
     config.checkpoint_interval = Duration::from_millis(checkpoint_interval_ms.max(1));
     config.max_message_bytes = max_message_bytes;
     config.max_batch = max_batch;
+    config.compact_upload_log = compact_upload_log;
     hrmap_server::run(
         config,
         grpc_listener,

@@ -365,6 +365,50 @@ impl Store {
         Ok(())
     }
 
+    /// Empties the stored rasters of a map's uploads up to its checkpoint (they are in the tiles);
+    /// ids, poses and times stay. Returns the rows compacted.
+    pub async fn compact_uploads(&self, map_id: i64) -> Result<u64> {
+        let mut tx = self.pool.begin().await?;
+        // A write first, so the transaction holds the write lock before it reads.
+        sqlx::query("UPDATE maps SET compacted_seq = compacted_seq WHERE id = ?")
+            .bind(map_id)
+            .execute(&mut *tx)
+            .await?;
+        let row = sqlx::query("SELECT compacted_seq, checkpoint_seq FROM maps WHERE id = ?")
+            .bind(map_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        let (from, to): (i64, i64) = (row.get(0), row.get(1));
+        if to <= from {
+            return Ok(0);
+        }
+        let done = sqlx::query(
+            "UPDATE uploads SET raster = x'', raster_zstd = 0 \
+             WHERE seq > ? AND seq <= ? AND map_id = ?",
+        )
+        .bind(from)
+        .bind(to)
+        .bind(map_id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        sqlx::query("UPDATE maps SET compacted_seq = ? WHERE id = ?")
+            .bind(to)
+            .bind(map_id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(done)
+    }
+
+    /// Rows of the upload log and bytes of raster they still hold.
+    pub async fn upload_log_size(&self) -> Result<(u64, u64)> {
+        let row = sqlx::query("SELECT COUNT(*), COALESCE(SUM(LENGTH(raster)), 0) FROM uploads")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((row.get::<i64, _>(0) as u64, row.get::<i64, _>(1) as u64))
+    }
+
     /// Advances a map's checkpoint: every stored tile includes the uploads up to `seq`.
     pub async fn advance_checkpoint(&self, map_id: i64, seq: u64) -> Result<()> {
         sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")

@@ -406,3 +406,62 @@ async fn spawn_reports_why_a_server_cannot_start() {
         .expect("no server on a missing directory");
     assert!(err.to_string().contains("cannot open database"), "{err}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn compacted_upload_log_keeps_the_map_and_idempotency() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = format!("sqlite://{}", dir.path().join("compact.db").display());
+    let raster = ones();
+    let poses: Vec<Pose2> = (0..20)
+        .map(|n| Pose2::new(n as f64 * 3.0 - 20.0, -5.0, 0.1 * n as f64).unwrap())
+        .collect();
+    let ids: Vec<String> = (0..20).map(|n| format!("u{n}")).collect();
+    let mut before = Vec::new();
+    for compact in [false, true] {
+        let mut config = hrmap_server::Config::new(db.clone());
+        config.compact_upload_log = compact;
+        let server = hrmap_server::spawn(config).await.unwrap();
+        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+        if !compact {
+            conn.create_map("m", &Policy::paper()).await.unwrap();
+            for (pose, id) in poses.iter().zip(&ids) {
+                let up = Upload {
+                    map: "m",
+                    vehicle_id: "veh",
+                    upload_id: id,
+                    timestamp_ns: 0,
+                    pose: *pose,
+                    raster: &raster,
+                };
+                conn.upload(&up, true).await.unwrap();
+            }
+            before = conn.get_region("m", -200, -100, 400, 200).await.unwrap();
+        }
+        server.stop().await.unwrap();
+        let store = hrmap_server::store::Store::open(&db).await.unwrap();
+        let (rows, bytes) = store.upload_log_size().await.unwrap();
+        store.close().await;
+        assert_eq!(rows, 20);
+        assert_eq!(bytes == 0, compact, "raster bytes left: {bytes}");
+    }
+    // After compaction the map is intact and the ids are remembered.
+    let server = hrmap_server::spawn(hrmap_server::Config::new(db.clone()))
+        .await
+        .unwrap();
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    assert_eq!(
+        conn.get_region("m", -200, -100, 400, 200).await.unwrap(),
+        before
+    );
+    let up = Upload {
+        map: "m",
+        vehicle_id: "veh",
+        upload_id: "u3",
+        timestamp_ns: 0,
+        pose: poses[3],
+        raster: &raster,
+    };
+    assert!(conn.upload(&up, true).await.unwrap().duplicate);
+    assert_eq!(conn.get_map("m").await.unwrap().uploads, 20);
+    server.stop().await.unwrap();
+}
