@@ -49,10 +49,12 @@ pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
     if workers == 1 {
         work();
     } else {
+        // The calling thread is one of the workers.
         std::thread::scope(|scope| {
-            for _ in 0..workers {
+            for _ in 1..workers {
                 scope.spawn(work);
             }
+            work();
         });
     }
     count(items);
