@@ -236,6 +236,22 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing() {
         InvalidArgument,
         "at most",
     );
+    let mut raw =
+        hrmap_proto::v1::map_service_client::MapServiceClient::connect(server.url.clone())
+            .await
+            .unwrap();
+    let no_selector = v1::GetTilesRequest {
+        map: "m".into(),
+        selector: None,
+        have: vec![],
+    };
+    let status = raw.get_tiles(no_selector).await.unwrap_err();
+    assert_eq!(status.code(), InvalidArgument);
+    assert!(
+        status.message().contains("selector"),
+        "{}",
+        status.message()
+    );
     let origin = TileSelector::Pose(Pose2::new(0.0, 0.0, 0.0).unwrap());
     assert_status(conn.get_tiles("zz", &origin, &[]).await, NotFound, "'zz'");
 
