@@ -12,6 +12,9 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
         path: path.display().to_string(),
         reason: format!("line {line}: {reason}"),
     };
+    // A UTF-8 byte-order mark and quoted fields, as spreadsheets write them, are accepted.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let field = |f: &str| f.trim().trim_matches('"').trim().to_owned();
     let mut lines = text
         .lines()
         .enumerate()
@@ -19,7 +22,7 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
     let (_, header) = lines
         .next()
         .ok_or_else(|| bad(1, "empty file; expected the header 'x,y,yaw'".into()))?;
-    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let cols: Vec<String> = header.split(',').map(field).collect();
     let find = |name: &str| {
         cols.iter().position(|c| *c == name).ok_or_else(|| {
             bad(
@@ -31,7 +34,7 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
     let (ix, iy, iyaw) = (find("x")?, find("y")?, find("yaw")?);
     lines
         .map(|(n, line)| {
-            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            let fields: Vec<String> = line.split(',').map(field).collect();
             if fields.len() != cols.len() {
                 return Err(bad(
                     n + 1,
@@ -74,5 +77,10 @@ mod tests {
         assert!(parse_poses(p, "x,y,yaw\n1,2\n").is_err());
         assert!(parse_poses(p, "x,y,yaw\n1,nan,0\n").is_err());
         assert!(parse_poses(p, "x,y,yaw\n1,abc,0\n").is_err());
+        let excel = parse_poses(p, "\u{feff}\"x\",\"y\",\"yaw\"\r\n\"1.5\",2,3\r\n").unwrap();
+        assert_eq!(
+            (excel[0].x_m, excel[0].y_m, excel[0].yaw_rad),
+            (1.5, 2.0, 3.0)
+        );
     }
 }
