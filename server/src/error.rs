@@ -25,6 +25,9 @@ pub enum ServerError {
     /// carries the cause, and chains would print it twice.)
     #[error("storage error: {0}")]
     Store(sqlx::Error),
+    /// A group commit failed; the upload was not stored and may be retried with the same id.
+    #[error("upload not stored, retry: {0}")]
+    CommitFailed(String),
     /// The database could not be opened or migrated.
     #[error("cannot open database '{url}': {reason}")]
     Open {
@@ -56,7 +59,7 @@ impl ServerError {
             Self::Store(_) | Self::Open { .. } | Self::Corrupt(_) | Self::Serve(_) => {
                 tonic::Code::Internal
             }
-            Self::ShuttingDown => tonic::Code::Unavailable,
+            Self::ShuttingDown | Self::CommitFailed(_) => tonic::Code::Unavailable,
         }
     }
 }

@@ -261,7 +261,7 @@ impl MapService for MapServiceImpl {
         match MapServiceImpl::upload(self, request.into_inner()).await {
             Ok(r) => Ok(Response::new(r)),
             Err(e) => {
-                if !matches!(e, ServerError::Store(_)) {
+                if !matches!(e, ServerError::CommitFailed(_)) {
                     self.metrics
                         .uploads_rejected
                         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);

@@ -136,9 +136,7 @@ async fn commit_loop(
                 let msg = e.to_string();
                 for job in batch {
                     metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
-                    let _ = job
-                        .reply
-                        .send(Err(ServerError::Store(sqlx::Error::Protocol(msg.clone()))));
+                    let _ = job.reply.send(Err(ServerError::CommitFailed(msg.clone())));
                 }
             }
         }
