@@ -32,7 +32,7 @@ pub struct UploadSummary {
     pub duplicates: usize,
 }
 
-/// Reads and validates a rasters file: uint8 (or bool) `[N, 3, 200, 100]` of 0/1.
+/// Reads and validates a rasters file: uint8 (or bool, or int64) `[N, 3, 200, 100]` of 0/1.
 pub fn read_rasters(path: &Path) -> Result<Vec<LocalRaster>> {
     let a = npy::read(path)?;
     let bad = |reason: String| ClientError::BadFile {
@@ -45,7 +45,20 @@ pub fn read_rasters(path: &Path) -> Result<Vec<LocalRaster>> {
             a.shape
         )));
     }
-    a.data
+    // uint8 and bool hold one byte per value; int64 (numpy's default integer) is narrowed,
+    // values other than 0 and 1 are rejected below.
+    let values: Vec<u8> = match a.dtype {
+        npy::Dtype::U8 | npy::Dtype::Bool => a.data,
+        npy::Dtype::I64 => a
+            .data
+            .chunks_exact(8)
+            .map(|b| {
+                let v = i64::from_le_bytes(b.try_into().expect("8-byte chunk"));
+                u8::try_from(v).unwrap_or(u8::MAX)
+            })
+            .collect(),
+    };
+    values
         .chunks_exact(LOCAL_LEN)
         .enumerate()
         .map(|(n, chunk)| {
@@ -99,4 +112,49 @@ pub async fn upload_files(
         }
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rasters_in_every_dtype_and_bad_ones() {
+        let dir = std::env::temp_dir().join(format!("hrmap-rasters-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut values = vec![0u8; LOCAL_LEN];
+        values[7] = 1;
+        let path = dir.join("u8.npy");
+        let shape = [1, 3, LOCAL_ROWS, LOCAL_COLS];
+        std::fs::write(&path, npy::encode(&shape, npy::Dtype::U8, &values)).unwrap();
+        let expected = LocalRaster::from_values(values.clone()).unwrap();
+        assert_eq!(read_rasters(&path).unwrap(), vec![expected.clone()]);
+        let wide: Vec<u8> = values
+            .iter()
+            .flat_map(|&v| i64::from(v).to_le_bytes())
+            .collect();
+        let path = dir.join("i64.npy");
+        std::fs::write(&path, npy::encode(&shape, npy::Dtype::I64, &wide)).unwrap();
+        assert_eq!(read_rasters(&path).unwrap(), vec![expected]);
+        // -1 as int64 is not a 0/1 value.
+        let mut bad = wide.clone();
+        bad[..8].copy_from_slice(&(-1i64).to_le_bytes());
+        std::fs::write(&path, npy::encode(&shape, npy::Dtype::I64, &bad)).unwrap();
+        assert!(read_rasters(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("raster 0"));
+        // Wrong shape.
+        let path = dir.join("shape.npy");
+        std::fs::write(
+            &path,
+            npy::encode(&[3, LOCAL_ROWS, LOCAL_COLS], npy::Dtype::U8, &values),
+        )
+        .unwrap();
+        assert!(read_rasters(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("expected [N, 3, 200, 100]"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
