@@ -24,7 +24,8 @@ pub fn fast_floor(v: f64) -> i64 {
     t - i64::from((t as f64) > v)
 }
 
-const INV_RES: f64 = 1.0 / RES_M;
+/// `1 / 0.3`: pixels per metre.
+pub(crate) const INV_RES: f64 = 1.0 / RES_M;
 /// Distance from an integer below which a multiplied quotient is re-checked by division.
 const NEAR_INTEGER: f64 = 1e-6;
 
@@ -45,12 +46,19 @@ pub fn floor_div_res_approx(v: f64) -> (i64, bool) {
 
 /// [`floor_div_res_approx`] with the floor as an (integral) f64, for loops that stay in floats.
 #[inline(always)]
-#[allow(clippy::manual_range_contains)] // `|` on comparisons keeps callers' loops branch-free
 pub fn floor_div_res_approx_f64(v: f64) -> (f64, bool) {
-    let q = v * INV_RES;
+    floor_near(v * INV_RES, NEAR_INTEGER)
+}
+
+/// `floor(q)` as an (integral) f64 by pure float arithmetic (rounds `q - 0.5` to the nearest
+/// integer), and whether `q` is within `near` of an integer, where that rounding may differ
+/// from the exact floor of the quantity `q` approximates.
+#[inline(always)]
+#[allow(clippy::manual_range_contains)] // `|` on comparisons keeps callers' loops branch-free
+pub(crate) fn floor_near(q: f64, near: f64) -> (f64, bool) {
     let f = ((q - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;
     let frac = q - f;
-    (f, (frac < NEAR_INTEGER) | (frac > 1.0 - NEAR_INTEGER))
+    (f, (frac < near) | (frac > 1.0 - near))
 }
 
 /// An integral f64 with `|f| < 2^51` as an integer, without a saturating cast.

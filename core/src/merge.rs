@@ -1,14 +1,12 @@
 //! The update (paper eqs. 2-3) by inverse mapping: every global pixel whose centre falls in the
 //! local window is updated once per upload and channel from the local value it maps to.
 
+use crate::grid::{floor_near, INV_RES};
 use crate::{
     f64_int_bits, fast_floor, floor_div_res, ByteOp, MergeLut, PixelMasks, Pose2, Tile, TileKey,
     LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
 };
 
-const INV_RES: f64 = 1.0 / RES_M;
-/// 1.5 * 2^52 (see `floor_div_res_approx`).
-const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 /// Distance from an integer below which the kernel's incremental quotient is not trusted: its
 /// error against the exact expression stays below 1e-7 pixels up to 1e8 m from the origin.
 const NEAR_KERNEL: f64 = 1e-5;
@@ -165,13 +163,9 @@ pub(crate) fn merge_into_tile_impl(
         let mut inside_count = 0usize;
         for (n, slot) in run.iter_mut().enumerate() {
             let nf = n as f64;
-            let qr = qr0 - c * nf;
-            let qc = qc0 + s * nf;
-            let r = ((qr - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;
-            let cc = ((qc - 0.5) + ROUND_MAGIC) - ROUND_MAGIC;
-            let (fr, fc) = (qr - r, qc - cc);
-            near |= (fr < NEAR_KERNEL) | (fr > 1.0 - NEAR_KERNEL);
-            near |= (fc < NEAR_KERNEL) | (fc > 1.0 - NEAR_KERNEL);
+            let (r, nr) = floor_near(qr0 - c * nf, NEAR_KERNEL);
+            let (cc, nc) = floor_near(qc0 + s * nf, NEAR_KERNEL);
+            near |= nr | nc;
             let inside = (r >= 0.0) & (r < ROWS_F) & (cc >= 0.0) & (cc < COLS_F);
             inside_count += usize::from(inside);
             let idx = if inside { r * COLS_F + cc } else { OUTSIDE_F };
