@@ -41,7 +41,7 @@ pub use merge::{footprint_tiles, merge_into_tile, merge_into_tile_baseline};
 pub use policy::{ByteOp, MergeLut, Policy, PolicyKind, PolicyParams};
 pub use pose::{Pose2, MAX_ABS_COORD_M};
 pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};
-pub use region::{read_region, MAX_REGION_PIXELS};
+pub use region::{read_region, region_tiles, MAX_REGION_PIXELS};
 pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
 pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
 pub use tilemap::TileMap;

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use hrmap_core::{
-    covering_tiles, decode_raster_payload, read_region, PixelMasks, TileKey, MAX_REGION_PIXELS,
+    covering_tiles, decode_raster_payload, read_region, region_tiles, PixelMasks, TileKey,
 };
 use hrmap_proto::v1::map_service_server::MapService;
 use hrmap_proto::v1::{self, get_tiles_request::Selector};
@@ -177,15 +177,8 @@ impl MapServiceImpl {
 
     fn get_region(&self, req: v1::GetRegionRequest) -> Result<v1::GetRegionResponse> {
         let map = self.registry.get(&req.map)?;
-        let pixels = u64::from(req.width) * u64::from(req.height);
-        if pixels > MAX_REGION_PIXELS {
-            return Err(ServerError::InvalidArgument(format!(
-                "region {}x{} exceeds {MAX_REGION_PIXELS} pixels per request; split it",
-                req.width, req.height
-            )));
-        }
         let values = {
-            let keys = region_tiles(req.i0, req.j0, req.width, req.height);
+            let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
             let cells = map.cells(keys);
             let snapshot = Snapshot::new(&cells);
             read_region(
@@ -203,25 +196,6 @@ impl MapServiceImpl {
             data_zstd: hrmap_core::compress(&values, 1),
         })
     }
-}
-
-/// The tiles a region overlaps (empty for an invalid region, which `read_region` rejects).
-fn region_tiles(i0: i64, j0: i64, width: u32, height: u32) -> Vec<TileKey> {
-    let limit = i64::from(i32::MAX) * hrmap_core::TILE_PX;
-    let (i1, j1) = (
-        i0.saturating_add(i64::from(width)),
-        j0.saturating_add(i64::from(height)),
-    );
-    if width == 0 || height == 0 || [i0, j0, i1, j1].iter().any(|v| v.abs() > limit) {
-        return Vec::new();
-    }
-    let mut keys = Vec::new();
-    for ty in (j0 >> 8)..=((j1 - 1) >> 8) {
-        for tx in (i0 >> 8)..=((i1 - 1) >> 8) {
-            keys.push(TileKey::new(tx as i32, ty as i32));
-        }
-    }
-    keys
 }
 
 #[tonic::async_trait]
