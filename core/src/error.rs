@@ -55,4 +55,22 @@ pub enum CoreError {
     /// A region request that is empty or too large.
     #[error("invalid region: {0}")]
     InvalidRegion(String),
+    /// A vectorized map element that cannot be rasterized.
+    #[error("invalid map element{}: {reason}", element_label(.index))]
+    InvalidElement {
+        /// Position of the element in its list, when known.
+        index: Option<usize>,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A rasterizer half width that is not a positive distance of at most 15 m.
+    #[error("half width must be a finite distance in (0, 15] m, got {0}")]
+    InvalidHalfWidth(f64),
+    /// A query-prior capacity of 0 or above the 5,000 cells of the 0.6 m grid.
+    #[error("query prior capacity must be in 1..=5000, got {0}")]
+    InvalidCapacity(usize),
+}
+
+fn element_label(index: &Option<usize>) -> String {
+    index.map(|i| format!(" {i}")).unwrap_or_default()
 }

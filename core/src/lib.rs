@@ -1,5 +1,6 @@
 //! Pure core of HRMap: the normative grids and frames of `docs/DESIGN.md`, tiles, the S+/S-
-//! merge policies, retrieval of the local prior, bit-packing and bounded codecs.
+//! merge policies, retrieval of the local prior, the query prior, the rasterizer of vectorized
+//! elements, bit-packing and bounded codecs.
 //!
 //! Nothing here does I/O: no async runtime, no database, no network. The server and the client
 //! only adapt these functions, so both sides compute bit-for-bit the same map.
@@ -17,12 +18,16 @@
 //! ```
 
 mod codec;
+mod element;
 mod error;
 mod grid;
 mod merge;
 mod policy;
 mod pose;
+mod prior;
+mod query;
 mod raster;
+mod rasterize;
 mod region;
 mod retrieve;
 #[cfg(target_arch = "x86_64")]
@@ -31,6 +36,7 @@ mod tile;
 mod tilemap;
 
 pub use codec::{compress, decode_raster_payload, decompress_exact};
+pub use element::{ElementClass, MapElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
 pub use grid::{
     f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,
@@ -40,7 +46,10 @@ pub use grid::{
 pub use merge::{footprint_tiles, merge_into_tile, merge_into_tile_baseline};
 pub use policy::{ByteOp, MergeLut, Policy, PolicyKind, PolicyParams};
 pub use pose::{Pose2, MAX_ABS_COORD_M};
+pub use prior::Priors;
+pub use query::{QueryPrior, PAD_CELL, QUERY_CELLS, QUERY_COLS, QUERY_RES_M, QUERY_ROWS};
 pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};
+pub use rasterize::{rasterize, Rasterizer, DEFAULT_HALF_WIDTH_M, MAX_HALF_WIDTH_M};
 pub use region::{read_region, region_tiles, MAX_REGION_PIXELS};
 pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
 pub use tile::{Tile, TILE_BYTES, TILE_PLANE};

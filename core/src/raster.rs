@@ -84,6 +84,11 @@ impl LocalRaster {
         &self.values
     }
 
+    /// Mutable values for writers in this crate that keep them 0/1 (the rasterizer).
+    pub(crate) fn values_mut(&mut self) -> &mut [u8] {
+        &mut self.values
+    }
+
     /// Per-pixel channel masks for the merge kernel.
     pub fn pixel_masks(&self) -> PixelMasks {
         let mut masks = PixelMasks::empty_masks();
@@ -185,8 +190,15 @@ impl LocalValues {
 
     /// Thresholded to 0/1: `v > s_th`.
     pub fn threshold(&self, s_th: u8) -> LocalRaster {
-        LocalRaster {
-            values: self.values.iter().map(|&v| u8::from(v > s_th)).collect(),
+        let mut out = LocalRaster::zeros();
+        self.threshold_into(s_th, &mut out);
+        out
+    }
+
+    /// [`LocalValues::threshold`] into a caller's raster (no allocation).
+    pub fn threshold_into(&self, s_th: u8, out: &mut LocalRaster) {
+        for (o, &v) in out.values.iter_mut().zip(&self.values) {
+            *o = u8::from(v > s_th);
         }
     }
 }
