@@ -98,7 +98,7 @@ proptest! {
         for r in 0..100 {
             for c in 0..50 {
                 let v: Vec<u8> = (0..3).map(|k| local.get(k, 2 * r, 2 * c)).collect();
-                if v.iter().any(|&x| x == 1) {
+                if v.contains(&1) {
                     want.push(((r * 50 + c) as i64, v));
                 }
             }
