@@ -40,6 +40,15 @@ pub enum ClientError {
         /// What is wrong.
         reason: String,
     },
+    /// A configuration value out of range.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// The perception stage failed for a frame.
+    #[error("perception failed: {0}")]
+    Perception(Box<dyn std::error::Error + Send + Sync>),
+    /// The upload queue is shut down.
+    #[error("the upload queue is shut down")]
+    QueueClosed,
     /// A server reply that breaks the protocol.
     #[error("protocol error: {0}")]
     Protocol(String),

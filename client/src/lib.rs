@@ -1,32 +1,65 @@
-//! The HRMap vehicle client: a connection to the map service, a versioned tile cache, the local
-//! prior at a pose (retrieved exactly as the server's map defines it), uploads with retries on
-//! the same upload id, and the `hrmap` CLI's commands.
+//! The HRMap vehicle client: what vehicle software links to use the crowdsourced map.
+//!
+//! - [`MapConnection`]: typed gRPC calls to the map service.
+//! - [`TileCache`]: tiles keyed by map and tile with versions, refreshed by pose (only changed
+//!   tiles travel), prefetched along the heading, bounded in bytes with LRU eviction.
+//! - [`Priors`] (from `hrmap-core`): the feature-aggregation prior (local map `[3, 200, 100]`,
+//!   thresholded and raw) and the query-initialization prior (0.6 m cells, padded with a mask).
+//! - [`Rasterizer`]: vectorized elements back to the local raster that is uploaded.
+//! - [`UploadQueue`]: uploads that never block the caller, retried on the same id.
+//! - [`Perception`] and [`Vehicle`]: the drive loop in HRMapNet's order with per-stage timings.
 //!
 //! ```no_run
 //! # async fn demo() -> hrmap_client::Result<()> {
-//! use hrmap_client::{MapConnection, TileCache};
-//! use hrmap_core::Pose2;
+//! use hrmap_client::{DriveConfig, MapConnection, Perception, PerceptionError, Vehicle};
+//! use hrmap_core::{ElementClass, MapElement, Pose2, Priors};
 //!
-//! let mut conn = MapConnection::connect("http://127.0.0.1:50051").await?;
-//! let info = conn.get_map("boston-seaport").await?;
-//! let mut cache = TileCache::new(&info.name, info.policy);
-//! let pose = Pose2::new(600.0, 1600.0, 0.5)?;
-//! cache.refresh(&mut conn, &pose).await?;          // only changed tiles travel
-//! let prior = cache.local_values(&pose).threshold(info.policy.params.s_th);
-//! assert_eq!(prior.as_slice().len(), 3 * 200 * 100);
+//! /// A stand-in for HRMapNet: one divider along the heading.
+//! struct StraightAhead;
+//! impl Perception for StraightAhead {
+//!     type Frame = ();
+//!     fn perceive(&mut self, _: &(), _: &Pose2, priors: &Priors)
+//!         -> Result<Vec<MapElement>, PerceptionError> {
+//!         let _soft = priors.values.as_slice(); // raw values; priors.local is 0/1
+//!         let _cells = priors.query.cells();    // [5000] indices r*50+c, -1 padded
+//!         Ok(vec![MapElement::new(ElementClass::Divider, vec![[-30.0, 1.8], [30.0, 1.8]])])
+//!     }
+//! }
+//!
+//! let conn = MapConnection::connect("http://127.0.0.1:50051").await?;
+//! let config = DriveConfig::new("boston-seaport", "car-7");
+//! let mut vehicle = Vehicle::connect(conn, StraightAhead, config).await?;
+//! for (i, yaw) in [0.0, 0.01, 0.02].into_iter().enumerate() {
+//!     let pose = Pose2::new(600.0 + 2.0 * i as f64, 1600.0, yaw)?;
+//!     let report = vehicle.step(&(), pose, i as i64 * 100_000_000).await?;
+//!     println!("frame {}: overhead {:?}", report.frame, report.timings.overhead());
+//! }
+//! let stats = vehicle.shutdown(std::time::Duration::from_secs(10)).await;
+//! assert_eq!(stats.pending, 0);
 //! # Ok(()) }
 //! ```
 
 mod cache;
 pub mod commands;
 mod connection;
+mod drive;
 mod error;
 pub mod npy;
+mod perception;
 mod poses;
 mod retry;
+mod uploader;
+mod vectors;
 
-pub use cache::TileCache;
+pub use cache::{
+    CacheConfig, CacheStats, CachedMap, RefreshPlan, RefreshReport, TileCache, MIN_CACHE_BYTES,
+};
 pub use connection::{MapConnection, MapInfo, TileSelector, TilesReply, Upload, UploadAck};
+pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
 pub use error::{ClientError, Result};
+pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
+pub use perception::{Perception, PerceptionError};
 pub use poses::{parse_poses, read_poses};
 pub use retry::{upload_with_retry, RetryPolicy};
+pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};
+pub use vectors::{parse_vectors, read_vectors};

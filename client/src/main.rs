@@ -7,13 +7,15 @@ use clap::{Parser, Subcommand, ValueEnum};
 use hrmap_client::commands::{self, UploadOptions};
 use hrmap_client::npy::{self, Dtype};
 use hrmap_client::{read_poses, MapConnection, RetryPolicy};
-use hrmap_core::{Policy, PolicyKind, CHANNELS, LOCAL_COLS, LOCAL_ROWS};
+use hrmap_core::{
+    Policy, PolicyKind, CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS, QUERY_COLS, QUERY_ROWS,
+};
 
 #[derive(Parser)]
 #[command(
     name = "hrmap",
     version,
-    about = "HRMap client: maps, uploads, priors, regions"
+    about = "HRMap client: maps, uploads, priors, rasterizing, regions"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -104,6 +106,31 @@ enum Command {
         /// Write the raw u8 values instead of 0/1.
         #[arg(long)]
         raw: bool,
+    },
+    /// Rasterize vectorized elements (JSON, ego metres) into a local raster uint8
+    /// `[3,200,100]` of 0/1.
+    Rasterize {
+        /// `{"elements": [{"class": "divider"|"ped_crossing"|"boundary", "points": [[x, y], ...]}]}`.
+        #[arg(long)]
+        vectors: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Half width of the strokes, metres.
+        #[arg(long, default_value_t = hrmap_core::DEFAULT_HALF_WIDTH_M, allow_negative_numbers = true)]
+        half_width: f64,
+    },
+    /// Write both HRMapNet priors at each pose into DIR: local.npy uint8 `[Q,3,200,100]`,
+    /// query_map.npy uint8 `[Q,3,100,50]`, query_cells.npy int64 `[Q,5000]` (-1 = padding).
+    Prior {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Write raw values of global pixels: uint8 `[3,H,W]`, element `[k, j-J0, i-I0]`.
     Region {
@@ -206,6 +233,53 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 &data,
             )?;
             println!("wrote {} local maps to {}", poses.len(), out.display());
+        }
+        Command::Rasterize {
+            vectors,
+            out,
+            half_width,
+        } => {
+            let (raster, n) = commands::rasterize_file(&vectors, half_width)?;
+            npy::write(
+                &out,
+                &[CHANNELS, LOCAL_ROWS, LOCAL_COLS],
+                Dtype::U8,
+                raster.as_slice(),
+            )?;
+            println!("rasterized {n} elements to {}", out.display());
+        }
+        Command::Prior {
+            server,
+            map,
+            poses,
+            out,
+        } => {
+            let poses = read_poses(&poses)?;
+            let mut conn = connect(&server).await?;
+            let p = commands::priors(&mut conn, &map, &poses).await?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let q = poses.len();
+            npy::write(
+                &out.join("local.npy"),
+                &[q, CHANNELS, LOCAL_ROWS, LOCAL_COLS],
+                Dtype::U8,
+                &p.local,
+            )?;
+            npy::write(
+                &out.join("query_map.npy"),
+                &[q, CHANNELS, QUERY_ROWS, QUERY_COLS],
+                Dtype::U8,
+                &p.query_map,
+            )?;
+            let cells: Vec<u8> = p.query_cells.iter().flat_map(|c| c.to_le_bytes()).collect();
+            npy::write(
+                &out.join("query_cells.npy"),
+                &[q, QUERY_CELLS],
+                Dtype::I64,
+                &cells,
+            )?;
+            println!("wrote priors of {q} poses to {}", out.display());
         }
         Command::Region {
             server,

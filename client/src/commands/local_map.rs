@@ -3,7 +3,7 @@
 
 use hrmap_core::{Pose2, LOCAL_LEN};
 
-use crate::cache::TileCache;
+use crate::cache::{CacheConfig, TileCache};
 use crate::connection::MapConnection;
 use crate::error::Result;
 
@@ -17,11 +17,12 @@ pub async fn local_map(
 ) -> Result<Vec<u8>> {
     let info = conn.get_map(map).await?;
     let s_th = info.policy.params.s_th;
-    let mut cache = TileCache::new(map, info.policy);
+    let mut cache = TileCache::new(CacheConfig::default())?;
+    cache.add_map(map, info.policy);
     let mut out = Vec::with_capacity(poses.len() * LOCAL_LEN);
     for pose in poses {
-        cache.refresh(conn, pose).await?;
-        let values = cache.local_values(pose);
+        cache.refresh(conn, map, pose).await?;
+        let values = cache.local_values(map, pose)?;
         if raw {
             out.extend_from_slice(values.as_slice());
         } else {

@@ -1,9 +1,13 @@
 //! The `hrmap` CLI's commands as library functions (the binary only parses arguments).
 
 mod local_map;
+mod prior;
+mod rasterize;
 mod region;
 mod upload;
 
 pub use local_map::local_map;
+pub use prior::{priors, PriorArrays};
+pub use rasterize::rasterize_file;
 pub use region::region;
 pub use upload::{read_rasters, upload_files, UploadOptions, UploadSummary};
