@@ -123,6 +123,23 @@ impl MapConnection {
         Ok(Self::from_channel(channel))
     }
 
+    /// A connection that is made on first use and remade after failures: for vehicles that
+    /// start while the server is unreachable (calls fail as unavailable until it answers).
+    pub fn connect_lazy(url: &str) -> Result<Self> {
+        let err = |reason: String| ClientError::Connect {
+            url: url.to_owned(),
+            reason,
+        };
+        if !(url.starts_with("http://") || url.starts_with("https://")) {
+            return Err(err("the server URL must look like http://HOST:PORT".into()));
+        }
+        let endpoint = Endpoint::from_shared(url.to_owned())
+            .map_err(|e| err(format!("invalid URL: {e}")))?
+            .connect_timeout(Duration::from_secs(5))
+            .tcp_nodelay(true);
+        Ok(Self::from_channel(endpoint.connect_lazy()))
+    }
+
     /// Uses an existing channel.
     pub fn from_channel(channel: Channel) -> Self {
         Self {

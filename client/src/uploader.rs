@@ -357,3 +357,82 @@ async fn send_with_retries(
         backoff = (backoff * 2).min(config.max_backoff);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn upload(i: usize) -> EncodedUpload {
+        let pose = Pose2::new(i as f64, 0.0, 0.0).unwrap();
+        EncodedUpload::encode(
+            "m",
+            "car",
+            &format!("u{i}"),
+            0,
+            pose,
+            &LocalRaster::zeros(),
+            true,
+        )
+    }
+
+    #[tokio::test]
+    async fn a_full_queue_drops_the_oldest_and_shutdown_counts_what_it_gave_up() {
+        // Nothing listens on port 1: every attempt fails as unavailable.
+        let conn = MapConnection::connect_lazy("http://127.0.0.1:1").unwrap();
+        let config = UploadQueueConfig {
+            capacity: 2,
+            initial_backoff: Duration::from_millis(10),
+            max_backoff: Duration::from_millis(20),
+            attempt_timeout: Duration::from_secs(1),
+        };
+        let q = UploadQueue::spawn(conn, config).unwrap();
+        // On this single-threaded runtime the sender has not run yet: all five are queued
+        // before it takes one.
+        let outcomes: Vec<Enqueued> = (0..5).map(|i| q.enqueue(upload(i)).unwrap()).collect();
+        assert_eq!(
+            outcomes,
+            vec![
+                Enqueued::Accepted,
+                Enqueued::Accepted,
+                Enqueued::DroppedOldest("u0".into()),
+                Enqueued::DroppedOldest("u1".into()),
+                Enqueued::DroppedOldest("u2".into()),
+            ]
+        );
+        assert_eq!(q.stats().pending, 2);
+        assert!(
+            !q.flush(Duration::from_millis(100)).await,
+            "nothing can be sent"
+        );
+        assert!(q.stats().retries > 0);
+        assert!(q.last_error().unwrap().contains("upload u3"));
+        let stats = q.shutdown(Duration::from_millis(100)).await;
+        assert_eq!(
+            (
+                stats.accepted,
+                stats.dropped_full,
+                stats.abandoned,
+                stats.applied,
+                stats.pending
+            ),
+            (5, 3, 2, 0, 0)
+        );
+    }
+
+    #[tokio::test]
+    async fn bad_configuration_is_refused() {
+        let conn = MapConnection::connect_lazy("http://127.0.0.1:1").unwrap();
+        let zero = UploadQueueConfig {
+            capacity: 0,
+            ..UploadQueueConfig::default()
+        };
+        assert!(UploadQueue::spawn(conn.clone(), zero).is_err());
+        let backwards = UploadQueueConfig {
+            initial_backoff: Duration::from_secs(3),
+            max_backoff: Duration::from_secs(1),
+            ..UploadQueueConfig::default()
+        };
+        assert!(UploadQueue::spawn(conn, backwards).is_err());
+        assert!(MapConnection::connect_lazy("127.0.0.1:1").is_err());
+    }
+}

@@ -43,11 +43,17 @@ impl ServerProcess {
     /// Starts a server on `db` (a file path) with loopback port 0 for both listeners and waits
     /// for its ready line.
     pub fn start(db: &Path, extra: &[&str]) -> Self {
+        Self::start_on(db, "127.0.0.1:0", extra)
+    }
+
+    /// Starts a server on `db` with gRPC on `grpc` (e.g. the address of a server that was
+    /// killed, to restart it where its clients look for it) and HTTP on port 0.
+    pub fn start_on(db: &Path, grpc: &str, extra: &[&str]) -> Self {
         let mut child = Command::new(bin_path("hrmap-server"))
             .arg("serve")
             .arg("--db")
             .arg(format!("sqlite://{}", db.display()))
-            .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+            .args(["--grpc", grpc, "--http", "127.0.0.1:0"])
             .args(extra)
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
