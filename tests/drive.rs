@@ -280,3 +280,64 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
         server.terminate();
     });
 }
+
+#[test]
+fn the_cache_refetches_only_the_tiles_that_changed_on_a_real_server() {
+    use hrmap_client::{CacheConfig, TileCache, Upload};
+    use hrmap_core::{LocalRaster, TileKey};
+
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("cache.db"), &[]);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+        conn.create_map_default("c", PolicyKind::Paper)
+            .await
+            .unwrap();
+        let full = LocalRaster::from_values(vec![1; hrmap_core::LOCAL_LEN]).unwrap();
+        let mut n = 0;
+        let mut upload = |pose: Pose2| {
+            n += 1;
+            let id = format!("u{n}");
+            let mut conn = conn.clone();
+            let raster = full.clone();
+            async move {
+                let up = Upload {
+                    map: "c",
+                    vehicle_id: "t",
+                    upload_id: &id,
+                    timestamp_ns: 0,
+                    pose,
+                    raster: &raster,
+                };
+                conn.upload(&up, true).await.unwrap();
+            }
+        };
+        // The window at `a` covers tiles (0,0) and (1,0); the one at `b` covers (1,0), (2,0).
+        let a = Pose2::new(76.8, 30.0, 0.0).unwrap();
+        let b = Pose2::new(150.0, 30.0, 0.0).unwrap();
+        upload(a).await;
+        let mut cache = TileCache::new(CacheConfig {
+            prefetch_ahead_m: 0.0,
+            ..CacheConfig::default()
+        })
+        .unwrap();
+        cache.add_map("c", Policy::paper());
+        let mut c2 = MapConnection::connect(&server.url()).await.unwrap();
+        assert_eq!(cache.refresh(&mut c2, "c", &a).await.unwrap().fetched, 2);
+        assert_eq!(cache.refresh(&mut c2, "c", &a).await.unwrap().fetched, 0);
+        let (v00, v10) = (
+            cache.version("c", TileKey::new(0, 0)),
+            cache.version("c", TileKey::new(1, 0)),
+        );
+        upload(b).await;
+        assert_eq!(cache.refresh(&mut c2, "c", &a).await.unwrap().fetched, 1);
+        assert_eq!(cache.version("c", TileKey::new(0, 0)), v00);
+        assert!(cache.version("c", TileKey::new(1, 0)) > v10);
+        let s = cache.stats();
+        assert_eq!((s.refreshes, s.fetched_tiles), (3, 3));
+    });
+}

@@ -55,16 +55,14 @@ impl LocalRaster {
 
     /// The bit-packed wire form (7,500 bytes).
     pub fn to_packed(&self) -> Vec<u8> {
+        // Eight 0/1 bytes as one little-endian u64, gathered into one byte by a multiply: the
+        // factor moves byte i's bit to bit 56 + i, and no two partial products overlap, so
+        // there are no carries (values are 0/1 by construction).
+        const GATHER: u64 = 0x0102_0408_1020_4080;
         let mut out = vec![0u8; PACKED_LEN];
         for (byte, v) in out.iter_mut().zip(self.values.chunks_exact(8)) {
-            *byte = v[0]
-                | (v[1] << 1)
-                | (v[2] << 2)
-                | (v[3] << 3)
-                | (v[4] << 4)
-                | (v[5] << 5)
-                | (v[6] << 6)
-                | (v[7] << 7);
+            let x = u64::from_le_bytes(v.try_into().expect("chunks of 8"));
+            *byte = (x.wrapping_mul(GATHER) >> 56) as u8;
         }
         out
     }

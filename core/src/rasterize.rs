@@ -11,13 +11,14 @@
 //! half width around the point). Elements with fewer than two points, non-finite coordinates
 //! or coordinates beyond [`crate::MAX_EGO_COORD_M`] are an error, and then nothing is written.
 //!
-//! Cost: each segment visits only the rows its x extent (plus the half width) reaches and, per
-//! row, the columns the segment's slab can reach, so it is proportional to the pixels near the
-//! element, not to the window.
+//! Cost: each segment visits only the rows its x extent (plus the half width) reaches and
+//! computes, per row, the interval of columns it covers in closed form (see `draw_segment`),
+//! so it does not depend on the stroke width and never tests pixels one by one.
 
+use crate::grid::INV_RES;
 use crate::{
-    local_col_centre_y_m, local_row_centre_x_m, CoreError, LocalRaster, MapElement, LOCAL_COLS,
-    LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M,
+    fast_floor, local_row_centre_x_m, CoreError, LocalRaster, MapElement, LOCAL_COLS,
+    LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS,
 };
 
 /// The default half width, metres (a 0.9 m wide stroke: three pixels).
@@ -99,70 +100,108 @@ impl Rasterizer {
     }
 }
 
-/// Rows whose centre x lies in `[x_lo, x_hi]`, widened by one row each side (the exact test
-/// decides), clamped to the window; `None` when no row can be reached.
+/// Rows whose centre x lies in `[x_lo, x_hi]` (widened by 1e-6 rows against rounding),
+/// clamped to the window; `None` when no row can be reached.
+#[inline]
 fn row_range(x_lo: f64, x_hi: f64) -> Option<(usize, usize)> {
     // x_r = 30 - (r + 0.5) * res  <=>  r = (30 - x_r) / res - 0.5
-    let first = ((LOCAL_HALF_LENGTH_M - x_hi) / RES_M - 0.5).ceil() - 1.0;
-    let last = ((LOCAL_HALF_LENGTH_M - x_lo) / RES_M - 0.5).floor() + 1.0;
-    index_range(first, last, LOCAL_ROWS)
+    let first = (LOCAL_HALF_LENGTH_M - x_hi) * INV_RES - 0.5;
+    let last = (LOCAL_HALF_LENGTH_M - x_lo) * INV_RES - 0.5;
+    exact_range(first - 1e-6, last + 1e-6, LOCAL_ROWS)
 }
 
-/// Columns whose centre y lies in `[y_lo, y_hi]`, widened by one column each side.
-fn col_range(y_lo: f64, y_hi: f64) -> Option<(usize, usize)> {
-    let first = ((LOCAL_HALF_WIDTH_M - y_hi) / RES_M - 0.5).ceil() - 1.0;
-    let last = ((LOCAL_HALF_WIDTH_M - y_lo) / RES_M - 0.5).floor() + 1.0;
-    index_range(first, last, LOCAL_COLS)
-}
-
-fn index_range(first: f64, last: f64, n: usize) -> Option<(usize, usize)> {
-    let first = first.max(0.0);
-    let last = last.min(n as f64 - 1.0);
+/// `[ceil(first), floor(last)]` clamped to `0..n`: the indices whose value lies in the range.
+#[inline]
+fn exact_range(first: f64, last: f64, n: usize) -> Option<(usize, usize)> {
+    let top = n as f64 + 1.0;
+    let first = -fast_floor(-first.clamp(-2.0, top));
+    let last = fast_floor(last.clamp(-2.0, top));
+    let (first, last) = (first.max(0), last.min(n as i64 - 1));
     (first <= last).then_some((first as usize, last as usize))
 }
 
+/// Narrows `[lo, hi]` to the `u` with `k * u` in `[a, b]`; false when nothing is left.
+#[inline]
+fn constrain(lo: &mut f64, hi: &mut f64, k: f64, inv_k: f64, a: f64, b: f64) -> bool {
+    if k > 0.0 {
+        *lo = lo.max(a * inv_k);
+        *hi = hi.min(b * inv_k);
+    } else if k < 0.0 {
+        *lo = lo.max(b * inv_k);
+        *hi = hi.min(a * inv_k);
+    } else if !(a <= 0.0 && 0.0 <= b) {
+        return false;
+    }
+    *lo <= *hi
+}
+
 /// Sets every pixel whose centre is within `hw` of the segment `a`-`b`.
+///
+/// The points within `lim` of a segment form a capsule: the band of points whose projection
+/// falls on the segment and whose distance to its line is at most `lim`, plus a disk at each
+/// end. A capsule is convex, so on each row (a line `x = x_r`) it is one interval of `y`, the
+/// union of the three pieces' intervals, computed in closed form; the row's columns whose
+/// centre lies in it are set. Rounding moves the interval's ends by ~1e-14 m, far inside the
+/// 1e-9 m of slack, so the result is the per-pixel distance rule.
 fn draw_segment(plane: &mut [u8], a: [f64; 2], b: [f64; 2], hw: f64) {
     let ([ax, ay], [bx, by]) = (a, b);
-    let Some((r0, r1)) = row_range(ax.min(bx) - hw, ax.max(bx) + hw) else {
+    let lim = hw + TIE_EPS_M;
+    let lim2 = lim * lim;
+    let Some((r0, r1)) = row_range(ax.min(bx) - lim, ax.max(bx) + lim) else {
         return;
     };
     let (dx, dy) = (bx - ax, by - ay);
     let len2 = dx * dx + dy * dy;
-    let inv_len2 = if len2 > 0.0 { 1.0 / len2 } else { 0.0 };
-    let lim = hw + TIE_EPS_M;
-    let lim2 = lim * lim;
+    let lim_len = lim * len2.sqrt();
+    let inv_dx = if dx != 0.0 { 1.0 / dx } else { 0.0 };
+    let inv_dy = if dy != 0.0 { 1.0 / dy } else { 0.0 };
     for r in r0..=r1 {
         let x = local_row_centre_x_m(r);
-        // The part of the segment with |x' - x| <= lim: only it can be within lim of a
-        // centre on this row. Its y extent, widened by lim, bounds the columns to test.
-        let (t0, t1) = if dx != 0.0 {
-            let ta = (x - lim - ax) / dx;
-            let tb = (x + lim - ax) / dx;
-            (ta.min(tb).max(0.0), ta.max(tb).min(1.0))
-        } else if (ax - x).abs() <= lim {
-            (0.0, 1.0)
-        } else {
-            continue;
-        };
-        // Widen by a hair: the exact test below decides.
-        let (t0, t1) = ((t0 - 1e-9).max(0.0), (t1 + 1e-9).min(1.0));
-        if t0 > t1 {
-            continue;
-        }
-        let (y0, y1) = (ay + t0 * dy, ay + t1 * dy);
-        let Some((c0, c1)) = col_range(y0.min(y1) - lim, y0.max(y1) + lim) else {
-            continue;
-        };
-        let row = &mut plane[r * LOCAL_COLS..(r + 1) * LOCAL_COLS];
-        let px = x - ax;
-        for (c, v) in row.iter_mut().enumerate().take(c1 + 1).skip(c0) {
-            let py = local_col_centre_y_m(c) - ay;
-            let t = ((px * dx + py * dy) * inv_len2).clamp(0.0, 1.0);
-            let (ex, ey) = (px - t * dx, py - t * dy);
-            if ex * ex + ey * ey <= lim2 {
-                *v = 1;
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (ex, ey) in [(ax, ay), (bx, by)] {
+            let d = x - ex;
+            let h2 = lim2 - d * d;
+            if h2 >= 0.0 {
+                let h = h2.sqrt();
+                lo = lo.min(ey - h);
+                hi = hi.max(ey + h);
             }
+        }
+        if len2 > 0.0 {
+            // With u = y - ay and e = x - ax: distance to the line |dx*u - dy*e| / len <= lim,
+            // projection 0 <= dx*e + dy*u <= len2.
+            let e = x - ax;
+            let (mut ulo, mut uhi) = (f64::NEG_INFINITY, f64::INFINITY);
+            if constrain(
+                &mut ulo,
+                &mut uhi,
+                dx,
+                inv_dx,
+                dy * e - lim_len,
+                dy * e + lim_len,
+            ) && constrain(&mut ulo, &mut uhi, dy, inv_dy, -dx * e, len2 - dx * e)
+            {
+                lo = lo.min(ay + ulo);
+                hi = hi.max(ay + uhi);
+            }
+        }
+        if lo <= hi {
+            set_centres_between(&mut plane[r * LOCAL_COLS..(r + 1) * LOCAL_COLS], lo, hi);
+        }
+    }
+}
+
+/// Sets the columns of `row` whose centre `y_c` lies in `[y_lo, y_hi]`.
+#[inline]
+fn set_centres_between(row: &mut [u8], y_lo: f64, y_hi: f64) {
+    // y_c in [y_lo, y_hi]  <=>  c in [(15 - y_hi)/res - 0.5, (15 - y_lo)/res - 0.5]; the
+    // reciprocal is off by an ulp, and the ends carry 1e-9 m (3e-9 columns) of slack.
+    let first = (LOCAL_HALF_WIDTH_M - y_hi) * INV_RES - 0.5;
+    let last = (LOCAL_HALF_WIDTH_M - y_lo) * INV_RES - 0.5;
+    if let Some((c0, c1)) = exact_range(first, last, LOCAL_COLS) {
+        // `|=` rather than `fill`: runs are a few bytes, shorter than a call to memset.
+        for v in &mut row[c0..=c1] {
+            *v |= 1;
         }
     }
 }
@@ -190,13 +229,7 @@ fn fill_polygon(plane: &mut [u8], pts: &[[f64; 2]], crossings: &mut Vec<f64>) {
         crossings.sort_unstable_by(f64::total_cmp);
         let row = &mut plane[r * LOCAL_COLS..(r + 1) * LOCAL_COLS];
         for pair in crossings.chunks_exact(2) {
-            let (y_lo, y_hi) = (pair[0], pair[1]);
-            // y_c in [y_lo, y_hi]  <=>  c in [(15 - y_hi)/res - 0.5, (15 - y_lo)/res - 0.5]
-            let first = ((LOCAL_HALF_WIDTH_M - y_hi) / RES_M - 0.5).ceil();
-            let last = ((LOCAL_HALF_WIDTH_M - y_lo) / RES_M - 0.5).floor();
-            if let Some((c0, c1)) = index_range(first, last, LOCAL_COLS) {
-                row[c0..=c1].fill(1);
-            }
+            set_centres_between(row, pair[0], pair[1]);
         }
     }
 }
@@ -204,7 +237,7 @@ fn fill_polygon(plane: &mut [u8], pts: &[[f64; 2]], crossings: &mut Vec<f64>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ElementClass;
+    use crate::{local_col_centre_y_m, ElementClass};
 
     fn set_pixels(raster: &LocalRaster, k: usize) -> Vec<(usize, usize)> {
         let mut out = Vec::new();
