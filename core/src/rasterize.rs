@@ -355,6 +355,31 @@ mod tests {
     }
 
     #[test]
+    fn a_long_element_is_clipped_to_the_window() {
+        let near = MapElement::new(ElementClass::Boundary, vec![[-40.0, 2.0], [40.0, -2.0]]);
+        let far = MapElement::new(
+            ElementClass::Boundary,
+            vec![[-1000.0, 50.0], [1000.0, -50.0]],
+        );
+        assert_eq!(
+            rasterize(&[near], 0.45).unwrap(),
+            rasterize(&[far], 0.45).unwrap()
+        );
+        // A crossing larger than the window fills all of it.
+        let huge = MapElement::new(
+            ElementClass::PedCrossing,
+            vec![
+                [-500.0, -500.0],
+                [500.0, -500.0],
+                [500.0, 500.0],
+                [-500.0, 500.0],
+            ],
+        );
+        let raster = rasterize(&[huge], 0.45).unwrap();
+        assert_eq!(set_pixels(&raster, 1).len(), 20_000);
+    }
+
+    #[test]
     fn repeated_points_are_a_disk() {
         let e = MapElement::new(ElementClass::Divider, vec![[0.15, 0.15], [0.15, 0.15]]);
         let raster = rasterize(&[e], 0.3).unwrap();
