@@ -86,13 +86,20 @@ def main(argv=None):
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--synthetic", action="store_true", help="overfit a synthetic batch")
     ap.add_argument("--nuscenes", metavar="DATAROOT", help="train on nuScenes at DATAROOT")
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=300, help="steps on the synthetic batch")
+    ap.add_argument("--epochs", type=int, default=24, help="epochs on nuScenes")
+    ap.add_argument("--version", default="v1.0-trainval", help="nuScenes table folder")
+    ap.add_argument("--scenes", help="a file of scene names, one per line (e.g. the train split)")
     ap.add_argument("--out", help="save the trained state dict here")
     args = ap.parse_args(argv)
     if args.nuscenes:
         from .data.train_nuscenes import train_nuscenes
 
-        model = train_nuscenes(args.config, args.nuscenes, args.steps)
+        scenes = None
+        if args.scenes:
+            with open(args.scenes) as f:
+                scenes = [line.strip() for line in f if line.strip()]
+        model, _ = train_nuscenes(args.config, args.nuscenes, epochs=args.epochs, scenes=scenes, version=args.version)
     else:
         t = time.time()
         model, _, _, history = overfit_synthetic(args.config, args.steps, log_every=20)
