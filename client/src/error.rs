@@ -49,6 +49,17 @@ pub enum ClientError {
     /// The upload queue is shut down.
     #[error("the upload queue is shut down")]
     QueueClosed,
+    /// ONNX Runtime could not be loaded or failed.
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
+    /// A model file that breaks the model contract.
+    #[error("{path} does not satisfy the model contract v1:\n  - {}", problems.join("\n  - "))]
+    Contract {
+        /// The model file.
+        path: String,
+        /// Every mismatch.
+        problems: Vec<String>,
+    },
     /// A server reply that breaks the protocol.
     #[error("protocol error: {0}")]
     Protocol(String),

@@ -45,6 +45,7 @@ mod connection;
 mod drive;
 mod error;
 pub mod npy;
+pub mod onnx;
 mod perception;
 mod poses;
 mod retry;

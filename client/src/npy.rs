@@ -1,4 +1,4 @@
-//! Minimal NumPy `.npy` reading and writing (C order; uint8, bool and int64).
+//! Minimal NumPy `.npy` reading and writing (C order; uint8, bool, int64 and float32).
 
 use std::io::Write;
 use std::path::Path;
@@ -14,6 +14,8 @@ pub enum Dtype {
     Bool,
     /// `<i8`.
     I64,
+    /// `<f4`.
+    F32,
 }
 
 impl Dtype {
@@ -22,6 +24,7 @@ impl Dtype {
             Self::U8 => "|u1",
             Self::Bool => "|b1",
             Self::I64 => "<i8",
+            Self::F32 => "<f4",
         }
     }
 
@@ -29,6 +32,7 @@ impl Dtype {
         match self {
             Self::U8 | Self::Bool => 1,
             Self::I64 => 8,
+            Self::F32 => 4,
         }
     }
 }
@@ -61,6 +65,28 @@ fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     Some(rest[..end].trim())
 }
 
+impl NpyArray {
+    /// The data as float32 (the dtype must be `<f4`).
+    pub fn to_f32(&self) -> Option<Vec<f32>> {
+        (self.dtype == Dtype::F32).then(|| {
+            self.data
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        })
+    }
+
+    /// The data as int64 (the dtype must be `<i8`).
+    pub fn to_i64(&self) -> Option<Vec<i64>> {
+        (self.dtype == Dtype::I64).then(|| {
+            self.data
+                .chunks_exact(8)
+                .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
+                .collect()
+        })
+    }
+}
+
 /// Parses a `.npy` file's bytes.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
@@ -85,6 +111,7 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         "|u1" | "<u1" | "u1" | "B" => Dtype::U8,
         "|b1" | "b1" | "?" => Dtype::Bool,
         "<i8" | "i8" => Dtype::I64,
+        "<f4" | "f4" => Dtype::F32,
         other => {
             return Err(bad(
                 path,

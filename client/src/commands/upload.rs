@@ -57,6 +57,11 @@ pub fn read_rasters(path: &Path) -> Result<Vec<LocalRaster>> {
                 u8::try_from(v).unwrap_or(u8::MAX)
             })
             .collect(),
+        npy::Dtype::F32 => {
+            return Err(bad(
+                "dtype float32; rasters are uint8, bool or int64 of 0/1".into(),
+            ))
+        }
     };
     values
         .chunks_exact(LOCAL_LEN)

@@ -1,0 +1,137 @@
+//! HRMapNet through ONNX Runtime from Rust: the committed tiny model against the outputs
+//! Python's ONNX Runtime gave for the same inputs (`model/testdata`, written by
+//! `python -m hrmapnet.testdata`), a model that breaks the contract, and CUDA asked for on a
+//! machine without it. Needs `ORT_DYLIB_PATH` (`scripts/test` sets it from `scripts/ort-lib`);
+//! without it the tests say so and skip.
+
+use std::path::PathBuf;
+
+use hrmap_client::npy;
+use hrmap_client::onnx::{CameraFrame, Execution, OnnxOptions, OnnxPerception, ORT_DYLIB_ENV};
+use hrmap_client::ClientError;
+
+fn model_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../model")
+}
+
+fn have_runtime() -> bool {
+    if std::env::var_os(ORT_DYLIB_ENV).is_none() {
+        eprintln!("skipped: {ORT_DYLIB_ENV} is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
+        return false;
+    }
+    true
+}
+
+fn load(name: &str) -> npy::NpyArray {
+    npy::read(&model_dir().join("testdata/tiny-io").join(format!("{name}.npy"))).unwrap()
+}
+
+#[test]
+fn the_tiny_model_matches_python_onnx_runtime() {
+    if !have_runtime() {
+        return;
+    }
+    let mut model =
+        OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), OnnxOptions::default()).unwrap();
+    let spec = model.spec();
+    assert_eq!((spec.num_cams, spec.image_h, spec.image_w, spec.prior_cells), (2, 64, 128, 5000));
+    assert_eq!(model.provider(), "CPU");
+    let frame = CameraFrame::new(
+        2,
+        64,
+        128,
+        load("images").to_f32().unwrap(),
+        load("ego2img").to_f32().unwrap(),
+    )
+    .unwrap();
+    let mask: Vec<bool> = load("prior_mask").data.iter().map(|&b| b != 0).collect();
+    let (scores, points) = model
+        .run_raw(
+            &frame,
+            &load("local_map").to_f32().unwrap(),
+            &load("prior_pos").to_i64().unwrap(),
+            &load("prior_label").to_f32().unwrap(),
+            &mask,
+        )
+        .unwrap();
+    let want_scores = load("scores");
+    let want_points = load("points");
+    assert_eq!(want_scores.shape, vec![1, 10, 3]);
+    assert_eq!(want_points.shape, vec![1, 10, 20, 2]);
+    let max_diff = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+    };
+    let ds = max_diff(scores, &want_scores.to_f32().unwrap());
+    let dp = max_diff(points, &want_points.to_f32().unwrap());
+    assert!(ds <= 1e-5 && dp <= 1e-5, "scores {ds}, points {dp}");
+}
+
+#[test]
+fn a_model_that_breaks_the_contract_is_rejected_with_every_problem() {
+    if !have_runtime() {
+        return;
+    }
+    let path = model_dir().join("testdata/bad-contract.onnx");
+    let err = match OnnxPerception::load(&path, OnnxOptions::default()) {
+        Err(e) => e,
+        Ok(_) => panic!("the bad model loaded"),
+    };
+    let ClientError::Contract { problems, .. } = &err else {
+        panic!("not a contract error: {err}");
+    };
+    let text = err.to_string();
+    for want in [
+        "missing input 'prior_mask'",
+        "unexpected input 'extra'",
+        "input 'prior_pos': element type Int32, expected Int64",
+        "input 'local_map': dimension 2 is 100, expected 200",
+        "input 'ego2img': dimension 1 (N_cam) is 3, elsewhere 2",
+        "output 'points': dimension 1 (Q) is 3, elsewhere 5000",
+    ] {
+        assert!(text.contains(want), "'{want}' missing from:\n{text}");
+    }
+    assert!(problems.len() >= 6, "{problems:?}");
+    // inspect reports the same without failing
+    let report = OnnxPerception::inspect(&path).unwrap();
+    assert_eq!(&report.problems, problems);
+    assert_eq!(report.inputs.len(), 6);
+}
+
+#[test]
+fn cuda_asked_for_on_this_machine_falls_back_to_cpu_with_the_reason() {
+    if !have_runtime() {
+        return;
+    }
+    let options = OnnxOptions {
+        execution: Execution::Cuda { device_id: 0 },
+        ..OnnxOptions::default()
+    };
+    let model = OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), options).unwrap();
+    assert_eq!(model.provider(), "CPU");
+    let reason = model.fallback_reason().expect("a reason");
+    assert!(reason.starts_with("CUDA execution provider unavailable, running on CPU: "), "{reason}");
+    #[cfg(feature = "cuda")]
+    assert!(reason.contains("built without CUDA"), "{reason}");
+    #[cfg(not(feature = "cuda"))]
+    assert!(reason.contains("without its `cuda` feature"), "{reason}");
+}
+
+#[test]
+fn bad_options_and_files_are_clear_errors() {
+    if !have_runtime() {
+        return;
+    }
+    let bad = OnnxOptions {
+        score_threshold: f32::NAN,
+        ..OnnxOptions::default()
+    };
+    let tiny = model_dir().join("hrmapnet-tiny.onnx");
+    assert!(OnnxPerception::load(&tiny, bad).unwrap_err().to_string().contains("score threshold"));
+    let err = OnnxPerception::load(&model_dir().join("nope.onnx"), OnnxOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("nope.onnx"), "{err}");
+    let not_a_model = model_dir().join("README.md");
+    let err = OnnxPerception::load(&not_a_model, OnnxOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("cannot load the model"), "{err}");
+    assert!(CameraFrame::new(2, 64, 128, vec![0.0; 10], vec![0.0; 32]).is_err());
+}
