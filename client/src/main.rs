@@ -66,6 +66,16 @@ enum MapCommand {
 }
 
 #[derive(Subcommand)]
+enum ModelCommand {
+    /// Print the model's inputs and outputs and whether they satisfy the contract v1; exits
+    /// non-zero with every mismatch listed when they do not.
+    Inspect {
+        #[arg(long)]
+        model: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Manage maps.
     Map {
@@ -129,6 +139,34 @@ enum Command {
         #[arg(long)]
         poses: PathBuf,
         /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Inspect ONNX model files.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
+    },
+    /// Run HRMapNet (ONNX) at each pose with the server's priors; write predictions.json.
+    Infer {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        /// DIR with images.npy [Q,N_cam,3,H,W] (and optionally ego2img.npy); black images
+        /// with the default rig when absent.
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Keep (instance, class) pairs scoring above this.
+        #[arg(long, default_value_t = hrmap_client::onnx::DEFAULT_SCORE_THRESHOLD, allow_negative_numbers = true)]
+        score_threshold: f32,
+        /// cpu or cuda (CUDA falls back to CPU with the reason printed when it cannot run).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         #[arg(long)]
         out: PathBuf,
     },
@@ -233,6 +271,63 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 &data,
             )?;
             println!("wrote {} local maps to {}", poses.len(), out.display());
+        }
+        Command::Model {
+            command: ModelCommand::Inspect { model },
+        } => {
+            let report = commands::inspect(&model)?;
+            println!("model {}", model.display());
+            for t in &report.inputs {
+                println!("  input  {t}");
+            }
+            for t in &report.outputs {
+                println!("  output {t}");
+            }
+            if report.problems.is_empty() {
+                println!("satisfies the model contract v1");
+            } else {
+                bail!(
+                    "{} does not satisfy the model contract v1:\n  - {}",
+                    model.display(),
+                    report.problems.join("\n  - ")
+                );
+            }
+        }
+        Command::Infer {
+            model,
+            server,
+            map,
+            poses,
+            images,
+            score_threshold,
+            device,
+            out,
+        } => {
+            let poses = read_poses(&poses)?;
+            let options = commands::InferOptions {
+                model,
+                images,
+                onnx: hrmap_client::onnx::OnnxOptions {
+                    score_threshold,
+                    execution: commands::execution(&device)?,
+                    intra_threads: None,
+                },
+            };
+            let mut conn = connect(&server).await?;
+            let (predictions, fallback) =
+                commands::infer(&mut conn, &map, &poses, &options).await?;
+            if let Some(reason) = fallback {
+                eprintln!("warning: {reason}");
+            }
+            let json = serde_json::to_string(&predictions)?;
+            std::fs::write(&out, json)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            let n: usize = predictions.frames.iter().map(|f| f.elements.len()).sum();
+            println!(
+                "wrote {n} elements for {} poses to {}",
+                poses.len(),
+                out.display()
+            );
         }
         Command::Rasterize {
             vectors,

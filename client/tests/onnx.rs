@@ -23,7 +23,12 @@ fn have_runtime() -> bool {
 }
 
 fn load(name: &str) -> npy::NpyArray {
-    npy::read(&model_dir().join("testdata/tiny-io").join(format!("{name}.npy"))).unwrap()
+    npy::read(
+        &model_dir()
+            .join("testdata/tiny-io")
+            .join(format!("{name}.npy")),
+    )
+    .unwrap()
 }
 
 #[test]
@@ -31,10 +36,16 @@ fn the_tiny_model_matches_python_onnx_runtime() {
     if !have_runtime() {
         return;
     }
-    let mut model =
-        OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), OnnxOptions::default()).unwrap();
+    let mut model = OnnxPerception::load(
+        &model_dir().join("hrmapnet-tiny.onnx"),
+        OnnxOptions::default(),
+    )
+    .unwrap();
     let spec = model.spec();
-    assert_eq!((spec.num_cams, spec.image_h, spec.image_w, spec.prior_cells), (2, 64, 128, 5000));
+    assert_eq!(
+        (spec.num_cams, spec.image_h, spec.image_w, spec.prior_cells),
+        (2, 64, 128, 5000)
+    );
     assert_eq!(model.provider(), "CPU");
     let frame = CameraFrame::new(
         2,
@@ -60,11 +71,28 @@ fn the_tiny_model_matches_python_onnx_runtime() {
     assert_eq!(want_points.shape, vec![1, 10, 20, 2]);
     let max_diff = |a: &[f32], b: &[f32]| {
         assert_eq!(a.len(), b.len());
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
     };
     let ds = max_diff(scores, &want_scores.to_f32().unwrap());
     let dp = max_diff(points, &want_points.to_f32().unwrap());
     assert!(ds <= 1e-5 && dp <= 1e-5, "scores {ds}, points {dp}");
+}
+
+#[test]
+fn the_default_rig_is_the_model_s_synthetic_rig() {
+    // model/'s `camera_rig` wrote the reference ego2img; `infer` without images uses ours.
+    let want = load("ego2img").to_f32().unwrap();
+    let got = hrmap_client::onnx::default_rig(2, 64, 128);
+    assert_eq!(got.len(), want.len());
+    for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+            "element {i}: {a} vs {b}"
+        );
+    }
 }
 
 #[test]
@@ -110,7 +138,10 @@ fn cuda_asked_for_on_this_machine_falls_back_to_cpu_with_the_reason() {
     let model = OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), options).unwrap();
     assert_eq!(model.provider(), "CPU");
     let reason = model.fallback_reason().expect("a reason");
-    assert!(reason.starts_with("CUDA execution provider unavailable, running on CPU: "), "{reason}");
+    assert!(
+        reason.starts_with("CUDA execution provider unavailable, running on CPU: "),
+        "{reason}"
+    );
     #[cfg(feature = "cuda")]
     assert!(reason.contains("built without CUDA"), "{reason}");
     #[cfg(not(feature = "cuda"))]
@@ -127,8 +158,12 @@ fn bad_options_and_files_are_clear_errors() {
         ..OnnxOptions::default()
     };
     let tiny = model_dir().join("hrmapnet-tiny.onnx");
-    assert!(OnnxPerception::load(&tiny, bad).unwrap_err().to_string().contains("score threshold"));
-    let err = OnnxPerception::load(&model_dir().join("nope.onnx"), OnnxOptions::default()).unwrap_err();
+    assert!(OnnxPerception::load(&tiny, bad)
+        .unwrap_err()
+        .to_string()
+        .contains("score threshold"));
+    let err =
+        OnnxPerception::load(&model_dir().join("nope.onnx"), OnnxOptions::default()).unwrap_err();
     assert!(err.to_string().contains("nope.onnx"), "{err}");
     let not_a_model = model_dir().join("README.md");
     let err = OnnxPerception::load(&not_a_model, OnnxOptions::default()).unwrap_err();

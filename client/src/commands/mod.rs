@@ -1,11 +1,15 @@
 //! The `hrmap` CLI's commands as library functions (the binary only parses arguments).
 
+mod infer;
 mod local_map;
 mod prior;
 mod rasterize;
 mod region;
 mod upload;
 
+pub use infer::{
+    execution, infer, inspect, FramePredictions, InferOptions, PredictedElement, Predictions,
+};
 pub use local_map::local_map;
 pub use prior::{priors, PriorArrays};
 pub use rasterize::rasterize_file;

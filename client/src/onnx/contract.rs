@@ -21,17 +21,49 @@ use Dim::{Fixed, Named};
 type Spec = (&'static str, TensorElementType, &'static [Dim]);
 
 const INPUTS: &[Spec] = &[
-    ("images", TensorElementType::Float32, &[Fixed(1), Named("N_cam"), Fixed(3), Named("H"), Named("W")]),
-    ("ego2img", TensorElementType::Float32, &[Fixed(1), Named("N_cam"), Fixed(4), Fixed(4)]),
-    ("local_map", TensorElementType::Float32, &[Fixed(1), Fixed(3), Fixed(200), Fixed(100)]),
-    ("prior_pos", TensorElementType::Int64, &[Fixed(1), Named("K")]),
-    ("prior_label", TensorElementType::Float32, &[Fixed(1), Named("K"), Fixed(3)]),
-    ("prior_mask", TensorElementType::Bool, &[Fixed(1), Named("K")]),
+    (
+        "images",
+        TensorElementType::Float32,
+        &[Fixed(1), Named("N_cam"), Fixed(3), Named("H"), Named("W")],
+    ),
+    (
+        "ego2img",
+        TensorElementType::Float32,
+        &[Fixed(1), Named("N_cam"), Fixed(4), Fixed(4)],
+    ),
+    (
+        "local_map",
+        TensorElementType::Float32,
+        &[Fixed(1), Fixed(3), Fixed(200), Fixed(100)],
+    ),
+    (
+        "prior_pos",
+        TensorElementType::Int64,
+        &[Fixed(1), Named("K")],
+    ),
+    (
+        "prior_label",
+        TensorElementType::Float32,
+        &[Fixed(1), Named("K"), Fixed(3)],
+    ),
+    (
+        "prior_mask",
+        TensorElementType::Bool,
+        &[Fixed(1), Named("K")],
+    ),
 ];
 
 const OUTPUTS: &[Spec] = &[
-    ("scores", TensorElementType::Float32, &[Fixed(1), Named("Q"), Fixed(3)]),
-    ("points", TensorElementType::Float32, &[Fixed(1), Named("Q"), Fixed(20), Fixed(2)]),
+    (
+        "scores",
+        TensorElementType::Float32,
+        &[Fixed(1), Named("Q"), Fixed(3)],
+    ),
+    (
+        "points",
+        TensorElementType::Float32,
+        &[Fixed(1), Named("Q"), Fixed(20), Fixed(2)],
+    ),
 ];
 
 /// A tensor as the model declares it (`-1` for a dynamic dimension).

@@ -20,7 +20,7 @@ pub struct ScoredElement {
 /// Decodes `scores [Q, 3]` and `points [Q, P, 2]` (flattened) into elements above `threshold`.
 pub fn decode_predictions(scores: &[f32], points: &[f32], threshold: f32) -> Vec<ScoredElement> {
     let q = scores.len() / 3;
-    let per = if q == 0 { 0 } else { points.len() / q };
+    let per = points.len().checked_div(q).unwrap_or(0);
     let mut out = Vec::new();
     for i in 0..q {
         for (k, class) in ElementClass::ALL.into_iter().enumerate() {

@@ -20,7 +20,13 @@ pub struct CameraFrame {
 
 impl CameraFrame {
     /// A frame from its parts; checks the lengths.
-    pub fn new(num_cams: usize, image_h: usize, image_w: usize, images: Vec<f32>, ego2img: Vec<f32>) -> Result<Self> {
+    pub fn new(
+        num_cams: usize,
+        image_h: usize,
+        image_w: usize,
+        images: Vec<f32>,
+        ego2img: Vec<f32>,
+    ) -> Result<Self> {
         let want = num_cams * 3 * image_h * image_w;
         if images.len() != want {
             return Err(ClientError::Config(format!(
@@ -36,7 +42,9 @@ impl CameraFrame {
             )));
         }
         if let Some(v) = images.iter().chain(&ego2img).find(|v| !v.is_finite()) {
-            return Err(ClientError::Config(format!("a camera input is not finite ({v})")));
+            return Err(ClientError::Config(format!(
+                "a camera input is not finite ({v})"
+            )));
         }
         Ok(Self {
             num_cams,
@@ -66,23 +74,28 @@ impl CameraFrame {
 pub fn default_rig(num_cams: usize, image_h: usize, image_w: usize) -> Vec<f32> {
     let (w, h) = (image_w as f64, image_h as f64);
     let f = (w / 2.0) / (35f64.to_radians()).tan();
-    let k = [[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]];
+    let k4 = [
+        [f, 0.0, w / 2.0, 0.0],
+        [0.0, f, h / 2.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
     let mut out = Vec::with_capacity(num_cams * 16);
     for i in 0..num_cams {
         let yaw_rad = std::f64::consts::TAU * i as f64 / num_cams as f64;
         let (c, s) = (yaw_rad.cos(), yaw_rad.sin());
-        let rot = [[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]];
-        let t = [0.0, 0.0, 1.5];
-        let trans: Vec<f64> = rot.iter().map(|row| -(row[0] * t[0] + row[1] * t[1] + row[2] * t[2])).collect();
-        for r in 0..4 {
+        // cam_from_ego: rows are the camera's x (right), y (down), z (forward) axes in the
+        // ego frame; the camera sits 1.5 m above the ego origin.
+        let height_m = 1.5;
+        let cam_from_ego = [
+            [s, -c, 0.0, 0.0],
+            [0.0, 0.0, -1.0, height_m],
+            [c, s, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        for row in &k4 {
             for col in 0..4 {
-                let v = if r == 3 {
-                    if col == 3 { 1.0 } else { 0.0 }
-                } else if col < 3 {
-                    (0..3).map(|m| k[r][m] * rot[m][col]).sum()
-                } else {
-                    (0..3).map(|m| k[r][m] * trans[m]).sum()
-                };
+                let v: f64 = row.iter().zip(&cam_from_ego).map(|(a, e)| a * e[col]).sum();
                 out.push(v as f32);
             }
         }

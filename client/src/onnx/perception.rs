@@ -101,13 +101,17 @@ fn runtime_err(what: &str) -> impl Fn(ort::Error) -> ClientError + '_ {
 
 /// Registers CUDA or says why not; returns the provider that will run and the reason for a
 /// fallback.
-fn select_provider(builder: &mut SessionBuilder, execution: Execution) -> (&'static str, Option<String>) {
+fn select_provider(
+    builder: &mut SessionBuilder,
+    execution: Execution,
+) -> (&'static str, Option<String>) {
     match execution {
         Execution::Cpu => ("CPU", None),
         Execution::Cuda { device_id } => match register_cuda(builder, device_id) {
             Ok(()) => ("CUDA", None),
             Err(reason) => {
-                let reason = format!("CUDA execution provider unavailable, running on CPU: {reason}");
+                let reason =
+                    format!("CUDA execution provider unavailable, running on CPU: {reason}");
                 tracing::warn!("{reason}");
                 ("CPU", Some(reason))
             }
@@ -276,8 +280,12 @@ impl OnnxPerception {
         let outputs = self.session.run(inputs).map_err(runtime_err("inference"))?;
         let inference = t.elapsed();
         let t = Instant::now();
-        let (_, scores) = outputs["scores"].try_extract_tensor::<f32>().map_err(runtime_err("scores"))?;
-        let (_, points) = outputs["points"].try_extract_tensor::<f32>().map_err(runtime_err("points"))?;
+        let (_, scores) = outputs["scores"]
+            .try_extract_tensor::<f32>()
+            .map_err(runtime_err("scores"))?;
+        let (_, points) = outputs["points"]
+            .try_extract_tensor::<f32>()
+            .map_err(runtime_err("points"))?;
         self.scores.clear();
         self.scores.extend_from_slice(scores);
         self.points.clear();
@@ -302,8 +310,14 @@ impl OnnxPerception {
         prior_mask: &[bool],
     ) -> Result<(&[f32], &[f32])> {
         let k = self.spec.prior_cells;
-        if local_map.len() != LOCAL_LEN || prior_pos.len() != k || prior_label.len() != 3 * k || prior_mask.len() != k {
-            return Err(ClientError::Config("raw prior tensors of the wrong size".into()));
+        if local_map.len() != LOCAL_LEN
+            || prior_pos.len() != k
+            || prior_label.len() != 3 * k
+            || prior_mask.len() != k
+        {
+            return Err(ClientError::Config(
+                "raw prior tensors of the wrong size".into(),
+            ));
         }
         self.local_map.copy_from_slice(local_map);
         self.prior_pos.copy_from_slice(prior_pos);
@@ -329,9 +343,9 @@ fn open(path: &Path, options: OnnxOptions) -> Result<(Session, &'static str, Opt
             .map_err(|e| ClientError::Runtime(format!("threads: {e}")))?;
     }
     let (provider, fallback) = select_provider(&mut builder, options.execution);
-    let session = builder
-        .commit_from_file(path)
-        .map_err(|e| ClientError::Runtime(format!("{}: cannot load the model: {e}", path.display())))?;
+    let session = builder.commit_from_file(path).map_err(|e| {
+        ClientError::Runtime(format!("{}: cannot load the model: {e}", path.display()))
+    })?;
     Ok((session, provider, fallback))
 }
 

@@ -33,8 +33,9 @@ fn load() -> std::result::Result<Environment, String> {
     if !Path::new(&path).is_file() {
         return Err(format!("{ORT_DYLIB_ENV}={path} is not a file; {FIX}"));
     }
-    let builder = ort::init_from(&path)
-        .map_err(|e| format!("{ORT_DYLIB_ENV}={path} is not a usable ONNX Runtime library ({e}); {FIX}"))?;
+    let builder = ort::init_from(&path).map_err(|e| {
+        format!("{ORT_DYLIB_ENV}={path} is not a usable ONNX Runtime library ({e}); {FIX}")
+    })?;
     builder
         .with_name("hrmap")
         .build()

@@ -1,0 +1,227 @@
+//! `hrmap infer` and `hrmap model inspect` end to end: a real server, the real CLI, the
+//! committed tiny model in ONNX Runtime. The map the server holds changes the predictions.
+//! Needs `ORT_DYLIB_PATH` (`scripts/test` sets it); without it the test says so and skips.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use hrmap_client::npy::{self, Dtype};
+use hrmap_core::Pose2;
+use hrmap_e2e::{bin_path, hrmap, hrmap_ok, random_raster, write_inputs, ServerProcess};
+
+fn model_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("model")
+}
+
+fn predictions(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn scores(p: &serde_json::Value) -> Vec<f64> {
+    p["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|f| {
+            f["elements"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| e["score"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn infer_follows_the_map_and_inspect_checks_the_contract() {
+    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
+        eprintln!("skipped: ORT_DYLIB_PATH is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
+        return;
+    }
+    let tiny = model_dir().join("hrmapnet-tiny.onnx");
+    let tiny = tiny.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
+    let url = server.url();
+    hrmap_ok(&["map", "create", "--server", &url, "--name", "town"]);
+    let poses: Vec<Pose2> = (0..3)
+        .map(|n| Pose2::new(n as f64 * 10.0, 5.0, 0.2).unwrap())
+        .collect();
+    let rasters: Vec<_> = (0..3).map(|s| random_raster(s + 7, 300)).collect();
+    let (poses_csv, rasters_npy) = write_inputs(dir.path(), &poses, &rasters);
+    let pc = poses_csv.to_str().unwrap();
+    let out = |name: &str| dir.path().join(name);
+    let infer = |name: &str, extra: &[&str]| {
+        let o = out(name);
+        let mut args = vec![
+            "infer", "--model", tiny, "--server", &url, "--map", "town", "--poses", pc,
+        ];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", o.to_str().unwrap()]);
+        hrmap_ok(&args);
+        predictions(&o)
+    };
+
+    // Empty map; threshold 0 keeps every (instance, class) pair: 10 x 3 per frame.
+    let before = infer("before.json", &["--score-threshold", "0"]);
+    let frames = before["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    assert_eq!(frames[1]["pose"], serde_json::json!([10.0, 5.0, 0.2]));
+    for f in frames {
+        let elements = f["elements"].as_array().unwrap();
+        assert_eq!(elements.len(), 30);
+        for e in elements {
+            assert!(["divider", "ped_crossing", "boundary"].contains(&e["class"].as_str().unwrap()));
+            assert_eq!(e["points"].as_array().unwrap().len(), 20);
+        }
+        let s: Vec<f64> = elements
+            .iter()
+            .map(|e| e["score"].as_f64().unwrap())
+            .collect();
+        assert!(s.windows(2).all(|w| w[0] >= w[1]), "highest score first");
+    }
+    // The default threshold (0.4) runs too (a random model scores low: few or no elements).
+    let default = infer("default.json", &[]);
+    assert!(scores(&default).iter().all(|&s| s > 0.4));
+
+    // The server's map changes: so do the predictions.
+    hrmap_ok(&[
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "town",
+        "--poses",
+        pc,
+        "--rasters",
+        rasters_npy.to_str().unwrap(),
+    ]);
+    let after = infer("after.json", &["--score-threshold", "0"]);
+    let (a, b) = (scores(&before), scores(&after));
+    assert_eq!(a.len(), b.len());
+    let changed = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| (*x - *y).abs() > 1e-6)
+        .count();
+    assert!(changed > 0, "the map changed nothing");
+    assert_eq!(
+        infer("again.json", &["--score-threshold", "0"]),
+        after,
+        "deterministic"
+    );
+
+    // Images change them too.
+    let images_dir = out("images");
+    std::fs::create_dir(&images_dir).unwrap();
+    let values: Vec<u8> = (0..3 * 2 * 3 * 64 * 128)
+        .map(|i| ((i * 37) % 251) as u8)
+        .collect();
+    npy::write(
+        &images_dir.join("images.npy"),
+        &[3, 2, 3, 64, 128],
+        Dtype::U8,
+        &values,
+    )
+    .unwrap();
+    let with_images = infer(
+        "images.json",
+        &[
+            "--score-threshold",
+            "0",
+            "--images",
+            images_dir.to_str().unwrap(),
+        ],
+    );
+    assert_ne!(scores(&with_images), b);
+
+    // CUDA on this machine: a warning with the reason, CPU results.
+    let o = out("cuda.json");
+    let r = hrmap(&[
+        "infer",
+        "--model",
+        tiny,
+        "--server",
+        &url,
+        "--map",
+        "town",
+        "--poses",
+        pc,
+        "--score-threshold",
+        "0",
+        "--device",
+        "cuda",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    assert!(r.status.success());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        stderr.contains("warning: CUDA execution provider unavailable, running on CPU"),
+        "{stderr}"
+    );
+    assert_eq!(predictions(&o), after);
+
+    // No runtime library: a clear error naming the variable.
+    let r = Command::new(bin_path("hrmap"))
+        .args([
+            "infer", "--model", tiny, "--server", &url, "--map", "town", "--poses", pc, "--out",
+            "x.json",
+        ])
+        .env_remove("ORT_DYLIB_PATH")
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        stderr.contains("ORT_DYLIB_PATH is not set") && stderr.contains("scripts/ort-lib"),
+        "{stderr}"
+    );
+    // Bad images: wrong shape.
+    npy::write(
+        &images_dir.join("images.npy"),
+        &[1, 2, 3, 64, 128],
+        Dtype::U8,
+        &values[..49152],
+    )
+    .unwrap();
+    let r = hrmap(&[
+        "infer",
+        "--model",
+        tiny,
+        "--server",
+        &url,
+        "--map",
+        "town",
+        "--poses",
+        pc,
+        "--images",
+        images_dir.to_str().unwrap(),
+        "--out",
+        "x.json",
+    ]);
+    assert!(String::from_utf8_lossy(&r.stderr).contains("[3, 2, 3, 64, 128]"));
+
+    // inspect: the good model passes, the bad one lists every problem and fails.
+    let good = hrmap_ok(&["model", "inspect", "--model", tiny]);
+    assert!(
+        good.contains("input  images Float32 [1, 2, 3, 64, 128]"),
+        "{good}"
+    );
+    assert!(
+        good.contains("output points Float32 [1, 10, 20, 2]"),
+        "{good}"
+    );
+    assert!(good.contains("satisfies the model contract v1"), "{good}");
+    let bad = model_dir().join("testdata/bad-contract.onnx");
+    let r = hrmap(&["model", "inspect", "--model", bad.to_str().unwrap()]);
+    assert!(!r.status.success());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    for want in [
+        "missing input 'prior_mask'",
+        "input 'prior_pos': element type Int32, expected Int64",
+        "unexpected input 'extra'",
+    ] {
+        assert!(stderr.contains(want), "{want}: {stderr}");
+    }
+}
