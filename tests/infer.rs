@@ -177,6 +177,30 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
         stderr.contains("ORT_DYLIB_PATH is not set") && stderr.contains("scripts/ort-lib"),
         "{stderr}"
     );
+    // A file that is not ONNX Runtime, a path that does not exist: the same kind of error.
+    for (value, want) in [
+        (
+            model_dir().join("README.md").display().to_string(),
+            "is not a usable ONNX Runtime library",
+        ),
+        (
+            "/nonexistent/libonnxruntime.so".to_string(),
+            "is not a file",
+        ),
+    ] {
+        let r = Command::new(bin_path("hrmap"))
+            .args(["model", "inspect", "--model", tiny])
+            .env("ORT_DYLIB_PATH", &value)
+            .output()
+            .unwrap();
+        assert!(!r.status.success());
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            stderr.contains(want) && stderr.contains("scripts/ort-lib"),
+            "{stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
     // Bad images: wrong shape.
     npy::write(
         &images_dir.join("images.npy"),

@@ -80,3 +80,18 @@ def test_unknown_config_is_refused(bad):
 
     with pytest.raises(ValueError, match="unknown config"):
         get_config(bad)
+
+
+def test_the_rust_reference_data_is_the_committed_model_s():
+    """model/testdata (read by the Rust client's tests) holds this model's outputs."""
+    import numpy as np
+    import onnxruntime as ort
+
+    from hrmapnet.model import INPUT_NAMES, OUTPUT_NAMES
+
+    d = os.path.join(MODEL_DIR, "testdata", "tiny-io")
+    feeds = {n: np.load(os.path.join(d, f"{n}.npy")) for n in INPUT_NAMES}
+    sess = ort.InferenceSession(os.path.join(MODEL_DIR, "hrmapnet-tiny.onnx"), providers=["CPUExecutionProvider"])
+    for name, got in zip(OUTPUT_NAMES, sess.run(OUTPUT_NAMES, feeds)):
+        assert np.abs(got - np.load(os.path.join(d, f"{name}.npy"))).max() <= 1e-6
+    assert int(feeds["prior_mask"].sum()) == 700
