@@ -249,3 +249,52 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
         assert!(stderr.contains(want), "{want}: {stderr}");
     }
 }
+
+#[test]
+fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
+    use hrmap_client::onnx::{CameraFrame, OnnxOptions, OnnxPerception};
+    use hrmap_client::{DriveConfig, MapConnection, Vehicle};
+    use hrmap_core::PolicyKind;
+
+    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
+        eprintln!("skipped: ORT_DYLIB_PATH is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("loop.db"), &[]);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let url = server.url();
+        let mut admin = MapConnection::connect(&url).await.unwrap();
+        admin
+            .create_map_default("loop", PolicyKind::Paper)
+            .await
+            .unwrap();
+        // Threshold 0: every (instance, class) pair is an element, so every frame uploads lines.
+        let options = OnnxOptions {
+            score_threshold: 0.0,
+            ..OnnxOptions::default()
+        };
+        let model = OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), options).unwrap();
+        let spec = model.spec();
+        let frame = CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
+        let conn = MapConnection::connect(&url).await.unwrap();
+        let mut vehicle = Vehicle::connect(conn, model, DriveConfig::new("loop", "car-onnx"))
+            .await
+            .unwrap();
+        for n in 0..4 {
+            let pose = Pose2::new(n as f64 * 5.0, 0.0, 0.0).unwrap();
+            let report = vehicle.step(&frame, pose, n).await.unwrap();
+            assert_eq!(report.elements, 30, "{report:?}");
+            assert!(report.timings.perceive > report.timings.rasterize);
+            assert!(vehicle.last_raster().as_slice().iter().any(|&v| v == 1));
+        }
+        let stats = vehicle.shutdown(std::time::Duration::from_secs(30)).await;
+        assert_eq!((stats.accepted, stats.applied), (4, 4), "{stats:?}");
+        assert_eq!(admin.get_map("loop").await.unwrap().uploads, 4);
+    });
+}
