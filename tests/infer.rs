@@ -291,7 +291,7 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
             let report = vehicle.step(&frame, pose, n).await.unwrap();
             assert_eq!(report.elements, 30, "{report:?}");
             assert!(report.timings.perceive > report.timings.rasterize);
-            assert!(vehicle.last_raster().as_slice().iter().any(|&v| v == 1));
+            assert!(vehicle.last_raster().as_slice().contains(&1));
         }
         let stats = vehicle.shutdown(std::time::Duration::from_secs(30)).await;
         assert_eq!((stats.accepted, stats.applied), (4, 4), "{stats:?}");
