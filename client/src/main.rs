@@ -142,6 +142,14 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Chamfer AP of predictions against ground truth (MapTR's protocol): frames.json in,
+    /// report.json out.
+    Eval {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Inspect ONNX model files.
     Model {
         #[command(subcommand)]
@@ -271,6 +279,15 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 &data,
             )?;
             println!("wrote {} local maps to {}", poses.len(), out.display());
+        }
+        Command::Eval { input, out } => {
+            let report = commands::eval_file(&input, &out)?;
+            println!(
+                "mAP {:.4} over {} frames; wrote {}",
+                report["mAP"].as_f64().unwrap_or(0.0),
+                report["frames"],
+                out.display()
+            );
         }
         Command::Model {
             command: ModelCommand::Inspect { model },

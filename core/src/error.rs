@@ -63,6 +63,9 @@ pub enum CoreError {
         /// What is wrong.
         reason: String,
     },
+    /// Evaluation input that cannot be scored.
+    #[error("invalid evaluation input: {0}")]
+    InvalidEval(String),
     /// A rasterizer half width that is not a positive distance of at most 15 m.
     #[error("half width must be a finite distance in (0, 15] m, got {0}")]
     InvalidHalfWidth(f64),

@@ -1,6 +1,6 @@
 //! Pure core of HRMap: the normative grids and frames of `docs/DESIGN.md`, tiles, the S+/S-
 //! merge policies, retrieval of the local prior, the query prior, the rasterizer of vectorized
-//! elements, bit-packing and bounded codecs.
+//! elements, Chamfer-AP evaluation, bit-packing and bounded codecs.
 //!
 //! Nothing here does I/O: no async runtime, no database, no network. The server and the client
 //! only adapt these functions, so both sides compute bit-for-bit the same map.
@@ -20,6 +20,7 @@
 mod codec;
 mod element;
 mod error;
+mod eval;
 mod grid;
 mod merge;
 mod policy;
@@ -38,6 +39,10 @@ mod tilemap;
 pub use codec::{compress, decode_raster_payload, decompress_exact};
 pub use element::{ElementClass, MapElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
+pub use eval::{
+    chamfer_ap, chamfer_distance, resample_polyline, ApReport, EvalFrame, EvalGt, EvalPred,
+    EVAL_SAMPLES,
+};
 pub use grid::{
     f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,
     local_col_centre_y_m, local_row_centre_x_m, PixelIndex, TileKey, CHANNELS, CHANNEL_NAMES,

@@ -1,5 +1,6 @@
 //! The `hrmap` CLI's commands as library functions (the binary only parses arguments).
 
+mod eval;
 mod infer;
 mod local_map;
 mod prior;
@@ -7,6 +8,7 @@ mod rasterize;
 mod region;
 mod upload;
 
+pub use eval::{eval_file, evaluate};
 pub use infer::{
     execution, infer, inspect, FramePredictions, InferOptions, PredictedElement, Predictions,
 };
