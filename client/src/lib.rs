@@ -42,6 +42,7 @@
 mod cache;
 pub mod commands;
 mod connection;
+pub mod datasets;
 mod drive;
 mod error;
 pub mod npy;

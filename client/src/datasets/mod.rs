@@ -1,0 +1,3 @@
+//! Dataset metadata shared by the readers and the replays.
+
+pub mod nuscenes_splits;
