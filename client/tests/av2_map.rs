@@ -1,0 +1,79 @@
+//! The Argoverse 2 map reader on a real map archive (tests/data, CC BY-NC-SA 4.0).
+
+use std::path::PathBuf;
+
+use hrmap_client::datasets::av2_map::Av2Map;
+use hrmap_core::ElementClass;
+
+fn log_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/data/av2/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
+}
+
+#[test]
+fn the_real_map_gives_dividers_crossings_and_an_outline() {
+    let map = Av2Map::read(&log_dir()).unwrap();
+    let count = |c| map.elements.iter().filter(|e| e.class == c).count();
+    assert_eq!(count(ElementClass::PedCrossing), 11);
+    assert_eq!(map.drivable.len(), 13);
+    let dividers = count(ElementClass::Divider);
+    assert!(dividers > 20, "{dividers} painted boundaries");
+    assert!(count(ElementClass::Boundary) >= 1);
+    // Every crossing is edge1 + edge2 reversed (2 + 2 points in this map).
+    assert!(map
+        .elements
+        .iter()
+        .filter(|e| e.class == ElementClass::PedCrossing)
+        .all(|e| e.points.len() >= 4));
+    // Outline points lie on drivable area edges (within the 0.1 m walk).
+    let on_edge = |p: [f64; 2]| {
+        map.drivable.iter().any(|poly| {
+            (0..poly.len()).any(|i| {
+                let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy))
+                    .clamp(0.0, 1.0);
+                ((p[0] - a[0] - t * dx).powi(2) + (p[1] - a[1] - t * dy).powi(2)).sqrt() < 1e-6
+            })
+        })
+    };
+    for e in map
+        .elements
+        .iter()
+        .filter(|e| e.class == ElementClass::Boundary)
+    {
+        assert!(e.points.iter().all(|&p| on_edge(p)));
+    }
+    // No painted boundary twice (in either direction).
+    let mut keys: Vec<Vec<(i64, i64)>> = map
+        .elements
+        .iter()
+        .filter(|e| e.class == ElementClass::Divider)
+        .map(|e| {
+            let mut k: Vec<(i64, i64)> = e
+                .points
+                .iter()
+                .map(|p| ((p[0] * 100.0).round() as i64, (p[1] * 100.0).round() as i64))
+                .collect();
+            if k.first() > k.last() {
+                k.reverse();
+            }
+            k
+        })
+        .collect();
+    let n = keys.len();
+    keys.sort();
+    keys.dedup();
+    assert_eq!(keys.len(), n);
+}
+
+#[test]
+fn a_missing_or_broken_map_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = Av2Map::read(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("no log_map_archive_*.json"), "{err}");
+    let f = dir.path().join("log_map_archive_x.json");
+    std::fs::write(&f, "{\"lane_segments\": {}}").unwrap();
+    let err = Av2Map::read(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("missing field"), "{err}");
+}
