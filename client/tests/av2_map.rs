@@ -77,3 +77,28 @@ fn a_missing_or_broken_map_is_a_clear_error() {
     let err = Av2Map::read(dir.path()).unwrap_err().to_string();
     assert!(err.contains("missing field"), "{err}");
 }
+
+#[test]
+fn the_real_feather_poses_match_the_published_csv() {
+    use hrmap_client::datasets::av2_poses::read_poses_feather;
+    let poses = read_poses_feather(&log_dir().join("city_SE3_egovehicle.feather")).unwrap();
+    assert_eq!(poses.len(), 2706);
+    // The first row of the log (also in the dataset's CSV conversion):
+    // 315966253572412942, qw 0.97037575230605544, qz -0.2411613805338664, tx 5172.6682160285191, ty 2419.1027997507008
+    let p = poses[0];
+    assert_eq!(p.timestamp_ns, 315966253572412942);
+    assert!(
+        (p.pose.x_m - 5172.6682160285191).abs() < 1e-9
+            && (p.pose.y_m - 2419.1027997507008).abs() < 1e-9
+    );
+    assert!(
+        (p.pose.yaw_rad - (-0.4873)).abs() < 1e-3,
+        "{}",
+        p.pose.yaw_rad
+    );
+    let span_s = (poses[2705].timestamp_ns - poses[0].timestamp_ns) as f64 * 1e-9;
+    assert!((span_s - 15.9).abs() < 0.1, "{span_s}");
+    assert!(poses
+        .windows(2)
+        .all(|w| w[0].timestamp_ns <= w[1].timestamp_ns));
+}
