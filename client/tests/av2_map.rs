@@ -84,12 +84,12 @@ fn the_real_feather_poses_match_the_published_csv() {
     let poses = read_poses_feather(&log_dir().join("city_SE3_egovehicle.feather")).unwrap();
     assert_eq!(poses.len(), 2706);
     // The first row of the log (also in the dataset's CSV conversion):
-    // 315966253572412942, qw 0.97037575230605544, qz -0.2411613805338664, tx 5172.668_216_028_519, ty 2419.102_799_750_701
+    // 315966253572412942, qw 0.97037575230605544, qz -0.2411613805338664, tx 5_172.668_216_028_519, ty 2_419.102_799_750_701
     let p = poses[0];
     assert_eq!(p.timestamp_ns, 315966253572412942);
     assert!(
-        (p.pose.x_m - 5172.668_216_028_519).abs() < 1e-9
-            && (p.pose.y_m - 2419.102_799_750_701).abs() < 1e-9
+        (p.pose.x_m - 5_172.668_216_028_519).abs() < 1e-9
+            && (p.pose.y_m - 2_419.102_799_750_701).abs() < 1e-9
     );
     assert!(
         (p.pose.yaw_rad - (-0.4873)).abs() < 1e-3,
