@@ -49,6 +49,7 @@ pub mod npy;
 pub mod onnx;
 mod perception;
 mod poses;
+pub mod replay;
 mod retry;
 mod uploader;
 mod vectors;

@@ -150,6 +150,29 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Replay a dataset's trajectories with simulated vehicles against a server and measure
+    /// the map it builds (DIR/report.json).
+    Replay {
+        /// av2 (a sensor log folder: city_SE3_egovehicle.feather and map/).
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        /// oracle.
+        #[arg(long, default_value = "oracle")]
+        perception: String,
+        #[arg(long, default_value_t = 1)]
+        vehicles: usize,
+        /// Times each vehicle drives the trajectory.
+        #[arg(long, default_value_t = 1)]
+        traversals: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Inspect ONNX model files.
     Model {
         #[command(subcommand)]
@@ -279,6 +302,45 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 &data,
             )?;
             println!("wrote {} local maps to {}", poses.len(), out.display());
+        }
+        Command::Replay {
+            dataset,
+            root,
+            server,
+            map,
+            perception,
+            vehicles,
+            traversals,
+            out,
+        } => {
+            if dataset != "av2" {
+                bail!("--dataset {dataset}: only av2 sensor logs are replayed so far");
+            }
+            if perception != "oracle" {
+                bail!("--perception {perception}: only oracle is implemented so far");
+            }
+            let options = hrmap_client::replay::ReplayOptions {
+                server,
+                map,
+                vehicles,
+                traversals,
+                frame_interval_ns: 100_000_000,
+            };
+            let report = hrmap_client::replay::replay_av2_log(&root, &options).await?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let path = out.join("report.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            println!(
+                "replayed {} frames with {} vehicles: mIoU {:.4}, {} uploads in {:.1} s; wrote {}",
+                report.frames,
+                report.vehicles,
+                report.miou,
+                report.uploads,
+                report.wall_s,
+                path.display()
+            );
         }
         Command::Eval { input, out } => {
             let report = commands::eval_file(&input, &out)?;

@@ -1,0 +1,65 @@
+//! Oracle perception: the ground-truth elements of the map, seen from the pose.
+
+use std::sync::Arc;
+
+use hrmap_core::{MapElement, Pose2, Priors};
+
+use crate::datasets::av2_map::CityElement;
+use crate::perception::{Perception, PerceptionError};
+
+/// Returns the map's elements near the window, in the ego frame of the pose.
+#[derive(Clone)]
+pub struct OraclePerception {
+    elements: Arc<Vec<CityElement>>,
+}
+
+impl OraclePerception {
+    /// An oracle over these city-frame elements.
+    pub fn new(elements: Arc<Vec<CityElement>>) -> Self {
+        Self { elements }
+    }
+}
+
+impl Perception for OraclePerception {
+    type Frame = ();
+
+    fn perceive(
+        &mut self,
+        _: &(),
+        pose: &Pose2,
+        _: &Priors,
+    ) -> Result<Vec<MapElement>, PerceptionError> {
+        // The window's circumcircle is 33.6 m; anything wholly farther cannot reach it.
+        let reach = 34.0;
+        Ok(self
+            .elements
+            .iter()
+            .filter(|e| {
+                let (lo_x, hi_x, lo_y, hi_y) = e.points.iter().fold(
+                    (
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                    ),
+                    |(a, b, c, d), p| (a.min(p[0]), b.max(p[0]), c.min(p[1]), d.max(p[1])),
+                );
+                hi_x >= pose.x_m - reach
+                    && lo_x <= pose.x_m + reach
+                    && hi_y >= pose.y_m - reach
+                    && lo_y <= pose.y_m + reach
+            })
+            .map(|e| {
+                let points = e
+                    .points
+                    .iter()
+                    .map(|p| {
+                        let (x, y) = pose.map_to_ego(p[0], p[1]);
+                        [x, y]
+                    })
+                    .collect();
+                MapElement::new(e.class, points)
+            })
+            .collect())
+    }
+}
