@@ -10,6 +10,10 @@ pub struct MapIou {
     pub iou: [f64; CHANNELS],
     /// Mean of the three.
     pub miou: f64,
+    /// Precision per class (predicted pixels that are GT).
+    pub precision: [f64; CHANNELS],
+    /// Recall per class (GT pixels that are predicted).
+    pub recall: [f64; CHANNELS],
     /// Pixels covered by some window.
     pub covered_pixels: u64,
 }
@@ -41,12 +45,14 @@ pub fn covered(poses: &[Pose2], i0: i64, j0: i64, width: u32, height: u32) -> Ve
 }
 
 /// IoU of `pred` (raw map values `[3, H, W]`, thresholded `> s_th`) against `gt` (0/1
-/// `[3, H, W]`) over `covered` (`[H, W]`).
+/// `[3, H, W]`) over `covered` (`[H, W]`). A class absent from both scores 1.
 pub fn map_iou(pred_values: &[u8], s_th: u8, gt: &[u8], covered: &[bool]) -> MapIou {
     let plane = covered.len();
     let mut iou = [0.0; CHANNELS];
+    let mut precision = [0.0; CHANNELS];
+    let mut recall = [0.0; CHANNELS];
     for (k, out) in iou.iter_mut().enumerate() {
-        let (mut inter, mut union) = (0u64, 0u64);
+        let (mut inter, mut union, mut npred, mut ngt) = (0u64, 0u64, 0u64, 0u64);
         for (i, &c) in covered.iter().enumerate() {
             if !c {
                 continue;
@@ -55,16 +61,19 @@ pub fn map_iou(pred_values: &[u8], s_th: u8, gt: &[u8], covered: &[bool]) -> Map
             let g = gt[k * plane + i] == 1;
             inter += u64::from(p && g);
             union += u64::from(p || g);
+            npred += u64::from(p);
+            ngt += u64::from(g);
         }
-        *out = if union == 0 {
-            1.0
-        } else {
-            inter as f64 / union as f64
-        };
+        let ratio = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+        *out = ratio(inter, union);
+        precision[k] = ratio(inter, npred);
+        recall[k] = ratio(inter, ngt);
     }
     MapIou {
         miou: iou.iter().sum::<f64>() / CHANNELS as f64,
         iou,
+        precision,
+        recall,
         covered_pixels: covered.iter().filter(|&&c| c).count() as u64,
     }
 }

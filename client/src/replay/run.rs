@@ -38,6 +38,10 @@ pub struct ReplayReport {
     pub miou: f64,
     /// IoU per class.
     pub iou: std::collections::BTreeMap<String, f64>,
+    /// Precision per class (predicted map pixels that are GT).
+    pub precision: std::collections::BTreeMap<String, f64>,
+    /// Recall per class (GT pixels the map predicts).
+    pub recall: std::collections::BTreeMap<String, f64>,
     /// Frames driven (all vehicles).
     pub frames: u64,
     /// Uploads the server acknowledged.
@@ -169,6 +173,16 @@ pub async fn replay_av2_log(root: &Path, options: &ReplayOptions) -> Result<Repl
     Ok(ReplayReport {
         miou: m.miou,
         iou: m.named().map(|(n, v)| (n.to_owned(), v)).collect(),
+        precision: hrmap_core::CHANNEL_NAMES
+            .iter()
+            .zip(m.precision)
+            .map(|(n, v)| ((*n).to_owned(), v))
+            .collect(),
+        recall: hrmap_core::CHANNEL_NAMES
+            .iter()
+            .zip(m.recall)
+            .map(|(n, v)| ((*n).to_owned(), v))
+            .collect(),
         frames,
         uploads,
         vehicles: options.vehicles,
