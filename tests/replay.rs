@@ -49,6 +49,83 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "{info}"
     );
 
+    // Noisy perception with no noise is the oracle; localization error costs mIoU.
+    let one = |map: &str, extra: &[&str]| -> f64 {
+        let o = dir.path().join(map);
+        let mut args = vec![
+            "replay",
+            "--dataset",
+            "av2",
+            "--root",
+            log.to_str().unwrap(),
+            "--server",
+            &url,
+            "--map",
+            map,
+            "--out",
+            o.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        hrmap_ok(&args);
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(o.join("report.json")).unwrap()).unwrap();
+        r["miou"].as_f64().unwrap()
+    };
+    let oracle = one("o", &["--perception", "oracle"]);
+    let zero = one(
+        "z",
+        &[
+            "--perception",
+            "noisy",
+            "--point-sigma",
+            "0",
+            "--miss-rate",
+            "0",
+            "--false-positives",
+            "0",
+        ],
+    );
+    assert_eq!(oracle, zero);
+    let lost = one(
+        "l",
+        &[
+            "--perception",
+            "noisy",
+            "--point-sigma",
+            "0",
+            "--miss-rate",
+            "0",
+            "--false-positives",
+            "0",
+            "--sigma-t",
+            "0.2",
+            "--sigma-r",
+            "0.02",
+        ],
+    );
+    assert!(
+        lost < oracle - 0.1,
+        "oracle {oracle}, with localization error {lost}"
+    );
+    let r = hrmap(&[
+        "replay",
+        "--dataset",
+        "av2",
+        "--root",
+        log.to_str().unwrap(),
+        "--server",
+        &url,
+        "--map",
+        "x",
+        "--perception",
+        "noisy",
+        "--miss-rate",
+        "2",
+        "--out",
+        "x",
+    ]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("miss rate"));
+
     // Bad input: an unknown dataset, a folder that is not a log.
     let r = hrmap(&[
         "replay",

@@ -162,9 +162,27 @@ enum Command {
         server: String,
         #[arg(long)]
         map: String,
-        /// oracle.
+        /// oracle or noisy.
         #[arg(long, default_value = "oracle")]
         perception: String,
+        /// noisy: standard deviation of each point, metres.
+        #[arg(long, default_value_t = 0.1)]
+        point_sigma: f64,
+        /// noisy: probability of missing an element in a frame.
+        #[arg(long, default_value_t = 0.1)]
+        miss_rate: f64,
+        /// noisy: mean false-positive elements per frame.
+        #[arg(long, default_value_t = 0.5)]
+        false_positives: f64,
+        /// noisy: localization error sigma_t, metres.
+        #[arg(long, default_value_t = 0.0)]
+        sigma_t: f64,
+        /// noisy: localization error sigma_r, radians.
+        #[arg(long, default_value_t = 0.0)]
+        sigma_r: f64,
+        /// noisy: seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         #[arg(long, default_value_t = 1)]
         vehicles: usize,
         /// Times each vehicle drives the trajectory.
@@ -309,6 +327,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             server,
             map,
             perception,
+            point_sigma,
+            miss_rate,
+            false_positives,
+            sigma_t,
+            sigma_r,
+            seed,
             vehicles,
             traversals,
             out,
@@ -316,15 +340,27 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             if dataset != "av2" {
                 bail!("--dataset {dataset}: only av2 sensor logs are replayed so far");
             }
-            if perception != "oracle" {
-                bail!("--perception {perception}: only oracle is implemented so far");
-            }
+            let noise = match perception.as_str() {
+                "oracle" => hrmap_client::replay::NoiseOptions::default(),
+                "noisy" => hrmap_client::replay::NoiseOptions {
+                    point_sigma_m: point_sigma,
+                    miss_rate,
+                    false_positives,
+                    sigma_t_m: sigma_t,
+                    sigma_r_rad: sigma_r,
+                    seed,
+                },
+                other => bail!(
+                    "--perception {other}: oracle or noisy (model:FILE is not implemented yet)"
+                ),
+            };
             let options = hrmap_client::replay::ReplayOptions {
                 server,
                 map,
                 vehicles,
                 traversals,
                 frame_interval_ns: 100_000_000,
+                noise,
             };
             let report = hrmap_client::replay::replay_av2_log(&root, &options).await?;
             std::fs::create_dir_all(&out)

@@ -9,7 +9,7 @@ use hrmap_core::{rasterize_region, MapElement, PolicyKind, Pose2, DEFAULT_HALF_W
 use serde::Serialize;
 
 use super::metrics::{covered, map_iou};
-use super::oracle::OraclePerception;
+use super::noisy::{believed_pose, NoiseOptions, NoisyPerception, Rng};
 use crate::connection::MapConnection;
 use crate::datasets::av2_map::Av2Map;
 use crate::datasets::av2_poses::{read_poses_feather, TimedPose};
@@ -29,6 +29,8 @@ pub struct ReplayOptions {
     pub traversals: usize,
     /// Frame period, ns (poses are subsampled to it; 100 ms = 10 Hz).
     pub frame_interval_ns: i64,
+    /// Perception noise and localization error (all zero: the oracle).
+    pub noise: NoiseOptions,
 }
 
 /// The replay's result (`report.json`).
@@ -70,13 +72,14 @@ fn subsample(poses: &[TimedPose], interval_ns: i64) -> Vec<TimedPose> {
 }
 
 /// Replays one Argoverse 2 sensor log folder (`city_SE3_egovehicle.feather` and `map/`) with
-/// oracle perception.
+/// oracle or noisy perception.
 pub async fn replay_av2_log(root: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
     if options.vehicles == 0 || options.traversals == 0 || options.frame_interval_ns <= 0 {
         return Err(ClientError::Config(
             "vehicles, traversals and the frame interval must be positive".into(),
         ));
     }
+    options.noise.validate()?;
     let map = Av2Map::read(root)?;
     let poses = subsample(
         &read_poses_feather(&root.join("city_SE3_egovehicle.feather"))?,
@@ -119,14 +122,19 @@ pub async fn replay_av2_log(root: &Path, options: &ReplayOptions) -> Result<Repl
             let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
             config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
             config.refresh_timeout = Duration::from_secs(5);
-            let mut vehicle =
-                Vehicle::with_policy(conn, policy, OraclePerception::new(elements), config)?;
+            let seed = options.noise.seed.wrapping_add(v as u64 * 7919);
+            let perception = NoisyPerception::new(elements, options.noise, seed);
+            let mut vehicle = Vehicle::with_policy(conn, policy, perception, config)?;
+            let mut rng = Rng::new(seed ^ 0x5eed);
             let offset = v * poses.len() / options.vehicles;
             let mut frames = 0u64;
             for t in 0..options.traversals {
                 for n in 0..poses.len() {
                     let p = poses[(n + offset) % poses.len()];
-                    vehicle.step(&(), p.pose, p.timestamp_ns + t as i64).await?;
+                    let believed = believed_pose(&p.pose, &options.noise, &mut rng);
+                    vehicle
+                        .step(&p.pose, believed, p.timestamp_ns + t as i64)
+                        .await?;
                     frames += 1;
                 }
             }
