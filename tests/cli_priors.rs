@@ -116,9 +116,10 @@ fn rasterize_rejects_bad_input_and_writes_nothing() {
         "--vectors",
         "/nonexistent.json",
         "--out",
-        "x.npy",
+        out.to_str().unwrap(),
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.json"));
+    assert!(!out.exists());
 }
 
 #[test]

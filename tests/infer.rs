@@ -162,11 +162,15 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
     );
     assert_eq!(predictions(&o), after);
 
+    // Failed runs below write nothing.
+    let nowhere_path = out("nowhere.json");
+    let nowhere = nowhere_path.to_str().unwrap();
+
     // No runtime library: a clear error naming the variable.
     let r = Command::new(bin_path("hrmap"))
         .args([
             "infer", "--model", tiny, "--server", &url, "--map", "town", "--poses", pc, "--out",
-            "x.json",
+            nowhere,
         ])
         .env_remove("ORT_DYLIB_PATH")
         .output()
@@ -222,9 +226,10 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
         "--images",
         images_dir.to_str().unwrap(),
         "--out",
-        "x.json",
+        nowhere,
     ]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("[3, 2, 3, 64, 128]"));
+    assert!(!nowhere_path.exists(), "a failed infer wrote predictions");
 
     // inspect: the good model passes, the bad one lists every problem and fails.
     let good = hrmap_ok(&["model", "inspect", "--model", tiny]);

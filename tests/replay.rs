@@ -49,6 +49,10 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "{info}"
     );
 
+    // Failed runs below write nothing: their output folder stays absent.
+    let nowhere_dir = dir.path().join("nowhere");
+    let nowhere = nowhere_dir.to_str().unwrap();
+
     // Noisy perception with no noise is the oracle; localization error costs mIoU.
     let one = |map: &str, extra: &[&str]| -> f64 {
         let o = dir.path().join(map);
@@ -122,7 +126,7 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "--miss-rate",
         "2",
         "--out",
-        "x",
+        nowhere,
     ]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("miss rate"));
 
@@ -138,7 +142,7 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "--map",
         "PIT",
         "--out",
-        "x",
+        nowhere,
     ]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--dataset kitti"));
     let r = hrmap(&[
@@ -152,7 +156,8 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "--map",
         "PIT",
         "--out",
-        "x",
+        nowhere,
     ]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("log_map_archive"));
+    assert!(!nowhere_dir.exists(), "a failed replay wrote its output");
 }
