@@ -99,6 +99,28 @@ fn error_chain(e: &dyn std::error::Error) -> String {
     out
 }
 
+fn connect_error(url: &str, reason: String) -> ClientError {
+    ClientError::Connect {
+        url: url.to_owned(),
+        reason,
+    }
+}
+
+/// The endpoint of a server URL, checked, with the connection settings both ways of
+/// connecting share.
+fn endpoint(url: &str) -> Result<Endpoint> {
+    if !(url.starts_with("http://") || url.starts_with("https://")) {
+        return Err(connect_error(
+            url,
+            "the server URL must look like http://HOST:PORT".into(),
+        ));
+    }
+    Ok(Endpoint::from_shared(url.to_owned())
+        .map_err(|e| connect_error(url, format!("invalid URL: {e}")))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true))
+}
+
 /// A connection to one server.
 #[derive(Clone)]
 pub struct MapConnection {
@@ -108,36 +130,17 @@ pub struct MapConnection {
 impl MapConnection {
     /// Connects to `url` (`http://HOST:PORT`).
     pub async fn connect(url: &str) -> Result<Self> {
-        let err = |reason: String| ClientError::Connect {
-            url: url.to_owned(),
-            reason,
-        };
-        if !(url.starts_with("http://") || url.starts_with("https://")) {
-            return Err(err("the server URL must look like http://HOST:PORT".into()));
-        }
-        let endpoint = Endpoint::from_shared(url.to_owned())
-            .map_err(|e| err(format!("invalid URL: {e}")))?
-            .connect_timeout(Duration::from_secs(5))
-            .tcp_nodelay(true);
-        let channel = endpoint.connect().await.map_err(|e| err(error_chain(&e)))?;
+        let channel = endpoint(url)?
+            .connect()
+            .await
+            .map_err(|e| connect_error(url, error_chain(&e)))?;
         Ok(Self::from_channel(channel))
     }
 
     /// A connection that is made on first use and remade after failures: for vehicles that
     /// start while the server is unreachable (calls fail as unavailable until it answers).
     pub fn connect_lazy(url: &str) -> Result<Self> {
-        let err = |reason: String| ClientError::Connect {
-            url: url.to_owned(),
-            reason,
-        };
-        if !(url.starts_with("http://") || url.starts_with("https://")) {
-            return Err(err("the server URL must look like http://HOST:PORT".into()));
-        }
-        let endpoint = Endpoint::from_shared(url.to_owned())
-            .map_err(|e| err(format!("invalid URL: {e}")))?
-            .connect_timeout(Duration::from_secs(5))
-            .tcp_nodelay(true);
-        Ok(Self::from_channel(endpoint.connect_lazy()))
+        Ok(Self::from_channel(endpoint(url)?.connect_lazy()))
     }
 
     /// Uses an existing channel.

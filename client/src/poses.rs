@@ -53,10 +53,7 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
 
 /// Reads a pose CSV file.
 pub fn read_poses(path: &Path) -> Result<Vec<Pose2>> {
-    let text = std::fs::read_to_string(path).map_err(|source| ClientError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    let text = crate::error::read_text(path)?;
     parse_poses(path, &text)
 }
 

@@ -45,10 +45,7 @@ pub fn parse_vectors(path: &Path, text: &str) -> Result<Vec<MapElement>> {
 
 /// Reads and parses a vectors file.
 pub fn read_vectors(path: &Path) -> Result<Vec<MapElement>> {
-    let text = std::fs::read_to_string(path).map_err(|source| ClientError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    let text = crate::error::read_text(path)?;
     parse_vectors(path, &text)
 }
 

@@ -106,10 +106,7 @@ pub fn evaluate(path: &Path, text: &str) -> Result<Value> {
 
 /// Reads `input`, evaluates, writes the report to `out`; returns it.
 pub fn eval_file(input: &Path, out: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(input).map_err(|source| ClientError::Io {
-        path: input.display().to_string(),
-        source,
-    })?;
+    let text = crate::error::read_text(input)?;
     let report = evaluate(input, &text)?;
     let json =
         serde_json::to_string_pretty(&report).map_err(|e| ClientError::Protocol(e.to_string()))?;

@@ -218,10 +218,7 @@ impl Av2Map {
         } else {
             path.to_path_buf()
         };
-        let text = std::fs::read_to_string(&file).map_err(|source| ClientError::Io {
-            path: file.display().to_string(),
-            source,
-        })?;
+        let text = crate::error::read_text(&file)?;
         Self::parse(&file, &text)
     }
 }
