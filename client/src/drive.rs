@@ -185,12 +185,11 @@ impl<P: Perception> Vehicle<P> {
         timestamp_ns: i64,
     ) -> Result<FrameReport> {
         let mut timings = StageTimings::default();
-        let map = self.config.map.clone();
 
         let t = Instant::now();
         let refresh = tokio::time::timeout(
             self.config.refresh_timeout,
-            self.cache.refresh(&mut self.conn, &map, &pose),
+            self.cache.refresh(&mut self.conn, &self.config.map, &pose),
         )
         .await;
         let freshness = match refresh {
@@ -205,7 +204,8 @@ impl<P: Perception> Vehicle<P> {
         timings.refresh = t.elapsed();
 
         let t = Instant::now();
-        self.cache.priors_into(&map, &pose, &mut self.priors)?;
+        self.cache
+            .priors_into(&self.config.map, &pose, &mut self.priors)?;
         timings.priors = t.elapsed();
 
         let t = Instant::now();
@@ -228,7 +228,7 @@ impl<P: Perception> Vehicle<P> {
         let t = Instant::now();
         let upload_id = format!("{}-{}", self.id_prefix, self.frame);
         let encoded = EncodedUpload::encode(
-            &map,
+            &self.config.map,
             &self.config.vehicle_id,
             &upload_id,
             timestamp_ns,

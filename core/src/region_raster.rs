@@ -34,6 +34,7 @@ pub fn rasterize_region(
     let mut out = vec![0u8; CHANNELS * w * h];
     let mut local = LocalRaster::zeros();
     let margin = half_width_m + 1.0;
+    let bboxes: Vec<_> = elements.iter().map(|e| bbox(&e.points_ego_m)).collect();
     let mut ib = i0;
     while ib < i0 + width as i64 {
         let mut jb = j0;
@@ -42,14 +43,14 @@ pub fn rasterize_region(
             let (px, py) = (mx as f64 * RES_M, my as f64 * RES_M);
             let ego: Vec<MapElement> = elements
                 .iter()
-                .filter(|e| {
-                    let (lo_x, hi_x, lo_y, hi_y) = bbox(&e.points_ego_m);
+                .zip(&bboxes)
+                .filter(|(_, &(lo_x, hi_x, lo_y, hi_y))| {
                     hi_x >= px - 30.0 - margin
                         && lo_x <= px + 30.0 + margin
                         && hi_y >= py - 15.0 - margin
                         && lo_y <= py + 15.0 + margin
                 })
-                .map(|e| {
+                .map(|(e, _)| {
                     MapElement::new(
                         e.class,
                         e.points_ego_m

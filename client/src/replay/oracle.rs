@@ -11,12 +11,31 @@ use crate::perception::{Perception, PerceptionError};
 #[derive(Clone)]
 pub struct OraclePerception {
     elements: Arc<Vec<CityElement>>,
+    /// Bounding box `(lo_x, hi_x, lo_y, hi_y)` of each element, computed once.
+    bboxes: Arc<Vec<(f64, f64, f64, f64)>>,
 }
 
 impl OraclePerception {
     /// An oracle over these city-frame elements.
     pub fn new(elements: Arc<Vec<CityElement>>) -> Self {
-        Self { elements }
+        let bboxes = elements
+            .iter()
+            .map(|e| {
+                e.points.iter().fold(
+                    (
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                    ),
+                    |(a, b, c, d), p| (a.min(p[0]), b.max(p[0]), c.min(p[1]), d.max(p[1])),
+                )
+            })
+            .collect();
+        Self {
+            elements,
+            bboxes: Arc::new(bboxes),
+        }
     }
 }
 
@@ -34,22 +53,14 @@ impl Perception for OraclePerception {
         Ok(self
             .elements
             .iter()
-            .filter(|e| {
-                let (lo_x, hi_x, lo_y, hi_y) = e.points.iter().fold(
-                    (
-                        f64::INFINITY,
-                        f64::NEG_INFINITY,
-                        f64::INFINITY,
-                        f64::NEG_INFINITY,
-                    ),
-                    |(a, b, c, d), p| (a.min(p[0]), b.max(p[0]), c.min(p[1]), d.max(p[1])),
-                );
+            .zip(self.bboxes.iter())
+            .filter(|(_, &(lo_x, hi_x, lo_y, hi_y))| {
                 hi_x >= pose.x_m - reach
                     && lo_x <= pose.x_m + reach
                     && hi_y >= pose.y_m - reach
                     && lo_y <= pose.y_m + reach
             })
-            .map(|e| {
+            .map(|(e, _)| {
                 let points = e
                     .points
                     .iter()
