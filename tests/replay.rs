@@ -8,7 +8,7 @@ use hrmap_e2e::{hrmap, hrmap_ok, ServerProcess};
 #[test]
 fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     let log = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/av2/7fab2350-7eaf-3b7e-a39d-6937a4c1bede");
+        .join("tests/data/av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede");
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("replay.db"), &[]);
     let url = server.url();

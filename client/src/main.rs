@@ -151,9 +151,10 @@ enum Command {
         out: PathBuf,
     },
     /// Replay a dataset's trajectories with simulated vehicles against a server and measure
-    /// the map it builds (DIR/report.json).
+    /// the map it builds (DIR/report.json, DIR/iou.png, DIR/map.png).
     Replay {
-        /// av2 (a sensor log folder: city_SE3_egovehicle.feather and map/).
+        /// av2 (a sensor log folder, a folder of logs, a forecasting scenario folder or a
+        /// folder of scenarios) or nuscenes (a dataroot).
         #[arg(long)]
         dataset: String,
         #[arg(long)]
@@ -162,9 +163,21 @@ enum Command {
         server: String,
         #[arg(long)]
         map: String,
-        /// oracle or noisy.
+        /// oracle, noisy or model:FILE.onnx.
         #[arg(long, default_value = "oracle")]
         perception: String,
+        /// nuscenes: the split (val, train, mini_val, mini_train; default: every scene).
+        #[arg(long)]
+        split: Option<String>,
+        /// nuscenes: scene names, comma-separated (scene-0103,scene-0916).
+        #[arg(long, value_delimiter = ',')]
+        scenes: Option<Vec<String>>,
+        /// nuscenes: only scenes of this location (boston-seaport, singapore-onenorth, ...).
+        #[arg(long)]
+        location: Option<String>,
+        /// nuscenes: the table folder (default: the dataroot's one v1.0-* folder).
+        #[arg(long)]
+        version: Option<String>,
         /// noisy: standard deviation of each point, metres.
         #[arg(long, default_value_t = 0.1)]
         point_sigma: f64,
@@ -174,20 +187,32 @@ enum Command {
         /// noisy: mean false-positive elements per frame.
         #[arg(long, default_value_t = 0.5)]
         false_positives: f64,
-        /// noisy: localization error sigma_t, metres.
+        /// noisy and model: localization error sigma_t, metres.
         #[arg(long, default_value_t = 0.0)]
         sigma_t: f64,
-        /// noisy: localization error sigma_r, radians.
+        /// noisy and model: localization error sigma_r, radians.
         #[arg(long, default_value_t = 0.0)]
         sigma_r: f64,
-        /// noisy: seed.
+        /// noisy and model: seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// model: keep (instance, class) pairs scoring above this.
+        #[arg(long, default_value_t = hrmap_client::onnx::DEFAULT_SCORE_THRESHOLD, allow_negative_numbers = true)]
+        score_threshold: f32,
+        /// model: cpu or cuda (falls back to CPU with the reason logged).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         #[arg(long, default_value_t = 1)]
         vehicles: usize,
-        /// Times each vehicle drives the trajectory.
+        /// Times each vehicle drives its trajectory.
         #[arg(long, default_value_t = 1)]
         traversals: usize,
+        /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
+        #[arg(long, default_value_t = 5)]
+        ap_every: usize,
+        /// No progress bar on stderr.
+        #[arg(long)]
+        quiet: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -327,55 +352,90 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             server,
             map,
             perception,
+            split,
+            scenes,
+            location,
+            version,
             point_sigma,
             miss_rate,
             false_positives,
             sigma_t,
             sigma_r,
             seed,
+            score_threshold,
+            device,
             vehicles,
             traversals,
+            ap_every,
+            quiet,
             out,
         } => {
-            if dataset != "av2" {
-                bail!("--dataset {dataset}: only av2 sensor logs are replayed so far");
+            use hrmap_client::replay::{self, NoiseOptions, ReplayOptions};
+            let localization = NoiseOptions {
+                sigma_t_m: sigma_t,
+                sigma_r_rad: sigma_r,
+                seed,
+                ..NoiseOptions::default()
+            };
+            let mut options = ReplayOptions::new(server, map);
+            options.vehicles = vehicles;
+            options.traversals = traversals;
+            options.ap_every = ap_every;
+            options.progress = !quiet;
+            match perception.split_once(':') {
+                None if perception == "oracle" => options.noise = localization,
+                None if perception == "noisy" => {
+                    options.noise = NoiseOptions {
+                        point_sigma_m: point_sigma,
+                        miss_rate,
+                        false_positives,
+                        ..localization
+                    }
+                }
+                Some(("model", file)) if !file.is_empty() => {
+                    options.noise = localization;
+                    options.model = Some(PathBuf::from(file));
+                    options.onnx.score_threshold = score_threshold;
+                    options.onnx.execution = commands::execution(&device)?;
+                }
+                _ => bail!("--perception {perception}: oracle, noisy or model:FILE.onnx"),
             }
-            let noise = match perception.as_str() {
-                "oracle" => hrmap_client::replay::NoiseOptions::default(),
-                "noisy" => hrmap_client::replay::NoiseOptions {
-                    point_sigma_m: point_sigma,
-                    miss_rate,
-                    false_positives,
-                    sigma_t_m: sigma_t,
-                    sigma_r_rad: sigma_r,
-                    seed,
-                },
-                other => bail!(
-                    "--perception {other}: oracle or noisy (model:FILE is not implemented yet)"
-                ),
+            let source = match dataset.as_str() {
+                "av2" => {
+                    if split.is_some()
+                        || scenes.is_some()
+                        || location.is_some()
+                        || version.is_some()
+                    {
+                        bail!("--split, --scenes, --location and --version select nuScenes scenes; --dataset av2 takes none");
+                    }
+                    replay::av2_source(&root)?
+                }
+                "nuscenes" => replay::nuscenes_source(
+                    &root,
+                    version.as_deref(),
+                    split.as_deref(),
+                    scenes.as_deref(),
+                    location.as_deref(),
+                )?,
+                other => bail!("--dataset {other}: av2 or nuscenes"),
             };
-            let options = hrmap_client::replay::ReplayOptions {
-                server,
-                map,
-                vehicles,
-                traversals,
-                frame_interval_ns: 100_000_000,
-                noise,
-            };
-            let report = hrmap_client::replay::replay_av2_log(&root, &options).await?;
-            std::fs::create_dir_all(&out)
-                .with_context(|| format!("cannot create {}", out.display()))?;
-            let path = out.join("report.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-                .with_context(|| format!("cannot write {}", path.display()))?;
+            let outcome = replay::replay(source, &options).await?;
+            outcome.write(&out)?;
+            let r = &outcome.report;
+            let ap = r
+                .chamfer_ap
+                .as_ref()
+                .map_or(String::new(), |a| format!(", Chamfer mAP {:.4}", a.map));
             println!(
-                "replayed {} frames with {} vehicles: mIoU {:.4}, {} uploads in {:.1} s; wrote {}",
-                report.frames,
-                report.vehicles,
-                report.miou,
-                report.uploads,
-                report.wall_s,
-                path.display()
+                "replayed {} frames with {} vehicles on {} trajectories: mIoU {:.4}{ap}, {} uploads in {:.1} s; wrote {}",
+                r.frames,
+                r.vehicles,
+                r.trajectories,
+                r.miou,
+                r.uploads,
+                r.wall_s,
+                out.join("report.json").display()
             );
         }
         Command::Eval { input, out } => {

@@ -7,7 +7,7 @@ use hrmap_core::ElementClass;
 
 fn log_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/data/av2/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
+        .join("../tests/data/av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
 }
 
 #[test]

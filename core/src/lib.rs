@@ -17,6 +17,7 @@
 //! assert_eq!(local.get(0, 100, 50), 30); // S+ = 30 after one sighting
 //! ```
 
+mod clip;
 mod codec;
 mod element;
 mod error;
@@ -37,6 +38,7 @@ mod simd;
 mod tile;
 mod tilemap;
 
+pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_exact};
 pub use element::{ElementClass, MapElement, MAX_EGO_COORD_M};
 pub use error::CoreError;

@@ -28,6 +28,7 @@ use hrmap_proto::v1::map_service_server::MapServiceServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::StreamExt;
 
 pub use error::{Result, ServerError};
 pub use grpc::validate_map_name;
@@ -170,7 +171,13 @@ pub async fn run(
                 .max_encoding_message_size(usize::MAX),
         )
         .serve_with_incoming_shutdown(
-            TcpListenerStream::new(grpc_listener),
+            // Without TCP_NODELAY, Nagle's algorithm holds small replies until the peer's
+            // delayed ACK: about 40 ms per request-reply round trip.
+            TcpListenerStream::new(grpc_listener).map(|stream| {
+                let stream = stream?;
+                stream.set_nodelay(true)?;
+                Ok::<_, std::io::Error>(stream)
+            }),
             wait_shutdown(shutdown_rx.clone()),
         );
     let http_server = axum::serve(http_listener, http::router(http_state))

@@ -4,9 +4,10 @@
 
 use std::path::Path;
 
-use arrow_array::{Array, Float64Array, Int64Array, RecordBatch};
+use arrow_array::{Array, Float64Array, Int64Array};
 use hrmap_core::Pose2;
 
+use super::columns::column;
 use crate::error::{ClientError, Result};
 
 /// One timestamped pose.
@@ -21,24 +22,6 @@ pub struct TimedPose {
 /// Yaw (radians) of a rotation quaternion `w, x, y, z`.
 pub fn yaw_of_quaternion(w: f64, x: f64, y: f64, z: f64) -> f64 {
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-}
-
-fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
-    batch
-        .column_by_name(name)
-        .ok_or_else(|| ClientError::BadFile {
-            path: path.display().to_string(),
-            reason: format!("no column '{name}'"),
-        })?
-        .as_any()
-        .downcast_ref::<T>()
-        .ok_or_else(|| ClientError::BadFile {
-            path: path.display().to_string(),
-            reason: format!(
-                "column '{name}' has type {:?}",
-                batch.column_by_name(name).map(|c| c.data_type().clone())
-            ),
-        })
 }
 
 /// Reads the poses of a feather file, in timestamp order.

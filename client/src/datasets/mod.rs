@@ -1,5 +1,12 @@
-//! Dataset metadata shared by the readers and the replays.
+//! Dataset readers (Argoverse 2 sensor logs and forecasting scenarios, nuScenes) and the
+//! metadata the replays share.
 
 pub mod av2_map;
 pub mod av2_poses;
+pub mod av2_scenario;
+mod columns;
+pub mod gt;
+pub mod nuscenes;
 pub mod nuscenes_splits;
+pub mod outline;
+pub mod trajectory;

@@ -44,36 +44,60 @@ pub fn covered(poses: &[Pose2], i0: i64, j0: i64, width: u32, height: u32) -> Ve
         .collect()
 }
 
+/// Pixel counts behind the IoU, summed over regions.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct IouCounts {
+    /// Predicted and GT, per class.
+    pub inter: [u64; CHANNELS],
+    /// Predicted or GT, per class.
+    pub union: [u64; CHANNELS],
+    /// Predicted, per class.
+    pub pred: [u64; CHANNELS],
+    /// GT, per class.
+    pub gt: [u64; CHANNELS],
+    /// Covered pixels.
+    pub covered: u64,
+}
+
+impl IouCounts {
+    /// Adds a region: `pred` (raw map values `[3, H, W]`, thresholded `> s_th`) against `gt`
+    /// (0/1 `[3, H, W]`) over `covered` (`[H, W]`).
+    pub fn add(&mut self, pred_values: &[u8], s_th: u8, gt: &[u8], covered: &[bool]) {
+        let plane = covered.len();
+        for k in 0..CHANNELS {
+            for (i, &c) in covered.iter().enumerate() {
+                if !c {
+                    continue;
+                }
+                let p = pred_values[k * plane + i] > s_th;
+                let g = gt[k * plane + i] == 1;
+                self.inter[k] += u64::from(p && g);
+                self.union[k] += u64::from(p || g);
+                self.pred[k] += u64::from(p);
+                self.gt[k] += u64::from(g);
+            }
+        }
+        self.covered += covered.iter().filter(|&&c| c).count() as u64;
+    }
+
+    /// The ratios. A class absent from both scores 1.
+    pub fn finish(&self) -> MapIou {
+        let ratio = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+        let iou: [f64; CHANNELS] = std::array::from_fn(|k| ratio(self.inter[k], self.union[k]));
+        MapIou {
+            miou: iou.iter().sum::<f64>() / CHANNELS as f64,
+            iou,
+            precision: std::array::from_fn(|k| ratio(self.inter[k], self.pred[k])),
+            recall: std::array::from_fn(|k| ratio(self.inter[k], self.gt[k])),
+            covered_pixels: self.covered,
+        }
+    }
+}
+
 /// IoU of `pred` (raw map values `[3, H, W]`, thresholded `> s_th`) against `gt` (0/1
 /// `[3, H, W]`) over `covered` (`[H, W]`). A class absent from both scores 1.
 pub fn map_iou(pred_values: &[u8], s_th: u8, gt: &[u8], covered: &[bool]) -> MapIou {
-    let plane = covered.len();
-    let mut iou = [0.0; CHANNELS];
-    let mut precision = [0.0; CHANNELS];
-    let mut recall = [0.0; CHANNELS];
-    for (k, out) in iou.iter_mut().enumerate() {
-        let (mut inter, mut union, mut npred, mut ngt) = (0u64, 0u64, 0u64, 0u64);
-        for (i, &c) in covered.iter().enumerate() {
-            if !c {
-                continue;
-            }
-            let p = pred_values[k * plane + i] > s_th;
-            let g = gt[k * plane + i] == 1;
-            inter += u64::from(p && g);
-            union += u64::from(p || g);
-            npred += u64::from(p);
-            ngt += u64::from(g);
-        }
-        let ratio = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
-        *out = ratio(inter, union);
-        precision[k] = ratio(inter, npred);
-        recall[k] = ratio(inter, ngt);
-    }
-    MapIou {
-        miou: iou.iter().sum::<f64>() / CHANNELS as f64,
-        iou,
-        precision,
-        recall,
-        covered_pixels: covered.iter().filter(|&&c| c).count() as u64,
-    }
+    let mut counts = IouCounts::default();
+    counts.add(pred_values, s_th, gt, covered);
+    counts.finish()
 }

@@ -1,14 +1,25 @@
 //! Fleet replays: simulated vehicles, each a real client (`Vehicle`) talking gRPC to a real
-//! server, drive a dataset's trajectories in HRMapNet's order with an oracle perception, and
-//! the map the server built is measured against the ground truth. Perception is the oracle or
-//! the oracle with noise and localization error (`NoiseOptions`; all zero is the oracle).
+//! server, drive a dataset's trajectories in HRMapNet's order (retrieve priors, perceive,
+//! rasterize, upload); the map the server builds is measured against the ground truth while
+//! they drive and at the end, and per-frame predictions are scored with Chamfer AP.
+//! Perception is the oracle, the oracle with noise and localization error (`NoiseOptions`;
+//! all zero is the oracle), or an ONNX model.
 
 mod metrics;
 mod noisy;
 mod oracle;
+mod perception;
+mod plot;
+mod progress;
+mod regions;
 mod run;
+mod source;
 
-pub use metrics::{map_iou, MapIou};
+pub use metrics::{covered, map_iou, IouCounts, MapIou};
 pub use noisy::{believed_pose, NoiseOptions, NoisyPerception, Rng};
 pub use oracle::OraclePerception;
-pub use run::{replay_av2_log, ReplayOptions, ReplayReport};
+pub use perception::{ReplayPerception, Scored};
+pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint};
+pub use regions::{measure, regions, Region};
+pub use run::{replay, ReplayAp, ReplayOptions, ReplayOutcome, ReplayReport, AP_THRESHOLDS_M};
+pub use source::{av2_source, nuscenes_source, ReplaySource};

@@ -8,8 +8,9 @@ use std::sync::Arc;
 use hrmap_core::{ElementClass, MapElement, Pose2, Priors};
 
 use super::oracle::OraclePerception;
-use crate::datasets::av2_map::CityElement;
+use crate::datasets::gt::CityElement;
 use crate::error::{ClientError, Result};
+use crate::onnx::ScoredElement;
 use crate::perception::{Perception, PerceptionError};
 
 /// The noise of a noisy replay.
@@ -44,6 +45,15 @@ impl Default for NoiseOptions {
 }
 
 impl NoiseOptions {
+    /// Whether there is no noise at all (the oracle; the seed does not matter).
+    pub fn is_oracle(&self) -> bool {
+        *self
+            == Self {
+                seed: self.seed,
+                ..Self::default()
+            }
+    }
+
     /// Checks the ranges.
     pub fn validate(&self) -> Result<()> {
         let finite_nonneg = [
@@ -123,16 +133,11 @@ impl NoisyPerception {
     }
 }
 
-impl Perception for NoisyPerception {
-    type Frame = Pose2;
-
-    fn perceive(
-        &mut self,
-        true_pose: &Pose2,
-        _believed: &Pose2,
-        priors: &Priors,
-    ) -> std::result::Result<Vec<MapElement>, PerceptionError> {
-        let seen = self.oracle.perceive(&(), true_pose, priors)?;
+impl NoisyPerception {
+    /// The elements seen from `true_pose` with their scores: detections score U(0.5, 1),
+    /// false positives U(0.4, 0.8) (a detector whose ranking is informative but imperfect).
+    pub fn perceive_scored(&mut self, true_pose: &Pose2) -> Vec<ScoredElement> {
+        let seen = self.oracle.elements_at(true_pose);
         let mut out = Vec::with_capacity(seen.len());
         for mut e in seen {
             if self.noise.miss_rate > 0.0 && self.rng.uniform() < self.noise.miss_rate {
@@ -144,7 +149,8 @@ impl Perception for NoisyPerception {
                     p[1] += self.noise.point_sigma_m * self.rng.normal();
                 }
             }
-            out.push(e);
+            let score = (0.5 + 0.5 * self.rng.uniform()) as f32;
+            out.push(ScoredElement { element: e, score });
         }
         // Poisson-ish count of false positives: floor(mean) plus one with the remainder.
         let mean = self.noise.false_positives;
@@ -157,11 +163,32 @@ impl Perception for NoisyPerception {
             );
             let a = self.rng.uniform() * std::f64::consts::TAU;
             let len = 2.0 + self.rng.uniform() * 6.0;
-            out.push(MapElement::new(
-                class,
-                vec![[x, y], [x + len * a.cos(), y + len * a.sin()]],
-            ));
+            let score = (0.4 + 0.4 * self.rng.uniform()) as f32;
+            out.push(ScoredElement {
+                element: MapElement::new(
+                    class,
+                    vec![[x, y], [x + len * a.cos(), y + len * a.sin()]],
+                ),
+                score,
+            });
         }
-        Ok(out)
+        out
+    }
+}
+
+impl Perception for NoisyPerception {
+    type Frame = Pose2;
+
+    fn perceive(
+        &mut self,
+        true_pose: &Pose2,
+        _believed: &Pose2,
+        _priors: &Priors,
+    ) -> std::result::Result<Vec<MapElement>, PerceptionError> {
+        Ok(self
+            .perceive_scored(true_pose)
+            .into_iter()
+            .map(|s| s.element)
+            .collect())
     }
 }

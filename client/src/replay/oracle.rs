@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use hrmap_core::{MapElement, Pose2, Priors};
 
-use crate::datasets::av2_map::CityElement;
+use crate::datasets::gt::CityElement;
 use crate::perception::{Perception, PerceptionError};
 
 /// Returns the map's elements near the window, in the ego frame of the pose.
@@ -39,19 +39,12 @@ impl OraclePerception {
     }
 }
 
-impl Perception for OraclePerception {
-    type Frame = ();
-
-    fn perceive(
-        &mut self,
-        _: &(),
-        pose: &Pose2,
-        _: &Priors,
-    ) -> Result<Vec<MapElement>, PerceptionError> {
+impl OraclePerception {
+    /// The elements that can reach the window of `pose`, in its ego frame (unclipped).
+    pub fn elements_at(&self, pose: &Pose2) -> Vec<MapElement> {
         // The window's circumcircle is 33.6 m; anything wholly farther cannot reach it.
         let reach = 34.0;
-        Ok(self
-            .elements
+        self.elements
             .iter()
             .zip(self.bboxes.iter())
             .filter(|(_, &(lo_x, hi_x, lo_y, hi_y))| {
@@ -71,6 +64,19 @@ impl Perception for OraclePerception {
                     .collect();
                 MapElement::new(e.class, points)
             })
-            .collect())
+            .collect()
+    }
+}
+
+impl Perception for OraclePerception {
+    type Frame = ();
+
+    fn perceive(
+        &mut self,
+        _: &(),
+        pose: &Pose2,
+        _: &Priors,
+    ) -> Result<Vec<MapElement>, PerceptionError> {
+        Ok(self.elements_at(pose))
     }
 }
