@@ -158,6 +158,9 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         "--out",
         nowhere,
     ]);
-    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("neither an Argoverse 2 sensor log"));
+    assert!(
+        !r.status.success()
+            && String::from_utf8_lossy(&r.stderr).contains("neither an Argoverse 2 sensor log")
+    );
     assert!(!nowhere_dir.exists(), "a failed replay wrote its output");
 }

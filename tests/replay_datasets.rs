@@ -92,7 +92,14 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
     // The paper rule's stickiness is what keeps the oracle below 0.9 (README): with a
     // symmetric rule (S- = S+) the same fleet's map scores above it.
     hrmap_ok(&[
-        "map", "create", "--server", &url, "--name", "sym", "--s-minus", "30",
+        "map",
+        "create",
+        "--server",
+        &url,
+        "--name",
+        "sym",
+        "--s-minus",
+        "30",
     ]);
     let sym = replay_ok(
         &url,
@@ -212,24 +219,30 @@ fn nuscenes_scenes_replay_by_split_and_name() {
             "0",
         ],
     );
-    assert_eq!((t["trajectories"].as_u64(), t["frames"].as_u64()), (Some(1), Some(200)));
+    assert_eq!(
+        (t["trajectories"].as_u64(), t["frames"].as_u64()),
+        (Some(1), Some(200))
+    );
 
     // Bad selections: clear errors, nothing written.
     let nowhere = dir.path().join("nowhere");
     for (args, expect) in [
-        (
-            vec!["--split", "val", "--scenes", "scene-0806"],
-            "no scene",
-        ),
+        (vec!["--split", "val", "--scenes", "scene-0806"], "no scene"),
         (vec!["--scenes", "scene-9999"], "scene-9999"),
         (vec!["--split", "test"], "unknown split"),
-        (vec!["--location", "singapore-onenorth"], "singapore-onenorth"),
+        (
+            vec!["--location", "singapore-onenorth"],
+            "singapore-onenorth",
+        ),
     ] {
         let mut all = vec!["--dataset", "nuscenes", "--root", root.as_str()];
         all.extend(args.iter().copied());
         let r = replay(&url, "bad", &nowhere, &all);
         let stderr = String::from_utf8_lossy(&r.stderr);
-        assert!(!r.status.success() && stderr.contains(expect), "{args:?}: {stderr}");
+        assert!(
+            !r.status.success() && stderr.contains(expect),
+            "{args:?}: {stderr}"
+        );
     }
     let r = replay(
         &url,
@@ -247,7 +260,10 @@ fn nuscenes_scenes_replay_by_split_and_name() {
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("v1.0-"));
     assert!(!nowhere.exists(), "a failed replay wrote its output");
     let maps = hrmap_ok(&["map", "list", "--server", &url]);
-    assert!(!maps.contains("bad"), "a failed replay created its map: {maps}");
+    assert!(
+        !maps.contains("bad"),
+        "a failed replay created its map: {maps}"
+    );
 }
 
 #[test]
@@ -282,7 +298,10 @@ fn a_model_perceives_in_the_replay() {
     assert_eq!(r["perception"], perception.as_str());
     // An untrained model on black images: its AP is whatever it is, but it was computed.
     let ap = map_ap(&r);
-    assert!((0.0..=1.0).contains(&ap) && r["chamfer_ap"]["frames"] == 22, "{r}");
+    assert!(
+        (0.0..=1.0).contains(&ap) && r["chamfer_ap"]["frames"] == 22,
+        "{r}"
+    );
 
     // A file that breaks the contract: the reason, no map, no output.
     let bad = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("model/testdata/bad-contract.onnx");

@@ -16,13 +16,19 @@ fn data(rel: &str) -> PathBuf {
 
 #[test]
 fn the_scenario_has_58_tracks_and_a_fleet_of_six_led_by_the_av() {
-    let s = Scenario::read(&data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151")).unwrap();
+    let s = Scenario::read(&data(
+        "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151",
+    ))
+    .unwrap();
     assert_eq!(s.tracks.len(), 58);
     let rows: usize = s.tracks.iter().map(|t| t.trajectory.poses.len()).sum();
     assert_eq!(rows, 2434);
     let fleet = s.fleet();
     let names: Vec<&str> = fleet.iter().map(|t| t.name.as_str()).collect();
-    assert_eq!(names, ["AV", "138902", "138951", "139390", "139400", "139544"]);
+    assert_eq!(
+        names,
+        ["AV", "138902", "138951", "139390", "139400", "139544"]
+    );
     let av = &fleet[0];
     assert_eq!(av.poses.len(), 110);
     // 10 Hz, in order; the first row of the AV as in the file's CSV twin.
