@@ -130,21 +130,12 @@ impl Av2Map {
             } else {
                 path.to_path_buf()
             };
-            std::fs::read_dir(&dir)
-                .map_err(|source| ClientError::Io {
-                    path: dir.display().to_string(),
-                    source,
-                })?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .find(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("log_map_archive_") && n.ends_with(".json"))
-                })
-                .ok_or_else(|| ClientError::BadFile {
+            super::files::find_named(&dir, "log_map_archive_", ".json")?.ok_or_else(|| {
+                ClientError::BadFile {
                     path: dir.display().to_string(),
                     reason: "no log_map_archive_*.json here".into(),
-                })?
+                }
+            })?
         } else {
             path.to_path_buf()
         };

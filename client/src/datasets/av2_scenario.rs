@@ -135,15 +135,5 @@ impl Scenario {
 
 /// The `scenario_*.parquet` file of a folder, if it has one.
 pub fn find_scenario_file(dir: &Path) -> Result<Option<PathBuf>> {
-    Ok(std::fs::read_dir(dir)
-        .map_err(|source| ClientError::Io {
-            path: dir.display().to_string(),
-            source,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("scenario_") && n.ends_with(".parquet"))
-        }))
+    super::files::find_named(dir, "scenario_", ".parquet")
 }

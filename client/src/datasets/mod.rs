@@ -5,6 +5,7 @@ pub mod av2_map;
 pub mod av2_poses;
 pub mod av2_scenario;
 mod columns;
+pub mod files;
 pub mod gt;
 pub mod nuscenes;
 pub mod nuscenes_splits;

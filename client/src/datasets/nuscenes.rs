@@ -124,17 +124,11 @@ impl NuScenes {
         let version = match version {
             Some(v) => v.to_owned(),
             None => {
-                let mut found: Vec<String> = std::fs::read_dir(dataroot)
-                    .map_err(|source| ClientError::Io {
-                        path: dataroot.display().to_string(),
-                        source,
-                    })?
-                    .filter_map(|e| e.ok())
-                    .filter(|e| e.path().is_dir())
-                    .filter_map(|e| e.file_name().to_str().map(str::to_owned))
+                let mut found: Vec<String> = super::files::subfolders(dataroot)?
+                    .iter()
+                    .filter_map(|p| p.file_name()?.to_str().map(str::to_owned))
                     .filter(|n| n.starts_with("v1.0-"))
                     .collect();
-                found.sort();
                 match found.len() {
                     1 => found.remove(0),
                     0 => {

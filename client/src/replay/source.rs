@@ -8,6 +8,7 @@ use std::sync::Arc;
 use crate::datasets::av2_map::{Av2Map, CityElement};
 use crate::datasets::av2_poses::read_poses_feather;
 use crate::datasets::av2_scenario::{find_scenario_file, Scenario};
+use crate::datasets::files::{find_named, subfolders};
 use crate::datasets::nuscenes::{NuScenes, NuScenesMap};
 use crate::datasets::trajectory::Trajectory;
 use crate::error::{ClientError, Result};
@@ -27,12 +28,10 @@ const POSES_FILE: &str = "city_SE3_egovehicle.feather";
 
 /// The city code of a sensor log's map archive name (`log_map_archive_<id>____PIT_city_1.json`).
 fn log_city(map_dir: &Path) -> Option<String> {
-    std::fs::read_dir(map_dir).ok()?.find_map(|e| {
-        let name = e.ok()?.file_name().to_str()?.to_owned();
-        let rest = name.strip_prefix("log_map_archive_")?;
-        let (_, tail) = rest.split_once("____")?;
-        Some(tail.split('_').next()?.to_owned())
-    })
+    let file = find_named(map_dir, "log_map_archive_", ".json").ok()??;
+    let name = file.file_name()?.to_str()?;
+    let (_, tail) = name.split_once("____")?;
+    Some(tail.split('_').next()?.to_owned())
 }
 
 enum Av2Item {
@@ -55,16 +54,7 @@ pub fn av2_source(root: &Path) -> Result<ReplaySource> {
     match classify(root)? {
         Some(item) => items.push((root.to_path_buf(), item)),
         None => {
-            let mut dirs: Vec<_> = std::fs::read_dir(root)
-                .map_err(|source| ClientError::Io {
-                    path: root.display().to_string(),
-                    source,
-                })?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.is_dir())
-                .collect();
-            dirs.sort();
-            for d in dirs {
+            for d in subfolders(root)? {
                 if let Some(item) = classify(&d)? {
                     items.push((d, item));
                 }
