@@ -324,3 +324,43 @@ fn a_model_perceives_in_the_replay() {
     let maps = hrmap_ok(&["map", "list", "--server", &url]);
     assert!(!maps.contains("bad"), "{maps}");
 }
+
+#[test]
+fn a_local_server_is_started_for_the_replay_and_its_kept_map_reopens() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("kept.db");
+    let out = dir.path().join("local");
+    let r = hrmap(&[
+        "replay",
+        "--dataset",
+        "av2",
+        "--root",
+        &data(SCENARIO),
+        "--server",
+        "local",
+        "--db",
+        &format!("sqlite://{}", db.display()),
+        "--map",
+        "austin",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["uploads"], 110);
+    // The replay's server is gone; a new one on the kept database has every upload.
+    let server = ServerProcess::start(&db, &[]);
+    let info = hrmap_ok(&["map", "get", "--server", &server.url(), "--name", "austin"]);
+    assert!(info.contains("uploads=110") && info.contains("paper"), "{info}");
+
+    // --db without --server local is refused.
+    let r = replay(
+        &server.url(),
+        "x",
+        &dir.path().join("nowhere"),
+        &["--dataset", "av2", "--root", &data(SCENARIO), "--db", "sqlite://x.db"],
+    );
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--db goes with"));
+}

@@ -159,8 +159,14 @@ enum Command {
         dataset: String,
         #[arg(long)]
         root: PathBuf,
+        /// The server's URL, or `local`: start hrmap-server (beside this executable) on
+        /// loopback for this replay and stop it at the end.
         #[arg(long)]
         server: String,
+        /// With --server local: the database URL to keep the map in (default: a temporary
+        /// SQLite file, removed at the end).
+        #[arg(long)]
+        db: Option<String>,
         #[arg(long)]
         map: String,
         /// oracle, noisy or model:FILE.onnx.
@@ -350,6 +356,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             dataset,
             root,
             server,
+            db,
             map,
             perception,
             split,
@@ -377,7 +384,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 ..NoiseOptions::default()
             };
-            let mut options = ReplayOptions::new(server, map);
+            if db.is_some() && server != "local" {
+                bail!("--db goes with --server local (a server given by URL has its own database)");
+            }
+            let mut options = ReplayOptions::new(server.clone(), map);
             options.vehicles = vehicles;
             options.traversals = traversals;
             options.ap_every = ap_every;
@@ -420,7 +430,17 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 )?,
                 other => bail!("--dataset {other}: av2 or nuscenes"),
             };
+            // Started only once the options and the selection are known to be good.
+            let local = if server == "local" {
+                Some(commands::LocalServer::start(db.as_deref())?)
+            } else {
+                None
+            };
+            if let Some(l) = &local {
+                options.server = l.url().to_owned();
+            }
             let outcome = replay::replay(source, &options).await?;
+            drop(local);
             outcome.write(&out)?;
             let r = &outcome.report;
             let ap = r

@@ -3,6 +3,7 @@
 mod eval;
 mod infer;
 mod local_map;
+mod local_server;
 mod prior;
 mod rasterize;
 mod region;
@@ -13,6 +14,7 @@ pub use infer::{
     execution, infer, inspect, FramePredictions, InferOptions, PredictedElement, Predictions,
 };
 pub use local_map::local_map;
+pub use local_server::LocalServer;
 pub use prior::{priors, PriorArrays};
 pub use rasterize::rasterize_file;
 pub use region::region;
