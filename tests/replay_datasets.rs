@@ -127,6 +127,26 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
     );
     assert!(map_ap(&noisy) < 0.95 && map_ap(&noisy) > 0.3, "{noisy}");
     assert!(noisy["miou"].as_f64().unwrap() > 0.5, "{noisy}");
+
+    // On a tour every vehicle drives all six tracks: two vehicles, two passes.
+    let tour = replay_ok(
+        &url,
+        "tour",
+        &dir.path().join("tour"),
+        &[
+            "--dataset",
+            "av2",
+            "--root",
+            &scenario,
+            "--vehicles",
+            "2",
+            "--tour",
+            "--ap-every",
+            "0",
+        ],
+    );
+    assert_eq!(tour["frames"], 2 * 532, "{tour}");
+    assert_eq!(tour["covered_pixels"], r["covered_pixels"], "{tour}");
 }
 
 #[test]
@@ -353,14 +373,24 @@ fn a_local_server_is_started_for_the_replay_and_its_kept_map_reopens() {
     // The replay's server is gone; a new one on the kept database has every upload.
     let server = ServerProcess::start(&db, &[]);
     let info = hrmap_ok(&["map", "get", "--server", &server.url(), "--name", "austin"]);
-    assert!(info.contains("uploads=110") && info.contains("paper"), "{info}");
+    assert!(
+        info.contains("uploads=110") && info.contains("paper"),
+        "{info}"
+    );
 
     // --db without --server local is refused.
     let r = replay(
         &server.url(),
         "x",
         &dir.path().join("nowhere"),
-        &["--dataset", "av2", "--root", &data(SCENARIO), "--db", "sqlite://x.db"],
+        &[
+            "--dataset",
+            "av2",
+            "--root",
+            &data(SCENARIO),
+            "--db",
+            "sqlite://x.db",
+        ],
     );
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--db goes with"));
 }

@@ -213,6 +213,10 @@ enum Command {
         /// Times each vehicle drives its trajectory.
         #[arg(long, default_value_t = 1)]
         traversals: usize,
+        /// Every vehicle drives every trajectory in turn (N vehicles: N passes over the same
+        /// roads) instead of one trajectory each.
+        #[arg(long)]
+        tour: bool,
         /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
         #[arg(long, default_value_t = 5)]
         ap_every: usize,
@@ -373,6 +377,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             device,
             vehicles,
             traversals,
+            tour,
             ap_every,
             quiet,
             out,
@@ -391,6 +396,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             options.vehicles = vehicles;
             options.traversals = traversals;
             options.ap_every = ap_every;
+            options.tour = tour;
             options.progress = !quiet;
             match perception.split_once(':') {
                 None if perception == "oracle" => options.noise = localization,

@@ -3,7 +3,9 @@
 //! the end, and per-frame predictions are scored with Chamfer AP.
 //!
 //! Vehicle `v` drives trajectory `v mod T` (T trajectories); the vehicles that share a
-//! trajectory start staggered evenly along it and wrap around, `traversals` times.
+//! trajectory start staggered evenly along it and wrap around, `traversals` times. On a tour
+//! (`ReplayOptions::tour`) every vehicle drives all T trajectories one after another, starting
+//! with trajectory `v mod T`: N vehicles then make N passes over the same roads.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -60,6 +62,8 @@ pub struct ReplayOptions {
     pub checkpoints: usize,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// Every vehicle drives every trajectory (see the module docs).
+    pub tour: bool,
 }
 
 impl ReplayOptions {
@@ -78,6 +82,7 @@ impl ReplayOptions {
             ap_every: 5,
             checkpoints: 20,
             progress: false,
+            tour: false,
         }
     }
 }
@@ -195,8 +200,8 @@ struct VehicleRun {
 /// One vehicle's assignment.
 struct VehicleJob {
     v: usize,
-    trajectory: Arc<Vec<Pose2Timed>>,
-    offset: usize,
+    /// Legs driven in order each traversal: a trajectory and the pose to start it at.
+    route: Vec<(Arc<Vec<Pose2Timed>>, usize)>,
     source: Arc<ReplaySource>,
     options: ReplayOptions,
     policy: hrmap_core::Policy,
@@ -208,8 +213,7 @@ struct VehicleJob {
 async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let VehicleJob {
         v,
-        trajectory,
-        offset,
+        route,
         source,
         options,
         policy,
@@ -250,8 +254,10 @@ async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         eval: Vec::new(),
     };
     for t in 0..options.traversals {
-        for n in 0..trajectory.len() {
-            let p = trajectory[(n + offset) % trajectory.len()];
+        let poses = route
+            .iter()
+            .flat_map(|(leg, start)| (0..leg.len()).map(move |n| leg[(n + start) % leg.len()]));
+        for p in poses {
             let believed = believed_pose(&p.pose, &options.noise, &mut rng);
             vehicle
                 .step(&p.pose, believed, p.timestamp_ns + t as i64)
@@ -309,10 +315,29 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     if trajectories.is_empty() {
         return Err(ClientError::Config("no trajectory has a pose".into()));
     }
+    let n_traj = trajectories.len();
+    let routes: Vec<Vec<(Arc<Vec<Pose2Timed>>, usize)>> = (0..options.vehicles)
+        .map(|v| {
+            let t = v % n_traj;
+            let sharing = (options.vehicles - t).div_ceil(n_traj);
+            let legs = if options.tour { n_traj } else { 1 };
+            (0..legs)
+                .map(|k| {
+                    let leg = &trajectories[(t + k) % n_traj];
+                    (leg.clone(), (v / n_traj) * leg.len() / sharing)
+                })
+                .collect()
+        })
+        .collect();
     // Only the trajectories some vehicle drives count for the coverage.
+    let driven = if options.tour {
+        n_traj
+    } else {
+        options.vehicles.min(n_traj)
+    };
     let all_poses: Vec<Vec<Pose2>> = trajectories
         .iter()
-        .take(options.vehicles)
+        .take(driven)
         .map(|t| t.iter().map(|p| p.pose).collect())
         .collect();
     let regions = Arc::new(regions(&all_poses, &source.elements)?);
@@ -337,9 +362,10 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         .map_or(0, |d| d.as_nanos());
     let source = Arc::new(source);
     let progress = Arc::new(Progress::default());
-    let n_traj = trajectories.len();
-    let total_frames: u64 = (0..options.vehicles)
-        .map(|v| (trajectories[v % n_traj].len() * options.traversals) as u64)
+    let total_frames: u64 = routes
+        .iter()
+        .flatten()
+        .map(|(t, _)| (t.len() * options.traversals) as u64)
         .sum();
     let bar = options
         .progress
@@ -371,14 +397,10 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     };
 
     let mut tasks = Vec::new();
-    for v in 0..options.vehicles {
-        let t = v % n_traj;
-        let sharing = (options.vehicles - t).div_ceil(n_traj);
-        let offset = (v / n_traj) * trajectories[t].len() / sharing;
+    for (v, route) in routes.into_iter().enumerate() {
         tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
             v,
-            trajectory: trajectories[t].clone(),
-            offset,
+            route,
             source: source.clone(),
             options: options.clone(),
             policy: info.policy,
