@@ -60,17 +60,7 @@ impl Perception for RoadOracle {
             .iter()
             .enumerate()
             .filter(|(i, _)| !(*i == 0 && frame % 7 == 3))
-            .map(|(_, e)| {
-                let points = e
-                    .points_ego_m
-                    .iter()
-                    .map(|p| {
-                        let (x, y) = pose.map_to_ego(p[0], p[1]);
-                        [x, y]
-                    })
-                    .collect();
-                MapElement::new(e.class, points)
-            })
+            .map(|(_, e)| MapElement::new(e.class, pose.points_map_to_ego(&e.points_ego_m)))
             .collect())
     }
 }

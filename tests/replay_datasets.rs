@@ -19,10 +19,21 @@ fn data(rel: &str) -> String {
 
 const SCENARIO: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 
-/// `hrmap replay` with these arguments plus `--server`, `--map`, `--out`, `--quiet`.
-fn replay(url: &str, map: &str, out: &Path, args: &[&str]) -> std::process::Output {
+/// `hrmap replay --dataset DATASET --root ROOT --server URL --map MAP --out OUT --quiet ARGS`.
+fn replay(
+    url: &str,
+    map: &str,
+    out: &Path,
+    dataset: &str,
+    root: &str,
+    args: &[&str],
+) -> std::process::Output {
     let mut all = vec![
         "replay",
+        "--dataset",
+        dataset,
+        "--root",
+        root,
         "--server",
         url,
         "--map",
@@ -35,8 +46,8 @@ fn replay(url: &str, map: &str, out: &Path, args: &[&str]) -> std::process::Outp
     hrmap(&all)
 }
 
-fn replay_ok(url: &str, map: &str, out: &Path, args: &[&str]) -> Value {
-    let r = replay(url, map, out, args);
+fn replay_ok(url: &str, map: &str, out: &Path, dataset: &str, root: &str, args: &[&str]) -> Value {
+    let r = replay(url, map, out, dataset, root, args);
     assert!(
         r.status.success(),
         "hrmap replay {args:?}: {}",
@@ -60,12 +71,7 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
     let url = server.url();
     let scenario = data(SCENARIO);
     let out = dir.path().join("oracle");
-    let r = replay_ok(
-        &url,
-        "austin",
-        &out,
-        &["--dataset", "av2", "--root", &scenario, "--vehicles", "6"],
-    );
+    let r = replay_ok(&url, "austin", &out, "av2", &scenario, &["--vehicles", "6"]);
     // The fleet: the AV and the 5 vehicle tracks that move >= 10 m in >= 2 s; their
     // observed steps add up to 532 frames, every one uploaded.
     assert_eq!(r["trajectories"], 6, "{r}");
@@ -105,7 +111,9 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
         &url,
         "sym",
         &dir.path().join("sym"),
-        &["--dataset", "av2", "--root", &scenario, "--vehicles", "6"],
+        "av2",
+        &scenario,
+        &["--vehicles", "6"],
     );
     assert!(sym["miou"].as_f64().unwrap() >= 0.9, "{sym}");
 
@@ -114,16 +122,9 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
         &url,
         "noisy",
         &dir.path().join("noisy"),
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &scenario,
-            "--vehicles",
-            "2",
-            "--perception",
-            "noisy",
-        ],
+        "av2",
+        &scenario,
+        &["--vehicles", "2", "--perception", "noisy"],
     );
     assert!(map_ap(&noisy) < 0.95 && map_ap(&noisy) > 0.3, "{noisy}");
     assert!(noisy["miou"].as_f64().unwrap() > 0.5, "{noisy}");
@@ -133,17 +134,9 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
         &url,
         "tour",
         &dir.path().join("tour"),
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &scenario,
-            "--vehicles",
-            "2",
-            "--tour",
-            "--ap-every",
-            "0",
-        ],
+        "av2",
+        &scenario,
+        &["--vehicles", "2", "--tour", "--ap-every", "0"],
     );
     assert_eq!(tour["frames"], 2 * 532, "{tour}");
     assert_eq!(tour["covered_pixels"], r["covered_pixels"], "{tour}");
@@ -159,16 +152,9 @@ fn a_folder_of_logs_drives_each_log() {
         &url,
         "PIT",
         &out,
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &data("av2/sensor"),
-            "--vehicles",
-            "2",
-            "--ap-every",
-            "0",
-        ],
+        "av2",
+        &data("av2/sensor"),
+        &["--vehicles", "2", "--ap-every", "0"],
     );
     assert_eq!(r["trajectories"], 2, "{r}");
     // 15.9 s of each log at 10 Hz: 155 + 156 frames (the logs are 4 km apart: two regions).
@@ -181,14 +167,9 @@ fn a_folder_of_logs_drives_each_log() {
         &url,
         "PIT1",
         &dir.path().join("one"),
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &data("av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede"),
-            "--ap-every",
-            "0",
-        ],
+        "av2",
+        &data("av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede"),
+        &["--ap-every", "0"],
     );
     assert!(r["covered_pixels"].as_u64() > one["covered_pixels"].as_u64());
 }
@@ -203,16 +184,9 @@ fn nuscenes_scenes_replay_by_split_and_name() {
         &url,
         "boston",
         &dir.path().join("val"),
-        &[
-            "--dataset",
-            "nuscenes",
-            "--root",
-            &root,
-            "--split",
-            "val",
-            "--vehicles",
-            "3",
-        ],
+        "nuscenes",
+        &root,
+        &["--split", "val", "--vehicles", "3"],
     );
     // 6 val scenes, 3 driven: 20 s of LIDAR_TOP at 10 Hz each.
     assert_eq!(r["trajectories"], 6, "{r}");
@@ -226,11 +200,9 @@ fn nuscenes_scenes_replay_by_split_and_name() {
         &url,
         "boston-train",
         &dir.path().join("train"),
+        "nuscenes",
+        &root,
         &[
-            "--dataset",
-            "nuscenes",
-            "--root",
-            &root,
             "--split",
             "train",
             "--scenes",
@@ -255,28 +227,16 @@ fn nuscenes_scenes_replay_by_split_and_name() {
             "singapore-onenorth",
         ),
     ] {
-        let mut all = vec!["--dataset", "nuscenes", "--root", root.as_str()];
-        all.extend(args.iter().copied());
-        let r = replay(&url, "bad", &nowhere, &all);
+        let r = replay(&url, "bad", &nowhere, "nuscenes", &root, &args);
         let stderr = String::from_utf8_lossy(&r.stderr);
         assert!(
             !r.status.success() && stderr.contains(expect),
             "{args:?}: {stderr}"
         );
     }
-    let r = replay(
-        &url,
-        "bad",
-        &nowhere,
-        &["--dataset", "av2", "--root", &root, "--split", "val"],
-    );
+    let r = replay(&url, "bad", &nowhere, "av2", &root, &["--split", "val"]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--split"));
-    let r = replay(
-        &url,
-        "bad",
-        &nowhere,
-        &["--dataset", "nuscenes", "--root", &data("av2")],
-    );
+    let r = replay(&url, "bad", &nowhere, "nuscenes", &data("av2"), &[]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("v1.0-"));
     assert!(!nowhere.exists(), "a failed replay wrote its output");
     let maps = hrmap_ok(&["map", "list", "--server", &url]);
@@ -301,16 +261,9 @@ fn a_model_perceives_in_the_replay() {
         &url,
         "austin",
         &dir.path().join("model"),
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &data(SCENARIO),
-            "--perception",
-            &perception,
-            "--score-threshold",
-            "0.3",
-        ],
+        "av2",
+        &data(SCENARIO),
+        &["--perception", &perception, "--score-threshold", "0.3"],
     );
     // One vehicle: the AV's 110 steps, each inferred, rasterized and uploaded.
     assert_eq!(r["frames"], 110, "{r}");
@@ -330,14 +283,9 @@ fn a_model_perceives_in_the_replay() {
         &url,
         "bad",
         &nowhere,
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &data(SCENARIO),
-            "--perception",
-            &format!("model:{}", bad.display()),
-        ],
+        "av2",
+        &data(SCENARIO),
+        &["--perception", &format!("model:{}", bad.display())],
     );
     assert!(!r.status.success(), "a broken model replayed");
     assert!(!nowhere.exists());
@@ -383,14 +331,9 @@ fn a_local_server_is_started_for_the_replay_and_its_kept_map_reopens() {
         &server.url(),
         "x",
         &dir.path().join("nowhere"),
-        &[
-            "--dataset",
-            "av2",
-            "--root",
-            &data(SCENARIO),
-            "--db",
-            "sqlite://x.db",
-        ],
+        "av2",
+        &data(SCENARIO),
+        &["--db", "sqlite://x.db"],
     );
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--db goes with"));
 }

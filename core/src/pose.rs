@@ -67,6 +67,17 @@ impl Pose2 {
         (c * dx + s * dy, -s * dx + c * dy)
     }
 
+    /// Map points in ego metres (each as [`Pose2::map_to_ego`]).
+    pub fn points_map_to_ego(&self, points_map_m: &[[f64; 2]]) -> Vec<[f64; 2]> {
+        points_map_m
+            .iter()
+            .map(|p| {
+                let (x, y) = self.map_to_ego(p[0], p[1]);
+                [x, y]
+            })
+            .collect()
+    }
+
     /// Map coordinates of the four corners of the 60 m x 30 m local window.
     pub fn window_corners_m(&self) -> [(f64, f64); 4] {
         let iso = self.map_from_ego();

@@ -53,17 +53,7 @@ impl OraclePerception {
                     && hi_y >= pose.y_m - reach
                     && lo_y <= pose.y_m + reach
             })
-            .map(|(e, _)| {
-                let points = e
-                    .points
-                    .iter()
-                    .map(|p| {
-                        let (x, y) = pose.map_to_ego(p[0], p[1]);
-                        [x, y]
-                    })
-                    .collect();
-                MapElement::new(e.class, points)
-            })
+            .map(|(e, _)| MapElement::new(e.class, pose.points_map_to_ego(&e.points)))
             .collect()
     }
 }
