@@ -124,8 +124,17 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
         &dir.path().join("noisy"),
         "av2",
         &scenario,
-        &["--vehicles", "2", "--perception", "noisy"],
+        &[
+            "--vehicles",
+            "2",
+            "--perception",
+            "noisy",
+            "--start-interval-ms",
+            "300",
+        ],
     );
+    // The second vehicle started 0.3 s after the first.
+    assert!(noisy["wall_s"].as_f64().unwrap() >= 0.3, "{noisy}");
     assert!(map_ap(&noisy) < 0.95 && map_ap(&noisy) > 0.3, "{noisy}");
     assert!(noisy["miou"].as_f64().unwrap() > 0.5, "{noisy}");
 

@@ -217,6 +217,9 @@ enum Command {
         /// roads) instead of one trajectory each.
         #[arg(long)]
         tour: bool,
+        /// Vehicle v starts v times this many milliseconds after the first.
+        #[arg(long, default_value_t = 0)]
+        start_interval_ms: u64,
         /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
         #[arg(long, default_value_t = 5)]
         ap_every: usize,
@@ -378,6 +381,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             vehicles,
             traversals,
             tour,
+            start_interval_ms,
             ap_every,
             quiet,
             out,
@@ -397,6 +401,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             options.traversals = traversals;
             options.ap_every = ap_every;
             options.tour = tour;
+            options.start_interval = std::time::Duration::from_millis(start_interval_ms);
             options.progress = !quiet;
             match perception.split_once(':') {
                 None if perception == "oracle" => options.noise = localization,

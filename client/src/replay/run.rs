@@ -64,6 +64,8 @@ pub struct ReplayOptions {
     pub progress: bool,
     /// Every vehicle drives every trajectory (see the module docs).
     pub tour: bool,
+    /// Vehicle `v` starts `v` times this later (0: all at once).
+    pub start_interval: Duration,
 }
 
 impl ReplayOptions {
@@ -83,6 +85,7 @@ impl ReplayOptions {
             checkpoints: 20,
             progress: false,
             tour: false,
+            start_interval: Duration::ZERO,
         }
     }
 }
@@ -220,6 +223,7 @@ async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         run_id,
         progress,
     } = job;
+    tokio::time::sleep(options.start_interval * v as u32).await;
     let conn = MapConnection::connect(&options.server).await?;
     let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
     config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
