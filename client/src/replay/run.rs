@@ -388,7 +388,11 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
             let mut points = Vec::new();
             let mut next = step;
             while !done.load(Ordering::SeqCst) && points.len() < wanted {
-                let uploads = conn.get_map(&map).await?.uploads - uploads_before;
+                let uploads = conn
+                    .get_map(&map)
+                    .await?
+                    .uploads
+                    .saturating_sub(uploads_before);
                 if uploads >= next {
                     let (m, _) = measure(&mut conn, &map, &shared, s_th, false).await?;
                     points.push(checkpoint(&m, uploads, start.elapsed().as_secs_f64()));
