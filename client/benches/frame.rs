@@ -5,13 +5,12 @@
 //!
 //! Run: `cargo bench -p hrmap-client --bench frame` (`BENCH_SECS` per case, default 3).
 
+mod common;
+
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use hrmap_client::{
-    CacheConfig, EncodedUpload, MapConnection, TileCache, TilesReply, UploadQueue,
-    UploadQueueConfig,
-};
+use hrmap_client::{EncodedUpload, MapConnection, UploadQueue, UploadQueueConfig};
 use hrmap_core::{
     ElementClass, LocalRaster, MapElement, Policy, Pose2, Priors, Rasterizer, TileMap,
     DEFAULT_HALF_WIDTH_M, QUERY_CELLS,
@@ -129,18 +128,7 @@ fn main() {
             .unwrap();
         map.apply_upload(pose, &raster.pixel_masks(), n as u64 + 1);
     }
-    let mut cache = TileCache::new(CacheConfig::default()).unwrap();
-    cache.add_map("bench", policy);
-    for pose in &poses {
-        let plan = cache.plan("bench", pose).unwrap();
-        let mut reply = TilesReply::default();
-        for (key, tile, version) in map.iter() {
-            if plan.keys.contains(&key) && cache.version("bench", key) != version {
-                reply.tiles.push((key, version, tile.encode_zstd(1)));
-            }
-        }
-        cache.apply("bench", &plan, reply).unwrap();
-    }
+    let cache = common::warm_cache(&map, policy, &poses);
     let mut priors = Priors::new(QUERY_CELLS).unwrap();
     cache
         .priors_into("bench", &poses[300], &mut priors)

@@ -5,11 +5,12 @@
 //! Run: `cargo bench -p hrmap-client --bench onnx` (`BENCH_FRAMES`, default 200;
 //! `BENCH_MODEL` for another file, `BENCH_THREADS` for ONNX Runtime's intra-op threads).
 
+mod common;
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use hrmap_client::onnx::{CameraFrame, OnnxOptions, OnnxPerception, ORT_DYLIB_ENV};
-use hrmap_client::{CacheConfig, TileCache, TilesReply};
 use hrmap_core::{rasterize, ElementClass, MapElement, Policy, Pose2, Priors, TileMap};
 
 fn median(mut v: Vec<Duration>) -> f64 {
@@ -64,18 +65,7 @@ fn main() {
         let raster = rasterize(&road(pose), 0.45).unwrap();
         map.apply_upload(pose, &raster.pixel_masks(), n as u64 + 1);
     }
-    let mut cache = TileCache::new(CacheConfig::default()).unwrap();
-    cache.add_map("bench", policy);
-    for pose in &poses {
-        let plan = cache.plan("bench", pose).unwrap();
-        let mut reply = TilesReply::default();
-        for (key, tile, version) in map.iter() {
-            if plan.keys.contains(&key) && cache.version("bench", key) != version {
-                reply.tiles.push((key, version, tile.encode_zstd(1)));
-            }
-        }
-        cache.apply("bench", &plan, reply).unwrap();
-    }
+    let cache = common::warm_cache(&map, policy, &poses);
 
     let frame = CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
     let mut priors = Priors::new(spec.prior_cells).unwrap();
