@@ -5,56 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use hrmap_e2e::{hrmap, hrmap_ok, ServerProcess};
+use hrmap_e2e::{hrmap_ok, replay, replay_ok, test_data as data, ServerProcess};
 use serde_json::Value;
 
-fn data(rel: &str) -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(rel)
-        .to_str()
-        .unwrap()
-        .to_owned()
-}
-
 const SCENARIO: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
-
-/// `hrmap replay --dataset DATASET --root ROOT --server URL --map MAP --out OUT --quiet ARGS`.
-fn replay(
-    url: &str,
-    map: &str,
-    out: &Path,
-    dataset: &str,
-    root: &str,
-    args: &[&str],
-) -> std::process::Output {
-    let mut all = vec![
-        "replay",
-        "--dataset",
-        dataset,
-        "--root",
-        root,
-        "--server",
-        url,
-        "--map",
-        map,
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ];
-    all.extend_from_slice(args);
-    hrmap(&all)
-}
-
-fn replay_ok(url: &str, map: &str, out: &Path, dataset: &str, root: &str, args: &[&str]) -> Value {
-    let r = replay(url, map, out, dataset, root, args);
-    assert!(
-        r.status.success(),
-        "hrmap replay {args:?}: {}",
-        String::from_utf8_lossy(&r.stderr)
-    );
-    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
-}
 
 fn is_png(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
@@ -307,25 +261,15 @@ fn a_local_server_is_started_for_the_replay_and_its_kept_map_reopens() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("kept.db");
     let out = dir.path().join("local");
-    let r = hrmap(&[
-        "replay",
-        "--dataset",
-        "av2",
-        "--root",
-        &data(SCENARIO),
-        "--server",
+    let db_url = format!("sqlite://{}", db.display());
+    let report = replay_ok(
         "local",
-        "--db",
-        &format!("sqlite://{}", db.display()),
-        "--map",
         "austin",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        &out,
+        "av2",
+        &data(SCENARIO),
+        &["--db", &db_url],
+    );
     assert_eq!(report["uploads"], 110);
     // The replay's server is gone; a new one on the kept database has every upload.
     let server = ServerProcess::start(&db, &[]);

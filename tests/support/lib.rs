@@ -11,6 +11,9 @@ use std::time::Duration;
 
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
+mod replay;
+pub use replay::{replay, replay_ok, test_data};
+
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
 pub fn bin_path(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
