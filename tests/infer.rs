@@ -51,15 +51,24 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
     let (poses_csv, rasters_npy) = write_inputs(dir.path(), &poses, &rasters);
     let pc = poses_csv.to_str().unwrap();
     let out = |name: &str| dir.path().join(name);
-    let infer = |name: &str, extra: &[&str]| {
+    // `hrmap infer` on the test's model, server, map and poses, writing `out(name)`.
+    let infer_run = |name: &str, extra: &[&str]| {
         let o = out(name);
         let mut args = vec![
             "infer", "--model", tiny, "--server", &url, "--map", "town", "--poses", pc,
         ];
         args.extend_from_slice(extra);
         args.extend_from_slice(&["--out", o.to_str().unwrap()]);
-        hrmap_ok(&args);
-        predictions(&o)
+        hrmap(&args)
+    };
+    let infer = |name: &str, extra: &[&str]| {
+        let r = infer_run(name, extra);
+        assert!(
+            r.status.success(),
+            "hrmap infer {extra:?}: {}",
+            String::from_utf8_lossy(&r.stderr)
+        );
+        predictions(&out(name))
     };
 
     // Empty map; threshold 0 keeps every (instance, class) pair: 10 x 3 per frame.
@@ -136,31 +145,14 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
     assert_ne!(scores(&with_images), b);
 
     // CUDA on this machine: a warning with the reason, CPU results.
-    let o = out("cuda.json");
-    let r = hrmap(&[
-        "infer",
-        "--model",
-        tiny,
-        "--server",
-        &url,
-        "--map",
-        "town",
-        "--poses",
-        pc,
-        "--score-threshold",
-        "0",
-        "--device",
-        "cuda",
-        "--out",
-        o.to_str().unwrap(),
-    ]);
+    let r = infer_run("cuda.json", &["--score-threshold", "0", "--device", "cuda"]);
     assert!(r.status.success());
     let stderr = String::from_utf8_lossy(&r.stderr);
     assert!(
         stderr.contains("warning: CUDA execution provider unavailable, running on CPU"),
         "{stderr}"
     );
-    assert_eq!(predictions(&o), after);
+    assert_eq!(predictions(&out("cuda.json")), after);
 
     // Failed runs below write nothing.
     let nowhere_path = out("nowhere.json");
@@ -213,21 +205,7 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
         &values[..49152],
     )
     .unwrap();
-    let r = hrmap(&[
-        "infer",
-        "--model",
-        tiny,
-        "--server",
-        &url,
-        "--map",
-        "town",
-        "--poses",
-        pc,
-        "--images",
-        images_dir.to_str().unwrap(),
-        "--out",
-        nowhere,
-    ]);
+    let r = infer_run("nowhere.json", &["--images", images_dir.to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("[3, 2, 3, 64, 128]"));
     assert!(!nowhere_path.exists(), "a failed infer wrote predictions");
 
