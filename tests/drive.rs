@@ -10,7 +10,7 @@ use hrmap_client::{
 use hrmap_core::{
     ElementClass, MapElement, Policy, PolicyKind, Pose2, Priors, QueryPrior, TileMap, QUERY_CELLS,
 };
-use hrmap_e2e::ServerProcess;
+use hrmap_e2e::{runtime, ServerProcess};
 
 /// Ground truth of a straight road in the map frame along y = 20 m: two dividers, two
 /// boundaries and two crossings. Perception returns it in the ego frame, missing the left
@@ -86,11 +86,7 @@ fn a_vehicle_drives_through_a_server_restart_and_every_accepted_upload_arrives_o
     let mut server = Some(ServerProcess::start(&db, &[]));
     let grpc = server.as_ref().unwrap().grpc.to_string();
     let url = server.as_ref().unwrap().url();
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     rt.block_on(async {
         let mut admin = MapConnection::connect(&url).await.unwrap();
         admin
@@ -212,11 +208,7 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
     let db = dir.path().join("late.db");
     let first = ServerProcess::start(&db, &[]);
     let (grpc, url) = (first.grpc.to_string(), first.url());
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     rt.block_on(async {
         let mut admin = MapConnection::connect(&url).await.unwrap();
         admin

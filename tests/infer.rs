@@ -7,7 +7,7 @@ use std::process::Command;
 
 use hrmap_client::npy::{self, Dtype};
 use hrmap_core::Pose2;
-use hrmap_e2e::{bin_path, hrmap, hrmap_ok, random_raster, write_inputs, ServerProcess};
+use hrmap_e2e::{bin_path, hrmap, hrmap_ok, random_raster, runtime, write_inputs, ServerProcess};
 
 fn model_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("model")
@@ -245,11 +245,7 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
     }
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("loop.db"), &[]);
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     rt.block_on(async {
         let url = server.url();
         let mut admin = MapConnection::connect(&url).await.unwrap();

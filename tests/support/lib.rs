@@ -184,6 +184,15 @@ fn dechunk(mut data: &[u8]) -> Vec<u8> {
     out
 }
 
+/// A two-worker multi-threaded runtime for tests that drive vehicles (the machine's cores).
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a tokio runtime")
+}
+
 /// Runs the `hrmap` CLI.
 pub fn hrmap(args: &[&str]) -> Output {
     Command::new(bin_path("hrmap"))
