@@ -27,10 +27,11 @@ def write_reference(model_path: str, out: str, seed: int = 5, valid_cells: int =
         np.save(os.path.join(out, f"{name}.npy"), value)
 
 
-def write_bad_model(path: str):
-    """Wrong dtype (prior_pos int32), wrong dims (local_map 100 x 100, ego2img 3 cameras), a
-    missing input (prior_mask), an extra input, and outputs of the wrong shapes."""
-    inputs = [
+def bad_contract_inputs():
+    """Inputs that break the contract four ways: a wrong dtype (prior_pos int32), wrong dims
+    (local_map 100 x 100, ego2img 3 cameras where images has 2), a missing input (prior_mask)
+    and an extra one."""
+    return [
         helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 2, 3, 64, 128]),
         helper.make_tensor_value_info("ego2img", TensorProto.FLOAT, [1, 3, 4, 4]),
         helper.make_tensor_value_info("local_map", TensorProto.FLOAT, [1, 3, 100, 100]),
@@ -38,6 +39,11 @@ def write_bad_model(path: str):
         helper.make_tensor_value_info("prior_label", TensorProto.FLOAT, [1, 5000, 3]),
         helper.make_tensor_value_info("extra", TensorProto.FLOAT, [1]),
     ]
+
+
+def write_bad_model(path: str):
+    """The inputs of `bad_contract_inputs` and outputs of the wrong shapes."""
+    inputs = bad_contract_inputs()
     outputs = [
         helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, 5000, 3]),
         helper.make_tensor_value_info("points", TensorProto.FLOAT, [1, 3, 100, 100]),

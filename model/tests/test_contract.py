@@ -44,15 +44,10 @@ def test_contract_violations_are_all_reported(tmp_path):
     import onnx
     from onnx import TensorProto, helper
 
-    # A model with a wrong dtype, a wrong dim, a missing input and an extra one.
-    inputs = [
-        helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 2, 3, 64, 128]),
-        helper.make_tensor_value_info("ego2img", TensorProto.FLOAT, [1, 3, 4, 4]),
-        helper.make_tensor_value_info("local_map", TensorProto.FLOAT, [1, 3, 100, 100]),
-        helper.make_tensor_value_info("prior_pos", TensorProto.INT32, [1, 5000]),
-        helper.make_tensor_value_info("prior_label", TensorProto.FLOAT, [1, 5000, 3]),
-        helper.make_tensor_value_info("extra", TensorProto.FLOAT, [1]),
-    ]
+    from hrmapnet.testdata import bad_contract_inputs
+
+    # A model with a wrong dtype, a wrong dim, a missing input and an extra one; valid outputs.
+    inputs = bad_contract_inputs()
     outputs = [
         helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, 50, 3]),
         helper.make_tensor_value_info("points", TensorProto.FLOAT, [1, 50, 20, 2]),
