@@ -3,12 +3,9 @@
 //! the paper's robustness study, applied to the pose the vehicle believes (which retrieval and
 //! upload both use) while perception sees the world from the true pose.
 
-use std::sync::Arc;
-
 use hrmap_core::{ElementClass, MapElement, Pose2, Priors};
 
 use super::oracle::OraclePerception;
-use crate::datasets::gt::CityElement;
 use crate::error::{ClientError, Result};
 use crate::onnx::ScoredElement;
 use crate::perception::{Perception, PerceptionError};
@@ -123,10 +120,10 @@ pub struct NoisyPerception {
 }
 
 impl NoisyPerception {
-    /// Over these city-frame elements.
-    pub fn new(elements: Arc<Vec<CityElement>>, noise: NoiseOptions, seed: u64) -> Self {
+    /// Noise on what `oracle` sees.
+    pub fn new(oracle: OraclePerception, noise: NoiseOptions, seed: u64) -> Self {
         Self {
-            oracle: OraclePerception::new(elements),
+            oracle,
             noise,
             rng: Rng::new(seed),
         }

@@ -200,36 +200,18 @@ struct VehicleRun {
     eval: Vec<EvalFrame>,
 }
 
-/// One vehicle's assignment.
-struct VehicleJob {
-    v: usize,
-    /// Legs driven in order each traversal: a trajectory and the pose to start it at.
-    route: Vec<(Arc<Vec<Pose2Timed>>, usize)>,
-    source: Arc<ReplaySource>,
-    options: ReplayOptions,
-    policy: hrmap_core::Policy,
-    run_id: u128,
-    progress: Arc<Progress>,
+/// The seed of vehicle `v`'s noise and localization error.
+fn vehicle_seed(options: &ReplayOptions, v: usize) -> u64 {
+    options.noise.seed.wrapping_add(v as u64 * 7919)
 }
 
-/// Drives one vehicle.
-async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
-    let VehicleJob {
-        v,
-        route,
-        source,
-        options,
-        policy,
-        run_id,
-        progress,
-    } = job;
-    tokio::time::sleep(options.start_interval * v as u32).await;
-    let conn = MapConnection::connect(&options.server).await?;
-    let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
-    config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
-    config.refresh_timeout = Duration::from_secs(5);
-    let seed = options.noise.seed.wrapping_add(v as u64 * 7919);
-    let inner = match &options.model {
+/// Vehicle `v`'s perception: its own model session, or noisy GT with its own seed.
+fn perception_for(
+    v: usize,
+    options: &ReplayOptions,
+    oracle: &OraclePerception,
+) -> Result<ReplayPerception> {
+    Ok(match &options.model {
         Some(path) => {
             let mut onnx = options.onnx;
             if options.vehicles > 1 && onnx.intra_threads.is_none() {
@@ -244,14 +226,46 @@ async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
             }
         }
         None => ReplayPerception::Noisy(NoisyPerception::new(
-            source.elements.clone(),
+            oracle.clone(),
             options.noise,
-            seed,
+            vehicle_seed(options, v),
         )),
-    };
-    let oracle = OraclePerception::new(source.elements.clone());
-    let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(inner), config)?;
-    let mut rng = Rng::new(seed ^ 0x5eed);
+    })
+}
+
+/// One vehicle's assignment.
+struct VehicleJob {
+    v: usize,
+    perception: ReplayPerception,
+    /// The GT the frames are scored against.
+    oracle: OraclePerception,
+    /// Legs driven in order each traversal: a trajectory and the pose to start it at.
+    route: Vec<(Arc<Vec<Pose2Timed>>, usize)>,
+    options: ReplayOptions,
+    policy: hrmap_core::Policy,
+    run_id: u128,
+    progress: Arc<Progress>,
+}
+
+/// Drives one vehicle.
+async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
+    let VehicleJob {
+        v,
+        perception,
+        route,
+        oracle,
+        options,
+        policy,
+        run_id,
+        progress,
+    } = job;
+    tokio::time::sleep(options.start_interval * v as u32).await;
+    let conn = MapConnection::connect(&options.server).await?;
+    let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
+    config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
+    config.refresh_timeout = Duration::from_secs(5);
+    let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
+    let mut rng = Rng::new(vehicle_seed(&options, v) ^ 0x5eed);
     let mut out = VehicleRun {
         frames: 0,
         uploads: 0,
@@ -306,10 +320,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         ));
     }
     options.noise.validate()?;
-    if let Some(model) = &options.model {
-        // Fail before any upload: a missing runtime or a broken model writes nothing.
-        OnnxPerception::load(model, options.onnx)?;
-    }
+    // Every vehicle's perception first: a missing runtime or a broken model fails here,
+    // before the map is created or anything uploaded.
+    let oracle = OraclePerception::new(source.elements.clone());
+    let perceptions = (0..options.vehicles)
+        .map(|v| perception_for(v, options, &oracle))
+        .collect::<Result<Vec<_>>>()?;
     let trajectories: Vec<Arc<Vec<Pose2Timed>>> = source
         .trajectories
         .iter()
@@ -364,7 +380,6 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let run_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
-    let source = Arc::new(source);
     let progress = Arc::new(Progress::default());
     let total_frames: u64 = routes
         .iter()
@@ -405,11 +420,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     };
 
     let mut tasks = Vec::new();
-    for (v, route) in routes.into_iter().enumerate() {
+    for (v, (route, perception)) in routes.into_iter().zip(perceptions).enumerate() {
         tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
             v,
+            perception,
             route,
-            source: source.clone(),
+            oracle: oracle.clone(),
             options: options.clone(),
             policy: info.policy,
             run_id,
