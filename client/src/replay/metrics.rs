@@ -1,7 +1,7 @@
 //! Map quality: per-class IoU of the thresholded global map against the ground-truth raster,
 //! over the pixels that some visited window covered.
 
-use hrmap_core::{PixelMasks, Policy, Pose2, TileMap, CHANNELS, CHANNEL_NAMES};
+use hrmap_core::{PixelMasks, Policy, Pose2, TileMap, CHANNELS};
 
 /// IoU per class and their mean.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,13 +16,6 @@ pub struct MapIou {
     pub recall: [f64; CHANNELS],
     /// Pixels covered by some window.
     pub covered_pixels: u64,
-}
-
-impl MapIou {
-    /// `(name, IoU)` pairs.
-    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> + '_ {
-        CHANNEL_NAMES.iter().copied().zip(self.iou)
-    }
 }
 
 /// The covered pixels of a region `[height, width]`: those whose centre falls in the window
@@ -94,10 +87,33 @@ impl IouCounts {
     }
 }
 
-/// IoU of `pred` (raw map values `[3, H, W]`, thresholded `> s_th`) against `gt` (0/1
-/// `[3, H, W]`) over `covered` (`[H, W]`). A class absent from both scores 1.
-pub fn map_iou(pred_values: &[u8], s_th: u8, gt: &[u8], covered: &[bool]) -> MapIou {
-    let mut counts = IouCounts::default();
-    counts.add(pred_values, s_th, gt, covered);
-    counts.finish()
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_sum_over_regions_and_an_absent_class_scores_one() {
+        // Two 1 x 2 regions, both pixels covered. Dividers: region a predicts both pixels
+        // (values 200, 10 > s_th = 5) where GT has one; region b predicts none of its one GT
+        // pixel. No ped crossings anywhere. Boundaries: identical.
+        let a_pred = [200, 10, 0, 0, 7, 0];
+        let a_gt = [1, 0, 0, 0, 1, 0];
+        let b_pred = [0, 0, 0, 0, 0, 9];
+        let b_gt = [0, 1, 0, 0, 0, 1];
+        let mut c = IouCounts::default();
+        c.add(&a_pred, 5, &a_gt, &[true, true]);
+        c.add(&b_pred, 5, &b_gt, &[true, true]);
+        let m = c.finish();
+        assert_eq!(m.covered_pixels, 4);
+        // Divider: intersection 1, union 3; precision 1/2, recall 1/2.
+        assert!((m.iou[0] - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!((m.precision[0], m.recall[0]), (0.5, 0.5));
+        assert_eq!(m.iou[1], 1.0);
+        assert_eq!(m.iou[2], 1.0);
+        assert!((m.miou - (1.0 / 3.0 + 2.0) / 3.0).abs() < 1e-12);
+        // Uncovered pixels do not count.
+        let mut d = IouCounts::default();
+        d.add(&a_pred, 5, &a_gt, &[true, false]);
+        assert_eq!(d.finish().iou[0], 1.0);
+    }
 }

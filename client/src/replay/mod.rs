@@ -15,7 +15,7 @@ mod regions;
 mod run;
 mod source;
 
-pub use metrics::{covered, map_iou, IouCounts, MapIou};
+pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, NoiseOptions, NoisyPerception, Rng};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
