@@ -16,7 +16,8 @@ fn pose(v: usize, n: usize) -> Pose2 {
     Pose2::new(
         v as f64 * 600.0 - 4000.0 + n as f64 * 1.7,
         -250.0 + (n as f64 * 0.3).sin() * 4.0,
-        0.05 * n as f64 - 1.0,
+        // Turning steadily, wrapped into [-pi, pi) as a heading is.
+        (0.05 * n as f64).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI,
     )
     .unwrap()
 }

@@ -26,6 +26,8 @@ pub struct MapInfo {
     pub tiles: u64,
     /// Sequence number of the last upload applied.
     pub last_seq: u64,
+    /// Why the server quarantined the map (its stored rows did not decode); it serves nothing.
+    pub quarantined: Option<String>,
 }
 
 impl TryFrom<v1::Map> for MapInfo {
@@ -39,6 +41,7 @@ impl TryFrom<v1::Map> for MapInfo {
             uploads: m.uploads,
             tiles: m.tiles,
             last_seq: m.last_seq,
+            quarantined: (!m.quarantined.is_empty()).then_some(m.quarantined),
         })
     }
 }

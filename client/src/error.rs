@@ -75,12 +75,14 @@ impl From<tonic::Status> for ClientError {
 }
 
 impl ClientError {
-    /// Whether retrying the same request may succeed (the server was unreachable or busy).
+    /// Whether retrying the same request may succeed (the server was unreachable or busy, or
+    /// its disk was below the reserve).
     pub fn is_transient(&self) -> bool {
         match self {
             Self::Status { code, .. } => matches!(
                 code,
                 tonic::Code::Unavailable
+                    | tonic::Code::ResourceExhausted
                     | tonic::Code::DeadlineExceeded
                     | tonic::Code::Aborted
                     | tonic::Code::Unknown

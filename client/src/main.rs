@@ -437,7 +437,7 @@ async fn map_command(command: MapCommand) -> anyhow::Result<()> {
             p.params.s_minus = s_minus.unwrap_or(p.params.s_minus);
             p.params.s_th = s_th.unwrap_or(p.params.s_th);
             p.params.initial = initial.unwrap_or(p.params.initial);
-            p.validate()?;
+            p.validate_for_new_map()?;
             let info = connect(&server).await?.create_map(&name, &p).await?;
             println!(
                 "created map '{}' with policy {}",
@@ -447,6 +447,10 @@ async fn map_command(command: MapCommand) -> anyhow::Result<()> {
         }
         MapCommand::List { server } => {
             for m in connect(&server).await?.list_maps().await? {
+                if let Some(reason) = &m.quarantined {
+                    println!("{}\tquarantined: {reason}", m.name);
+                    continue;
+                }
                 println!(
                     "{}\t{}\tuploads={}\ttiles={}",
                     m.name,

@@ -49,6 +49,14 @@ pub enum CoreError {
         /// The bound.
         limit: f64,
     },
+    /// A yaw outside the supported range.
+    #[error("pose yaw_rad = {value} rad is outside the supported range of +-{limit:.3} rad (4 pi); wrap it into (-pi, pi]")]
+    YawOutOfRange {
+        /// The value.
+        value: f64,
+        /// The bound.
+        limit: f64,
+    },
     /// Policy parameters that do not make sense.
     #[error("invalid policy parameters: {0}")]
     InvalidPolicy(String),

@@ -53,7 +53,7 @@ pub use grid::{
 };
 pub use merge::{footprint_tiles, merge_into_tile, merge_into_tile_baseline};
 pub use policy::{ByteOp, MergeLut, Policy, PolicyKind, PolicyParams};
-pub use pose::{Pose2, MAX_ABS_COORD_M};
+pub use pose::{Pose2, MAX_ABS_COORD_M, MAX_ABS_YAW_RAD};
 pub use prior::Priors;
 pub use query::{QueryPrior, PAD_CELL, QUERY_CELLS, QUERY_COLS, QUERY_RES_M, QUERY_ROWS};
 pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};

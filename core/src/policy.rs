@@ -119,6 +119,35 @@ impl Policy {
         Ok(())
     }
 
+    /// [`Policy::validate`], and the checks a new map must pass: parameters with which the map
+    /// would never change (`s_plus = s_minus = 0`), sightings would never raise a pixel
+    /// (`s_plus = 0`) or no pixel could ever be a prior (`s_th >= v_max`) are refused, naming the
+    /// field. (Stored maps are only held to [`Policy::validate`].)
+    pub fn validate_for_new_map(&self) -> Result<(), CoreError> {
+        self.validate()?;
+        let p = &self.params;
+        if p.s_plus == 0 && p.s_minus == 0 {
+            return Err(CoreError::InvalidPolicy(
+                "policy.params.s_plus and policy.params.s_minus are both 0: the map would never \
+                 change"
+                    .into(),
+            ));
+        }
+        if p.s_plus == 0 {
+            return Err(CoreError::InvalidPolicy(
+                "policy.params.s_plus is 0: a sighting would never raise a pixel".into(),
+            ));
+        }
+        if p.s_th >= p.v_max {
+            return Err(CoreError::InvalidPolicy(format!(
+                "policy.params.s_th ({}) >= policy.params.v_max ({}): no pixel could ever be a \
+                 prior (v > s_th)",
+                p.s_th, p.v_max
+            )));
+        }
+        Ok(())
+    }
+
     /// One update of a pixel holding `v`, with local value `seen`.
     pub fn update(&self, v: u8, seen: bool) -> u8 {
         let p = &self.params;
@@ -281,6 +310,29 @@ mod tests {
         p.params.v_min = 5;
         assert!(p.validate().is_err());
         assert!(Policy::hrmapnet().validate().is_ok());
+    }
+
+    #[test]
+    fn degenerate_parameters_are_refused_for_new_maps() {
+        assert!(Policy::paper().validate_for_new_map().is_ok());
+        assert!(Policy::hrmapnet().validate_for_new_map().is_ok());
+        let with = |f: fn(&mut PolicyParams)| {
+            let mut p = Policy::paper();
+            f(&mut p.params);
+            p.validate_for_new_map().unwrap_err().to_string()
+        };
+        let never_changes = with(|p| {
+            p.s_plus = 0;
+            p.s_minus = 0;
+        });
+        assert!(never_changes.contains("never change"), "{never_changes}");
+        assert!(with(|p| p.s_plus = 0).contains("policy.params.s_plus"));
+        let no_prior = with(|p| p.s_th = 255);
+        assert!(no_prior.contains("policy.params.s_th"), "{no_prior}");
+        // A stored map is only held to consistency.
+        let mut p = Policy::paper();
+        p.params.s_th = 255;
+        assert!(p.validate().is_ok());
         assert!(PolicyKind::parse("nope").is_err());
     }
 }

@@ -6,6 +6,11 @@ use nalgebra::{Isometry2, Point2, Vector2};
 /// Largest supported absolute map coordinate, metres (keeps every index far inside `i32` tiles).
 pub const MAX_ABS_COORD_M: f64 = 1.0e8;
 
+/// Largest supported absolute yaw, radians: two full turns either way, which holds every usual
+/// convention ((-pi, pi], [0, 2 pi)) with room for one unwrapped turn. Anything larger is a
+/// client bug (an unwrapped integrator, a wrong unit), not a heading.
+pub const MAX_ABS_YAW_RAD: f64 = 4.0 * std::f64::consts::PI;
+
 /// The ego pose in a map: position in metres, yaw in radians CCW from the map's x axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose2 {
@@ -18,7 +23,8 @@ pub struct Pose2 {
 }
 
 impl Pose2 {
-    /// A validated pose: every component finite, coordinates within [`MAX_ABS_COORD_M`].
+    /// A validated pose: every component finite, coordinates within [`MAX_ABS_COORD_M`], yaw
+    /// within [`MAX_ABS_YAW_RAD`].
     pub fn new(x_m: f64, y_m: f64, yaw_rad: f64) -> Result<Self, CoreError> {
         for (field, value) in [("x_m", x_m), ("y_m", y_m), ("yaw_rad", yaw_rad)] {
             if !value.is_finite() {
@@ -33,6 +39,12 @@ impl Pose2 {
                     limit: MAX_ABS_COORD_M,
                 });
             }
+        }
+        if yaw_rad.abs() > MAX_ABS_YAW_RAD {
+            return Err(CoreError::YawOutOfRange {
+                value: yaw_rad,
+                limit: MAX_ABS_YAW_RAD,
+            });
         }
         Ok(Self { x_m, y_m, yaw_rad })
     }
@@ -107,6 +119,11 @@ mod tests {
             })
         ));
         assert!(Pose2::new(0.0, 2e8, 0.0).is_err());
+        let yaw = Pose2::new(0.0, 0.0, 1e300).unwrap_err();
+        assert!(matches!(yaw, CoreError::YawOutOfRange { .. }));
+        assert!(yaw.to_string().contains("yaw_rad"), "{yaw}");
+        assert!(Pose2::new(0.0, 0.0, -MAX_ABS_YAW_RAD).is_ok());
+        assert!(Pose2::new(0.0, 0.0, MAX_ABS_YAW_RAD + 1e-9).is_err());
     }
 
     #[test]

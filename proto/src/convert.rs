@@ -23,6 +23,23 @@ pub enum ConvertError {
     Core(#[from] CoreError),
 }
 
+/// Latest upload timestamp accepted, ns since the Unix epoch: 2100-01-01T00:00:00Z.
+pub const MAX_TIMESTAMP_NS: i64 = 4_102_444_800_000_000_000;
+
+/// A validated upload timestamp: ns since the Unix epoch, from 1970 to 2100.
+pub fn timestamp_from_wire(timestamp_ns: i64) -> Result<i64, ConvertError> {
+    if (0..=MAX_TIMESTAMP_NS).contains(&timestamp_ns) {
+        Ok(timestamp_ns)
+    } else {
+        Err(ConvertError::Invalid {
+            field: "timestamp_ns",
+            reason: format!(
+                "{timestamp_ns} is outside [0, {MAX_TIMESTAMP_NS}] (ns since 1970, before 2100)"
+            ),
+        })
+    }
+}
+
 /// A validated pose from an optional wire pose.
 pub fn pose_from_wire(pose: Option<&v1::Pose>) -> Result<Pose2, ConvertError> {
     let p = pose.ok_or(ConvertError::Missing("pose"))?;
@@ -59,11 +76,20 @@ fn u8_param(field: &'static str, v: u32) -> Result<u8, ConvertError> {
 }
 
 /// A validated policy from the wire: an omitted `params` takes the rule's defaults.
+/// An unknown `kind` number is an error (prost would read it as unspecified, i.e. paper).
 pub fn policy_from_wire(policy: Option<&v1::Policy>) -> Result<Policy, ConvertError> {
-    let kind = match policy.map(|p| p.kind()) {
-        None | Some(v1::PolicyKind::Paper) => PolicyKind::Paper,
-        Some(v1::PolicyKind::Hrmapnet) => PolicyKind::Hrmapnet,
-        Some(v1::PolicyKind::Unspecified) => PolicyKind::Paper,
+    let kind = match policy.map(|p| v1::PolicyKind::try_from(p.kind)) {
+        None | Some(Ok(v1::PolicyKind::Paper | v1::PolicyKind::Unspecified)) => PolicyKind::Paper,
+        Some(Ok(v1::PolicyKind::Hrmapnet)) => PolicyKind::Hrmapnet,
+        Some(Err(_)) => {
+            return Err(ConvertError::Invalid {
+                field: "policy.kind",
+                reason: format!(
+                    "unknown policy kind {} (expected 1 = paper or 2 = hrmapnet)",
+                    policy.map_or(0, |p| p.kind)
+                ),
+            })
+        }
     };
     let mut out = Policy::default_for(kind);
     if let Some(p) = policy.and_then(|p| p.params.as_ref()) {
@@ -111,6 +137,20 @@ mod tests {
         let mut w = policy_to_wire(&p);
         w.params.as_mut().unwrap().s_plus = 300;
         assert!(policy_from_wire(Some(&w)).is_err());
+        let mut unknown = policy_to_wire(&p);
+        unknown.kind = 99;
+        let e = policy_from_wire(Some(&unknown)).unwrap_err().to_string();
+        assert!(e.contains("policy.kind") && e.contains("99"), "{e}");
+    }
+
+    #[test]
+    fn timestamps_from_1970_to_2100() {
+        assert_eq!(timestamp_from_wire(0).unwrap(), 0);
+        assert!(timestamp_from_wire(MAX_TIMESTAMP_NS).is_ok());
+        for bad in [i64::MIN, -1, MAX_TIMESTAMP_NS + 1, i64::MAX] {
+            let e = timestamp_from_wire(bad).unwrap_err().to_string();
+            assert!(e.contains("timestamp_ns"), "{e}");
+        }
     }
 
     #[test]

@@ -10,7 +10,10 @@ pub mod v1 {
 
 mod convert;
 
-pub use convert::{policy_from_wire, policy_to_wire, pose_from_wire, ConvertError};
+pub use convert::{
+    policy_from_wire, policy_to_wire, pose_from_wire, timestamp_from_wire, ConvertError,
+    MAX_TIMESTAMP_NS,
+};
 
 /// The encoded file descriptor set of the API, for gRPC reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =

@@ -5,21 +5,28 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use hrmap_core::TileKey;
 use tokio::sync::watch;
 
 use crate::error::Result;
+use crate::fatal::Fatal;
 use crate::metrics::Metrics;
-use crate::state::Registry;
+use crate::state::{MapState, Registry};
 use crate::store::Store;
 
 /// Tiles per checkpoint transaction: small, so upload commits interleave with a checkpoint
 /// instead of waiting for all of it.
 const TILES_PER_TRANSACTION: usize = 8;
 
-/// Writes one checkpoint of every map. Every upload with `seq <= merged_seq` (read first) is in
-/// the tiles collected after it, so once they are all stored the map's checkpoint can advance to
-/// it. A crash between the tile transactions and the advance leaves some tiles newer than the
-/// checkpoint, which replay handles (it skips uploads at or below a tile's version).
+/// Writes one checkpoint: for every map merged into since its last checkpoint, the tiles it
+/// changed, then its watermark. Maps and tiles that did not change cost nothing (no query, no
+/// fsync), so an idle server is idle whatever the number of maps.
+///
+/// Every upload with `seq <= merged_seq` (read first) is in the tiles collected after it, so
+/// once they are all stored the map's checkpoint can advance to it. A crash between the tile
+/// transactions and the advance leaves some tiles newer than the checkpoint, which replay
+/// handles (it skips uploads at or below a tile's version). A failed transaction gives its
+/// tiles back to the map's work list for the next checkpoint.
 pub async fn checkpoint_all(
     store: &Store,
     registry: &Registry,
@@ -30,33 +37,14 @@ pub async fn checkpoint_all(
     let watermark = merged_seq.load(Ordering::Acquire);
     let mut written = 0;
     for map in registry.all() {
-        for chunk in map.dirty_tiles().chunks(TILES_PER_TRANSACTION) {
-            let cells = chunk.to_vec();
-            let encoded = tokio::task::spawn_blocking(move || {
-                cells
-                    .into_iter()
-                    .map(|(key, cell)| {
-                        let (version, zstd) = cell.zstd();
-                        (key, version, zstd, cell)
-                    })
-                    .collect::<Vec<_>>()
-            })
-            .await
-            .expect("tile encoding panicked");
-            let rows: Vec<_> = encoded
-                .iter()
-                .map(|(k, v, z, _)| (*k, *v, z.clone()))
-                .collect();
-            store.write_tiles(map.id, &rows).await?;
-            for (_, version, _, cell) in &encoded {
-                cell.mark_persisted(*version);
-            }
-            written += rows.len();
+        let keys = map.take_dirty();
+        let advance = map.last_seq() > map.checkpoint_seq();
+        let compact_due = compact && map.checkpoint_seq() > map.compacted_seq();
+        if keys.is_empty() && !advance && !compact_due {
+            continue;
         }
-        store.advance_checkpoint(map.id, watermark).await?;
-        if compact {
-            store.compact_uploads(map.id).await?;
-        }
+        let result = checkpoint_map(store, &map, keys, watermark, advance, compact).await;
+        written += result?;
     }
     metrics
         .tiles_checkpointed
@@ -64,27 +52,98 @@ pub async fn checkpoint_all(
     Ok(written)
 }
 
-/// Runs checkpoints every `interval` until `stop` flips, then writes a final one; with `compact`,
-/// each checkpoint also empties the rasters of the uploads it covers.
+/// One map's checkpoint; returns the tiles written.
+async fn checkpoint_map(
+    store: &Store,
+    map: &Arc<MapState>,
+    keys: Vec<TileKey>,
+    watermark: u64,
+    advance: bool,
+    compact: bool,
+) -> Result<usize> {
+    let cells: Vec<_> = map
+        .cells(keys)
+        .into_iter()
+        .filter(|(_, c)| c.is_dirty())
+        .collect();
+    let mut written = 0;
+    for (n, chunk) in cells.chunks(TILES_PER_TRANSACTION).enumerate() {
+        let chunk_cells = chunk.to_vec();
+        let encoded = tokio::task::spawn_blocking(move || {
+            chunk_cells
+                .into_iter()
+                .map(|(key, cell)| {
+                    let (version, zstd) = cell.zstd();
+                    (key, version, zstd, cell)
+                })
+                .collect::<Vec<_>>()
+        })
+        .await
+        .expect("tile encoding panicked");
+        let rows: Vec<_> = encoded
+            .iter()
+            .map(|(k, v, z, _)| (*k, *v, z.clone()))
+            .collect();
+        if let Err(e) = store.write_tiles(map.id, &rows).await {
+            map.restore_dirty(cells[n * TILES_PER_TRANSACTION..].iter().map(|(k, _)| *k));
+            return Err(e);
+        }
+        for (_, version, _, cell) in &encoded {
+            cell.mark_persisted(*version);
+        }
+        written += rows.len();
+    }
+    if advance {
+        store.advance_checkpoint(map.id, watermark).await?;
+        map.set_checkpoint_seq(watermark);
+    }
+    if compact && map.checkpoint_seq() > map.compacted_seq() {
+        let upto = map.checkpoint_seq();
+        store.compact_uploads(map.id).await?;
+        map.set_compacted_seq(upto);
+    }
+    Ok(written)
+}
+
+/// How often checkpoints run and whether they compact the upload log.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckpointConfig {
+    /// Time between checkpoints.
+    pub interval: Duration,
+    /// Each checkpoint also empties the rasters of the uploads it covers.
+    pub compact: bool,
+}
+
+/// Runs checkpoints every `interval` until `stop` flips, then writes a final one. Once `fatal`
+/// is raised no checkpoint is written: the map in memory may lack a batch that is on disk, and
+/// a checkpoint past it would make the next start skip that batch.
 pub async fn checkpoint_loop(
     store: Store,
     registry: Arc<Registry>,
     merged_seq: Arc<AtomicU64>,
     metrics: Arc<Metrics>,
-    interval: Duration,
-    compact: bool,
+    config: CheckpointConfig,
+    fatal: Fatal,
     mut stop: watch::Receiver<bool>,
 ) {
     loop {
         tokio::select! {
-            _ = tokio::time::sleep(interval) => {}
-            _ = stop.changed() => break,
+            _ = tokio::time::sleep(config.interval) => {}
+            _ = crate::listener::stopped(&mut stop) => break,
         }
-        if let Err(e) = checkpoint_all(&store, &registry, &merged_seq, &metrics, compact).await {
+        if fatal.is_raised() {
+            return;
+        }
+        if let Err(e) =
+            checkpoint_all(&store, &registry, &merged_seq, &metrics, config.compact).await
+        {
             tracing::warn!(error = %e, "checkpoint failed; will retry");
         }
     }
-    match checkpoint_all(&store, &registry, &merged_seq, &metrics, compact).await {
+    if fatal.is_raised() {
+        return;
+    }
+    match checkpoint_all(&store, &registry, &merged_seq, &metrics, config.compact).await {
         Ok(n) => tracing::info!(tiles = n, "final checkpoint written"),
         Err(e) => {
             tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload")

@@ -5,6 +5,7 @@ use hrmap_proto::ConvertError;
 
 /// Everything a request can fail with.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ServerError {
     /// A malformed field.
     #[error("{0}")]
@@ -25,9 +26,49 @@ pub enum ServerError {
     /// carries the cause, and chains would print it twice.)
     #[error("storage error: {0}")]
     Store(sqlx::Error),
-    /// A group commit failed; the upload was not stored and may be retried with the same id.
-    #[error("upload not stored, retry: {0}")]
+    /// A write transaction failed and was rolled back; nothing was stored, the request may be
+    /// retried (an upload with the same id).
+    #[error("not stored, retry: {0}")]
     CommitFailed(String),
+    /// A `COMMIT` failed in a way that leaves its outcome unknown (an I/O error while syncing):
+    /// the server stops, so that a restart replays exactly what is on disk.
+    #[error("commit outcome unknown, the server stops: {0}")]
+    CommitUnknown(String),
+    /// The database file fails SQLite's integrity check.
+    #[error("database '{url}' fails its integrity check (PRAGMA quick_check): {}", problems.join("; "))]
+    Integrity {
+        /// The URL given.
+        url: String,
+        /// What SQLite reports.
+        problems: Vec<String>,
+    },
+    /// The map's stored rows did not decode at start; it serves nothing until repaired.
+    #[error("map '{name}' is quarantined: {reason}")]
+    MapQuarantined {
+        /// The map.
+        name: String,
+        /// What did not decode.
+        reason: String,
+    },
+    /// The database's file system has less free space than the reserve; nothing was stored.
+    #[error("upload refused, nothing stored: {0}")]
+    DiskReserve(String),
+    /// Creating the map would exceed `--max-maps`.
+    #[error("the server holds {limit} maps, the most --max-maps allows")]
+    TooManyMaps {
+        /// The bound.
+        limit: usize,
+    },
+    /// The upload id is stored with another pose or raster.
+    #[error("upload_id '{upload_id}' of map '{map}' is stored (seq {seq}) with a different pose or raster; use a new id for a new upload")]
+    UploadConflict {
+        /// The map.
+        map: String,
+        /// The id.
+        upload_id: String,
+        /// The stored upload's sequence number.
+        seq: u64,
+    },
     /// The database could not be opened or migrated.
     #[error("cannot open database '{url}': {reason}")]
     Open {
@@ -55,11 +96,17 @@ impl ServerError {
                 tonic::Code::InvalidArgument
             }
             Self::MapNotFound(_) => tonic::Code::NotFound,
-            Self::MapExists(_) => tonic::Code::AlreadyExists,
-            Self::Store(_) | Self::Open { .. } | Self::Corrupt(_) | Self::Serve(_) => {
-                tonic::Code::Internal
-            }
-            Self::ShuttingDown | Self::CommitFailed(_) => tonic::Code::Unavailable,
+            Self::MapExists(_) | Self::UploadConflict { .. } => tonic::Code::AlreadyExists,
+            Self::Store(_)
+            | Self::Open { .. }
+            | Self::Integrity { .. }
+            | Self::Corrupt(_)
+            | Self::Serve(_) => tonic::Code::Internal,
+            Self::ShuttingDown
+            | Self::CommitFailed(_)
+            | Self::CommitUnknown(_)
+            | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
+            Self::DiskReserve(_) | Self::TooManyMaps { .. } => tonic::Code::ResourceExhausted,
         }
     }
 }

@@ -8,14 +8,14 @@ use hrmap_core::{
 };
 use hrmap_proto::v1::map_service_server::MapService;
 use hrmap_proto::v1::{self, get_tiles_request::Selector};
-use hrmap_proto::{policy_from_wire, policy_to_wire, pose_from_wire};
+use hrmap_proto::{policy_from_wire, policy_to_wire, pose_from_wire, timestamp_from_wire};
 use tonic::{Request, Response, Status};
 
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
 use crate::metrics::Metrics;
 use crate::state::{MapState, Registry, Snapshot};
-use crate::store::{NewUpload, Store};
+use crate::store::{raster_sha256, Committed, NewUpload, Store};
 
 /// Longest map name, upload id or vehicle id, bytes.
 pub const MAX_ID_LEN: usize = 256;
@@ -32,9 +32,14 @@ pub struct MapServiceImpl {
     pub ingest: Ingest,
     /// Metrics.
     pub metrics: Arc<Metrics>,
+    /// Most maps the server holds (`--max-maps`).
+    pub max_maps: usize,
+    /// Serializes map creation (the bound and the name check hold under concurrency).
+    pub create_lock: tokio::sync::Mutex<()>,
 }
 
-/// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]` (it appears in URLs).
+/// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]`, the first a letter or digit (it
+/// appears in URLs and file names: `.`, `..`, `-x` or `.hidden` would be misread there).
 pub fn validate_map_name(name: &str) -> Result<()> {
     if name.is_empty() {
         return Err(ServerError::InvalidArgument("map name is empty".into()));
@@ -51,6 +56,11 @@ pub fn validate_map_name(name: &str) -> Result<()> {
     {
         return Err(ServerError::InvalidArgument(format!(
             "map name '{name}' has '{ch}'; use letters, digits, '.', '_' and '-'"
+        )));
+    }
+    if !name.starts_with(|c: char| c.is_ascii_alphanumeric()) {
+        return Err(ServerError::InvalidArgument(format!(
+            "map name '{name}' must start with a letter or a digit"
         )));
     }
     Ok(())
@@ -76,6 +86,7 @@ fn map_to_wire(map: &MapState) -> v1::Map {
         uploads: map.uploads(),
         tiles: map.tile_count() as u64,
         last_seq: map.last_seq(),
+        quarantined: String::new(),
     }
 }
 
@@ -88,8 +99,15 @@ impl MapServiceImpl {
     async fn create_map(&self, req: v1::CreateMapRequest) -> Result<v1::Map> {
         validate_map_name(&req.name)?;
         let policy = policy_from_wire(req.policy.as_ref())?;
-        if self.registry.get(&req.name).is_ok() {
+        policy.validate_for_new_map()?;
+        let _creating = self.create_lock.lock().await;
+        if self.registry.contains(&req.name) {
             return Err(ServerError::MapExists(req.name));
+        }
+        if self.registry.count() >= self.max_maps {
+            return Err(ServerError::TooManyMaps {
+                limit: self.max_maps,
+            });
         }
         let row = self.store.create_map(&req.name, &policy).await?;
         let map = Arc::new(MapState::new(
@@ -109,6 +127,7 @@ impl MapServiceImpl {
         let map = self.registry.get(&req.map)?;
         validate_id("upload_id", &req.upload_id)?;
         validate_id("vehicle_id", &req.vehicle_id)?;
+        let timestamp_ns = timestamp_from_wire(req.timestamp_ns)?;
         let pose = pose_from_wire(req.pose.as_ref())?;
         let bits = decode_raster_payload(&req.raster, req.zstd)?;
         let masks = PixelMasks::from_packed(&bits)?;
@@ -116,16 +135,28 @@ impl MapServiceImpl {
             map_id: map.id,
             upload_id: req.upload_id,
             vehicle_id: req.vehicle_id,
-            timestamp_ns: req.timestamp_ns,
+            timestamp_ns,
             pose,
             raster: req.raster,
             raster_zstd: req.zstd,
+            raster_sha256: raster_sha256(&bits),
         };
-        let committed = self.ingest.submit(map, row, masks).await?;
-        Ok(v1::UploadResponse {
-            seq: committed.seq,
-            duplicate: committed.duplicate,
-        })
+        let upload_id = row.upload_id.clone();
+        match self.ingest.submit(map.clone(), row, masks).await? {
+            Committed::New(seq) => Ok(v1::UploadResponse {
+                seq,
+                duplicate: false,
+            }),
+            Committed::Duplicate(seq) => Ok(v1::UploadResponse {
+                seq,
+                duplicate: true,
+            }),
+            Committed::Conflict(seq) => Err(ServerError::UploadConflict {
+                map: map.name.clone(),
+                upload_id,
+                seq,
+            }),
+        }
     }
 
     fn get_tiles(&self, req: v1::GetTilesRequest) -> Result<v1::GetTilesResponse> {
@@ -224,7 +255,17 @@ impl MapService for MapServiceImpl {
         &self,
         _request: Request<v1::ListMapsRequest>,
     ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
-        let maps = self.registry.all().iter().map(|m| map_to_wire(m)).collect();
+        let mut maps: Vec<v1::Map> = self.registry.all().iter().map(|m| map_to_wire(m)).collect();
+        maps.extend(
+            self.registry
+                .quarantined()
+                .into_iter()
+                .map(|(name, reason)| v1::Map {
+                    name,
+                    quarantined: reason,
+                    ..Default::default()
+                }),
+        );
         Ok(Response::new(v1::ListMapsResponse { maps }))
     }
 
@@ -235,7 +276,14 @@ impl MapService for MapServiceImpl {
         match MapServiceImpl::upload(self, request.into_inner()).await {
             Ok(r) => Ok(Response::new(r)),
             Err(e) => {
-                if !matches!(e, ServerError::CommitFailed(_)) {
+                // The committer counted the refusals it answered itself.
+                if !matches!(
+                    e,
+                    ServerError::CommitFailed(_)
+                        | ServerError::CommitUnknown(_)
+                        | ServerError::DiskReserve(_)
+                        | ServerError::UploadConflict { .. }
+                ) {
                     self.metrics
                         .uploads_rejected
                         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);

@@ -10,7 +10,7 @@ use axum::routing::get;
 use axum::Router;
 use hrmap_core::{Tile, TileKey};
 
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, StoreGauges};
 use crate::picture::tile_png;
 use crate::state::Registry;
 use crate::store::Store;
@@ -38,13 +38,22 @@ pub fn router(state: HttpState) -> Router {
         .with_state(state)
 }
 
+/// 200 when the server takes uploads: not shutting down, the store's last write committed,
+/// the disk above the reserve and the database answering; 503 with the reason otherwise.
 async fn readyz(State(s): State<HttpState>) -> Response {
+    let unavailable = |why: String| (StatusCode::SERVICE_UNAVAILABLE, why + "\n").into_response();
     if !s.ready.load(Ordering::Acquire) {
-        return (StatusCode::SERVICE_UNAVAILABLE, "shutting down\n").into_response();
+        return unavailable("shutting down".into());
+    }
+    if let Some(failure) = s.store.health().failure() {
+        return unavailable(format!("the store cannot commit: {failure}"));
+    }
+    if let Err(reason) = s.store.disk().check_reserve() {
+        return unavailable(format!("uploads refused: {reason}"));
     }
     match s.store.ping().await {
         Ok(()) => (StatusCode::OK, "ready\n").into_response(),
-        Err(e) => (StatusCode::SERVICE_UNAVAILABLE, format!("database: {e}\n")).into_response(),
+        Err(e) => unavailable(format!("database: {e}")),
     }
 }
 
@@ -55,9 +64,16 @@ async fn metrics(State(s): State<HttpState>) -> Response {
         .iter()
         .map(|m| (m.name.clone(), m.tile_count(), m.uploads()))
         .collect();
+    let store = StoreGauges {
+        disk_free_bytes: s.store.disk().free_bytes(),
+        disk_reserve_bytes: s.store.disk().reserve_bytes(),
+        failing: s.store.health().failure().is_some(),
+        write_failures: s.store.health().failures(),
+        quarantined_maps: s.registry.quarantined().len(),
+    };
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        s.metrics.render(&maps),
+        s.metrics.render(&maps, &store),
     )
         .into_response()
 }
@@ -78,6 +94,9 @@ async fn tile_picture(
     };
     let map = match s.registry.get(&name) {
         Ok(m) => m,
+        Err(e @ crate::ServerError::MapQuarantined { .. }) => {
+            return (StatusCode::SERVICE_UNAVAILABLE, format!("{e}\n")).into_response()
+        }
         Err(e) => return (StatusCode::NOT_FOUND, format!("{e}\n")).into_response(),
     };
     let key = TileKey::new(tx, ty);

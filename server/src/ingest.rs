@@ -12,6 +12,7 @@ use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
 use crate::error::{Result, ServerError};
+use crate::fatal::Fatal;
 use crate::merge::{merge_batch, MergeItem};
 use crate::metrics::Metrics;
 use crate::state::MapState;
@@ -27,7 +28,7 @@ struct Job {
 }
 
 enum Msg {
-    Job(Job),
+    Job(Box<Job>),
     Stop,
 }
 
@@ -48,15 +49,24 @@ pub struct IngestConfig {
 
 impl Ingest {
     /// Starts the tasks. `merged_seq` is advanced once every upload up to it is merged.
+    /// A commit whose outcome is unknown raises `fatal` (the server stops).
     pub fn start(
         store: Store,
         metrics: Arc<Metrics>,
         merged_seq: Arc<AtomicU64>,
         config: IngestConfig,
+        fatal: Fatal,
     ) -> (Self, JoinHandle<()>) {
         let (tx, rx) = mpsc::channel(config.max_batch * 4);
         let (merge_tx, merge_rx) = mpsc::channel(2);
-        let committer = tokio::spawn(commit_loop(store, metrics.clone(), rx, merge_tx, config));
+        let committer = tokio::spawn(commit_loop(
+            store,
+            metrics.clone(),
+            rx,
+            merge_tx,
+            config,
+            fatal,
+        ));
         let merger = tokio::spawn(merge_loop(metrics, merged_seq, merge_rx, config));
         let handle = tokio::spawn(async move {
             let _ = committer.await;
@@ -81,7 +91,7 @@ impl Ingest {
             received: Instant::now(),
         };
         self.tx
-            .send(Msg::Job(job))
+            .send(Msg::Job(Box::new(job)))
             .await
             .map_err(|_| ServerError::ShuttingDown)?;
         rx.await.map_err(|_| ServerError::ShuttingDown)?
@@ -99,6 +109,7 @@ async fn commit_loop(
     mut rx: mpsc::Receiver<Msg>,
     merge_tx: mpsc::Sender<(Vec<Job>, Vec<Committed>)>,
     config: IngestConfig,
+    fatal: Fatal,
 ) {
     let mut stopping = false;
     while !stopping {
@@ -107,17 +118,23 @@ async fn commit_loop(
         };
         let mut batch = Vec::new();
         match first {
-            Msg::Job(j) => batch.push(j),
+            Msg::Job(j) => batch.push(*j),
             Msg::Stop => stopping = true,
         }
         while batch.len() < config.max_batch {
             match rx.try_recv() {
-                Ok(Msg::Job(j)) => batch.push(j),
+                Ok(Msg::Job(j)) => batch.push(*j),
                 Ok(Msg::Stop) => stopping = true,
                 Err(_) => break,
             }
         }
         if batch.is_empty() {
+            continue;
+        }
+        // Below the disk reserve nothing reaches the database.
+        if let Err(reason) = store.disk().check_reserve() {
+            tracing::warn!(%reason, uploads = batch.len(), "uploads refused");
+            refuse(&metrics, batch, || ServerError::DiskReserve(reason.clone()));
             continue;
         }
         let rows: Vec<&NewUpload> = batch.iter().map(|j| &j.row).collect();
@@ -134,12 +151,24 @@ async fn commit_loop(
             Err(e) => {
                 tracing::error!(error = %e, uploads = batch.len(), "group commit failed; nothing acknowledged");
                 let msg = e.to_string();
-                for job in batch {
-                    metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
-                    let _ = job.reply.send(Err(ServerError::CommitFailed(msg.clone())));
+                let unknown = matches!(e, ServerError::CommitUnknown(_));
+                refuse(&metrics, batch, || ServerError::CommitFailed(msg.clone()));
+                if unknown {
+                    // The batch may be on disk without being merged: only a restart (replay)
+                    // makes the map in memory the map on disk again.
+                    fatal.raise(msg);
+                    break;
                 }
             }
         }
+    }
+}
+
+/// Answers every job of a batch that was not stored with `error()`.
+fn refuse(metrics: &Metrics, batch: Vec<Job>, error: impl Fn() -> ServerError) {
+    for job in batch {
+        metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
+        let _ = job.reply.send(Err(error()));
     }
 }
 
@@ -155,12 +184,12 @@ async fn merge_loop(
         let mut items = Vec::with_capacity(batch.len());
         for (job, c) in batch.into_iter().zip(&committed) {
             replies.push((job.reply, job.received));
-            if !c.duplicate {
+            if let Committed::New(seq) = *c {
                 items.push(MergeItem {
                     map: job.map,
                     pose: job.row.pose,
                     masks: job.masks,
-                    seq: c.seq,
+                    seq,
                 });
             }
         }
@@ -170,17 +199,19 @@ async fn merge_loop(
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());
         if let Some(max) = committed
             .iter()
-            .filter(|c| !c.duplicate)
-            .map(|c| c.seq)
+            .filter_map(|c| match c {
+                Committed::New(seq) => Some(*seq),
+                _ => None,
+            })
             .max()
         {
             merged_seq.fetch_max(max, Ordering::AcqRel);
         }
         for ((reply, received), c) in replies.into_iter().zip(committed) {
-            let counter = if c.duplicate {
-                &metrics.uploads_duplicate
-            } else {
-                &metrics.uploads_accepted
+            let counter = match c {
+                Committed::New(_) => &metrics.uploads_accepted,
+                Committed::Duplicate(_) => &metrics.uploads_duplicate,
+                Committed::Conflict(_) => &metrics.uploads_rejected,
             };
             counter.fetch_add(1, Ordering::Relaxed);
             metrics

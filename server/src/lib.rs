@@ -7,12 +7,15 @@
 
 mod checkpoint;
 pub mod error;
+mod fatal;
 mod grpc;
 mod http;
 mod ingest;
+pub mod listener;
 mod merge;
 pub mod metrics;
 mod picture;
+mod probe;
 mod recovery;
 mod spawn;
 mod state;
@@ -27,11 +30,10 @@ use std::time::Duration;
 use hrmap_proto::v1::map_service_server::MapServiceServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio_stream::wrappers::TcpListenerStream;
-use tokio_stream::StreamExt;
 
 pub use error::{Result, ServerError};
 pub use grpc::validate_map_name;
+pub use listener::ConnLimits;
 pub use spawn::{spawn, RunningServer};
 
 /// Settings of a server.
@@ -50,6 +52,15 @@ pub struct Config {
     /// Empty the stored rasters of uploads once a checkpoint covers them (ids, poses and times
     /// stay, so idempotency holds); off by default so the log can rebuild a map.
     pub compact_upload_log: bool,
+    /// Uploads are refused (RESOURCE_EXHAUSTED) while the database's file system has fewer
+    /// free bytes than this.
+    pub disk_reserve_bytes: u64,
+    /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
+    pub max_maps: usize,
+    /// How long a shutdown waits for requests in flight before it closes every connection.
+    pub drain_timeout: Duration,
+    /// Bounds on the connections of each listener.
+    pub connections: ConnLimits,
 }
 
 impl Config {
@@ -62,6 +73,10 @@ impl Config {
             max_batch: 512,
             merge_workers: 0,
             compact_upload_log: false,
+            disk_reserve_bytes: 64 << 20,
+            max_maps: 10_000,
+            drain_timeout: Duration::from_secs(10),
+            connections: ConnLimits::default(),
         }
     }
 }
@@ -75,9 +90,13 @@ pub struct BoundAddrs {
     pub http: SocketAddr,
 }
 
-/// Runs the service on the given listeners until `shutdown` resolves, then drains: in-flight
-/// requests finish, every committed upload is merged, a final checkpoint is written. `on_ready`
-/// is called once recovery is done and both listeners serve.
+/// Runs the service on the given listeners until `shutdown` resolves, then drains: the
+/// listeners close, requests in flight get up to `drain_timeout` to finish, every connection
+/// still open is closed, every committed upload is merged and a final checkpoint is written.
+/// `on_ready` is called once recovery is done and both listeners serve.
+///
+/// Returns an error without a final checkpoint when a commit's outcome became unknown (the map
+/// in memory may then differ from the one on disk; a restart replays the disk).
 pub async fn run(
     config: Config,
     grpc_listener: TcpListener,
@@ -98,10 +117,11 @@ pub async fn run(
     } else {
         config.merge_workers
     };
-    let store = store::Store::open(&config.db_url).await?;
+    let store = store::Store::open(&config.db_url, config.disk_reserve_bytes).await?;
     let registry = Arc::new(recovery::load_all(&store, workers).await?);
     let merged_seq = Arc::new(AtomicU64::new(store.max_seq().await?));
     let metrics = Arc::new(metrics::Metrics::default());
+    let fatal = fatal::Fatal::default();
     let (ingest, ingest_done) = ingest::Ingest::start(
         store.clone(),
         metrics.clone(),
@@ -110,6 +130,7 @@ pub async fn run(
             max_batch: config.max_batch.max(1),
             merge_workers: workers,
         },
+        fatal.clone(),
     );
     let (stop_tx, stop_rx) = watch::channel(false);
     let checkpointer = tokio::spawn(checkpoint::checkpoint_loop(
@@ -117,16 +138,22 @@ pub async fn run(
         registry.clone(),
         merged_seq.clone(),
         metrics.clone(),
-        config.checkpoint_interval,
-        config.compact_upload_log,
+        checkpoint::CheckpointConfig {
+            interval: config.checkpoint_interval,
+            compact: config.compact_upload_log,
+        },
+        fatal.clone(),
         stop_rx.clone(),
     ));
+    let prober = tokio::spawn(probe::probe_loop(store.clone(), stop_rx.clone()));
 
     let service = grpc::MapServiceImpl {
         registry: registry.clone(),
         store: store.clone(),
         ingest: ingest.clone(),
         metrics: metrics.clone(),
+        max_maps: config.max_maps,
+        create_lock: tokio::sync::Mutex::new(()),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -157,12 +184,8 @@ pub async fn run(
         shutdown.await;
         let _ = shutdown_tx.send(true);
     });
-    let wait_shutdown = |mut rx: watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|v| *v).await;
-    };
-
-    let grpc_server = tonic::transport::Server::builder()
-        .add_service(health_service)
+    let (close_tx, close_rx) = watch::channel(false);
+    let routes = tonic::service::Routes::new(health_service)
         .add_service(reflection)
         .add_service(reflection_alpha)
         .add_service(
@@ -170,37 +193,56 @@ pub async fn run(
                 .max_decoding_message_size(config.max_message_bytes)
                 .max_encoding_message_size(usize::MAX),
         )
-        .serve_with_incoming_shutdown(
-            // Without TCP_NODELAY, Nagle's algorithm holds small replies until the peer's
-            // delayed ACK: about 40 ms per request-reply round trip.
-            TcpListenerStream::new(grpc_listener).map(|stream| {
-                let stream = stream?;
-                stream.set_nodelay(true)?;
-                Ok::<_, std::io::Error>(stream)
-            }),
-            wait_shutdown(shutdown_rx.clone()),
-        );
-    let http_server = axum::serve(http_listener, http::router(http_state))
-        .with_graceful_shutdown(wait_shutdown(shutdown_rx.clone()));
-    let grpc_task = tokio::spawn(grpc_server);
-    let http_task = tokio::spawn(async move { http_server.await });
+        .prepare();
+    let grpc_task = tokio::spawn(listener::serve(
+        grpc_listener,
+        routes,
+        listener::Protocol::Http2,
+        config.connections,
+        metrics.grpc_connections.clone(),
+        close_rx.clone(),
+        config.drain_timeout,
+    ));
+    let http_task = tokio::spawn(listener::serve(
+        http_listener,
+        http::router(http_state),
+        listener::Protocol::Http1,
+        config.connections,
+        metrics.http_connections.clone(),
+        close_rx,
+        config.drain_timeout,
+    ));
     tracing::info!(grpc = %addrs.grpc, http = %addrs.http, "ready");
     on_ready(addrs);
 
-    wait_shutdown(shutdown_rx).await;
+    let mut wait_shutdown = shutdown_rx.clone();
+    let failure = tokio::select! {
+        _ = listener::stopped(&mut wait_shutdown) => None,
+        reason = fatal.wait() => Some(reason),
+    };
     ready.store(false, Ordering::Release);
-    tracing::info!("shutting down: draining requests");
-    let grpc_result = grpc_task.await;
-    let _ = http_task.await;
+    if let Some(reason) = failure {
+        // No drain and no checkpoint: the map in memory may lack a batch that is on disk.
+        let _ = stop_tx.send(true);
+        grpc_task.abort();
+        http_task.abort();
+        let _ = checkpointer.await;
+        return Err(ServerError::CommitUnknown(reason));
+    }
+    tracing::info!(
+        drain_timeout_s = config.drain_timeout.as_secs_f64(),
+        "shutting down: draining requests"
+    );
+    let _ = close_tx.send(true);
+    let (grpc_result, http_result) = tokio::join!(grpc_task, http_task);
     ingest.stop().await;
     let _ = ingest_done.await;
     let _ = stop_tx.send(true);
     let _ = checkpointer.await;
+    let _ = prober.await;
     store.close().await;
     tracing::info!("stopped");
-    match grpc_result {
-        Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(ServerError::Serve(e.to_string())),
-        Err(e) => Err(ServerError::Serve(e.to_string())),
-    }
+    grpc_result
+        .and(http_result)
+        .map_err(|e| ServerError::Serve(e.to_string()))
 }

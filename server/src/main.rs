@@ -39,13 +39,38 @@ enum Command {
         /// idempotency; the log can then no longer rebuild the map under another policy).
         #[arg(long)]
         compact_upload_log: bool,
+        /// Seconds a shutdown (SIGTERM/SIGINT) waits for requests in flight before it closes
+        /// every connection.
+        #[arg(long, default_value_t = 10.0)]
+        drain_timeout_s: f64,
+        /// Refuse uploads (RESOURCE_EXHAUSTED) while the database's file system has fewer than
+        /// this many MiB free.
+        #[arg(long, default_value_t = 64)]
+        disk_reserve_mb: u64,
+        /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
+        #[arg(long, default_value_t = 10_000)]
+        max_maps: usize,
+        /// Seconds a new connection has to bring its first complete request.
+        #[arg(long, default_value_t = 10.0)]
+        handshake_timeout_s: f64,
+        /// Seconds a connection may stay open with no request in flight.
+        #[arg(long, default_value_t = 120.0)]
+        idle_timeout_s: f64,
+        /// Most connections open at once on each listener.
+        #[arg(long, default_value_t = 10_000)]
+        max_connections: usize,
     },
 }
 
 fn main() -> std::process::ExitCode {
     let result = tokio::runtime::Runtime::new()
         .context("starting the async runtime")
-        .and_then(|rt| rt.block_on(serve()));
+        .and_then(|rt| {
+            let result = rt.block_on(serve());
+            // The drain is bounded by `serve`; do not wait on stray blocking work after it.
+            rt.shutdown_timeout(Duration::from_millis(500));
+            result
+        });
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -70,7 +95,25 @@ async fn serve() -> anyhow::Result<()> {
         max_message_bytes,
         max_batch,
         compact_upload_log,
+        drain_timeout_s,
+        disk_reserve_mb,
+        max_maps,
+        handshake_timeout_s,
+        idle_timeout_s,
+        max_connections,
     } = Cli::parse().command;
+    let seconds = |name: &str, v: f64| -> anyhow::Result<Duration> {
+        Duration::try_from_secs_f64(v)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .with_context(|| format!("--{name} must be a positive number of seconds, got {v}"))
+    };
+    let drain_timeout = Duration::try_from_secs_f64(drain_timeout_s)
+        .with_context(|| format!("--drain-timeout-s must be >= 0, got {drain_timeout_s}"))?;
+    let handshake_timeout = seconds("handshake-timeout-s", handshake_timeout_s)?;
+    let idle_timeout = seconds("idle-timeout-s", idle_timeout_s)?;
+    anyhow::ensure!(max_maps > 0, "--max-maps must be at least 1");
+    anyhow::ensure!(max_connections > 0, "--max-connections must be at least 1");
     let grpc_listener = tokio::net::TcpListener::bind(grpc)
         .await
         .with_context(|| format!("binding gRPC address {grpc}"))?;
@@ -82,6 +125,12 @@ async fn serve() -> anyhow::Result<()> {
     config.max_message_bytes = max_message_bytes;
     config.max_batch = max_batch;
     config.compact_upload_log = compact_upload_log;
+    config.drain_timeout = drain_timeout;
+    config.disk_reserve_bytes = disk_reserve_mb.saturating_mul(1 << 20);
+    config.max_maps = max_maps;
+    config.connections.handshake_timeout = handshake_timeout;
+    config.connections.idle_timeout = idle_timeout;
+    config.connections.max_connections = max_connections;
     hrmap_server::run(
         config,
         grpc_listener,

@@ -65,6 +65,7 @@ fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
     let map = &items[members[0]].map;
     let cell = map.tile_or_insert(key);
     let mut data = cell.write();
+    let before = data.version;
     for &n in members {
         let item = &items[n];
         if item.seq > data.version
@@ -73,10 +74,12 @@ fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
             data.version = item.seq;
         }
     }
-    let untouched = data.version == 0;
+    let (untouched, changed) = (data.version == 0, data.version != before);
     drop(data);
     if untouched {
         map.remove_if_untouched(key);
+    } else if changed {
+        map.mark_dirty(key);
     }
 }
 

@@ -2,6 +2,9 @@
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use crate::listener::ConnStats;
 
 /// A histogram with fixed bucket bounds (seconds or counts).
 pub struct Histogram {
@@ -73,6 +76,25 @@ pub struct Metrics {
     pub commit_batch_size: Histogram,
     /// Tiles written by checkpoints.
     pub tiles_checkpointed: AtomicU64,
+    /// Connections of the gRPC listener.
+    pub grpc_connections: Arc<ConnStats>,
+    /// Connections of the HTTP listener.
+    pub http_connections: Arc<ConnStats>,
+}
+
+/// The store's state, read when the metrics are rendered.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StoreGauges {
+    /// Bytes free on the database's file system (None: not a file, or unknown).
+    pub disk_free_bytes: Option<u64>,
+    /// The reserve below which uploads are refused.
+    pub disk_reserve_bytes: u64,
+    /// Whether the last write transaction failed.
+    pub failing: bool,
+    /// Write transactions failed since start.
+    pub write_failures: u64,
+    /// Maps quarantined at start.
+    pub quarantined_maps: usize,
 }
 
 impl Default for Metrics {
@@ -87,6 +109,8 @@ impl Default for Metrics {
             commit: Histogram::new(LATENCY_S),
             commit_batch_size: Histogram::new(BATCH),
             tiles_checkpointed: AtomicU64::new(0),
+            grpc_connections: Arc::default(),
+            http_connections: Arc::default(),
         }
     }
 }
@@ -99,7 +123,7 @@ impl Metrics {
     }
 
     /// The text exposition; `maps` is `(name, tiles, uploads)` per map.
-    pub fn render(&self, maps: &[(String, usize, u64)]) -> String {
+    pub fn render(&self, maps: &[(String, usize, u64)], store: &StoreGauges) -> String {
         let mut out = String::new();
         let counter = |out: &mut String, name: &str, help: &str, v: u64| {
             let _ = writeln!(
@@ -155,6 +179,74 @@ impl Metrics {
         );
         for (name, _, uploads) in maps {
             let _ = writeln!(out, "hrmap_map_uploads{{map=\"{name}\"}} {uploads}");
+        }
+        let gauge = |out: &mut String, name: &str, help: &str, v: u64| {
+            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
+        };
+        if let Some(free) = store.disk_free_bytes {
+            gauge(
+                &mut out,
+                "hrmap_disk_free_bytes",
+                "Bytes free on the database's file system.",
+                free,
+            );
+        }
+        gauge(
+            &mut out,
+            "hrmap_disk_reserve_bytes",
+            "Uploads are refused while fewer bytes than this are free (--disk-reserve-mb).",
+            store.disk_reserve_bytes,
+        );
+        gauge(
+            &mut out,
+            "hrmap_store_failing",
+            "1 while the store's last write transaction failed (readyz is 503).",
+            u64::from(store.failing),
+        );
+        counter(
+            &mut out,
+            "hrmap_store_write_failures_total",
+            "Write transactions that failed (rolled back, connection discarded).",
+            store.write_failures,
+        );
+        gauge(
+            &mut out,
+            "hrmap_maps_quarantined",
+            "Maps whose stored rows did not decode at start (served as unavailable).",
+            store.quarantined_maps as u64,
+        );
+        let _ = writeln!(
+            out,
+            "# HELP hrmap_connections Connections open per listener.\n# TYPE hrmap_connections gauge"
+        );
+        let listeners = [
+            ("grpc", &self.grpc_connections),
+            ("http", &self.http_connections),
+        ];
+        for (listener, c) in listeners {
+            let _ = writeln!(
+                out,
+                "hrmap_connections{{listener=\"{listener}\"}} {}",
+                c.open.load(Ordering::Relaxed)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "# HELP hrmap_connections_closed_total Connections the server closed, by listener and reason.\n# TYPE hrmap_connections_closed_total counter"
+        );
+        for (listener, c) in listeners {
+            for (reason, v) in [
+                ("refused", &c.refused),
+                ("handshake_timeout", &c.handshake_timeouts),
+                ("idle", &c.idle_closed),
+                ("drain_timeout", &c.drain_closed),
+            ] {
+                let _ = writeln!(
+                    out,
+                    "hrmap_connections_closed_total{{listener=\"{listener}\",reason=\"{reason}\"}} {}",
+                    v.load(Ordering::Relaxed)
+                );
+            }
         }
         self.upload_latency.render(
             &mut out,

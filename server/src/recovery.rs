@@ -1,5 +1,7 @@
 //! Start-up: load every map's checkpointed tiles and replay the uploads committed after its
-//! checkpoint, so the map in memory is exactly the one the commit order defines.
+//! checkpoint, so the map in memory is exactly the one the commit order defines. A map whose
+//! stored rows do not decode is quarantined (reported and served as unavailable); the other
+//! maps are served.
 
 use std::sync::Arc;
 
@@ -53,22 +55,43 @@ pub async fn load_map(
     }
     let counts = store.map_counts(row.id).await?;
     map.set_counts(counts.uploads, counts.last_seq);
+    map.set_checkpoint_seq(row.checkpoint_seq);
+    map.set_compacted_seq(row.compacted_seq);
     Ok((map, replayed))
 }
 
-/// Loads every map into a registry.
+/// Loads every map into a registry; maps whose rows do not decode are quarantined. Database
+/// errors (not decoding errors) fail the start.
 pub async fn load_all(store: &Store, workers: usize) -> Result<Registry> {
     let registry = Registry::default();
     for row in store.list_maps().await? {
-        let (map, replayed) = load_map(store, &row, workers).await?;
-        tracing::info!(
-            map = %row.name,
-            tiles = map.tile_count(),
-            uploads = map.uploads(),
-            replayed,
-            "map loaded"
-        );
-        registry.insert(map);
+        let row = match row {
+            Ok(row) => row,
+            Err(bad) => {
+                quarantine(&registry, bad.name, bad.reason);
+                continue;
+            }
+        };
+        match load_map(store, &row, workers).await {
+            Ok((map, replayed)) => {
+                tracing::info!(
+                    map = %row.name,
+                    tiles = map.tile_count(),
+                    uploads = map.uploads(),
+                    replayed,
+                    "map loaded"
+                );
+                registry.insert(map);
+            }
+            Err(ServerError::Corrupt(reason)) => quarantine(&registry, row.name, reason),
+            Err(ServerError::Core(e)) => quarantine(&registry, row.name, e.to_string()),
+            Err(e) => return Err(e),
+        }
     }
     Ok(registry)
+}
+
+fn quarantine(registry: &Registry, name: String, reason: String) {
+    tracing::error!(map = %name, %reason, "map quarantined: its stored rows do not decode; the other maps are served");
+    registry.quarantine(name, reason);
 }

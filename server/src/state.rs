@@ -1,7 +1,8 @@
-//! In-memory state: the maps by name and each map's tiles (copy-on-write, so readers never wait
-//! for a merge and a merge never waits for a reader).
+//! In-memory state: the maps by name (and the quarantined ones, with why), each map's tiles
+//! (updated in place by the merger under a per-tile lock; readers lock a tile only to copy or
+//! compress it) and the tiles changed since the last checkpoint.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
@@ -98,8 +99,12 @@ pub struct MapState {
     /// The policy compiled for the merge kernel.
     pub lut: MergeLut,
     tiles: RwLock<TileTable>,
+    /// Tiles merged into since the checkpoint last took them.
+    dirty: Mutex<HashSet<TileKey>>,
     uploads: AtomicU64,
     last_seq: AtomicU64,
+    checkpoint_seq: AtomicU64,
+    compacted_seq: AtomicU64,
 }
 
 impl MapState {
@@ -118,9 +123,54 @@ impl MapState {
             lut: policy.lut(),
             policy,
             tiles: RwLock::new(tiles),
+            dirty: Mutex::new(HashSet::new()),
             uploads: AtomicU64::new(uploads),
             last_seq: AtomicU64::new(last_seq),
+            checkpoint_seq: AtomicU64::new(0),
+            compacted_seq: AtomicU64::new(0),
         }
+    }
+
+    /// Records that tile `key` changed (after the merger wrote it).
+    pub fn mark_dirty(&self, key: TileKey) {
+        self.dirty
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(key);
+    }
+
+    /// Takes the tiles changed since the last call (the checkpoint's work list).
+    pub fn take_dirty(&self) -> Vec<TileKey> {
+        let mut dirty = self.dirty.lock().unwrap_or_else(|e| e.into_inner());
+        dirty.drain().collect()
+    }
+
+    /// Gives back tiles a failed checkpoint did not store.
+    pub fn restore_dirty(&self, keys: impl IntoIterator<Item = TileKey>) {
+        self.dirty
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .extend(keys);
+    }
+
+    /// The stored checkpoint watermark (every stored tile includes the uploads up to it).
+    pub fn checkpoint_seq(&self) -> u64 {
+        self.checkpoint_seq.load(Ordering::Acquire)
+    }
+
+    /// Records a stored checkpoint watermark.
+    pub fn set_checkpoint_seq(&self, seq: u64) {
+        self.checkpoint_seq.fetch_max(seq, Ordering::AcqRel);
+    }
+
+    /// Uploads up to this sequence number have had their rasters emptied.
+    pub fn compacted_seq(&self) -> u64 {
+        self.compacted_seq.load(Ordering::Acquire)
+    }
+
+    /// Records a compaction up to `seq`.
+    pub fn set_compacted_seq(&self, seq: u64) {
+        self.compacted_seq.fetch_max(seq, Ordering::AcqRel);
     }
 
     fn table(&self) -> RwLockReadGuard<'_, TileTable> {
@@ -163,15 +213,6 @@ impl MapState {
     pub fn count_uploads(&self, uploads: u64, last_seq: u64) {
         self.uploads.fetch_add(uploads, Ordering::Relaxed);
         self.last_seq.fetch_max(last_seq, Ordering::Release);
-    }
-
-    /// Tiles whose current version is not in the database.
-    pub fn dirty_tiles(&self) -> Vec<(TileKey, Arc<TileCell>)> {
-        self.table()
-            .iter()
-            .filter(|(_, c)| c.is_dirty())
-            .map(|(k, c)| (*k, c.clone()))
-            .collect()
     }
 
     /// The cells of `keys` that exist.
@@ -224,21 +265,73 @@ impl TileSource for Snapshot<'_> {
     }
 }
 
-/// All maps by name.
+/// All maps by name, and the quarantined ones (stored rows that did not decode at start) with
+/// the reason.
 #[derive(Default)]
 pub struct Registry {
     maps: RwLock<HashMap<String, Arc<MapState>>>,
+    quarantined: RwLock<HashMap<String, String>>,
 }
 
 impl Registry {
-    /// The map called `name`.
+    /// The map called `name`; a quarantined map is an error saying why.
     pub fn get(&self, name: &str) -> Result<Arc<MapState>> {
-        self.maps
+        if let Some(m) = self
+            .maps
             .read()
             .unwrap_or_else(|e| e.into_inner())
             .get(name)
-            .cloned()
-            .ok_or_else(|| ServerError::MapNotFound(name.to_owned()))
+        {
+            return Ok(m.clone());
+        }
+        match self
+            .quarantined
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(name)
+        {
+            Some(reason) => Err(ServerError::MapQuarantined {
+                name: name.to_owned(),
+                reason: reason.clone(),
+            }),
+            None => Err(ServerError::MapNotFound(name.to_owned())),
+        }
+    }
+
+    /// Whether a map (served or quarantined) has this name.
+    pub fn contains(&self, name: &str) -> bool {
+        !matches!(self.get(name), Err(ServerError::MapNotFound(_)))
+    }
+
+    /// Maps served and quarantined.
+    pub fn count(&self) -> usize {
+        self.maps.read().unwrap_or_else(|e| e.into_inner()).len()
+            + self
+                .quarantined
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .len()
+    }
+
+    /// Quarantines the map `name` (it is not served).
+    pub fn quarantine(&self, name: String, reason: String) {
+        self.quarantined
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name, reason);
+    }
+
+    /// The quarantined maps with their reasons, by name.
+    pub fn quarantined(&self) -> Vec<(String, String)> {
+        let mut out: Vec<_> = self
+            .quarantined
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .map(|(n, r)| (n.clone(), r.clone()))
+            .collect();
+        out.sort();
+        out
     }
 
     /// Adds a map.

@@ -1,0 +1,361 @@
+//! The accept loops of both listeners, with the bounds a public service needs: at most
+//! `max_connections` open per listener (one more is accepted and closed at once), a connection
+//! must bring its first request within `handshake_timeout` (a silent socket, an HTTP/2 preface
+//! alone, a half-sent HTTP/1 header are closed), one with no request in flight for
+//! `idle_timeout` is shut down gracefully, HTTP/2 peers are pinged and dropped when they stop
+//! answering. At shutdown the listener closes, every connection is asked to finish (HTTP/2
+//! GOAWAY, HTTP/1 close after the response in flight) and whatever is still open after the
+//! drain timeout is closed.
+//!
+//! The connections are hyper's own (HTTP/1 for axum, HTTP/2 for tonic's routes); each runs in
+//! a task this loop owns, so none can outlive the drain.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hyper::body::Incoming;
+use hyper::server::conn::{http1, http2};
+use hyper::service::Service;
+use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::watch;
+use tokio::task::JoinSet;
+
+/// Bounds on the connections of one listener.
+#[derive(Debug, Clone, Copy)]
+pub struct ConnLimits {
+    /// A connection must bring a complete first request within this time.
+    pub handshake_timeout: Duration,
+    /// A connection with no request in flight for this long is shut down gracefully.
+    pub idle_timeout: Duration,
+    /// Most connections open at once on one listener.
+    pub max_connections: usize,
+    /// HTTP/2: ping a peer this often; one that does not answer within the same time is
+    /// dropped.
+    pub http2_keepalive: Duration,
+}
+
+impl Default for ConnLimits {
+    fn default() -> Self {
+        Self {
+            handshake_timeout: Duration::from_secs(10),
+            idle_timeout: Duration::from_secs(120),
+            max_connections: 10_000,
+            http2_keepalive: Duration::from_secs(20),
+        }
+    }
+}
+
+/// The wire protocol of a listener.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Protocol {
+    /// HTTP/1.1 (health, metrics, pictures).
+    Http1,
+    /// HTTP/2 with prior knowledge (gRPC).
+    Http2,
+}
+
+/// Counters of one listener.
+#[derive(Debug, Default)]
+pub struct ConnStats {
+    /// Connections open now.
+    pub open: AtomicUsize,
+    /// Connections refused because `max_connections` were open.
+    pub refused: AtomicU64,
+    /// Connections closed for bringing no request within the handshake timeout.
+    pub handshake_timeouts: AtomicU64,
+    /// Connections shut down after the idle timeout.
+    pub idle_closed: AtomicU64,
+    /// Connections still open at the end of the drain, closed.
+    pub drain_closed: AtomicU64,
+}
+
+/// What a connection did so far.
+struct Activity {
+    started: Instant,
+    requests: AtomicU64,
+    in_flight: AtomicUsize,
+    /// Milliseconds after `started` of the last request's end.
+    last_ms: AtomicU64,
+}
+
+impl Activity {
+    fn new() -> Self {
+        Self {
+            started: Instant::now(),
+            requests: AtomicU64::new(0),
+            in_flight: AtomicUsize::new(0),
+            last_ms: AtomicU64::new(0),
+        }
+    }
+
+    fn last(&self) -> Instant {
+        self.started + Duration::from_millis(self.last_ms.load(Ordering::Acquire))
+    }
+}
+
+/// Ends a request's accounting when its future completes or is dropped.
+struct InFlight(Arc<Activity>);
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        let ms = self.0.started.elapsed().as_millis() as u64;
+        self.0.last_ms.fetch_max(ms, Ordering::AcqRel);
+        self.0.in_flight.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// A service that records each request in the connection's [`Activity`].
+struct Tracked<S> {
+    inner: S,
+    activity: Arc<Activity>,
+}
+
+type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
+
+impl<S, B> Service<hyper::Request<Incoming>> for Tracked<S>
+where
+    S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+{
+    type Response = hyper::Response<B>;
+    type Error = S::Error;
+    type Future = BoxFuture<Result<Self::Response, Self::Error>>;
+
+    fn call(&self, req: hyper::Request<Incoming>) -> Self::Future {
+        self.activity.requests.fetch_add(1, Ordering::AcqRel);
+        self.activity.in_flight.fetch_add(1, Ordering::AcqRel);
+        let guard = InFlight(self.activity.clone());
+        let mut svc = self.inner.clone();
+        Box::pin(async move {
+            let _guard = guard;
+            std::future::poll_fn(|cx| svc.poll_ready(cx)).await?;
+            svc.call(req).await
+        })
+    }
+}
+
+/// A hyper connection that can be asked to finish.
+trait Graceful: Future {
+    fn shut_down(self: Pin<&mut Self>);
+}
+
+impl<I, S, B> Graceful for http1::Connection<I, S>
+where
+    S: Service<hyper::Request<Incoming>, Response = hyper::Response<B>>,
+    S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    I: hyper::rt::Read + hyper::rt::Write + Unpin,
+    B: hyper::body::Body + 'static,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    fn shut_down(self: Pin<&mut Self>) {
+        self.graceful_shutdown();
+    }
+}
+
+impl<I, S, B, E> Graceful for http2::Connection<I, S, E>
+where
+    S: Service<hyper::Request<Incoming>, Response = hyper::Response<B>>,
+    S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    I: hyper::rt::Read + hyper::rt::Write + Unpin,
+    B: hyper::body::Body + 'static,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    E: hyper::rt::bounds::Http2ServerConnExec<S::Future, B>,
+{
+    fn shut_down(self: Pin<&mut Self>) {
+        self.graceful_shutdown();
+    }
+}
+
+/// Serves `listener` until `shutdown` turns true, then drains for at most `drain_timeout` and
+/// closes what is left. Returns once every connection is closed.
+pub async fn serve<S, B>(
+    listener: TcpListener,
+    service: S,
+    protocol: Protocol,
+    limits: ConnLimits,
+    stats: Arc<ConnStats>,
+    shutdown: watch::Receiver<bool>,
+    drain_timeout: Duration,
+) where
+    S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    B: hyper::body::Body + Send + 'static,
+    B::Data: Send,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    let mut conns = JoinSet::new();
+    let mut stop = shutdown.clone();
+    loop {
+        tokio::select! {
+            _ = stopped(&mut stop) => break,
+            Some(_) = conns.join_next(), if !conns.is_empty() => {}
+            accepted = listener.accept() => {
+                let stream = match accepted {
+                    Ok((stream, _peer)) => stream,
+                    Err(e) => {
+                        // Out of file descriptors and the like: back off instead of spinning.
+                        tracing::warn!(error = %e, "accept failed");
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        continue;
+                    }
+                };
+                if conns.len() >= limits.max_connections {
+                    stats.refused.fetch_add(1, Ordering::Relaxed);
+                    drop(stream);
+                    continue;
+                }
+                conns.spawn(connection(
+                    stream,
+                    service.clone(),
+                    protocol,
+                    limits,
+                    stats.clone(),
+                    shutdown.clone(),
+                ));
+            }
+        }
+    }
+    drop(listener);
+    let drained = tokio::time::timeout(drain_timeout, async {
+        while conns.join_next().await.is_some() {}
+    })
+    .await;
+    if drained.is_err() {
+        tracing::warn!(
+            open = conns.len(),
+            ?protocol,
+            "drain timeout: closing the connections still open"
+        );
+        stats
+            .drain_closed
+            .fetch_add(conns.len() as u64, Ordering::Relaxed);
+        conns.shutdown().await;
+    }
+}
+
+/// Resolves once `rx` reads true (the borrow of the value ends inside, so callers stay `Send`).
+pub async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|stop| *stop).await;
+}
+
+/// Decrements the open count when a connection task ends, however it ends.
+struct OpenGuard(Arc<ConnStats>);
+
+impl Drop for OpenGuard {
+    fn drop(&mut self) {
+        self.0.open.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn connection<S, B>(
+    stream: TcpStream,
+    service: S,
+    protocol: Protocol,
+    limits: ConnLimits,
+    stats: Arc<ConnStats>,
+    shutdown: watch::Receiver<bool>,
+) where
+    S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    B: hyper::body::Body + Send + 'static,
+    B::Data: Send,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    stats.open.fetch_add(1, Ordering::Relaxed);
+    let _open = OpenGuard(stats.clone());
+    // Without TCP_NODELAY, Nagle's algorithm holds small replies until the peer's delayed ACK:
+    // about 40 ms per request-reply round trip.
+    let _ = stream.set_nodelay(true);
+    let activity = Arc::new(Activity::new());
+    let svc = Tracked {
+        inner: service,
+        activity: activity.clone(),
+    };
+    let io = TokioIo::new(stream);
+    match protocol {
+        Protocol::Http1 => {
+            let conn = http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(limits.handshake_timeout)
+                .serve_connection(io, svc);
+            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+        }
+        Protocol::Http2 => {
+            let conn = http2::Builder::new(TokioExecutor::new())
+                .timer(TokioTimer::new())
+                .keep_alive_interval(limits.http2_keepalive)
+                .keep_alive_timeout(limits.http2_keepalive)
+                .max_concurrent_streams(256)
+                .serve_connection(io, svc);
+            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+        }
+    }
+}
+
+/// Drives one connection to its end while enforcing the handshake and idle timeouts and the
+/// shutdown request. Returning drops (closes) the connection.
+async fn watch_connection<C: Graceful>(
+    conn: C,
+    activity: &Activity,
+    limits: ConnLimits,
+    stats: &ConnStats,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let mut conn = std::pin::pin!(conn);
+    // Since when the connection was asked to finish (shutdown or idle).
+    let mut closing: Option<Instant> = None;
+    loop {
+        let now = Instant::now();
+        let deadline = if let Some(since) = closing {
+            // A peer that ignores the request to finish is dropped after the handshake time
+            // (at shutdown, the drain timeout may close it sooner).
+            since + limits.handshake_timeout
+        } else if activity.requests.load(Ordering::Acquire) == 0 {
+            activity.started + limits.handshake_timeout
+        } else if activity.in_flight.load(Ordering::Acquire) == 0 {
+            activity.last() + limits.idle_timeout
+        } else {
+            now + limits.idle_timeout
+        };
+        tokio::select! {
+            _ = conn.as_mut() => return,
+            _ = stopped(&mut shutdown), if closing.is_none() => {
+                conn.as_mut().shut_down();
+                closing = Some(Instant::now());
+            }
+            _ = tokio::time::sleep_until(deadline.into()) => {
+                let now = Instant::now();
+                if closing.is_some() {
+                    return;
+                }
+                if activity.requests.load(Ordering::Acquire) == 0 {
+                    if now >= activity.started + limits.handshake_timeout {
+                        stats.handshake_timeouts.fetch_add(1, Ordering::Relaxed);
+                        return;
+                    }
+                } else if activity.in_flight.load(Ordering::Acquire) == 0
+                    && now >= activity.last() + limits.idle_timeout
+                {
+                    stats.idle_closed.fetch_add(1, Ordering::Relaxed);
+                    conn.as_mut().shut_down();
+                    closing = Some(now);
+                }
+            }
+        }
+    }
+}

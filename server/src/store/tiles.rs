@@ -1,0 +1,109 @@
+//! Checkpointed tiles, the checkpoint watermark of each map and upload-log compaction.
+
+use std::sync::Arc;
+
+use hrmap_core::TileKey;
+use sqlx::Row;
+
+use super::Store;
+use crate::error::{Result, ServerError};
+
+impl Store {
+    /// The stored tiles of a map: `(key, version, zstd planes)`.
+    pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
+        let rows = sqlx::query("SELECT tx, ty, version, data FROM tiles WHERE map_id = ?")
+            .bind(map_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter()
+            .map(|row| {
+                let coord = |i: usize, name: &str| -> Result<i32> {
+                    i32::try_from(row.try_get::<i64, _>(i)?)
+                        .map_err(|_| ServerError::Corrupt(format!("tile {name} out of range")))
+                };
+                let version = row.try_get::<i64, _>(2)?;
+                let version = u64::try_from(version)
+                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
+                Ok((
+                    TileKey::new(coord(0, "tx")?, coord(1, "ty")?),
+                    version,
+                    row.try_get::<Vec<u8>, _>(3)?,
+                ))
+            })
+            .collect()
+    }
+
+    /// Writes tiles (each only if newer than the stored version), in one transaction.
+    pub async fn write_tiles(
+        &self,
+        map_id: i64,
+        tiles: &[(TileKey, u64, Arc<Vec<u8>>)],
+    ) -> Result<()> {
+        let mut tx = self.write_tx("checkpoint").await?;
+        for (key, version, data) in tiles {
+            sqlx::query(
+                "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES (?, ?, ?, ?, ?) \
+                 ON CONFLICT (map_id, tx, ty) DO UPDATE SET version = excluded.version, \
+                 data = excluded.data WHERE excluded.version > tiles.version",
+            )
+            .bind(map_id)
+            .bind(key.tx)
+            .bind(key.ty)
+            .bind(*version as i64)
+            .bind(data.as_slice())
+            .execute(tx.conn())
+            .await
+            .map_err(|e| tx.fail(e))?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Empties the stored rasters of a map's uploads up to its checkpoint (they are in the tiles);
+    /// ids, poses, times and raster hashes stay. Returns the rows compacted.
+    pub async fn compact_uploads(&self, map_id: i64) -> Result<u64> {
+        let mut tx = self.write_tx("compaction").await?;
+        let row = sqlx::query("SELECT compacted_seq, checkpoint_seq FROM maps WHERE id = ?")
+            .bind(map_id)
+            .fetch_one(tx.conn())
+            .await
+            .map_err(|e| tx.fail(e))?;
+        let (from, to): (i64, i64) = (row.get(0), row.get(1));
+        if to <= from {
+            tx.commit().await?;
+            return Ok(0);
+        }
+        let done = sqlx::query(
+            "UPDATE uploads SET raster = x'', raster_zstd = 0 \
+             WHERE seq > ? AND seq <= ? AND map_id = ?",
+        )
+        .bind(from)
+        .bind(to)
+        .bind(map_id)
+        .execute(tx.conn())
+        .await
+        .map_err(|e| tx.fail(e))?
+        .rows_affected();
+        sqlx::query("UPDATE maps SET compacted_seq = ? WHERE id = ?")
+            .bind(to)
+            .bind(map_id)
+            .execute(tx.conn())
+            .await
+            .map_err(|e| tx.fail(e))?;
+        tx.commit().await?;
+        Ok(done)
+    }
+
+    /// Advances a map's checkpoint: every stored tile includes the uploads up to `seq`.
+    pub async fn advance_checkpoint(&self, map_id: i64, seq: u64) -> Result<()> {
+        let mut tx = self.write_tx("checkpoint").await?;
+        sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
+            .bind(seq as i64)
+            .bind(map_id)
+            .execute(tx.conn())
+            .await
+            .map_err(|e| tx.fail(e))?;
+        tx.commit().await?;
+        Ok(())
+    }
+}

@@ -1,0 +1,283 @@
+//! The upload log: group commits of uploads (idempotent on `(map, upload_id)`, refusing a
+//! repeated id with other content) and the reads that recovery replays.
+
+use std::collections::HashMap;
+
+use hrmap_core::{decode_raster_payload, Pose2};
+use sha2::{Digest, Sha256};
+use sqlx::Row;
+
+use super::Store;
+use crate::error::{Result, ServerError};
+
+/// Rows per multi-row INSERT (10 parameters each, far below SQLite's limit).
+pub const INSERT_CHUNK: usize = 256;
+
+/// SHA-256 of a decoded bit-packed raster: the content a repeated upload id is compared by
+/// (the stored payload may be compressed differently, or emptied by compaction).
+pub fn raster_sha256(packed: &[u8]) -> [u8; 32] {
+    Sha256::digest(packed).into()
+}
+
+/// An upload to commit.
+#[derive(Debug, Clone)]
+pub struct NewUpload {
+    /// Map id.
+    pub map_id: i64,
+    /// Client-chosen id, unique per map.
+    pub upload_id: String,
+    /// Uploading vehicle.
+    pub vehicle_id: String,
+    /// Client timestamp, ns.
+    pub timestamp_ns: i64,
+    /// Pose of the ego in the map.
+    pub pose: Pose2,
+    /// The raster payload as received.
+    pub raster: Vec<u8>,
+    /// Whether `raster` is zstd-compressed.
+    pub raster_zstd: bool,
+    /// [`raster_sha256`] of the decoded raster.
+    pub raster_sha256: [u8; 32],
+}
+
+impl NewUpload {
+    fn same_content(&self, other: &NewUpload) -> bool {
+        same_pose(&self.pose, &other.pose) && self.raster_sha256 == other.raster_sha256
+    }
+}
+
+/// Bitwise equality of poses (a retry sends the very same numbers).
+fn same_pose(a: &Pose2, b: &Pose2) -> bool {
+    a.x_m.to_bits() == b.x_m.to_bits()
+        && a.y_m.to_bits() == b.y_m.to_bits()
+        && a.yaw_rad.to_bits() == b.yaw_rad.to_bits()
+}
+
+/// What committing one upload did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Committed {
+    /// Stored now with this sequence number.
+    New(u64),
+    /// The same upload (id, pose and raster) is stored with this sequence number; nothing new
+    /// was written.
+    Duplicate(u64),
+    /// The id is stored with this sequence number but another pose or raster; refused.
+    Conflict(u64),
+}
+
+impl Committed {
+    /// The sequence number (of the stored original for a duplicate or a conflict).
+    pub fn seq(self) -> u64 {
+        match self {
+            Self::New(s) | Self::Duplicate(s) | Self::Conflict(s) => s,
+        }
+    }
+}
+
+/// A stored upload read back for replay.
+#[derive(Debug, Clone)]
+pub struct StoredUpload {
+    /// Commit order.
+    pub seq: u64,
+    /// Pose.
+    pub pose: Pose2,
+    /// Raster payload as received.
+    pub raster: Vec<u8>,
+    /// Whether `raster` is zstd-compressed.
+    pub raster_zstd: bool,
+}
+
+/// Counters of one map.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MapCounts {
+    /// Uploads stored.
+    pub uploads: u64,
+    /// Highest sequence number stored (0 when none).
+    pub last_seq: u64,
+}
+
+/// Whether a stored row holds the same content as `u`.
+fn stored_matches(row: &sqlx::sqlite::SqliteRow, u: &NewUpload) -> Result<bool> {
+    let pose = Pose2 {
+        x_m: row.try_get(1)?,
+        y_m: row.try_get(2)?,
+        yaw_rad: row.try_get(3)?,
+    };
+    if !same_pose(&pose, &u.pose) {
+        return Ok(false);
+    }
+    let hash: Option<Vec<u8>> = row.try_get(4)?;
+    if let Some(h) = hash {
+        return Ok(h == u.raster_sha256);
+    }
+    // Stored before hashes were kept: hash the raster when it is still there.
+    let raster: Vec<u8> = row.try_get(5)?;
+    if raster.is_empty() {
+        return Ok(true);
+    }
+    let bits = decode_raster_payload(&raster, row.try_get(6)?)
+        .map_err(|e| ServerError::Corrupt(format!("stored upload '{}': {e}", u.upload_id)))?;
+    Ok(raster_sha256(&bits) == u.raster_sha256)
+}
+
+impl Store {
+    /// Upload count and last sequence number of a map.
+    pub async fn map_counts(&self, map_id: i64) -> Result<MapCounts> {
+        let row =
+            sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = ?")
+                .bind(map_id)
+                .fetch_one(&self.pool)
+                .await?;
+        Ok(MapCounts {
+            uploads: row.get::<i64, _>(0) as u64,
+            last_seq: row.get::<i64, _>(1) as u64,
+        })
+    }
+
+    /// Highest sequence number over all maps.
+    pub async fn max_seq(&self) -> Result<u64> {
+        let row = sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM uploads")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(row.get::<i64, _>(0) as u64)
+    }
+
+    /// Commits a batch of uploads in one transaction (one fsync: the group commit), inserting
+    /// up to [`INSERT_CHUNK`] rows per statement. A repeated `(map, upload_id)`, stored before
+    /// or earlier in the batch, is a [`Committed::Duplicate`] of the original when its pose and
+    /// raster are the same, a [`Committed::Conflict`] otherwise.
+    pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
+        let mut tx = self.write_tx("upload commit").await?;
+        let mut out: Vec<Option<Committed>> = vec![None; batch.len()];
+        let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
+        for (n, u) in batch.iter().enumerate() {
+            first_of
+                .entry((u.map_id, u.upload_id.as_str()))
+                .or_insert(n);
+        }
+        let mut order: Vec<usize> = first_of.values().copied().collect();
+        order.sort_unstable();
+        for chunk in order.chunks(INSERT_CHUNK) {
+            let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, \
+                 yaw_rad, raster, raster_zstd, raster_sha256) ",
+            );
+            q.push_values(chunk.iter().map(|&n| batch[n]), |mut b, u| {
+                b.push_bind(u.map_id)
+                    .push_bind(u.upload_id.as_str())
+                    .push_bind(u.vehicle_id.as_str())
+                    .push_bind(u.timestamp_ns)
+                    .push_bind(u.pose.x_m)
+                    .push_bind(u.pose.y_m)
+                    .push_bind(u.pose.yaw_rad)
+                    .push_bind(u.raster.as_slice())
+                    .push_bind(u.raster_zstd)
+                    .push_bind(u.raster_sha256.as_slice());
+            });
+            q.push(" ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING map_id, upload_id, seq");
+            let rows = q
+                .build()
+                .fetch_all(tx.conn())
+                .await
+                .map_err(|e| tx.fail(e))?;
+            for row in rows {
+                let key: (i64, String) = (row.get(0), row.get(1));
+                if let Some(&n) = first_of.get(&(key.0, key.1.as_str())) {
+                    out[n] = Some(Committed::New(row.get::<i64, _>(2) as u64));
+                }
+            }
+        }
+        // Ids stored before this batch: the original's sequence number and content.
+        for &n in &order {
+            if out[n].is_none() {
+                let u = batch[n];
+                let row = sqlx::query(
+                    "SELECT seq, x_m, y_m, yaw_rad, raster_sha256, raster, raster_zstd \
+                     FROM uploads WHERE map_id = ? AND upload_id = ?",
+                )
+                .bind(u.map_id)
+                .bind(&u.upload_id)
+                .fetch_one(tx.conn())
+                .await
+                .map_err(|e| tx.fail(e))?;
+                let seq = row.get::<i64, _>(0) as u64;
+                out[n] = Some(if stored_matches(&row, u)? {
+                    Committed::Duplicate(seq)
+                } else {
+                    Committed::Conflict(seq)
+                });
+            }
+        }
+        tx.commit().await?;
+        // Repeats inside the batch answer like their first occurrence would for a retry.
+        Ok(batch
+            .iter()
+            .enumerate()
+            .map(|(n, u)| {
+                let first = first_of[&(u.map_id, u.upload_id.as_str())];
+                let c = out[first].expect("every first occurrence is resolved");
+                if first == n {
+                    c
+                } else if matches!(c, Committed::Conflict(_)) || !u.same_content(batch[first]) {
+                    Committed::Conflict(c.seq())
+                } else {
+                    Committed::Duplicate(c.seq())
+                }
+            })
+            .collect())
+    }
+
+    /// Uploads of a map after `seq`, in commit order.
+    pub async fn uploads_after(&self, map_id: i64, seq: u64) -> Result<Vec<StoredUpload>> {
+        let rows = sqlx::query(
+            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
+             WHERE map_id = ? AND seq > ? ORDER BY seq",
+        )
+        .bind(map_id)
+        .bind(seq as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                let seq = row.try_get::<i64, _>(0)? as u64;
+                let corrupt = |what: String| ServerError::Corrupt(format!("upload {seq}: {what}"));
+                let pose = Pose2::new(row.try_get(1)?, row.try_get(2)?, row.try_get(3)?)
+                    .map_err(|e| corrupt(format!("stored pose: {e}")))?;
+                Ok(StoredUpload {
+                    seq,
+                    pose,
+                    raster: row.try_get(4)?,
+                    raster_zstd: row.try_get(5)?,
+                })
+            })
+            .collect()
+    }
+
+    /// Rows of the upload log and bytes of raster they still hold.
+    pub async fn upload_log_size(&self) -> Result<(u64, u64)> {
+        let row = sqlx::query("SELECT COUNT(*), COALESCE(SUM(LENGTH(raster)), 0) FROM uploads")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((row.get::<i64, _>(0) as u64, row.get::<i64, _>(1) as u64))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_compare_bitwise() {
+        let a = Pose2::new(1.0, 2.0, 0.5).unwrap();
+        let b = Pose2::new(1.0, 2.0, 0.5 + 1e-12).unwrap();
+        assert!(same_pose(&a, &a));
+        assert!(!same_pose(&a, &b));
+    }
+
+    #[test]
+    fn the_hash_is_sha256() {
+        // SHA-256 of the empty input.
+        let h = raster_sha256(b"");
+        assert_eq!(h[..4], [0xe3, 0xb0, 0xc4, 0x42]);
+    }
+}

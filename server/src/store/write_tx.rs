@@ -1,0 +1,175 @@
+//! One write transaction on one pooled connection, with fail-stop rules.
+//!
+//! The transaction is opened with a plain `BEGIN IMMEDIATE` and closed with a plain `COMMIT`
+//! on a connection taken from the pool for it alone; sqlx's own transaction bookkeeping (which
+//! counts nesting depth itself and turns a second `begin` into a `SAVEPOINT`) is not used. A
+//! connection whose transaction did not commit is never given back to the pool: it is closed,
+//! which makes SQLite roll back whatever is still open on it. So a failed `COMMIT` can never
+//! leave a transaction open under a later one (whose "commit" would then only release a
+//! savepoint and write nothing durable), and `BEGIN IMMEDIATE` on a connection that somehow
+//! still had a transaction open fails instead of nesting.
+
+use sqlx::pool::PoolConnection;
+use sqlx::{Executor, Sqlite, SqliteConnection, SqlitePool};
+
+use super::health::StoreHealth;
+use crate::error::{Result, ServerError};
+
+/// SQLite's primary result code for "database or disk is full".
+const SQLITE_FULL: i64 = 13;
+
+/// An open write transaction. Dropping it without [`WriteTx::commit`] closes its connection
+/// (SQLite rolls back), so a cancelled or failed writer never returns a dirty connection.
+pub struct WriteTx<'a> {
+    conn: Option<PoolConnection<Sqlite>>,
+    health: &'a StoreHealth,
+    what: &'static str,
+}
+
+/// How a write transaction failed.
+#[derive(Debug)]
+pub enum TxError {
+    /// A statement before `COMMIT` failed (or `BEGIN`): nothing was written.
+    RolledBack(sqlx::Error),
+    /// `COMMIT` itself failed with a full disk: SQLite wrote no commit record, nothing was
+    /// written.
+    CommitFull(sqlx::Error),
+    /// `COMMIT` failed otherwise (an I/O error while syncing): the commit record may or may not
+    /// be on disk, so the outcome is unknown until the database is reopened.
+    CommitUnknown(sqlx::Error),
+}
+
+impl TxError {
+    /// Whether the outcome is unknown (the caller must fail-stop).
+    pub fn is_ambiguous(&self) -> bool {
+        matches!(self, Self::CommitUnknown(_))
+    }
+}
+
+impl std::fmt::Display for TxError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::RolledBack(e) => write!(f, "{e}"),
+            Self::CommitFull(e) => write!(f, "commit failed: {e}"),
+            Self::CommitUnknown(e) => write!(f, "commit outcome unknown: {e}"),
+        }
+    }
+}
+
+impl From<TxError> for ServerError {
+    fn from(e: TxError) -> Self {
+        if e.is_ambiguous() {
+            ServerError::CommitUnknown(e.to_string())
+        } else {
+            ServerError::CommitFailed(e.to_string())
+        }
+    }
+}
+
+fn is_disk_full(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Database(d) => d
+            .code()
+            .and_then(|c| c.parse::<i64>().ok())
+            .is_some_and(|c| c & 0xff == SQLITE_FULL),
+        _ => false,
+    }
+}
+
+impl<'a> WriteTx<'a> {
+    /// Takes a connection and starts `BEGIN IMMEDIATE` (the write lock is taken now, so the
+    /// transaction never fails to upgrade later). `what` names the writer in health reports.
+    pub async fn begin(
+        pool: &SqlitePool,
+        health: &'a StoreHealth,
+        what: &'static str,
+    ) -> Result<Self, TxError> {
+        let mut conn = pool.acquire().await.map_err(|e| {
+            health.failed(what, &e.to_string());
+            TxError::RolledBack(e)
+        })?;
+        if let Err(e) = conn.execute("BEGIN IMMEDIATE").await {
+            conn.close_on_drop();
+            health.failed(what, &e.to_string());
+            return Err(TxError::RolledBack(e));
+        }
+        Ok(Self {
+            conn: Some(conn),
+            health,
+            what,
+        })
+    }
+
+    /// The connection, for the transaction's statements.
+    pub fn conn(&mut self) -> &mut SqliteConnection {
+        self.conn
+            .as_mut()
+            .expect("an open transaction has its connection")
+    }
+
+    /// Marks a statement's failure: the transaction is abandoned (its connection closed on
+    /// drop) and the store reported failing. Use as `.map_err(|e| tx.fail(e))`.
+    pub fn fail(&mut self, e: sqlx::Error) -> TxError {
+        if let Some(conn) = self.conn.as_mut() {
+            conn.close_on_drop();
+        }
+        // Constraint violations are the caller's business, not a failing store.
+        if !matches!(&e, sqlx::Error::Database(d) if d.is_unique_violation()) {
+            self.health.failed(self.what, &e.to_string());
+        }
+        TxError::RolledBack(e)
+    }
+
+    /// `COMMIT`. On success the connection goes back to the pool and the store is reported
+    /// healthy; on failure it is closed (never reused) and the store reported failing.
+    pub async fn commit(mut self) -> Result<(), TxError> {
+        let mut conn = self
+            .conn
+            .take()
+            .expect("an open transaction has its connection");
+        match conn.execute("COMMIT").await {
+            Ok(_) => {
+                self.health.committed();
+                Ok(())
+            }
+            Err(e) => {
+                conn.close_on_drop();
+                self.health.failed(self.what, &e.to_string());
+                Err(if is_disk_full(&e) {
+                    TxError::CommitFull(e)
+                } else {
+                    TxError::CommitUnknown(e)
+                })
+            }
+        }
+    }
+}
+
+impl Drop for WriteTx<'_> {
+    fn drop(&mut self) {
+        // Not committed (an error, or the future was cancelled): never reuse the connection.
+        if let Some(conn) = self.conn.as_mut() {
+            conn.close_on_drop();
+        }
+    }
+}
+
+impl std::fmt::Debug for WriteTx<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WriteTx").field("what", &self.what).finish()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_sqlite_full_counts_as_a_clean_commit_failure() {
+        assert!(!is_disk_full(&sqlx::Error::PoolTimedOut));
+        let e = TxError::CommitUnknown(sqlx::Error::PoolTimedOut);
+        assert!(e.is_ambiguous());
+        assert!(!TxError::RolledBack(sqlx::Error::PoolClosed).is_ambiguous());
+        assert!(!TxError::CommitFull(sqlx::Error::PoolClosed).is_ambiguous());
+    }
+}
