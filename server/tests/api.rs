@@ -2,82 +2,12 @@
 //! every bad input gets a precise status and changes nothing; uploads are idempotent; tiles
 //! travel only when they changed; health and the HTTP endpoints answer.
 
-use std::time::Duration;
+mod common;
 
+use common::{assert_status, ones, request, start, wire_pose};
 use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
-use hrmap_core::{LocalRaster, Policy, Pose2, PACKED_LEN};
+use hrmap_core::{Policy, Pose2, PACKED_LEN};
 use hrmap_proto::v1;
-
-struct TestServer {
-    url: String,
-    http: std::net::SocketAddr,
-    server: hrmap_server::RunningServer,
-    _dir: tempfile::TempDir,
-}
-
-async fn start() -> TestServer {
-    let dir = tempfile::tempdir().unwrap();
-    let db = format!("sqlite://{}", dir.path().join("api.db").display());
-    let mut config = hrmap_server::Config::new(db);
-    config.max_message_bytes = 64 * 1024;
-    let server = tokio::time::timeout(Duration::from_secs(30), hrmap_server::spawn(config))
-        .await
-        .expect("server ready in time")
-        .unwrap();
-    TestServer {
-        url: server.url(),
-        http: server.http,
-        server,
-        _dir: dir,
-    }
-}
-
-impl TestServer {
-    async fn stop(self) {
-        self.server.stop().await.unwrap();
-    }
-}
-
-fn request(
-    map: &str,
-    id: &str,
-    pose: Option<v1::Pose>,
-    raster: Vec<u8>,
-    zstd: bool,
-) -> v1::UploadRequest {
-    v1::UploadRequest {
-        map: map.into(),
-        vehicle_id: "veh".into(),
-        upload_id: id.into(),
-        timestamp_ns: 1,
-        pose,
-        raster,
-        zstd,
-    }
-}
-
-fn wire_pose(x: f64, y: f64, yaw: f64) -> Option<v1::Pose> {
-    Some(v1::Pose {
-        x_m: x,
-        y_m: y,
-        yaw_rad: yaw,
-    })
-}
-
-#[track_caller]
-fn assert_status<T: std::fmt::Debug>(r: hrmap_client::Result<T>, code: tonic::Code, needle: &str) {
-    match r {
-        Err(ClientError::Status { code: c, message }) => {
-            assert_eq!(c, code, "message: {message}");
-            assert!(message.contains(needle), "'{message}' lacks '{needle}'");
-        }
-        other => panic!("expected {code:?}, got {other:?}"),
-    }
-}
-
-fn ones() -> LocalRaster {
-    LocalRaster::from_values(vec![1; 60_000]).unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_gets_a_precise_status_and_changes_nothing() {

@@ -188,6 +188,7 @@ impl Store {
             }
         }
         // Ids stored before this batch: the original's sequence number and content.
+        let mut stored = HashMap::new();
         for &n in &order {
             if out[n].is_none() {
                 let u = batch[n];
@@ -200,31 +201,37 @@ impl Store {
                 .fetch_one(tx.conn())
                 .await
                 .map_err(|e| tx.fail(e))?;
-                let seq = row.get::<i64, _>(0) as u64;
-                out[n] = Some(if stored_matches(&row, u)? {
-                    Committed::Duplicate(seq)
-                } else {
-                    Committed::Conflict(seq)
-                });
+                stored.insert(n, row);
             }
         }
         tx.commit().await?;
-        // Repeats inside the batch answer like their first occurrence would for a retry.
-        Ok(batch
+        // Every occurrence is compared with the original: the stored row, or the first
+        // occurrence when this batch stores it.
+        batch
             .iter()
             .enumerate()
             .map(|(n, u)| {
                 let first = first_of[&(u.map_id, u.upload_id.as_str())];
-                let c = out[first].expect("every first occurrence is resolved");
-                if first == n {
-                    c
-                } else if matches!(c, Committed::Conflict(_)) || !u.same_content(batch[first]) {
-                    Committed::Conflict(c.seq())
-                } else {
-                    Committed::Duplicate(c.seq())
+                if let Some(row) = stored.get(&first) {
+                    let seq = row.get::<i64, _>(0) as u64;
+                    return Ok(if stored_matches(row, u)? {
+                        Committed::Duplicate(seq)
+                    } else {
+                        Committed::Conflict(seq)
+                    });
                 }
+                let seq = out[first]
+                    .expect("a first occurrence not stored before is new")
+                    .seq();
+                Ok(if first == n {
+                    Committed::New(seq)
+                } else if u.same_content(batch[first]) {
+                    Committed::Duplicate(seq)
+                } else {
+                    Committed::Conflict(seq)
+                })
             })
-            .collect())
+            .collect()
     }
 
     /// Uploads of a map after `seq`, in commit order.
