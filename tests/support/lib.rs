@@ -12,7 +12,9 @@ use std::time::Duration;
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
 mod replay;
+mod tmpfs;
 pub use replay::{replay, replay_ok, test_data};
+pub use tmpfs::Tmpfs;
 
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
 pub fn bin_path(name: &str) -> PathBuf {

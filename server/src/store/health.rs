@@ -1,46 +1,80 @@
 //! Whether the store can commit, and how much disk space its file system has left.
 //!
-//! Every write transaction reports its outcome here: a failure marks the store failing (with
-//! the writer and the reason) until the next transaction that commits. `/readyz` answers 503
+//! Every write transaction reports its outcome here: a failure marks its writer failing (with
+//! the reason) until that writer's next transaction commits. `/readyz` answers 503
 //! while the store is failing or the free space is below the reserve, and uploads are refused
 //! below the reserve before they reach the database.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
+/// Who writes: each kind is failing from its failed transaction until its next committed one.
+/// The request path (upload commits, map creation, the probe standing in for them while no
+/// uploads come) and the checkpoints are told apart: a small probe that commits says nothing
+/// about a checkpoint's larger transactions, which the checkpoint loop retries itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Writer {
+    /// Upload group commits, map creation and the probe.
+    Requests,
+    /// Checkpoints (tiles, watermarks, compaction).
+    Checkpoint,
+}
+
+impl Writer {
+    fn as_str(self) -> &'static str {
+        match self {
+            Self::Requests => "commit",
+            Self::Checkpoint => "checkpoint",
+        }
+    }
+}
+
 /// Commit health of the store.
 #[derive(Debug, Default)]
 pub struct StoreHealth {
-    failure: Mutex<Option<String>>,
+    failing: Mutex<BTreeMap<Writer, String>>,
     failures: AtomicU64,
 }
 
 impl StoreHealth {
-    /// Records a failed write transaction of `what`.
-    pub fn failed(&self, what: &str, reason: &str) {
+    /// Records a failed write transaction of `writer`.
+    pub fn failed(&self, writer: Writer, reason: &str) {
         self.failures.fetch_add(1, Ordering::Relaxed);
-        let mut f = self.failure.lock().unwrap_or_else(|e| e.into_inner());
-        if f.is_none() {
-            tracing::error!(writer = what, reason, "the store cannot commit");
+        let mut f = self.failing.lock().unwrap_or_else(|e| e.into_inner());
+        if !f.contains_key(&writer) {
+            tracing::error!(writer = writer.as_str(), reason, "the store cannot commit");
         }
-        *f = Some(format!("{what}: {reason}"));
+        f.insert(writer, reason.to_owned());
     }
 
-    /// Records a committed write transaction.
-    pub fn committed(&self) {
-        let mut f = self.failure.lock().unwrap_or_else(|e| e.into_inner());
-        if f.take().is_some() {
-            tracing::info!("the store commits again");
+    /// Records a committed write transaction of `writer`.
+    pub fn committed(&self, writer: Writer) {
+        let mut f = self.failing.lock().unwrap_or_else(|e| e.into_inner());
+        if f.remove(&writer).is_some() {
+            tracing::info!(writer = writer.as_str(), "the store commits again");
         }
     }
 
-    /// The last failure, while the store has not committed since.
+    /// The failures of the writers whose last transaction failed (`writer: reason; ...`), or
+    /// None when every writer's last transaction committed.
     pub fn failure(&self) -> Option<String> {
-        self.failure
+        let f = self.failing.lock().unwrap_or_else(|e| e.into_inner());
+        (!f.is_empty()).then(|| {
+            f.iter()
+                .map(|(w, r)| format!("{}: {r}", w.as_str()))
+                .collect::<Vec<_>>()
+                .join("; ")
+        })
+    }
+
+    /// Whether `writer`'s last transaction failed.
+    pub fn is_failing(&self, writer: Writer) -> bool {
+        self.failing
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .clone()
+            .contains_key(&writer)
     }
 
     /// Write transactions that failed since start.
@@ -102,17 +136,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_failure_lasts_until_the_next_commit() {
+    fn a_failure_lasts_until_the_same_writer_commits() {
         let h = StoreHealth::default();
         assert_eq!(h.failure(), None);
-        h.failed("commit", "database or disk is full");
-        h.failed("checkpoint", "database or disk is full");
+        h.failed(Writer::Requests, "database or disk is full");
+        h.failed(Writer::Checkpoint, "disk I/O error");
         assert_eq!(
             h.failure().as_deref(),
-            Some("checkpoint: database or disk is full")
+            Some("commit: database or disk is full; checkpoint: disk I/O error")
         );
         assert_eq!(h.failures(), 2);
-        h.committed();
+        h.committed(Writer::Requests);
+        assert_eq!(h.failure().as_deref(), Some("checkpoint: disk I/O error"));
+        h.committed(Writer::Checkpoint);
         assert_eq!(h.failure(), None);
     }
 

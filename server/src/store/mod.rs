@@ -22,7 +22,7 @@ use sqlx::Row;
 
 use crate::error::{Result, ServerError};
 
-pub use health::{DiskSpace, StoreHealth};
+pub use health::{DiskSpace, StoreHealth, Writer};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
 
@@ -121,8 +121,8 @@ impl Store {
         &self.disk
     }
 
-    pub(crate) async fn write_tx(&self, what: &'static str) -> Result<WriteTx<'_>, TxError> {
-        WriteTx::begin(&self.pool, &self.health, what).await
+    pub(crate) async fn write_tx(&self, writer: Writer) -> Result<WriteTx<'_>, TxError> {
+        WriteTx::begin(&self.pool, &self.health, writer).await
     }
 
     /// A round trip to the database.
@@ -131,9 +131,10 @@ impl Store {
         Ok(())
     }
 
-    /// A small write transaction: whether the store can commit (used while it is failing).
+    /// A small write transaction standing in for the request path: whether the store can
+    /// commit again (used while it is failing and no upload arrives to find out).
     pub async fn probe(&self) -> Result<()> {
-        let mut tx = self.write_tx("probe").await?;
+        let mut tx = self.write_tx(Writer::Requests).await?;
         sqlx::query("UPDATE store_probe SET n = n + 1 WHERE id = 1")
             .execute(tx.conn())
             .await
@@ -153,7 +154,7 @@ impl Store {
         let now_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as i64);
-        let mut tx = self.write_tx("create map").await?;
+        let mut tx = self.write_tx(Writer::Requests).await?;
         let res = sqlx::query(
             "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
              created_at_ns) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use hrmap_core::TileKey;
 use sqlx::Row;
 
-use super::Store;
+use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
 impl Store {
@@ -39,7 +39,7 @@ impl Store {
         map_id: i64,
         tiles: &[(TileKey, u64, Arc<Vec<u8>>)],
     ) -> Result<()> {
-        let mut tx = self.write_tx("checkpoint").await?;
+        let mut tx = self.write_tx(Writer::Checkpoint).await?;
         for (key, version, data) in tiles {
             sqlx::query(
                 "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES (?, ?, ?, ?, ?) \
@@ -62,7 +62,7 @@ impl Store {
     /// Empties the stored rasters of a map's uploads up to its checkpoint (they are in the tiles);
     /// ids, poses, times and raster hashes stay. Returns the rows compacted.
     pub async fn compact_uploads(&self, map_id: i64) -> Result<u64> {
-        let mut tx = self.write_tx("compaction").await?;
+        let mut tx = self.write_tx(Writer::Checkpoint).await?;
         let row = sqlx::query("SELECT compacted_seq, checkpoint_seq FROM maps WHERE id = ?")
             .bind(map_id)
             .fetch_one(tx.conn())
@@ -96,7 +96,7 @@ impl Store {
 
     /// Advances a map's checkpoint: every stored tile includes the uploads up to `seq`.
     pub async fn advance_checkpoint(&self, map_id: i64, seq: u64) -> Result<()> {
-        let mut tx = self.write_tx("checkpoint").await?;
+        let mut tx = self.write_tx(Writer::Checkpoint).await?;
         sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
             .bind(seq as i64)
             .bind(map_id)

@@ -7,7 +7,7 @@ use hrmap_core::{decode_raster_payload, Pose2};
 use sha2::{Digest, Sha256};
 use sqlx::Row;
 
-use super::Store;
+use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
 /// Rows per multi-row INSERT (10 parameters each, far below SQLite's limit).
@@ -147,7 +147,7 @@ impl Store {
     /// or earlier in the batch, is a [`Committed::Duplicate`] of the original when its pose and
     /// raster are the same, a [`Committed::Conflict`] otherwise.
     pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
-        let mut tx = self.write_tx("upload commit").await?;
+        let mut tx = self.write_tx(Writer::Requests).await?;
         let mut out: Vec<Option<Committed>> = vec![None; batch.len()];
         let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
         for (n, u) in batch.iter().enumerate() {

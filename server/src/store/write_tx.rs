@@ -12,7 +12,7 @@
 use sqlx::pool::PoolConnection;
 use sqlx::{Executor, Sqlite, SqliteConnection, SqlitePool};
 
-use super::health::StoreHealth;
+use super::health::{StoreHealth, Writer};
 use crate::error::{Result, ServerError};
 
 /// SQLite's primary result code for "database or disk is full".
@@ -23,7 +23,7 @@ const SQLITE_FULL: i64 = 13;
 pub struct WriteTx<'a> {
     conn: Option<PoolConnection<Sqlite>>,
     health: &'a StoreHealth,
-    what: &'static str,
+    writer: Writer,
 }
 
 /// How a write transaction failed.
@@ -78,25 +78,25 @@ fn is_disk_full(e: &sqlx::Error) -> bool {
 
 impl<'a> WriteTx<'a> {
     /// Takes a connection and starts `BEGIN IMMEDIATE` (the write lock is taken now, so the
-    /// transaction never fails to upgrade later). `what` names the writer in health reports.
+    /// transaction never fails to upgrade later). `writer` is who reports to `health`.
     pub async fn begin(
         pool: &SqlitePool,
         health: &'a StoreHealth,
-        what: &'static str,
+        writer: Writer,
     ) -> Result<Self, TxError> {
         let mut conn = pool.acquire().await.map_err(|e| {
-            health.failed(what, &e.to_string());
+            health.failed(writer, &e.to_string());
             TxError::RolledBack(e)
         })?;
         if let Err(e) = conn.execute("BEGIN IMMEDIATE").await {
             conn.close_on_drop();
-            health.failed(what, &e.to_string());
+            health.failed(writer, &e.to_string());
             return Err(TxError::RolledBack(e));
         }
         Ok(Self {
             conn: Some(conn),
             health,
-            what,
+            writer,
         })
     }
 
@@ -115,7 +115,7 @@ impl<'a> WriteTx<'a> {
         }
         // Constraint violations are the caller's business, not a failing store.
         if !matches!(&e, sqlx::Error::Database(d) if d.is_unique_violation()) {
-            self.health.failed(self.what, &e.to_string());
+            self.health.failed(self.writer, &e.to_string());
         }
         TxError::RolledBack(e)
     }
@@ -129,12 +129,12 @@ impl<'a> WriteTx<'a> {
             .expect("an open transaction has its connection");
         match conn.execute("COMMIT").await {
             Ok(_) => {
-                self.health.committed();
+                self.health.committed(self.writer);
                 Ok(())
             }
             Err(e) => {
                 conn.close_on_drop();
-                self.health.failed(self.what, &e.to_string());
+                self.health.failed(self.writer, &e.to_string());
                 Err(if is_disk_full(&e) {
                     TxError::CommitFull(e)
                 } else {
@@ -156,7 +156,9 @@ impl Drop for WriteTx<'_> {
 
 impl std::fmt::Debug for WriteTx<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("WriteTx").field("what", &self.what).finish()
+        f.debug_struct("WriteTx")
+            .field("writer", &self.writer)
+            .finish()
     }
 }
 
