@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{assert_status, ones, request, start, wire_pose};
+use common::{assert_status, http_get, ones, request, start, wire_pose};
 use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
 use hrmap_core::{Policy, Pose2, PACKED_LEN};
 use hrmap_proto::v1;
@@ -325,23 +325,6 @@ async fn health_and_http_endpoints() {
     }
     assert_eq!(PACKED_LEN, 7500);
     server.stop().await;
-}
-
-async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
-        .await
-        .unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    let text = String::from_utf8_lossy(&buf).to_string();
-    let code = text.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|x| x.1.to_owned())
-        .unwrap_or_default();
-    (code, body)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

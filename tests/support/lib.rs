@@ -127,6 +127,32 @@ impl ServerProcess {
         );
     }
 
+    /// SIGTERM, then waits at most `within` for the exit: `(status, time to exit)`. Panics (after
+    /// a kill -9) if the process is still running then.
+    pub fn terminate_within(mut self, within: Duration) -> (std::process::ExitStatus, Duration) {
+        let started = std::time::Instant::now();
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill -TERM");
+        assert!(status.success());
+        loop {
+            if let Some(exit) = self.child.try_wait().expect("wait for hrmap-server") {
+                return (exit, started.elapsed());
+            }
+            if started.elapsed() > within {
+                let _ = self.child.kill();
+                panic!("hrmap-server still running {within:?} after SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Lines the server printed on stderr so far.
+    pub fn stderr_lines(&self) -> Vec<String> {
+        self.stderr.try_iter().collect()
+    }
+
     /// A plain HTTP/1.1 GET on the server's HTTP port: `(status, body)`.
     pub fn http_get(&self, path: &str) -> (u16, Vec<u8>) {
         http_get(self.http, path)
