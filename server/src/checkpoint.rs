@@ -18,9 +18,9 @@ use crate::store::Store;
 /// instead of waiting for all of it.
 const TILES_PER_TRANSACTION: usize = 8;
 
-/// Writes one checkpoint: for every map merged into since its last checkpoint, the tiles it
-/// changed, then its watermark. Maps and tiles that did not change cost nothing (no query, no
-/// fsync), so an idle server is idle whatever the number of maps.
+/// Writes one checkpoint: for every map merged into since its last checkpoint (the registry's
+/// change queue), the tiles it changed, then its watermark. Maps and tiles that did not change
+/// cost nothing (not even a visit), so an idle server is idle whatever the number of maps.
 ///
 /// Every upload with `seq <= merged_seq` (read first) is in the tiles collected after it, so
 /// once they are all stored the map's checkpoint can advance to it. A crash between the tile
@@ -36,15 +36,24 @@ pub async fn checkpoint_all(
 ) -> Result<usize> {
     let watermark = merged_seq.load(Ordering::Acquire);
     let mut written = 0;
-    for map in registry.all() {
+    let maps = registry.take_changed();
+    for (n, map) in maps.iter().enumerate() {
         let keys = map.take_dirty();
         let advance = map.last_seq() > map.checkpoint_seq();
         let compact_due = compact && map.checkpoint_seq() > map.compacted_seq();
         if keys.is_empty() && !advance && !compact_due {
             continue;
         }
-        let result = checkpoint_map(store, &map, keys, watermark, advance, compact).await;
-        written += result?;
+        match checkpoint_map(store, map, keys, watermark, advance, compact).await {
+            Ok(tiles) => written += tiles,
+            Err(e) => {
+                // This map and the ones not reached yet stay on the work list.
+                for m in &maps[n..] {
+                    m.enqueue();
+                }
+                return Err(e);
+            }
+        }
     }
     metrics
         .tiles_checkpointed

@@ -3,8 +3,9 @@
 //! compress it) and the tiles changed since the last checkpoint.
 
 use std::collections::{HashMap, HashSet};
+use std::sync::atomic::AtomicBool;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::sync::{Arc, Mutex, OnceLock, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
 use hrmap_core::{MergeLut, Policy, Tile, TileKey, TileSource};
 
@@ -105,6 +106,10 @@ pub struct MapState {
     last_seq: AtomicU64,
     checkpoint_seq: AtomicU64,
     compacted_seq: AtomicU64,
+    /// Whether the map is in its registry's change queue.
+    queued: AtomicBool,
+    /// The change queue of the registry holding the map (set when it is inserted).
+    changes: OnceLock<Arc<ChangedMaps>>,
 }
 
 impl MapState {
@@ -128,15 +133,28 @@ impl MapState {
             last_seq: AtomicU64::new(last_seq),
             checkpoint_seq: AtomicU64::new(0),
             compacted_seq: AtomicU64::new(0),
+            queued: AtomicBool::new(false),
+            changes: OnceLock::new(),
         }
     }
 
-    /// Records that tile `key` changed (after the merger wrote it).
-    pub fn mark_dirty(&self, key: TileKey) {
+    /// Records that tile `key` changed (after the merger wrote it) and queues the map for the
+    /// next checkpoint.
+    pub fn mark_dirty(self: &Arc<Self>, key: TileKey) {
         self.dirty
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .insert(key);
+        self.enqueue();
+    }
+
+    /// Queues the map for the next checkpoint (once; the checkpoint takes it off the queue).
+    pub fn enqueue(self: &Arc<Self>) {
+        if let Some(queue) = self.changes.get() {
+            if !self.queued.swap(true, Ordering::AcqRel) {
+                queue.push(self.clone());
+            }
+        }
     }
 
     /// Takes the tiles changed since the last call (the checkpoint's work list).
@@ -209,10 +227,11 @@ impl MapState {
         }
     }
 
-    /// Counts uploads merged.
-    pub fn count_uploads(&self, uploads: u64, last_seq: u64) {
+    /// Counts uploads merged (and queues the map: its checkpoint can advance).
+    pub fn count_uploads(self: &Arc<Self>, uploads: u64, last_seq: u64) {
         self.uploads.fetch_add(uploads, Ordering::Relaxed);
         self.last_seq.fetch_max(last_seq, Ordering::Release);
+        self.enqueue();
     }
 
     /// The cells of `keys` that exist.
@@ -265,12 +284,24 @@ impl TileSource for Snapshot<'_> {
     }
 }
 
+/// The maps changed since the checkpoint last looked: its whole work list, so that checkpoints
+/// cost nothing for maps that did not change.
+#[derive(Default)]
+pub struct ChangedMaps(Mutex<Vec<Arc<MapState>>>);
+
+impl ChangedMaps {
+    fn push(&self, map: Arc<MapState>) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(map);
+    }
+}
+
 /// All maps by name, and the quarantined ones (stored rows that did not decode at start) with
 /// the reason.
 #[derive(Default)]
 pub struct Registry {
     maps: RwLock<HashMap<String, Arc<MapState>>>,
     quarantined: RwLock<HashMap<String, String>>,
+    changed: Arc<ChangedMaps>,
 }
 
 impl Registry {
@@ -334,12 +365,27 @@ impl Registry {
         out
     }
 
-    /// Adds a map.
+    /// Adds a map; it is queued once, so the first checkpoint looks at it (recovery may have
+    /// replayed uploads into it, or its upload log may be due for compaction).
     pub fn insert(&self, map: Arc<MapState>) {
+        let _ = map.changes.set(self.changed.clone());
+        map.enqueue();
         self.maps
             .write()
             .unwrap_or_else(|e| e.into_inner())
             .insert(map.name.clone(), map);
+    }
+
+    /// Takes the maps queued since the last call, ordered by id. Each is off the queue before
+    /// its state is read, so a merge that follows queues it again.
+    pub fn take_changed(&self) -> Vec<Arc<MapState>> {
+        let mut maps =
+            std::mem::take(&mut *self.changed.0.lock().unwrap_or_else(|e| e.into_inner()));
+        for m in &maps {
+            m.queued.store(false, Ordering::Release);
+        }
+        maps.sort_by_key(|m| m.id);
+        maps
     }
 
     /// All maps, ordered by id.
