@@ -49,6 +49,20 @@ impl Pose2 {
         Ok(Self { x_m, y_m, yaw_rad })
     }
 
+    /// A pose read back from storage: every component finite and the coordinates in range, like
+    /// [`Pose2::new`], but a yaw of any size, so uploads stored before the yaw bound still
+    /// replay exactly as they merged.
+    pub fn stored(x_m: f64, y_m: f64, yaw_rad: f64) -> Result<Self, CoreError> {
+        Self::new(x_m, y_m, 0.0)?;
+        if !yaw_rad.is_finite() {
+            return Err(CoreError::PoseNotFinite {
+                field: "yaw_rad",
+                value: yaw_rad,
+            });
+        }
+        Ok(Self { x_m, y_m, yaw_rad })
+    }
+
     /// `(cos yaw, sin yaw)`, computed one way everywhere so merge and retrieval agree.
     #[inline]
     pub fn cos_sin(&self) -> (f64, f64) {
@@ -124,6 +138,10 @@ mod tests {
         assert!(yaw.to_string().contains("yaw_rad"), "{yaw}");
         assert!(Pose2::new(0.0, 0.0, -MAX_ABS_YAW_RAD).is_ok());
         assert!(Pose2::new(0.0, 0.0, MAX_ABS_YAW_RAD + 1e-9).is_err());
+        // Stored poses keep any finite yaw; the rest is checked as usual.
+        assert!(Pose2::stored(0.0, 0.0, 150.0).is_ok());
+        assert!(Pose2::stored(0.0, 0.0, f64::NAN).is_err());
+        assert!(Pose2::stored(2e8, 0.0, 0.0).is_err());
     }
 
     #[test]

@@ -80,7 +80,7 @@ fn main() {
                 let (x0, y0) = ((v % 8) as f64 * 375.0 - 1500.0, (v / 8) as f64 * 375.0 - 1500.0);
                 while Instant::now() < deadline {
                     let id = format!("v{v}-{n}");
-                    let pose = Pose2::new(x0 + (n % 200) as f64 * 1.5, y0, 0.3 + v as f64).unwrap();
+                    let pose = Pose2::new(x0 + (n % 200) as f64 * 1.5, y0, (0.3 + v as f64) % std::f64::consts::TAU).unwrap();
                     let up = Upload {
                         map: "bench",
                         vehicle_id: "bench",

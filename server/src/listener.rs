@@ -20,7 +20,7 @@ use hyper::body::Incoming;
 use hyper::server::conn::{http1, http2};
 use hyper::service::Service;
 use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::JoinSet;
 
@@ -215,14 +215,38 @@ pub async fn serve<S, B>(
                     drop(stream);
                     continue;
                 }
-                conns.spawn(connection(
-                    stream,
-                    service.clone(),
-                    protocol,
-                    limits,
-                    stats.clone(),
-                    shutdown.clone(),
-                ));
+                let (service, stats, shutdown) = (service.clone(), stats.clone(), shutdown.clone());
+                conns.spawn(async move {
+                    stats.open.fetch_add(1, Ordering::Relaxed);
+                    let _open = OpenGuard(stats.clone());
+                    // Without TCP_NODELAY, Nagle's algorithm holds small replies until the
+                    // peer's delayed ACK: about 40 ms per request-reply round trip.
+                    let _ = stream.set_nodelay(true);
+                    let activity = Arc::new(Activity::new());
+                    let svc = Tracked {
+                        inner: service,
+                        activity: activity.clone(),
+                    };
+                    let io = TokioIo::new(stream);
+                    match protocol {
+                        Protocol::Http1 => {
+                            let conn = http1::Builder::new()
+                                .timer(TokioTimer::new())
+                                .header_read_timeout(limits.handshake_timeout)
+                                .serve_connection(io, svc);
+                            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+                        }
+                        Protocol::Http2 => {
+                            let conn = http2::Builder::new(TokioExecutor::new())
+                                .timer(TokioTimer::new())
+                                .keep_alive_interval(limits.http2_keepalive)
+                                .keep_alive_timeout(limits.http2_keepalive)
+                                .max_concurrent_streams(256)
+                                .serve_connection(io, svc);
+                            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+                        }
+                    }
+                });
             }
         }
     }
@@ -255,55 +279,6 @@ struct OpenGuard(Arc<ConnStats>);
 impl Drop for OpenGuard {
     fn drop(&mut self) {
         self.0.open.fetch_sub(1, Ordering::Relaxed);
-    }
-}
-
-async fn connection<S, B>(
-    stream: TcpStream,
-    service: S,
-    protocol: Protocol,
-    limits: ConnLimits,
-    stats: Arc<ConnStats>,
-    shutdown: watch::Receiver<bool>,
-) where
-    S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
-        + Clone
-        + Send
-        + 'static,
-    S::Future: Send + 'static,
-    S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
-    B: hyper::body::Body + Send + 'static,
-    B::Data: Send,
-    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
-{
-    stats.open.fetch_add(1, Ordering::Relaxed);
-    let _open = OpenGuard(stats.clone());
-    // Without TCP_NODELAY, Nagle's algorithm holds small replies until the peer's delayed ACK:
-    // about 40 ms per request-reply round trip.
-    let _ = stream.set_nodelay(true);
-    let activity = Arc::new(Activity::new());
-    let svc = Tracked {
-        inner: service,
-        activity: activity.clone(),
-    };
-    let io = TokioIo::new(stream);
-    match protocol {
-        Protocol::Http1 => {
-            let conn = http1::Builder::new()
-                .timer(TokioTimer::new())
-                .header_read_timeout(limits.handshake_timeout)
-                .serve_connection(io, svc);
-            watch_connection(conn, &activity, limits, &stats, shutdown).await;
-        }
-        Protocol::Http2 => {
-            let conn = http2::Builder::new(TokioExecutor::new())
-                .timer(TokioTimer::new())
-                .keep_alive_interval(limits.http2_keepalive)
-                .keep_alive_timeout(limits.http2_keepalive)
-                .max_concurrent_streams(256)
-                .serve_connection(io, svc);
-            watch_connection(conn, &activity, limits, &stats, shutdown).await;
-        }
     }
 }
 

@@ -248,7 +248,7 @@ impl Store {
             .map(|row| {
                 let seq = row.try_get::<i64, _>(0)? as u64;
                 let corrupt = |what: String| ServerError::Corrupt(format!("upload {seq}: {what}"));
-                let pose = Pose2::new(row.try_get(1)?, row.try_get(2)?, row.try_get(3)?)
+                let pose = Pose2::stored(row.try_get(1)?, row.try_get(2)?, row.try_get(3)?)
                     .map_err(|e| corrupt(format!("stored pose: {e}")))?;
                 Ok(StoredUpload {
                     seq,

@@ -123,17 +123,17 @@ impl<'a> WriteTx<'a> {
     /// `COMMIT`. On success the connection goes back to the pool and the store is reported
     /// healthy; on failure it is closed (never reused) and the store reported failing.
     pub async fn commit(mut self) -> Result<(), TxError> {
-        let mut conn = self
-            .conn
-            .take()
-            .expect("an open transaction has its connection");
-        match conn.execute("COMMIT").await {
+        // The connection stays in `self` until COMMIT answered: if this future is dropped while
+        // waiting, `Drop` closes the connection instead of returning it to the pool.
+        let result = self.conn().execute("COMMIT").await;
+        match result {
             Ok(_) => {
                 self.health.committed(self.writer);
+                // Back to the pool: its transaction is closed.
+                drop(self.conn.take());
                 Ok(())
             }
             Err(e) => {
-                conn.close_on_drop();
                 self.health.failed(self.writer, &e.to_string());
                 Err(if is_disk_full(&e) {
                     TxError::CommitFull(e)
