@@ -149,8 +149,8 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
         &db,
         &["--handshake-timeout-s", "1", "--idle-timeout-s", "1.5"],
     );
-    // Many silent sockets and the two kinds of unfinished greeting.
-    let mut sockets: Vec<TcpStream> = (0..500).map(|_| open(server.grpc, b"")).collect();
+    // 2,000 silent sockets and the two kinds of unfinished greeting.
+    let mut sockets: Vec<TcpStream> = (0..2000).map(|_| open(server.grpc, b"")).collect();
     sockets.push(open(server.grpc, PREFACE));
     sockets.push(open(server.http, HALF_REQUEST));
     sockets.push(open(server.http, b""));
@@ -166,7 +166,7 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
         metric(
             &server,
             "hrmap_connections_closed_total{listener=\"grpc\",reason=\"handshake_timeout\"}"
-        ) >= 500
+        ) >= 2000
     );
 
     // A client that made a request and then went quiet is shut down after the idle timeout;
