@@ -34,6 +34,10 @@ pub enum ServerError {
     /// the server stops, so that a restart replays exactly what is on disk.
     #[error("commit outcome unknown, the server stops: {0}")]
     CommitUnknown(String),
+    /// The server stopped on a fatal condition (a commit of unknown outcome, a dead pipeline
+    /// task): a restart replays exactly what is on disk.
+    #[error("the server stopped: {0}")]
+    Fatal(String),
     /// The database file fails SQLite's integrity check.
     #[error("database '{url}' fails its integrity check (PRAGMA quick_check): {}", problems.join("; "))]
     Integrity {
@@ -105,6 +109,7 @@ impl ServerError {
             Self::ShuttingDown
             | Self::CommitFailed(_)
             | Self::CommitUnknown(_)
+            | Self::Fatal(_)
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
             Self::DiskReserve(_) | Self::TooManyMaps { .. } => tonic::Code::ResourceExhausted,
         }

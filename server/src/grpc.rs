@@ -158,75 +158,87 @@ impl MapServiceImpl {
             }),
         }
     }
+}
 
-    fn get_tiles(&self, req: v1::GetTilesRequest) -> Result<v1::GetTilesResponse> {
-        let map = self.registry.get(&req.map)?;
-        let keys: Vec<TileKey> = match req.selector {
-            Some(Selector::Pose(p)) => covering_tiles(&pose_from_wire(Some(&p))?),
-            Some(Selector::Tiles(list)) => {
-                if list.keys.len() > MAX_TILES_PER_REQUEST {
-                    return Err(ServerError::InvalidArgument(format!(
-                        "{} tiles requested; at most {MAX_TILES_PER_REQUEST} per request",
-                        list.keys.len()
-                    )));
-                }
-                list.keys.iter().map(TileKey::from).collect()
+/// GetTiles on the registry (blocking work: compression of changed tiles).
+fn get_tiles(registry: &Registry, req: v1::GetTilesRequest) -> Result<v1::GetTilesResponse> {
+    let map = registry.get(&req.map)?;
+    let keys: Vec<TileKey> = match req.selector {
+        Some(Selector::Pose(p)) => covering_tiles(&pose_from_wire(Some(&p))?),
+        Some(Selector::Tiles(list)) => {
+            if list.keys.len() > MAX_TILES_PER_REQUEST {
+                return Err(ServerError::InvalidArgument(format!(
+                    "{} tiles requested; at most {MAX_TILES_PER_REQUEST} per request",
+                    list.keys.len()
+                )));
             }
-            None => {
-                return Err(ServerError::InvalidArgument(
-                    "missing selector: give a pose or a tile list".into(),
-                ))
-            }
-        };
-        let have: HashMap<TileKey, u64> = req
-            .have
-            .iter()
-            .filter_map(|h| h.key.as_ref().map(|k| (TileKey::from(k), h.version)))
-            .collect();
-        let mut resp = v1::GetTilesResponse::default();
-        for key in keys {
-            let cell = map.tile(key);
-            let mut version = cell.as_ref().map_or(0, |c| c.version());
-            if let Some(c) = cell {
-                if version > 0 && have.get(&key) != Some(&version) {
-                    let (v, zstd) = c.zstd();
-                    version = v;
-                    resp.tiles.push(v1::Tile {
-                        key: Some(key.into()),
-                        version,
-                        data_zstd: zstd.as_ref().clone(),
-                    });
-                }
-            }
-            resp.versions.push(v1::TileVersion {
-                key: Some(key.into()),
-                version,
-            });
+            list.keys.iter().map(TileKey::from).collect()
         }
-        Ok(resp)
+        None => {
+            return Err(ServerError::InvalidArgument(
+                "missing selector: give a pose or a tile list".into(),
+            ))
+        }
+    };
+    let have: HashMap<TileKey, u64> = req
+        .have
+        .iter()
+        .filter_map(|h| h.key.as_ref().map(|k| (TileKey::from(k), h.version)))
+        .collect();
+    let mut resp = v1::GetTilesResponse::default();
+    for key in keys {
+        let cell = map.tile(key);
+        let mut version = cell.as_ref().map_or(0, |c| c.version());
+        if let Some(c) = cell {
+            if version > 0 && have.get(&key) != Some(&version) {
+                let (v, zstd) = c.zstd();
+                version = v;
+                resp.tiles.push(v1::Tile {
+                    key: Some(key.into()),
+                    version,
+                    data_zstd: zstd.as_ref().clone(),
+                });
+            }
+        }
+        resp.versions.push(v1::TileVersion {
+            key: Some(key.into()),
+            version,
+        });
     }
+    Ok(resp)
+}
 
-    fn get_region(&self, req: v1::GetRegionRequest) -> Result<v1::GetRegionResponse> {
-        let map = self.registry.get(&req.map)?;
-        let values = {
-            let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
-            let cells = map.cells(keys);
-            let snapshot = Snapshot::new(&cells);
-            read_region(
-                &snapshot,
-                req.i0,
-                req.j0,
-                req.width,
-                req.height,
-                map.policy.params.initial,
-            )?
-        };
-        Ok(v1::GetRegionResponse {
-            width: req.width,
-            height: req.height,
-            data_zstd: hrmap_core::compress(&values, 1),
-        })
-    }
+/// GetRegion on the registry (blocking work: reading and compressing the region).
+fn get_region(registry: &Registry, req: v1::GetRegionRequest) -> Result<v1::GetRegionResponse> {
+    let map = registry.get(&req.map)?;
+    let values = {
+        let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
+        let cells = map.cells(keys);
+        let snapshot = Snapshot::new(&cells);
+        read_region(
+            &snapshot,
+            req.i0,
+            req.j0,
+            req.width,
+            req.height,
+            map.policy.params.initial,
+        )?
+    };
+    Ok(v1::GetRegionResponse {
+        width: req.width,
+        height: req.height,
+        data_zstd: hrmap_core::compress(&values, 1),
+    })
+}
+
+/// Runs CPU-bound request work on tokio's blocking pool, so the handlers work on any runtime an
+/// embedder gives them (a current-thread one included) and never stall the I/O threads.
+async fn blocking<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T> + Send + 'static,
+) -> Result<T> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|e| ServerError::Serve(format!("request task failed: {e}")))?
 }
 
 #[tonic::async_trait]
@@ -297,8 +309,8 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetTilesRequest>,
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
-        let req = request.into_inner();
-        match tokio::task::block_in_place(|| MapServiceImpl::get_tiles(self, req)) {
+        let (registry, req) = (self.registry.clone(), request.into_inner());
+        match blocking(move || get_tiles(&registry, req)).await {
             Ok(r) => Ok(Response::new(r)),
             Err(e) => self.fail(e),
         }
@@ -308,9 +320,8 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetRegionRequest>,
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
-        let req = request.into_inner();
-        let result = tokio::task::block_in_place(|| MapServiceImpl::get_region(self, req));
-        match result {
+        let (registry, req) = (self.registry.clone(), request.into_inner());
+        match blocking(move || get_region(&registry, req)).await {
             Ok(r) => Ok(Response::new(r)),
             Err(e) => self.fail(e),
         }

@@ -65,12 +65,24 @@ impl Ingest {
             rx,
             merge_tx,
             config,
-            fatal,
+            fatal.clone(),
         ));
-        let merger = tokio::spawn(merge_loop(metrics, merged_seq, merge_rx, config));
+        let merger = tokio::spawn(merge_loop(
+            metrics,
+            merged_seq,
+            merge_rx,
+            config,
+            fatal.clone(),
+        ));
+        // A pipeline task that dies (a panic) stops the server: uploads would otherwise be
+        // answered UNAVAILABLE forever while it reports ready.
         let handle = tokio::spawn(async move {
-            let _ = committer.await;
-            let _ = merger.await;
+            if let Err(e) = committer.await {
+                fatal.raise(format!("the commit task died: {e}"));
+            }
+            if let Err(e) = merger.await {
+                fatal.raise(format!("the merge task died: {e}"));
+            }
         });
         (Self { tx }, handle)
     }
@@ -177,6 +189,7 @@ async fn merge_loop(
     merged_seq: Arc<AtomicU64>,
     mut rx: mpsc::Receiver<(Vec<Job>, Vec<Committed>)>,
     config: IngestConfig,
+    fatal: Fatal,
 ) {
     while let Some((batch, committed)) = rx.recv().await {
         let started = Instant::now();
@@ -193,9 +206,15 @@ async fn merge_loop(
                 });
             }
         }
-        tokio::task::spawn_blocking(move || merge_batch(&mut items, config.merge_workers))
-            .await
-            .expect("merge task panicked");
+        let merged =
+            tokio::task::spawn_blocking(move || merge_batch(&mut items, config.merge_workers))
+                .await;
+        if let Err(e) = merged {
+            // The batch is committed but its merge is unknown: only a restart (replay) makes
+            // the map in memory the map on disk again. Its uploads are not acknowledged.
+            fatal.raise(format!("a merge failed: {e}"));
+            return;
+        }
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());
         if let Some(max) = committed
             .iter()

@@ -95,8 +95,9 @@ pub struct BoundAddrs {
 /// still open is closed, every committed upload is merged and a final checkpoint is written.
 /// `on_ready` is called once recovery is done and both listeners serve.
 ///
-/// Returns an error without a final checkpoint when a commit's outcome became unknown (the map
-/// in memory may then differ from the one on disk; a restart replays the disk).
+/// Returns an error without a final checkpoint on a fatal condition: a commit whose outcome is
+/// unknown, or a pipeline task that died (the map in memory may then differ from the one on
+/// disk; a restart replays the disk).
 pub async fn run(
     config: Config,
     grpc_listener: TcpListener,
@@ -227,7 +228,7 @@ pub async fn run(
         grpc_task.abort();
         http_task.abort();
         let _ = checkpointer.await;
-        return Err(ServerError::CommitUnknown(reason));
+        return Err(ServerError::Fatal(reason));
     }
     tracing::info!(
         drain_timeout_s = config.drain_timeout.as_secs_f64(),

@@ -51,7 +51,10 @@ pub async fn load_map(
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        tokio::task::block_in_place(|| merge_batch(&mut items, workers));
+        // On the blocking pool: start-up works on any runtime (a current-thread one too).
+        tokio::task::spawn_blocking(move || merge_batch(&mut items, workers))
+            .await
+            .map_err(|e| ServerError::Serve(format!("replay merge failed: {e}")))?;
     }
     let counts = store.map_counts(row.id).await?;
     map.set_counts(counts.uploads, counts.last_seq);

@@ -394,3 +394,52 @@ async fn compacted_upload_log_keeps_the_map_and_idempotency() {
     assert_eq!(conn.get_map("m").await.unwrap().uploads, 20);
     server.stop().await.unwrap();
 }
+
+/// `hrmap_server::spawn` is documented for embedding: it must work on whatever runtime the
+/// embedder has, a current-thread one included (no `block_in_place` on any path: uploads,
+/// tiles, regions, the recovery replay at start).
+#[tokio::test(flavor = "current_thread")]
+async fn an_embedded_server_runs_on_a_current_thread_runtime() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = format!("sqlite://{}", dir.path().join("embed.db").display());
+    let raster = ones();
+    let pose = Pose2::new(5.0, -3.0, 0.7).unwrap();
+    let region = {
+        let server = hrmap_server::spawn(hrmap_server::Config::new(db.clone()))
+            .await
+            .unwrap();
+        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+        conn.create_map("m", &Policy::paper()).await.unwrap();
+        for n in 0..3 {
+            let id = format!("u{n}");
+            let up = Upload {
+                map: "m",
+                vehicle_id: "veh",
+                upload_id: &id,
+                timestamp_ns: 1,
+                pose,
+                raster: &raster,
+            };
+            conn.upload(&up, true).await.unwrap();
+        }
+        let tiles = conn
+            .get_tiles("m", &TileSelector::Pose(pose), &[])
+            .await
+            .unwrap();
+        assert!(!tiles.tiles.is_empty());
+        let region = conn.get_region("m", -100, -100, 200, 200).await.unwrap();
+        // Ends without a final checkpoint, so the next start replays the uploads.
+        server.abort();
+        region
+    };
+    let server = hrmap_server::spawn(hrmap_server::Config::new(db))
+        .await
+        .unwrap();
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    assert_eq!(
+        conn.get_region("m", -100, -100, 200, 200).await.unwrap(),
+        region
+    );
+    assert_eq!(conn.get_map("m").await.unwrap().uploads, 3);
+    server.stop().await.unwrap();
+}
