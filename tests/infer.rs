@@ -34,10 +34,7 @@ fn scores(p: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn infer_follows_the_map_and_inspect_checks_the_contract() {
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        eprintln!("skipped: ORT_DYLIB_PATH is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
-        return;
-    }
+    hrmap_e2e::require_onnx_runtime();
     let tiny = model_dir().join("hrmapnet-tiny.onnx");
     let tiny = tiny.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -239,10 +236,7 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
     use hrmap_client::{DriveConfig, MapConnection, Vehicle};
     use hrmap_core::PolicyKind;
 
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        eprintln!("skipped: ORT_DYLIB_PATH is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
-        return;
-    }
+    hrmap_e2e::require_onnx_runtime();
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("loop.db"), &[]);
     let rt = runtime();

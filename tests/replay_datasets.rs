@@ -211,10 +211,7 @@ fn nuscenes_scenes_replay_by_split_and_name() {
 
 #[test]
 fn a_model_perceives_in_the_replay() {
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        eprintln!("skipped: ORT_DYLIB_PATH is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
-        return;
-    }
+    hrmap_e2e::require_onnx_runtime();
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("replay.db"), &[]);
     let url = server.url();

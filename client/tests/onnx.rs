@@ -14,12 +14,18 @@ fn model_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../model")
 }
 
-fn have_runtime() -> bool {
-    if std::env::var_os(ORT_DYLIB_ENV).is_none() {
-        eprintln!("skipped: {ORT_DYLIB_ENV} is not set (export ORT_DYLIB_PATH=$(scripts/ort-lib))");
-        return false;
-    }
-    true
+/// These tests need ONNX Runtime's library; without it they fail saying how to get it
+/// (`scripts/test` sets it), never pass without running.
+fn require_runtime() {
+    assert!(
+        std::env::var_os(ORT_DYLIB_ENV).is_some(),
+        "{ORT_DYLIB_ENV} is not set: export ORT_DYLIB_PATH=$(scripts/ort-lib)"
+    );
+}
+
+/// Whether this machine has an NVIDIA GPU (its device node).
+fn cuda_device_present() -> bool {
+    std::path::Path::new("/dev/nvidia0").exists()
 }
 
 fn load(name: &str) -> npy::NpyArray {
@@ -33,9 +39,7 @@ fn load(name: &str) -> npy::NpyArray {
 
 #[test]
 fn the_tiny_model_matches_python_onnx_runtime() {
-    if !have_runtime() {
-        return;
-    }
+    require_runtime();
     let mut model = OnnxPerception::load(
         &model_dir().join("hrmapnet-tiny.onnx"),
         OnnxOptions::default(),
@@ -97,9 +101,7 @@ fn the_default_rig_is_the_model_s_synthetic_rig() {
 
 #[test]
 fn a_model_that_breaks_the_contract_is_rejected_with_every_problem() {
-    if !have_runtime() {
-        return;
-    }
+    require_runtime();
     let path = model_dir().join("testdata/bad-contract.onnx");
     let err = match OnnxPerception::load(&path, OnnxOptions::default()) {
         Err(e) => e,
@@ -127,10 +129,13 @@ fn a_model_that_breaks_the_contract_is_rejected_with_every_problem() {
 }
 
 #[test]
-fn cuda_asked_for_on_this_machine_falls_back_to_cpu_with_the_reason() {
-    if !have_runtime() {
-        return;
-    }
+fn cuda_asked_for_without_a_gpu_falls_back_to_cpu_with_the_reason() {
+    require_runtime();
+    assert!(
+        !cuda_device_present(),
+        "this machine has a GPU: the fallback cannot be shown here; \
+         cuda_runs_on_the_gpu (run with --ignored) is the test for it"
+    );
     let options = OnnxOptions {
         execution: Execution::Cuda { device_id: 0 },
         ..OnnxOptions::default()
@@ -149,10 +154,59 @@ fn cuda_asked_for_on_this_machine_falls_back_to_cpu_with_the_reason() {
 }
 
 #[test]
+#[ignore = "needs an NVIDIA GPU, --features cuda and ORT_DYLIB_PATH at the onnxruntime-gpu \
+            library with CUDA and cuDNN on LD_LIBRARY_PATH (scripts/gpu-check runs it)"]
+fn cuda_runs_on_the_gpu() {
+    require_runtime();
+    assert!(cuda_device_present(), "no NVIDIA GPU (/dev/nvidia0)");
+    let cuda = OnnxOptions {
+        execution: Execution::Cuda { device_id: 0 },
+        ..OnnxOptions::default()
+    };
+    let mut gpu = OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), cuda).unwrap();
+    assert_eq!(
+        gpu.provider(),
+        "CUDA",
+        "fell back: {:?}",
+        gpu.fallback_reason()
+    );
+    // The reference inputs on the GPU give Python ONNX Runtime's outputs (GPU tolerance).
+    let frame = CameraFrame::new(
+        2,
+        64,
+        128,
+        load("images").to_f32().unwrap(),
+        load("ego2img").to_f32().unwrap(),
+    )
+    .unwrap();
+    let mask: Vec<bool> = load("prior_mask").data.iter().map(|&b| b != 0).collect();
+    let (scores, points) = gpu
+        .run_raw(
+            &frame,
+            &load("local_map").to_f32().unwrap(),
+            &load("prior_pos").to_i64().unwrap(),
+            &load("prior_label").to_f32().unwrap(),
+            &mask,
+        )
+        .unwrap();
+    let close = |got: &[f32], want: &[f32]| {
+        assert_eq!(got.len(), want.len());
+        assert!(!got.is_empty());
+        got.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-3)
+    };
+    assert!(
+        close(scores, &load("scores").to_f32().unwrap()),
+        "scores differ"
+    );
+    assert!(
+        close(points, &load("points").to_f32().unwrap()),
+        "points differ"
+    );
+}
+
+#[test]
 fn bad_options_and_files_are_clear_errors() {
-    if !have_runtime() {
-        return;
-    }
+    require_runtime();
     let bad = OnnxOptions {
         score_threshold: f32::NAN,
         ..OnnxOptions::default()

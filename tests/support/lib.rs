@@ -217,6 +217,15 @@ fn dechunk(mut data: &[u8]) -> Vec<u8> {
     out
 }
 
+/// Fails the calling test unless ONNX Runtime's library is set (`scripts/test` sets it): a test
+/// that needs it never passes without running.
+pub fn require_onnx_runtime() {
+    assert!(
+        std::env::var_os("ORT_DYLIB_PATH").is_some(),
+        "ORT_DYLIB_PATH is not set: export ORT_DYLIB_PATH=$(scripts/ort-lib)"
+    );
+}
+
 /// A two-worker multi-threaded runtime for tests that drive vehicles (the machine's cores).
 pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
