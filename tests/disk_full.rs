@@ -252,3 +252,57 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     check_after_restart(&server, &sent).await;
     server.terminate();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_default_reserve_refuses_uploads_before_a_small_disk_is_full() {
+    // No reserve given: on an 8 MiB volume it is 5 % (0.4 MiB), so uploads are acknowledged
+    // up to near the end and then refused with a clear status.
+    let fs = Tmpfs::mount(8);
+    let db = fs.path().join("full.db");
+    let server = ServerProcess::start(&db, &[]);
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    conn.create_map("full", &Policy::paper()).await.unwrap();
+    let pose = |n: usize| Pose2::new(10.0 + (n % 7) as f64, -3.0, 0.1).unwrap();
+    let mut sent = Vec::new();
+    let mut refused_by_reserve = 0;
+    for n in 0..4000 {
+        let mut s = Sent::new(n, pose(n), 500);
+        match s.send(&mut conn, false).await {
+            Ok((seq, _)) => s.acked = Some(seq),
+            Err(e) => {
+                let code = status_code(&e);
+                assert!(
+                    matches!(
+                        code,
+                        Some(tonic::Code::ResourceExhausted | tonic::Code::Unavailable)
+                    ),
+                    "{e}"
+                );
+                if code == Some(tonic::Code::ResourceExhausted) {
+                    assert!(e.to_string().contains("reserve"), "{e}");
+                    refused_by_reserve += 1;
+                }
+            }
+        }
+        sent.push(s);
+        if refused_by_reserve >= 5 {
+            break;
+        }
+    }
+    let acked = sent.iter().filter(|s| s.acked.is_some()).count();
+    assert!(refused_by_reserve >= 5, "the reserve never refused");
+    assert!(acked > 300, "only {acked} uploads before the reserve");
+    let body = wait_readyz(&server, 503, Duration::from_secs(2));
+    assert!(body.contains("reserve"), "{body}");
+    // More space: ready again without a restart, uploads acknowledged.
+    fs.resize(64);
+    wait_readyz(&server, 200, Duration::from_secs(5));
+    let mut more = Sent::new(9000, pose(9000), 500);
+    more.acked = Some(more.send(&mut conn, false).await.unwrap().0);
+    sent.push(more);
+    drop(conn);
+    server.kill9();
+    let server = ServerProcess::start(&db, &[]);
+    check_after_restart(&server, &sent).await;
+    server.terminate();
+}

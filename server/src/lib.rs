@@ -53,8 +53,8 @@ pub struct Config {
     /// stay, so idempotency holds); off by default so the log can rebuild a map.
     pub compact_upload_log: bool,
     /// Uploads are refused (RESOURCE_EXHAUSTED) while the database's file system has fewer
-    /// free bytes than this.
-    pub disk_reserve_bytes: u64,
+    /// free bytes than this. None: 64 MiB, or 5 % of the file system when that is less.
+    pub disk_reserve_bytes: Option<u64>,
     /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
     pub max_maps: usize,
     /// How long a shutdown waits for requests in flight before it closes every connection.
@@ -73,7 +73,7 @@ impl Config {
             max_batch: 512,
             merge_workers: 0,
             compact_upload_log: false,
-            disk_reserve_bytes: 64 << 20,
+            disk_reserve_bytes: None,
             max_maps: 10_000,
             drain_timeout: Duration::from_secs(10),
             connections: ConnLimits::default(),

@@ -44,9 +44,9 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         drain_timeout_s: f64,
         /// Refuse uploads (RESOURCE_EXHAUSTED) while the database's file system has fewer than
-        /// this many MiB free.
-        #[arg(long, default_value_t = 64)]
-        disk_reserve_mb: u64,
+        /// this many MiB free [default: 64, or 5 % of the file system when that is less].
+        #[arg(long)]
+        disk_reserve_mb: Option<u64>,
         /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
         #[arg(long, default_value_t = 10_000)]
         max_maps: usize,
@@ -126,7 +126,7 @@ async fn serve() -> anyhow::Result<()> {
     config.max_batch = max_batch;
     config.compact_upload_log = compact_upload_log;
     config.drain_timeout = drain_timeout;
-    config.disk_reserve_bytes = disk_reserve_mb.saturating_mul(1 << 20);
+    config.disk_reserve_bytes = disk_reserve_mb.map(|mb| mb.saturating_mul(1 << 20));
     config.max_maps = max_maps;
     config.connections.handshake_timeout = handshake_timeout;
     config.connections.idle_timeout = idle_timeout;

@@ -367,7 +367,9 @@ async fn compacted_upload_log_keeps_the_map_and_idempotency() {
             before = conn.get_region("m", -200, -100, 400, 200).await.unwrap();
         }
         server.stop().await.unwrap();
-        let store = hrmap_server::store::Store::open(&db, 0).await.unwrap();
+        let store = hrmap_server::store::Store::open(&db, Some(0))
+            .await
+            .unwrap();
         let (rows, bytes) = store.upload_log_size().await.unwrap();
         store.close().await;
         assert_eq!(rows, 20);

@@ -274,7 +274,7 @@ fn new_upload(map_id: i64, id: &str, x_m: f64, raster: &LocalRaster) -> NewUploa
 async fn repeats_inside_one_group_commit_are_duplicates_or_conflicts() {
     let dir = tempfile::tempdir().unwrap();
     let url = format!("sqlite://{}", dir.path().join("batch.db").display());
-    let store = Store::open(&url, 0).await.unwrap();
+    let store = Store::open(&url, Some(0)).await.unwrap();
     let map = store.create_map("m", &Policy::paper()).await.unwrap();
     let raster = ones();
     let a = new_upload(map.id, "a", 1.0, &raster);

@@ -83,46 +83,60 @@ impl StoreHealth {
     }
 }
 
+/// The reserve when none is given: 64 MiB, or 5 % of the file system when that is less (a small
+/// volume still takes uploads up to near its end, a large one keeps 64 MiB).
+pub const DEFAULT_RESERVE_BYTES: u64 = 64 << 20;
+
 /// Free space of the file system holding the database, against a reserve.
 #[derive(Debug)]
 pub struct DiskSpace {
     /// The database file's directory (None for an in-memory database).
     dir: Option<PathBuf>,
-    /// Uploads are refused while fewer bytes than this are free.
-    reserve_bytes: u64,
+    /// Uploads are refused while fewer bytes than this are free; None: the default rule.
+    reserve: Option<u64>,
 }
 
 impl DiskSpace {
-    /// Watches the directory of the SQLite file at `path` (None: nothing to watch).
-    pub fn new(path: Option<PathBuf>, reserve_bytes: u64) -> Self {
+    /// Watches the directory of the SQLite file at `path` (None: nothing to watch) against
+    /// `reserve` bytes (None: [`DEFAULT_RESERVE_BYTES`] or 5 % of the file system, the less).
+    pub fn new(path: Option<PathBuf>, reserve: Option<u64>) -> Self {
         let dir = path.map(|p| match p.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),
         });
-        Self { dir, reserve_bytes }
+        Self { dir, reserve }
+    }
+
+    fn statvfs(&self) -> Option<rustix::fs::StatVfs> {
+        rustix::fs::statvfs(self.dir.as_ref()?).ok()
     }
 
     /// Bytes available to the server on the database's file system (None when there is no file
     /// or it cannot be asked).
     pub fn free_bytes(&self) -> Option<u64> {
-        let dir = self.dir.as_ref()?;
-        let st = rustix::fs::statvfs(dir).ok()?;
+        let st = self.statvfs()?;
         Some(st.f_bavail.saturating_mul(st.f_frsize))
     }
 
-    /// The reserve, bytes.
+    /// The reserve in force, bytes.
     pub fn reserve_bytes(&self) -> u64 {
-        self.reserve_bytes
+        self.reserve.unwrap_or_else(|| {
+            let total = self
+                .statvfs()
+                .map_or(u64::MAX, |st| st.f_blocks.saturating_mul(st.f_frsize));
+            DEFAULT_RESERVE_BYTES.min(total / 20)
+        })
     }
 
     /// `Err(message)` when the free space is below the reserve.
     pub fn check_reserve(&self) -> Result<(), String> {
+        let reserve = self.reserve_bytes();
         match self.free_bytes() {
-            Some(free) if free < self.reserve_bytes => Err(format!(
-                "the database's disk has {:.1} MiB free, below the reserve of {:.1} MiB \
+            Some(free) if free < reserve => Err(format!(
+                "the database's disk has {:.2} MiB free, below the reserve of {:.2} MiB \
                  (--disk-reserve-mb)",
                 free as f64 / MIB,
-                self.reserve_bytes as f64 / MIB
+                reserve as f64 / MIB
             )),
             _ => Ok(()),
         }
@@ -156,12 +170,15 @@ mod tests {
     fn the_reserve_compares_with_the_free_space() {
         let dir = tempfile::tempdir().unwrap();
         let db = dir.path().join("x.db");
-        let none = DiskSpace::new(Some(db.clone()), 0);
+        let none = DiskSpace::new(Some(db.clone()), Some(0));
         assert!(none.free_bytes().is_some_and(|b| b > 0));
         assert!(none.check_reserve().is_ok());
-        let huge = DiskSpace::new(Some(db), u64::MAX);
+        let huge = DiskSpace::new(Some(db.clone()), Some(u64::MAX));
         let msg = huge.check_reserve().unwrap_err();
         assert!(msg.contains("below the reserve"), "{msg}");
-        assert_eq!(DiskSpace::new(None, u64::MAX).free_bytes(), None);
+        assert_eq!(DiskSpace::new(None, Some(u64::MAX)).free_bytes(), None);
+        // The default: 64 MiB, or 5 % of the file system when less.
+        let auto = DiskSpace::new(Some(db), None).reserve_bytes();
+        assert!(auto > 0 && auto <= DEFAULT_RESERVE_BYTES, "{auto}");
     }
 }

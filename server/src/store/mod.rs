@@ -22,7 +22,7 @@ use sqlx::Row;
 
 use crate::error::{Result, ServerError};
 
-pub use health::{DiskSpace, StoreHealth, Writer};
+pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
 
@@ -66,8 +66,8 @@ pub struct Store {
 impl Store {
     /// Opens (creating if missing) the database at `url` (`sqlite://PATH`), checks its integrity
     /// (`PRAGMA quick_check`) and migrates it. Uploads are refused while the file system has
-    /// fewer than `disk_reserve_bytes` free.
-    pub async fn open(url: &str, disk_reserve_bytes: u64) -> Result<Self> {
+    /// fewer than `disk_reserve_bytes` free (None: the default rule of [`DiskSpace`]).
+    pub async fn open(url: &str, disk_reserve_bytes: Option<u64>) -> Result<Self> {
         if !url.starts_with("sqlite:") {
             return Err(ServerError::InvalidArgument(format!(
                 "unsupported database URL '{url}': use sqlite://PATH"
