@@ -220,7 +220,8 @@ impl MapConnection {
         })
     }
 
-    /// Sends a raw upload request (for tests of the server's validation).
+    /// Sends a wire upload request as given, without the client's own checks: for tools and
+    /// tests that must send what [`MapConnection::upload`] would not build.
     pub async fn upload_raw(&mut self, req: v1::UploadRequest) -> Result<UploadAck> {
         let r = self.inner.upload(req).await?.into_inner();
         Ok(UploadAck {

@@ -4,6 +4,7 @@ use hrmap_core::CoreError;
 
 /// Everything the client can fail with.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ClientError {
     /// The server URL is malformed or the connection failed.
     #[error("cannot connect to {url}: {reason}")]

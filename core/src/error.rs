@@ -2,6 +2,7 @@
 
 /// Everything that can be wrong with input to the core.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum CoreError {
     /// A buffer has the wrong length.
     #[error("{what} must be {expected} bytes, got {got}")]

@@ -1,7 +1,9 @@
 //! Merge policies (normative): the paper's S+/S- counter and the official HRMapNet rule.
 //!
 //! Every parameter is stored with a map; a policy compiles to a [`MergeLut`] so the merge kernel
-//! is a table lookup whatever the rule.
+//! applies the same few saturating byte operations (floor, add, subtract, clamp) whatever the
+//! rule; the compiled form also holds the rule as a 256-entry table per local bit, the
+//! reference those operations are checked against.
 
 use crate::CoreError;
 

@@ -6,6 +6,7 @@ use crate::v1;
 
 /// A wire message that does not convert to a domain value.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ConvertError {
     /// A required field is absent.
     #[error("missing field '{0}'")]

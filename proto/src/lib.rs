@@ -1,5 +1,6 @@
-//! The HRMap v1 gRPC API: generated tonic/prost types, and every conversion between them and
-//! the core's domain types. Generated types stop here; domain code sees core types.
+//! The HRMap v1 gRPC API: generated tonic/prost types, and the conversions of poses, tile keys,
+//! policies and timestamps between them and the core's domain types, each with a precise error.
+//! (The server and the client still build the other messages themselves.)
 
 #![allow(missing_docs)]
 
