@@ -63,6 +63,6 @@ pub use error::{ClientError, Result};
 pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
 pub use perception::{Perception, PerceptionError};
 pub use poses::{parse_poses, read_poses};
-pub use retry::{upload_with_retry, RetryPolicy};
+pub use retry::{upload_with_retry, Backoff, RetryPolicy};
 pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};
 pub use vectors::{parse_vectors, read_vectors};

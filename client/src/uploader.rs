@@ -22,6 +22,7 @@ use tokio::task::JoinHandle;
 
 use crate::connection::MapConnection;
 use crate::error::{ClientError, Result};
+use crate::retry::Backoff;
 
 /// An upload encoded for the wire (bit-packed, optionally zstd-compressed), ready to queue.
 #[derive(Debug, Clone)]
@@ -76,7 +77,8 @@ impl EncodedUpload {
 pub struct UploadQueueConfig {
     /// Uploads queued at most (besides the one being sent).
     pub capacity: usize,
-    /// Wait before the first retry; doubles on every failure.
+    /// Nominal wait before the first retry; doubles on every failure, each wait jittered
+    /// ([`crate::retry::Backoff`]) so a fleet does not retry in lockstep.
     pub initial_backoff: Duration,
     /// Longest wait between retries.
     pub max_backoff: Duration,
@@ -313,7 +315,7 @@ async fn send_with_retries(
     shared: &Shared,
     upload: EncodedUpload,
 ) {
-    let mut backoff = config.initial_backoff;
+    let mut backoff = Backoff::new(config.initial_backoff, config.max_backoff);
     loop {
         let attempt = tokio::time::timeout(
             config.attempt_timeout,
@@ -339,22 +341,19 @@ async fn send_with_retries(
             Ok(Err(e)) => e.to_string(),
             Err(_) => format!("no answer within {:?}", config.attempt_timeout),
         };
-        let wait = {
+        let wait = backoff.next_delay();
+        {
             let mut st = shared.lock();
             st.last_error = Some(format!("upload {}: {error}", upload.upload_id()));
             match st.deadline {
-                Some(d) if Instant::now() + backoff >= d => {
+                Some(d) if Instant::now() + wait >= d => {
                     st.stats.abandoned += 1;
                     return;
                 }
-                _ => {
-                    st.stats.retries += 1;
-                    backoff
-                }
+                _ => st.stats.retries += 1,
             }
-        };
+        }
         tokio::time::sleep(wait).await;
-        backoff = (backoff * 2).min(config.max_backoff);
     }
 }
 
