@@ -86,9 +86,14 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
             .collect();
         assert!(s.windows(2).all(|w| w[0] >= w[1]), "highest score first");
     }
-    // The default threshold (0.4) runs too (a random model scores low: few or no elements).
+    // The default threshold (0.4) keeps exactly the pairs of the threshold-0 run above it (a
+    // random model scores low: few or none, so the count, not an `all`, is what is checked).
     let default = infer("default.json", &[]);
-    assert!(scores(&default).iter().all(|&s| s > 0.4));
+    let mut kept = scores(&default);
+    let mut expected: Vec<f64> = scores(&before).into_iter().filter(|&s| s > 0.4).collect();
+    kept.sort_by(f64::total_cmp);
+    expected.sort_by(f64::total_cmp);
+    assert_eq!(kept, expected);
 
     // The server's map changes: so do the predictions.
     hrmap_ok(&[

@@ -224,9 +224,39 @@ mod tests {
         let mut bytes = encode(&[2, 2], Dtype::U8, &[0; 4]);
         bytes.pop();
         assert!(parse(p, &bytes).is_err());
-        let f32 = String::from_utf8(encode(&[1], Dtype::U8, &[0]))
-            .unwrap_or_default()
-            .replace("|u1", "<f4");
-        assert!(parse(p, f32.as_bytes()).is_err());
+        // An unsupported dtype (float64, big-endian int64) is refused by name. (The header is
+        // edited as bytes: the magic string is not UTF-8.)
+        let with_descr = |bytes: Vec<u8>, from: &str, to: &str| -> Vec<u8> {
+            let at = bytes
+                .windows(from.len())
+                .position(|w| w == from.as_bytes())
+                .expect("descr in the header");
+            [&bytes[..at], to.as_bytes(), &bytes[at + from.len()..]].concat()
+        };
+        for descr in ["<f8", ">i8"] {
+            let bytes = with_descr(encode(&[1], Dtype::I64, &[0; 8]), "<i8", descr);
+            let e = parse(p, &bytes).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("dtype '{descr}' is not supported")),
+                "{e}"
+            );
+        }
+        // A supported dtype whose data is short of the shape is refused too.
+        let short = with_descr(encode(&[1], Dtype::U8, &[0]), "|u1", "<f4");
+        let e = parse(p, &short).unwrap_err().to_string();
+        assert!(!e.contains("magic") && !e.contains("dtype"), "{e}");
+    }
+
+    #[test]
+    fn float32_and_bool_arrays_read_as_their_dtype() {
+        let values = [1.5f32, -2.0, 0.25];
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let a = parse(Path::new("f.npy"), &encode(&[3], Dtype::F32, &bytes)).unwrap();
+        assert_eq!(a.dtype, Dtype::F32);
+        assert_eq!(a.to_f32().unwrap(), values);
+        assert_eq!(a.to_i64(), None);
+        let b = parse(Path::new("b.npy"), &encode(&[2], Dtype::Bool, &[1, 0])).unwrap();
+        assert_eq!(b.dtype, Dtype::Bool);
+        assert_eq!(b.data, [1, 0]);
     }
 }
