@@ -37,20 +37,8 @@ fn load(name: &str) -> npy::NpyArray {
     .unwrap()
 }
 
-#[test]
-fn the_tiny_model_matches_python_onnx_runtime() {
-    require_runtime();
-    let mut model = OnnxPerception::load(
-        &model_dir().join("hrmapnet-tiny.onnx"),
-        OnnxOptions::default(),
-    )
-    .unwrap();
-    let spec = model.spec();
-    assert_eq!(
-        (spec.num_cams, spec.image_h, spec.image_w, spec.prior_cells),
-        (2, 64, 128, 5000)
-    );
-    assert_eq!(model.provider(), "CPU");
+/// Runs the model on the reference inputs `model/testdata/tiny-io` holds: `(scores, points)`.
+fn run_reference(model: &mut OnnxPerception) -> (Vec<f32>, Vec<f32>) {
     let frame = CameraFrame::new(
         2,
         64,
@@ -69,6 +57,24 @@ fn the_tiny_model_matches_python_onnx_runtime() {
             &mask,
         )
         .unwrap();
+    (scores.to_vec(), points.to_vec())
+}
+
+#[test]
+fn the_tiny_model_matches_python_onnx_runtime() {
+    require_runtime();
+    let mut model = OnnxPerception::load(
+        &model_dir().join("hrmapnet-tiny.onnx"),
+        OnnxOptions::default(),
+    )
+    .unwrap();
+    let spec = model.spec();
+    assert_eq!(
+        (spec.num_cams, spec.image_h, spec.image_w, spec.prior_cells),
+        (2, 64, 128, 5000)
+    );
+    assert_eq!(model.provider(), "CPU");
+    let (scores, points) = run_reference(&mut model);
     let want_scores = load("scores");
     let want_points = load("points");
     assert_eq!(want_scores.shape, vec![1, 10, 3]);
@@ -80,8 +86,8 @@ fn the_tiny_model_matches_python_onnx_runtime() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0f32, f32::max)
     };
-    let ds = max_diff(scores, &want_scores.to_f32().unwrap());
-    let dp = max_diff(points, &want_points.to_f32().unwrap());
+    let ds = max_diff(&scores, &want_scores.to_f32().unwrap());
+    let dp = max_diff(&points, &want_points.to_f32().unwrap());
     assert!(ds <= 1e-5 && dp <= 1e-5, "scores {ds}, points {dp}");
 }
 
@@ -171,35 +177,18 @@ fn cuda_runs_on_the_gpu() {
         gpu.fallback_reason()
     );
     // The reference inputs on the GPU give Python ONNX Runtime's outputs (GPU tolerance).
-    let frame = CameraFrame::new(
-        2,
-        64,
-        128,
-        load("images").to_f32().unwrap(),
-        load("ego2img").to_f32().unwrap(),
-    )
-    .unwrap();
-    let mask: Vec<bool> = load("prior_mask").data.iter().map(|&b| b != 0).collect();
-    let (scores, points) = gpu
-        .run_raw(
-            &frame,
-            &load("local_map").to_f32().unwrap(),
-            &load("prior_pos").to_i64().unwrap(),
-            &load("prior_label").to_f32().unwrap(),
-            &mask,
-        )
-        .unwrap();
+    let (scores, points) = run_reference(&mut gpu);
     let close = |got: &[f32], want: &[f32]| {
         assert_eq!(got.len(), want.len());
         assert!(!got.is_empty());
         got.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-3)
     };
     assert!(
-        close(scores, &load("scores").to_f32().unwrap()),
+        close(&scores, &load("scores").to_f32().unwrap()),
         "scores differ"
     );
     assert!(
-        close(points, &load("points").to_f32().unwrap()),
+        close(&points, &load("points").to_f32().unwrap()),
         "points differ"
     );
 }
