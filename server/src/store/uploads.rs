@@ -148,7 +148,8 @@ impl Store {
     /// raster are the same, a [`Committed::Conflict`] otherwise.
     pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
         let mut tx = self.write_tx(Writer::Requests).await?;
-        let mut out: Vec<Option<Committed>> = vec![None; batch.len()];
+        // The seq of each first occurrence this batch stores.
+        let mut new_seq: Vec<Option<u64>> = vec![None; batch.len()];
         let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
         for (n, u) in batch.iter().enumerate() {
             first_of
@@ -183,14 +184,14 @@ impl Store {
             for row in rows {
                 let key: (i64, String) = (row.get(0), row.get(1));
                 if let Some(&n) = first_of.get(&(key.0, key.1.as_str())) {
-                    out[n] = Some(Committed::New(row.get::<i64, _>(2) as u64));
+                    new_seq[n] = Some(row.get::<i64, _>(2) as u64);
                 }
             }
         }
         // Ids stored before this batch: the original's sequence number and content.
         let mut stored = HashMap::new();
         for &n in &order {
-            if out[n].is_none() {
+            if new_seq[n].is_none() {
                 let u = batch[n];
                 let row = sqlx::query(
                     "SELECT seq, x_m, y_m, yaw_rad, raster_sha256, raster, raster_zstd \
@@ -204,10 +205,10 @@ impl Store {
                 stored.insert(n, row);
             }
         }
-        tx.commit().await?;
         // Every occurrence is compared with the original: the stored row, or the first
-        // occurrence when this batch stores it.
-        batch
+        // occurrence when this batch stores it. Before the commit, so that a stored row that
+        // does not decode fails the batch with nothing written.
+        let outcomes = batch
             .iter()
             .enumerate()
             .map(|(n, u)| {
@@ -220,9 +221,7 @@ impl Store {
                         Committed::Conflict(seq)
                     });
                 }
-                let seq = out[first]
-                    .expect("a first occurrence not stored before is new")
-                    .seq();
+                let seq = new_seq[first].expect("a first occurrence not stored before is new");
                 Ok(if first == n {
                     Committed::New(seq)
                 } else if u.same_content(batch[first]) {
@@ -231,7 +230,9 @@ impl Store {
                     Committed::Conflict(seq)
                 })
             })
-            .collect()
+            .collect::<Result<Vec<_>>>()?;
+        tx.commit().await?;
+        Ok(outcomes)
     }
 
     /// Uploads of a map after `seq`, in commit order.
