@@ -292,30 +292,37 @@ async fn watch_connection<C: Graceful>(
     mut shutdown: watch::Receiver<bool>,
 ) {
     let mut conn = std::pin::pin!(conn);
-    // Since when the connection was asked to finish (shutdown or idle).
-    let mut closing: Option<Instant> = None;
+    // At shutdown the connection has until the drain timeout (enforced by `serve`).
+    let mut draining = false;
+    // Since when an idle connection was asked to finish.
+    let mut idle_closing: Option<Instant> = None;
     loop {
-        let now = Instant::now();
-        let deadline = if let Some(since) = closing {
-            // A peer that ignores the request to finish is dropped after the handshake time
-            // (at shutdown, the drain timeout may close it sooner).
-            since + limits.handshake_timeout
-        } else if activity.requests.load(Ordering::Acquire) == 0 {
-            activity.started + limits.handshake_timeout
+        let no_request = activity.requests.load(Ordering::Acquire) == 0;
+        let deadline = if draining {
+            // Only a connection that never brought a request keeps its handshake deadline.
+            no_request.then_some(activity.started + limits.handshake_timeout)
+        } else if let Some(since) = idle_closing {
+            // A peer that ignores the request to finish is dropped after the handshake time.
+            Some(since + limits.handshake_timeout)
+        } else if no_request {
+            Some(activity.started + limits.handshake_timeout)
         } else if activity.in_flight.load(Ordering::Acquire) == 0 {
-            activity.last() + limits.idle_timeout
+            Some(activity.last() + limits.idle_timeout)
         } else {
-            now + limits.idle_timeout
+            Some(Instant::now() + limits.idle_timeout)
         };
+        let wake = deadline.unwrap_or_else(Instant::now);
         tokio::select! {
             _ = conn.as_mut() => return,
-            _ = stopped(&mut shutdown), if closing.is_none() => {
-                conn.as_mut().shut_down();
-                closing = Some(Instant::now());
+            _ = stopped(&mut shutdown), if !draining => {
+                if idle_closing.is_none() {
+                    conn.as_mut().shut_down();
+                }
+                draining = true;
             }
-            _ = tokio::time::sleep_until(deadline.into()) => {
+            _ = tokio::time::sleep_until(wake.into()), if deadline.is_some() => {
                 let now = Instant::now();
-                if closing.is_some() {
+                if idle_closing.is_some() && !draining {
                     return;
                 }
                 if activity.requests.load(Ordering::Acquire) == 0 {
@@ -328,7 +335,7 @@ async fn watch_connection<C: Graceful>(
                 {
                     stats.idle_closed.fetch_add(1, Ordering::Relaxed);
                     conn.as_mut().shut_down();
-                    closing = Some(now);
+                    idle_closing = Some(now);
                 }
             }
         }
