@@ -185,7 +185,6 @@ pub async fn run(
         shutdown.await;
         let _ = shutdown_tx.send(true);
     });
-    let (close_tx, close_rx) = watch::channel(false);
     let routes = tonic::service::Routes::new(health_service)
         .add_service(reflection)
         .add_service(reflection_alpha)
@@ -201,7 +200,7 @@ pub async fn run(
         listener::Protocol::Http2,
         config.connections,
         metrics.grpc_connections.clone(),
-        close_rx.clone(),
+        shutdown_rx.clone(),
         config.drain_timeout,
     ));
     let http_task = tokio::spawn(listener::serve(
@@ -210,13 +209,14 @@ pub async fn run(
         listener::Protocol::Http1,
         config.connections,
         metrics.http_connections.clone(),
-        close_rx,
+        shutdown_rx.clone(),
         config.drain_timeout,
     ));
     tracing::info!(grpc = %addrs.grpc, http = %addrs.http, "ready");
     on_ready(addrs);
 
-    let mut wait_shutdown = shutdown_rx.clone();
+    // The listeners start draining on the same signal.
+    let mut wait_shutdown = shutdown_rx;
     let failure = tokio::select! {
         _ = listener::stopped(&mut wait_shutdown) => None,
         reason = fatal.wait() => Some(reason),
@@ -234,7 +234,6 @@ pub async fn run(
         drain_timeout_s = config.drain_timeout.as_secs_f64(),
         "shutting down: draining requests"
     );
-    let _ = close_tx.send(true);
     let (grpc_result, http_result) = tokio::join!(grpc_task, http_task);
     ingest.stop().await;
     let _ = ingest_done.await;

@@ -111,6 +111,12 @@ impl DiskSpace {
         rustix::fs::statvfs(self.dir.as_ref()?).ok()
     }
 
+    /// The reserve for a file system of `total` bytes.
+    fn reserve_of(&self, total: u64) -> u64 {
+        self.reserve
+            .unwrap_or_else(|| DEFAULT_RESERVE_BYTES.min(total / 20))
+    }
+
     /// Bytes available to the server on the database's file system (None when there is no file
     /// or it cannot be asked).
     pub fn free_bytes(&self) -> Option<u64> {
@@ -120,26 +126,28 @@ impl DiskSpace {
 
     /// The reserve in force, bytes.
     pub fn reserve_bytes(&self) -> u64 {
-        self.reserve.unwrap_or_else(|| {
-            let total = self
-                .statvfs()
-                .map_or(u64::MAX, |st| st.f_blocks.saturating_mul(st.f_frsize));
-            DEFAULT_RESERVE_BYTES.min(total / 20)
-        })
+        let total = self
+            .statvfs()
+            .map_or(u64::MAX, |st| st.f_blocks.saturating_mul(st.f_frsize));
+        self.reserve_of(total)
     }
 
-    /// `Err(message)` when the free space is below the reserve.
+    /// `Err(message)` when the free space is below the reserve (one `statvfs` for both).
     pub fn check_reserve(&self) -> Result<(), String> {
-        let reserve = self.reserve_bytes();
-        match self.free_bytes() {
-            Some(free) if free < reserve => Err(format!(
+        let Some(st) = self.statvfs() else {
+            return Ok(());
+        };
+        let free = st.f_bavail.saturating_mul(st.f_frsize);
+        let reserve = self.reserve_of(st.f_blocks.saturating_mul(st.f_frsize));
+        if free < reserve {
+            return Err(format!(
                 "the database's disk has {:.2} MiB free, below the reserve of {:.2} MiB \
                  (--disk-reserve-mb)",
                 free as f64 / MIB,
                 reserve as f64 / MIB
-            )),
-            _ => Ok(()),
+            ));
         }
+        Ok(())
     }
 }
 
