@@ -160,9 +160,9 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     let bad_npy = dir.path().join("bad.npy");
     std::fs::write(
         &bad_npy,
-        hrmap_client::npy::encode(
+        hrmap_cli::formats::npy::encode(
             &[poses.len(), 3, 200, 100],
-            hrmap_client::npy::Dtype::U8,
+            hrmap_cli::formats::npy::Dtype::U8,
             &rasters
                 .iter()
                 .enumerate()

@@ -106,7 +106,7 @@ async fn check_after_restart(server: &ServerProcess, sent: &[Sent]) {
         .collect();
     areas.dedup();
     for (i0, j0) in areas {
-        let got = hrmap_client::commands::region(&mut conn, "full", i0, j0, 240, 240)
+        let got = hrmap_cli::commands::region(&mut conn, "full", i0, j0, 240, 240)
             .await
             .unwrap();
         assert!(

@@ -95,7 +95,7 @@ async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
         // The stretch vehicle v drives: x from v*600-4000-40 m, 200 m long, y around -250 m.
         let i0 = ((v as f64 * 600.0 - 4040.0) / 0.3).floor() as i64;
         let j0 = ((-250.0f64 - 40.0) / 0.3).floor() as i64;
-        let got = hrmap_client::commands::region(&mut conn, "crash", i0, j0, 700, 270)
+        let got = hrmap_cli::commands::region(&mut conn, "crash", i0, j0, 700, 270)
             .await
             .unwrap();
         assert!(

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use hrmap_client::npy::{self, Dtype};
+use hrmap_cli::formats::npy::{self, Dtype};
 use hrmap_core::Pose2;
 use hrmap_e2e::{bin_path, hrmap, hrmap_ok, random_raster, runtime, write_inputs, ServerProcess};
 

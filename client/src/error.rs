@@ -97,11 +97,3 @@ impl ClientError {
 
 /// Result type of the client.
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
-
-/// Reads a text file; an I/O error names the file.
-pub(crate) fn read_text(path: &std::path::Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|source| ClientError::Io {
-        path: path.display().to_string(),
-        source,
-    })
-}

@@ -1,4 +1,5 @@
-//! The HRMap vehicle client: what vehicle software links to use the crowdsourced map.
+//! The HRMap vehicle library: what vehicle software links to use the crowdsourced map. The
+//! `hrmap` command line, file formats, dataset readers and replays live in `hrmap-cli`.
 //!
 //! - [`MapConnection`]: typed gRPC calls to the map service.
 //! - [`TileCache`]: tiles keyed by map and tile with versions, refreshed by pose (only changed
@@ -40,19 +41,13 @@
 //! ```
 
 mod cache;
-pub mod commands;
 mod connection;
-pub mod datasets;
 mod drive;
 mod error;
-pub mod npy;
 pub mod onnx;
 mod perception;
-mod poses;
-pub mod replay;
 mod retry;
 mod uploader;
-mod vectors;
 
 pub use cache::{
     CacheConfig, CacheStats, CachedMap, RefreshPlan, RefreshReport, TileCache, MIN_CACHE_BYTES,
@@ -62,7 +57,5 @@ pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
 pub use error::{ClientError, Result};
 pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
 pub use perception::{Perception, PerceptionError};
-pub use poses::{parse_poses, read_poses};
 pub use retry::{upload_with_retry, Backoff, RetryPolicy};
 pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};
-pub use vectors::{parse_vectors, read_vectors};

@@ -6,7 +6,6 @@
 
 use std::path::PathBuf;
 
-use hrmap_client::npy;
 use hrmap_client::onnx::{CameraFrame, Execution, OnnxOptions, OnnxPerception, ORT_DYLIB_ENV};
 use hrmap_client::ClientError;
 
@@ -28,13 +27,19 @@ fn cuda_device_present() -> bool {
     std::path::Path::new("/dev/nvidia0").exists()
 }
 
-fn load(name: &str) -> npy::NpyArray {
-    npy::read(
-        &model_dir()
-            .join("testdata/tiny-io")
-            .join(format!("{name}.npy")),
-    )
-    .unwrap()
+/// A reference array (`model/testdata/tiny-io/NAME.npy`, written by NumPy): shape and elements.
+fn load<T: npyz::Deserialize>(name: &str) -> (Vec<u64>, Vec<T>) {
+    let path = model_dir()
+        .join("testdata/tiny-io")
+        .join(format!("{name}.npy"));
+    let file = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let npy = npyz::NpyFile::new(std::io::BufReader::new(file)).unwrap();
+    let shape = npy.shape().to_vec();
+    (shape, npy.into_vec().unwrap())
+}
+
+fn load_f32(name: &str) -> Vec<f32> {
+    load::<f32>(name).1
 }
 
 /// Runs the model on the reference inputs `model/testdata/tiny-io` holds: `(scores, points)`.
@@ -43,17 +48,17 @@ fn run_reference(model: &mut OnnxPerception) -> (Vec<f32>, Vec<f32>) {
         2,
         64,
         128,
-        load("images").to_f32().unwrap(),
-        load("ego2img").to_f32().unwrap(),
+        load_f32("images"),
+        load_f32("ego2img"),
     )
     .unwrap();
-    let mask: Vec<bool> = load("prior_mask").data.iter().map(|&b| b != 0).collect();
+    let mask: Vec<bool> = load::<bool>("prior_mask").1;
     let (scores, points) = model
         .run_raw(
             &frame,
-            &load("local_map").to_f32().unwrap(),
-            &load("prior_pos").to_i64().unwrap(),
-            &load("prior_label").to_f32().unwrap(),
+            &load_f32("local_map"),
+            &load::<i64>("prior_pos").1,
+            &load_f32("prior_label"),
             &mask,
         )
         .unwrap();
@@ -75,10 +80,10 @@ fn the_tiny_model_matches_python_onnx_runtime() {
     );
     assert_eq!(model.provider(), "CPU");
     let (scores, points) = run_reference(&mut model);
-    let want_scores = load("scores");
-    let want_points = load("points");
-    assert_eq!(want_scores.shape, vec![1, 10, 3]);
-    assert_eq!(want_points.shape, vec![1, 10, 20, 2]);
+    let (scores_shape, want_scores) = load::<f32>("scores");
+    let (points_shape, want_points) = load::<f32>("points");
+    assert_eq!(scores_shape, [1, 10, 3]);
+    assert_eq!(points_shape, [1, 10, 20, 2]);
     let max_diff = |a: &[f32], b: &[f32]| {
         assert_eq!(a.len(), b.len());
         a.iter()
@@ -86,15 +91,15 @@ fn the_tiny_model_matches_python_onnx_runtime() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0f32, f32::max)
     };
-    let ds = max_diff(&scores, &want_scores.to_f32().unwrap());
-    let dp = max_diff(&points, &want_points.to_f32().unwrap());
+    let ds = max_diff(&scores, &want_scores);
+    let dp = max_diff(&points, &want_points);
     assert!(ds <= 1e-5 && dp <= 1e-5, "scores {ds}, points {dp}");
 }
 
 #[test]
 fn the_default_rig_is_the_model_s_synthetic_rig() {
     // model/'s `camera_rig` wrote the reference ego2img; `infer` without images uses ours.
-    let want = load("ego2img").to_f32().unwrap();
+    let want = load_f32("ego2img");
     let got = hrmap_client::onnx::default_rig(2, 64, 128);
     assert_eq!(got.len(), want.len());
     for (i, (a, b)) in got.iter().zip(&want).enumerate() {
@@ -184,11 +189,11 @@ fn cuda_runs_on_the_gpu() {
         got.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-3)
     };
     assert!(
-        close(&scores, &load("scores").to_f32().unwrap()),
+        close(&scores, &load_f32("scores")),
         "scores differ"
     );
     assert!(
-        close(&points, &load("points").to_f32().unwrap()),
+        close(&points, &load_f32("points")),
         "points differ"
     );
 }

@@ -286,9 +286,9 @@ pub fn write_inputs(dir: &Path, poses: &[Pose2], rasters: &[LocalRaster]) -> (Pa
     let data: Vec<u8> = rasters.iter().flat_map(|r| r.as_slice().to_vec()).collect();
     std::fs::write(
         &rasters_path,
-        hrmap_client::npy::encode(
+        hrmap_cli::formats::npy::encode(
             &[rasters.len(), 3, LOCAL_ROWS, LOCAL_COLS],
-            hrmap_client::npy::Dtype::U8,
+            hrmap_cli::formats::npy::Dtype::U8,
             &data,
         ),
     )
@@ -298,6 +298,6 @@ pub fn write_inputs(dir: &Path, poses: &[Pose2], rasters: &[LocalRaster]) -> (Pa
 
 /// Reads a uint8 `.npy` file: `(shape, data)`.
 pub fn read_npy(path: &Path) -> (Vec<usize>, Vec<u8>) {
-    let a = hrmap_client::npy::read(path).expect("read .npy");
+    let a = hrmap_cli::formats::npy::read(path).expect("read .npy");
     (a.shape, a.data)
 }

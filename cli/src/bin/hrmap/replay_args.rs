@@ -1,0 +1,196 @@
+//! `hrmap replay`: its arguments and the thin glue from them to `hrmap_cli::replay`.
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use hrmap_cli::commands;
+use hrmap_cli::replay::{self, NoiseOptions, ReplayOptions};
+
+/// `hrmap replay`'s arguments.
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    /// av2 (a sensor log folder, a folder of logs, a forecasting scenario folder or a
+    /// folder of scenarios) or nuscenes (a dataroot).
+    #[arg(long)]
+    pub dataset: String,
+    #[arg(long)]
+    pub root: PathBuf,
+    /// The server's URL, or `local`: start hrmap-server (beside this executable) on
+    /// loopback for this replay and stop it at the end.
+    #[arg(long)]
+    pub server: String,
+    /// With --server local: the database URL to keep the map in (default: a temporary
+    /// SQLite file, removed at the end).
+    #[arg(long)]
+    pub db: Option<String>,
+    #[arg(long)]
+    pub map: String,
+    /// oracle, noisy or model:FILE.onnx.
+    #[arg(long, default_value = "oracle")]
+    pub perception: String,
+    /// nuscenes: the split (val, train, mini_val, mini_train; default: every scene).
+    #[arg(long)]
+    pub split: Option<String>,
+    /// nuscenes: scene names, comma-separated (scene-0103,scene-0916).
+    #[arg(long, value_delimiter = ',')]
+    pub scenes: Option<Vec<String>>,
+    /// nuscenes: only scenes of this location (boston-seaport, singapore-onenorth, ...).
+    #[arg(long)]
+    pub location: Option<String>,
+    /// nuscenes: the table folder (default: the dataroot's one v1.0-* folder).
+    #[arg(long)]
+    pub version: Option<String>,
+    /// noisy: standard deviation of each point, metres.
+    #[arg(long, default_value_t = 0.1)]
+    pub point_sigma: f64,
+    /// noisy: probability of missing an element in a frame.
+    #[arg(long, default_value_t = 0.1)]
+    pub miss_rate: f64,
+    /// noisy: mean false-positive elements per frame.
+    #[arg(long, default_value_t = 0.5)]
+    pub false_positives: f64,
+    /// noisy and model: localization error sigma_t, metres.
+    #[arg(long, default_value_t = 0.0)]
+    pub sigma_t: f64,
+    /// noisy and model: localization error sigma_r, radians.
+    #[arg(long, default_value_t = 0.0)]
+    pub sigma_r: f64,
+    /// noisy and model: seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// model: keep (instance, class) pairs scoring above this.
+    #[arg(long, default_value_t = hrmap_client::onnx::DEFAULT_SCORE_THRESHOLD, allow_negative_numbers = true)]
+    pub score_threshold: f32,
+    /// model: cpu or cuda (falls back to CPU with the reason logged).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    #[arg(long, default_value_t = 1)]
+    pub vehicles: usize,
+    /// Times each vehicle drives its trajectory.
+    #[arg(long, default_value_t = 1)]
+    pub traversals: usize,
+    /// Every vehicle drives every trajectory in turn (N vehicles: N passes over the same
+    /// roads) instead of one trajectory each.
+    #[arg(long)]
+    pub tour: bool,
+    /// Vehicle v starts v times this many milliseconds after the first.
+    #[arg(long, default_value_t = 0)]
+    pub start_interval_ms: u64,
+    /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
+    #[arg(long, default_value_t = 5)]
+    pub ap_every: usize,
+    /// No progress bar on stderr.
+    #[arg(long)]
+    pub quiet: bool,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs a replay and writes its outputs.
+pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
+    let ReplayArgs {
+        dataset,
+        root,
+        server,
+        db,
+        map,
+        perception,
+        split,
+        scenes,
+        location,
+        version,
+        point_sigma,
+        miss_rate,
+        false_positives,
+        sigma_t,
+        sigma_r,
+        seed,
+        score_threshold,
+        device,
+        vehicles,
+        traversals,
+        tour,
+        start_interval_ms,
+        ap_every,
+        quiet,
+        out,
+    } = args;
+    let localization = NoiseOptions {
+        sigma_t_m: sigma_t,
+        sigma_r_rad: sigma_r,
+        seed,
+        ..NoiseOptions::default()
+    };
+    if db.is_some() && server != "local" {
+        bail!("--db goes with --server local (a server given by URL has its own database)");
+    }
+    let mut options = ReplayOptions::new(server.clone(), map);
+    options.vehicles = vehicles;
+    options.traversals = traversals;
+    options.ap_every = ap_every;
+    options.tour = tour;
+    options.start_interval = std::time::Duration::from_millis(start_interval_ms);
+    options.progress = !quiet;
+    match perception.split_once(':') {
+        None if perception == "oracle" => options.noise = localization,
+        None if perception == "noisy" => {
+            options.noise = NoiseOptions {
+                point_sigma_m: point_sigma,
+                miss_rate,
+                false_positives,
+                ..localization
+            }
+        }
+        Some(("model", file)) if !file.is_empty() => {
+            options.noise = localization;
+            options.model = Some(PathBuf::from(file));
+            options.onnx.score_threshold = score_threshold;
+            options.onnx.execution = commands::execution(&device)?;
+        }
+        _ => bail!("--perception {perception}: oracle, noisy or model:FILE.onnx"),
+    }
+    let source = match dataset.as_str() {
+        "av2" => {
+            if split.is_some() || scenes.is_some() || location.is_some() || version.is_some() {
+                bail!("--split, --scenes, --location and --version select nuScenes scenes; --dataset av2 takes none");
+            }
+            replay::av2_source(&root)?
+        }
+        "nuscenes" => replay::nuscenes_source(
+            &root,
+            version.as_deref(),
+            split.as_deref(),
+            scenes.as_deref(),
+            location.as_deref(),
+        )?,
+        other => bail!("--dataset {other}: av2 or nuscenes"),
+    };
+    // Started only once the options and the selection are known to be good.
+    let local = if server == "local" {
+        Some(commands::LocalServer::start(db.as_deref())?)
+    } else {
+        None
+    };
+    if let Some(l) = &local {
+        options.server = l.url().to_owned();
+    }
+    let outcome = replay::replay(source, &options).await?;
+    drop(local);
+    outcome.write(&out)?;
+    let r = &outcome.report;
+    let ap = r
+        .chamfer_ap
+        .as_ref()
+        .map_or(String::new(), |a| format!(", Chamfer mAP {:.4}", a.map));
+    println!(
+        "replayed {} frames with {} vehicles on {} trajectories: mIoU {:.4}{ap}, {} uploads in {:.1} s; wrote {}",
+        r.frames,
+        r.vehicles,
+        r.trajectories,
+        r.miou,
+        r.uploads,
+        r.wall_s,
+        out.join("report.json").display()
+    );
+    Ok(())
+}

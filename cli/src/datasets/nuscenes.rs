@@ -1,0 +1,509 @@
+//! nuScenes v1.0: the `scene`, `sample`, `sample_data`, `ego_pose`, `log` (and
+//! `calibrated_sensor`, `sensor`) tables of `<dataroot>/<version>/`, reduced to one ego
+//! trajectory per scene (the `LIDAR_TOP` sample data, key frames and sweeps, in timestamp
+//! order; timestamps in microseconds become nanoseconds), and the map expansion
+//! (`maps/expansion/<location>.json`, version >= 1.3) reduced to GT elements as MapTR builds
+//! them:
+//!
+//! - dividers: `road_divider` and `lane_divider` lines;
+//! - ped crossings: `ped_crossing` polygons (exterior);
+//! - boundaries: the outline (exterior and holes) of the union of `road_segment` and `lane`
+//!   polygons (`outline::union_outline`).
+//!
+//! Poses are in the location's map frame; the yaw is that of the rotation quaternion
+//! `w, x, y, z`. Scenes are selected by the official split lists (`nuscenes_splits`) or by
+//! name.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use hrmap_core::{ElementClass, Pose2};
+use serde::Deserialize;
+
+use super::av2_poses::{yaw_of_quaternion, TimedPose};
+use super::gt::CityElement;
+use super::nuscenes_splits::{is_val, scene_name, MINI_TRAIN, MINI_VAL};
+use super::outline::{union_outline, Area, OUTLINE_SIDE_M, OUTLINE_STEP_M};
+use super::trajectory::Trajectory;
+use crate::error::{read_text, CliError, Result};
+
+/// The sensor whose sample data give the ego trajectory.
+pub const TRAJECTORY_CHANNEL: &str = "LIDAR_TOP";
+
+#[derive(Deserialize)]
+struct SceneRow {
+    token: String,
+    name: String,
+    log_token: String,
+}
+
+#[derive(Deserialize)]
+struct SampleRow {
+    token: String,
+    scene_token: String,
+}
+
+#[derive(Deserialize)]
+struct SampleDataRow {
+    sample_token: String,
+    ego_pose_token: String,
+    #[serde(default)]
+    calibrated_sensor_token: Option<String>,
+    filename: String,
+}
+
+#[derive(Deserialize)]
+struct EgoPoseRow {
+    token: String,
+    timestamp: i64,
+    rotation: [f64; 4],
+    translation: [f64; 3],
+}
+
+#[derive(Deserialize)]
+struct LogRow {
+    token: String,
+    location: String,
+}
+
+#[derive(Deserialize)]
+struct CalibratedSensorRow {
+    token: String,
+    sensor_token: String,
+}
+
+#[derive(Deserialize)]
+struct SensorRow {
+    token: String,
+    channel: String,
+}
+
+/// One scene's drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NuScene {
+    /// `scene-NNNN`.
+    pub name: String,
+    /// Map location (`boston-seaport`, ...).
+    pub location: String,
+    /// The ego trajectory (named after the scene).
+    pub trajectory: Trajectory,
+}
+
+/// The scenes of a dataroot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NuScenes {
+    /// The dataroot.
+    pub dataroot: PathBuf,
+    /// The table folder's name (`v1.0-trainval`, `v1.0-mini`, ...).
+    pub version: String,
+    /// Every scene, by name.
+    pub scenes: Vec<NuScene>,
+}
+
+fn table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Vec<T>> {
+    let path = dir.join(format!("{name}.json"));
+    let text = read_text(&path)?;
+    serde_json::from_str(&text).map_err(|e| CliError::BadFile {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+fn optional_table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Vec<T>> {
+    if dir.join(format!("{name}.json")).exists() {
+        table(dir, name)
+    } else {
+        Ok(Vec::new())
+    }
+}
+
+impl NuScenes {
+    /// Reads the tables of `dataroot/version`; without a version, the dataroot's one `v1.0-*`
+    /// folder.
+    pub fn read(dataroot: &Path, version: Option<&str>) -> Result<Self> {
+        let version = match version {
+            Some(v) => v.to_owned(),
+            None => {
+                let mut found: Vec<String> = super::files::subfolders(dataroot)?
+                    .iter()
+                    .filter_map(|p| p.file_name()?.to_str().map(str::to_owned))
+                    .filter(|n| n.starts_with("v1.0-"))
+                    .collect();
+                match found.len() {
+                    1 => found.remove(0),
+                    0 => {
+                        return Err(CliError::BadFile {
+                            path: dataroot.display().to_string(),
+                            reason: "no v1.0-* table folder: is this a nuScenes dataroot?".into(),
+                        })
+                    }
+                    _ => {
+                        return Err(CliError::Config(format!(
+                            "{}: several table folders ({}); choose one",
+                            dataroot.display(),
+                            found.join(", ")
+                        )))
+                    }
+                }
+            }
+        };
+        let dir = dataroot.join(&version);
+        let scenes: Vec<SceneRow> = table(&dir, "scene")?;
+        let samples: Vec<SampleRow> = table(&dir, "sample")?;
+        let sample_data: Vec<SampleDataRow> = table(&dir, "sample_data")?;
+        let ego_poses: Vec<EgoPoseRow> = table(&dir, "ego_pose")?;
+        let logs: Vec<LogRow> = table(&dir, "log")?;
+        let calibrated: Vec<CalibratedSensorRow> = optional_table(&dir, "calibrated_sensor")?;
+        let sensors: Vec<SensorRow> = optional_table(&dir, "sensor")?;
+
+        let bad = |name: &str, reason: String| CliError::BadFile {
+            path: dir.join(format!("{name}.json")).display().to_string(),
+            reason,
+        };
+        let sensor_channel: HashMap<&str, &str> = sensors
+            .iter()
+            .map(|s| (s.token.as_str(), s.channel.as_str()))
+            .collect();
+        let calib_channel: HashMap<&str, &str> = calibrated
+            .iter()
+            .filter_map(|c| {
+                sensor_channel
+                    .get(c.sensor_token.as_str())
+                    .map(|&ch| (c.token.as_str(), ch))
+            })
+            .collect();
+        let scene_of_sample: HashMap<&str, &str> = samples
+            .iter()
+            .map(|s| (s.token.as_str(), s.scene_token.as_str()))
+            .collect();
+        let pose_by_token: HashMap<&str, &EgoPoseRow> =
+            ego_poses.iter().map(|p| (p.token.as_str(), p)).collect();
+        let location_of_log: HashMap<&str, &str> = logs
+            .iter()
+            .map(|l| (l.token.as_str(), l.location.as_str()))
+            .collect();
+
+        let mut poses_of_scene: HashMap<&str, Vec<TimedPose>> = HashMap::new();
+        for (i, sd) in sample_data.iter().enumerate() {
+            // The channel from calibrated_sensor/sensor; the file name where they are absent.
+            let channel = sd
+                .calibrated_sensor_token
+                .as_deref()
+                .and_then(|t| calib_channel.get(t).copied());
+            let is_lidar = match channel {
+                Some(ch) => ch == TRAJECTORY_CHANNEL,
+                None => sd.filename.contains(&format!("/{TRAJECTORY_CHANNEL}/")),
+            };
+            if !is_lidar {
+                continue;
+            }
+            let scene = *scene_of_sample
+                .get(sd.sample_token.as_str())
+                .ok_or_else(|| {
+                    bad(
+                        "sample_data",
+                        format!("row {i}: sample {} is not in sample.json", sd.sample_token),
+                    )
+                })?;
+            let p = pose_by_token
+                .get(sd.ego_pose_token.as_str())
+                .ok_or_else(|| {
+                    bad(
+                        "sample_data",
+                        format!(
+                            "row {i}: ego pose {} is not in ego_pose.json",
+                            sd.ego_pose_token
+                        ),
+                    )
+                })?;
+            let [w, x, y, z] = p.rotation;
+            let pose = Pose2::new(
+                p.translation[0],
+                p.translation[1],
+                yaw_of_quaternion(w, x, y, z),
+            )
+            .map_err(|e| bad("ego_pose", format!("{}: {e}", p.token)))?;
+            poses_of_scene.entry(scene).or_default().push(TimedPose {
+                timestamp_ns: p.timestamp.saturating_mul(1000),
+                pose,
+            });
+        }
+
+        let mut out = Vec::with_capacity(scenes.len());
+        for s in &scenes {
+            let location = location_of_log.get(s.log_token.as_str()).ok_or_else(|| {
+                bad(
+                    "scene",
+                    format!("{}: log {} is not in log.json", s.name, s.log_token),
+                )
+            })?;
+            let mut poses = poses_of_scene.remove(s.token.as_str()).unwrap_or_default();
+            poses.sort_by_key(|p| p.timestamp_ns);
+            poses.dedup_by_key(|p| p.timestamp_ns);
+            out.push(NuScene {
+                name: s.name.clone(),
+                location: (*location).to_owned(),
+                trajectory: Trajectory {
+                    name: s.name.clone(),
+                    poses,
+                },
+            });
+        }
+        out.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(Self {
+            dataroot: dataroot.to_path_buf(),
+            version,
+            scenes: out,
+        })
+    }
+
+    /// The scenes of a split (`val`, `train`, `mini_val`, `mini_train`; none: all) and, if
+    /// given, of these names. An unknown split or a name that is not a scene is an error;
+    /// so is a selection without scenes.
+    pub fn select(&self, split: Option<&str>, names: Option<&[String]>) -> Result<Vec<&NuScene>> {
+        let in_split: Box<dyn Fn(&str) -> bool> = match split {
+            None => Box::new(|_| true),
+            Some("val") => Box::new(is_val),
+            Some("train") => Box::new(|n| !is_val(n)),
+            Some("mini_val") => Box::new(|n| MINI_VAL.iter().any(|&m| scene_name(m) == n)),
+            Some("mini_train") => Box::new(|n| MINI_TRAIN.iter().any(|&m| scene_name(m) == n)),
+            Some(other) => {
+                return Err(CliError::Config(format!(
+                    "unknown split '{other}' (val, train, mini_val, mini_train)"
+                )))
+            }
+        };
+        if let Some(names) = names {
+            if let Some(missing) = names
+                .iter()
+                .find(|n| !self.scenes.iter().any(|s| &s.name == *n))
+            {
+                return Err(CliError::Config(format!(
+                    "scene '{missing}' is not in {}",
+                    self.dataroot.join(&self.version).display()
+                )));
+            }
+        }
+        let chosen: Vec<&NuScene> = self
+            .scenes
+            .iter()
+            .filter(|s| in_split(&s.name))
+            .filter(|s| names.is_none_or(|n| n.contains(&s.name)))
+            .collect();
+        if chosen.is_empty() {
+            return Err(CliError::Config(format!(
+                "no scene of {} is selected (split {})",
+                self.dataroot.join(&self.version).display(),
+                split.unwrap_or("all")
+            )));
+        }
+        Ok(chosen)
+    }
+}
+
+#[derive(Deserialize)]
+struct NodeRow {
+    token: String,
+    x: f64,
+    y: f64,
+}
+
+#[derive(Deserialize)]
+struct LineRow {
+    token: String,
+    node_tokens: Vec<String>,
+}
+
+#[derive(Deserialize)]
+struct HoleRow {
+    node_tokens: Vec<String>,
+}
+
+#[derive(Deserialize)]
+struct PolygonRow {
+    token: String,
+    exterior_node_tokens: Vec<String>,
+    #[serde(default)]
+    holes: Vec<HoleRow>,
+}
+
+#[derive(Deserialize)]
+struct LineRecord {
+    line_token: String,
+}
+
+#[derive(Deserialize)]
+struct PolygonRecord {
+    polygon_token: String,
+}
+
+#[derive(Deserialize)]
+struct ExpansionJson {
+    version: String,
+    node: Vec<NodeRow>,
+    line: Vec<LineRow>,
+    polygon: Vec<PolygonRow>,
+    #[serde(default)]
+    road_segment: Vec<PolygonRecord>,
+    #[serde(default)]
+    lane: Vec<PolygonRecord>,
+    #[serde(default)]
+    ped_crossing: Vec<PolygonRecord>,
+    #[serde(default)]
+    road_divider: Vec<LineRecord>,
+    #[serde(default)]
+    lane_divider: Vec<LineRecord>,
+}
+
+/// The lowest map expansion version read (`major.minor`).
+pub const MIN_EXPANSION_VERSION: (u32, u32) = (1, 3);
+
+fn parse_version(v: &str) -> Option<(u32, u32)> {
+    let mut parts = v.split('.');
+    let major = parts.next()?.trim().parse().ok()?;
+    let minor = parts.next().map_or(Some(0), |m| m.trim().parse().ok())?;
+    Some((major, minor))
+}
+
+/// A location's map expansion reduced to GT elements (map frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NuScenesMap {
+    /// Location.
+    pub location: String,
+    /// Dividers, ped crossings and boundaries.
+    pub elements: Vec<CityElement>,
+}
+
+impl NuScenesMap {
+    /// Reads `dataroot/maps/expansion/<location>.json`.
+    pub fn read(dataroot: &Path, location: &str) -> Result<Self> {
+        let path = dataroot
+            .join("maps")
+            .join("expansion")
+            .join(format!("{location}.json"));
+        let text = read_text(&path)?;
+        Self::parse(&path, location, &text)
+    }
+
+    /// Parses a map expansion's JSON (`path` names it in errors).
+    pub fn parse(path: &Path, location: &str, text: &str) -> Result<Self> {
+        let bad = |reason: String| CliError::BadFile {
+            path: path.display().to_string(),
+            reason,
+        };
+        let map: ExpansionJson = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+        match parse_version(&map.version) {
+            Some(v) if v >= MIN_EXPANSION_VERSION => {}
+            _ => {
+                return Err(bad(format!(
+                    "map expansion version {}; {}.{} or later is needed",
+                    map.version, MIN_EXPANSION_VERSION.0, MIN_EXPANSION_VERSION.1
+                )))
+            }
+        }
+        let nodes: HashMap<&str, [f64; 2]> = map
+            .node
+            .iter()
+            .map(|n| (n.token.as_str(), [n.x, n.y]))
+            .collect();
+        let points = |tokens: &[String], what: &str| -> Result<Vec<[f64; 2]>> {
+            tokens
+                .iter()
+                .map(|t| {
+                    nodes
+                        .get(t.as_str())
+                        .copied()
+                        .ok_or_else(|| bad(format!("{what}: node {t} is not in the node table")))
+                })
+                .collect()
+        };
+        let lines: HashMap<&str, &LineRow> =
+            map.line.iter().map(|l| (l.token.as_str(), l)).collect();
+        let polygons: HashMap<&str, &PolygonRow> =
+            map.polygon.iter().map(|p| (p.token.as_str(), p)).collect();
+        let line = |token: &str| -> Result<Vec<[f64; 2]>> {
+            let l = lines
+                .get(token)
+                .ok_or_else(|| bad(format!("line {token} is not in the line table")))?;
+            points(&l.node_tokens, &format!("line {token}"))
+        };
+        let polygon = |token: &str| -> Result<Area> {
+            let p = polygons
+                .get(token)
+                .ok_or_else(|| bad(format!("polygon {token} is not in the polygon table")))?;
+            let what = format!("polygon {token}");
+            Ok(Area::with_holes(
+                points(&p.exterior_node_tokens, &what)?,
+                p.holes
+                    .iter()
+                    .map(|h| points(&h.node_tokens, &what))
+                    .collect::<Result<_>>()?,
+            ))
+        };
+
+        let mut elements = Vec::new();
+        for r in map.road_divider.iter().chain(&map.lane_divider) {
+            let pts = line(&r.line_token)?;
+            if pts.len() >= 2 {
+                elements.push(CityElement {
+                    class: ElementClass::Divider,
+                    points: pts,
+                });
+            }
+        }
+        for r in &map.ped_crossing {
+            let area = polygon(&r.polygon_token)?;
+            if area.exterior.len() >= 3 {
+                elements.push(CityElement {
+                    class: ElementClass::PedCrossing,
+                    points: area.exterior,
+                });
+            }
+        }
+        let road: Vec<Area> = map
+            .road_segment
+            .iter()
+            .chain(&map.lane)
+            .map(|r| polygon(&r.polygon_token))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .filter(|a| a.exterior.len() >= 3)
+            .collect();
+        for points in union_outline(&road, OUTLINE_STEP_M, OUTLINE_SIDE_M) {
+            elements.push(CityElement {
+                class: ElementClass::Boundary,
+                points,
+            });
+        }
+        Ok(Self {
+            location: location.to_owned(),
+            elements,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn expansion_versions_compare_numerically() {
+        assert_eq!(parse_version("1.3"), Some((1, 3)));
+        assert_eq!(parse_version("1.10"), Some((1, 10)));
+        assert_eq!(parse_version("2"), Some((2, 0)));
+        assert!(parse_version("1.10").unwrap() > MIN_EXPANSION_VERSION);
+        assert!(parse_version("1.2").unwrap() < MIN_EXPANSION_VERSION);
+        assert_eq!(parse_version("x.1"), None);
+    }
+
+    #[test]
+    fn an_old_or_broken_expansion_is_refused_with_the_reason() {
+        let old = r#"{"version": "1.2", "node": [], "line": [], "polygon": []}"#;
+        let e = NuScenesMap::parse(Path::new("m.json"), "x", old).unwrap_err();
+        assert!(e.to_string().contains("1.3 or later"), "{e}");
+        let dangling = r#"{"version": "1.3", "node": [], "line": [{"token": "l", "node_tokens": ["n"]}],
+            "polygon": [], "road_divider": [{"line_token": "l"}]}"#;
+        let e = NuScenesMap::parse(Path::new("m.json"), "x", dangling).unwrap_err();
+        assert!(e.to_string().contains("node n"), "{e}");
+    }
+}

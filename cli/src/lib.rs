@@ -1,0 +1,18 @@
+//! The HRMap tools: what the `hrmap` command line runs on top of the vehicle library
+//! (`hrmap-client`). Nothing here is linked into a vehicle.
+//!
+//! - [`commands`]: each `hrmap` subcommand as a library function (the binary only parses
+//!   arguments), and the launcher of a local `hrmap-server`.
+//! - [`formats`]: `.npy` arrays, pose CSV files, vectorized elements as JSON.
+//! - [`datasets`]: readers of nuScenes and Argoverse 2 in their own file formats, and the
+//!   trajectories and ground-truth elements they yield.
+//! - [`replay`]: fleet replays (simulated vehicles, each a real client, against a real
+//!   server), their metrics, plots and progress display.
+
+pub mod commands;
+pub mod datasets;
+mod error;
+pub mod formats;
+pub mod replay;
+
+pub use error::{CliError, Result};

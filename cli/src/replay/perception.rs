@@ -1,0 +1,78 @@
+//! The perception a replay vehicle runs, chosen by `--perception`: the oracle / noisy
+//! ground truth, or HRMapNet through ONNX Runtime (`model:FILE.onnx`). Its frame is the
+//! vehicle's true pose; it keeps the scored elements of the last frame for Chamfer AP.
+//!
+//! The replays have no camera images: a model sees zero images through the default rig
+//! (`CameraFrame::zeros`), so its predictions come from the priors alone. That exercises the
+//! whole vehicle loop (priors in, vectors out, rasterized, uploaded) with real inference cost;
+//! the map it builds says nothing about a trained model's quality.
+
+use hrmap_core::{MapElement, Pose2, Priors};
+
+use super::noisy::NoisyPerception;
+use hrmap_client::onnx::{CameraFrame, OnnxPerception, ScoredElement};
+use hrmap_client::{Perception, PerceptionError};
+
+/// A replay vehicle's perception.
+pub enum ReplayPerception {
+    /// Ground truth, with noise (all zero: the oracle).
+    Noisy(NoisyPerception),
+    /// The ONNX model on a zero frame.
+    Model {
+        /// The model.
+        model: Box<OnnxPerception>,
+        /// The frame it sees.
+        frame: CameraFrame,
+    },
+}
+
+/// A perception plus the scored elements of its last frame.
+pub struct Scored {
+    inner: ReplayPerception,
+    last: Vec<ScoredElement>,
+}
+
+impl Scored {
+    /// Wraps a perception.
+    pub fn new(inner: ReplayPerception) -> Self {
+        Self {
+            inner,
+            last: Vec::new(),
+        }
+    }
+
+    /// The scored elements of the last frame (ego frame of the believed pose).
+    pub fn last(&self) -> &[ScoredElement] {
+        &self.last
+    }
+}
+
+impl Perception for Scored {
+    type Frame = Pose2;
+
+    fn perceive(
+        &mut self,
+        true_pose: &Pose2,
+        _believed: &Pose2,
+        priors: &Priors,
+    ) -> Result<Vec<MapElement>, PerceptionError> {
+        self.last = match &mut self.inner {
+            ReplayPerception::Noisy(p) => p.perceive_scored(true_pose),
+            ReplayPerception::Model { model, frame } => {
+                let mut run = || model.predict(frame, priors).map(<[_]>::to_vec);
+                // Inference is CPU-bound: on a multi-threaded runtime, let it move the other
+                // tasks off this thread.
+                let multi = tokio::runtime::Handle::try_current().is_ok_and(|h| {
+                    h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread
+                });
+                let out = if multi {
+                    tokio::task::block_in_place(run)
+                } else {
+                    run()
+                };
+                out.map_err(Box::new)?
+            }
+        };
+        Ok(self.last.iter().map(|s| s.element.clone()).collect())
+    }
+}
