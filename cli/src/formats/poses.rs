@@ -6,25 +6,27 @@ use hrmap_core::Pose2;
 
 use crate::error::{CliError, Result};
 
-/// Parses pose CSV text; every row is validated (finite, in range).
+/// Parses pose CSV text (by `csv`); every row is validated (finite, in range). Columns are
+/// found by name in any order; a UTF-8 byte-order mark, quoted fields, CRLF line ends, blank
+/// lines and spaces around fields, as spreadsheets write them, are accepted.
 pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
-    let bad = |line: usize, reason: String| CliError::BadFile {
+    let bad = |line: u64, reason: String| CliError::BadFile {
         path: path.display().to_string(),
         reason: format!("line {line}: {reason}"),
     };
-    // A UTF-8 byte-order mark and quoted fields, as spreadsheets write them, are accepted.
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let field = |f: &str| f.trim().trim_matches('"').trim().to_owned();
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
-    let (_, header) = lines
-        .next()
-        .ok_or_else(|| bad(1, "empty file; expected the header 'x,y,yaw'".into()))?;
-    let cols: Vec<String> = header.split(',').map(field).collect();
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let header_err = |e: csv::Error| bad(1, e.to_string());
+    let cols = reader.headers().map_err(header_err)?.clone();
+    if cols.is_empty() {
+        return Err(bad(1, "empty file; expected the header 'x,y,yaw'".into()));
+    }
     let find = |name: &str| {
-        cols.iter().position(|c| *c == name).ok_or_else(|| {
+        cols.iter().position(|c| c == name).ok_or_else(|| {
+            let header = cols.iter().collect::<Vec<_>>().join(",");
             bad(
                 1,
                 format!("header '{header}' has no column '{name}' (expected 'x,y,yaw')"),
@@ -32,21 +34,33 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
         })
     };
     let (ix, iy, iyaw) = (find("x")?, find("y")?, find("yaw")?);
-    lines
-        .map(|(n, line)| {
-            let fields: Vec<String> = line.split(',').map(field).collect();
-            if fields.len() != cols.len() {
+    // The 1-based line a record starts on, counted from its byte offset (csv's own line
+    // count skips blank lines; its offset points before the blank lines it skipped).
+    let line_of = |p: &csv::Position| {
+        let mut at = usize::try_from(p.byte()).map_or(text.len(), |b| b.min(text.len()));
+        while matches!(text.as_bytes().get(at), Some(b'\n' | b'\r')) {
+            at += 1;
+        }
+        1 + text.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() as u64
+    };
+    reader
+        .records()
+        .map(|record| {
+            let record =
+                record.map_err(|e| bad(e.position().map_or(0, line_of), e.to_string()))?;
+            let line = record.position().map_or(0, line_of);
+            if record.len() != cols.len() {
                 return Err(bad(
-                    n + 1,
-                    format!("{} fields, header has {}", fields.len(), cols.len()),
+                    line,
+                    format!("{} fields, header has {}", record.len(), cols.len()),
                 ));
             }
             let num = |i: usize| {
-                fields[i]
+                record[i]
                     .parse::<f64>()
-                    .map_err(|_| bad(n + 1, format!("'{}' is not a number", fields[i])))
+                    .map_err(|_| bad(line, format!("'{}' is not a number", &record[i])))
             };
-            Pose2::new(num(ix)?, num(iy)?, num(iyaw)?).map_err(|e| bad(n + 1, e.to_string()))
+            Pose2::new(num(ix)?, num(iy)?, num(iyaw)?).map_err(|e| bad(line, e.to_string()))
         })
         .collect()
 }
@@ -74,6 +88,9 @@ mod tests {
         assert!(parse_poses(p, "x,y,yaw\n1,2\n").is_err());
         assert!(parse_poses(p, "x,y,yaw\n1,nan,0\n").is_err());
         assert!(parse_poses(p, "x,y,yaw\n1,abc,0\n").is_err());
+        // Errors name the line (blank lines count as lines).
+        let e = parse_poses(p, "x,y,yaw\n1,2,0\n\n1,abc,0\n").unwrap_err();
+        assert!(e.to_string().contains("line 4: 'abc' is not a number"), "{e}");
         let excel = parse_poses(p, "\u{feff}\"x\",\"y\",\"yaw\"\r\n\"1.5\",2,3\r\n").unwrap();
         assert_eq!(
             (excel[0].x_m, excel[0].y_m, excel[0].yaw_rad),

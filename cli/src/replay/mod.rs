@@ -16,7 +16,7 @@ mod run;
 mod source;
 
 pub use metrics::{covered, IouCounts, MapIou};
-pub use noisy::{believed_pose, NoiseOptions, NoisyPerception, Rng};
+pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
 pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint};

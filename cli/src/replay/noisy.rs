@@ -4,6 +4,8 @@
 //! upload both use) while perception sees the world from the true pose.
 
 use hrmap_core::{ElementClass, MapElement, Pose2, Priors};
+use rand::{Rng as _, SeedableRng};
+use rand_distr::{Distribution, Poisson, StandardNormal};
 
 use super::oracle::OraclePerception;
 use crate::error::{CliError, Result};
@@ -70,30 +72,17 @@ impl NoiseOptions {
     }
 }
 
-/// A small deterministic generator (xorshift64*) with Gaussian samples.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
+/// The replay's seeded generator (`rand`'s standard generator; a seed gives the same run).
+pub type Rng = rand::rngs::StdRng;
 
-impl Rng {
-    /// Seeded.
-    pub fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
+/// A generator from a seed.
+pub fn seeded(seed: u64) -> Rng {
+    Rng::seed_from_u64(seed)
+}
 
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
+/// `sigma` times a standard normal sample.
+fn gaussian(rng: &mut Rng, sigma: f64) -> f64 {
+    sigma * rng.sample::<f64, _>(StandardNormal)
 }
 
 /// The pose a vehicle believes it is at, given its true pose.
@@ -101,9 +90,9 @@ pub fn believed_pose(true_pose: &Pose2, noise: &NoiseOptions, rng: &mut Rng) -> 
     if noise.sigma_t_m == 0.0 && noise.sigma_r_rad == 0.0 {
         return *true_pose;
     }
-    let dx = noise.sigma_t_m * rng.normal();
-    let dy = noise.sigma_t_m * rng.normal();
-    let dyaw = noise.sigma_r_rad * rng.normal();
+    let dx = gaussian(rng, noise.sigma_t_m);
+    let dy = gaussian(rng, noise.sigma_t_m);
+    let dyaw = gaussian(rng, noise.sigma_r_rad);
     Pose2::new(
         true_pose.x_m + dx,
         true_pose.y_m + dy,
@@ -125,7 +114,7 @@ impl NoisyPerception {
         Self {
             oracle,
             noise,
-            rng: Rng::new(seed),
+            rng: seeded(seed),
         }
     }
 }
@@ -137,30 +126,27 @@ impl NoisyPerception {
         let seen = self.oracle.elements_at(true_pose);
         let mut out = Vec::with_capacity(seen.len());
         for mut e in seen {
-            if self.noise.miss_rate > 0.0 && self.rng.uniform() < self.noise.miss_rate {
+            if self.noise.miss_rate > 0.0 && self.rng.random_bool(self.noise.miss_rate) {
                 continue;
             }
             if self.noise.point_sigma_m > 0.0 {
                 for p in &mut e.points_ego_m {
-                    p[0] += self.noise.point_sigma_m * self.rng.normal();
-                    p[1] += self.noise.point_sigma_m * self.rng.normal();
+                    p[0] += gaussian(&mut self.rng, self.noise.point_sigma_m);
+                    p[1] += gaussian(&mut self.rng, self.noise.point_sigma_m);
                 }
             }
-            let score = (0.5 + 0.5 * self.rng.uniform()) as f32;
+            let score = self.rng.random_range(0.5f32..1.0);
             out.push(ScoredElement { element: e, score });
         }
-        // Poisson-ish count of false positives: floor(mean) plus one with the remainder.
-        let mean = self.noise.false_positives;
-        let count = mean.floor() as usize + usize::from(self.rng.uniform() < mean.fract());
-        for _ in 0..count {
-            let class = ElementClass::ALL[(self.rng.uniform() * 3.0) as usize % 3];
+        for _ in 0..self.false_positive_count() {
+            let class = ElementClass::ALL[self.rng.random_range(0..ElementClass::ALL.len())];
             let (x, y) = (
-                self.rng.uniform() * 60.0 - 30.0,
-                self.rng.uniform() * 30.0 - 15.0,
+                self.rng.random_range(-30.0..30.0),
+                self.rng.random_range(-15.0..15.0),
             );
-            let a = self.rng.uniform() * std::f64::consts::TAU;
-            let len = 2.0 + self.rng.uniform() * 6.0;
-            let score = (0.4 + 0.4 * self.rng.uniform()) as f32;
+            let a = self.rng.random_range(0.0..std::f64::consts::TAU);
+            let len: f64 = self.rng.random_range(2.0..8.0);
+            let score = self.rng.random_range(0.4f32..0.8);
             out.push(ScoredElement {
                 element: MapElement::new(
                     class,
@@ -170,6 +156,17 @@ impl NoisyPerception {
             });
         }
         out
+    }
+}
+
+impl NoisyPerception {
+    /// The number of false positives in a frame: Poisson with the configured mean.
+    fn false_positive_count(&mut self) -> u64 {
+        match Poisson::new(self.noise.false_positives) {
+            Ok(poisson) => poisson.sample(&mut self.rng) as u64,
+            // A mean of 0 (no false positives) is not a Poisson parameter.
+            Err(_) => 0,
+        }
     }
 }
 
@@ -187,5 +184,47 @@ impl Perception for NoisyPerception {
             .into_iter()
             .map(|s| s.element)
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+
+    /// The false-positive count is Poisson: its variance equals its mean (a floor-plus-one
+    /// scheme has the right mean and a variance under 0.25).
+    #[test]
+    fn false_positive_counts_have_the_poisson_variance() {
+        let noise = NoiseOptions {
+            false_positives: 2.5,
+            ..NoiseOptions::default()
+        };
+        let mut perception =
+            NoisyPerception::new(OraclePerception::new(Arc::new(Vec::new())), noise, 7);
+        let pose = Pose2::new(0.0, 0.0, 0.0).unwrap();
+        let counts: Vec<f64> = (0..4000)
+            .map(|_| perception.perceive_scored(&pose).len() as f64)
+            .collect();
+        let n = counts.len() as f64;
+        let mean = counts.iter().sum::<f64>() / n;
+        let var = counts.iter().map(|c| (c - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        // Standard errors at this n: mean 0.025, variance 0.06.
+        assert!((mean - 2.5).abs() < 0.15, "mean {mean}");
+        assert!((var - 2.5).abs() < 0.35, "variance {var}");
+    }
+
+    #[test]
+    fn no_noise_gives_no_false_positives_and_the_true_pose() {
+        let mut perception = NoisyPerception::new(
+            OraclePerception::new(Arc::new(Vec::new())),
+            NoiseOptions::default(),
+            1,
+        );
+        let pose = Pose2::new(3.0, 4.0, 0.5).unwrap();
+        assert!(perception.perceive_scored(&pose).is_empty());
+        let believed = believed_pose(&pose, &NoiseOptions::default(), &mut seeded(1));
+        assert_eq!(believed, pose);
     }
 }

@@ -20,7 +20,7 @@ use hrmap_core::{
 use serde::Serialize;
 
 use super::metrics::MapIou;
-use super::noisy::{believed_pose, NoiseOptions, NoisyPerception, Rng};
+use super::noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception};
 use super::oracle::OraclePerception;
 use super::perception::{ReplayPerception, Scored};
 use super::plot::{write_iou_chart, write_map_vs_gt, Checkpoint};
@@ -265,7 +265,7 @@ async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
     config.refresh_timeout = Duration::from_secs(5);
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
-    let mut rng = Rng::new(vehicle_seed(&options, v) ^ 0x5eed);
+    let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed);
     let mut out = VehicleRun {
         frames: 0,
         uploads: 0,
