@@ -44,14 +44,7 @@ fn load_f32(name: &str) -> Vec<f32> {
 
 /// Runs the model on the reference inputs `model/testdata/tiny-io` holds: `(scores, points)`.
 fn run_reference(model: &mut OnnxPerception) -> (Vec<f32>, Vec<f32>) {
-    let frame = CameraFrame::new(
-        2,
-        64,
-        128,
-        load_f32("images"),
-        load_f32("ego2img"),
-    )
-    .unwrap();
+    let frame = CameraFrame::new(2, 64, 128, load_f32("images"), load_f32("ego2img")).unwrap();
     let mask: Vec<bool> = load::<bool>("prior_mask").1;
     let (scores, points) = model
         .run_raw(
@@ -188,14 +181,8 @@ fn cuda_runs_on_the_gpu() {
         assert!(!got.is_empty());
         got.iter().zip(want).all(|(a, b)| (a - b).abs() <= 1e-3)
     };
-    assert!(
-        close(&scores, &load_f32("scores")),
-        "scores differ"
-    );
-    assert!(
-        close(&points, &load_f32("points")),
-        "points differ"
-    );
+    assert!(close(&scores, &load_f32("scores")), "scores differ");
+    assert!(close(&points, &load_f32("points")), "points differ");
 }
 
 #[test]

@@ -108,8 +108,7 @@ pub fn evaluate(path: &Path, text: &str) -> Result<Value> {
 pub fn eval_file(input: &Path, out: &Path) -> Result<Value> {
     let text = crate::error::read_text(input)?;
     let report = evaluate(input, &text)?;
-    let json =
-        serde_json::to_string_pretty(&report)?;
+    let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(out, json).map_err(|source| CliError::Io {
         path: out.display().to_string(),
         source,

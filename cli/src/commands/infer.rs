@@ -11,11 +11,13 @@ use std::path::{Path, PathBuf};
 use hrmap_core::{Pose2, Priors};
 use serde::Serialize;
 
-use hrmap_client::{CacheConfig, TileCache};
-use hrmap_client::MapConnection;
 use crate::error::{CliError, Result};
 use crate::formats::npy::{self, Dtype};
-use hrmap_client::onnx::{CameraFrame, ContractReport, Execution, ModelSpec, OnnxOptions, OnnxPerception};
+use hrmap_client::onnx::{
+    CameraFrame, ContractReport, Execution, ModelSpec, OnnxOptions, OnnxPerception,
+};
+use hrmap_client::MapConnection;
+use hrmap_client::{CacheConfig, TileCache};
 
 /// The predictions file: `{"frames": [{"pose": [x, y, yaw], "elements": [...]}]}`.
 #[derive(Debug, Clone, Serialize, PartialEq)]

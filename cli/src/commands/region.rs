@@ -3,8 +3,8 @@
 
 use hrmap_core::{CoreError, CHANNELS, MAX_REGION_PIXELS};
 
-use hrmap_client::MapConnection;
 use crate::error::Result;
+use hrmap_client::MapConnection;
 
 /// Values of pixels `i0..i0+width`, `j0..j0+height`: element `[k, j - j0, i - i0]`.
 pub async fn region(

@@ -5,10 +5,10 @@ use std::path::Path;
 
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
 
-use hrmap_client::{MapConnection, Upload};
 use crate::error::{CliError, Result};
-use hrmap_client::{upload_with_retry, RetryPolicy};
 use crate::formats::{npy, read_poses};
+use hrmap_client::{upload_with_retry, RetryPolicy};
+use hrmap_client::{MapConnection, Upload};
 
 /// Options of an upload run.
 #[derive(Debug, Clone)]

@@ -94,8 +94,12 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         npyz::DType::Plain(ty) => ty.to_string(),
         other => other.descr(),
     };
-    let dtype = dtype_of(&descr)
-        .ok_or_else(|| bad(path, format!("dtype '{descr}' is not supported (use uint8)")))?;
+    let dtype = dtype_of(&descr).ok_or_else(|| {
+        bad(
+            path,
+            format!("dtype '{descr}' is not supported (use uint8)"),
+        )
+    })?;
     if file.order() != npyz::Order::C {
         return Err(bad(path, "Fortran-order arrays are not supported"));
     }

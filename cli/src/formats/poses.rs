@@ -41,13 +41,15 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
         while matches!(text.as_bytes().get(at), Some(b'\n' | b'\r')) {
             at += 1;
         }
-        1 + text.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() as u64
+        1 + text.as_bytes()[..at]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count() as u64
     };
     reader
         .records()
         .map(|record| {
-            let record =
-                record.map_err(|e| bad(e.position().map_or(0, line_of), e.to_string()))?;
+            let record = record.map_err(|e| bad(e.position().map_or(0, line_of), e.to_string()))?;
             let line = record.position().map_or(0, line_of);
             if record.len() != cols.len() {
                 return Err(bad(
@@ -90,7 +92,10 @@ mod tests {
         assert!(parse_poses(p, "x,y,yaw\n1,abc,0\n").is_err());
         // Errors name the line (blank lines count as lines).
         let e = parse_poses(p, "x,y,yaw\n1,2,0\n\n1,abc,0\n").unwrap_err();
-        assert!(e.to_string().contains("line 4: 'abc' is not a number"), "{e}");
+        assert!(
+            e.to_string().contains("line 4: 'abc' is not a number"),
+            "{e}"
+        );
         let excel = parse_poses(p, "\u{feff}\"x\",\"y\",\"yaw\"\r\n\"1.5\",2,3\r\n").unwrap();
         assert_eq!(
             (excel[0].x_m, excel[0].y_m, excel[0].yaw_rad),

@@ -19,7 +19,7 @@ pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
-pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint};
+pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint, MapPicture, IOU_CHART_PX};
 pub use regions::{measure, regions, Region};
 pub use run::{replay, ReplayAp, ReplayOptions, ReplayOutcome, ReplayReport, AP_THRESHOLDS_M};
 pub use source::{av2_source, nuscenes_source, ReplaySource};

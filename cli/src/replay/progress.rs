@@ -1,67 +1,79 @@
-//! A progress bar for long replays on stderr: redrawn in place twice a second when stderr is
-//! a terminal, otherwise one line per 10 % of the frames (logs stay short).
+//! The replay's progress on stderr: an `indicatif` bar (frames, rate, ETA) when stderr is a
+//! terminal, otherwise one line per 10 % of the frames (logs stay short).
 
-use std::io::{IsTerminal, Write};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
-/// Counters the vehicles bump and the bar reads.
-#[derive(Debug, Default)]
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// The frames driven so far, shown as they are counted. A hidden one counts and shows nothing.
+#[derive(Debug)]
 pub struct Progress {
-    /// Frames driven so far (all vehicles).
-    pub frames: AtomicU64,
-    done: AtomicBool,
+    bar: ProgressBar,
+    total: u64,
+    /// The next tenth of `total` a log line is printed at (no terminal only).
+    next_decile: Option<AtomicU64>,
 }
+
+const TEMPLATE: &str =
+    "replay [{wide_bar}] {pos}/{len} frames, {per_sec:.0}, elapsed {elapsed}, ETA {eta}";
 
 impl Progress {
-    /// Marks the drive finished (the bar prints its last line and stops).
-    pub fn finish(&self) {
-        self.done.store(true, Ordering::SeqCst);
-    }
-}
-
-fn bar(frames: u64, total: u64, elapsed: Duration) -> String {
-    let total = total.max(1);
-    let filled = (frames.min(total) * 30 / total) as usize;
-    format!(
-        "replay [{}{}] {frames}/{total} frames, {:.0} frames/s",
-        "=".repeat(filled),
-        " ".repeat(30 - filled),
-        frames as f64 / elapsed.as_secs_f64().max(1e-9)
-    )
-}
-
-/// Spawns the bar for `total` frames; it ends after [`Progress::finish`].
-pub fn spawn_bar(progress: Arc<Progress>, total: u64) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(async move {
-        let start = Instant::now();
+    /// Progress over `total` frames, drawn when `show`.
+    pub fn new(total: u64, show: bool) -> Self {
         let tty = std::io::stderr().is_terminal();
-        let mut next_decile = 1;
-        loop {
-            let done = progress.done.load(Ordering::SeqCst);
-            let frames = progress.frames.load(Ordering::Relaxed);
-            let line = bar(frames, total, start.elapsed());
-            {
-                let mut err = std::io::stderr().lock();
-                if tty {
-                    let _ = write!(err, "\r{line}");
-                    if done {
-                        let _ = writeln!(err);
-                    }
-                } else if frames * 10 >= next_decile * total.max(1) || done {
-                    let _ = writeln!(err, "{line}");
-                    while next_decile <= 10 && frames * 10 >= next_decile * total.max(1) {
-                        next_decile += 1;
-                    }
-                }
+        let bar = if show && tty {
+            let bar = ProgressBar::new(total);
+            if let Ok(style) = ProgressStyle::with_template(TEMPLATE) {
+                bar.set_style(style.progress_chars("=> "));
             }
-            if done {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(500)).await;
+            bar.enable_steady_tick(Duration::from_millis(500));
+            bar
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_length(total);
+        Self {
+            bar,
+            total,
+            next_decile: (show && !tty).then(|| AtomicU64::new(1)),
         }
-    })
+    }
+
+    /// Counts one frame.
+    pub fn inc(&self) {
+        self.bar.inc(1);
+        let Some(next) = &self.next_decile else {
+            return;
+        };
+        let frames = self.bar.position();
+        let decile = next.load(Ordering::Relaxed);
+        if decile <= 10
+            && frames * 10 >= decile * self.total.max(1)
+            && next
+                .compare_exchange(decile, decile + 1, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
+        {
+            eprintln!("{}", self.line());
+        }
+    }
+
+    /// The drive finished: the bar shows its last state and stops.
+    pub fn finish(&self) {
+        self.bar.finish();
+    }
+
+    /// One log line: frames, total, rate.
+    fn line(&self) -> String {
+        let elapsed = self.bar.elapsed().as_secs_f64().max(1e-9);
+        format!(
+            "replay {}/{} frames, {:.0} frames/s",
+            self.bar.position(),
+            self.total,
+            self.bar.position() as f64 / elapsed
+        )
+    }
 }
 
 #[cfg(test)]
@@ -69,13 +81,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_bar_fills_with_the_frames() {
-        let s = bar(15, 30, Duration::from_secs(1));
-        assert!(
-            s.contains(&format!("[{}{}]", "=".repeat(15), " ".repeat(15))),
-            "{s}"
-        );
-        assert!(s.contains("15/30 frames, 15 frames/s"), "{s}");
-        assert!(bar(40, 30, Duration::from_secs(1)).contains(&"=".repeat(30)));
+    fn frames_are_counted_when_hidden_or_logged() {
+        for show in [false, true] {
+            let p = Progress::new(30, show);
+            for _ in 0..15 {
+                p.inc();
+            }
+            assert_eq!(p.bar.position(), 15);
+            assert!(p.line().starts_with("replay 15/30 frames"), "{}", p.line());
+            p.finish();
+        }
     }
 }

@@ -6,9 +6,9 @@
 use hrmap_core::{rasterize_region, MapElement, Pose2, DEFAULT_HALF_WIDTH_M, RES_M};
 
 use super::metrics::{covered, IouCounts, MapIou};
-use hrmap_client::MapConnection;
 use crate::datasets::gt::CityElement;
 use crate::error::{CliError, Result};
+use hrmap_client::MapConnection;
 
 /// How far beyond a pose its window can reach, metres (the window's circumradius is 33.6 m).
 const REACH_M: f64 = 35.0;

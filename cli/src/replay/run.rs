@@ -23,16 +23,16 @@ use super::metrics::MapIou;
 use super::noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception};
 use super::oracle::OraclePerception;
 use super::perception::{ReplayPerception, Scored};
-use super::plot::{write_iou_chart, write_map_vs_gt, Checkpoint};
-use super::progress::{spawn_bar, Progress};
+use super::plot::{write_iou_chart, write_map_vs_gt, Checkpoint, MapPicture};
+use super::progress::Progress;
 use super::regions::{measure, regions, Region};
 use super::source::ReplaySource;
-use hrmap_client::MapConnection;
 use crate::datasets::av2_poses::TimedPose as Pose2Timed;
-use hrmap_client::{DriveConfig, Vehicle};
 use crate::error::{CliError, Result};
-use hrmap_client::ClientError;
 use hrmap_client::onnx::{OnnxOptions, OnnxPerception};
+use hrmap_client::ClientError;
+use hrmap_client::MapConnection;
+use hrmap_client::{DriveConfig, Vehicle};
 
 /// The Chamfer thresholds of the replay's AP, metres.
 pub const AP_THRESHOLDS_M: [f64; 3] = [0.5, 1.0, 1.5];
@@ -162,15 +162,16 @@ impl ReplayOutcome {
         std::fs::write(&report, text + "\n").map_err(io(&report))?;
         write_iou_chart(&dir.join("iou.png"), &self.report.timeline)?;
         if let Some((region, values)) = &self.picture {
-            write_map_vs_gt(
-                &dir.join("map.png"),
+            let picture = MapPicture {
                 values,
-                self.s_th,
-                &region.gt,
-                &region.covered,
-                region.width as usize,
-                region.height as usize,
-            )?;
+                s_th: self.s_th,
+                gt: &region.gt,
+                covered: &region.covered,
+                width: region.width as usize,
+                height: region.height as usize,
+                origin_px: (region.i0, region.j0),
+            };
+            write_map_vs_gt(&dir.join("map.png"), &picture)?;
         }
         Ok(())
     }
@@ -219,7 +220,8 @@ fn perception_for(
             }
             let model = OnnxPerception::load(path, onnx)?;
             let spec = model.spec();
-            let frame = hrmap_client::onnx::CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
+            let frame =
+                hrmap_client::onnx::CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
             ReplayPerception::Model {
                 model: Box::new(model),
                 frame,
@@ -304,7 +306,7 @@ async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
                 });
             }
             out.frames += 1;
-            progress.frames.fetch_add(1, Ordering::Relaxed);
+            progress.inc();
         }
     }
     let stats = vehicle.shutdown(Duration::from_secs(60)).await;
@@ -380,15 +382,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let run_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
-    let progress = Arc::new(Progress::default());
     let total_frames: u64 = routes
         .iter()
         .flatten()
         .map(|(t, _)| (t.len() * options.traversals) as u64)
         .sum();
-    let bar = options
-        .progress
-        .then(|| spawn_bar(progress.clone(), total_frames));
+    let progress = Arc::new(Progress::new(total_frames, options.progress));
 
     // Checkpoints: measured by a monitor while the fleet drives.
     let done = Arc::new(AtomicBool::new(false));
@@ -453,15 +452,10 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let wall_s = start.elapsed().as_secs_f64();
     done.store(true, Ordering::SeqCst);
     progress.finish();
-    if let Some(bar) = bar {
-        let _ = bar.await;
-    }
-    let mut timeline = monitor
-        .await
-        .map_err(|source| CliError::Task {
-            task: "the map monitor",
-            source,
-        })??;
+    let mut timeline = monitor.await.map_err(|source| CliError::Task {
+        task: "the map monitor",
+        source,
+    })??;
     if let Some(e) = failure {
         return Err(e);
     }
