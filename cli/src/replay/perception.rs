@@ -16,7 +16,7 @@ use hrmap_client::{Perception, PerceptionError};
 /// A replay vehicle's perception.
 pub enum ReplayPerception {
     /// Ground truth, with noise (all zero: the oracle).
-    Noisy(NoisyPerception),
+    Noisy(Box<NoisyPerception>),
     /// The ONNX model on a zero frame.
     Model {
         /// The model.

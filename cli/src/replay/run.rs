@@ -227,11 +227,11 @@ fn perception_for(
                 frame,
             }
         }
-        None => ReplayPerception::Noisy(NoisyPerception::new(
+        None => ReplayPerception::Noisy(Box::new(NoisyPerception::new(
             oracle.clone(),
             options.noise,
             vehicle_seed(options, v),
-        )),
+        ))),
     })
 }
 
