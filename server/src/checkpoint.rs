@@ -55,9 +55,7 @@ pub async fn checkpoint_all(
             }
         }
     }
-    metrics
-        .tiles_checkpointed
-        .fetch_add(written as u64, Ordering::Relaxed);
+    metrics.tiles_checkpointed.inc_by(written as u64);
     Ok(written)
 }
 

@@ -13,7 +13,7 @@ use tonic::{Request, Response, Status};
 
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, UploadResult};
 use crate::state::{MapState, Registry, Snapshot};
 use crate::store::{raster_sha256, Committed, NewUpload, Store};
 
@@ -296,9 +296,7 @@ impl MapService for MapServiceImpl {
                         | ServerError::DiskReserve(_)
                         | ServerError::UploadConflict { .. }
                 ) {
-                    self.metrics
-                        .uploads_rejected
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    self.metrics.upload(UploadResult::Rejected);
                 }
                 self.fail(e)
             }

@@ -10,7 +10,7 @@ use axum::routing::get;
 use axum::Router;
 use hrmap_core::{Tile, TileKey};
 
-use crate::metrics::{Metrics, StoreGauges};
+use crate::metrics::{MapGauges, Metrics, StoreGauges};
 use crate::picture::tile_png;
 use crate::state::Registry;
 use crate::store::Store;
@@ -62,7 +62,11 @@ async fn metrics(State(s): State<HttpState>) -> Response {
         .registry
         .all()
         .iter()
-        .map(|m| (m.name.clone(), m.tile_count(), m.uploads()))
+        .map(|m| MapGauges {
+            name: m.name.clone(),
+            tiles: m.tile_count(),
+            uploads: m.uploads(),
+        })
         .collect();
     let store = StoreGauges {
         disk_free_bytes: s.store.disk().free_bytes(),
@@ -72,8 +76,8 @@ async fn metrics(State(s): State<HttpState>) -> Response {
         quarantined_maps: s.registry.quarantined().len(),
     };
     (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        s.metrics.render(&maps, &store),
+        [(header::CONTENT_TYPE, crate::metrics::CONTENT_TYPE)],
+        s.metrics.render(maps, store),
     )
         .into_response()
 }

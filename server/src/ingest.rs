@@ -14,7 +14,7 @@ use tokio::task::JoinHandle;
 use crate::error::{Result, ServerError};
 use crate::fatal::Fatal;
 use crate::merge::{merge_batch, MergeItem};
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, UploadResult};
 use crate::state::MapState;
 use crate::store::{Committed, NewUpload, Store};
 
@@ -179,7 +179,7 @@ async fn commit_loop(
 /// Answers every job of a batch that was not stored with `error()`.
 fn refuse(metrics: &Metrics, batch: Vec<Job>, error: impl Fn() -> ServerError) {
     for job in batch {
-        metrics.uploads_rejected.fetch_add(1, Ordering::Relaxed);
+        metrics.upload(UploadResult::Rejected);
         let _ = job.reply.send(Err(error()));
     }
 }
@@ -227,12 +227,11 @@ async fn merge_loop(
             merged_seq.fetch_max(max, Ordering::AcqRel);
         }
         for ((reply, received), c) in replies.into_iter().zip(committed) {
-            let counter = match c {
-                Committed::New(_) => &metrics.uploads_accepted,
-                Committed::Duplicate(_) => &metrics.uploads_duplicate,
-                Committed::Conflict(_) => &metrics.uploads_rejected,
-            };
-            counter.fetch_add(1, Ordering::Relaxed);
+            metrics.upload(match c {
+                Committed::New(_) => UploadResult::Accepted,
+                Committed::Duplicate(_) => UploadResult::Duplicate,
+                Committed::Conflict(_) => UploadResult::Rejected,
+            });
             metrics
                 .upload_latency
                 .observe(received.elapsed().as_secs_f64());

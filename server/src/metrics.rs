@@ -1,85 +1,69 @@
-//! Prometheus metrics: counters and histograms on atomics, rendered as text exposition.
+//! Prometheus metrics through `prometheus-client`: counters and histograms the request paths
+//! update, and values read at scrape time (per-map tiles and uploads, the store's state, the
+//! listeners' connections) encoded by a collector. `/metrics` serves OpenMetrics text.
 
-use std::fmt::Write as _;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
+use prometheus_client::metrics::counter::{ConstCounter, Counter};
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::registry::Registry;
 
 use crate::listener::ConnStats;
 
-/// A histogram with fixed bucket bounds (seconds or counts).
-pub struct Histogram {
-    bounds: &'static [f64],
-    buckets: Vec<AtomicU64>,
-    count: AtomicU64,
-    sum_bits: AtomicU64,
-}
+/// The content type of `/metrics`.
+pub const CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
 
-impl Histogram {
-    fn new(bounds: &'static [f64]) -> Self {
-        Self {
-            bounds,
-            buckets: bounds.iter().map(|_| AtomicU64::new(0)).collect(),
-            count: AtomicU64::new(0),
-            sum_bits: AtomicU64::new(0f64.to_bits()),
-        }
-    }
-
-    /// Records one observation.
-    pub fn observe(&self, v: f64) {
-        if let Some(n) = self.bounds.iter().position(|&b| v <= b) {
-            self.buckets[n].fetch_add(1, Ordering::Relaxed);
-        }
-        self.count.fetch_add(1, Ordering::Relaxed);
-        let _ = self
-            .sum_bits
-            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |bits| {
-                Some((f64::from_bits(bits) + v).to_bits())
-            });
-    }
-
-    fn render(&self, out: &mut String, name: &str, help: &str) {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} histogram");
-        let mut cumulative = 0;
-        for (b, n) in self.bounds.iter().zip(&self.buckets) {
-            cumulative += n.load(Ordering::Relaxed);
-            let _ = writeln!(out, "{name}_bucket{{le=\"{b}\"}} {cumulative}");
-        }
-        let count = self.count.load(Ordering::Relaxed);
-        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let sum = f64::from_bits(self.sum_bits.load(Ordering::Relaxed));
-        let _ = writeln!(out, "{name}_sum {sum}\n{name}_count {count}");
-    }
-}
-
-const LATENCY_S: &[f64] = &[
+const LATENCY_S: [f64; 14] = [
     0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5,
 ];
-const BATCH: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 512.0];
+const BATCH: [f64; 10] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 512.0];
+
+/// What became of an upload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum UploadResult {
+    /// Stored and merged.
+    Accepted,
+    /// A repeated id, answered with the original.
+    Duplicate,
+    /// Refused (bad input, a conflicting repeat, a storage failure).
+    Rejected,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct ResultLabel {
+    result: &'static str,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct CodeLabel {
+    code: String,
+}
 
 /// All metrics of the server.
 pub struct Metrics {
-    /// Uploads merged.
-    pub uploads_accepted: AtomicU64,
-    /// Uploads acknowledged as duplicates.
-    pub uploads_duplicate: AtomicU64,
-    /// Uploads rejected (bad input or storage failure).
-    pub uploads_rejected: AtomicU64,
-    /// Failed requests by gRPC code (index = code).
-    pub errors: [AtomicU64; 17],
-    /// Receive-to-acknowledgement latency of uploads.
+    registry: Registry,
+    uploads: Family<ResultLabel, Counter>,
+    errors: Family<CodeLabel, Counter>,
+    /// Receive-to-acknowledgement latency of uploads, seconds.
     pub upload_latency: Histogram,
-    /// Time to merge one committed batch into the tiles.
+    /// Time to merge one committed batch into the tiles, seconds.
     pub merge_batch: Histogram,
-    /// Time of one group commit (transaction and fsync).
+    /// Time of one group commit (transaction and fsync), seconds.
     pub commit: Histogram,
     /// Uploads per group commit.
     pub commit_batch_size: Histogram,
     /// Tiles written by checkpoints.
-    pub tiles_checkpointed: AtomicU64,
+    pub tiles_checkpointed: Counter,
     /// Connections of the gRPC listener.
     pub grpc_connections: Arc<ConnStats>,
     /// Connections of the HTTP listener.
     pub http_connections: Arc<ConnStats>,
+    scrape: Arc<ScrapeValues>,
 }
 
 /// The store's state, read when the metrics are rendered.
@@ -97,143 +81,211 @@ pub struct StoreGauges {
     pub quarantined_maps: usize,
 }
 
+/// One map's gauges.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MapGauges {
+    /// The map's name.
+    pub name: String,
+    /// Tiles held.
+    pub tiles: usize,
+    /// Uploads applied.
+    pub uploads: u64,
+}
+
+/// Values read at scrape time: the maps' gauges and the store's state, set by
+/// [`Metrics::render`] just before encoding, and the listeners' connection counters.
+#[derive(Debug, Default)]
+struct ScrapeValues {
+    now: Mutex<(Vec<MapGauges>, StoreGauges)>,
+    grpc: Arc<ConnStats>,
+    http: Arc<ConnStats>,
+}
+
+fn histogram(bounds: &[f64]) -> Histogram {
+    Histogram::new(bounds.iter().copied())
+}
+
 impl Default for Metrics {
     fn default() -> Self {
-        Self {
-            uploads_accepted: AtomicU64::new(0),
-            uploads_duplicate: AtomicU64::new(0),
-            uploads_rejected: AtomicU64::new(0),
-            errors: std::array::from_fn(|_| AtomicU64::new(0)),
-            upload_latency: Histogram::new(LATENCY_S),
-            merge_batch: Histogram::new(LATENCY_S),
-            commit: Histogram::new(LATENCY_S),
-            commit_batch_size: Histogram::new(BATCH),
-            tiles_checkpointed: AtomicU64::new(0),
-            grpc_connections: Arc::default(),
-            http_connections: Arc::default(),
-        }
+        let grpc_connections = Arc::<ConnStats>::default();
+        let http_connections = Arc::<ConnStats>::default();
+        let scrape = Arc::new(ScrapeValues {
+            now: Mutex::default(),
+            grpc: grpc_connections.clone(),
+            http: http_connections.clone(),
+        });
+        let mut m = Self {
+            registry: Registry::default(),
+            uploads: Family::default(),
+            errors: Family::default(),
+            upload_latency: histogram(&LATENCY_S),
+            merge_batch: histogram(&LATENCY_S),
+            commit: histogram(&LATENCY_S),
+            commit_batch_size: histogram(&BATCH),
+            tiles_checkpointed: Counter::default(),
+            grpc_connections,
+            http_connections,
+            scrape,
+        };
+        let r = &mut m.registry;
+        // Counter names get their `_total` suffix from the encoder.
+        r.register("hrmap_uploads", "Uploads by result.", m.uploads.clone());
+        r.register(
+            "hrmap_grpc_errors",
+            "Failed gRPC requests by status code.",
+            m.errors.clone(),
+        );
+        r.register(
+            "hrmap_tiles_checkpointed",
+            "Tiles written to the database by checkpoints.",
+            m.tiles_checkpointed.clone(),
+        );
+        r.register(
+            "hrmap_upload_latency_seconds",
+            "Upload receive-to-acknowledgement latency (durable and merged).",
+            m.upload_latency.clone(),
+        );
+        r.register(
+            "hrmap_merge_batch_seconds",
+            "Time to merge one committed batch into the tiles.",
+            m.merge_batch.clone(),
+        );
+        r.register(
+            "hrmap_commit_seconds",
+            "Time of one group commit (transaction and fsync).",
+            m.commit.clone(),
+        );
+        r.register(
+            "hrmap_commit_batch_uploads",
+            "Uploads per group commit.",
+            m.commit_batch_size.clone(),
+        );
+        r.register_collector(Box::new(m.scrape.clone()));
+        m
     }
 }
 
 impl Metrics {
     /// Counts a failed request.
     pub fn error(&self, code: tonic::Code) {
-        let n = (code as usize).min(16);
-        self.errors[n].fetch_add(1, Ordering::Relaxed);
+        self.errors
+            .get_or_create(&CodeLabel {
+                code: format!("{code:?}"),
+            })
+            .inc();
     }
 
-    /// The text exposition; `maps` is `(name, tiles, uploads)` per map.
-    pub fn render(&self, maps: &[(String, usize, u64)], store: &StoreGauges) -> String {
-        let mut out = String::new();
-        let counter = |out: &mut String, name: &str, help: &str, v: u64| {
-            let _ = writeln!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
-            );
+    /// Counts an upload's result.
+    pub fn upload(&self, result: UploadResult) {
+        let result = match result {
+            UploadResult::Accepted => "accepted",
+            UploadResult::Duplicate => "duplicate",
+            UploadResult::Rejected => "rejected",
         };
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_uploads_total Uploads by result.\n# TYPE hrmap_uploads_total counter"
-        );
-        for (result, c) in [
-            ("accepted", &self.uploads_accepted),
-            ("duplicate", &self.uploads_duplicate),
-            ("rejected", &self.uploads_rejected),
+        self.uploads.get_or_create(&ResultLabel { result }).inc();
+    }
+
+    /// The OpenMetrics text.
+    pub fn render(&self, maps: Vec<MapGauges>, store: StoreGauges) -> String {
+        // Scrapes are serialized by the lock, so the values encoded are the ones set here.
+        let mut now = self.scrape.now.lock().unwrap_or_else(|e| e.into_inner());
+        *now = (maps, store);
+        drop(now);
+        let mut out = String::new();
+        // Encoding into a String cannot fail.
+        let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
+        out
+    }
+}
+
+fn gauge(
+    encoder: &mut DescriptorEncoder,
+    name: &str,
+    help: &str,
+    value: u64,
+) -> Result<(), std::fmt::Error> {
+    let g = ConstGauge::new(value);
+    g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)
+}
+
+impl Collector for ScrapeValues {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        let (maps, store) = self
+            .now
+            .lock()
+            .map(|g| g.clone())
+            .unwrap_or_else(|e| e.into_inner().clone());
+        for (name, help, pick) in [
+            (
+                "hrmap_tiles",
+                "Tiles held per map.",
+                (|m: &MapGauges| m.tiles as u64) as fn(&_) -> u64,
+            ),
+            ("hrmap_map_uploads", "Uploads applied per map.", |m| {
+                m.uploads
+            }),
         ] {
-            let _ = writeln!(
-                out,
-                "hrmap_uploads_total{{result=\"{result}\"}} {}",
-                c.load(Ordering::Relaxed)
-            );
-        }
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_grpc_errors_total Failed gRPC requests by status code.\n# TYPE hrmap_grpc_errors_total counter"
-        );
-        for (code, c) in self.errors.iter().enumerate() {
-            let v = c.load(Ordering::Relaxed);
-            if v > 0 {
-                let _ = writeln!(
-                    out,
-                    "hrmap_grpc_errors_total{{code=\"{:?}\"}} {v}",
-                    tonic::Code::from(code as i32)
-                );
+            let mut family = encoder.encode_descriptor(
+                name,
+                help,
+                None,
+                prometheus_client::metrics::MetricType::Gauge,
+            )?;
+            for m in &maps {
+                let labels = [("map", m.name.as_str())];
+                ConstGauge::new(pick(m)).encode(family.encode_family(&labels)?)?;
             }
         }
-        counter(
-            &mut out,
-            "hrmap_tiles_checkpointed_total",
-            "Tiles written to the database by checkpoints.",
-            self.tiles_checkpointed.load(Ordering::Relaxed),
-        );
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_tiles Tiles held per map.\n# TYPE hrmap_tiles gauge"
-        );
-        for (name, tiles, _) in maps {
-            let _ = writeln!(out, "hrmap_tiles{{map=\"{name}\"}} {tiles}");
-        }
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_map_uploads Uploads applied per map.\n# TYPE hrmap_map_uploads gauge"
-        );
-        for (name, _, uploads) in maps {
-            let _ = writeln!(out, "hrmap_map_uploads{{map=\"{name}\"}} {uploads}");
-        }
-        let gauge = |out: &mut String, name: &str, help: &str, v: u64| {
-            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
-        };
         if let Some(free) = store.disk_free_bytes {
             gauge(
-                &mut out,
+                &mut encoder,
                 "hrmap_disk_free_bytes",
                 "Bytes free on the database's file system.",
                 free,
-            );
+            )?;
         }
         gauge(
-            &mut out,
+            &mut encoder,
             "hrmap_disk_reserve_bytes",
             "Uploads are refused while fewer bytes than this are free (--disk-reserve-mb).",
             store.disk_reserve_bytes,
-        );
+        )?;
         gauge(
-            &mut out,
+            &mut encoder,
             "hrmap_store_failing",
             "1 while the store's last write transaction failed (readyz is 503).",
             u64::from(store.failing),
-        );
-        counter(
-            &mut out,
-            "hrmap_store_write_failures_total",
+        )?;
+        let failures = ConstCounter::new(store.write_failures);
+        failures.encode(encoder.encode_descriptor(
+            "hrmap_store_write_failures",
             "Write transactions that failed (rolled back, connection discarded).",
-            store.write_failures,
-        );
+            None,
+            failures.metric_type(),
+        )?)?;
         gauge(
-            &mut out,
+            &mut encoder,
             "hrmap_maps_quarantined",
             "Maps whose stored rows did not decode at start (served as unavailable).",
             store.quarantined_maps as u64,
-        );
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_connections Connections open per listener.\n# TYPE hrmap_connections gauge"
-        );
-        let listeners = [
-            ("grpc", &self.grpc_connections),
-            ("http", &self.http_connections),
-        ];
+        )?;
+        let listeners = [("grpc", &self.grpc), ("http", &self.http)];
+        let mut open = encoder.encode_descriptor(
+            "hrmap_connections",
+            "Connections open per listener.",
+            None,
+            prometheus_client::metrics::MetricType::Gauge,
+        )?;
         for (listener, c) in listeners {
-            let _ = writeln!(
-                out,
-                "hrmap_connections{{listener=\"{listener}\"}} {}",
-                c.open.load(Ordering::Relaxed)
-            );
+            let v = c.open.load(Ordering::Relaxed) as u64;
+            ConstGauge::new(v).encode(open.encode_family(&[("listener", listener)])?)?;
         }
-        let _ = writeln!(
-            out,
-            "# HELP hrmap_connections_closed_total Connections the server closed, by listener and reason.\n# TYPE hrmap_connections_closed_total counter"
-        );
+        let mut closed = encoder.encode_descriptor(
+            "hrmap_connections_closed",
+            "Connections the server closed, by listener and reason.",
+            None,
+            prometheus_client::metrics::MetricType::Counter,
+        )?;
         for (listener, c) in listeners {
             for (reason, v) in [
                 ("refused", &c.refused),
@@ -241,33 +293,63 @@ impl Metrics {
                 ("idle", &c.idle_closed),
                 ("drain_timeout", &c.drain_closed),
             ] {
-                let _ = writeln!(
-                    out,
-                    "hrmap_connections_closed_total{{listener=\"{listener}\",reason=\"{reason}\"}} {}",
-                    v.load(Ordering::Relaxed)
-                );
+                let labels = [("listener", listener), ("reason", reason)];
+                ConstCounter::new(v.load(Ordering::Relaxed))
+                    .encode(closed.encode_family(&labels)?)?;
             }
         }
-        self.upload_latency.render(
-            &mut out,
-            "hrmap_upload_latency_seconds",
-            "Upload receive-to-acknowledgement latency (durable and merged).",
-        );
-        self.merge_batch.render(
-            &mut out,
-            "hrmap_merge_batch_seconds",
-            "Time to merge one committed batch into the tiles.",
-        );
-        self.commit.render(
-            &mut out,
-            "hrmap_commit_seconds",
-            "Time of one group commit (transaction and fsync).",
-        );
-        self.commit_batch_size.render(
-            &mut out,
-            "hrmap_commit_batch_uploads",
-            "Uploads per group commit.",
-        );
-        out
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_exposition_keeps_the_metric_names() {
+        let m = Metrics::default();
+        m.upload(UploadResult::Accepted);
+        m.upload(UploadResult::Accepted);
+        m.upload(UploadResult::Duplicate);
+        m.error(tonic::Code::InvalidArgument);
+        m.upload_latency.observe(0.003);
+        m.tiles_checkpointed.inc_by(4);
+        m.grpc_connections.refused.fetch_add(2, Ordering::Relaxed);
+        let store = StoreGauges {
+            disk_free_bytes: Some(1 << 30),
+            disk_reserve_bytes: 1 << 20,
+            failing: true,
+            write_failures: 3,
+            quarantined_maps: 1,
+        };
+        let city = MapGauges {
+            name: "city".into(),
+            tiles: 12,
+            uploads: 345,
+        };
+        let text = m.render(vec![city], store);
+        for line in [
+            "hrmap_uploads_total{result=\"accepted\"} 2",
+            "hrmap_uploads_total{result=\"duplicate\"} 1",
+            "hrmap_grpc_errors_total{code=\"InvalidArgument\"} 1",
+            "hrmap_tiles_checkpointed_total 4",
+            "hrmap_upload_latency_seconds_bucket{le=\"0.005\"} 1",
+            "hrmap_upload_latency_seconds_count 1",
+            "hrmap_tiles{map=\"city\"} 12",
+            "hrmap_map_uploads{map=\"city\"} 345",
+            "hrmap_disk_free_bytes 1073741824",
+            "hrmap_store_failing 1",
+            "hrmap_store_write_failures_total 3",
+            "hrmap_maps_quarantined 1",
+            "hrmap_connections{listener=\"grpc\"} 0",
+            "hrmap_connections_closed_total{listener=\"grpc\",reason=\"refused\"} 2",
+        ] {
+            assert!(
+                text.lines().any(|l| l == line),
+                "{line} missing from\n{text}"
+            );
+        }
+        assert!(text.ends_with("# EOF\n"), "{text}");
     }
 }
