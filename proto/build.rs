@@ -11,6 +11,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         prost::Message::encode_to_vec(&fds),
     )?;
     tonic_prost_build::configure()
+        // Byte fields are `Bytes`: tiles and rasters are shared, not copied.
+        .bytes(".")
+        // No transport-specific constructors: the crate builds without tonic's transport.
+        .build_transport(false)
         .build_client(true)
         .build_server(true)
         .compile_fds(fds)?;

@@ -12,8 +12,9 @@ use std::collections::{BTreeMap, HashMap};
 
 use hrmap_core::{covering_tiles, Policy, Pose2, Priors, Tile, TileKey, TileSource, TILE_BYTES};
 
-use crate::connection::{MapConnection, TileSelector, TilesReply};
+use crate::connection::MapConnection;
 use crate::error::{ClientError, Result};
+use hrmap_proto::{TileSelector, TilesReply};
 
 /// The smallest byte bound accepted: 8 tiles (the current window and the one ahead).
 pub const MIN_CACHE_BYTES: usize = 8 * TILE_BYTES;
@@ -376,7 +377,7 @@ mod tests {
             let (version, v) = server.get(k).copied().unwrap_or((0, 0));
             let held = plan.have.iter().find(|h| h.0 == *k).map_or(0, |h| h.1);
             if version != 0 && version != held {
-                r.tiles.push((*k, version, tile_bytes(v)));
+                r.tiles.push((*k, version, tile_bytes(v).into()));
             }
             r.versions.push((*k, version));
         }
@@ -486,13 +487,14 @@ mod tests {
         let pose = Pose2::new(10.0, 10.0, 0.0).unwrap();
         let plan = c.plan("m", &pose).unwrap();
         let mut r = TilesReply::default();
-        r.tiles.push((TileKey::new(50, 50), 1, tile_bytes(1)));
+        r.tiles
+            .push((TileKey::new(50, 50), 1, tile_bytes(1).into()));
         assert!(matches!(
             c.apply("m", &plan, r),
             Err(ClientError::Protocol(_))
         ));
         let mut r = TilesReply::default();
-        r.tiles.push((plan.keys[0], 1, vec![1, 2, 3]));
+        r.tiles.push((plan.keys[0], 1, vec![1, 2, 3].into()));
         assert!(c.apply("m", &plan, r).is_err());
         assert_eq!(c.stats().tiles, 0, "a bad reply changes nothing");
         assert!(c.plan("other", &pose).is_err());

@@ -4,47 +4,17 @@ use std::time::Duration;
 
 use hrmap_core::{decompress_exact, LocalRaster, Policy, PolicyKind, Pose2, TileKey, CHANNELS};
 use hrmap_proto::v1::map_service_client::MapServiceClient;
-use hrmap_proto::v1::{self, get_tiles_request::Selector};
-use hrmap_proto::{policy_from_wire, policy_to_wire};
+use hrmap_proto::v1::{self, GetMapRequest, ListMapsRequest};
+use hrmap_proto::{
+    Bytes, CreateMap, MapInfo, RegionReply, RegionRequest, TileSelector, TilesReply, TilesRequest,
+    UploadAck, UploadRequest,
+};
 use tonic::transport::{Channel, Endpoint};
 
 use crate::error::{ClientError, Result};
 
 /// Largest reply accepted (a region of 4096 x 4096 x 3 compresses to less).
 const MAX_REPLY_BYTES: usize = 64 << 20;
-
-/// A map as the server describes it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MapInfo {
-    /// Name.
-    pub name: String,
-    /// Policy and parameters.
-    pub policy: Policy,
-    /// Uploads applied.
-    pub uploads: u64,
-    /// Tiles stored.
-    pub tiles: u64,
-    /// Sequence number of the last upload applied.
-    pub last_seq: u64,
-    /// Why the server quarantined the map (its stored rows did not decode); it serves nothing.
-    pub quarantined: Option<String>,
-}
-
-impl TryFrom<v1::Map> for MapInfo {
-    type Error = ClientError;
-    fn try_from(m: v1::Map) -> Result<Self> {
-        let policy = policy_from_wire(m.policy.as_ref())
-            .map_err(|e| ClientError::Protocol(format!("map '{}': {e}", m.name)))?;
-        Ok(Self {
-            name: m.name,
-            policy,
-            uploads: m.uploads,
-            tiles: m.tiles,
-            last_seq: m.last_seq,
-            quarantined: (!m.quarantined.is_empty()).then_some(m.quarantined),
-        })
-    }
-}
 
 /// One upload: who, which, when, where, what.
 #[derive(Debug, Clone)]
@@ -63,31 +33,19 @@ pub struct Upload<'a> {
     pub raster: &'a LocalRaster,
 }
 
-/// The server's answer to an upload.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct UploadAck {
-    /// Commit sequence number.
-    pub seq: u64,
-    /// The id had been applied before; nothing changed.
-    pub duplicate: bool,
-}
-
-/// Which tiles to fetch.
-#[derive(Debug, Clone)]
-pub enum TileSelector {
-    /// Those covering the local window at a pose.
-    Pose(Pose2),
-    /// These.
-    Keys(Vec<TileKey>),
-}
-
-/// Tiles the server sent: `(key, version, zstd planes)`, and every selected tile's version.
-#[derive(Debug, Clone, Default)]
-pub struct TilesReply {
-    /// Tiles newer than the versions held.
-    pub tiles: Vec<(TileKey, u64, Vec<u8>)>,
-    /// Current version of every selected tile (0 = never written).
-    pub versions: Vec<(TileKey, u64)>,
+impl Upload<'_> {
+    /// The request with `raster` as its encoded payload.
+    fn request(&self, raster: Bytes, zstd: bool) -> UploadRequest {
+        UploadRequest {
+            map: self.map.to_owned(),
+            vehicle_id: self.vehicle_id.to_owned(),
+            upload_id: self.upload_id.to_owned(),
+            timestamp_ns: self.timestamp_ns,
+            pose: self.pose,
+            raster,
+            zstd,
+        }
+    }
 }
 
 /// An error and its causes, `outer: inner: ...` (tonic's own message is only "transport error").
@@ -155,11 +113,15 @@ impl MapConnection {
 
     /// Creates a map with `policy`.
     pub async fn create_map(&mut self, name: &str, policy: &Policy) -> Result<MapInfo> {
-        let req = v1::CreateMapRequest {
+        let req = CreateMap {
             name: name.to_owned(),
-            policy: Some(policy_to_wire(policy)),
+            policy: *policy,
         };
-        self.inner.create_map(req).await?.into_inner().try_into()
+        let reply = self
+            .inner
+            .create_map(v1::CreateMapRequest::from(req))
+            .await?;
+        Ok(reply.into_inner().try_into()?)
     }
 
     /// Creates a map with a rule's default parameters.
@@ -169,21 +131,14 @@ impl MapConnection {
 
     /// Describes a map.
     pub async fn get_map(&mut self, name: &str) -> Result<MapInfo> {
-        let req = v1::GetMapRequest {
-            name: name.to_owned(),
-        };
-        self.inner.get_map(req).await?.into_inner().try_into()
+        let reply = self.inner.get_map(GetMapRequest::from(name)).await?;
+        Ok(reply.into_inner().try_into()?)
     }
 
-    /// All maps.
+    /// All maps (quarantined ones with [`MapInfo::quarantined`] set).
     pub async fn list_maps(&mut self) -> Result<Vec<MapInfo>> {
-        let reply = self.inner.list_maps(v1::ListMapsRequest {}).await?;
-        reply
-            .into_inner()
-            .maps
-            .into_iter()
-            .map(TryInto::try_into)
-            .collect()
+        let reply = self.inner.list_maps(ListMapsRequest {}).await?;
+        Ok(reply.into_inner().try_into()?)
     }
 
     /// Uploads a raster (bit-packed, zstd-compressed when `compress`); returns once durable.
@@ -194,40 +149,20 @@ impl MapConnection {
         } else {
             packed
         };
-        self.upload_encoded(upload, raster, compress).await
+        self.send_upload(upload.request(raster.into(), compress))
+            .await
     }
 
-    /// Uploads an already encoded raster payload.
-    pub async fn upload_encoded(
-        &mut self,
-        upload: &Upload<'_>,
-        raster: Vec<u8>,
-        zstd: bool,
-    ) -> Result<UploadAck> {
-        let req = v1::UploadRequest {
-            map: upload.map.to_owned(),
-            vehicle_id: upload.vehicle_id.to_owned(),
-            upload_id: upload.upload_id.to_owned(),
-            timestamp_ns: upload.timestamp_ns,
-            pose: Some(upload.pose.into()),
-            raster,
-            zstd,
-        };
-        let r = self.inner.upload(req).await?.into_inner();
-        Ok(UploadAck {
-            seq: r.seq,
-            duplicate: r.duplicate,
-        })
+    /// Sends an upload request whose raster is already encoded.
+    pub async fn send_upload(&mut self, request: UploadRequest) -> Result<UploadAck> {
+        self.upload_raw(request.into()).await
     }
 
-    /// Sends a wire upload request as given, without the client's own checks: for tools and
-    /// tests that must send what [`MapConnection::upload`] would not build.
+    /// Sends a wire upload request as given, without the checks the domain types make: for
+    /// conformance tools and tests that must send what [`MapConnection::upload`] cannot
+    /// build (a missing pose, an out-of-range timestamp, a malformed raster).
     pub async fn upload_raw(&mut self, req: v1::UploadRequest) -> Result<UploadAck> {
-        let r = self.inner.upload(req).await?.into_inner();
-        Ok(UploadAck {
-            seq: r.seq,
-            duplicate: r.duplicate,
-        })
+        Ok(self.inner.upload(req).await?.into_inner().into())
     }
 
     /// Fetches the selected tiles newer than the versions in `have`.
@@ -237,40 +172,13 @@ impl MapConnection {
         selector: &TileSelector,
         have: &[(TileKey, u64)],
     ) -> Result<TilesReply> {
-        let selector = match selector {
-            TileSelector::Pose(p) => Selector::Pose((*p).into()),
-            TileSelector::Keys(keys) => Selector::Tiles(v1::TileList {
-                keys: keys.iter().map(|k| (*k).into()).collect(),
-            }),
-        };
-        let req = v1::GetTilesRequest {
+        let req = TilesRequest {
             map: map.to_owned(),
-            selector: Some(selector),
-            have: have
-                .iter()
-                .map(|(k, v)| v1::TileVersion {
-                    key: Some((*k).into()),
-                    version: *v,
-                })
-                .collect(),
+            selector: selector.clone(),
+            have: have.to_vec(),
         };
-        let r = self.inner.get_tiles(req).await?.into_inner();
-        let key_of = |k: Option<v1::TileKey>| {
-            k.map(|k| TileKey::from(&k))
-                .ok_or_else(|| ClientError::Protocol("tile without key".into()))
-        };
-        Ok(TilesReply {
-            tiles: r
-                .tiles
-                .into_iter()
-                .map(|t| Ok((key_of(t.key)?, t.version, t.data_zstd)))
-                .collect::<Result<_>>()?,
-            versions: r
-                .versions
-                .into_iter()
-                .map(|v| Ok((key_of(v.key)?, v.version)))
-                .collect::<Result<_>>()?,
-        })
+        let reply = self.inner.get_tiles(v1::GetTilesRequest::from(req)).await?;
+        Ok(reply.into_inner().try_into()?)
     }
 
     /// Raw values of a region, `[3, height, width]` (one request, at most 4096 x 4096).
@@ -282,14 +190,18 @@ impl MapConnection {
         width: u32,
         height: u32,
     ) -> Result<Vec<u8>> {
-        let req = v1::GetRegionRequest {
+        let req = RegionRequest {
             map: map.to_owned(),
             i0,
             j0,
             width,
             height,
         };
-        let r = self.inner.get_region(req).await?.into_inner();
+        let reply = self
+            .inner
+            .get_region(v1::GetRegionRequest::from(req))
+            .await?;
+        let r = RegionReply::from(reply.into_inner());
         if (r.width, r.height) != (width, height) {
             return Err(ClientError::Protocol(format!(
                 "asked for a {width}x{height} region, got {}x{}",

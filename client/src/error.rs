@@ -64,6 +64,9 @@ pub enum ClientError {
     /// A server reply that breaks the protocol.
     #[error("protocol error: {0}")]
     Protocol(String),
+    /// A server reply whose fields do not convert to domain values.
+    #[error("bad reply from the server: {0}")]
+    BadReply(#[from] hrmap_proto::ConvertError),
 }
 
 impl From<tonic::Status> for ClientError {

@@ -52,10 +52,11 @@ mod uploader;
 pub use cache::{
     CacheConfig, CacheStats, CachedMap, RefreshPlan, RefreshReport, TileCache, MIN_CACHE_BYTES,
 };
-pub use connection::{MapConnection, MapInfo, TileSelector, TilesReply, Upload, UploadAck};
+pub use connection::{MapConnection, Upload};
 pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
 pub use error::{ClientError, Result};
 pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
+pub use hrmap_proto::{Bytes, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest};
 pub use perception::{Perception, PerceptionError};
 pub use retry::{upload_with_retry, Backoff, RetryPolicy};
 pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};

@@ -46,8 +46,9 @@ impl Backoff {
     }
 }
 
-use crate::connection::{MapConnection, Upload, UploadAck};
+use crate::connection::{MapConnection, Upload};
 use crate::error::Result;
+use hrmap_proto::UploadAck;
 
 /// How often and how patiently to retry.
 #[derive(Debug, Clone, Copy)]

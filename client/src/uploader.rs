@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use hrmap_core::{LocalRaster, Pose2};
-use hrmap_proto::v1;
+use hrmap_proto::UploadRequest;
 use tokio::sync::Notify;
 use tokio::task::JoinHandle;
 
@@ -27,7 +27,7 @@ use crate::retry::Backoff;
 /// An upload encoded for the wire (bit-packed, optionally zstd-compressed), ready to queue.
 #[derive(Debug, Clone)]
 pub struct EncodedUpload {
-    request: v1::UploadRequest,
+    request: UploadRequest,
 }
 
 impl EncodedUpload {
@@ -49,13 +49,13 @@ impl EncodedUpload {
             packed
         };
         Self {
-            request: v1::UploadRequest {
+            request: UploadRequest {
                 map: map.to_owned(),
                 vehicle_id: vehicle_id.to_owned(),
                 upload_id: upload_id.to_owned(),
                 timestamp_ns,
-                pose: Some(pose.into()),
-                raster: payload,
+                pose,
+                raster: payload.into(),
                 zstd: compress,
             },
         }
@@ -319,7 +319,7 @@ async fn send_with_retries(
     loop {
         let attempt = tokio::time::timeout(
             config.attempt_timeout,
-            conn.upload_raw(upload.request.clone()),
+            conn.send_upload(upload.request.clone()),
         )
         .await;
         let error = match attempt {

@@ -1,6 +1,7 @@
-//! The HRMap v1 gRPC API: generated tonic/prost types, and the conversions of poses, tile keys,
-//! policies and timestamps between them and the core's domain types, each with a precise error.
-//! (The server and the client still build the other messages themselves.)
+//! The HRMap v1 gRPC API: the generated tonic/prost types (`v1`), the API's messages as domain
+//! values (`MapInfo`, `UploadRequest`, `TilesRequest`, ...), and every conversion between the
+//! two, each with a precise error. The server and the client speak the domain values; neither
+//! builds `v1::` messages itself. Byte payloads are `Bytes` (no copies).
 
 #![allow(missing_docs)]
 
@@ -9,7 +10,14 @@ pub mod v1 {
     tonic::include_proto!("hrmap.v1");
 }
 
+mod api;
 mod convert;
+
+pub use api::{
+    CreateMap, MapInfo, RegionReply, RegionRequest, TileSelector, TilesReply, TilesRequest,
+    UploadAck, UploadRequest,
+};
+pub use prost::bytes::Bytes;
 
 pub use convert::{
     policy_from_wire, policy_to_wire, pose_from_wire, timestamp_from_wire, ConvertError,

@@ -9,7 +9,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::{Bytes, MapConnection, UploadRequest};
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use tokio::sync::Mutex;
 
@@ -56,13 +56,13 @@ fn main() {
             conns.push(MapConnection::connect(&url).await.unwrap());
         }
         conns[0].create_map("bench", &Policy::paper()).await.unwrap();
-        let rasters: Arc<Vec<LocalRaster>> = Arc::new((0..32).map(raster).collect());
+        let rasters: Vec<LocalRaster> = (0..32).map(raster).collect();
         // Each distinct raster is packed and compressed once, as a vehicle does for each frame;
         // the load generator then only sends (it shares the server's two cores).
-        let payloads: Arc<Vec<Vec<u8>>> = Arc::new(
+        let payloads: Arc<Vec<Bytes>> = Arc::new(
             rasters
                 .iter()
-                .map(|r| hrmap_core::compress(&r.to_packed(), 1))
+                .map(|r| hrmap_core::compress(&r.to_packed(), 1).into())
                 .collect(),
         );
         let latencies = Arc::new(Mutex::new(Vec::<f64>::new()));
@@ -71,8 +71,7 @@ fn main() {
         let mut tasks = Vec::new();
         for v in 0..uploaders {
             let mut conn = conns[v % connections].clone();
-            let (rasters, payloads, latencies) =
-                (rasters.clone(), payloads.clone(), latencies.clone());
+            let (payloads, latencies) = (payloads.clone(), latencies.clone());
             tasks.push(tokio::spawn(async move {
                 let mut mine = Vec::new();
                 let mut n = 0u64;
@@ -81,17 +80,17 @@ fn main() {
                 while Instant::now() < deadline {
                     let id = format!("v{v}-{n}");
                     let pose = Pose2::new(x0 + (n % 200) as f64 * 1.5, y0, (0.3 + v as f64) % std::f64::consts::TAU).unwrap();
-                    let up = Upload {
-                        map: "bench",
-                        vehicle_id: "bench",
-                        upload_id: &id,
+                    let up = UploadRequest {
+                        map: "bench".into(),
+                        vehicle_id: "bench".into(),
+                        upload_id: id,
                         timestamp_ns: n as i64,
                         pose,
-                        raster: &rasters[(n as usize + v) % rasters.len()],
+                        raster: payloads[(n as usize + v) % payloads.len()].clone(),
+                        zstd: true,
                     };
-                    let payload = payloads[(n as usize + v) % payloads.len()].clone();
                     let t = Instant::now();
-                    conn.upload_encoded(&up, payload, true).await.expect("upload");
+                    conn.send_upload(up).await.expect("upload");
                     mine.push(t.elapsed().as_secs_f64());
                     n += 1;
                 }

@@ -7,8 +7,10 @@ use hrmap_core::{
     covering_tiles, decode_raster_payload, read_region, region_tiles, PixelMasks, TileKey,
 };
 use hrmap_proto::v1::map_service_server::MapService;
-use hrmap_proto::v1::{self, get_tiles_request::Selector};
-use hrmap_proto::{policy_from_wire, policy_to_wire, pose_from_wire, timestamp_from_wire};
+use hrmap_proto::{
+    v1, CreateMap, MapInfo, RegionReply, RegionRequest, TileSelector, TilesReply, TilesRequest,
+    UploadAck, UploadRequest,
+};
 use tonic::{Request, Response, Status};
 
 use crate::error::{Result, ServerError};
@@ -79,14 +81,14 @@ fn validate_id(field: &str, value: &str) -> Result<()> {
     Ok(())
 }
 
-fn map_to_wire(map: &MapState) -> v1::Map {
-    v1::Map {
+fn map_info(map: &MapState) -> MapInfo {
+    MapInfo {
         name: map.name.clone(),
-        policy: Some(policy_to_wire(&map.policy)),
+        policy: map.policy,
         uploads: map.uploads(),
         tiles: map.tile_count() as u64,
         last_seq: map.last_seq(),
-        quarantined: String::new(),
+        quarantined: None,
     }
 }
 
@@ -96,9 +98,10 @@ impl MapServiceImpl {
         Err(e.into())
     }
 
-    async fn create_map(&self, req: v1::CreateMapRequest) -> Result<v1::Map> {
+    async fn create_map(&self, req: v1::CreateMapRequest) -> Result<MapInfo> {
         validate_map_name(&req.name)?;
-        let policy = policy_from_wire(req.policy.as_ref())?;
+        let req = CreateMap::try_from(req)?;
+        let policy = req.policy;
         policy.validate_for_new_map()?;
         let _creating = self.create_lock.lock().await;
         if self.registry.contains(&req.name) {
@@ -120,34 +123,33 @@ impl MapServiceImpl {
         ));
         self.registry.insert(map.clone());
         tracing::info!(map = %map.name, policy = policy.kind.as_str(), "map created");
-        Ok(map_to_wire(&map))
+        Ok(map_info(&map))
     }
 
-    async fn upload(&self, req: v1::UploadRequest) -> Result<v1::UploadResponse> {
+    async fn upload(&self, req: v1::UploadRequest) -> Result<UploadAck> {
         let map = self.registry.get(&req.map)?;
         validate_id("upload_id", &req.upload_id)?;
         validate_id("vehicle_id", &req.vehicle_id)?;
-        let timestamp_ns = timestamp_from_wire(req.timestamp_ns)?;
-        let pose = pose_from_wire(req.pose.as_ref())?;
+        let req = UploadRequest::try_from(req)?;
         let bits = decode_raster_payload(&req.raster, req.zstd)?;
         let masks = PixelMasks::from_packed(&bits)?;
         let row = NewUpload {
             map_id: map.id,
             upload_id: req.upload_id,
             vehicle_id: req.vehicle_id,
-            timestamp_ns,
-            pose,
+            timestamp_ns: req.timestamp_ns,
+            pose: req.pose,
             raster: req.raster,
             raster_zstd: req.zstd,
             raster_sha256: raster_sha256(&bits),
         };
         let upload_id = row.upload_id.clone();
         match self.ingest.submit(map.clone(), row, masks).await? {
-            Committed::New(seq) => Ok(v1::UploadResponse {
+            Committed::New(seq) => Ok(UploadAck {
                 seq,
                 duplicate: false,
             }),
-            Committed::Duplicate(seq) => Ok(v1::UploadResponse {
+            Committed::Duplicate(seq) => Ok(UploadAck {
                 seq,
                 duplicate: true,
             }),
@@ -160,32 +162,24 @@ impl MapServiceImpl {
     }
 }
 
-/// GetTiles on the registry (blocking work: compression of changed tiles).
-fn get_tiles(registry: &Registry, req: v1::GetTilesRequest) -> Result<v1::GetTilesResponse> {
+/// GetTiles on the registry (blocking work: compression of changed tiles). A tile's
+/// compressed planes are shared with the tile's cache, not copied.
+fn get_tiles(registry: &Registry, req: TilesRequest) -> Result<TilesReply> {
     let map = registry.get(&req.map)?;
     let keys: Vec<TileKey> = match req.selector {
-        Some(Selector::Pose(p)) => covering_tiles(&pose_from_wire(Some(&p))?),
-        Some(Selector::Tiles(list)) => {
-            if list.keys.len() > MAX_TILES_PER_REQUEST {
+        TileSelector::Pose(pose) => covering_tiles(&pose),
+        TileSelector::Keys(keys) => {
+            if keys.len() > MAX_TILES_PER_REQUEST {
                 return Err(ServerError::InvalidArgument(format!(
                     "{} tiles requested; at most {MAX_TILES_PER_REQUEST} per request",
-                    list.keys.len()
+                    keys.len()
                 )));
             }
-            list.keys.iter().map(TileKey::from).collect()
-        }
-        None => {
-            return Err(ServerError::InvalidArgument(
-                "missing selector: give a pose or a tile list".into(),
-            ))
+            keys
         }
     };
-    let have: HashMap<TileKey, u64> = req
-        .have
-        .iter()
-        .filter_map(|h| h.key.as_ref().map(|k| (TileKey::from(k), h.version)))
-        .collect();
-    let mut resp = v1::GetTilesResponse::default();
+    let have: HashMap<TileKey, u64> = req.have.into_iter().collect();
+    let mut reply = TilesReply::default();
     for key in keys {
         let cell = map.tile(key);
         let mut version = cell.as_ref().map_or(0, |c| c.version());
@@ -193,23 +187,16 @@ fn get_tiles(registry: &Registry, req: v1::GetTilesRequest) -> Result<v1::GetTil
             if version > 0 && have.get(&key) != Some(&version) {
                 let (v, zstd) = c.zstd();
                 version = v;
-                resp.tiles.push(v1::Tile {
-                    key: Some(key.into()),
-                    version,
-                    data_zstd: zstd.as_ref().clone(),
-                });
+                reply.tiles.push((key, version, zstd));
             }
         }
-        resp.versions.push(v1::TileVersion {
-            key: Some(key.into()),
-            version,
-        });
+        reply.versions.push((key, version));
     }
-    Ok(resp)
+    Ok(reply)
 }
 
 /// GetRegion on the registry (blocking work: reading and compressing the region).
-fn get_region(registry: &Registry, req: v1::GetRegionRequest) -> Result<v1::GetRegionResponse> {
+fn get_region(registry: &Registry, req: RegionRequest) -> Result<RegionReply> {
     let map = registry.get(&req.map)?;
     let values = {
         let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
@@ -224,10 +211,10 @@ fn get_region(registry: &Registry, req: v1::GetRegionRequest) -> Result<v1::GetR
             map.policy.params.initial,
         )?
     };
-    Ok(v1::GetRegionResponse {
+    Ok(RegionReply {
         width: req.width,
         height: req.height,
-        data_zstd: hrmap_core::compress(&values, 1),
+        data_zstd: hrmap_core::compress(&values, 1).into(),
     })
 }
 
@@ -248,7 +235,7 @@ impl MapService for MapServiceImpl {
         request: Request<v1::CreateMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
         match MapServiceImpl::create_map(self, request.into_inner()).await {
-            Ok(m) => Ok(Response::new(m)),
+            Ok(m) => Ok(Response::new(m.into())),
             Err(e) => self.fail(e),
         }
     }
@@ -258,7 +245,7 @@ impl MapService for MapServiceImpl {
         request: Request<v1::GetMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
         match self.registry.get(&request.get_ref().name) {
-            Ok(m) => Ok(Response::new(map_to_wire(&m))),
+            Ok(m) => Ok(Response::new(map_info(&m).into())),
             Err(e) => self.fail(e),
         }
     }
@@ -267,18 +254,14 @@ impl MapService for MapServiceImpl {
         &self,
         _request: Request<v1::ListMapsRequest>,
     ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
-        let mut maps: Vec<v1::Map> = self.registry.all().iter().map(|m| map_to_wire(m)).collect();
+        let mut maps: Vec<MapInfo> = self.registry.all().iter().map(|m| map_info(m)).collect();
         maps.extend(
             self.registry
                 .quarantined()
                 .into_iter()
-                .map(|(name, reason)| v1::Map {
-                    name,
-                    quarantined: reason,
-                    ..Default::default()
-                }),
+                .map(|(name, reason)| MapInfo::quarantined(name, reason)),
         );
-        Ok(Response::new(v1::ListMapsResponse { maps }))
+        Ok(Response::new(maps.into_iter().collect()))
     }
 
     async fn upload(
@@ -286,7 +269,7 @@ impl MapService for MapServiceImpl {
         request: Request<v1::UploadRequest>,
     ) -> std::result::Result<Response<v1::UploadResponse>, Status> {
         match MapServiceImpl::upload(self, request.into_inner()).await {
-            Ok(r) => Ok(Response::new(r)),
+            Ok(r) => Ok(Response::new(r.into())),
             Err(e) => {
                 // The committer counted the refusals it answered itself.
                 if !matches!(
@@ -307,9 +290,14 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetTilesRequest>,
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
-        let (registry, req) = (self.registry.clone(), request.into_inner());
-        match blocking(move || get_tiles(&registry, req)).await {
-            Ok(r) => Ok(Response::new(r)),
+        let registry = self.registry.clone();
+        let work = TilesRequest::try_from(request.into_inner()).map_err(ServerError::from);
+        let reply = match work {
+            Ok(req) => blocking(move || get_tiles(&registry, req)).await,
+            Err(e) => Err(e),
+        };
+        match reply {
+            Ok(r) => Ok(Response::new(r.into())),
             Err(e) => self.fail(e),
         }
     }
@@ -318,9 +306,9 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetRegionRequest>,
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
-        let (registry, req) = (self.registry.clone(), request.into_inner());
+        let (registry, req) = (self.registry.clone(), request.into_inner().into());
         match blocking(move || get_region(&registry, req)).await {
-            Ok(r) => Ok(Response::new(r)),
+            Ok(r) => Ok(Response::new(r.into())),
             Err(e) => self.fail(e),
         }
     }

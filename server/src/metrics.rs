@@ -161,6 +161,10 @@ impl Default for Metrics {
             m.commit_batch_size.clone(),
         );
         r.register_collector(Box::new(m.scrape.clone()));
+        // Every upload result is exported from the start, at 0 (a rate needs the series).
+        for result in ["accepted", "duplicate", "rejected"] {
+            m.uploads.get_or_create(&ResultLabel { result });
+        }
         m
     }
 }
@@ -332,6 +336,7 @@ mod tests {
         for line in [
             "hrmap_uploads_total{result=\"accepted\"} 2",
             "hrmap_uploads_total{result=\"duplicate\"} 1",
+            "hrmap_uploads_total{result=\"rejected\"} 0",
             "hrmap_grpc_errors_total{code=\"InvalidArgument\"} 1",
             "hrmap_tiles_checkpointed_total 4",
             "hrmap_upload_latency_seconds_bucket{le=\"0.005\"} 1",

@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
 use hrmap_core::{MergeLut, Policy, Tile, TileKey, TileSource};
+use hrmap_proto::Bytes;
 
 use crate::error::{Result, ServerError};
 
@@ -27,7 +28,7 @@ pub struct TileData {
 /// cached per version.
 pub struct TileCell {
     data: RwLock<TileData>,
-    zstd: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
+    zstd: Mutex<Option<(u64, Bytes)>>,
     persisted: AtomicU64,
 }
 
@@ -35,7 +36,7 @@ impl TileCell {
     fn new(tile: Tile, version: u64, zstd: Option<Vec<u8>>, persisted: u64) -> Self {
         Self {
             data: RwLock::new(TileData { tile, version }),
-            zstd: Mutex::new(zstd.map(|z| (version, Arc::new(z)))),
+            zstd: Mutex::new(zstd.map(|z| (version, Bytes::from(z)))),
             persisted: AtomicU64::new(persisted),
         }
     }
@@ -61,7 +62,7 @@ impl TileCell {
     }
 
     /// The compressed planes and their version, compressed at most once per version.
-    pub fn zstd(&self) -> (u64, Arc<Vec<u8>>) {
+    pub fn zstd(&self) -> (u64, Bytes) {
         let data = self.read();
         let version = data.version;
         if let Some((v, z)) = self.zstd.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
@@ -69,7 +70,7 @@ impl TileCell {
                 return (version, z.clone());
             }
         }
-        let z = Arc::new(data.tile.encode_zstd(TILE_ZSTD_LEVEL));
+        let z = Bytes::from(data.tile.encode_zstd(TILE_ZSTD_LEVEL));
         drop(data);
         *self.zstd.lock().unwrap_or_else(|e| e.into_inner()) = Some((version, z.clone()));
         (version, z)

@@ -166,10 +166,7 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing() {
         InvalidArgument,
         "at most",
     );
-    let mut raw =
-        hrmap_proto::v1::map_service_client::MapServiceClient::connect(server.url.clone())
-            .await
-            .unwrap();
+    let mut raw = common::raw_client(&server.url).await;
     let no_selector = v1::GetTilesRequest {
         map: "m".into(),
         selector: None,

@@ -9,7 +9,6 @@ use common::{assert_status, ones, request, start, start_with, wire_pose};
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use hrmap_proto::v1;
-use hrmap_proto::v1::map_service_client::MapServiceClient;
 use hrmap_server::store::{raster_sha256, Committed, NewUpload, Store};
 use tonic::Code::{AlreadyExists, InvalidArgument, ResourceExhausted};
 
@@ -25,7 +24,7 @@ async fn map_names(conn: &mut MapConnection) -> Vec<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_unknown_policy_kind_is_invalid_not_paper() {
     let server = start().await;
-    let mut raw = MapServiceClient::connect(server.url.clone()).await.unwrap();
+    let mut raw = common::raw_client(&server.url).await;
     let mut policy = hrmap_proto::policy_to_wire(&Policy::paper());
     policy.kind = 99;
     let status = raw
@@ -148,7 +147,7 @@ async fn yaw_outside_two_turns_is_invalid() {
         })),
         have: vec![],
     };
-    let mut raw = MapServiceClient::connect(server.url.clone()).await.unwrap();
+    let mut raw = common::raw_client(&server.url).await;
     let status = raw.get_tiles(far).await.unwrap_err();
     assert_eq!(status.code(), InvalidArgument);
     assert!(status.message().contains("yaw_rad"), "{}", status.message());
@@ -265,7 +264,7 @@ fn new_upload(map_id: i64, id: &str, x_m: f64, raster: &LocalRaster) -> NewUploa
         timestamp_ns: 1,
         pose: Pose2::new(x_m, 0.0, 0.0).unwrap(),
         raster_sha256: raster_sha256(&packed),
-        raster: packed,
+        raster: packed.into(),
         raster_zstd: false,
     }
 }

@@ -14,7 +14,7 @@ use hrmap_core::ElementClass;
 use serde::Deserialize;
 
 pub use super::gt::CityElement;
-use super::outline::{union_outline, Area, OUTLINE_SIDE_M, OUTLINE_STEP_M};
+use super::outline::{union_outline, Area};
 use crate::error::{CliError, Result};
 
 #[derive(Deserialize)]
@@ -113,7 +113,7 @@ impl Av2Map {
             .filter(|p| p.len() >= 3)
             .collect();
         let areas: Vec<Area> = drivable.iter().map(|p| Area::new(p.clone())).collect();
-        for points in union_outline(&areas, OUTLINE_STEP_M, OUTLINE_SIDE_M) {
+        for points in union_outline(&areas) {
             elements.push(CityElement {
                 class: ElementClass::Boundary,
                 points,

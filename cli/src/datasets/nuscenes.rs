@@ -23,7 +23,7 @@ use serde::Deserialize;
 use super::av2_poses::{yaw_of_quaternion, TimedPose};
 use super::gt::CityElement;
 use super::nuscenes_splits::{is_val, scene_name, MINI_TRAIN, MINI_VAL};
-use super::outline::{union_outline, Area, OUTLINE_SIDE_M, OUTLINE_STEP_M};
+use super::outline::{union_outline, Area};
 use super::trajectory::Trajectory;
 use crate::error::{read_text, CliError, Result};
 
@@ -469,7 +469,7 @@ impl NuScenesMap {
             .into_iter()
             .filter(|a| a.exterior.len() >= 3)
             .collect();
-        for points in union_outline(&road, OUTLINE_STEP_M, OUTLINE_SIDE_M) {
+        for points in union_outline(&road) {
             elements.push(CityElement {
                 class: ElementClass::Boundary,
                 points,

@@ -14,7 +14,7 @@ pub fn warm_cache(map: &TileMap, policy: Policy, poses: &[Pose2]) -> TileCache {
         let mut reply = TilesReply::default();
         for (key, tile, version) in map.iter() {
             if plan.keys.contains(&key) && cache.version("bench", key) != version {
-                reply.tiles.push((key, version, tile.encode_zstd(1)));
+                reply.tiles.push((key, version, tile.encode_zstd(1).into()));
             }
         }
         cache.apply("bench", &plan, reply).unwrap();

@@ -1,8 +1,7 @@
 //! Checkpointed tiles, the checkpoint watermark of each map and upload-log compaction.
 
-use std::sync::Arc;
-
 use hrmap_core::TileKey;
+use hrmap_proto::Bytes;
 use sqlx::Row;
 
 use super::{Store, Writer};
@@ -34,11 +33,7 @@ impl Store {
     }
 
     /// Writes tiles (each only if newer than the stored version), in one transaction.
-    pub async fn write_tiles(
-        &self,
-        map_id: i64,
-        tiles: &[(TileKey, u64, Arc<Vec<u8>>)],
-    ) -> Result<()> {
+    pub async fn write_tiles(&self, map_id: i64, tiles: &[(TileKey, u64, Bytes)]) -> Result<()> {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
         for (key, version, data) in tiles {
             sqlx::query(
@@ -50,7 +45,7 @@ impl Store {
             .bind(key.tx)
             .bind(key.ty)
             .bind(*version as i64)
-            .bind(data.as_slice())
+            .bind(&data[..])
             .execute(tx.conn())
             .await
             .map_err(|e| tx.fail(e))?;

@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 
 use hrmap_core::{decode_raster_payload, Pose2};
+use hrmap_proto::Bytes;
 use sha2::{Digest, Sha256};
 use sqlx::Row;
 
@@ -33,7 +34,7 @@ pub struct NewUpload {
     /// Pose of the ego in the map.
     pub pose: Pose2,
     /// The raster payload as received.
-    pub raster: Vec<u8>,
+    pub raster: Bytes,
     /// Whether `raster` is zstd-compressed.
     pub raster_zstd: bool,
     /// [`raster_sha256`] of the decoded raster.
@@ -171,7 +172,7 @@ impl Store {
                     .push_bind(u.pose.x_m)
                     .push_bind(u.pose.y_m)
                     .push_bind(u.pose.yaw_rad)
-                    .push_bind(u.raster.as_slice())
+                    .push_bind(&u.raster[..])
                     .push_bind(u.raster_zstd)
                     .push_bind(u.raster_sha256.as_slice());
             });

@@ -58,9 +58,21 @@ pub fn request(
         upload_id: id.into(),
         timestamp_ns: 1,
         pose,
-        raster,
+        raster: raster.into(),
         zstd,
     }
+}
+
+/// The generated gRPC client on a fresh channel to `url`: for sending wire messages as given.
+pub async fn raw_client(
+    url: &str,
+) -> v1::map_service_client::MapServiceClient<tonic::transport::Channel> {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_owned())
+        .expect("server URL")
+        .connect()
+        .await
+        .expect("connect");
+    v1::map_service_client::MapServiceClient::new(channel)
 }
 
 pub fn wire_pose(x: f64, y: f64, yaw: f64) -> Option<v1::Pose> {
