@@ -8,7 +8,8 @@ use hrmap_client::{
     DriveConfig, Enqueued, Freshness, MapConnection, Perception, PerceptionError, Vehicle,
 };
 use hrmap_core::{
-    ElementClass, MapElement, Policy, PolicyKind, Pose2, Priors, QueryPrior, TileMap, QUERY_CELLS,
+    ElementClass, MapElement, MapFrameElement, Policy, PolicyKind, Pose2, Priors, QueryPrior,
+    TileMap, QUERY_CELLS,
 };
 use hrmap_e2e::{runtime, ServerProcess};
 
@@ -16,16 +17,16 @@ use hrmap_e2e::{runtime, ServerProcess};
 /// boundaries and two crossings. Perception returns it in the ego frame, missing the left
 /// divider every seventh frame (so the map sees misses too).
 struct RoadOracle {
-    world: Vec<MapElement>,
+    world: Vec<MapFrameElement>,
     frame: u64,
 }
 
 impl RoadOracle {
     fn new() -> Self {
         let line =
-            |class, y: f64| MapElement::new(class, vec![[-100.0, y], [200.0, y], [500.0, y]]);
+            |class, y: f64| MapFrameElement::new(class, vec![[-100.0, y], [200.0, y], [500.0, y]]);
         let crossing = |x: f64| {
-            MapElement::new(
+            MapFrameElement::new(
                 ElementClass::PedCrossing,
                 vec![[x, 13.0], [x + 4.0, 13.0], [x + 4.0, 27.0], [x, 27.0]],
             )
@@ -60,7 +61,7 @@ impl Perception for RoadOracle {
             .iter()
             .enumerate()
             .filter(|(i, _)| !(*i == 0 && frame % 7 == 3))
-            .map(|(_, e)| MapElement::new(e.class, pose.points_map_to_ego(&e.points_ego_m)))
+            .map(|(_, e)| MapElement::new(e.class, pose.points_map_to_ego(&e.points_map_m)))
             .collect())
     }
 }

@@ -24,7 +24,7 @@ fn the_real_map_gives_dividers_crossings_and_an_outline() {
         .elements
         .iter()
         .filter(|e| e.class == ElementClass::PedCrossing)
-        .all(|e| e.points.len() >= 4));
+        .all(|e| e.points_map_m.len() >= 4));
     // Outline points lie on drivable area edges (within the 0.1 m walk).
     let on_edge = |p: [f64; 2]| {
         map.drivable.iter().any(|poly| {
@@ -42,7 +42,7 @@ fn the_real_map_gives_dividers_crossings_and_an_outline() {
         .iter()
         .filter(|e| e.class == ElementClass::Boundary)
     {
-        assert!(e.points.iter().all(|&p| on_edge(p)));
+        assert!(e.points_map_m.iter().all(|&p| on_edge(p)));
     }
     // No painted boundary twice (in either direction).
     let mut keys: Vec<Vec<(i64, i64)>> = map
@@ -51,7 +51,7 @@ fn the_real_map_gives_dividers_crossings_and_an_outline() {
         .filter(|e| e.class == ElementClass::Divider)
         .map(|e| {
             let mut k: Vec<(i64, i64)> = e
-                .points
+                .points_map_m
                 .iter()
                 .map(|p| ((p[0] * 100.0).round() as i64, (p[1] * 100.0).round() as i64))
                 .collect();

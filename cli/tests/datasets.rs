@@ -88,7 +88,7 @@ fn the_boston_expansion_gives_the_three_classes() {
         .elements
         .iter()
         .filter(|e| e.class == ElementClass::Boundary)
-        .flat_map(|e| e.points.windows(2))
+        .flat_map(|e| e.points_map_m.windows(2))
         .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
         .sum();
     assert!(boundary_m > 1000.0, "{boundary_m} m of road boundary");

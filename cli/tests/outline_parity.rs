@@ -104,7 +104,7 @@ fn road_boundaries_match_shapely_unary_union() {
         .elements
         .into_iter()
         .filter(|e| e.class == ElementClass::Boundary)
-        .map(|e| e.points)
+        .map(|e| e.points_map_m)
         .collect();
     let theirs = shapely_rings(&map_file);
     assert!(!ours.is_empty() && !theirs.is_empty());

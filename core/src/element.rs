@@ -80,6 +80,26 @@ pub struct MapElement {
     pub points_ego_m: Vec<[f64; 2]>,
 }
 
+/// One element in the map frame: a class and its points `[x, y]` in map metres (the form a
+/// dataset's ground truth takes before a pose turns it into [`MapElement`]s in the ego frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapFrameElement {
+    /// Class (raster channel).
+    pub class: ElementClass,
+    /// Points in map metres; a ped crossing's last point joins its first.
+    pub points_map_m: Vec<[f64; 2]>,
+}
+
+impl MapFrameElement {
+    /// An element from a class and map-frame points.
+    pub fn new(class: ElementClass, points_map_m: Vec<[f64; 2]>) -> Self {
+        Self {
+            class,
+            points_map_m,
+        }
+    }
+}
+
 impl MapElement {
     /// An element from a class and points.
     pub fn new(class: ElementClass, points_ego_m: Vec<[f64; 2]>) -> Self {

@@ -40,7 +40,7 @@ mod tilemap;
 
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_exact};
-pub use element::{ElementClass, MapElement, MAX_EGO_COORD_M};
+pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
 pub use eval::{
     chamfer_ap, chamfer_distance, resample_polyline, ApReport, EvalFrame, EvalGt, EvalPred,

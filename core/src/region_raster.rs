@@ -8,13 +8,13 @@
 //! element `[k, j - j0, i - i0]`.
 
 use crate::{
-    region_tiles, CoreError, LocalRaster, MapElement, Rasterizer, CHANNELS, LOCAL_COLS, LOCAL_ROWS,
-    RES_M,
+    region_tiles, CoreError, LocalRaster, MapElement, MapFrameElement, Rasterizer, CHANNELS,
+    LOCAL_COLS, LOCAL_ROWS, RES_M,
 };
 
 /// Rasterizes `elements` (points in map metres) over the region.
 pub fn rasterize_region(
-    elements: &[MapElement],
+    elements: &[MapFrameElement],
     i0: i64,
     j0: i64,
     width: u32,
@@ -34,7 +34,7 @@ pub fn rasterize_region(
     let mut out = vec![0u8; CHANNELS * w * h];
     let mut local = LocalRaster::zeros();
     let margin = half_width_m + 1.0;
-    let bboxes: Vec<_> = elements.iter().map(|e| bbox(&e.points_ego_m)).collect();
+    let bboxes: Vec<_> = elements.iter().map(|e| bbox(&e.points_map_m)).collect();
     let mut ib = i0;
     while ib < i0 + width as i64 {
         let mut jb = j0;
@@ -53,7 +53,7 @@ pub fn rasterize_region(
                 .map(|(e, _)| {
                     MapElement::new(
                         e.class,
-                        e.points_ego_m
+                        e.points_map_m
                             .iter()
                             .map(|p| [p[0] - px, p[1] - py])
                             .collect(),
@@ -99,13 +99,13 @@ fn bbox(points: &[[f64; 2]]) -> (f64, f64, f64, f64) {
     )
 }
 
-impl MapElement {
-    /// Checks an element given in map metres (finite, at least two points).
+impl MapFrameElement {
+    /// Checks the element (finite, at least two points).
     fn validate_in_map(&self) -> Result<(), String> {
-        if self.points_ego_m.len() < 2 {
+        if self.points_map_m.len() < 2 {
             return Err(format!("a {} needs at least 2 points", self.class));
         }
-        if self.points_ego_m.iter().flatten().any(|v| !v.is_finite()) {
+        if self.points_map_m.iter().flatten().any(|v| !v.is_finite()) {
             return Err("a coordinate is not finite".into());
         }
         Ok(())
@@ -132,7 +132,7 @@ mod tests {
     fn a_line_in_map_metres_covers_the_pixels_within_the_half_width() {
         // A diagonal divider from (100, 200) to (180, 260) m over a region spanning several
         // windows, negative offsets included.
-        let e = MapElement::new(ElementClass::Divider, vec![[100.0, 200.0], [180.0, 260.0]]);
+        let e = MapFrameElement::new(ElementClass::Divider, vec![[100.0, 200.0], [180.0, 260.0]]);
         let (i0, j0, w, h) = (300, 640, 330, 240);
         let out = rasterize_region(&[e], i0, j0, w, h, 0.45).unwrap();
         let mut count = 0;
@@ -153,7 +153,7 @@ mod tests {
 
     #[test]
     fn bad_regions_and_elements_are_refused() {
-        let e = MapElement::new(ElementClass::Divider, vec![[0.0, 0.0]]);
+        let e = MapFrameElement::new(ElementClass::Divider, vec![[0.0, 0.0]]);
         assert!(rasterize_region(&[e], 0, 0, 10, 10, 0.45).is_err());
         assert!(rasterize_region(&[], 0, 0, 0, 10, 0.45).is_err());
     }

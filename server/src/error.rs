@@ -1,4 +1,5 @@
-//! The server's error type and its one mapping to gRPC statuses.
+//! The server's error type, its one mapping to gRPC status codes ([`ServerError::code`]) and
+//! its one mapping to HTTP statuses ([`ServerError::http_status`], derived from the gRPC code).
 
 use hrmap_core::CoreError;
 use hrmap_proto::ConvertError;
@@ -113,6 +114,31 @@ impl ServerError {
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
             Self::DiskReserve(_) | Self::TooManyMaps { .. } => tonic::Code::ResourceExhausted,
         }
+    }
+}
+
+impl ServerError {
+    /// The HTTP status of this error, from its gRPC code as gRPC's HTTP mapping has it.
+    pub fn http_status(&self) -> axum::http::StatusCode {
+        use axum::http::StatusCode;
+        match self.code() {
+            tonic::Code::InvalidArgument | tonic::Code::OutOfRange => StatusCode::BAD_REQUEST,
+            tonic::Code::NotFound => StatusCode::NOT_FOUND,
+            tonic::Code::AlreadyExists | tonic::Code::Aborted => StatusCode::CONFLICT,
+            tonic::Code::ResourceExhausted => StatusCode::TOO_MANY_REQUESTS,
+            tonic::Code::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
+            tonic::Code::Unauthenticated => StatusCode::UNAUTHORIZED,
+            tonic::Code::PermissionDenied => StatusCode::FORBIDDEN,
+            tonic::Code::DeadlineExceeded => StatusCode::GATEWAY_TIMEOUT,
+            _ => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+}
+
+impl axum::response::IntoResponse for ServerError {
+    /// The HTTP status and the message as plain text.
+    fn into_response(self) -> axum::response::Response {
+        (self.http_status(), format!("{self}\n")).into_response()
     }
 }
 

@@ -90,18 +90,14 @@ async fn tile_picture(
         .strip_suffix(".png")
         .and_then(|ty| Some((tx.parse::<i32>().ok()?, ty.parse::<i32>().ok()?)));
     let Some((tx, ty)) = parsed else {
-        return (
-            StatusCode::BAD_REQUEST,
-            "expected /maps/{name}/tiles/{tx}/{ty}.png with integer tx, ty\n",
+        return crate::ServerError::InvalidArgument(
+            "expected /maps/{name}/tiles/{tx}/{ty}.png with integer tx, ty".into(),
         )
-            .into_response();
+        .into_response();
     };
     let map = match s.registry.get(&name) {
         Ok(m) => m,
-        Err(e @ crate::ServerError::MapQuarantined { .. }) => {
-            return (StatusCode::SERVICE_UNAVAILABLE, format!("{e}\n")).into_response()
-        }
-        Err(e) => return (StatusCode::NOT_FOUND, format!("{e}\n")).into_response(),
+        Err(e) => return e.into_response(),
     };
     let key = TileKey::new(tx, ty);
     let png = match map.tile(key) {

@@ -163,7 +163,7 @@ impl Default for Metrics {
         r.register_collector(Box::new(m.scrape.clone()));
         // Every upload result is exported from the start, at 0 (a rate needs the series).
         for result in ["accepted", "duplicate", "rejected"] {
-            m.uploads.get_or_create(&ResultLabel { result });
+            let _created = m.uploads.get_or_create(&ResultLabel { result });
         }
         m
     }

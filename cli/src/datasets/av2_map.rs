@@ -13,9 +13,9 @@ use std::path::Path;
 use hrmap_core::ElementClass;
 use serde::Deserialize;
 
-pub use super::gt::CityElement;
 use super::outline::{union_outline, Area};
 use crate::error::{CliError, Result};
+pub use hrmap_core::MapFrameElement;
 
 #[derive(Deserialize)]
 struct Point3 {
@@ -53,7 +53,7 @@ struct MapJson {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Av2Map {
     /// Dividers, ped crossings and boundaries.
-    pub elements: Vec<CityElement>,
+    pub elements: Vec<MapFrameElement>,
     /// Drivable area polygons (for tests and pictures).
     pub drivable: Vec<Vec<[f64; 2]>>,
 }
@@ -89,9 +89,9 @@ impl Av2Map {
             ] {
                 let pts = xy(boundary);
                 if mark != "NONE" && pts.len() >= 2 && seen.insert(boundary_key(&pts)) {
-                    elements.push(CityElement {
+                    elements.push(MapFrameElement {
                         class: ElementClass::Divider,
-                        points: pts,
+                        points_map_m: pts,
                     });
                 }
             }
@@ -100,9 +100,9 @@ impl Av2Map {
             let mut pts = xy(&c.edge1);
             pts.extend(xy(&c.edge2).into_iter().rev());
             if pts.len() >= 3 {
-                elements.push(CityElement {
+                elements.push(MapFrameElement {
                     class: ElementClass::PedCrossing,
-                    points: pts,
+                    points_map_m: pts,
                 });
             }
         }
@@ -114,9 +114,9 @@ impl Av2Map {
             .collect();
         let areas: Vec<Area> = drivable.iter().map(|p| Area::new(p.clone())).collect();
         for points in union_outline(&areas) {
-            elements.push(CityElement {
+            elements.push(MapFrameElement {
                 class: ElementClass::Boundary,
-                points,
+                points_map_m: points,
             });
         }
         Ok(Self { elements, drivable })

@@ -6,7 +6,6 @@ pub mod av2_poses;
 pub mod av2_scenario;
 mod columns;
 pub mod files;
-pub mod gt;
 pub mod nuscenes;
 pub mod nuscenes_splits;
 pub mod outline;

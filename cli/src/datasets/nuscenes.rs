@@ -21,11 +21,11 @@ use hrmap_core::{ElementClass, Pose2};
 use serde::Deserialize;
 
 use super::av2_poses::{yaw_of_quaternion, TimedPose};
-use super::gt::CityElement;
 use super::nuscenes_splits::{is_val, scene_name, MINI_TRAIN, MINI_VAL};
 use super::outline::{union_outline, Area};
 use super::trajectory::Trajectory;
 use crate::error::{read_text, CliError, Result};
+use hrmap_core::MapFrameElement;
 
 /// The sensor whose sample data give the ego trajectory.
 pub const TRAJECTORY_CHANNEL: &str = "LIDAR_TOP";
@@ -371,7 +371,7 @@ pub struct NuScenesMap {
     /// Location.
     pub location: String,
     /// Dividers, ped crossings and boundaries.
-    pub elements: Vec<CityElement>,
+    pub elements: Vec<MapFrameElement>,
 }
 
 impl NuScenesMap {
@@ -445,18 +445,18 @@ impl NuScenesMap {
         for r in map.road_divider.iter().chain(&map.lane_divider) {
             let pts = line(&r.line_token)?;
             if pts.len() >= 2 {
-                elements.push(CityElement {
+                elements.push(MapFrameElement {
                     class: ElementClass::Divider,
-                    points: pts,
+                    points_map_m: pts,
                 });
             }
         }
         for r in &map.ped_crossing {
             let area = polygon(&r.polygon_token)?;
             if area.exterior.len() >= 3 {
-                elements.push(CityElement {
+                elements.push(MapFrameElement {
                     class: ElementClass::PedCrossing,
-                    points: area.exterior,
+                    points_map_m: area.exterior,
                 });
             }
         }
@@ -470,9 +470,9 @@ impl NuScenesMap {
             .filter(|a| a.exterior.len() >= 3)
             .collect();
         for points in union_outline(&road) {
-            elements.push(CityElement {
+            elements.push(MapFrameElement {
                 class: ElementClass::Boundary,
-                points,
+                points_map_m: points,
             });
         }
         Ok(Self {

@@ -4,24 +4,24 @@ use std::sync::Arc;
 
 use hrmap_core::{MapElement, Pose2, Priors};
 
-use crate::datasets::gt::CityElement;
 use hrmap_client::{Perception, PerceptionError};
+use hrmap_core::MapFrameElement;
 
 /// Returns the map's elements near the window, in the ego frame of the pose.
 #[derive(Clone)]
 pub struct OraclePerception {
-    elements: Arc<Vec<CityElement>>,
+    elements: Arc<Vec<MapFrameElement>>,
     /// Bounding box `(lo_x, hi_x, lo_y, hi_y)` of each element, computed once.
     bboxes: Arc<Vec<(f64, f64, f64, f64)>>,
 }
 
 impl OraclePerception {
     /// An oracle over these city-frame elements.
-    pub fn new(elements: Arc<Vec<CityElement>>) -> Self {
+    pub fn new(elements: Arc<Vec<MapFrameElement>>) -> Self {
         let bboxes = elements
             .iter()
             .map(|e| {
-                e.points.iter().fold(
+                e.points_map_m.iter().fold(
                     (
                         f64::INFINITY,
                         f64::NEG_INFINITY,
@@ -53,7 +53,7 @@ impl OraclePerception {
                     && hi_y >= pose.y_m - reach
                     && lo_y <= pose.y_m + reach
             })
-            .map(|(e, _)| MapElement::new(e.class, pose.points_map_to_ego(&e.points)))
+            .map(|(e, _)| MapElement::new(e.class, pose.points_map_to_ego(&e.points_map_m)))
             .collect()
     }
 }

@@ -3,12 +3,12 @@
 //! client's rasterization rule on the map-frame GT) and the pixels some window covered; and
 //! the measurement of the server's map over them.
 
-use hrmap_core::{rasterize_region, MapElement, Pose2, DEFAULT_HALF_WIDTH_M, RES_M};
+use hrmap_core::{rasterize_region, Pose2, DEFAULT_HALF_WIDTH_M, RES_M};
 
 use super::metrics::{covered, IouCounts, MapIou};
-use crate::datasets::gt::CityElement;
 use crate::error::{CliError, Result};
 use hrmap_client::MapConnection;
+use hrmap_core::MapFrameElement;
 
 /// How far beyond a pose its window can reach, metres (the window's circumradius is 33.6 m).
 const REACH_M: f64 = 35.0;
@@ -61,7 +61,7 @@ fn overlap(a: &Bbox, b: &Bbox) -> bool {
 }
 
 /// Groups the trajectories (poses each) into regions and rasterizes their GT.
-pub fn regions(trajectories: &[Vec<Pose2>], elements: &[CityElement]) -> Result<Vec<Region>> {
+pub fn regions(trajectories: &[Vec<Pose2>], elements: &[MapFrameElement]) -> Result<Vec<Region>> {
     // Union of overlapping boxes until none overlap.
     let mut groups: Vec<(Bbox, Vec<usize>)> = trajectories
         .iter()
@@ -92,10 +92,6 @@ pub fn regions(trajectories: &[Vec<Pose2>], elements: &[CityElement]) -> Result<
             break;
         }
     }
-    let gt_elements: Vec<MapElement> = elements
-        .iter()
-        .map(|e| MapElement::new(e.class, e.points.clone()))
-        .collect();
     let mut out = Vec::with_capacity(groups.len());
     for ((lo_x, hi_x, lo_y, hi_y), members) in groups {
         let i0 = ((lo_x - REACH_M) / RES_M).floor() as i64;
@@ -117,7 +113,7 @@ pub fn regions(trajectories: &[Vec<Pose2>], elements: &[CityElement]) -> Result<
             j0,
             width,
             height,
-            gt: rasterize_region(&gt_elements, i0, j0, width, height, DEFAULT_HALF_WIDTH_M)?,
+            gt: rasterize_region(elements, i0, j0, width, height, DEFAULT_HALF_WIDTH_M)?,
             covered: covered(&poses, i0, j0, width, height),
         });
     }
@@ -156,9 +152,9 @@ mod tests {
                 .map(|k| Pose2::new(x + 5.0 * k as f64, y, 0.0).unwrap())
                 .collect()
         };
-        let elements = vec![CityElement {
+        let elements = vec![MapFrameElement {
             class: ElementClass::Divider,
-            points: vec![[0.0, 0.0], [20.0, 0.0]],
+            points_map_m: vec![[0.0, 0.0], [20.0, 0.0]],
         }];
         let r = regions(
             &[line(0.0, 0.0), line(10.0, 30.0), line(5000.0, 0.0)],

@@ -5,13 +5,14 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::datasets::av2_map::{Av2Map, CityElement};
+use crate::datasets::av2_map::Av2Map;
 use crate::datasets::av2_poses::read_poses_feather;
 use crate::datasets::av2_scenario::{find_scenario_file, Scenario};
 use crate::datasets::files::{find_named, subfolders};
 use crate::datasets::nuscenes::{NuScenes, NuScenesMap};
 use crate::datasets::trajectory::Trajectory;
 use crate::error::{CliError, Result};
+use hrmap_core::MapFrameElement;
 
 /// Trajectories and the GT of their map, in one map frame.
 #[derive(Debug, Clone)]
@@ -19,7 +20,7 @@ pub struct ReplaySource {
     /// What was read (for reports).
     pub description: String,
     /// GT elements, map frame.
-    pub elements: Arc<Vec<CityElement>>,
+    pub elements: Arc<Vec<MapFrameElement>>,
     /// The drives; vehicles are assigned to them in order.
     pub trajectories: Vec<Trajectory>,
 }
