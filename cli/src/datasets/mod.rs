@@ -7,6 +7,7 @@ pub mod av2_scenario;
 mod columns;
 pub mod files;
 pub mod nuscenes;
+mod nuscenes_map;
 pub mod nuscenes_splits;
 pub mod outline;
 pub mod trajectory;

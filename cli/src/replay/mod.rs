@@ -7,19 +7,24 @@
 
 mod metrics;
 mod noisy;
+mod options;
 mod oracle;
 mod perception;
 mod plot;
 mod progress;
 mod regions;
+mod report;
 mod run;
 mod source;
+mod vehicle;
 
 pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
+pub use options::{ReplayOptions, AP_THRESHOLDS_M};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
 pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint, MapPicture, IOU_CHART_PX};
 pub use regions::{measure, regions, Region};
-pub use run::{replay, ReplayAp, ReplayOptions, ReplayOutcome, ReplayReport, AP_THRESHOLDS_M};
+pub use report::{ReplayAp, ReplayOutcome, ReplayReport};
+pub use run::replay;
 pub use source::{av2_source, nuscenes_source, ReplaySource};

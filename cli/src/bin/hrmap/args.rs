@@ -1,0 +1,194 @@
+//! The `hrmap` command line's arguments (clap): every subcommand and flag.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::replay_args;
+
+#[derive(Parser)]
+#[command(
+    name = "hrmap",
+    version,
+    about = "HRMap client: maps, uploads, priors, rasterizing, regions"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum PolicyArg {
+    Paper,
+    Hrmapnet,
+}
+
+#[derive(Subcommand)]
+pub enum MapCommand {
+    /// Create a map with a merge policy (parameters default to DESIGN.md's).
+    Create {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        name: String,
+        #[arg(long, value_enum, default_value = "paper")]
+        policy: PolicyArg,
+        /// Override S+.
+        #[arg(long)]
+        s_plus: Option<u8>,
+        /// Override S-.
+        #[arg(long)]
+        s_minus: Option<u8>,
+        /// Override S_th (a prior when v > S_th).
+        #[arg(long)]
+        s_th: Option<u8>,
+        /// Override the initial value.
+        #[arg(long)]
+        initial: Option<u8>,
+    },
+    /// List maps.
+    List {
+        #[arg(long)]
+        server: String,
+    },
+    /// Describe a map.
+    Get {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        name: String,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum ModelCommand {
+    /// Print the model's inputs and outputs and whether they satisfy the contract v1; exits
+    /// non-zero with every mismatch listed when they do not.
+    Inspect {
+        #[arg(long)]
+        model: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Manage maps.
+    Map {
+        #[command(subcommand)]
+        command: MapCommand,
+    },
+    /// Upload rasters `[N,3,200,100]` (0/1) at poses (CSV `x,y,yaw`), in file order.
+    Upload {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        #[arg(long)]
+        rasters: PathBuf,
+        /// Vehicle id sent with the uploads.
+        #[arg(long, default_value = "hrmap-cli")]
+        vehicle_id: String,
+        /// Upload ids are PREFIX-ROW; reuse a prefix to make a rerun idempotent
+        /// (default: unique per run).
+        #[arg(long)]
+        id_prefix: Option<String>,
+        /// Send rasters bit-packed without zstd.
+        #[arg(long)]
+        no_zstd: bool,
+    },
+    /// Write the local prior at each pose: uint8 `[Q,3,200,100]`, 0/1 (`v > S_th`) or raw.
+    LocalMap {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the raw u8 values instead of 0/1.
+        #[arg(long)]
+        raw: bool,
+    },
+    /// Rasterize vectorized elements (JSON, ego metres) into a local raster uint8
+    /// `[3,200,100]` of 0/1.
+    Rasterize {
+        /// `{"elements": [{"class": "divider"|"ped_crossing"|"boundary", "points": [[x, y], ...]}]}`.
+        #[arg(long)]
+        vectors: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Half width of the strokes, metres.
+        #[arg(long, default_value_t = hrmap_core::DEFAULT_HALF_WIDTH_M, allow_negative_numbers = true)]
+        half_width: f64,
+    },
+    /// Write both HRMapNet priors at each pose into DIR: local.npy uint8 `[Q,3,200,100]`,
+    /// query_map.npy uint8 `[Q,3,100,50]`, query_cells.npy int64 `[Q,5000]` (-1 = padding).
+    Prior {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Chamfer AP of predictions against ground truth (MapTR's protocol): frames.json in,
+    /// report.json out.
+    Eval {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Replay a dataset's trajectories with simulated vehicles against a server and measure
+    /// the map it builds (DIR/report.json, DIR/iou.png, DIR/map.png).
+    Replay(Box<replay_args::ReplayArgs>),
+    /// Inspect ONNX model files.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
+    },
+    /// Run HRMapNet (ONNX) at each pose with the server's priors; write predictions.json.
+    Infer {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        poses: PathBuf,
+        /// DIR with images.npy [Q,N_cam,3,H,W] (and optionally ego2img.npy); black images
+        /// with the default rig when absent.
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Keep (instance, class) pairs scoring above this.
+        #[arg(long, default_value_t = hrmap_client::onnx::DEFAULT_SCORE_THRESHOLD, allow_negative_numbers = true)]
+        score_threshold: f32,
+        /// cpu or cuda (CUDA falls back to CPU with the reason printed when it cannot run).
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write raw values of global pixels: uint8 `[3,H,W]`, element `[k, j-J0, i-I0]`.
+    Region {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        /// First pixel, `I0,J0` (may be negative).
+        #[arg(long, allow_hyphen_values = true)]
+        origin: String,
+        /// Size in pixels, `W,H`.
+        #[arg(long)]
+        size: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}

@@ -1,0 +1,64 @@
+//! What a replay runs with: the fleet, the perception, the noise, the measurements.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use super::noisy::NoiseOptions;
+use hrmap_client::onnx::OnnxOptions;
+
+/// The Chamfer thresholds of the replay's AP, metres.
+pub const AP_THRESHOLDS_M: [f64; 3] = [0.5, 1.0, 1.5];
+
+/// How to replay.
+#[derive(Debug, Clone)]
+pub struct ReplayOptions {
+    /// Server URL.
+    pub server: String,
+    /// Map name (created with the paper policy when missing).
+    pub map: String,
+    /// Vehicles driving at once.
+    pub vehicles: usize,
+    /// Times each vehicle drives its trajectory.
+    pub traversals: usize,
+    /// Frame period, ns (poses are subsampled to it; 100 ms = 10 Hz).
+    pub frame_interval_ns: i64,
+    /// Perception noise and localization error (all zero: the oracle). The localization
+    /// error applies to model perception too.
+    pub noise: NoiseOptions,
+    /// An ONNX model to perceive with instead of the noisy ground truth.
+    pub model: Option<PathBuf>,
+    /// The model's ONNX options.
+    pub onnx: OnnxOptions,
+    /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
+    pub ap_every: usize,
+    /// Measurements of the map while the fleet drives (besides the final one).
+    pub checkpoints: usize,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+    /// Every vehicle drives every trajectory (see the module docs).
+    pub tour: bool,
+    /// Vehicle `v` starts `v` times this later (0: all at once).
+    pub start_interval: Duration,
+}
+
+impl ReplayOptions {
+    /// Defaults: 1 vehicle, 1 traversal, 10 Hz, the oracle, AP on every 5th frame, 20
+    /// checkpoints, no progress bar.
+    pub fn new(server: impl Into<String>, map: impl Into<String>) -> Self {
+        Self {
+            server: server.into(),
+            map: map.into(),
+            vehicles: 1,
+            traversals: 1,
+            frame_interval_ns: 100_000_000,
+            noise: NoiseOptions::default(),
+            model: None,
+            onnx: OnnxOptions::default(),
+            ap_every: 5,
+            checkpoints: 20,
+            progress: false,
+            tour: false,
+            start_interval: Duration::ZERO,
+        }
+    }
+}

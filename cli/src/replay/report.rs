@@ -1,0 +1,106 @@
+//! What a replay found: `report.json`'s contents and the pictures written beside it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::metrics::MapIou;
+use super::plot::{write_iou_chart, write_map_vs_gt, Checkpoint, MapPicture};
+use super::regions::Region;
+use crate::error::{CliError, Result};
+
+/// Chamfer AP of the scored frames.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ReplayAp {
+    /// `ap[class]["0.5" | "1.0" | "1.5"]`.
+    pub ap: BTreeMap<String, BTreeMap<String, f64>>,
+    /// Mean over classes and thresholds.
+    #[serde(rename = "mAP")]
+    pub map: f64,
+    /// Frames scored.
+    pub frames: usize,
+}
+
+/// The replay's result (`report.json`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ReplayReport {
+    /// What was replayed.
+    pub source: String,
+    /// `oracle`, `noisy` or `model:FILE`.
+    pub perception: String,
+    /// Mean IoU over the three classes.
+    pub miou: f64,
+    /// IoU per class.
+    pub iou: BTreeMap<String, f64>,
+    /// Precision per class (predicted map pixels that are GT).
+    pub precision: BTreeMap<String, f64>,
+    /// Recall per class (GT pixels the map predicts).
+    pub recall: BTreeMap<String, f64>,
+    /// Frames driven (all vehicles).
+    pub frames: u64,
+    /// Uploads the server acknowledged.
+    pub uploads: u64,
+    /// Vehicles.
+    pub vehicles: usize,
+    /// Trajectories they drove.
+    pub trajectories: usize,
+    /// Pixels some window covered (the IoU's domain).
+    pub covered_pixels: u64,
+    /// Wall time of the drive, seconds.
+    pub wall_s: f64,
+    /// Uploads per second of wall time.
+    pub uploads_per_s: f64,
+    /// Chamfer AP of the per-frame predictions against the per-frame GT.
+    pub chamfer_ap: Option<ReplayAp>,
+    /// The map measured while the fleet drove, the final state last.
+    pub timeline: Vec<Checkpoint>,
+}
+
+/// A report and what the pictures need.
+pub struct ReplayOutcome {
+    /// The report.
+    pub report: ReplayReport,
+    /// The largest region's final map values, GT and coverage.
+    pub picture: Option<(Region, Vec<u8>)>,
+    /// The map's threshold.
+    pub s_th: u8,
+}
+
+impl ReplayOutcome {
+    /// Writes `report.json`, `iou.png` (IoU over uploads) and `map.png` (map beside GT) into
+    /// `dir` (created).
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let io = |path: &Path| {
+            let path = path.display().to_string();
+            move |source| CliError::Io { path, source }
+        };
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let report = dir.join("report.json");
+        let text = serde_json::to_string_pretty(&self.report)?;
+        std::fs::write(&report, text + "\n").map_err(io(&report))?;
+        write_iou_chart(&dir.join("iou.png"), &self.report.timeline)?;
+        if let Some((region, values)) = &self.picture {
+            let picture = MapPicture {
+                values,
+                s_th: self.s_th,
+                gt: &region.gt,
+                covered: &region.covered,
+                width: region.width as usize,
+                height: region.height as usize,
+                origin_px: (region.i0, region.j0),
+            };
+            write_map_vs_gt(&dir.join("map.png"), &picture)?;
+        }
+        Ok(())
+    }
+}
+
+pub(super) fn checkpoint(m: &MapIou, uploads: u64, elapsed_s: f64) -> Checkpoint {
+    Checkpoint {
+        uploads,
+        elapsed_s,
+        miou: m.miou,
+        iou: m.iou,
+    }
+}

@@ -1,0 +1,146 @@
+//! One simulated vehicle of a replay: a real client (`Vehicle`) driving its route with its
+//! perception, believed poses and per-frame Chamfer-AP records.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use hrmap_core::{clip_to_window, EvalFrame, EvalGt, EvalPred, MapElement};
+
+use super::noisy::{believed_pose, seeded, NoisyPerception};
+use super::options::ReplayOptions;
+use super::oracle::OraclePerception;
+use super::perception::{ReplayPerception, Scored};
+use super::progress::Progress;
+use crate::datasets::av2_poses::TimedPose as Pose2Timed;
+use crate::error::Result;
+use hrmap_client::onnx::OnnxPerception;
+use hrmap_client::MapConnection;
+use hrmap_client::{DriveConfig, Vehicle};
+
+fn eval_points(e: &MapElement) -> Vec<[f64; 2]> {
+    let mut p = e.points_ego_m.clone();
+    if e.class.is_closed() {
+        p.push(p[0]);
+    }
+    p
+}
+
+/// What one vehicle did.
+pub(super) struct VehicleRun {
+    pub(super) frames: u64,
+    pub(super) uploads: u64,
+    pub(super) eval: Vec<EvalFrame>,
+}
+
+/// The seed of vehicle `v`'s noise and localization error.
+fn vehicle_seed(options: &ReplayOptions, v: usize) -> u64 {
+    options.noise.seed.wrapping_add(v as u64 * 7919)
+}
+
+/// Vehicle `v`'s perception: its own model session, or noisy GT with its own seed.
+pub(super) fn perception_for(
+    v: usize,
+    options: &ReplayOptions,
+    oracle: &OraclePerception,
+) -> Result<ReplayPerception> {
+    Ok(match &options.model {
+        Some(path) => {
+            let mut onnx = options.onnx;
+            if options.vehicles > 1 && onnx.intra_threads.is_none() {
+                onnx.intra_threads = Some(1);
+            }
+            let model = OnnxPerception::load(path, onnx)?;
+            let spec = model.spec();
+            let frame =
+                hrmap_client::onnx::CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
+            ReplayPerception::Model {
+                model: Box::new(model),
+                frame,
+            }
+        }
+        None => ReplayPerception::Noisy(Box::new(NoisyPerception::new(
+            oracle.clone(),
+            options.noise,
+            vehicle_seed(options, v),
+        ))),
+    })
+}
+
+/// One vehicle's assignment.
+pub(super) struct VehicleJob {
+    pub(super) v: usize,
+    pub(super) perception: ReplayPerception,
+    /// The GT the frames are scored against.
+    pub(super) oracle: OraclePerception,
+    /// Legs driven in order each traversal: a trajectory and the pose to start it at.
+    pub(super) route: Vec<(Arc<Vec<Pose2Timed>>, usize)>,
+    pub(super) options: ReplayOptions,
+    pub(super) policy: hrmap_core::Policy,
+    pub(super) run_id: u128,
+    pub(super) progress: Arc<Progress>,
+}
+
+/// Drives one vehicle.
+pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
+    let VehicleJob {
+        v,
+        perception,
+        route,
+        oracle,
+        options,
+        policy,
+        run_id,
+        progress,
+    } = job;
+    tokio::time::sleep(options.start_interval * v as u32).await;
+    let conn = MapConnection::connect(&options.server).await?;
+    let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
+    config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
+    config.refresh_timeout = Duration::from_secs(5);
+    let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
+    let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed);
+    let mut out = VehicleRun {
+        frames: 0,
+        uploads: 0,
+        eval: Vec::new(),
+    };
+    for t in 0..options.traversals {
+        let poses = route
+            .iter()
+            .flat_map(|(leg, start)| (0..leg.len()).map(move |n| leg[(n + start) % leg.len()]));
+        for p in poses {
+            let believed = believed_pose(&p.pose, &options.noise, &mut rng);
+            vehicle
+                .step(&p.pose, believed, p.timestamp_ns + t as i64)
+                .await?;
+            if options.ap_every > 0 && out.frames.is_multiple_of(options.ap_every as u64) {
+                let gt = clip_to_window(&oracle.elements_at(&p.pose));
+                let mut pred = Vec::new();
+                for s in vehicle.perception_mut().last() {
+                    for e in clip_to_window(std::slice::from_ref(&s.element)) {
+                        pred.push(EvalPred {
+                            class_id: e.class.channel(),
+                            score: f64::from(s.score),
+                            points: eval_points(&e),
+                        });
+                    }
+                }
+                out.eval.push(EvalFrame {
+                    gt: gt
+                        .iter()
+                        .map(|e| EvalGt {
+                            class_id: e.class.channel(),
+                            points: eval_points(e),
+                        })
+                        .collect(),
+                    pred,
+                });
+            }
+            out.frames += 1;
+            progress.inc();
+        }
+    }
+    let stats = vehicle.shutdown(Duration::from_secs(60)).await;
+    out.uploads = stats.applied + stats.duplicates;
+    Ok(out)
+}
