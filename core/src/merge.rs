@@ -86,7 +86,8 @@ impl Side {
 ///
 /// For global pixel centre `g`, `p = R(yaw)^T (g - t)`, `r = floor((30 - p_x) / 0.3)`,
 /// `c = floor((15 - p_y) / 0.3)`; the pixel is updated iff `r` in `[0, 200)` and `c` in
-/// `[0, 100)`, with `table[m][v]` where `m` is the local bit of each channel.
+/// `[0, 100)`, to `lut.ops[m].apply(v)` where `m` is the local bit of each channel (the byte
+/// operations; `lut.table` is only their reference).
 pub fn merge_into_tile(
     tile: &mut Tile,
     key: TileKey,

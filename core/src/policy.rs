@@ -177,7 +177,8 @@ impl Policy {
         v > self.params.s_th
     }
 
-    /// The update compiled into lookup tables and byte operations.
+    /// The update compiled into byte operations (what the kernel applies) and, as their
+    /// reference, a lookup table.
     pub fn lut(&self) -> MergeLut {
         let mut table = [[0u8; 256]; 2];
         for v in 0..=255u8 {
