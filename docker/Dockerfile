@@ -4,7 +4,7 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked -p hrmap-server -p hrmap-client --bins
+RUN cargo build --release --locked -p hrmap-server -p hrmap-cli --bins
 
 FROM debian:bookworm-slim
 COPY --from=build /src/target/release/hrmap-server /src/target/release/hrmap /usr/local/bin/

@@ -1,6 +1,6 @@
 //! `hrmap infer` and `hrmap model inspect` end to end: a real server, the real CLI, the
 //! committed tiny model in ONNX Runtime. The map the server holds changes the predictions.
-//! Needs `ORT_DYLIB_PATH` (`scripts/test` sets it); without it the test says so and skips.
+//! Needs `ORT_DYLIB_PATH` (`scripts/test` sets it); without it the tests fail and say how to set it.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

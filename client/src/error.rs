@@ -50,7 +50,19 @@ pub enum ClientError {
     /// The upload queue is shut down.
     #[error("the upload queue is shut down")]
     QueueClosed,
-    /// ONNX Runtime could not be loaded or failed.
+    /// ONNX Runtime's library could not be loaded (`ORT_DYLIB_PATH` unset, wrong or not
+    /// ONNX Runtime); the message says how to fix it. Nothing can run until it is.
+    #[error("ONNX Runtime is not available: {0}")]
+    RuntimeUnavailable(String),
+    /// ONNX Runtime could not load a model file (not ONNX, an operator it lacks).
+    #[error("{path}: ONNX Runtime cannot load the model: {reason}")]
+    ModelLoad {
+        /// The model file.
+        path: String,
+        /// ONNX Runtime's message.
+        reason: String,
+    },
+    /// ONNX Runtime failed while setting up a session or running one.
     #[error("ONNX Runtime: {0}")]
     Runtime(String),
     /// A model file that breaks the model contract.

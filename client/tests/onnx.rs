@@ -202,6 +202,10 @@ fn bad_options_and_files_are_clear_errors() {
     assert!(err.to_string().contains("nope.onnx"), "{err}");
     let not_a_model = model_dir().join("README.md");
     let err = OnnxPerception::load(&not_a_model, OnnxOptions::default()).unwrap_err();
+    assert!(
+        matches!(&err, ClientError::ModelLoad { path, .. } if path.ends_with("README.md")),
+        "{err}"
+    );
     assert!(err.to_string().contains("cannot load the model"), "{err}");
     assert!(CameraFrame::new(2, 64, 128, vec![0.0; 10], vec![0.0; 32]).is_err());
 }

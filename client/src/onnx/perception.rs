@@ -343,9 +343,12 @@ fn open(path: &Path, options: OnnxOptions) -> Result<(Session, &'static str, Opt
             .map_err(|e| ClientError::Runtime(format!("threads: {e}")))?;
     }
     let (provider, fallback) = select_provider(&mut builder, options.execution);
-    let session = builder.commit_from_file(path).map_err(|e| {
-        ClientError::Runtime(format!("{}: cannot load the model: {e}", path.display()))
-    })?;
+    let session = builder
+        .commit_from_file(path)
+        .map_err(|e| ClientError::ModelLoad {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
     Ok((session, provider, fallback))
 }
 

@@ -22,7 +22,7 @@ pub fn environment() -> Result<&'static Environment> {
     ENVIRONMENT
         .get_or_init(load)
         .as_ref()
-        .map_err(|e| ClientError::Runtime(e.clone()))
+        .map_err(|e| ClientError::RuntimeUnavailable(e.clone()))
 }
 
 fn load() -> std::result::Result<Environment, String> {
