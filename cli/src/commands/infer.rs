@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use crate::error::{CliError, Result};
 use crate::formats::npy::{self, Dtype};
+use crate::progress::{stderr_is_terminal, Progress};
 use hrmap_client::onnx::{
     CameraFrame, ContractReport, Execution, ModelSpec, OnnxOptions, OnnxPerception,
 };
@@ -130,6 +131,8 @@ pub async fn infer(
     cache.add_map(map, info.policy);
     let mut priors = Priors::new(model.spec().prior_cells)?;
     let mut out = Vec::with_capacity(poses.len());
+    // A bar on a terminal only: scripts reading stderr see no progress lines.
+    let progress = Progress::new("infer", "poses", poses.len() as u64, stderr_is_terminal());
     for (pose, frame) in poses.iter().zip(&frames) {
         cache.refresh(conn, map, pose).await?;
         cache.priors_into(map, pose, &mut priors)?;
@@ -146,7 +149,9 @@ pub async fn infer(
             pose: [pose.x_m, pose.y_m, pose.yaw_rad],
             elements,
         });
+        progress.inc();
     }
+    progress.finish();
     Ok((
         Predictions { frames: out },
         model.fallback_reason().map(str::to_owned),

@@ -7,6 +7,7 @@ use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
 
 use crate::error::{CliError, Result};
 use crate::formats::{npy, read_poses};
+use crate::progress::{stderr_is_terminal, Progress};
 use hrmap_client::{upload_with_retry, RetryPolicy};
 use hrmap_client::{MapConnection, Upload};
 
@@ -96,6 +97,13 @@ pub async fn upload_files(
     }
     conn.get_map(map).await?;
     let mut summary = UploadSummary::default();
+    // A bar on a terminal only: scripts reading stderr see no progress lines.
+    let progress = Progress::new(
+        "upload",
+        "rasters",
+        poses.len() as u64,
+        stderr_is_terminal(),
+    );
     for (n, (pose, raster)) in poses.iter().zip(&rasters).enumerate() {
         let upload_id = format!("{}-{n}", options.id_prefix);
         let timestamp_ns = std::time::SystemTime::now()
@@ -115,7 +123,9 @@ pub async fn upload_files(
         } else {
             summary.applied += 1;
         }
+        progress.inc();
     }
+    progress.finish();
     Ok(summary)
 }
 

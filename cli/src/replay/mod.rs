@@ -11,7 +11,6 @@ mod options;
 mod oracle;
 mod perception;
 mod plot;
-mod progress;
 mod regions;
 mod report;
 mod run;

@@ -14,11 +14,11 @@ use std::time::{Duration, Instant};
 use hrmap_core::{chamfer_ap, PolicyKind, Pose2, CHANNEL_NAMES};
 
 use super::oracle::OraclePerception;
-use super::progress::Progress;
 use super::regions::{measure, regions};
 use super::source::ReplaySource;
 use crate::datasets::av2_poses::TimedPose as Pose2Timed;
 use crate::error::{CliError, Result};
+use crate::progress::Progress;
 use hrmap_client::ClientError;
 use hrmap_client::MapConnection;
 
@@ -99,7 +99,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         .flatten()
         .map(|(t, _)| (t.len() * options.traversals) as u64)
         .sum();
-    let progress = Arc::new(Progress::new(total_frames, options.progress));
+    let progress = Arc::new(Progress::new(
+        "replay",
+        "frames",
+        total_frames,
+        options.progress,
+    ));
 
     // Checkpoints: measured by a monitor while the fleet drives.
     let done = Arc::new(AtomicBool::new(false));

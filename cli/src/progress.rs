@@ -1,5 +1,6 @@
-//! The replay's progress on stderr: an `indicatif` bar (frames, rate, ETA) when stderr is a
-//! terminal, otherwise one line per 10 % of the frames (logs stay short).
+//! Progress of long runs (replays, uploads, inference) on stderr: an `indicatif` bar (count,
+//! rate, ETA) when stderr is a terminal, otherwise one line per 10 % when asked for (logs stay
+//! short).
 
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -7,25 +8,39 @@ use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-/// The frames driven so far, shown as they are counted. A hidden one counts and shows nothing.
+/// Items done so far, shown as they are counted. A hidden one counts and shows nothing.
 #[derive(Debug)]
 pub struct Progress {
     bar: ProgressBar,
+    label: &'static str,
+    unit: &'static str,
     total: u64,
     /// The next tenth of `total` a log line is printed at (no terminal only).
     next_decile: Option<AtomicU64>,
 }
 
-const TEMPLATE: &str =
-    "replay [{wide_bar}] {pos}/{len} frames, {per_sec:.0}, elapsed {elapsed}, ETA {eta}";
+/// Whether stderr is a terminal (a bar is drawn there; elsewhere only log lines are).
+pub fn stderr_is_terminal() -> bool {
+    std::io::stderr().is_terminal()
+}
 
 impl Progress {
-    /// Progress over `total` frames, drawn when `show`.
-    pub fn new(total: u64, show: bool) -> Self {
-        let tty = std::io::stderr().is_terminal();
+    /// Progress of `label` over `total` items called `unit` (plural), drawn when `show`: a bar
+    /// on a terminal, a line per 10 % otherwise.
+    pub fn new(label: &'static str, unit: &'static str, total: u64, show: bool) -> Self {
+        let tty = stderr_is_terminal();
         let bar = if show && tty {
             let bar = ProgressBar::new(total);
-            if let Ok(style) = ProgressStyle::with_template(TEMPLATE) {
+            let template = format!(
+                "{label} [{{wide_bar}}] {{pos}}/{{len}} {unit}, {{rate}}, elapsed {{elapsed}}, ETA {{eta}}"
+            );
+            if let Ok(style) = ProgressStyle::with_template(&template) {
+                let style = style.with_key(
+                    "rate",
+                    |state: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.0}/s", state.per_sec());
+                    },
+                );
                 bar.set_style(style.progress_chars("=> "));
             }
             bar.enable_steady_tick(Duration::from_millis(500));
@@ -36,12 +51,14 @@ impl Progress {
         bar.set_length(total);
         Self {
             bar,
+            label,
+            unit,
             total,
             next_decile: (show && !tty).then(|| AtomicU64::new(1)),
         }
     }
 
-    /// Counts one frame.
+    /// Counts one item.
     pub fn inc(&self) {
         self.bar.inc(1);
         let Some(next) = &self.next_decile else {
@@ -59,19 +76,22 @@ impl Progress {
         }
     }
 
-    /// The drive finished: the bar shows its last state and stops.
+    /// The run finished: the bar is cleared (the caller prints its summary).
     pub fn finish(&self) {
-        self.bar.finish();
+        self.bar.finish_and_clear();
     }
 
-    /// One log line: frames, total, rate.
+    /// One log line: count, total, rate.
     fn line(&self) -> String {
         let elapsed = self.bar.elapsed().as_secs_f64().max(1e-9);
         format!(
-            "replay {}/{} frames, {:.0} frames/s",
+            "{} {}/{} {}, {:.0} {}/s",
+            self.label,
             self.bar.position(),
             self.total,
-            self.bar.position() as f64 / elapsed
+            self.unit,
+            self.bar.position() as f64 / elapsed,
+            self.unit
         )
     }
 }
@@ -83,7 +103,7 @@ mod tests {
     #[test]
     fn frames_are_counted_when_hidden_or_logged() {
         for show in [false, true] {
-            let p = Progress::new(30, show);
+            let p = Progress::new("replay", "frames", 30, show);
             for _ in 0..15 {
                 p.inc();
             }
