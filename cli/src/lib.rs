@@ -6,6 +6,7 @@
 //! - [`formats`]: `.npy` arrays, pose CSV files, vectorized elements as JSON.
 //! - [`datasets`]: readers of nuScenes and Argoverse 2 in their own file formats, and the
 //!   trajectories and ground-truth elements they yield.
+//! - [`loadtest`]: `hrmap loadtest`, a load generator with a loss check.
 //! - [`progress`]: progress bars of long runs.
 //! - [`replay`]: fleet replays (simulated vehicles, each a real client, against a real
 //!   server), their metrics, plots and progress display.
@@ -14,6 +15,7 @@ pub mod commands;
 pub mod datasets;
 mod error;
 pub mod formats;
+pub mod loadtest;
 pub mod progress;
 pub mod replay;
 

@@ -32,7 +32,7 @@ impl Progress {
         let bar = if show && tty {
             let bar = ProgressBar::new(total);
             let template = format!(
-                "{label} [{{wide_bar}}] {{pos}}/{{len}} {unit}, {{rate}}, elapsed {{elapsed}}, ETA {{eta}}"
+                "{label} [{{wide_bar}}] {{pos}}/{{len}} {unit}, {{rate}}, elapsed {{elapsed}}, ETA {{eta}} {{msg}}"
             );
             if let Ok(style) = ProgressStyle::with_template(&template) {
                 let style = style.with_key(
@@ -74,6 +74,16 @@ impl Progress {
         {
             eprintln!("{}", self.line());
         }
+    }
+
+    /// Sets the count (for progress over time rather than items).
+    pub fn set(&self, position: u64) {
+        self.bar.set_position(position.min(self.total));
+    }
+
+    /// Shows `message` after the bar (live figures).
+    pub fn message(&self, message: String) {
+        self.bar.set_message(message);
     }
 
     /// The run finished: the bar is cleared (the caller prints its summary).

@@ -22,7 +22,10 @@ pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
 pub use options::{ReplayOptions, AP_THRESHOLDS_M};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
-pub use plot::{write_iou_chart, write_map_vs_gt, Checkpoint, MapPicture, IOU_CHART_PX};
+pub use plot::{
+    register_font, write_iou_chart, write_map_vs_gt, write_png, Checkpoint, MapPicture,
+    IOU_CHART_PX,
+};
 pub use regions::{measure, regions, Region};
 pub use report::{ReplayAp, ReplayOutcome, ReplayReport};
 pub use run::replay;

@@ -36,7 +36,7 @@ fn rgb(c: [u8; 3]) -> RGBColor {
 }
 
 /// Registers the embedded font with plotters once.
-fn register_font() {
+pub fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The bytes are a valid TrueType font; a failure would show as missing text only.
@@ -52,7 +52,7 @@ fn drawing_error<E: std::error::Error + Send + Sync>(path: &Path, e: E) -> CliEr
 }
 
 /// Encodes an RGB buffer as a PNG file.
-fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
     let io = |source| CliError::Io {
         path: path.display().to_string(),
         source,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::replay_args;
+use crate::{loadtest_args, replay_args};
 
 #[derive(Parser)]
 #[command(
@@ -148,6 +148,9 @@ pub enum Command {
     /// Replay a dataset's trajectories with simulated vehicles against a server and measure
     /// the map it builds (DIR/report.json, DIR/iou.png, DIR/map.png).
     Replay(Box<replay_args::ReplayArgs>),
+    /// Load a running server with simulated vehicles (open loop by default) and check that
+    /// nothing acknowledged is lost (DIR/report.json, DIR/latency.png).
+    Loadtest(Box<loadtest_args::LoadtestArgs>),
     /// Inspect ONNX model files.
     Model {
         #[command(subcommand)]

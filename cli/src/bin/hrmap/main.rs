@@ -3,6 +3,7 @@
 //! `hrmap_cli`'s library functions).
 
 mod args;
+mod loadtest_args;
 mod map_cmd;
 mod replay_args;
 mod run;

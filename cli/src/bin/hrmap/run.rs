@@ -8,7 +8,7 @@ use hrmap_client::{MapConnection, RetryPolicy};
 use hrmap_core::{CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS, QUERY_COLS, QUERY_ROWS};
 
 use crate::args::{Cli, Command, ModelCommand};
-use crate::{map_cmd, replay_args};
+use crate::{loadtest_args, map_cmd, replay_args};
 
 /// Two comma-separated numbers, `A,B`, of the flag `--flag`.
 fn pair<T: std::str::FromStr>(flag: &str, s: &str) -> anyhow::Result<(T, T)> {
@@ -81,6 +81,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} local maps to {}", poses.len(), out.display());
         }
         Command::Replay(args) => replay_args::run(*args).await?,
+        Command::Loadtest(args) => loadtest_args::run(*args).await?,
         Command::Eval { input, out } => {
             let report = commands::eval_file(&input, &out)?;
             println!(

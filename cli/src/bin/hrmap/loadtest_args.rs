@@ -1,0 +1,135 @@
+//! `hrmap loadtest`: its arguments and the thin glue from them to `hrmap_cli::loadtest`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::bail;
+use hrmap_cli::loadtest::{self, LoadtestOptions, Mode};
+
+/// `hrmap loadtest`'s arguments.
+#[derive(clap::Args)]
+pub struct LoadtestArgs {
+    /// Server URLs, comma-separated (http://HOST:PORT); vehicles are spread over them and
+    /// the map's count is read from the first.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub server: Vec<String>,
+    /// The map (created with the paper policy when missing).
+    #[arg(long)]
+    pub map: String,
+    #[arg(long, default_value_t = 100)]
+    pub vehicles: usize,
+    /// Total uploads per second (open loop).
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
+    pub rate: f64,
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+    pub duration_s: f64,
+    /// Side of the street grid the vehicles drive, metres.
+    #[arg(long, default_value_t = 2000.0, allow_negative_numbers = true)]
+    pub area_m: f64,
+    /// Seconds at the start left out of the figures (still loss-checked).
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub warmup_s: f64,
+    /// GetTiles at the upload's pose per upload (fractions drawn evenly), as clients fetch
+    /// their priors.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub reads_per_upload: f64,
+    /// open: a fixed schedule, latency from the scheduled send; closed: each vehicle sends
+    /// when its last upload is answered.
+    #[arg(long, default_value = "open")]
+    pub mode: String,
+    /// Re-send a sample of acknowledged ids at the end; each must come back a duplicate with
+    /// its original sequence number.
+    #[arg(long)]
+    pub verify: bool,
+    /// Write DIR/report.json and DIR/latency.png.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// gRPC connections per server.
+    #[arg(long, default_value_t = 4)]
+    pub connections: usize,
+    /// Seed of the vehicles' routes.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn seconds(flag: &str, s: f64) -> anyhow::Result<Duration> {
+    if !(s.is_finite() && (0.0..=86_400.0).contains(&s)) {
+        bail!("--{flag} {s} is not a number of seconds in [0, 86400]");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+/// Runs `hrmap loadtest`; fails (exit status 1) when the loss check does.
+pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
+    let mode = match args.mode.as_str() {
+        "open" => Mode::Open,
+        "closed" => Mode::Closed,
+        other => bail!("--mode {other}: expected open or closed"),
+    };
+    let options = LoadtestOptions {
+        servers: args.server,
+        map: args.map,
+        vehicles: args.vehicles,
+        rate_per_s: args.rate,
+        duration: seconds("duration-s", args.duration_s)?,
+        warmup: seconds("warmup-s", args.warmup_s)?,
+        area_m: args.area_m,
+        reads_per_upload: args.reads_per_upload,
+        mode,
+        verify: args.verify,
+        out: args.out.clone(),
+        connections_per_server: args.connections,
+        progress: !args.quiet,
+        seed: args.seed,
+        ..LoadtestOptions::default()
+    };
+    let outcome = loadtest::loadtest(&options).await?;
+    let r = &outcome.report;
+    if let Some(dir) = &args.out {
+        r.write(dir, &outcome.latency)?;
+    }
+    let u = &r.uploads;
+    println!(
+        "{} loop: {} sent, {} acked, {} rejected, {} failed ({} acked when resent, {} unresolved); \
+         {:.0} acked/s; latency ms p50 {:.2} p90 {:.2} p99 {:.2} p999 {:.2} max {:.2}; \
+         server applied {}, lost {}",
+        r.mode,
+        u.sent,
+        u.acked + u.duplicates,
+        u.rejected,
+        u.failed,
+        u.resent_acked,
+        u.unresolved,
+        r.throughput_per_s,
+        r.latency_ms.p50,
+        r.latency_ms.p90,
+        r.latency_ms.p99,
+        r.latency_ms.p999,
+        r.latency_ms.max,
+        r.server_uploads_applied,
+        u.lost
+    );
+    if let Some(v) = &r.verify {
+        println!("verify: {} ids re-sent, {} not intact", v.checked, v.failed);
+    }
+    if u.unresolved > 0 && outcome.passed() {
+        bail!(
+            "{} uploads were never acknowledged (last error: {})",
+            u.unresolved,
+            r.last_error.as_deref().unwrap_or("none")
+        );
+    }
+    if !outcome.passed() {
+        bail!(
+            "loss check failed: {} acknowledged uploads missing from the server's count, {} \
+             counted beyond those acknowledged, {} verified ids not intact",
+            u.lost,
+            u.unexplained,
+            r.verify.map_or(0, |v| v.failed)
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,130 @@
+//! What a load test runs with.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::error::{CliError, Result};
+
+/// How uploads are paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Uploads are scheduled at the total rate whatever the server does; latency counts from
+    /// the scheduled send time (no coordinated omission: a slow server shows its queueing).
+    Open,
+    /// Every vehicle sends its next upload when the last one is answered (fixed concurrency =
+    /// vehicles): finds saturation; latency counts from the actual send.
+    Closed,
+}
+
+impl Mode {
+    /// `open` or `closed`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Open => "open",
+            Self::Closed => "closed",
+        }
+    }
+}
+
+/// A load test.
+#[derive(Debug, Clone)]
+pub struct LoadtestOptions {
+    /// Server URLs; vehicles are spread over them (`http://HOST:PORT`). The map's count is
+    /// read from the first.
+    pub servers: Vec<String>,
+    /// The map (created with the paper policy when missing).
+    pub map: String,
+    /// Simulated vehicles.
+    pub vehicles: usize,
+    /// Total upload rate, per second (open loop; in closed mode an upper bound is not used).
+    pub rate_per_s: f64,
+    /// Length of the run.
+    pub duration: Duration,
+    /// The first part of the run left out of the figures (counted for the loss check).
+    pub warmup: Duration,
+    /// Side of the street grid the vehicles drive, metres.
+    pub area_m: f64,
+    /// Tile fetches per upload (`GetTiles` at the upload's pose, as a real client fetches its
+    /// priors; fractions are drawn).
+    pub reads_per_upload: f64,
+    /// Pacing.
+    pub mode: Mode,
+    /// Re-send a sample of the acknowledged ids at the end; each must come back as a duplicate
+    /// with its original sequence number.
+    pub verify: bool,
+    /// Where `report.json` and `latency.png` go.
+    pub out: Option<PathBuf>,
+    /// gRPC connections per server (requests are multiplexed over them).
+    pub connections_per_server: usize,
+    /// Most uploads in flight at once (open loop); past it, sends wait (their latency still
+    /// counts from the scheduled time).
+    pub max_in_flight: usize,
+    /// Show a progress bar with the live rate and p99 on stderr.
+    pub progress: bool,
+    /// Seed of the routes and of the fractional reads.
+    pub seed: u64,
+}
+
+impl Default for LoadtestOptions {
+    fn default() -> Self {
+        Self {
+            servers: vec!["http://127.0.0.1:50051".into()],
+            map: "loadtest".into(),
+            vehicles: 100,
+            rate_per_s: 1000.0,
+            duration: Duration::from_secs(10),
+            warmup: Duration::from_secs(1),
+            area_m: 2000.0,
+            reads_per_upload: 0.0,
+            mode: Mode::Open,
+            verify: false,
+            out: None,
+            connections_per_server: 4,
+            max_in_flight: 20_000,
+            progress: false,
+            seed: 1,
+        }
+    }
+}
+
+impl LoadtestOptions {
+    /// Checks the ranges.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(CliError::Config(m));
+        if self.servers.is_empty() || self.servers.iter().any(|s| s.trim().is_empty()) {
+            return bad("--server needs at least one URL (comma-separated)".into());
+        }
+        if self.vehicles == 0 || self.vehicles > 100_000 {
+            return bad(format!(
+                "--vehicles {} is outside 1..=100000",
+                self.vehicles
+            ));
+        }
+        if !(self.rate_per_s.is_finite() && self.rate_per_s > 0.0 && self.rate_per_s <= 1e6) {
+            return bad(format!("--rate {} is outside (0, 1e6]", self.rate_per_s));
+        }
+        if self.duration.is_zero() || self.duration > Duration::from_secs(3600) {
+            return bad("--duration-s must be in (0, 3600]".into());
+        }
+        if self.warmup >= self.duration {
+            return bad(format!(
+                "--warmup-s {} leaves nothing of --duration-s {} to measure",
+                self.warmup.as_secs_f64(),
+                self.duration.as_secs_f64()
+            ));
+        }
+        if !(self.reads_per_upload.is_finite() && (0.0..=100.0).contains(&self.reads_per_upload)) {
+            return bad(format!(
+                "--reads-per-upload {} is outside [0, 100]",
+                self.reads_per_upload
+            ));
+        }
+        if !(self.area_m.is_finite() && (100.0..=1e6).contains(&self.area_m)) {
+            return bad(format!("--area-m {} is outside [100, 1e6]", self.area_m));
+        }
+        if self.connections_per_server == 0 || self.max_in_flight == 0 {
+            return bad("connections and in-flight bounds must be at least 1".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,493 @@
+//! Running a load test: vehicles send their routes' uploads (open loop: on a fixed schedule at
+//! the total rate, each upload its own task, latency from the scheduled time; closed loop:
+//! each vehicle sends its next upload when the last is answered), optionally fetch tiles, and
+//! at the end everything not acknowledged is sent again until it is, so the server's count of
+//! applied uploads must equal the distinct ids acknowledged (the loss check).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use hrmap_client::{ClientError, MapConnection, TileSelector, UploadAck, UploadRequest};
+use hrmap_core::{PolicyKind, TileKey};
+use tokio::sync::Semaphore;
+use tokio::time::Instant;
+
+use super::options::{LoadtestOptions, Mode};
+use super::report::{LatencySummary, LoadReport, UploadCounts, VerifyCounts};
+use super::world::{routes, Route, StreetGrid};
+use crate::error::{CliError, Result};
+use crate::progress::Progress;
+
+/// Poses per route; vehicles share routes (`vehicle mod routes`) from different offsets.
+const ROUTE_FRAMES: usize = 200;
+/// Most distinct routes generated (each rasterized once at start).
+const MAX_ROUTES: usize = 32;
+/// Longest wait for one answer.
+const ATTEMPT_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long the uploads not acknowledged during the run are sent again, at most.
+const RESEND_DEADLINE: Duration = Duration::from_secs(30);
+/// Most acknowledged ids kept for `--verify`.
+const VERIFY_SAMPLE: usize = 500;
+
+/// A new histogram of microseconds, 1 us to one hour, 3 significant digits.
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("valid bounds")
+}
+
+/// What became of one attempt.
+enum Outcome {
+    Acked(UploadAck),
+    /// The server refused it for load or availability (RESOURCE_EXHAUSTED, UNAVAILABLE).
+    Rejected,
+    /// Anything else (transport errors, timeouts, other statuses).
+    Failed(String),
+}
+
+fn classify(
+    r: std::result::Result<hrmap_client::Result<UploadAck>, tokio::time::error::Elapsed>,
+) -> Outcome {
+    match r {
+        Ok(Ok(ack)) => Outcome::Acked(ack),
+        Ok(Err(ClientError::Status {
+            code: tonic::Code::ResourceExhausted | tonic::Code::Unavailable,
+            ..
+        })) => Outcome::Rejected,
+        Ok(Err(e)) => Outcome::Failed(e.to_string()),
+        Err(_) => Outcome::Failed(format!("no answer in {ATTEMPT_TIMEOUT:?}")),
+    }
+}
+
+/// Acknowledged uploads seen so far, and a uniform sample of them: `(vehicle, k, seq)`.
+type Reservoir = (u64, Vec<(usize, u64, u64)>);
+
+/// Shared by every send of a run.
+struct Shared {
+    options: LoadtestOptions,
+    run_id: String,
+    routes: Vec<Arc<Route>>,
+    /// Connections, `connections_per_server` per server, vehicles assigned round robin.
+    conns: Vec<MapConnection>,
+    start: Instant,
+    measured_from: Instant,
+    sent: AtomicU64,
+    acked: AtomicU64,
+    duplicates: AtomicU64,
+    failed: AtomicU64,
+    rejected: AtomicU64,
+    acked_measured: AtomicU64,
+    payload_bytes: AtomicU64,
+    latency: Mutex<Histogram<u64>>,
+    reads: Mutex<Histogram<u64>>,
+    /// Uploads not acknowledged during the run: `(vehicle, k)`.
+    pending: Mutex<Vec<(usize, u64)>>,
+    /// A reservoir of acknowledged uploads.
+    sample: Mutex<Reservoir>,
+    last_error: Mutex<Option<String>>,
+    /// Tile versions each vehicle holds (its reads send them, as a real cache does).
+    have: Vec<Mutex<HashMap<TileKey, u64>>>,
+}
+
+impl Shared {
+    fn request(&self, v: usize, k: u64) -> UploadRequest {
+        let route = &self.routes[v % self.routes.len()];
+        // Vehicles sharing a route start spread along it.
+        let offset = (v / self.routes.len()) * 37;
+        let at = (offset + k as usize) % route.poses.len();
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        UploadRequest {
+            map: self.options.map.clone(),
+            vehicle_id: format!("loadtest-v{v}"),
+            upload_id: format!("{}-v{v}-{k}", self.run_id),
+            timestamp_ns: now_ns,
+            pose: route.poses[at],
+            raster: route.payloads[at].clone(),
+            zstd: true,
+        }
+    }
+
+    fn conn(&self, v: usize) -> MapConnection {
+        self.conns[v % self.conns.len()].clone()
+    }
+
+    fn record(&self, h: &Mutex<Histogram<u64>>, since: Instant) {
+        let us = since.elapsed().as_micros().max(1) as u64;
+        let mut h = h.lock().unwrap_or_else(|e| e.into_inner());
+        // Past the histogram's hour the value is clamped to it.
+        h.saturating_record(us);
+    }
+
+    /// Sends upload `k` of vehicle `v`, scheduled at `scheduled`; then its reads.
+    async fn send(&self, v: usize, k: u64, scheduled: Instant) {
+        let request = self.request(v, k);
+        let pose = request.pose;
+        self.sent.fetch_add(1, Ordering::Relaxed);
+        self.payload_bytes
+            .fetch_add(request.raster.len() as u64, Ordering::Relaxed);
+        let mut conn = self.conn(v);
+        let outcome =
+            classify(tokio::time::timeout(ATTEMPT_TIMEOUT, conn.send_upload(request)).await);
+        let measured = scheduled >= self.measured_from;
+        match outcome {
+            Outcome::Acked(ack) => {
+                if ack.duplicate {
+                    self.duplicates.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    self.acked.fetch_add(1, Ordering::Relaxed);
+                }
+                if measured {
+                    self.acked_measured.fetch_add(1, Ordering::Relaxed);
+                    self.record(&self.latency, scheduled);
+                }
+                self.keep_sample(v, k, ack.seq);
+            }
+            Outcome::Rejected => {
+                self.rejected.fetch_add(1, Ordering::Relaxed);
+                self.pending
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .push((v, k));
+            }
+            Outcome::Failed(e) => {
+                self.failed.fetch_add(1, Ordering::Relaxed);
+                self.pending
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .push((v, k));
+                *self.last_error.lock().unwrap_or_else(|e| e.into_inner()) = Some(e);
+            }
+        }
+        // Reads: floor((k + 1) F) - floor(k F) of them, so the average is exactly F.
+        let f = self.options.reads_per_upload;
+        let reads = ((k + 1) as f64 * f).floor() as u64 - (k as f64 * f).floor() as u64;
+        for _ in 0..reads {
+            let have: Vec<(TileKey, u64)> = self.have[v]
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .iter()
+                .map(|(k, v)| (*k, *v))
+                .collect();
+            let t = Instant::now();
+            let reply = tokio::time::timeout(
+                ATTEMPT_TIMEOUT,
+                conn.get_tiles(&self.options.map, &TileSelector::Pose(pose), &have),
+            )
+            .await;
+            if let Ok(Ok(reply)) = reply {
+                if t >= self.measured_from {
+                    self.record(&self.reads, t);
+                }
+                let mut held = self.have[v].lock().unwrap_or_else(|e| e.into_inner());
+                held.clear();
+                held.extend(reply.versions);
+            }
+        }
+    }
+
+    fn keep_sample(&self, v: usize, k: u64, seq: u64) {
+        let mut s = self.sample.lock().unwrap_or_else(|e| e.into_inner());
+        s.0 += 1;
+        let seen = s.0;
+        if s.1.len() < VERIFY_SAMPLE {
+            s.1.push((v, k, seq));
+        } else {
+            // Reservoir sampling with a cheap deterministic hash of the count.
+            let slot = (seen.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) % seen;
+            if (slot as usize) < VERIFY_SAMPLE {
+                s.1[slot as usize] = (v, k, seq);
+            }
+        }
+    }
+}
+
+/// The outcome of a load test.
+#[derive(Debug)]
+pub struct LoadOutcome {
+    /// `report.json`'s contents.
+    pub report: LoadReport,
+    /// The latency histogram of acknowledged uploads after the warm-up, microseconds.
+    pub latency: Histogram<u64>,
+}
+
+impl LoadOutcome {
+    /// Whether the loss check passed (nothing acknowledged missing, every verified id a
+    /// duplicate with its sequence number, no unexplained applied upload).
+    pub fn passed(&self) -> bool {
+        self.report.passed
+    }
+}
+
+/// Runs the load test (see the module docs).
+pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
+    options.validate()?;
+    let mut conns = Vec::new();
+    for url in &options.servers {
+        for _ in 0..options.connections_per_server {
+            conns.push(MapConnection::connect(url).await?);
+        }
+    }
+    // The map is made on every server that lacks it (on a cluster, the first creation is
+    // seen by all and the others find it).
+    for server in 0..options.servers.len() {
+        let mut conn = conns[server * options.connections_per_server].clone();
+        match conn.get_map(&options.map).await {
+            Ok(_) => {}
+            Err(ClientError::Status {
+                code: tonic::Code::NotFound,
+                ..
+            }) => match conn
+                .create_map_default(&options.map, PolicyKind::Paper)
+                .await
+            {
+                Ok(_)
+                | Err(ClientError::Status {
+                    code: tonic::Code::AlreadyExists,
+                    ..
+                }) => {}
+                Err(e) => return Err(e.into()),
+            },
+            Err(e) => return Err(e.into()),
+        }
+    }
+    let mut admin = conns[0].clone();
+    let info = admin.get_map(&options.map).await?;
+    if let Some(reason) = info.quarantined {
+        return Err(CliError::Config(format!(
+            "map '{}' is quarantined: {reason}",
+            options.map
+        )));
+    }
+    let uploads_before = info.uploads;
+    let grid = StreetGrid::new(options.area_m, 100.0)?;
+    let routes = routes(
+        &grid,
+        options.vehicles.min(MAX_ROUTES),
+        ROUTE_FRAMES,
+        options.seed,
+    )?;
+    let run_id = format!(
+        "lt{}-{}",
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_millis()),
+        std::process::id()
+    );
+    // Give every task its start time before the clock starts.
+    let start = Instant::now() + Duration::from_millis(50);
+    let shared = Arc::new(Shared {
+        options: options.clone(),
+        run_id,
+        routes,
+        conns,
+        start,
+        measured_from: start + options.warmup,
+        sent: AtomicU64::new(0),
+        acked: AtomicU64::new(0),
+        duplicates: AtomicU64::new(0),
+        failed: AtomicU64::new(0),
+        rejected: AtomicU64::new(0),
+        acked_measured: AtomicU64::new(0),
+        payload_bytes: AtomicU64::new(0),
+        latency: Mutex::new(histogram()),
+        reads: Mutex::new(histogram()),
+        pending: Mutex::new(Vec::new()),
+        sample: Mutex::new((0, Vec::new())),
+        last_error: Mutex::new(None),
+        have: (0..options.vehicles).map(|_| Mutex::default()).collect(),
+    });
+    let end = start + options.duration;
+    let progress = Arc::new(Progress::new(
+        "loadtest",
+        "s",
+        options.duration.as_secs(),
+        options.progress,
+    ));
+    let monitor = {
+        let (shared, progress) = (shared.clone(), progress.clone());
+        tokio::spawn(async move {
+            let mut last = (Instant::now(), 0u64);
+            loop {
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                let now = Instant::now();
+                let acked = shared.acked.load(Ordering::Relaxed);
+                let rate = (acked - last.1) as f64 / (now - last.0).as_secs_f64().max(1e-9);
+                last = (now, acked);
+                let p99 = shared
+                    .latency
+                    .lock()
+                    .map(|h| h.value_at_quantile(0.99))
+                    .unwrap_or(0);
+                progress.set(now.saturating_duration_since(shared.start).as_secs());
+                progress.message(format!("{rate:.0} acked/s, p99 {:.1} ms", p99 as f64 / 1e3));
+                if now >= end {
+                    break;
+                }
+            }
+        })
+    };
+    let in_flight = Arc::new(Semaphore::new(options.max_in_flight));
+    let mut vehicles = Vec::with_capacity(options.vehicles);
+    for v in 0..options.vehicles {
+        let (shared, in_flight) = (shared.clone(), in_flight.clone());
+        vehicles.push(tokio::spawn(async move {
+            let mut sends = Vec::new();
+            match shared.options.mode {
+                Mode::Open => {
+                    let n = shared.options.vehicles as f64;
+                    let interval = Duration::from_secs_f64(n / shared.options.rate_per_s);
+                    let phase = Duration::from_secs_f64(v as f64 / shared.options.rate_per_s);
+                    let mut k = 0u64;
+                    loop {
+                        let at = shared.start + phase + interval.mul_f64(k as f64);
+                        if at >= end {
+                            break;
+                        }
+                        tokio::time::sleep_until(at).await;
+                        let Ok(permit) = in_flight.clone().acquire_owned().await else {
+                            break;
+                        };
+                        let shared = shared.clone();
+                        sends.push(tokio::spawn(async move {
+                            shared.send(v, k, at).await;
+                            drop(permit);
+                        }));
+                        k += 1;
+                    }
+                }
+                Mode::Closed => {
+                    tokio::time::sleep_until(shared.start).await;
+                    let mut k = 0u64;
+                    while Instant::now() < end {
+                        shared.send(v, k, Instant::now()).await;
+                        k += 1;
+                    }
+                }
+            }
+            for s in sends {
+                let _ = s.await;
+            }
+        }));
+    }
+    for v in vehicles {
+        v.await.map_err(|source| CliError::Task {
+            task: "a simulated vehicle",
+            source,
+        })?;
+    }
+    let wall = start.elapsed();
+    let _ = monitor.await;
+    progress.finish();
+
+    // Everything not acknowledged is sent again (same id) until it is, load over: up to six
+    // more attempts each, 64 at a time, within RESEND_DEADLINE in all.
+    let pending = std::mem::take(&mut *shared.pending.lock().unwrap_or_else(|e| e.into_inner()));
+    let (mut resent_new, mut resent_duplicate, mut unresolved) = (0u64, 0u64, 0u64);
+    let resend_until = Instant::now() + RESEND_DEADLINE;
+    let slots = Arc::new(Semaphore::new(64));
+    let mut resends = tokio::task::JoinSet::new();
+    for (v, k) in pending {
+        let (shared, slots) = (shared.clone(), slots.clone());
+        resends.spawn(async move {
+            let _slot = slots.acquire_owned().await.ok()?;
+            let mut backoff =
+                hrmap_client::Backoff::new(Duration::from_millis(50), Duration::from_secs(1));
+            for _ in 0..6 {
+                if Instant::now() >= resend_until {
+                    break;
+                }
+                let mut conn = shared.conn(v);
+                let attempt = conn.send_upload(shared.request(v, k));
+                match classify(tokio::time::timeout_at(resend_until, attempt).await) {
+                    Outcome::Acked(ack) => return Some(ack.duplicate),
+                    Outcome::Rejected | Outcome::Failed(_) => {
+                        tokio::time::sleep(backoff.next_delay()).await
+                    }
+                }
+            }
+            None
+        });
+    }
+    while let Some(r) = resends.join_next().await {
+        match r {
+            Ok(Some(true)) => resent_duplicate += 1,
+            Ok(Some(false)) => resent_new += 1,
+            _ => unresolved += 1,
+        }
+    }
+    // Verify: acknowledged ids come back as duplicates with their sequence numbers.
+    let mut verify = VerifyCounts::default();
+    if options.verify {
+        let sample = shared
+            .sample
+            .lock()
+            .map(|s| s.1.clone())
+            .unwrap_or_default();
+        for (v, k, seq) in sample {
+            verify.checked += 1;
+            let mut conn = shared.conn(v);
+            let ok = matches!(
+                classify(tokio::time::timeout(ATTEMPT_TIMEOUT, conn.send_upload(shared.request(v, k))).await),
+                Outcome::Acked(a) if a.duplicate && a.seq == seq
+            );
+            if !ok {
+                verify.failed += 1;
+            }
+        }
+    }
+    let after = admin.get_map(&options.map).await?;
+    let server_applied = after.uploads.saturating_sub(uploads_before);
+    let acked = shared.acked.load(Ordering::Relaxed);
+    let duplicates = shared.duplicates.load(Ordering::Relaxed);
+    // Distinct ids the server acknowledged as stored (a run's ids are new, so a duplicate
+    // answer means an earlier attempt of ours was stored).
+    let expected = acked + duplicates + resent_new + resent_duplicate;
+    let lost = expected.saturating_sub(server_applied);
+    let unexplained = server_applied.saturating_sub(expected + unresolved);
+    let sent = shared.sent.load(Ordering::Relaxed);
+    let latency = shared
+        .latency
+        .lock()
+        .map(|h| h.clone())
+        .unwrap_or_else(|_| histogram());
+    let reads = shared
+        .reads
+        .lock()
+        .map(|h| h.clone())
+        .unwrap_or_else(|_| histogram());
+    let measured_s = (options.duration - options.warmup).as_secs_f64();
+    let report = LoadReport {
+        mode: options.mode.as_str().into(),
+        servers: options.servers.clone(),
+        map: options.map.clone(),
+        vehicles: options.vehicles,
+        offered_rate_per_s: options.rate_per_s,
+        duration_s: options.duration.as_secs_f64(),
+        warmup_s: options.warmup.as_secs_f64(),
+        wall_s: wall.as_secs_f64(),
+        uploads: UploadCounts {
+            sent,
+            acked,
+            duplicates,
+            failed: shared.failed.load(Ordering::Relaxed),
+            rejected: shared.rejected.load(Ordering::Relaxed),
+            resent_acked: resent_new + resent_duplicate,
+            unresolved,
+            lost,
+            unexplained,
+        },
+        throughput_per_s: shared.acked_measured.load(Ordering::Relaxed) as f64 / measured_s,
+        latency_ms: LatencySummary::of(&latency),
+        reads: (options.reads_per_upload > 0.0).then(|| LatencySummary::of(&reads)),
+        payload_bytes_mean: shared.payload_bytes.load(Ordering::Relaxed) as f64
+            / sent.max(1) as f64,
+        server_uploads_applied: server_applied,
+        verify: options.verify.then_some(verify),
+        last_error: shared.last_error.lock().ok().and_then(|e| e.clone()),
+        passed: lost == 0 && unexplained == 0 && verify.failed == 0,
+    };
+    Ok(LoadOutcome { report, latency })
+}
