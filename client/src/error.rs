@@ -21,6 +21,9 @@ pub enum ClientError {
         code: tonic::Code,
         /// The server's message.
         message: String,
+        /// The wait the server asked for before a retry (`retry-after-ms` metadata of a
+        /// refusal past capacity).
+        retry_after: Option<std::time::Duration>,
     },
     /// Core validation failed (pose, raster, codec).
     #[error(transparent)]
@@ -81,16 +84,34 @@ pub enum ClientError {
     BadReply(#[from] hrmap_proto::ConvertError),
 }
 
+/// The metadata key a server puts its suggested retry wait under, milliseconds.
+pub const RETRY_AFTER_MS_KEY: &str = "retry-after-ms";
+
 impl From<tonic::Status> for ClientError {
     fn from(s: tonic::Status) -> Self {
+        let retry_after = s
+            .metadata()
+            .get(RETRY_AFTER_MS_KEY)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok())
+            .map(std::time::Duration::from_millis);
         Self::Status {
             code: s.code(),
             message: s.message().to_owned(),
+            retry_after,
         }
     }
 }
 
 impl ClientError {
+    /// The wait the server asked for before a retry, if it asked.
+    pub fn retry_after(&self) -> Option<std::time::Duration> {
+        match self {
+            Self::Status { retry_after, .. } => *retry_after,
+            _ => None,
+        }
+    }
+
     /// Whether retrying the same request may succeed (the server was unreachable or busy, or
     /// its disk was below the reserve).
     pub fn is_transient(&self) -> bool {

@@ -85,7 +85,11 @@ pub async fn upload_with_retry(
         match conn.upload(upload, compress).await {
             Ok(ack) => return Ok(ack),
             Err(e) if e.is_transient() && attempt < policy.attempts.max(1) => {
-                tokio::time::sleep(backoff.next_delay()).await;
+                // The jittered backoff, but never shorter than the wait the server asked for.
+                let wait = backoff
+                    .next_delay()
+                    .max(e.retry_after().unwrap_or_default());
+                tokio::time::sleep(wait).await;
                 attempt += 1;
             }
             Err(e) => return Err(e),

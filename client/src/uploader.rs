@@ -338,10 +338,15 @@ async fn send_with_retries(
                 st.last_error = Some(format!("upload {} rejected: {e}", upload.upload_id()));
                 return;
             }
-            Ok(Err(e)) => e.to_string(),
-            Err(_) => format!("no answer within {:?}", config.attempt_timeout),
+            Ok(Err(e)) => (e.to_string(), e.retry_after()),
+            Err(_) => (
+                format!("no answer within {:?}", config.attempt_timeout),
+                None,
+            ),
         };
-        let wait = backoff.next_delay();
+        let (error, asked) = error;
+        // The jittered backoff, but never shorter than the wait the server asked for.
+        let wait = backoff.next_delay().max(asked.unwrap_or_default());
         {
             let mut st = shared.lock();
             st.last_error = Some(format!("upload {}: {error}", upload.upload_id()));

@@ -88,6 +88,15 @@ pub enum ServerError {
     /// A listener or server failed.
     #[error("serving failed: {0}")]
     Serve(String),
+    /// The upload queue is full (the server is past capacity); nothing was stored. The
+    /// status carries `retry-after-ms` in its metadata.
+    #[error("server busy: {queued} uploads are queued, the most it holds; nothing stored, retry after {retry_after_ms} ms")]
+    Overloaded {
+        /// The queue's bound (`--max-queued-uploads`).
+        queued: usize,
+        /// The suggested wait.
+        retry_after_ms: u64,
+    },
     /// The server is shutting down and takes no more uploads.
     #[error("server is shutting down")]
     ShuttingDown,
@@ -112,7 +121,9 @@ impl ServerError {
             | Self::CommitUnknown(_)
             | Self::Fatal(_)
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
-            Self::DiskReserve(_) | Self::TooManyMaps { .. } => tonic::Code::ResourceExhausted,
+            Self::DiskReserve(_) | Self::TooManyMaps { .. } | Self::Overloaded { .. } => {
+                tonic::Code::ResourceExhausted
+            }
         }
     }
 }
@@ -148,9 +159,18 @@ impl From<sqlx::Error> for ServerError {
     }
 }
 
+/// The metadata key of a refusal's suggested wait, milliseconds.
+pub const RETRY_AFTER_MS_KEY: &str = "retry-after-ms";
+
 impl From<ServerError> for tonic::Status {
     fn from(e: ServerError) -> Self {
-        tonic::Status::new(e.code(), e.to_string())
+        let mut status = tonic::Status::new(e.code(), e.to_string());
+        if let ServerError::Overloaded { retry_after_ms, .. } = e {
+            status
+                .metadata_mut()
+                .insert(RETRY_AFTER_MS_KEY, retry_after_ms.into());
+        }
+        status
     }
 }
 

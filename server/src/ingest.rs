@@ -43,9 +43,16 @@ pub struct Ingest {
 pub struct IngestConfig {
     /// Most uploads per transaction.
     pub max_batch: usize,
+    /// Most uploads waiting for the committer; one more is refused at once (RESOURCE_EXHAUSTED
+    /// with a retry hint) instead of queueing without bound.
+    pub max_queued: usize,
     /// Threads merging one batch.
     pub merge_workers: usize,
 }
+
+/// The wait a refused upload is told to take before it retries, milliseconds (about the
+/// time the committer takes to work off a full queue at capacity).
+pub const OVERLOAD_RETRY_AFTER_MS: u64 = 200;
 
 impl Ingest {
     /// Starts the tasks. `merged_seq` is advanced once every upload up to it is merged.
@@ -57,7 +64,7 @@ impl Ingest {
         config: IngestConfig,
         fatal: Fatal,
     ) -> (Self, JoinHandle<()>) {
-        let (tx, rx) = mpsc::channel(config.max_batch * 4);
+        let (tx, rx) = mpsc::channel(config.max_queued.max(1));
         let (merge_tx, merge_rx) = mpsc::channel(2);
         let committer = tokio::spawn(commit_loop(
             store,
@@ -102,10 +109,17 @@ impl Ingest {
             reply,
             received: Instant::now(),
         };
+        // Admission: a full queue refuses at once, so that past capacity the uploads accepted
+        // keep a bounded wait and the refused ones learn it within microseconds.
         self.tx
-            .send(Msg::Job(Box::new(job)))
-            .await
-            .map_err(|_| ServerError::ShuttingDown)?;
+            .try_send(Msg::Job(Box::new(job)))
+            .map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => ServerError::Overloaded {
+                    queued: self.tx.max_capacity(),
+                    retry_after_ms: OVERLOAD_RETRY_AFTER_MS,
+                },
+                mpsc::error::TrySendError::Closed(_) => ServerError::ShuttingDown,
+            })?;
         rx.await.map_err(|_| ServerError::ShuttingDown)?
     }
 

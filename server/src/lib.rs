@@ -31,8 +31,9 @@ use hrmap_proto::v1::map_service_server::MapServiceServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
-pub use error::{Result, ServerError};
+pub use error::{Result, ServerError, RETRY_AFTER_MS_KEY};
 pub use grpc::validate_map_name;
+pub use ingest::OVERLOAD_RETRY_AFTER_MS;
 pub use listener::ConnLimits;
 pub use spawn::{spawn, RunningServer};
 
@@ -47,6 +48,9 @@ pub struct Config {
     pub max_message_bytes: usize,
     /// Most uploads per group commit.
     pub max_batch: usize,
+    /// Most uploads waiting to be committed; beyond, uploads are refused at once
+    /// (RESOURCE_EXHAUSTED, `retry-after-ms` in the metadata).
+    pub max_queued_uploads: usize,
     /// Threads merging one batch (0 = one per core).
     pub merge_workers: usize,
     /// Empty the stored rasters of uploads once a checkpoint covers them (ids, poses and times
@@ -71,6 +75,7 @@ impl Config {
             checkpoint_interval: Duration::from_secs(1),
             max_message_bytes: 1 << 20,
             max_batch: 512,
+            max_queued_uploads: 2048,
             merge_workers: 0,
             compact_upload_log: false,
             disk_reserve_bytes: None,
@@ -129,6 +134,7 @@ pub async fn run(
         merged_seq.clone(),
         ingest::IngestConfig {
             max_batch: config.max_batch.max(1),
+            max_queued: config.max_queued_uploads.max(1),
             merge_workers: workers,
         },
         fatal.clone(),

@@ -35,6 +35,10 @@ enum Command {
         /// Most uploads per group commit.
         #[arg(long, default_value_t = 512)]
         max_batch: usize,
+        /// Most uploads waiting to be committed; beyond, uploads are refused at once
+        /// (RESOURCE_EXHAUSTED with retry-after-ms) instead of queueing without bound.
+        #[arg(long, default_value_t = 2048)]
+        max_queued_uploads: usize,
         /// Empty stored rasters of uploads once a checkpoint covers them (keeps ids for
         /// idempotency; the log can then no longer rebuild the map under another policy).
         #[arg(long)]
@@ -94,6 +98,7 @@ async fn serve() -> anyhow::Result<()> {
         checkpoint_interval_ms,
         max_message_bytes,
         max_batch,
+        max_queued_uploads,
         compact_upload_log,
         drain_timeout_s,
         disk_reserve_mb,
@@ -124,6 +129,7 @@ async fn serve() -> anyhow::Result<()> {
     config.checkpoint_interval = Duration::from_millis(checkpoint_interval_ms.max(1));
     config.max_message_bytes = max_message_bytes;
     config.max_batch = max_batch;
+    config.max_queued_uploads = max_queued_uploads;
     config.compact_upload_log = compact_upload_log;
     config.drain_timeout = drain_timeout;
     config.disk_reserve_bytes = disk_reserve_mb.map(|mb| mb.saturating_mul(1 << 20));

@@ -90,7 +90,9 @@ pub fn assert_status<T: std::fmt::Debug>(
     needle: &str,
 ) {
     match r {
-        Err(ClientError::Status { code: c, message }) => {
+        Err(ClientError::Status {
+            code: c, message, ..
+        }) => {
             assert_eq!(c, code, "message: {message}");
             assert!(message.contains(needle), "'{message}' lacks '{needle}'");
         }
