@@ -88,12 +88,15 @@ pub enum ServerError {
     /// A listener or server failed.
     #[error("serving failed: {0}")]
     Serve(String),
-    /// The upload queue is full (the server is past capacity); nothing was stored. The
-    /// status carries `retry-after-ms` in its metadata.
-    #[error("server busy: {queued} uploads are queued, the most it holds; nothing stored, retry after {retry_after_ms} ms")]
+    /// The server is past capacity (its uploads in flight or its commit queue at their
+    /// bound); nothing was stored. The status carries `retry-after-ms` in its metadata.
+    #[error("server busy: {limit} uploads {what}, the most it takes; nothing stored, retry after {retry_after_ms} ms")]
     Overloaded {
-        /// The queue's bound (`--max-queued-uploads`).
-        queued: usize,
+        /// Which bound: "in flight" (`--max-inflight-uploads`) or "queued for commit"
+        /// (`--max-queued-uploads`).
+        what: &'static str,
+        /// The bound.
+        limit: usize,
         /// The suggested wait.
         retry_after_ms: u64,
     },

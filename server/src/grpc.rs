@@ -36,8 +36,13 @@ pub struct MapServiceImpl {
     pub metrics: Arc<Metrics>,
     /// Most maps the server holds (`--max-maps`).
     pub max_maps: usize,
+    /// The bound of `uploads_in_flight`.
+    pub max_inflight_uploads: usize,
     /// Serializes map creation (the bound and the name check hold under concurrency).
     pub create_lock: tokio::sync::Mutex<()>,
+    /// Uploads being handled (validated, committed, merged) at once, at most
+    /// `--max-inflight-uploads`; one more is refused before it is decoded.
+    pub uploads_in_flight: tokio::sync::Semaphore,
 }
 
 /// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]`, the first a letter or digit (it
@@ -127,6 +132,16 @@ impl MapServiceImpl {
     }
 
     async fn upload(&self, req: v1::UploadRequest) -> Result<UploadAck> {
+        // Admission first: past capacity a refusal costs no decoding, and the uploads
+        // accepted wait behind at most this many.
+        let _slot = self
+            .uploads_in_flight
+            .try_acquire()
+            .map_err(|_| ServerError::Overloaded {
+                what: "in flight",
+                limit: self.max_inflight_uploads,
+                retry_after_ms: crate::ingest::OVERLOAD_RETRY_AFTER_MS,
+            })?;
         let map = self.registry.get(&req.map)?;
         validate_id("upload_id", &req.upload_id)?;
         validate_id("vehicle_id", &req.vehicle_id)?;

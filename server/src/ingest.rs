@@ -115,7 +115,8 @@ impl Ingest {
             .try_send(Msg::Job(Box::new(job)))
             .map_err(|e| match e {
                 mpsc::error::TrySendError::Full(_) => ServerError::Overloaded {
-                    queued: self.tx.max_capacity(),
+                    what: "queued for commit",
+                    limit: self.tx.max_capacity(),
                     retry_after_ms: OVERLOAD_RETRY_AFTER_MS,
                 },
                 mpsc::error::TrySendError::Closed(_) => ServerError::ShuttingDown,

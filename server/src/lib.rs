@@ -51,6 +51,9 @@ pub struct Config {
     /// Most uploads waiting to be committed; beyond, uploads are refused at once
     /// (RESOURCE_EXHAUSTED, `retry-after-ms` in the metadata).
     pub max_queued_uploads: usize,
+    /// Most uploads handled at once (from receipt to acknowledgement); beyond, uploads are
+    /// refused before they are decoded (RESOURCE_EXHAUSTED, `retry-after-ms`).
+    pub max_inflight_uploads: usize,
     /// Threads merging one batch (0 = one per core).
     pub merge_workers: usize,
     /// Empty the stored rasters of uploads once a checkpoint covers them (ids, poses and times
@@ -76,6 +79,7 @@ impl Config {
             max_message_bytes: 1 << 20,
             max_batch: 512,
             max_queued_uploads: 2048,
+            max_inflight_uploads: 512,
             merge_workers: 0,
             compact_upload_log: false,
             disk_reserve_bytes: None,
@@ -161,6 +165,8 @@ pub async fn run(
         metrics: metrics.clone(),
         max_maps: config.max_maps,
         create_lock: tokio::sync::Mutex::new(()),
+        uploads_in_flight: tokio::sync::Semaphore::new(config.max_inflight_uploads.max(1)),
+        max_inflight_uploads: config.max_inflight_uploads.max(1),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter

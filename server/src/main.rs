@@ -39,6 +39,10 @@ enum Command {
         /// (RESOURCE_EXHAUSTED with retry-after-ms) instead of queueing without bound.
         #[arg(long, default_value_t = 2048)]
         max_queued_uploads: usize,
+        /// Most uploads handled at once; beyond, uploads are refused before decoding
+        /// (RESOURCE_EXHAUSTED with retry-after-ms).
+        #[arg(long, default_value_t = 512)]
+        max_inflight_uploads: usize,
         /// Empty stored rasters of uploads once a checkpoint covers them (keeps ids for
         /// idempotency; the log can then no longer rebuild the map under another policy).
         #[arg(long)]
@@ -99,6 +103,7 @@ async fn serve() -> anyhow::Result<()> {
         max_message_bytes,
         max_batch,
         max_queued_uploads,
+        max_inflight_uploads,
         compact_upload_log,
         drain_timeout_s,
         disk_reserve_mb,
@@ -130,6 +135,7 @@ async fn serve() -> anyhow::Result<()> {
     config.max_message_bytes = max_message_bytes;
     config.max_batch = max_batch;
     config.max_queued_uploads = max_queued_uploads;
+    config.max_inflight_uploads = max_inflight_uploads;
     config.compact_upload_log = compact_upload_log;
     config.drain_timeout = drain_timeout;
     config.disk_reserve_bytes = disk_reserve_mb.map(|mb| mb.saturating_mul(1 << 20));

@@ -10,11 +10,25 @@ use hrmap_core::{PolicyKind, Pose2};
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_queue_refuses_at_once_with_a_retry_hint() {
     // One upload queued at most, one per commit: a burst of 64 concurrent uploads overflows.
-    let server = common::start_with(|c| {
-        c.max_queued_uploads = 1;
-        c.max_batch = 1;
-    })
+    burst(
+        |c| {
+            c.max_queued_uploads = 1;
+            c.max_batch = 1;
+        },
+        "queued for commit",
+    )
     .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn too_many_uploads_in_flight_are_refused_before_decoding() {
+    burst(|c| c.max_inflight_uploads = 2, "in flight").await;
+}
+
+/// 64 concurrent uploads to a server tuned by `tune`: some refused for `bound`, the others
+/// applied.
+async fn burst(tune: impl FnOnce(&mut hrmap_server::Config), bound: &str) {
+    let server = common::start_with(tune).await;
     let mut admin = MapConnection::connect(&server.url).await.unwrap();
     admin
         .create_map_default("busy", PolicyKind::Paper)
@@ -57,6 +71,7 @@ async fn a_full_queue_refuses_at_once_with_a_retry_hint() {
                 };
                 assert_eq!(*code, tonic::Code::ResourceExhausted, "{message}");
                 assert!(message.contains("server busy"), "{message}");
+                assert!(message.contains(bound), "{message}");
                 assert_eq!(
                     *retry_after,
                     Some(std::time::Duration::from_millis(

@@ -101,7 +101,7 @@ pub struct LoadReport {
     pub wall_s: f64,
     /// What became of the uploads.
     pub uploads: UploadCounts,
-    /// Uploads acknowledged per second after the warm-up (by scheduled time).
+    /// Acknowledgements per second that arrived after the warm-up and before the end.
     pub throughput_per_s: f64,
     /// Latency of acknowledged uploads after the warm-up, from the scheduled send (open loop)
     /// or the send (closed loop).

@@ -72,6 +72,7 @@ struct Shared {
     conns: Vec<MapConnection>,
     start: Instant,
     measured_from: Instant,
+    end: Instant,
     sent: AtomicU64,
     acked: AtomicU64,
     duplicates: AtomicU64,
@@ -140,8 +141,12 @@ impl Shared {
                     self.acked.fetch_add(1, Ordering::Relaxed);
                 }
                 if measured {
-                    self.acked_measured.fetch_add(1, Ordering::Relaxed);
                     self.record(&self.latency, scheduled);
+                }
+                // Throughput: acknowledgements that arrived within the measured window.
+                let now = Instant::now();
+                if now >= self.measured_from && now <= self.end {
+                    self.acked_measured.fetch_add(1, Ordering::Relaxed);
                 }
                 self.keep_sample(v, k, ack.seq);
             }
@@ -285,6 +290,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         conns,
         start,
         measured_from: start + options.warmup,
+        end: start + options.duration,
         sent: AtomicU64::new(0),
         acked: AtomicU64::new(0),
         duplicates: AtomicU64::new(0),
@@ -299,7 +305,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         last_error: Mutex::new(None),
         have: (0..options.vehicles).map(|_| Mutex::default()).collect(),
     });
-    let end = start + options.duration;
+    let end = shared.end;
     let progress = Arc::new(Progress::new(
         "loadtest",
         "s",
