@@ -188,6 +188,7 @@ pub fn write_latency_plot(
             let mut chart = ChartBuilder::on(&root)
                 .caption(title, ("sans-serif", 20))
                 .margin(16)
+                .margin_right(48)
                 .x_label_area_size(48)
                 .y_label_area_size(64)
                 .build_cartesian_2d(0.0..x_max, (y_min..y_max).log_scale())?;
