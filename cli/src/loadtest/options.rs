@@ -125,6 +125,12 @@ impl LoadtestOptions {
         if self.connections_per_server == 0 || self.max_in_flight == 0 {
             return bad("connections and in-flight bounds must be at least 1".into());
         }
+        if self.max_in_flight > 1_000_000 {
+            return bad(format!(
+                "at most 1,000,000 uploads in flight, not {}",
+                self.max_in_flight
+            ));
+        }
         Ok(())
     }
 }

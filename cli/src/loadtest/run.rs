@@ -340,7 +340,6 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     for v in 0..options.vehicles {
         let (shared, in_flight) = (shared.clone(), in_flight.clone());
         vehicles.push(tokio::spawn(async move {
-            let mut sends = Vec::new();
             match shared.options.mode {
                 Mode::Open => {
                     let n = shared.options.vehicles as f64;
@@ -356,11 +355,13 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                         let Ok(permit) = in_flight.clone().acquire_owned().await else {
                             break;
                         };
+                        // Detached (a long run keeps no handle per upload); the permit it holds
+                        // tells the end of the run when it is done.
                         let shared = shared.clone();
-                        sends.push(tokio::spawn(async move {
+                        tokio::spawn(async move {
                             shared.send(v, k, at).await;
                             drop(permit);
-                        }));
+                        });
                         k += 1;
                     }
                 }
@@ -373,9 +374,6 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                     }
                 }
             }
-            for s in sends {
-                let _ = s.await;
-            }
         }));
     }
     for v in vehicles {
@@ -384,6 +382,11 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             source,
         })?;
     }
+    // Every send still in flight holds a permit: taking them all waits for the last answer.
+    let _all_answered = in_flight
+        .acquire_many(options.max_in_flight as u32)
+        .await
+        .map_err(|_| CliError::Config("the in-flight bound was closed".into()))?;
     let wall = start.elapsed();
     let _ = monitor.await;
     progress.finish();
