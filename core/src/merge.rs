@@ -211,20 +211,43 @@ pub(crate) fn merge_into_tile_impl(
     updated
 }
 
-/// The rule over one row of a tile, branch-free over contiguous bytes of each plane
-/// (vectorizes): `masks[n]` is the gathered mask of pixel `base + n`.
+/// The rule over one row of a tile, branch-free over contiguous bytes (vectorizes): `masks[n]`
+/// is the gathered mask of pixel `base + n`. The three planes are updated in one pass, each
+/// vector step loading all three before storing them: plane by plane, the loads of the next
+/// plane (64 KiB further, the same offset modulo 4 KiB) waited on the stores just made to the
+/// previous one (4K aliasing).
 #[inline(always)]
 fn apply_row(data: &mut [u8], base: usize, masks: &[u8], seen: ByteOp, unseen: ByteOp) {
-    for (k, plane) in data.chunks_exact_mut(TILE_PLANE).enumerate() {
-        let bit = 1u8 << k;
-        for (v, &m) in plane[base..base + masks.len()].iter_mut().zip(masks) {
-            let new = if m & bit != 0 {
-                seen.apply(*v)
-            } else {
-                unseen.apply(*v)
-            };
-            *v = if m & PixelMasks::INSIDE != 0 { new } else { *v };
+    let n = masks.len();
+    let (p0, rest) = data.split_at_mut(TILE_PLANE);
+    let (p1, p2) = rest.split_at_mut(TILE_PLANE);
+    let (r0, r1, r2) = (
+        &mut p0[base..base + n],
+        &mut p1[base..base + n],
+        &mut p2[base..base + n],
+    );
+    let rule = |v: u8, m: u8, bit: u8| {
+        let new = if m & bit != 0 {
+            seen.apply(v)
+        } else {
+            unseen.apply(v)
+        };
+        if m & PixelMasks::INSIDE != 0 {
+            new
+        } else {
+            v
         }
+    };
+    for (((a, b), c), &m) in r0
+        .iter_mut()
+        .zip(r1.iter_mut())
+        .zip(r2.iter_mut())
+        .zip(masks)
+    {
+        let (va, vb, vc) = (*a, *b, *c);
+        *a = rule(va, m, 1);
+        *b = rule(vb, m, 2);
+        *c = rule(vc, m, 4);
     }
 }
 
