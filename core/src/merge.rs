@@ -123,7 +123,11 @@ pub(crate) fn merge_into_tile_impl(
     }
     let (c, s) = pose.cos_sin();
     let (tx_m, ty_m) = (pose.x_m, pose.y_m);
-    let masks = masks.as_slice();
+    // As a fixed-size array, so the clamped gather below needs no bounds check.
+    let masks: &[u8; PixelMasks::OUTSIDE + 1] = masks
+        .as_slice()
+        .try_into()
+        .expect("PixelMasks holds one mask per local pixel and the sentinel");
     let [unseen, seen] = lut.ops;
     let data = tile.as_mut_bytes();
     // Local pixel index r * 100 + c per column of the current row (OUTSIDE outside), and the
