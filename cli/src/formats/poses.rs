@@ -35,7 +35,8 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
     };
     let (ix, iy, iyaw) = (find("x")?, find("y")?, find("yaw")?);
     // The 1-based line a record starts on, counted from its byte offset (csv's own line
-    // count skips blank lines; its offset points before the blank lines it skipped).
+    // count skips blank lines; its offset points before the blank lines it skipped). It scans
+    // the text up to the record, so it is computed only for an error.
     let line_of = |p: &csv::Position| {
         let mut at = usize::try_from(p.byte()).map_or(text.len(), |b| b.min(text.len()));
         while matches!(text.as_bytes().get(at), Some(b'\n' | b'\r')) {
@@ -50,19 +51,20 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
         .records()
         .map(|record| {
             let record = record.map_err(|e| bad(e.position().map_or(0, line_of), e.to_string()))?;
-            let line = record.position().map_or(0, line_of);
+            let at_record = |reason: String| bad(record.position().map_or(0, line_of), reason);
             if record.len() != cols.len() {
-                return Err(bad(
-                    line,
-                    format!("{} fields, header has {}", record.len(), cols.len()),
-                ));
+                return Err(at_record(format!(
+                    "{} fields, header has {}",
+                    record.len(),
+                    cols.len()
+                )));
             }
             let num = |i: usize| {
                 record[i]
                     .parse::<f64>()
-                    .map_err(|_| bad(line, format!("'{}' is not a number", &record[i])))
+                    .map_err(|_| at_record(format!("'{}' is not a number", &record[i])))
             };
-            Pose2::new(num(ix)?, num(iy)?, num(iyaw)?).map_err(|e| bad(line, e.to_string()))
+            Pose2::new(num(ix)?, num(iy)?, num(iyaw)?).map_err(|e| at_record(e.to_string()))
         })
         .collect()
 }
