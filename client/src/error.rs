@@ -84,14 +84,11 @@ pub enum ClientError {
     BadReply(#[from] hrmap_proto::ConvertError),
 }
 
-/// The metadata key a server puts its suggested retry wait under, milliseconds.
-pub const RETRY_AFTER_MS_KEY: &str = "retry-after-ms";
-
 impl From<tonic::Status> for ClientError {
     fn from(s: tonic::Status) -> Self {
         let retry_after = s
             .metadata()
-            .get(RETRY_AFTER_MS_KEY)
+            .get(hrmap_proto::RETRY_AFTER_MS_KEY)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.parse::<u64>().ok())
             .map(std::time::Duration::from_millis);

@@ -40,6 +40,13 @@ impl Backoff {
         half + Duration::from_nanos(self.rng.u64(0..=spread))
     }
 
+    /// The next wait after `error`: [`Backoff::next_delay`], but never shorter than the wait
+    /// the server asked for (`retry-after-ms` of a refusal past capacity).
+    pub fn next_delay_after(&mut self, error: &ClientError) -> Duration {
+        self.next_delay()
+            .max(error.retry_after().unwrap_or_default())
+    }
+
     /// The nominal wait of the next delay (its upper bound).
     pub fn nominal(&self) -> Duration {
         self.nominal
@@ -47,7 +54,7 @@ impl Backoff {
 }
 
 use crate::connection::{MapConnection, Upload};
-use crate::error::Result;
+use crate::error::{ClientError, Result};
 use hrmap_proto::UploadAck;
 
 /// How often and how patiently to retry.
@@ -85,11 +92,7 @@ pub async fn upload_with_retry(
         match conn.upload(upload, compress).await {
             Ok(ack) => return Ok(ack),
             Err(e) if e.is_transient() && attempt < policy.attempts.max(1) => {
-                // The jittered backoff, but never shorter than the wait the server asked for.
-                let wait = backoff
-                    .next_delay()
-                    .max(e.retry_after().unwrap_or_default());
-                tokio::time::sleep(wait).await;
+                tokio::time::sleep(backoff.next_delay_after(&e)).await;
                 attempt += 1;
             }
             Err(e) => return Err(e),
@@ -116,6 +119,32 @@ mod tests {
             cap = (cap * 2).min(max);
         }
         assert_eq!(b.nominal(), max);
+    }
+
+    #[test]
+    fn a_retry_hint_lengthens_the_wait_but_never_shortens_it() {
+        let (initial, max) = (Duration::from_millis(50), Duration::from_secs(2));
+        let busy = |ms: Option<u64>| ClientError::Status {
+            code: tonic::Code::ResourceExhausted,
+            message: "server busy".into(),
+            retry_after: ms.map(Duration::from_millis),
+        };
+        let mut b = Backoff::with_rng(initial, max, fastrand::Rng::with_seed(3));
+        assert_eq!(
+            b.next_delay_after(&busy(Some(500))),
+            Duration::from_millis(500)
+        );
+        // The hint below the backoff's own wait leaves the backoff's (nominal 100 ms now).
+        let d = b.next_delay_after(&busy(Some(1)));
+        assert!(
+            d >= Duration::from_millis(50) && d <= Duration::from_millis(100),
+            "{d:?}"
+        );
+        let d = b.next_delay_after(&busy(None));
+        assert!(
+            d >= Duration::from_millis(100) && d <= Duration::from_millis(200),
+            "{d:?}"
+        );
     }
 
     #[test]

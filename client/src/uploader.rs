@@ -322,7 +322,7 @@ async fn send_with_retries(
             conn.send_upload(upload.request.clone()),
         )
         .await;
-        let error = match attempt {
+        let (error, wait) = match attempt {
             Ok(Ok(ack)) => {
                 let mut st = shared.lock();
                 if ack.duplicate {
@@ -338,15 +338,12 @@ async fn send_with_retries(
                 st.last_error = Some(format!("upload {} rejected: {e}", upload.upload_id()));
                 return;
             }
-            Ok(Err(e)) => (e.to_string(), e.retry_after()),
+            Ok(Err(e)) => (e.to_string(), backoff.next_delay_after(&e)),
             Err(_) => (
                 format!("no answer within {:?}", config.attempt_timeout),
-                None,
+                backoff.next_delay(),
             ),
         };
-        let (error, asked) = error;
-        // The jittered backoff, but never shorter than the wait the server asked for.
-        let wait = backoff.next_delay().max(asked.unwrap_or_default());
         {
             let mut st = shared.lock();
             st.last_error = Some(format!("upload {}: {error}", upload.upload_id()));

@@ -24,6 +24,10 @@ pub use convert::{
     MAX_TIMESTAMP_NS,
 };
 
+/// The status metadata key under which a server refusing an upload for load puts the wait it
+/// asks for before a retry, in milliseconds (DESIGN.md, load shedding).
+pub const RETRY_AFTER_MS_KEY: &str = "retry-after-ms";
+
 /// The encoded file descriptor set of the API, for gRPC reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/hrmap_descriptor.bin"));

@@ -162,16 +162,13 @@ impl From<sqlx::Error> for ServerError {
     }
 }
 
-/// The metadata key of a refusal's suggested wait, milliseconds.
-pub const RETRY_AFTER_MS_KEY: &str = "retry-after-ms";
-
 impl From<ServerError> for tonic::Status {
     fn from(e: ServerError) -> Self {
         let mut status = tonic::Status::new(e.code(), e.to_string());
         if let ServerError::Overloaded { retry_after_ms, .. } = e {
             status
                 .metadata_mut()
-                .insert(RETRY_AFTER_MS_KEY, retry_after_ms.into());
+                .insert(hrmap_proto::RETRY_AFTER_MS_KEY, retry_after_ms.into());
         }
         status
     }

@@ -31,7 +31,7 @@ use hrmap_proto::v1::map_service_server::MapServiceServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
-pub use error::{Result, ServerError, RETRY_AFTER_MS_KEY};
+pub use error::{Result, ServerError};
 pub use grpc::validate_map_name;
 pub use ingest::OVERLOAD_RETRY_AFTER_MS;
 pub use listener::ConnLimits;

@@ -41,7 +41,7 @@ fn histogram() -> Histogram<u64> {
 enum Outcome {
     Acked(UploadAck),
     /// The server refused it for load or availability (RESOURCE_EXHAUSTED, UNAVAILABLE).
-    Rejected,
+    Rejected(ClientError),
     /// Anything else (transport errors, timeouts, other statuses).
     Failed(String),
 }
@@ -51,10 +51,12 @@ fn classify(
 ) -> Outcome {
     match r {
         Ok(Ok(ack)) => Outcome::Acked(ack),
-        Ok(Err(ClientError::Status {
-            code: tonic::Code::ResourceExhausted | tonic::Code::Unavailable,
-            ..
-        })) => Outcome::Rejected,
+        Ok(Err(
+            e @ ClientError::Status {
+                code: tonic::Code::ResourceExhausted | tonic::Code::Unavailable,
+                ..
+            },
+        )) => Outcome::Rejected(e),
         Ok(Err(e)) => Outcome::Failed(e.to_string()),
         Err(_) => Outcome::Failed(format!("no answer in {ATTEMPT_TIMEOUT:?}")),
     }
@@ -150,7 +152,7 @@ impl Shared {
                 }
                 self.keep_sample(v, k, ack.seq);
             }
-            Outcome::Rejected => {
+            Outcome::Rejected(_) => {
                 self.rejected.fetch_add(1, Ordering::Relaxed);
                 self.pending
                     .lock()
@@ -412,9 +414,9 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                 let attempt = conn.send_upload(shared.request(v, k));
                 match classify(tokio::time::timeout_at(resend_until, attempt).await) {
                     Outcome::Acked(ack) => return Some(ack.duplicate),
-                    Outcome::Rejected | Outcome::Failed(_) => {
-                        tokio::time::sleep(backoff.next_delay()).await
-                    }
+                    // A refusal's retry hint is honoured, as DESIGN.md asks of clients.
+                    Outcome::Rejected(e) => tokio::time::sleep(backoff.next_delay_after(&e)).await,
+                    Outcome::Failed(_) => tokio::time::sleep(backoff.next_delay()).await,
                 }
             }
             None
