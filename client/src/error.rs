@@ -36,14 +36,6 @@ pub enum ClientError {
         /// The cause.
         source: std::io::Error,
     },
-    /// A file with bad contents (CSV, .npy).
-    #[error("{path}: {reason}")]
-    BadFile {
-        /// The file.
-        path: String,
-        /// What is wrong.
-        reason: String,
-    },
     /// A configuration value out of range.
     #[error("invalid configuration: {0}")]
     Config(String),
