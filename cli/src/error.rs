@@ -48,16 +48,6 @@ pub enum CliError {
     LocalServer(String),
 }
 
-impl CliError {
-    /// The server's gRPC code, when the failure is a status the server answered with.
-    pub fn status_code(&self) -> Option<tonic::Code> {
-        match self {
-            Self::Client(ClientError::Status { code, .. }) => Some(*code),
-            _ => None,
-        }
-    }
-}
-
 /// Result type of the tools.
 pub type Result<T, E = CliError> = std::result::Result<T, E>;
 
