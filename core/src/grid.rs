@@ -67,6 +67,13 @@ pub fn f64_int_bits(f: f64) -> i64 {
     (f + ROUND_MAGIC).to_bits() as i64 - ROUND_MAGIC.to_bits() as i64
 }
 
+/// `v` rounded to the nearest integer (ties to even), for `|v| < 2^51`, without a saturating
+/// cast.
+#[inline(always)]
+pub(crate) fn round_to_i64(v: f64) -> i64 {
+    (v + ROUND_MAGIC).to_bits() as i64 - ROUND_MAGIC.to_bits() as i64
+}
+
 /// `floor(v / 0.3)`, bit-for-bit the value of the division, for `|v| <= 1e8`.
 #[inline(always)]
 pub fn floor_div_res(v: f64) -> i64 {

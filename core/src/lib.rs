@@ -24,6 +24,8 @@ mod error;
 mod eval;
 mod grid;
 mod merge;
+#[cfg(target_arch = "x86_64")]
+mod merge_avx2;
 mod policy;
 mod pose;
 mod prior;

@@ -1,10 +1,10 @@
 //! The update (paper eqs. 2-3) by inverse mapping: every global pixel whose centre falls in the
 //! local window is updated once per upload and channel from the local value it maps to.
 
-use crate::grid::{floor_near, INV_RES};
+use crate::grid::{floor_near, round_to_i64, INV_RES};
 use crate::{
-    f64_int_bits, fast_floor, floor_div_res, ByteOp, MergeLut, PixelMasks, Pose2, Tile, TileKey,
-    LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
+    f64_int_bits, floor_div_res, ByteOp, MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_COLS,
+    LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
 };
 
 /// Distance from an integer below which the kernel's incremental quotient is not trusted: its
@@ -48,36 +48,161 @@ pub fn footprint_tiles(pose: &Pose2) -> Vec<TileKey> {
     out
 }
 
-/// One side of the window as a constraint on a row: `lo < a*dx + b <= hi`.
-#[derive(Clone, Copy)]
-struct Side {
-    a: f64,
-    inv_a: f64,
-    lo: f64,
-    hi: f64,
+/// Below this `|cos|` or `|sin|`, a side of the window is treated as not bounding a row's
+/// columns (the run then spans the footprint; the kernels test every pixel exactly anyway).
+const DEGENERATE: f64 = 1e-6;
+/// Far beyond any tile, in pixels: the bound of a side that does not bound the row.
+const UNBOUNDED_PX: f64 = 1e9;
+
+/// `max` without NaN handling (the operands are finite).
+#[inline(always)]
+fn max_f64(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
 }
 
-impl Side {
-    fn new(a: f64, lo: f64, hi: f64) -> Self {
+/// `min` without NaN handling (the operands are finite).
+#[inline(always)]
+fn min_f64(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// One side of the window (`lo < a*dx + coef*dy <= hi`) as column bounds of the tile's rows,
+/// in pixels from the tile's first column, linear in the row: `start + step * (j - j_lo)`.
+#[derive(Clone, Copy)]
+struct SideBounds {
+    lo_start: f64,
+    hi_start: f64,
+    step: f64,
+}
+
+impl SideBounds {
+    #[allow(clippy::too_many_arguments)]
+    fn new(a: f64, coef: f64, lo: f64, hi: f64, dy0: f64, tx_px: f64) -> Self {
+        if a.abs() < DEGENERATE {
+            return Self {
+                lo_start: -UNBOUNDED_PX,
+                hi_start: UNBOUNDED_PX,
+                step: 0.0,
+            };
+        }
+        let inv_a = 1.0 / a;
+        let b0 = coef * dy0;
+        let (u, v) = ((lo - b0) * inv_a, (hi - b0) * inv_a);
+        let (u, v) = if a > 0.0 { (u, v) } else { (v, u) };
         Self {
-            a,
-            inv_a: 1.0 / a,
-            lo,
-            hi,
+            lo_start: u * INV_RES + tx_px,
+            hi_start: v * INV_RES + tx_px,
+            step: -coef * inv_a,
         }
     }
+}
 
-    /// The range of `dx` (map offset from the ego along x, metres) where the constraint may
-    /// hold for this `b`, widened by a pixel (a bound, not the exact test); `None` when it holds
-    /// for no `dx`.
+/// The geometry of one upload over one tile that every kernel shares: the tile pixels of the
+/// footprint, the window's sides as constraints on a row, and DESIGN.md's exact expression.
+pub(crate) struct TileWindow {
+    /// Inclusive global pixel bounds of the footprint inside the tile.
+    pub i_lo: i64,
+    pub i_hi: i64,
+    pub j_lo: i64,
+    pub j_hi: i64,
+    /// `cos(yaw)`, `sin(yaw)`.
+    pub c: f64,
+    pub s: f64,
+    tx_m: f64,
+    ty_m: f64,
+    /// The tile's first column.
+    ti0: i64,
+    side_x: SideBounds,
+    side_y: SideBounds,
+}
+
+impl TileWindow {
+    /// `None` when the footprint misses the tile.
     #[inline(always)]
-    fn dx_range(&self, b: f64) -> Option<(f64, f64)> {
-        const SLACK_M: f64 = RES_M;
-        if self.a.abs() < 1e-12 {
-            return (b > self.lo - 1e-9 && b <= self.hi + 1e-9).then_some((f64::MIN, f64::MAX));
+    pub fn new(key: TileKey, pose: &Pose2) -> Option<Self> {
+        let (fi0, fi1, fj0, fj1) = footprint_pixels(pose);
+        let (ti0, tj0) = (key.i0(), key.j0());
+        let i_lo = fi0.max(ti0);
+        let i_hi = fi1.min(ti0 + TILE_PX - 1);
+        let j_lo = fj0.max(tj0);
+        let j_hi = fj1.min(tj0 + TILE_PX - 1);
+        if i_lo > i_hi || j_lo > j_hi {
+            return None;
         }
-        let (u, v) = ((self.lo - b) * self.inv_a, (self.hi - b) * self.inv_a);
-        Some((u.min(v) - SLACK_M, u.max(v) + SLACK_M))
+        let (c, s) = pose.cos_sin();
+        let dy0 = (j_lo as f64 + 0.5) * RES_M - pose.y_m;
+        // The ego's x in pixels from the tile's first column.
+        let tx_px = pose.x_m * INV_RES - ti0 as f64;
+        Some(Self {
+            i_lo,
+            i_hi,
+            j_lo,
+            j_hi,
+            c,
+            s,
+            tx_m: pose.x_m,
+            ty_m: pose.y_m,
+            ti0,
+            // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
+            side_x: SideBounds::new(c, s, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M, dy0, tx_px),
+            side_y: SideBounds::new(-s, c, -LOCAL_HALF_WIDTH_M, LOCAL_HALF_WIDTH_M, dy0, tx_px),
+        })
+    }
+
+    /// The map offset `dy` of row `j`'s centres from the ego, and the inclusive columns
+    /// `[ia, ib]` of the row that may lie in the window (a superset, within the footprint);
+    /// `None` when none does.
+    ///
+    /// A pixel is inside only if its centre (column + 0.5, in pixels) lies between the two
+    /// sides' bounds; rounding the bounds and widening them by 2 pixels keeps every such pixel
+    /// (the bounds' float error is below 0.1 pixel).
+    #[inline(always)]
+    pub fn row_run(&self, j: i64) -> Option<(f64, i64, i64)> {
+        let n = (j - self.j_lo) as f64;
+        let (x, y) = (&self.side_x, &self.side_y);
+        let lo = max_f64(x.lo_start + x.step * n, y.lo_start + y.step * n);
+        let hi = min_f64(x.hi_start + x.step * n, y.hi_start + y.step * n);
+        if lo > hi {
+            return None;
+        }
+        let (i_lo, i_hi) = (self.i_lo - self.ti0, self.i_hi - self.ti0);
+        let ia = i_lo.max(round_to_i64(max_f64(lo, -4.0)) - 2);
+        let ib = i_hi.min(round_to_i64(min_f64(hi, 260.0)) + 2);
+        let dy = (j as f64 + 0.5) * RES_M - self.ty_m;
+        (ia <= ib).then_some((dy, ia + self.ti0, ib + self.ti0))
+    }
+
+    /// `(q_r, q_c)` at column `i` of row `j`, in pixels: `q_r = (30 - p_x) / 0.3` and
+    /// `q_c = (15 - p_y) / 0.3`; along a row, `q_r` steps by `-c` and `q_c` by `+s` per
+    /// column. Computed this way they differ from DESIGN.md's expression by less than 1e-7
+    /// pixels up to 1e8 m from the origin; kernels re-check exactly near an integer.
+    #[inline(always)]
+    pub fn q_at(&self, i: i64, j: i64) -> (f64, f64) {
+        let u = (i as f64 + 0.5) - self.tx_m * INV_RES;
+        let dyq = (j as f64 + 0.5) - self.ty_m * INV_RES;
+        (
+            ROWS_F / 2.0 - self.s * dyq - self.c * u,
+            COLS_F / 2.0 - self.c * dyq + self.s * u,
+        )
+    }
+
+    /// DESIGN.md's expression for column `i` of the row at `dy`: the local index
+    /// `r * 100 + c` of the pixel's centre, or `None` outside the window.
+    #[inline(always)]
+    pub fn exact_local(&self, i: i64, dy: f64) -> Option<usize> {
+        let dx = (i as f64 + 0.5) * RES_M - self.tx_m;
+        let r = floor_div_res(LOCAL_HALF_LENGTH_M - (self.c * dx + self.s * dy));
+        let cc = floor_div_res(LOCAL_HALF_WIDTH_M - (-self.s * dx + self.c * dy));
+        ((0..LOCAL_ROWS as i64).contains(&r) && (0..LOCAL_COLS as i64).contains(&cc))
+            .then(|| (r * LOCAL_COLS as i64 + cc) as usize)
     }
 }
 
@@ -102,7 +227,7 @@ pub fn merge_into_tile(
     merge_into_tile_impl(tile, key, pose, masks, lut)
 }
 
-/// The kernel; inlined into the dispatcher's per-CPU-feature copies.
+/// The portable kernel (f64 per pixel; vectorized by the compiler).
 #[inline(always)]
 #[allow(clippy::manual_range_contains)] // `&`/`|` on comparisons keep the loop branch-free
 pub(crate) fn merge_into_tile_impl(
@@ -112,17 +237,11 @@ pub(crate) fn merge_into_tile_impl(
     masks: &PixelMasks,
     lut: &MergeLut,
 ) -> usize {
-    let (fi0, fi1, fj0, fj1) = footprint_pixels(pose);
-    let (ti0, tj0) = (key.i0(), key.j0());
-    let i_lo = fi0.max(ti0);
-    let i_hi = fi1.min(ti0 + TILE_PX - 1);
-    let j_lo = fj0.max(tj0);
-    let j_hi = fj1.min(tj0 + TILE_PX - 1);
-    if i_lo > i_hi || j_lo > j_hi {
+    let Some(win) = TileWindow::new(key, pose) else {
         return 0;
-    }
-    let (c, s) = pose.cos_sin();
-    let (tx_m, ty_m) = (pose.x_m, pose.y_m);
+    };
+    let (ti0, tj0) = (key.i0(), key.j0());
+    let (c, s) = (win.c, win.s);
     // As a fixed-size array, so the clamped gather below needs no bounds check.
     let masks: &[u8; PixelMasks::OUTSIDE + 1] = masks
         .as_slice()
@@ -138,32 +257,12 @@ pub(crate) fn merge_into_tile_impl(
     // The row whose masks are gathered but whose rule is not applied yet: (base, len).
     let mut pending: Option<(usize, usize)> = None;
     let mut updated = 0usize;
-    // p_x = c*dx + s*dy in (-30, 30], p_y = -s*dx + c*dy in (-15, 15].
-    let side_x = Side::new(c, -LOCAL_HALF_LENGTH_M, LOCAL_HALF_LENGTH_M);
-    let side_y = Side::new(-s, -LOCAL_HALF_WIDTH_M, LOCAL_HALF_WIDTH_M);
-    for j in j_lo..=j_hi {
-        let dy = (j as f64 + 0.5) * RES_M - ty_m;
-        let (Some((ax, bx)), Some((ay, by))) = (side_x.dx_range(s * dy), side_y.dx_range(c * dy))
-        else {
+    for j in win.j_lo..=win.j_hi {
+        let Some((dy, ia, ib)) = win.row_run(j) else {
             continue;
         };
-        let (dx_lo, dx_hi) = (ax.max(ay), bx.min(by));
-        if dx_lo > dx_hi {
-            continue;
-        }
-        let ia = i_lo.max(fast_floor((dx_lo + tx_m) * INV_RES) - 1);
-        let ib = i_hi.min(fast_floor((dx_hi + tx_m) * INV_RES) + 1);
-        if ia > ib {
-            continue;
-        }
-        let run = &mut local_idx[(ia - i_lo) as usize..=(ib - i_lo) as usize];
-        // In units of pixels: q_r = (30 - p_x) / 0.3 and q_c = (15 - p_y) / 0.3 are linear in
-        // the column offset n. Computed this way they differ from DESIGN.md's expression by
-        // far less than NEAR_KERNEL; near an integer the row is recomputed exactly below.
-        let u = (ia as f64 + 0.5) - tx_m * INV_RES;
-        let dyq = (j as f64 + 0.5) - ty_m * INV_RES;
-        let qr0 = ROWS_F / 2.0 - s * dyq - c * u;
-        let qc0 = COLS_F / 2.0 - c * dyq + s * u;
+        let run = &mut local_idx[(ia - win.i_lo) as usize..=(ib - win.i_lo) as usize];
+        let (qr0, qc0) = win.q_at(ia, j);
         let mut near = false;
         let mut inside_count = 0usize;
         for (n, slot) in run.iter_mut().enumerate() {
@@ -179,17 +278,9 @@ pub(crate) fn merge_into_tile_impl(
         if near {
             inside_count = 0;
             for (n, slot) in run.iter_mut().enumerate() {
-                let dx = ((ia + n as i64) as f64 + 0.5) * RES_M - tx_m;
-                let r = floor_div_res(LOCAL_HALF_LENGTH_M - (c * dx + s * dy));
-                let cc = floor_div_res(LOCAL_HALF_WIDTH_M - (-s * dx + c * dy));
-                let inside =
-                    (0..LOCAL_ROWS as i64).contains(&r) && (0..LOCAL_COLS as i64).contains(&cc);
-                inside_count += usize::from(inside);
-                *slot = if inside {
-                    (r * LOCAL_COLS as i64 + cc) as u32
-                } else {
-                    OUTSIDE
-                };
+                let local = win.exact_local(ia + n as i64, dy);
+                inside_count += usize::from(local.is_some());
+                *slot = local.map_or(OUTSIDE, |l| l as u32);
             }
         }
         if inside_count == 0 {

@@ -200,7 +200,11 @@ impl Policy {
                 op(p.initial.saturating_add(p.s_plus), 0, 0),
             ],
         };
-        let lut = MergeLut { table, ops };
+        let lut = MergeLut {
+            table,
+            ops,
+            shuffles: ShuffleTables::new(ops),
+        };
         debug_assert!((0..=255u8)
             .all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)])));
         lut
@@ -243,6 +247,53 @@ pub struct MergeLut {
     pub table: [[u8; 256]; 2],
     /// The same rule as byte operations, indexed by the local bit.
     pub ops: [ByteOp; 2],
+    /// The byte operations as per-pixel lookups for the SIMD kernel.
+    pub(crate) shuffles: ShuffleTables,
+}
+
+/// [`ByteOp`]'s five parameters as 16-entry tables indexed by a pixel's mask (bit `k` =
+/// channel `k` seen, bit 3 = inside the window; see `PixelMasks`), one set per channel: the
+/// SIMD kernel looks a pixel's operation up with one byte shuffle per parameter. Outside the
+/// window every table gives the identity (floor 0, add 0, sub 0, clamp to `[0, 255]`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) struct ShuffleTables {
+    /// `[channel][parameter][mask]`, parameters in the order floor, add, sub, v_min, v_max.
+    pub tables: [[[u8; 16]; 5]; 3],
+    /// Whether floor and the clamps are the identity for every mask (so only add and sub
+    /// need applying).
+    pub add_sub_only: bool,
+}
+
+impl ShuffleTables {
+    fn new(ops: [ByteOp; 2]) -> Self {
+        let mut tables = [[[0u8; 16]; 5]; 3];
+        for (k, channel) in tables.iter_mut().enumerate() {
+            for m in 0..16u8 {
+                let op = if m & crate::PixelMasks::INSIDE == 0 {
+                    ByteOp {
+                        floor: 0,
+                        add: 0,
+                        sub: 0,
+                        v_min: 0,
+                        v_max: 255,
+                    }
+                } else {
+                    ops[usize::from((m >> k) & 1)]
+                };
+                let params = [op.floor, op.add, op.sub, op.v_min, op.v_max];
+                for (table, value) in channel.iter_mut().zip(params) {
+                    table[usize::from(m)] = value;
+                }
+            }
+        }
+        let add_sub_only = ops
+            .iter()
+            .all(|op| op.floor == 0 && op.v_min == 0 && op.v_max == 255);
+        Self {
+            tables,
+            add_sub_only,
+        }
+    }
 }
 
 #[cfg(test)]

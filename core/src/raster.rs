@@ -127,9 +127,12 @@ impl PixelMasks {
     /// Index of the sentinel entry (outside the window).
     pub const OUTSIDE: usize = PLANE;
 
+    /// Zero bytes after the sentinel, so a kernel may read 4 bytes at any local index.
+    const PADDING: usize = 3;
+
     fn empty_masks() -> Vec<u8> {
-        let mut masks = vec![Self::INSIDE; PLANE + 1];
-        masks[PLANE] = 0;
+        let mut masks = vec![Self::INSIDE; PLANE + 1 + Self::PADDING];
+        masks[PLANE..].fill(0);
         masks
     }
 
@@ -153,6 +156,12 @@ impl PixelMasks {
     /// The masks, indexed by `r * 100 + c`, then the sentinel.
     #[inline]
     pub fn as_slice(&self) -> &[u8] {
+        &self.masks[..=PLANE]
+    }
+
+    /// [`Self::as_slice`] followed by 3 zero bytes (for 4-byte gathers at any local index).
+    #[inline]
+    pub(crate) fn as_padded_slice(&self) -> &[u8] {
         &self.masks
     }
 }

@@ -5,7 +5,7 @@
 
 #![allow(unsafe_code)]
 
-use crate::merge::merge_into_tile_impl;
+use crate::merge_avx2::merge_into_tile_avx2;
 use crate::retrieve::retrieve_local_impl;
 use crate::{LocalValues, MergeLut, PixelMasks, Pose2, Tile, TileKey, TileSource};
 
@@ -24,25 +24,11 @@ pub(crate) fn merge_into_tile_x86(
     masks: &PixelMasks,
     lut: &MergeLut,
 ) -> Option<usize> {
-    if has_avx512() {
-        // SAFETY: the CPU supports every feature `merge_avx512` is compiled for.
-        return Some(unsafe { merge_avx512(tile, key, pose, masks, lut) });
-    }
     if is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2.
-        return Some(unsafe { merge_avx2(tile, key, pose, masks, lut) });
+        return Some(unsafe { merge_into_tile_avx2(tile, key, pose, masks, lut) });
     }
     None
-}
-
-#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw")]
-fn merge_avx512(t: &mut Tile, k: TileKey, p: &Pose2, m: &PixelMasks, l: &MergeLut) -> usize {
-    merge_into_tile_impl(t, k, p, m, l)
-}
-
-#[target_feature(enable = "avx2")]
-fn merge_avx2(t: &mut Tile, k: TileKey, p: &Pose2, m: &PixelMasks, l: &MergeLut) -> usize {
-    merge_into_tile_impl(t, k, p, m, l)
 }
 
 /// Retrieval on the best available features; `false` when only the baseline is.

@@ -51,16 +51,30 @@ fn poses() -> Vec<Pose2> {
         (3000.15, -2999.85),
         (123_456.3, -654_321.0),
         (4_000_000.05, 2_500_000.35),
+        (-99_999_999.85, 99_999_999.95),
     ] {
-        for yaw in [0.0, q, -q, 2.0 * q, 0.25 * q, 0.5 * q, 1.0e-9, -2.7, 0.61] {
+        for yaw in [
+            0.0,
+            q,
+            -q,
+            2.0 * q,
+            0.25 * q,
+            0.5 * q,
+            1.0e-9,
+            -2.7,
+            0.61,
+            // Just either side of the threshold where a side stops bounding a row's columns.
+            1.0e-6,
+            q + 2.0e-6,
+            -q - 5.0e-7,
+        ] {
             out.push(Pose2::new(x, y, yaw).unwrap());
         }
     }
     out
 }
 
-#[test]
-fn optimized_kernel_equals_naive_update_everywhere() {
+fn random_raster() -> LocalRaster {
     let mut raster = LocalRaster::zeros();
     let mut x = 0x2545_F491_4F6C_DD1Du64;
     for k in 0..3 {
@@ -73,10 +87,50 @@ fn optimized_kernel_equals_naive_update_everywhere() {
             }
         }
     }
+    raster
+}
+
+/// Poses from a xorshift stream: positions up to 1e7 m from the origin (some snapped to a pixel
+/// corner or centre), any yaw.
+fn random_poses(n: usize) -> Vec<Pose2> {
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    };
+    (0..n)
+        .map(|k| {
+            let scale = [100.0, 1e4, 1e7][k % 3];
+            let (mut px, mut py) = ((next() - 0.5) * scale, (next() - 0.5) * scale);
+            if k % 4 == 1 {
+                px = (px / RES_M).round() * RES_M;
+                py = ((py / RES_M).floor() + 0.5) * RES_M;
+            }
+            let yaw = (next() - 0.5) * std::f64::consts::TAU;
+            Pose2::new(px, py, yaw).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn optimized_kernel_equals_naive_update_everywhere() {
+    check_against_naive(&poses());
+}
+
+#[test]
+fn optimized_kernel_equals_naive_update_at_random_poses() {
+    check_against_naive(&random_poses(120));
+}
+
+fn check_against_naive(poses: &[Pose2]) {
+    assert!(!poses.is_empty());
+    let raster = random_raster();
     let masks = raster.pixel_masks();
     for policy in [Policy::paper(), Policy::hrmapnet()] {
         let lut = policy.lut();
-        for pose in poses() {
+        for &pose in poses {
             for key in footprint_tiles(&pose) {
                 // Start from a non-trivial tile so both ends of the rule are exercised.
                 let start =
