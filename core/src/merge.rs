@@ -12,9 +12,12 @@ use crate::{
 const NEAR_KERNEL: f64 = 1e-5;
 const ROWS_F: f64 = LOCAL_ROWS as f64;
 const COLS_F: f64 = LOCAL_COLS as f64;
-/// Local index marking a tile pixel outside the window.
-const OUTSIDE: u32 = PixelMasks::OUTSIDE as u32;
+/// Position in the padded mask table of a cell outside the window (a zero mask).
+const OUTSIDE: u32 = PixelMasks::PAD_COLS as u32 - 1;
 const OUTSIDE_F: f64 = OUTSIDE as f64;
+const STRIDE_F: f64 = PixelMasks::STRIDE as f64;
+/// Position of local cell (0, 0) in the padded mask table.
+const ORIGIN_F: f64 = (PixelMasks::PAD_ROWS * PixelMasks::STRIDE + PixelMasks::PAD_COLS) as f64;
 
 /// Inclusive global pixel bounds `(i_min, i_max, j_min, j_max)` of the window's footprint,
 /// widened by one pixel so every pixel whose centre is inside lies within.
@@ -194,15 +197,16 @@ impl TileWindow {
         )
     }
 
-    /// DESIGN.md's expression for column `i` of the row at `dy`: the local index
-    /// `r * 100 + c` of the pixel's centre, or `None` outside the window.
+    /// DESIGN.md's expression for column `i` of the row at `dy`: the position in the padded
+    /// mask table ([`PixelMasks::index`]) of the local cell holding the pixel's centre, or
+    /// `None` outside the window.
     #[inline(always)]
     pub fn exact_local(&self, i: i64, dy: f64) -> Option<usize> {
         let dx = (i as f64 + 0.5) * RES_M - self.tx_m;
         let r = floor_div_res(LOCAL_HALF_LENGTH_M - (self.c * dx + self.s * dy));
         let cc = floor_div_res(LOCAL_HALF_WIDTH_M - (-self.s * dx + self.c * dy));
         ((0..LOCAL_ROWS as i64).contains(&r) && (0..LOCAL_COLS as i64).contains(&cc))
-            .then(|| (r * LOCAL_COLS as i64 + cc) as usize)
+            .then(|| PixelMasks::index(r as isize, cc as isize))
     }
 }
 
@@ -242,15 +246,12 @@ pub(crate) fn merge_into_tile_impl(
     };
     let (ti0, tj0) = (key.i0(), key.j0());
     let (c, s) = (win.c, win.s);
-    // As a fixed-size array, so the clamped gather below needs no bounds check.
-    let masks: &[u8; PixelMasks::OUTSIDE + 1] = masks
-        .as_slice()
-        .try_into()
-        .expect("PixelMasks holds one mask per local pixel and the sentinel");
+    // A fixed-size array, so the clamped gather below needs no bounds check.
+    let masks = masks.padded();
     let [unseen, seen] = lut.ops;
     let data = tile.as_mut_bytes();
-    // Local pixel index r * 100 + c per column of the current row (OUTSIDE outside), and the
-    // masks gathered for them; a row of a tile is at most 256 pixels.
+    // Position in the padded mask table per column of the current row (OUTSIDE outside), and
+    // the masks gathered for them; a row of a tile is at most 256 pixels.
     let mut local_idx = [OUTSIDE; TILE_PX as usize];
     let (mut mask_a, mut mask_b) = ([0u8; TILE_PX as usize], [0u8; TILE_PX as usize]);
     let (mut cur, mut prev) = (&mut mask_a, &mut mask_b);
@@ -272,7 +273,11 @@ pub(crate) fn merge_into_tile_impl(
             near |= nr | nc;
             let inside = (r >= 0.0) & (r < ROWS_F) & (cc >= 0.0) & (cc < COLS_F);
             inside_count += usize::from(inside);
-            let idx = if inside { r * COLS_F + cc } else { OUTSIDE_F };
+            let idx = if inside {
+                ORIGIN_F + r * STRIDE_F + cc
+            } else {
+                OUTSIDE_F
+            };
             *slot = f64_int_bits(idx) as u32;
         }
         if near {
@@ -292,7 +297,7 @@ pub(crate) fn merge_into_tile_impl(
         // buffer, then apply the rule to the previous row: reading masks stored a row earlier
         // avoids a store-to-load forwarding stall on the vector loads.
         for (m, &idx) in cur[..len].iter_mut().zip(run.iter()) {
-            *m = masks[(idx as usize).min(PixelMasks::OUTSIDE)];
+            *m = masks[(idx as usize).min(PixelMasks::LEN - 1)];
         }
         if let Some((b, l)) = pending.replace((base, len)) {
             apply_row(data, b, &prev[..l], seen, unseen);

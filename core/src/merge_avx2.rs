@@ -16,7 +16,9 @@ use std::arch::x86_64::*;
 use crate::grid::round_to_i64;
 use crate::merge::TileWindow;
 use crate::policy::ShuffleTables;
-use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_COLS, LOCAL_ROWS, TILE_PLANE};
+use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_ROWS, TILE_PLANE};
+
+const _: () = assert!(PixelMasks::STRIDE.is_power_of_two());
 
 /// Fractional bits of the fixed-point coordinates.
 const FRAC_BITS: i32 = 23;
@@ -29,18 +31,25 @@ const FRAC_MASK: i32 = (1 << FRAC_BITS) - 1;
 /// and 2^-24 per column for rounding the step, over at most 255 columns: 1.53e-5 pixels) plus
 /// the start's own error against DESIGN.md's expression (below 1e-7).
 const NEAR_FIX: i32 = 1 << (FRAC_BITS - 15);
-/// Beyond this many pixels from the window's centre a coordinate would not fit the fixed
-/// point (|q| < 256); such rows, which a window never produces, take the exact path.
-const Q_LIMIT: f64 = 250.0;
+/// The range of `q_r` and `q_c` (pixels) whose cells lie in the mask table's border, less a
+/// margin for the fixed point's error; a row whose columns reach beyond (none does: a row's
+/// run ends within 3 pixels of the window, its last group within 10) takes the exact path.
+const R_MIN: f64 = -(PixelMasks::PAD_ROWS as f64) + 0.5;
+const R_MAX: f64 = (LOCAL_ROWS + PixelMasks::PAD_ROWS) as f64 - 0.5;
+const C_MIN: f64 = -(PixelMasks::PAD_COLS as f64) + 0.5;
+const C_MAX: f64 = (PixelMasks::STRIDE - PixelMasks::PAD_COLS) as f64 - 0.5;
+/// `log2(PixelMasks::STRIDE)`.
+const STRIDE_SHIFT: i32 = PixelMasks::STRIDE.trailing_zeros() as i32;
 /// Columns per group and bytes per block of the rule.
 const GROUP: usize = 8;
 const BLOCK: usize = 32;
 /// Columns of a tile row.
 const ROW: usize = crate::TILE_PX as usize;
 
-/// A row's masks by tile column (0 outside the window), aligned for 32-byte loads.
+/// A row's masks by tile column (0 outside the window), aligned for 32-byte loads, and a tail
+/// for a last group of columns that runs past the row.
 #[repr(C, align(32))]
-struct RowMasks([u8; ROW]);
+struct RowMasks([u8; ROW + BLOCK]);
 
 /// A row waiting for the rule: its masks are in the other buffer.
 #[derive(Clone, Copy)]
@@ -53,7 +62,7 @@ struct Pending {
 }
 
 /// The kernel. The caller guarantees the CPU supports AVX2.
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt")]
 pub(crate) unsafe fn merge_into_tile_avx2(
     tile: &mut Tile,
     key: TileKey,
@@ -65,11 +74,11 @@ pub(crate) unsafe fn merge_into_tile_avx2(
         return 0;
     };
     let (ti0, tj0) = (key.i0(), key.j0());
-    let masks_bytes = masks.as_padded_slice();
-    debug_assert!(masks_bytes.len() > PixelMasks::OUTSIDE);
+    let masks_bytes = masks.padded();
+    let origin = masks_bytes.as_ptr().add(PixelMasks::index(0, 0));
     let data = tile.as_mut_bytes();
-    let mut buf_a = RowMasks([0; ROW]);
-    let mut buf_b = RowMasks([0; ROW]);
+    let mut buf_a = RowMasks([0; ROW + BLOCK]);
+    let mut buf_b = RowMasks([0; ROW + BLOCK]);
     let (mut cur, mut prev) = (&mut buf_a, &mut buf_b);
     let mut pending: Option<Pending> = None;
     let mut updated = 0usize;
@@ -90,14 +99,16 @@ pub(crate) unsafe fn merge_into_tile_avx2(
         };
         let (na, nb) = ((ia - ti0) as usize, (ib - ti0) as usize);
         let (b_lo, b_hi) = (na / BLOCK, nb / BLOCK + 1);
-        // Fill the masks of columns [g_lo, g_hi) (the rest of the buffer is 0: applying a
-        // row clears its blocks).
-        let g_lo = na / GROUP * GROUP;
-        let g_hi = (nb / GROUP + 1) * GROUP;
-        let (qr0, qc0) = win.q_at(ti0 + g_lo as i64, j);
-        let span = (g_hi - g_lo - 1) as f64;
+        // Fill the masks of columns [na, nb] in groups of 8 from na (the last group may run
+        // past the row into the buffer's tail, which is never applied); the rest of the
+        // buffer is 0: applying a row clears its blocks.
+        let groups = (nb - na) / GROUP + 1;
+        let (qr0, qc0) = win.q_at(ia, j);
+        let span = (groups * GROUP - 1) as f64;
         let (qr1, qc1) = (qr0 - win.c * span, qc0 + win.s * span);
-        let inside_count = if [qr0, qr1, qc0, qc1].iter().all(|q| q.abs() < Q_LIMIT) {
+        if [qr0, qr1].iter().all(|q| (R_MIN..R_MAX).contains(q))
+            && [qc0, qc1].iter().all(|q| (C_MIN..C_MAX).contains(q))
+        {
             let mut qr = _mm256_add_epi32(
                 _mm256_set1_epi32(round_to_i64(qr0 * ONE_FIX) as i32),
                 lane_r,
@@ -106,26 +117,19 @@ pub(crate) unsafe fn merge_into_tile_avx2(
                 _mm256_set1_epi32(round_to_i64(qc0 * ONE_FIX) as i32),
                 lane_c,
             );
-            let mut count = 0usize;
-            for g in (g_lo..g_hi).step_by(GROUP) {
-                let (r, c) = (
-                    _mm256_srai_epi32::<FRAC_BITS>(qr),
-                    _mm256_srai_epi32::<FRAC_BITS>(qc),
-                );
+            for g in (na..).step_by(GROUP).take(groups) {
                 if near_integer(qr, qc) {
-                    count += exact_group(&win, dy, ti0 + g as i64, masks_bytes, &mut cur.0[g..]);
+                    exact_group(&win, dy, ti0 + g as i64, masks_bytes, &mut cur.0[g..]);
                 } else {
-                    count += gather_group(r, c, masks_bytes, cur.0.as_mut_ptr().add(g));
+                    gather_group(qr, qc, origin, cur.0.as_mut_ptr().add(g));
                 }
                 qr = _mm256_add_epi32(qr, group_r);
                 qc = _mm256_add_epi32(qc, group_c);
             }
-            count
         } else {
-            exact_group_span(&win, dy, ti0, g_lo, g_hi, masks_bytes, &mut cur.0)
-        };
-        if inside_count == 0 {
-            continue;
+            for g in (na..).step_by(GROUP).take(groups) {
+                exact_group(&win, dy, ti0 + g as i64, masks_bytes, &mut cur.0[g..]);
+            }
         }
         let row = Pending {
             row_base: Tile::index(0, 0, (j - tj0) as usize),
@@ -135,13 +139,12 @@ pub(crate) unsafe fn merge_into_tile_avx2(
         // Apply the rule to the previous row: reading masks stored a row earlier avoids a
         // store-to-load forwarding stall on the 32-byte loads.
         if let Some(p) = pending.replace(row) {
-            apply_blocks(data, p, &mut prev.0, shuffles);
+            updated += apply_blocks(data, p, prev, shuffles);
         }
         std::mem::swap(&mut cur, &mut prev);
-        updated += inside_count;
     }
     if let Some(p) = pending {
-        apply_blocks(data, p, &mut prev.0, shuffles);
+        updated += apply_blocks(data, p, prev, shuffles);
     }
     updated
 }
@@ -159,76 +162,43 @@ unsafe fn near_integer(qr: __m256i, qc: __m256i) -> bool {
     _mm256_testz_si256(near, near) == 0
 }
 
-/// The masks of 8 columns from their local row and column floors, stored at `out`; returns
-/// how many are inside the window.
+/// The masks of 8 columns from their fixed-point local coordinates, stored at `out`; `origin`
+/// points at local cell (0, 0) of the padded mask table, and every lane's cell lies within
+/// the table's border (the caller checked the row's range).
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn gather_group(r: __m256i, c: __m256i, masks: &[u8], out: *mut u8) -> usize {
-    // Unsigned compares: negative floors are large.
-    let in_r = _mm256_cmpeq_epi32(
-        _mm256_min_epu32(r, _mm256_set1_epi32(LOCAL_ROWS as i32 - 1)),
-        r,
-    );
-    let in_c = _mm256_cmpeq_epi32(
-        _mm256_min_epu32(c, _mm256_set1_epi32(LOCAL_COLS as i32 - 1)),
-        c,
-    );
-    let inside = _mm256_and_si256(in_r, in_c);
-    let idx = _mm256_add_epi32(
-        _mm256_mullo_epi32(r, _mm256_set1_epi32(LOCAL_COLS as i32)),
-        c,
-    );
-    // The sentinel's index outside the window, then one byte load per lane: cheaper here than
-    // the hardware gather.
-    let idx = _mm256_blendv_epi8(_mm256_set1_epi32(PixelMasks::OUTSIDE as i32), idx, inside);
-    let mut lanes = [0u32; GROUP];
-    _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, idx);
+unsafe fn gather_group(qr: __m256i, qc: __m256i, origin: *const u8, out: *mut u8) {
+    let r = _mm256_srai_epi32::<FRAC_BITS>(qr);
+    let c = _mm256_srai_epi32::<FRAC_BITS>(qc);
+    // r * STRIDE + c; cells outside the window hold 0.
+    let offset = _mm256_add_epi32(_mm256_slli_epi32::<STRIDE_SHIFT>(r), c);
+    // One byte load per lane: cheaper here than the hardware gather.
+    let mut lanes = [0i32; GROUP];
+    _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, offset);
     for (n, &l) in lanes.iter().enumerate() {
-        // SAFETY: every lane is a local index or the sentinel's, both within `masks`.
-        *out.add(n) = *masks.get_unchecked(l as usize);
+        *out.add(n) = *origin.offset(l as isize);
     }
-    _mm256_movemask_ps(_mm256_castsi256_ps(inside)).count_ones() as usize
 }
 
-/// DESIGN.md's exact expression for the 8 columns from `i0`, stored in `out[..8]`; returns how
-/// many are inside the window.
+/// DESIGN.md's exact expression for the 8 columns from `i0`, their masks stored in `out[..8]`.
 #[inline(never)]
-fn exact_group(win: &TileWindow, dy: f64, i0: i64, masks: &[u8], out: &mut [u8]) -> usize {
-    let mut count = 0;
+fn exact_group(win: &TileWindow, dy: f64, i0: i64, masks: &[u8], out: &mut [u8]) {
     for (n, m) in out[..GROUP].iter_mut().enumerate() {
-        *m = match win.exact_local(i0 + n as i64, dy) {
-            Some(l) => {
-                count += 1;
-                masks[l]
-            }
-            None => 0,
-        };
+        *m = win.exact_local(i0 + n as i64, dy).map_or(0, |l| masks[l]);
     }
-    count
-}
-
-/// [`exact_group`] over columns `[g_lo, g_hi)` of the tile row starting at `ti0`.
-#[inline(never)]
-fn exact_group_span(
-    win: &TileWindow,
-    dy: f64,
-    ti0: i64,
-    g_lo: usize,
-    g_hi: usize,
-    masks: &[u8],
-    out: &mut [u8; ROW],
-) -> usize {
-    (g_lo..g_hi)
-        .step_by(GROUP)
-        .map(|g| exact_group(win, dy, ti0 + g as i64, masks, &mut out[g..]))
-        .sum()
 }
 
 /// The rule over blocks `[b_lo, b_hi)` of one row of all three planes; `masks` holds the row's
-/// masks by column (0, the identity, outside the window). Clears those blocks of `masks`.
-#[target_feature(enable = "avx2")]
+/// masks by column (0, the identity, outside the window). Clears those blocks of `masks`;
+/// returns how many pixels were inside the window.
+#[target_feature(enable = "avx2,popcnt")]
 #[inline]
-unsafe fn apply_blocks(data: &mut [u8], p: Pending, masks: &mut [u8; ROW], t: &ShuffleTables) {
+unsafe fn apply_blocks(
+    data: &mut [u8],
+    p: Pending,
+    masks: &mut RowMasks,
+    t: &ShuffleTables,
+) -> usize {
     debug_assert!(data.len() == 3 * TILE_PLANE && p.b_hi * BLOCK <= ROW);
     let mut tables = [[_mm256_setzero_si256(); 5]; 3];
     for (k, channel) in tables.iter_mut().enumerate() {
@@ -239,10 +209,13 @@ unsafe fn apply_blocks(data: &mut [u8], p: Pending, masks: &mut [u8; ROW], t: &S
         }
     }
     let ptr = data.as_mut_ptr();
+    let mut inside = 0;
     for b in p.b_lo..p.b_hi {
-        let block = masks.as_mut_ptr().add(b * BLOCK) as *mut __m256i;
+        let block = masks.0.as_mut_ptr().add(b * BLOCK) as *mut __m256i;
         let m = _mm256_load_si256(block);
         _mm256_store_si256(block, _mm256_setzero_si256());
+        // Bit 3 (inside) of each mask to its byte's top bit.
+        inside += _mm256_movemask_epi8(_mm256_slli_epi16::<4>(m)).count_ones() as usize;
         let at =
             [0, 1, 2].map(|k| ptr.add(k * TILE_PLANE + p.row_base + b * BLOCK) as *mut __m256i);
         // All three loads before any store (4K aliasing: the planes are 64 KiB apart).
@@ -273,4 +246,5 @@ unsafe fn apply_blocks(data: &mut [u8], p: Pending, masks: &mut [u8; ROW], t: &S
             _mm256_storeu_si256(at[k], x);
         }
     }
+    inside
 }

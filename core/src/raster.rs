@@ -91,11 +91,14 @@ impl LocalRaster {
     pub fn pixel_masks(&self) -> PixelMasks {
         let mut masks = PixelMasks::empty_masks();
         for k in 0..CHANNELS {
-            for (m, &v) in masks
-                .iter_mut()
-                .zip(&self.values[k * PLANE..(k + 1) * PLANE])
-            {
-                *m |= v << k;
+            for r in 0..LOCAL_ROWS {
+                let row = &mut masks[PixelMasks::index(r as isize, 0)..][..LOCAL_COLS];
+                for (m, &v) in row
+                    .iter_mut()
+                    .zip(&self.values[flat(k, r, 0)..][..LOCAL_COLS])
+                {
+                    *m |= v << k;
+                }
             }
         }
         PixelMasks { masks }
@@ -113,9 +116,11 @@ fn check_packed(bits: &[u8]) -> Result<(), CoreError> {
     Ok(())
 }
 
-/// For each local pixel `r * 100 + c`: bit `k` set when channel `k` holds 1, and bit
-/// [`PixelMasks::INSIDE`] set; one more entry, index [`PixelMasks::OUTSIDE`], is 0 and stands
-/// for "not in the window", so the kernel reads masks without a branch.
+/// For each local pixel `(r, c)`: bit `k` set when channel `k` holds 1, and bit
+/// [`PixelMasks::INSIDE`] set. The window is stored with a border of zero masks ("not in the
+/// window") around it, [`PixelMasks::PAD_ROWS`] rows above and below and columns to a row
+/// stride of [`PixelMasks::STRIDE`], so a kernel may look up a pixel a few cells outside the
+/// window without a test.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PixelMasks {
     masks: Vec<u8>,
@@ -124,45 +129,79 @@ pub struct PixelMasks {
 impl PixelMasks {
     /// Set in the mask of every pixel of the window.
     pub const INSIDE: u8 = 1 << 3;
-    /// Index of the sentinel entry (outside the window).
-    pub const OUTSIDE: usize = PLANE;
+    /// Zero rows above row 0 and below row 199.
+    pub const PAD_ROWS: usize = 16;
+    /// Zero columns left of column 0 (the rest of each stride lies right of column 99).
+    pub const PAD_COLS: usize = 14;
+    /// Bytes from one local row to the next.
+    pub const STRIDE: usize = 128;
+    /// Bytes of the padded table.
+    pub const LEN: usize = (LOCAL_ROWS + 2 * Self::PAD_ROWS) * Self::STRIDE;
 
-    /// Zero bytes after the sentinel, so a kernel may read 4 bytes at any local index.
-    const PADDING: usize = 3;
+    /// Position of local cell `(r, c)` in the padded table, for `r` in `[-16, 216)` and `c` in
+    /// `[-14, 114)` (a zero mask outside the window).
+    #[inline(always)]
+    pub fn index(r: isize, c: isize) -> usize {
+        debug_assert!(
+            (-(Self::PAD_ROWS as isize)..(LOCAL_ROWS + Self::PAD_ROWS) as isize).contains(&r)
+        );
+        debug_assert!(
+            (-(Self::PAD_COLS as isize)..(Self::STRIDE - Self::PAD_COLS) as isize).contains(&c)
+        );
+        (r + Self::PAD_ROWS as isize) as usize * Self::STRIDE
+            + (c + Self::PAD_COLS as isize) as usize
+    }
+
+    /// The mask of window pixel `(r, c)`.
+    #[inline]
+    pub fn get(&self, r: usize, c: usize) -> u8 {
+        assert!(
+            r < LOCAL_ROWS && c < LOCAL_COLS,
+            "({r}, {c}) outside the window"
+        );
+        self.masks[Self::index(r as isize, c as isize)]
+    }
+
+    /// The padded table ([`Self::LEN`] bytes, indexed by [`Self::index`]).
+    #[inline]
+    pub fn padded(&self) -> &[u8; Self::LEN] {
+        self.masks
+            .as_slice()
+            .try_into()
+            .expect("the table has LEN bytes")
+    }
 
     fn empty_masks() -> Vec<u8> {
-        let mut masks = vec![Self::INSIDE; PLANE + 1 + Self::PADDING];
-        masks[PLANE..].fill(0);
+        let mut masks = vec![0; Self::LEN];
+        for r in 0..LOCAL_ROWS {
+            masks[Self::index(r as isize, 0)..][..LOCAL_COLS].fill(Self::INSIDE);
+        }
         masks
     }
 
-    /// Straight from the bit-packed wire form, without an intermediate raster.
+    /// Straight from the bit-packed wire form, without an intermediate raster; the work is
+    /// one pass over the rows plus one step per set bit.
     pub fn from_packed(bits: &[u8]) -> Result<Self, CoreError> {
         check_packed(bits)?;
         let mut masks = Self::empty_masks();
         for k in 0..CHANNELS {
             let plane = &bits[k * PLANE / 8..(k + 1) * PLANE / 8];
-            for (chunk, &byte) in masks.chunks_exact_mut(8).zip(plane) {
-                if byte != 0 {
-                    for (bit, m) in chunk.iter_mut().enumerate() {
-                        *m |= ((byte >> bit) & 1) << k;
-                    }
+            for r in 0..LOCAL_ROWS {
+                // The row's 100 bits start at bit r * 100 of the plane (a nibble boundary).
+                let first = r * LOCAL_COLS;
+                let bytes = &plane[first / 8..(first + LOCAL_COLS).div_ceil(8)];
+                let mut word = [0u8; 16];
+                word[..bytes.len()].copy_from_slice(bytes);
+                let mut row_bits =
+                    (u128::from_le_bytes(word) >> (first % 8)) & ((1u128 << LOCAL_COLS) - 1);
+                let row = &mut masks[Self::index(r as isize, 0)..][..LOCAL_COLS];
+                while row_bits != 0 {
+                    row[row_bits.trailing_zeros() as usize] |= 1 << k;
+                    row_bits &= row_bits - 1;
                 }
             }
         }
         Ok(Self { masks })
-    }
-
-    /// The masks, indexed by `r * 100 + c`, then the sentinel.
-    #[inline]
-    pub fn as_slice(&self) -> &[u8] {
-        &self.masks[..=PLANE]
-    }
-
-    /// [`Self::as_slice`] followed by 3 zero bytes (for 4-byte gathers at any local index).
-    #[inline]
-    pub(crate) fn as_padded_slice(&self) -> &[u8] {
-        &self.masks
     }
 }
 
@@ -228,8 +267,14 @@ mod tests {
         assert_eq!(LocalRaster::from_packed(&bits).unwrap(), r);
         let masks = PixelMasks::from_packed(&bits).unwrap();
         assert_eq!(masks, r.pixel_masks());
-        assert_eq!(masks.as_slice()[19999], 0b100 | PixelMasks::INSIDE);
-        assert_eq!(masks.as_slice()[PixelMasks::OUTSIDE], 0);
+        assert_eq!(masks.get(199, 99), 0b100 | PixelMasks::INSIDE);
+        assert_eq!(masks.get(0, 9), 0b1 | PixelMasks::INSIDE);
+        assert_eq!(masks.get(0, 1), PixelMasks::INSIDE);
+        // The border reads as outside the window.
+        assert_eq!(masks.padded()[PixelMasks::index(-1, 5)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(3, 100)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(200, -14)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(215, 113)], 0);
     }
 
     #[test]

@@ -24,8 +24,8 @@ pub(crate) fn merge_into_tile_x86(
     masks: &PixelMasks,
     lut: &MergeLut,
 ) -> Option<usize> {
-    if is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2.
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("popcnt") {
+        // SAFETY: the CPU supports AVX2 and POPCNT.
         return Some(unsafe { merge_into_tile_avx2(tile, key, pose, masks, lut) });
     }
     None
