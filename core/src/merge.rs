@@ -179,8 +179,13 @@ impl TileWindow {
         let (i_lo, i_hi) = (self.i_lo - self.ti0, self.i_hi - self.ti0);
         let ia = i_lo.max(round_to_i64(max_f64(lo, -4.0)) - 2);
         let ib = i_hi.min(round_to_i64(min_f64(hi, 260.0)) + 2);
-        let dy = (j as f64 + 0.5) * RES_M - self.ty_m;
-        (ia <= ib).then_some((dy, ia + self.ti0, ib + self.ti0))
+        (ia <= ib).then(|| (self.row_dy(j), ia + self.ti0, ib + self.ti0))
+    }
+
+    /// The map offset `dy` of row `j`'s centres from the ego.
+    #[inline(always)]
+    pub fn row_dy(&self, j: i64) -> f64 {
+        (j as f64 + 0.5) * RES_M - self.ty_m
     }
 
     /// `(q_r, q_c)` at column `i` of row `j`, in pixels: `q_r = (30 - p_x) / 0.3` and

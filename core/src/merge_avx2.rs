@@ -1,13 +1,15 @@
 //! The merge kernel in AVX2 intrinsics, bit-exact to the portable one in `merge.rs`.
 //!
-//! Per tile row, 8 columns at a time: the local coordinates `(q_r, q_c)` (pixels, linear along
-//! the row) in fixed point, 23 fractional bits in i32 lanes, one add per column group; their
-//! floors by an arithmetic shift; the inside test and the local index in integer lanes; each
-//! pixel's mask fetched by a masked hardware gather (lanes outside the window read nothing and
-//! give 0). A group where either coordinate lies within 2^-15 of an integer, where the fixed
-//! point's error (at most 1.6e-5 pixels over a row) could change the floor, is recomputed with
-//! DESIGN.md's exact expression. The rule is then applied to whole 32-byte blocks of the row,
-//! each pixel's operation looked up from its mask by one byte shuffle per parameter.
+//! First every row of the tile is planned: its run of columns that may lie in the window and
+//! the local coordinates `(q_r, q_c)` (pixels; linear in the row and the column) at the run's
+//! start, in fixed point. Planning all rows before touching any lets their independent float
+//! work overlap. Then per row, 8 columns at a time: the coordinates in i32 lanes with 23
+//! fractional bits (one add per group), their floors by a shift, and each pixel's mask by one
+//! byte load from a table whose zero border covers every lane (so no inside test). A group
+//! where either coordinate lies within 2^-15 of an integer, where the fixed point's error
+//! (below 1.6e-5 pixels) could change the floor, is recomputed with DESIGN.md's exact
+//! expression. The rule is applied to whole 32-byte blocks of the previous row, each pixel's
+//! operation looked up from its mask by one byte shuffle per parameter.
 
 #![allow(unsafe_code)]
 
@@ -22,22 +24,31 @@ const _: () = assert!(PixelMasks::STRIDE.is_power_of_two());
 
 /// Fractional bits of the fixed-point coordinates.
 const FRAC_BITS: i32 = 23;
-/// One pixel in fixed point.
+/// Fractional bits of the row plans' coordinates (i64), and the shift down to the lanes'.
+const PLAN_BITS: i32 = 40;
+const PLAN_SHIFT: i32 = PLAN_BITS - FRAC_BITS;
+/// One pixel in the lanes' and the plans' fixed point.
 const ONE_FIX: f64 = (1u32 << FRAC_BITS) as f64;
+const ONE_PLAN: f64 = (1u64 << PLAN_BITS) as f64;
 /// Mask of the fractional bits.
 const FRAC_MASK: i32 = (1 << FRAC_BITS) - 1;
 /// Half-width of the band around an integer where the fixed-point floor is not trusted:
-/// 2^-15 pixels, more than the worst error of the fixed point (2^-24 for rounding the start
-/// and 2^-24 per column for rounding the step, over at most 255 columns: 1.53e-5 pixels) plus
-/// the start's own error against DESIGN.md's expression (below 1e-7).
+/// 2^-15 pixels, more than the worst error of the lanes (2^-23 for truncating the plan, 2^-41
+/// per row and column stepped in the plan, and 2^-24 per column for rounding the lanes' step,
+/// over at most 255 columns: below 1.54e-5 pixels in all) plus the plan's own error against
+/// DESIGN.md's expression (below 1e-7).
 const NEAR_FIX: i32 = 1 << (FRAC_BITS - 15);
-/// The range of `q_r` and `q_c` (pixels) whose cells lie in the mask table's border, less a
-/// margin for the fixed point's error; a row whose columns reach beyond (none does: a row's
-/// run ends within 3 pixels of the window, its last group within 10) takes the exact path.
-const R_MIN: f64 = -(PixelMasks::PAD_ROWS as f64) + 0.5;
-const R_MAX: f64 = (LOCAL_ROWS + PixelMasks::PAD_ROWS) as f64 - 0.5;
-const C_MIN: f64 = -(PixelMasks::PAD_COLS as f64) + 0.5;
-const C_MAX: f64 = (PixelMasks::STRIDE - PixelMasks::PAD_COLS) as f64 - 0.5;
+/// The lanes hold `q + pad + NEAR_FIX`: with the bias, "near an integer" is a fraction below
+/// `2 * NEAR_FIX`, and away from one the floor of the biased value is that of `q + pad`.
+const BIAS_PLAN: i64 = (NEAR_FIX as i64) << PLAN_SHIFT;
+/// The range of `q_r + PAD_ROWS` and `q_c + PAD_COLS` (pixels) whose cells lie in the mask
+/// table, less a margin for the fixed point's error; a row whose columns reach beyond (none
+/// does: a run ends within 3 pixels of the window, its last group within 10) takes the
+/// exact path.
+const R_RANGE: (f64, f64) = (0.5, (LOCAL_ROWS + 2 * PixelMasks::PAD_ROWS) as f64 - 0.5);
+const C_RANGE: (f64, f64) = (0.5, PixelMasks::STRIDE as f64 - 0.5);
+const PAD_ROWS_F: f64 = PixelMasks::PAD_ROWS as f64;
+const PAD_COLS_F: f64 = PixelMasks::PAD_COLS as f64;
 /// `log2(PixelMasks::STRIDE)`.
 const STRIDE_SHIFT: i32 = PixelMasks::STRIDE.trailing_zeros() as i32;
 /// Columns per group and bytes per block of the rule.
@@ -51,17 +62,26 @@ const ROW: usize = crate::TILE_PX as usize;
 #[repr(C, align(32))]
 struct RowMasks([u8; ROW + BLOCK]);
 
-/// A row waiting for the rule: its masks are in the other buffer.
-#[derive(Clone, Copy)]
-struct Pending {
-    /// Offset of the row in a plane.
-    row_base: usize,
-    /// Blocks `[b_lo, b_hi)` of 32 columns that hold its masks.
+/// A row of the tile, planned: where its run lies and its coordinates at the run's start.
+#[derive(Clone, Copy, Default)]
+struct RowPlan {
+    /// The row in the tile.
+    jl: usize,
+    /// The run's first column in the tile, and its number of groups of 8 columns.
+    na: usize,
+    groups: usize,
+    /// Blocks `[b_lo, b_hi)` of 32 columns that hold the run.
     b_lo: usize,
     b_hi: usize,
+    /// `q_r` and `q_c` at the run's start, biased ([`BIAS_PLAN`], the table's border) in the
+    /// lanes' fixed point; `None` when a group of the run would leave the mask table.
+    q: Option<(i32, i32)>,
 }
 
-/// The kernel. The caller guarantees the CPU supports AVX2.
+/// The per-mask shuffle tables of [`ShuffleTables`] in registers: `[channel][parameter]`.
+type Shuffles = [[__m256i; 5]; 3];
+
+/// The kernel. The caller guarantees the CPU supports AVX2 and POPCNT.
 #[target_feature(enable = "avx2,popcnt")]
 pub(crate) unsafe fn merge_into_tile_avx2(
     tile: &mut Tile,
@@ -73,17 +93,95 @@ pub(crate) unsafe fn merge_into_tile_avx2(
     let Some(win) = TileWindow::new(key, pose) else {
         return 0;
     };
+    let mut plans = [RowPlan::default(); ROW];
+    let n_rows = plan_rows(&win, key, &mut plans);
+    let shuffles = load_shuffles(&lut.shuffles);
+    if lut.shuffles.add_sub_only {
+        merge_rows::<true>(tile, key, &win, &plans[..n_rows], masks, &shuffles)
+    } else {
+        merge_rows::<false>(tile, key, &win, &plans[..n_rows], masks, &shuffles)
+    }
+}
+
+/// Plans the tile's rows that the window may touch into `plans`; returns how many.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn plan_rows(win: &TileWindow, key: TileKey, plans: &mut [RowPlan; ROW]) -> usize {
     let (ti0, tj0) = (key.i0(), key.j0());
-    let masks_bytes = masks.padded();
-    let origin = masks_bytes.as_ptr().add(PixelMasks::index(0, 0));
+    // The coordinates at (first column, first row) of the tile, and their steps per column and
+    // per row: q_r steps by -c per column and -s per row, q_c by +s and -c.
+    let (qr_t, qc_t) = win.q_at(ti0, win.j_lo);
+    // The tile's corner is within 600 pixels of the ego: far inside the plans' range.
+    debug_assert!(qr_t.abs() < 2000.0 && qc_t.abs() < 2000.0);
+    let plan = |q: f64| round_to_i64(q * ONE_PLAN);
+    let (qr_t, qc_t) = (
+        plan(qr_t + PAD_ROWS_F) + BIAS_PLAN,
+        plan(qc_t + PAD_COLS_F) + BIAS_PLAN,
+    );
+    let (r_col, r_row) = (plan(-win.c), plan(-win.s));
+    let (c_col, c_row) = (plan(win.s), plan(-win.c));
+    let in_range = |q: i64, (lo, hi): (f64, f64)| {
+        let v = q as f64 / ONE_PLAN;
+        lo <= v && v < hi
+    };
+    let mut n = 0;
+    for j in win.j_lo..=win.j_hi {
+        let Some((_, ia, ib)) = win.row_run(j) else {
+            continue;
+        };
+        let (na, nb) = ((ia - ti0) as usize, (ib - ti0) as usize);
+        let groups = (nb - na) / GROUP + 1;
+        let dj = j - win.j_lo;
+        let qr = qr_t + dj * r_row + na as i64 * r_col;
+        let qc = qc_t + dj * c_row + na as i64 * c_col;
+        let last = (groups * GROUP - 1) as i64;
+        let fits = in_range(qr, R_RANGE)
+            && in_range(qr + last * r_col, R_RANGE)
+            && in_range(qc, C_RANGE)
+            && in_range(qc + last * c_col, C_RANGE);
+        plans[n] = RowPlan {
+            jl: (j - tj0) as usize,
+            na,
+            groups,
+            b_lo: na / BLOCK,
+            b_hi: nb / BLOCK + 1,
+            q: fits.then_some(((qr >> PLAN_SHIFT) as i32, (qc >> PLAN_SHIFT) as i32)),
+        };
+        n += 1;
+    }
+    n
+}
+
+/// [`ShuffleTables`] broadcast to both halves of a register.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn load_shuffles(t: &ShuffleTables) -> Shuffles {
+    let mut out = [[_mm256_setzero_si256(); 5]; 3];
+    for (channel, tables) in out.iter_mut().zip(&t.tables) {
+        for (reg, table) in channel.iter_mut().zip(tables) {
+            *reg = _mm256_broadcastsi128_si256(_mm_loadu_si128(table.as_ptr() as *const __m128i));
+        }
+    }
+    out
+}
+
+/// The masks of each planned row, then the rule over them (a row behind: reading masks
+/// stored a row earlier avoids a store-to-load forwarding stall on the 32-byte loads).
+#[target_feature(enable = "avx2,popcnt")]
+#[inline]
+unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
+    tile: &mut Tile,
+    key: TileKey,
+    win: &TileWindow,
+    plans: &[RowPlan],
+    masks: &PixelMasks,
+    shuffles: &Shuffles,
+) -> usize {
+    let table = masks.padded();
     let data = tile.as_mut_bytes();
     let mut buf_a = RowMasks([0; ROW + BLOCK]);
     let mut buf_b = RowMasks([0; ROW + BLOCK]);
     let (mut cur, mut prev) = (&mut buf_a, &mut buf_b);
-    let mut pending: Option<Pending> = None;
-    let mut updated = 0usize;
-
-    // Per column, q_r steps by -c and q_c by +s (pixels).
     let step_r = round_to_i64(-win.c * ONE_FIX) as i32;
     let step_c = round_to_i64(win.s * ONE_FIX) as i32;
     let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
@@ -91,124 +189,98 @@ pub(crate) unsafe fn merge_into_tile_avx2(
     let lane_c = _mm256_mullo_epi32(lanes, _mm256_set1_epi32(step_c));
     let group_r = _mm256_set1_epi32(step_r.wrapping_mul(GROUP as i32));
     let group_c = _mm256_set1_epi32(step_c.wrapping_mul(GROUP as i32));
-    let shuffles = &lut.shuffles;
-
-    for j in win.j_lo..=win.j_hi {
-        let Some((dy, ia, ib)) = win.row_run(j) else {
-            continue;
-        };
-        let (na, nb) = ((ia - ti0) as usize, (ib - ti0) as usize);
-        let (b_lo, b_hi) = (na / BLOCK, nb / BLOCK + 1);
-        // Fill the masks of columns [na, nb] in groups of 8 from na (the last group may run
-        // past the row into the buffer's tail, which is never applied); the rest of the
-        // buffer is 0: applying a row clears its blocks.
-        let groups = (nb - na) / GROUP + 1;
-        let (qr0, qc0) = win.q_at(ia, j);
-        let span = (groups * GROUP - 1) as f64;
-        let (qr1, qc1) = (qr0 - win.c * span, qc0 + win.s * span);
-        if [qr0, qr1].iter().all(|q| (R_MIN..R_MAX).contains(q))
-            && [qc0, qc1].iter().all(|q| (C_MIN..C_MAX).contains(q))
-        {
-            let mut qr = _mm256_add_epi32(
-                _mm256_set1_epi32(round_to_i64(qr0 * ONE_FIX) as i32),
-                lane_r,
-            );
-            let mut qc = _mm256_add_epi32(
-                _mm256_set1_epi32(round_to_i64(qc0 * ONE_FIX) as i32),
-                lane_c,
-            );
-            for g in (na..).step_by(GROUP).take(groups) {
-                if near_integer(qr, qc) {
-                    exact_group(&win, dy, ti0 + g as i64, masks_bytes, &mut cur.0[g..]);
-                } else {
-                    gather_group(qr, qc, origin, cur.0.as_mut_ptr().add(g));
+    let mut updated = 0usize;
+    let mut pending: Option<&RowPlan> = None;
+    for plan in plans {
+        // The masks of columns [na, na + 8 * groups) (the last group may run past the row into
+        // the buffer's tail, which is never applied); the rest of the buffer is 0: applying a
+        // row clears its blocks.
+        let starts = (plan.na..).step_by(GROUP).take(plan.groups);
+        match plan.q {
+            Some((qr0, qc0)) => {
+                let mut qr = _mm256_add_epi32(_mm256_set1_epi32(qr0), lane_r);
+                let mut qc = _mm256_add_epi32(_mm256_set1_epi32(qc0), lane_c);
+                for g in starts {
+                    if near_integer(qr, qc) {
+                        exact_group(win, key, plan.jl, g, table, &mut cur.0[g..]);
+                    } else {
+                        gather_group(qr, qc, table, cur.0.as_mut_ptr().add(g));
+                    }
+                    qr = _mm256_add_epi32(qr, group_r);
+                    qc = _mm256_add_epi32(qc, group_c);
                 }
-                qr = _mm256_add_epi32(qr, group_r);
-                qc = _mm256_add_epi32(qc, group_c);
             }
-        } else {
-            for g in (na..).step_by(GROUP).take(groups) {
-                exact_group(&win, dy, ti0 + g as i64, masks_bytes, &mut cur.0[g..]);
+            None => {
+                for g in starts {
+                    exact_group(win, key, plan.jl, g, table, &mut cur.0[g..]);
+                }
             }
         }
-        let row = Pending {
-            row_base: Tile::index(0, 0, (j - tj0) as usize),
-            b_lo,
-            b_hi,
-        };
-        // Apply the rule to the previous row: reading masks stored a row earlier avoids a
-        // store-to-load forwarding stall on the 32-byte loads.
-        if let Some(p) = pending.replace(row) {
-            updated += apply_blocks(data, p, prev, shuffles);
+        if let Some(p) = pending.replace(plan) {
+            updated += apply_blocks::<ADD_SUB_ONLY>(data, p, prev, shuffles);
         }
         std::mem::swap(&mut cur, &mut prev);
     }
     if let Some(p) = pending {
-        updated += apply_blocks(data, p, prev, shuffles);
+        updated += apply_blocks::<ADD_SUB_ONLY>(data, p, prev, shuffles);
     }
     updated
 }
 
-/// Whether any lane of either fixed-point coordinate is within [`NEAR_FIX`] of an integer.
+/// Whether any lane of either biased coordinate is within [`NEAR_FIX`] of an integer.
 #[target_feature(enable = "avx2")]
 #[inline]
 unsafe fn near_integer(qr: __m256i, qc: __m256i) -> bool {
     let frac_mask = _mm256_set1_epi32(FRAC_MASK);
-    let shift = _mm256_set1_epi32(NEAR_FIX);
-    let xr = _mm256_and_si256(_mm256_add_epi32(qr, shift), frac_mask);
-    let xc = _mm256_and_si256(_mm256_add_epi32(qc, shift), frac_mask);
+    let xr = _mm256_and_si256(qr, frac_mask);
+    let xc = _mm256_and_si256(qc, frac_mask);
     let x = _mm256_min_epi32(xr, xc);
     let near = _mm256_cmpgt_epi32(_mm256_set1_epi32(2 * NEAR_FIX), x);
     _mm256_testz_si256(near, near) == 0
 }
 
-/// The masks of 8 columns from their fixed-point local coordinates, stored at `out`; `origin`
-/// points at local cell (0, 0) of the padded mask table, and every lane's cell lies within
-/// the table's border (the caller checked the row's range).
+/// The masks of 8 columns from their fixed-point coordinates in the padded mask table (row
+/// and column there, both within it: the caller checked the row's range), stored at `out`.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn gather_group(qr: __m256i, qc: __m256i, origin: *const u8, out: *mut u8) {
-    let r = _mm256_srai_epi32::<FRAC_BITS>(qr);
-    let c = _mm256_srai_epi32::<FRAC_BITS>(qc);
+unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], out: *mut u8) {
+    let r = _mm256_srli_epi32::<FRAC_BITS>(qr);
+    let c = _mm256_srli_epi32::<FRAC_BITS>(qc);
     // r * STRIDE + c; cells outside the window hold 0.
     let offset = _mm256_add_epi32(_mm256_slli_epi32::<STRIDE_SHIFT>(r), c);
     // One byte load per lane: cheaper here than the hardware gather.
-    let mut lanes = [0i32; GROUP];
+    let mut lanes = [0u32; GROUP];
     _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, offset);
     for (n, &l) in lanes.iter().enumerate() {
-        *out.add(n) = *origin.offset(l as isize);
+        *out.add(n) = *table.get_unchecked(l as usize);
     }
 }
 
-/// DESIGN.md's exact expression for the 8 columns from `i0`, their masks stored in `out[..8]`.
+/// DESIGN.md's exact expression for the 8 columns from column `g` of tile row `jl`, their
+/// masks stored in `out[..8]`.
 #[inline(never)]
-fn exact_group(win: &TileWindow, dy: f64, i0: i64, masks: &[u8], out: &mut [u8]) {
+fn exact_group(win: &TileWindow, key: TileKey, jl: usize, g: usize, masks: &[u8], out: &mut [u8]) {
+    let dy = win.row_dy(key.j0() + jl as i64);
+    let i0 = key.i0() + g as i64;
     for (n, m) in out[..GROUP].iter_mut().enumerate() {
         *m = win.exact_local(i0 + n as i64, dy).map_or(0, |l| masks[l]);
     }
 }
 
-/// The rule over blocks `[b_lo, b_hi)` of one row of all three planes; `masks` holds the row's
-/// masks by column (0, the identity, outside the window). Clears those blocks of `masks`;
-/// returns how many pixels were inside the window.
+/// The rule over the blocks of row `p` of all three planes; `masks` holds the row's masks by
+/// column (0, the identity, outside the window). Clears those blocks of `masks`; returns how
+/// many pixels were inside the window. `ADD_SUB_ONLY`: the floor and clamps are the identity
+/// ([`ShuffleTables::add_sub_only`]).
 #[target_feature(enable = "avx2,popcnt")]
 #[inline]
-unsafe fn apply_blocks(
+unsafe fn apply_blocks<const ADD_SUB_ONLY: bool>(
     data: &mut [u8],
-    p: Pending,
+    p: &RowPlan,
     masks: &mut RowMasks,
-    t: &ShuffleTables,
+    op: &Shuffles,
 ) -> usize {
     debug_assert!(data.len() == 3 * TILE_PLANE && p.b_hi * BLOCK <= ROW);
-    let mut tables = [[_mm256_setzero_si256(); 5]; 3];
-    for (k, channel) in tables.iter_mut().enumerate() {
-        for (param, table) in channel.iter_mut().enumerate() {
-            *table = _mm256_broadcastsi128_si256(_mm_loadu_si128(
-                t.tables[k][param].as_ptr() as *const __m128i
-            ));
-        }
-    }
-    let ptr = data.as_mut_ptr();
+    let ptr = data.as_mut_ptr().add(p.jl * ROW);
     let mut inside = 0;
     for b in p.b_lo..p.b_hi {
         let block = masks.0.as_mut_ptr().add(b * BLOCK) as *mut __m256i;
@@ -216,8 +288,7 @@ unsafe fn apply_blocks(
         _mm256_store_si256(block, _mm256_setzero_si256());
         // Bit 3 (inside) of each mask to its byte's top bit.
         inside += _mm256_movemask_epi8(_mm256_slli_epi16::<4>(m)).count_ones() as usize;
-        let at =
-            [0, 1, 2].map(|k| ptr.add(k * TILE_PLANE + p.row_base + b * BLOCK) as *mut __m256i);
+        let at = [0, 1, 2].map(|k| ptr.add(k * TILE_PLANE + b * BLOCK) as *mut __m256i);
         // All three loads before any store (4K aliasing: the planes are 64 KiB apart).
         let v = [
             _mm256_loadu_si256(at[0]),
@@ -225,24 +296,21 @@ unsafe fn apply_blocks(
             _mm256_loadu_si256(at[2]),
         ];
         for k in 0..3 {
-            let op = &tables[k];
-            let x = if t.add_sub_only {
-                v[k]
-            } else {
-                _mm256_max_epu8(v[k], _mm256_shuffle_epi8(op[0], m))
-            };
-            let x = _mm256_subs_epu8(
+            let op = &op[k];
+            let mut x = v[k];
+            if !ADD_SUB_ONLY {
+                x = _mm256_max_epu8(x, _mm256_shuffle_epi8(op[0], m));
+            }
+            x = _mm256_subs_epu8(
                 _mm256_adds_epu8(x, _mm256_shuffle_epi8(op[1], m)),
                 _mm256_shuffle_epi8(op[2], m),
             );
-            let x = if t.add_sub_only {
-                x
-            } else {
-                _mm256_min_epu8(
+            if !ADD_SUB_ONLY {
+                x = _mm256_min_epu8(
                     _mm256_max_epu8(x, _mm256_shuffle_epi8(op[3], m)),
                     _mm256_shuffle_epi8(op[4], m),
-                )
-            };
+                );
+            }
             _mm256_storeu_si256(at[k], x);
         }
     }
