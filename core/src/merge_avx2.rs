@@ -14,6 +14,7 @@
 #![allow(unsafe_code)]
 
 use std::arch::x86_64::*;
+use std::mem::MaybeUninit;
 
 use crate::grid::round_to_i64;
 use crate::merge::TileWindow;
@@ -63,7 +64,7 @@ const ROW: usize = crate::TILE_PX as usize;
 struct RowMasks([u8; ROW + BLOCK]);
 
 /// A row of the tile, planned: where its run lies and its coordinates at the run's start.
-#[derive(Clone, Copy, Default)]
+#[derive(Clone, Copy)]
 struct RowPlan {
     /// The row in the tile.
     jl: usize,
@@ -93,20 +94,28 @@ pub(crate) unsafe fn merge_into_tile_avx2(
     let Some(win) = TileWindow::new(key, pose) else {
         return 0;
     };
-    let mut plans = [RowPlan::default(); ROW];
+    // Not initialized: `plan_rows` writes the rows it returns (a 256-row array would cost a
+    // 14 KiB memset per call).
+    let mut plans = [const { MaybeUninit::<RowPlan>::uninit() }; ROW];
     let n_rows = plan_rows(&win, key, &mut plans);
+    // SAFETY: `plan_rows` initialized `plans[..n_rows]`.
+    let plans = std::slice::from_raw_parts(plans.as_ptr() as *const RowPlan, n_rows);
     let shuffles = load_shuffles(&lut.shuffles);
     if lut.shuffles.add_sub_only {
-        merge_rows::<true>(tile, key, &win, &plans[..n_rows], masks, &shuffles)
+        merge_rows::<true>(tile, key, &win, plans, masks, &shuffles)
     } else {
-        merge_rows::<false>(tile, key, &win, &plans[..n_rows], masks, &shuffles)
+        merge_rows::<false>(tile, key, &win, plans, masks, &shuffles)
     }
 }
 
-/// Plans the tile's rows that the window may touch into `plans`; returns how many.
+/// Plans the tile's rows that the window may touch into `plans[..n]`; returns `n`.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn plan_rows(win: &TileWindow, key: TileKey, plans: &mut [RowPlan; ROW]) -> usize {
+unsafe fn plan_rows(
+    win: &TileWindow,
+    key: TileKey,
+    plans: &mut [MaybeUninit<RowPlan>; ROW],
+) -> usize {
     let (ti0, tj0) = (key.i0(), key.j0());
     // The coordinates at (first column, first row) of the tile, and their steps per column and
     // per row: q_r steps by -c per column and -s per row, q_c by +s and -c.
@@ -120,10 +129,9 @@ unsafe fn plan_rows(win: &TileWindow, key: TileKey, plans: &mut [RowPlan; ROW]) 
     );
     let (r_col, r_row) = (plan(-win.c), plan(-win.s));
     let (c_col, c_row) = (plan(win.s), plan(-win.c));
-    let in_range = |q: i64, (lo, hi): (f64, f64)| {
-        let v = q as f64 / ONE_PLAN;
-        lo <= v && v < hi
-    };
+    let range = |(lo, hi): (f64, f64)| (plan(lo), plan(hi));
+    let (r_range, c_range) = (range(R_RANGE), range(C_RANGE));
+    let in_range = |q: i64, (lo, hi): (i64, i64)| lo <= q && q < hi;
     let mut n = 0;
     for j in win.j_lo..=win.j_hi {
         let Some((_, ia, ib)) = win.row_run(j) else {
@@ -135,18 +143,18 @@ unsafe fn plan_rows(win: &TileWindow, key: TileKey, plans: &mut [RowPlan; ROW]) 
         let qr = qr_t + dj * r_row + na as i64 * r_col;
         let qc = qc_t + dj * c_row + na as i64 * c_col;
         let last = (groups * GROUP - 1) as i64;
-        let fits = in_range(qr, R_RANGE)
-            && in_range(qr + last * r_col, R_RANGE)
-            && in_range(qc, C_RANGE)
-            && in_range(qc + last * c_col, C_RANGE);
-        plans[n] = RowPlan {
+        let fits = in_range(qr, r_range)
+            & in_range(qr + last * r_col, r_range)
+            & in_range(qc, c_range)
+            & in_range(qc + last * c_col, c_range);
+        plans[n].write(RowPlan {
             jl: (j - tj0) as usize,
             na,
             groups,
             b_lo: na / BLOCK,
             b_hi: nb / BLOCK + 1,
             q: fits.then_some(((qr >> PLAN_SHIFT) as i32, (qc >> PLAN_SHIFT) as i32)),
-        };
+        });
         n += 1;
     }
     n
