@@ -256,12 +256,21 @@ unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], 
     let c = _mm256_srli_epi32::<FRAC_BITS>(qc);
     // r * STRIDE + c; cells outside the window hold 0.
     let offset = _mm256_add_epi32(_mm256_slli_epi32::<STRIDE_SHIFT>(r), c);
-    // One byte load per lane: cheaper here than the hardware gather.
+    // One byte load per lane (cheaper here than the hardware gather), inserted into a vector
+    // and stored as one 8-byte word: 8 byte stores per group filled the store queue, and the
+    // rule's 32-byte loads of the row then waited for them to drain.
     let mut lanes = [0u32; GROUP];
     _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, offset);
-    for (n, &l) in lanes.iter().enumerate() {
-        *out.add(n) = *table.get_unchecked(l as usize);
-    }
+    let mask = |n: usize| i32::from(*table.get_unchecked(lanes[n] as usize));
+    let mut v = _mm_cvtsi32_si128(mask(0));
+    v = _mm_insert_epi8::<1>(v, mask(1));
+    v = _mm_insert_epi8::<2>(v, mask(2));
+    v = _mm_insert_epi8::<3>(v, mask(3));
+    v = _mm_insert_epi8::<4>(v, mask(4));
+    v = _mm_insert_epi8::<5>(v, mask(5));
+    v = _mm_insert_epi8::<6>(v, mask(6));
+    v = _mm_insert_epi8::<7>(v, mask(7));
+    _mm_storel_epi64(out as *mut __m128i, v);
 }
 
 /// DESIGN.md's exact expression for the 8 columns from column `g` of tile row `jl`, their
