@@ -259,9 +259,25 @@ unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], 
     // One byte load per lane (cheaper here than the hardware gather), inserted into a vector
     // and stored as one 8-byte word: 8 byte stores per group filled the store queue, and the
     // rule's 32-byte loads of the row then waited for them to drain.
-    let mut lanes = [0u32; GROUP];
-    _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, offset);
-    let mask = |n: usize| i32::from(*table.get_unchecked(lanes[n] as usize));
+    // The offsets move to integer registers two at a time (one 64-bit move per pair: fewer
+    // vector-to-integer transfers than one per lane).
+    let lo = _mm256_castsi256_si128(offset);
+    let hi = _mm256_extracti128_si256::<1>(offset);
+    let pairs = [
+        _mm_cvtsi128_si64(lo) as u64,
+        _mm_extract_epi64::<1>(lo) as u64,
+        _mm_cvtsi128_si64(hi) as u64,
+        _mm_extract_epi64::<1>(hi) as u64,
+    ];
+    let mask = |n: usize| {
+        let pair = pairs[n / 2];
+        let offset = if n % 2 == 0 {
+            pair & 0xFFFF_FFFF
+        } else {
+            pair >> 32
+        };
+        i32::from(*table.get_unchecked(offset as usize))
+    };
     let mut v = _mm_cvtsi32_si128(mask(0));
     v = _mm_insert_epi8::<1>(v, mask(1));
     v = _mm_insert_epi8::<2>(v, mask(2));
