@@ -271,7 +271,7 @@ unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], 
     ];
     let mask = |n: usize| {
         let pair = pairs[n / 2];
-        let offset = if n % 2 == 0 {
+        let offset = if n.is_multiple_of(2) {
             pair & 0xFFFF_FFFF
         } else {
             pair >> 32
