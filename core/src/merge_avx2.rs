@@ -21,7 +21,6 @@ use crate::merge::TileWindow;
 use crate::policy::ShuffleTables;
 use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_ROWS, TILE_PLANE};
 
-const _: () = assert!(PixelMasks::STRIDE.is_power_of_two());
 
 /// Fractional bits of the fixed-point coordinates.
 const FRAC_BITS: i32 = 23;
@@ -43,15 +42,13 @@ const NEAR_FIX: i32 = 1 << (FRAC_BITS - 15);
 /// `2 * NEAR_FIX`, and away from one the floor of the biased value is that of `q + pad`.
 const BIAS_PLAN: i64 = (NEAR_FIX as i64) << PLAN_SHIFT;
 /// The range of `q_r + PAD_ROWS` and `q_c + PAD_COLS` (pixels) whose cells lie in the mask
-/// table, less a margin for the fixed point's error; a row whose columns reach beyond (none
-/// does: a run ends within 3 pixels of the window, its last group within 10) takes the
+/// table, less a margin for the fixed point's error; a row whose run reaches beyond (none
+/// should: a run ends within 3 pixels of the window, and no lane leaves its run) takes the
 /// exact path.
 const R_RANGE: (f64, f64) = (0.5, (LOCAL_ROWS + 2 * PixelMasks::PAD_ROWS) as f64 - 0.5);
 const C_RANGE: (f64, f64) = (0.5, PixelMasks::STRIDE as f64 - 0.5);
 const PAD_ROWS_F: f64 = PixelMasks::PAD_ROWS as f64;
 const PAD_COLS_F: f64 = PixelMasks::PAD_COLS as f64;
-/// `log2(PixelMasks::STRIDE)`.
-const STRIDE_SHIFT: i32 = PixelMasks::STRIDE.trailing_zeros() as i32;
 /// Columns per group and bytes per block of the rule.
 const GROUP: usize = 8;
 const BLOCK: usize = 32;
@@ -68,9 +65,9 @@ struct RowMasks([u8; ROW + BLOCK]);
 struct RowPlan {
     /// The row in the tile.
     jl: usize,
-    /// The run's first column in the tile, and its number of groups of 8 columns.
+    /// The run's first and last columns in the tile.
     na: usize,
-    groups: usize,
+    nb: usize,
     /// Blocks `[b_lo, b_hi)` of 32 columns that hold the run.
     b_lo: usize,
     b_hi: usize,
@@ -138,11 +135,10 @@ unsafe fn plan_rows(
             continue;
         };
         let (na, nb) = ((ia - ti0) as usize, (ib - ti0) as usize);
-        let groups = (nb - na) / GROUP + 1;
         let dj = j - win.j_lo;
         let qr = qr_t + dj * r_row + na as i64 * r_col;
         let qc = qc_t + dj * c_row + na as i64 * c_col;
-        let last = (groups * GROUP - 1) as i64;
+        let last = (nb - na) as i64;
         let fits = in_range(qr, r_range)
             & in_range(qr + last * r_col, r_range)
             & in_range(qc, c_range)
@@ -150,7 +146,7 @@ unsafe fn plan_rows(
         plans[n].write(RowPlan {
             jl: (j - tj0) as usize,
             na,
-            groups,
+            nb,
             b_lo: na / BLOCK,
             b_hi: nb / BLOCK + 1,
             q: fits.then_some(((qr >> PLAN_SHIFT) as i32, (qc >> PLAN_SHIFT) as i32)),
@@ -200,29 +196,55 @@ unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
     let mut updated = 0usize;
     let mut pending: Option<&RowPlan> = None;
     for plan in plans {
-        // The masks of columns [na, na + 8 * groups) (the last group may run past the row into
-        // the buffer's tail, which is never applied); the rest of the buffer is 0: applying a
-        // row clears its blocks.
-        let starts = (plan.na..).step_by(GROUP).take(plan.groups);
+        // The masks of columns [na, nb]: whole groups from na, then one ending at nb (it
+        // overlaps the one before; it recomputes the same masks), or for a run shorter than a
+        // group one group whose lanes past nb repeat nb's coordinates and store 0. The rest of
+        // the buffer is 0: applying a row clears its blocks.
+        let (na, nb) = (plan.na, plan.nb);
+        let len = nb - na + 1;
+        let out = cur.0.as_mut_ptr();
         match plan.q {
-            Some((qr0, qc0)) => {
+            Some((qr0, qc0)) if len >= GROUP => {
                 let mut qr = _mm256_add_epi32(_mm256_set1_epi32(qr0), lane_r);
                 let mut qc = _mm256_add_epi32(_mm256_set1_epi32(qc0), lane_c);
-                for g in starts {
-                    if near_integer(qr, qc) {
-                        exact_group(win, key, plan.jl, g, table, &mut cur.0[g..]);
-                    } else {
-                        gather_group(qr, qc, table, cur.0.as_mut_ptr().add(g));
-                    }
+                for g in (na..).step_by(GROUP).take(len / GROUP) {
+                    group(win, key, plan, g, qr, qc, table, out);
                     qr = _mm256_add_epi32(qr, group_r);
                     qc = _mm256_add_epi32(qc, group_c);
                 }
-            }
-            None => {
-                for g in starts {
-                    exact_group(win, key, plan.jl, g, table, &mut cur.0[g..]);
+                if len % GROUP != 0 {
+                    let g = nb + 1 - GROUP;
+                    let d = (g - na) as i32;
+                    let qr = _mm256_add_epi32(
+                        _mm256_set1_epi32(qr0.wrapping_add(d.wrapping_mul(step_r))),
+                        lane_r,
+                    );
+                    let qc = _mm256_add_epi32(
+                        _mm256_set1_epi32(qc0.wrapping_add(d.wrapping_mul(step_c))),
+                        lane_c,
+                    );
+                    group(win, key, plan, g, qr, qc, table, out);
                 }
             }
+            Some((qr0, qc0)) => {
+                let n = _mm256_min_epi32(lanes, _mm256_set1_epi32(len as i32 - 1));
+                let qr = _mm256_add_epi32(
+                    _mm256_set1_epi32(qr0),
+                    _mm256_mullo_epi32(n, _mm256_set1_epi32(step_r)),
+                );
+                let qc = _mm256_add_epi32(
+                    _mm256_set1_epi32(qc0),
+                    _mm256_mullo_epi32(n, _mm256_set1_epi32(step_c)),
+                );
+                if near_integer(qr, qc) {
+                    exact_span(win, key, plan.jl, na, nb, table, &mut cur.0);
+                } else {
+                    let keep = _mm_cvtsi64_si128((u64::MAX >> (64 - 8 * len)) as i64);
+                    let v = _mm_and_si128(gather_group(qr, qc, table), keep);
+                    _mm_storel_epi64(out.add(na) as *mut __m128i, v);
+                }
+            }
+            None => exact_span(win, key, plan.jl, na, nb, table, &mut cur.0),
         }
         if let Some(p) = pending.replace(plan) {
             updated += apply_blocks::<ADD_SUB_ONLY>(data, p, prev, shuffles);
@@ -248,14 +270,17 @@ unsafe fn near_integer(qr: __m256i, qc: __m256i) -> bool {
 }
 
 /// The masks of 8 columns from their fixed-point coordinates in the padded mask table (row
-/// and column there, both within it: the caller checked the row's range), stored at `out`.
+/// and column there, both within it: the caller checked the row's range), in the low 8 bytes.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], out: *mut u8) {
+unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN]) -> __m128i {
     let r = _mm256_srli_epi32::<FRAC_BITS>(qr);
     let c = _mm256_srli_epi32::<FRAC_BITS>(qc);
     // r * STRIDE + c; cells outside the window hold 0.
-    let offset = _mm256_add_epi32(_mm256_slli_epi32::<STRIDE_SHIFT>(r), c);
+    let offset = _mm256_add_epi32(
+        _mm256_mullo_epi32(r, _mm256_set1_epi32(PixelMasks::STRIDE as i32)),
+        c,
+    );
     // One byte load per lane (cheaper here than the hardware gather), inserted into a vector
     // and stored as one 8-byte word: 8 byte stores per group filled the store queue, and the
     // rule's 32-byte loads of the row then waited for them to drain.
@@ -285,18 +310,49 @@ unsafe fn gather_group(qr: __m256i, qc: __m256i, table: &[u8; PixelMasks::LEN], 
     v = _mm_insert_epi8::<4>(v, mask(4));
     v = _mm_insert_epi8::<5>(v, mask(5));
     v = _mm_insert_epi8::<6>(v, mask(6));
-    v = _mm_insert_epi8::<7>(v, mask(7));
-    _mm_storel_epi64(out as *mut __m128i, v);
+    _mm_insert_epi8::<7>(v, mask(7))
 }
 
-/// DESIGN.md's exact expression for the 8 columns from column `g` of tile row `jl`, their
-/// masks stored in `out[..8]`.
+/// The masks of the 8 columns from column `g` of row `plan` whose biased coordinates are
+/// `(qr, qc)`, stored at `out + g`: gathered, or by the exact expression near an integer.
+#[target_feature(enable = "avx2")]
+#[inline]
+#[allow(clippy::too_many_arguments)]
+unsafe fn group(
+    win: &TileWindow,
+    key: TileKey,
+    plan: &RowPlan,
+    g: usize,
+    qr: __m256i,
+    qc: __m256i,
+    table: &[u8; PixelMasks::LEN],
+    out: *mut u8,
+) {
+    if near_integer(qr, qc) {
+        let row = std::slice::from_raw_parts_mut(out, ROW);
+        exact_span(win, key, plan.jl, g, g + GROUP - 1, table, row);
+    } else {
+        _mm_storel_epi64(out.add(g) as *mut __m128i, gather_group(qr, qc, table));
+    }
+}
+
+/// DESIGN.md's exact expression for columns `[g, last]` of tile row `jl`, their masks stored
+/// in `out[g..=last]`.
 #[inline(never)]
-fn exact_group(win: &TileWindow, key: TileKey, jl: usize, g: usize, masks: &[u8], out: &mut [u8]) {
+fn exact_span(
+    win: &TileWindow,
+    key: TileKey,
+    jl: usize,
+    g: usize,
+    last: usize,
+    masks: &[u8],
+    out: &mut [u8],
+) {
     let dy = win.row_dy(key.j0() + jl as i64);
-    let i0 = key.i0() + g as i64;
-    for (n, m) in out[..GROUP].iter_mut().enumerate() {
-        *m = win.exact_local(i0 + n as i64, dy).map_or(0, |l| masks[l]);
+    for n in g..=last {
+        out[n] = win
+            .exact_local(key.i0() + n as i64, dy)
+            .map_or(0, |l| masks[l]);
     }
 }
 

@@ -130,16 +130,16 @@ impl PixelMasks {
     /// Set in the mask of every pixel of the window.
     pub const INSIDE: u8 = 1 << 3;
     /// Zero rows above row 0 and below row 199.
-    pub const PAD_ROWS: usize = 16;
-    /// Zero columns left of column 0 (the rest of each stride lies right of column 99).
-    pub const PAD_COLS: usize = 14;
+    pub const PAD_ROWS: usize = 4;
+    /// Zero columns left of column 0 and right of column 99.
+    pub const PAD_COLS: usize = 4;
     /// Bytes from one local row to the next.
-    pub const STRIDE: usize = 128;
+    pub const STRIDE: usize = LOCAL_COLS + 2 * Self::PAD_COLS;
     /// Bytes of the padded table.
     pub const LEN: usize = (LOCAL_ROWS + 2 * Self::PAD_ROWS) * Self::STRIDE;
 
-    /// Position of local cell `(r, c)` in the padded table, for `r` in `[-16, 216)` and `c` in
-    /// `[-14, 114)` (a zero mask outside the window).
+    /// Position of local cell `(r, c)` in the padded table, for `r` in `[-4, 204)` and `c` in
+    /// `[-4, 104)` (a zero mask outside the window).
     #[inline(always)]
     pub fn index(r: isize, c: isize) -> usize {
         debug_assert!(
@@ -273,8 +273,9 @@ mod tests {
         // The border reads as outside the window.
         assert_eq!(masks.padded()[PixelMasks::index(-1, 5)], 0);
         assert_eq!(masks.padded()[PixelMasks::index(3, 100)], 0);
-        assert_eq!(masks.padded()[PixelMasks::index(200, -14)], 0);
-        assert_eq!(masks.padded()[PixelMasks::index(215, 113)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(200, -4)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(203, 103)], 0);
+        assert_eq!(masks.padded()[PixelMasks::index(-4, -4)], 0);
     }
 
     #[test]
