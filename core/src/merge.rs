@@ -108,10 +108,6 @@ impl SideBounds {
     }
 }
 
-/// [`TileWindow::run_bounds`]: the sides' lower and upper bounds as `(start, step)`, and the
-/// footprint's columns in the tile.
-pub(crate) type RunBounds = ([(f64, f64); 2], [(f64, f64); 2], (i64, i64));
-
 /// The geometry of one upload over one tile that every kernel shares: the tile pixels of the
 /// footprint, the window's sides as constraints on a row, and DESIGN.md's exact expression.
 pub(crate) struct TileWindow {
@@ -184,18 +180,6 @@ impl TileWindow {
         let ia = i_lo.max(round_to_i64(max_f64(lo, -4.0)) - 2);
         let ib = i_hi.min(round_to_i64(min_f64(hi, 260.0)) + 2);
         (ia <= ib).then(|| (self.row_dy(j), ia + self.ti0, ib + self.ti0))
-    }
-
-    /// [`Self::row_run`]'s bounds before rounding, as `start + step * (j - j_lo)` in pixels from
-    /// the tile's first column: the two sides' lower bounds, their upper bounds, and the
-    /// footprint's columns `[i_lo, i_hi]` in the tile.
-    pub fn run_bounds(&self) -> RunBounds {
-        let (x, y) = (&self.side_x, &self.side_y);
-        (
-            [(x.lo_start, x.step), (y.lo_start, y.step)],
-            [(x.hi_start, x.step), (y.hi_start, y.step)],
-            (self.i_lo - self.ti0, self.i_hi - self.ti0),
-        )
     }
 
     /// The map offset `dy` of row `j`'s centres from the ego.

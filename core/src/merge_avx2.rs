@@ -21,20 +21,26 @@ use crate::merge::TileWindow;
 use crate::policy::ShuffleTables;
 use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_ROWS, TILE_PLANE};
 
+
 /// Fractional bits of the fixed-point coordinates.
 const FRAC_BITS: i32 = 23;
-/// One pixel in the lanes' fixed point.
+/// Fractional bits of the row plans' coordinates (i64), and the shift down to the lanes'.
+const PLAN_BITS: i32 = 40;
+const PLAN_SHIFT: i32 = PLAN_BITS - FRAC_BITS;
+/// One pixel in the lanes' and the plans' fixed point.
 const ONE_FIX: f64 = (1u32 << FRAC_BITS) as f64;
+const ONE_PLAN: f64 = (1u64 << PLAN_BITS) as f64;
 /// Mask of the fractional bits.
 const FRAC_MASK: i32 = (1 << FRAC_BITS) - 1;
 /// Half-width of the band around an integer where the fixed-point floor is not trusted:
-/// 2^-15 pixels, more than the worst error of the lanes (2^-24 for rounding the plan, 1e-12
-/// for the plan's f64 arithmetic, and 2^-24 per column for rounding the lanes' step, over at
-/// most 255 columns: below 1.54e-5 pixels in all) plus the plan's own error against
+/// 2^-15 pixels, more than the worst error of the lanes (2^-23 for truncating the plan, 2^-41
+/// per row and column stepped in the plan, and 2^-24 per column for rounding the lanes' step,
+/// over at most 255 columns: below 1.54e-5 pixels in all) plus the plan's own error against
 /// DESIGN.md's expression (below 1e-7).
 const NEAR_FIX: i32 = 1 << (FRAC_BITS - 15);
-// The lanes hold `q + pad + 2^-15`: with the bias, "near an integer" is a fraction below
-// `2 * NEAR_FIX`, and away from one the floor of the biased value is that of `q + pad`.
+/// The lanes hold `q + pad + NEAR_FIX`: with the bias, "near an integer" is a fraction below
+/// `2 * NEAR_FIX`, and away from one the floor of the biased value is that of `q + pad`.
+const BIAS_PLAN: i64 = (NEAR_FIX as i64) << PLAN_SHIFT;
 /// The range of `q_r + PAD_ROWS` and `q_c + PAD_COLS` (pixels) whose cells lie in the mask
 /// table, less a margin for the fixed point's error; a row whose run reaches beyond (none
 /// should: a run ends within 3 pixels of the window, and no lane leaves its run) takes the
@@ -59,11 +65,14 @@ struct RowMasks([u8; ROW + BLOCK]);
 struct RowPlan {
     /// The row in the tile.
     jl: usize,
+    /// The run's first and last columns in the tile.
+    na: usize,
+    nb: usize,
     /// Blocks `[b_lo, b_hi)` of 32 columns that hold the run.
     b_lo: usize,
     b_hi: usize,
-    /// `q_r` and `q_c` at the run's start, biased (2^-15, the table's border) in the lanes'
-    /// fixed point; `None` when a group of the run would leave the mask table.
+    /// `q_r` and `q_c` at the run's start, biased ([`BIAS_PLAN`], the table's border) in the
+    /// lanes' fixed point; `None` when a group of the run would leave the mask table.
     q: Option<(i32, i32)>,
 }
 
@@ -82,120 +91,69 @@ pub(crate) unsafe fn merge_into_tile_avx2(
     let Some(win) = TileWindow::new(key, pose) else {
         return 0;
     };
-    // Not initialized (a memset would cost more than the planning): `plan_rows` writes every
-    // row it returns.
-    let mut plans = MaybeUninit::<Plans>::uninit();
-    let n_rows = plan_rows(&win, key, plans.as_mut_ptr());
-    let plans = &*plans.as_ptr();
+    // Not initialized: `plan_rows` writes the rows it returns (a 256-row array would cost a
+    // 14 KiB memset per call).
+    let mut plans = [const { MaybeUninit::<RowPlan>::uninit() }; ROW];
+    let n_rows = plan_rows(&win, key, &mut plans);
+    // SAFETY: `plan_rows` initialized `plans[..n_rows]`.
+    let plans = std::slice::from_raw_parts(plans.as_ptr() as *const RowPlan, n_rows);
     let shuffles = load_shuffles(&lut.shuffles);
     if lut.shuffles.add_sub_only {
-        merge_rows::<true>(tile, key, &win, plans, n_rows, masks, &shuffles)
+        merge_rows::<true>(tile, key, &win, plans, masks, &shuffles)
     } else {
-        merge_rows::<false>(tile, key, &win, plans, n_rows, masks, &shuffles)
+        merge_rows::<false>(tile, key, &win, plans, masks, &shuffles)
     }
 }
 
-/// The tile's rows from the footprint's first, planned 4 at a time in f64 lanes: per row `k`
-/// (tile row `j_lo + k`), the run `[na, nb]` (`na > nb` when the window misses the row) and
-/// the biased fixed-point coordinates at `na`; `flags[k / 4]` bit `k % 4` says the row's
-/// coordinates fit the mask table.
-struct Plans {
-    na: [i32; PLAN_ROWS],
-    nb: [i32; PLAN_ROWS],
-    qr: [i32; PLAN_ROWS],
-    qc: [i32; PLAN_ROWS],
-    fits: [u8; PLAN_ROWS / 4],
-}
-
-/// Rows of [`Plans`]: a tile's, rounded up to whole vectors.
-const PLAN_ROWS: usize = ROW + 4;
-
-/// Plans rows `[0, n)` of `win` into `plans`; returns `n`.
+/// Plans the tile's rows that the window may touch into `plans[..n]`; returns `n`.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn plan_rows(win: &TileWindow, key: TileKey, plans: *mut Plans) -> usize {
-    let n_rows = (win.j_hi - win.j_lo + 1) as usize;
-    let (lo_sides, hi_sides, (i_lo, i_hi)) = win.run_bounds();
-    // The coordinates at (first column, first row) of the tile, biased, in pixels; per column
-    // q_r steps by -c and q_c by +s, per row by -s and -c.
-    let (qr_t, qc_t) = win.q_at(key.i0(), win.j_lo);
-    let bias = f64::from(NEAR_FIX) / ONE_FIX;
-    let f = _mm256_set1_pd;
-    let (qr_t, qc_t) = (f(qr_t + PAD_ROWS_F + bias), f(qc_t + PAD_COLS_F + bias));
-    let (r_col, r_row, c_col, c_row) = (f(-win.c), f(-win.s), f(win.s), f(-win.c));
-    let line =
-        |(start, step): (f64, f64), n: __m256d| _mm256_add_pd(f(start), _mm256_mul_pd(f(step), n));
-    let in_range = |q: __m256d, (lo, hi): (f64, f64)| {
-        _mm256_and_pd(
-            _mm256_cmp_pd::<_CMP_GE_OQ>(q, f(lo)),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(q, f(hi)),
-        )
-    };
-    let one_fix = f(ONE_FIX);
-    for k in (0..n_rows).step_by(4) {
-        let n = _mm256_add_pd(f(k as f64), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
-        let lo = _mm256_max_pd(line(lo_sides[0], n), line(lo_sides[1], n));
-        let hi = _mm256_min_pd(line(hi_sides[0], n), line(hi_sides[1], n));
-        let missed = _mm256_cmp_pd::<_CMP_GT_OQ>(lo, hi);
-        // Rounded, clamped first so they convert exactly, then widened by 2 pixels and cut to
-        // the footprint (see `TileWindow::row_run`).
-        let round = |v: __m256d| {
-            _mm256_cvtpd_epi32(_mm256_round_pd::<
-                { _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC },
-            >(v))
+unsafe fn plan_rows(
+    win: &TileWindow,
+    key: TileKey,
+    plans: &mut [MaybeUninit<RowPlan>; ROW],
+) -> usize {
+    let (ti0, tj0) = (key.i0(), key.j0());
+    // The coordinates at (first column, first row) of the tile, and their steps per column and
+    // per row: q_r steps by -c per column and -s per row, q_c by +s and -c.
+    let (qr_t, qc_t) = win.q_at(ti0, win.j_lo);
+    // The tile's corner is within 600 pixels of the ego: far inside the plans' range.
+    debug_assert!(qr_t.abs() < 2000.0 && qc_t.abs() < 2000.0);
+    let plan = |q: f64| round_to_i64(q * ONE_PLAN);
+    let (qr_t, qc_t) = (
+        plan(qr_t + PAD_ROWS_F) + BIAS_PLAN,
+        plan(qc_t + PAD_COLS_F) + BIAS_PLAN,
+    );
+    let (r_col, r_row) = (plan(-win.c), plan(-win.s));
+    let (c_col, c_row) = (plan(win.s), plan(-win.c));
+    let range = |(lo, hi): (f64, f64)| (plan(lo), plan(hi));
+    let (r_range, c_range) = (range(R_RANGE), range(C_RANGE));
+    let in_range = |q: i64, (lo, hi): (i64, i64)| lo <= q && q < hi;
+    let mut n = 0;
+    for j in win.j_lo..=win.j_hi {
+        let Some((_, ia, ib)) = win.row_run(j) else {
+            continue;
         };
-        let ia = round(_mm256_min_pd(_mm256_max_pd(lo, f(-4.0)), f(300.0)));
-        let ib = round(_mm256_min_pd(_mm256_max_pd(hi, f(-4.0)), f(260.0)));
-        let ia = _mm_max_epi32(
-            _mm_sub_epi32(ia, _mm_set1_epi32(2)),
-            _mm_set1_epi32(i_lo as i32),
-        );
-        let ib = _mm_min_epi32(
-            _mm_add_epi32(ib, _mm_set1_epi32(2)),
-            _mm_set1_epi32(i_hi as i32),
-        );
-        // A missed row gets na = 1 > nb = 0.
-        let missed = _mm_or_si128(
-            _mm_cmpgt_epi32(ia, ib),
-            _mm256_cvtpd_epi32(_mm256_and_pd(missed, f(-1.0))),
-        );
-        let na = _mm_blendv_epi8(ia, _mm_set1_epi32(1), missed);
-        let nb = _mm_blendv_epi8(ib, _mm_setzero_si128(), missed);
-        let na_f = _mm256_cvtepi32_pd(na);
-        let len_f = _mm256_cvtepi32_pd(_mm_sub_epi32(nb, na));
-        let qr = _mm256_add_pd(
-            _mm256_add_pd(qr_t, _mm256_mul_pd(r_row, n)),
-            _mm256_mul_pd(r_col, na_f),
-        );
-        let qc = _mm256_add_pd(
-            _mm256_add_pd(qc_t, _mm256_mul_pd(c_row, n)),
-            _mm256_mul_pd(c_col, na_f),
-        );
-        let fits = _mm256_and_pd(
-            _mm256_and_pd(
-                in_range(qr, R_RANGE),
-                in_range(_mm256_add_pd(qr, _mm256_mul_pd(r_col, len_f)), R_RANGE),
-            ),
-            _mm256_and_pd(
-                in_range(qc, C_RANGE),
-                in_range(_mm256_add_pd(qc, _mm256_mul_pd(c_col, len_f)), C_RANGE),
-            ),
-        );
-        let p = &mut *plans;
-        _mm_storeu_si128(p.na.as_mut_ptr().add(k) as *mut __m128i, na);
-        _mm_storeu_si128(p.nb.as_mut_ptr().add(k) as *mut __m128i, nb);
-        // Out of the table's range the conversion may saturate; such rows take the exact path.
-        _mm_storeu_si128(
-            p.qr.as_mut_ptr().add(k) as *mut __m128i,
-            _mm256_cvtpd_epi32(_mm256_mul_pd(qr, one_fix)),
-        );
-        _mm_storeu_si128(
-            p.qc.as_mut_ptr().add(k) as *mut __m128i,
-            _mm256_cvtpd_epi32(_mm256_mul_pd(qc, one_fix)),
-        );
-        p.fits[k / 4] = _mm256_movemask_pd(fits) as u8;
+        let (na, nb) = ((ia - ti0) as usize, (ib - ti0) as usize);
+        let dj = j - win.j_lo;
+        let qr = qr_t + dj * r_row + na as i64 * r_col;
+        let qc = qc_t + dj * c_row + na as i64 * c_col;
+        let last = (nb - na) as i64;
+        let fits = in_range(qr, r_range)
+            & in_range(qr + last * r_col, r_range)
+            & in_range(qc, c_range)
+            & in_range(qc + last * c_col, c_range);
+        plans[n].write(RowPlan {
+            jl: (j - tj0) as usize,
+            na,
+            nb,
+            b_lo: na / BLOCK,
+            b_hi: nb / BLOCK + 1,
+            q: fits.then_some(((qr >> PLAN_SHIFT) as i32, (qc >> PLAN_SHIFT) as i32)),
+        });
+        n += 1;
     }
-    n_rows
+    n
 }
 
 /// [`ShuffleTables`] broadcast to both halves of a register.
@@ -219,8 +177,7 @@ unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
     tile: &mut Tile,
     key: TileKey,
     win: &TileWindow,
-    plans: &Plans,
-    n_rows: usize,
+    plans: &[RowPlan],
     masks: &PixelMasks,
     shuffles: &Shuffles,
 ) -> usize {
@@ -237,24 +194,13 @@ unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
     let group_r = _mm256_set1_epi32(step_r.wrapping_mul(GROUP as i32));
     let group_c = _mm256_set1_epi32(step_c.wrapping_mul(GROUP as i32));
     let mut updated = 0usize;
-    let mut pending: Option<RowPlan> = None;
-    let jl0 = (win.j_lo - key.j0()) as usize;
-    for k in 0..n_rows {
-        let (na, nb) = (plans.na[k], plans.nb[k]);
-        if na > nb {
-            continue;
-        }
-        let (na, nb) = (na as usize, nb as usize);
-        let plan = &RowPlan {
-            jl: jl0 + k,
-            b_lo: na / BLOCK,
-            b_hi: nb / BLOCK + 1,
-            q: (plans.fits[k / 4] & (1 << (k % 4)) != 0).then(|| (plans.qr[k], plans.qc[k])),
-        };
+    let mut pending: Option<&RowPlan> = None;
+    for plan in plans {
         // The masks of columns [na, nb]: whole groups from na, then one ending at nb (it
         // overlaps the one before; it recomputes the same masks), or for a run shorter than a
         // group one group whose lanes past nb repeat nb's coordinates and store 0. The rest of
         // the buffer is 0: applying a row clears its blocks.
+        let (na, nb) = (plan.na, plan.nb);
         let len = nb - na + 1;
         let out = cur.0.as_mut_ptr();
         match plan.q {
@@ -300,13 +246,13 @@ unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
             }
             None => exact_span(win, key, plan.jl, na, nb, table, &mut cur.0),
         }
-        if let Some(p) = pending.replace(*plan) {
-            updated += apply_blocks::<ADD_SUB_ONLY>(data, &p, prev, shuffles);
+        if let Some(p) = pending.replace(plan) {
+            updated += apply_blocks::<ADD_SUB_ONLY>(data, p, prev, shuffles);
         }
         std::mem::swap(&mut cur, &mut prev);
     }
     if let Some(p) = pending {
-        updated += apply_blocks::<ADD_SUB_ONLY>(data, &p, prev, shuffles);
+        updated += apply_blocks::<ADD_SUB_ONLY>(data, p, prev, shuffles);
     }
     updated
 }
@@ -403,8 +349,8 @@ fn exact_span(
     out: &mut [u8],
 ) {
     let dy = win.row_dy(key.j0() + jl as i64);
-    for (n, m) in out.iter_mut().enumerate().take(last + 1).skip(g) {
-        *m = win
+    for n in g..=last {
+        out[n] = win
             .exact_local(key.i0() + n as i64, dy)
             .map_or(0, |l| masks[l]);
     }
