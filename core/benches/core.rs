@@ -1,5 +1,6 @@
 //! Core benchmarks (a bench binary, one thread): (1) the merge kernel in uploads per second,
-//! 200x100x3 windows at random yaw; (2) local-map retrieval from tiles in memory, µs per window.
+//! 200x100x3 windows at random yaw; (2) unpacking an upload's bits into the kernel's masks;
+//! (3) local-map retrieval from tiles in memory, µs per window.
 //!
 //! Run: `cargo bench -p hrmap-core --bench core`
 
@@ -105,6 +106,24 @@ fn main() {
     measure("merge (hrmapnet, random yaw)", "upload", min_time, |n| {
         let i = n as usize;
         black_box(hmap.apply_upload(&poses[i % poses.len()], &masks[i % masks.len()], n));
+    });
+    let packed: Vec<Vec<u8>> = (0..16)
+        .map(|_| {
+            let mut raster = LocalRaster::zeros();
+            for k in 0..3 {
+                for r in 0..200 {
+                    for c in 0..100 {
+                        if rng.next_f64() < 0.1 {
+                            raster.set(k, r, c, 1);
+                        }
+                    }
+                }
+            }
+            raster.to_packed()
+        })
+        .collect();
+    measure("unpack upload masks", "upload", min_time, |n| {
+        black_box(PixelMasks::from_packed(&packed[n as usize % packed.len()]).unwrap());
     });
     let mut out = hrmap_core::LocalValues::filled(0);
     measure("retrieve local map", "window", min_time, |n| {

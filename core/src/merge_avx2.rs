@@ -21,7 +21,6 @@ use crate::merge::TileWindow;
 use crate::policy::ShuffleTables;
 use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_ROWS, TILE_PLANE};
 
-
 /// Fractional bits of the fixed-point coordinates.
 const FRAC_BITS: i32 = 23;
 /// Fractional bits of the row plans' coordinates (i64), and the shift down to the lanes'.
@@ -349,8 +348,8 @@ fn exact_span(
     out: &mut [u8],
 ) {
     let dy = win.row_dy(key.j0() + jl as i64);
-    for n in g..=last {
-        out[n] = win
+    for (n, m) in out.iter_mut().enumerate().take(last + 1).skip(g) {
+        *m = win
             .exact_local(key.i0() + n as i64, dy)
             .map_or(0, |l| masks[l]);
     }

@@ -179,31 +179,58 @@ impl PixelMasks {
         masks
     }
 
-    /// Straight from the bit-packed wire form, without an intermediate raster; the work is
-    /// one pass over the rows plus one step per set bit.
+    /// Straight from the bit-packed wire form, without an intermediate raster: each 8 masks
+    /// of a row are built from one byte of each channel's bits (by [`SPREAD`]) and stored once.
     pub fn from_packed(bits: &[u8]) -> Result<Self, CoreError> {
         check_packed(bits)?;
-        let mut masks = Self::empty_masks();
-        for k in 0..CHANNELS {
-            let plane = &bits[k * PLANE / 8..(k + 1) * PLANE / 8];
-            for r in 0..LOCAL_ROWS {
-                // The row's 100 bits start at bit r * 100 of the plane (a nibble boundary).
-                let first = r * LOCAL_COLS;
-                let bytes = &plane[first / 8..(first + LOCAL_COLS).div_ceil(8)];
-                let mut word = [0u8; 16];
-                word[..bytes.len()].copy_from_slice(bytes);
-                let mut row_bits =
-                    (u128::from_le_bytes(word) >> (first % 8)) & ((1u128 << LOCAL_COLS) - 1);
-                let row = &mut masks[Self::index(r as isize, 0)..][..LOCAL_COLS];
-                while row_bits != 0 {
-                    row[row_bits.trailing_zeros() as usize] |= 1 << k;
-                    row_bits &= row_bits - 1;
-                }
+        // The planes with 16 zero bytes after, so every row's bits are one 16-byte read.
+        let mut padded = [0u8; PACKED_LEN + 16];
+        padded[..PACKED_LEN].copy_from_slice(bits);
+        // Zero borders; every window row is written whole below.
+        let mut masks = vec![0u8; Self::LEN];
+        for r in 0..LOCAL_ROWS {
+            // The row's 100 bits start at bit r * 100 of each plane (a nibble boundary).
+            let first = r * LOCAL_COLS;
+            let row_bytes = [0, 1, 2].map(|k| {
+                let at = k * PLANE / 8 + first / 8;
+                let word = u128::from_le_bytes(padded[at..at + 16].try_into().expect("16 bytes"));
+                ((word >> (first % 8)) & ((1u128 << LOCAL_COLS) - 1)).to_le_bytes()
+            });
+            // 13 words of 8 masks; the last word's upper half lands in the right border, as 0
+            // (the bits past column 99 are cleared above, and those masks get no INSIDE).
+            let row = &mut masks[Self::index(r as isize, 0)..][..LOCAL_COLS.div_ceil(8) * 8];
+            for (chunk, out) in row.chunks_exact_mut(8).enumerate() {
+                let spread = |k: usize| SPREAD[usize::from(row_bytes[k][chunk])];
+                let inside = if chunk < LOCAL_COLS / 8 {
+                    INSIDE_X8
+                } else {
+                    INSIDE_X8 >> (8 * (8 - LOCAL_COLS % 8))
+                };
+                let word = inside | spread(0) | (spread(1) << 1) | (spread(2) << 2);
+                out.copy_from_slice(&word.to_le_bytes());
             }
         }
         Ok(Self { masks })
     }
 }
+
+/// [`PixelMasks::INSIDE`] in each byte of a little-endian u64.
+const INSIDE_X8: u64 = 0x0101_0101_0101_0101 * PixelMasks::INSIDE as u64;
+
+/// For each byte `b`: a little-endian u64 whose byte `i` is bit `i` of `b` (0 or 1).
+static SPREAD: [u64; 256] = {
+    let mut table = [0u64; 256];
+    let mut b = 0;
+    while b < 256 {
+        let mut i = 0;
+        while i < 8 {
+            table[b] |= (((b >> i) & 1) as u64) << (8 * i);
+            i += 1;
+        }
+        b += 1;
+    }
+    table
+};
 
 /// Raw retrieved values of a local window, `[3, 200, 100]` of u8, channel-major.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -276,6 +303,31 @@ mod tests {
         assert_eq!(masks.padded()[PixelMasks::index(200, -4)], 0);
         assert_eq!(masks.padded()[PixelMasks::index(203, 103)], 0);
         assert_eq!(masks.padded()[PixelMasks::index(-4, -4)], 0);
+    }
+
+    #[test]
+    fn masks_from_packed_equal_masks_from_raster() {
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        for density in [1u64, 2, 7] {
+            let mut r = LocalRaster::zeros();
+            for k in 0..CHANNELS {
+                for row in 0..LOCAL_ROWS {
+                    for c in 0..LOCAL_COLS {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        r.set(k, row, c, u8::from(x.is_multiple_of(density)));
+                    }
+                }
+            }
+            let masks = PixelMasks::from_packed(&r.to_packed()).unwrap();
+            assert_eq!(masks, r.pixel_masks(), "density 1/{density}");
+            for (row, c) in [(0, 0), (57, 99), (199, 96), (199, 99), (100, 3)] {
+                let want =
+                    (0..CHANNELS).fold(PixelMasks::INSIDE, |m, k| m | (r.get(k, row, c) << k));
+                assert_eq!(masks.get(row, c), want);
+            }
+        }
     }
 
     #[test]
