@@ -26,7 +26,7 @@ const FRAC_BITS: i32 = 23;
 /// Fractional bits of the row plans' coordinates (i64), and the shift down to the lanes'.
 const PLAN_BITS: i32 = 40;
 const PLAN_SHIFT: i32 = PLAN_BITS - FRAC_BITS;
-/// One pixel in the lanes' and the plans' fixed point.
+/// One pixel in the lanes' fixed point, and in the plans'.
 const ONE_FIX: f64 = (1u32 << FRAC_BITS) as f64;
 const ONE_PLAN: f64 = (1u64 << PLAN_BITS) as f64;
 /// Mask of the fractional bits.
@@ -55,7 +55,7 @@ const BLOCK: usize = 32;
 const ROW: usize = crate::TILE_PX as usize;
 
 /// A row's masks by tile column (0 outside the window), aligned for 32-byte loads, and a tail
-/// for a last group of columns that runs past the row.
+/// for the group of a short run near the row's end (its spare lanes store 0 past the run).
 #[repr(C, align(32))]
 struct RowMasks([u8; ROW + BLOCK]);
 

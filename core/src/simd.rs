@@ -1,7 +1,8 @@
-//! Runtime CPU-feature dispatch for the two hot loops (merge and retrieval): the same Rust code
-//! compiled for AVX-512 and AVX2 as well as the baseline, chosen once per call by
-//! `is_x86_feature_detected!`. FMA is never enabled, and LLVM does not contract a multiply and
-//! an add without it being asked to, so every copy computes bit-for-bit the same results.
+//! Runtime CPU-feature dispatch for the two hot loops, chosen once per call by
+//! `is_x86_feature_detected!`: the merge kernel written in AVX2 intrinsics (`merge_avx2.rs`),
+//! and retrieval, the same Rust code compiled for AVX-512 and AVX2 as well as the baseline. FMA
+//! is never enabled, and LLVM does not contract a multiply and an add without it being asked
+//! to, so every copy computes bit-for-bit the same results.
 
 #![allow(unsafe_code)]
 
