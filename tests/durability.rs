@@ -107,11 +107,49 @@ async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice() {
+    // Frequent checkpoints, each compacting the upload log, so kills land around both.
+    kill9_rounds(&["--checkpoint-interval-ms", "150", "--compact-upload-log"])
+        .await
+        .terminate();
+}
+
+/// The same under a tile bound of 16 tiles while the vehicles cover about 60: tiles are
+/// evicted (written first) and loaded again throughout, and at each start loaded lazily.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice() {
+    let server = kill9_rounds(&[
+        "--checkpoint-interval-ms",
+        "150",
+        "--compact-upload-log",
+        "--tile-memory-mb",
+        "1",
+    ])
+    .await;
+    let (status, body) = server.http_get("/metrics");
+    assert_eq!(status, 200);
+    let body = String::from_utf8(body).unwrap();
+    let value = |name: &str| -> u64 {
+        body.lines()
+            .find_map(|l| l.strip_prefix(&format!("{name}{{map=\"crash\"}} ")))
+            .unwrap_or_else(|| panic!("{name} in {body}"))
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    let (tiles, in_memory) = (value("hrmap_tiles"), value("hrmap_tiles_in_memory"));
+    assert!(
+        tiles > 16 && in_memory <= 16,
+        "{tiles} tiles, {in_memory} in memory"
+    );
+    server.terminate();
+}
+
+/// Three rounds of uploads from every vehicle, each ended by `kill -9`, with the map checked
+/// against the reference after every restart; returns the server started after the last.
+async fn kill9_rounds(args: &[&str]) -> ServerProcess {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("crash.db");
-    // Frequent checkpoints, each compacting the upload log, so kills land around both.
-    const ARGS: &[&str] = &["--checkpoint-interval-ms", "150", "--compact-upload-log"];
-    let server = ServerProcess::start(&db, ARGS);
+    let server = ServerProcess::start(&db, args);
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
     conn.create_map("crash", &Policy::paper()).await.unwrap();
 
@@ -134,7 +172,7 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
             acked.iter().sum::<usize>()
         );
         assert!(acked.iter().sum::<usize>() > 0);
-        server = Some(ServerProcess::start(&db, ARGS));
+        server = Some(ServerProcess::start(&db, args));
         // Whatever was in flight at the kill was committed or not: resending it (same id) settles
         // it either way; the next upload of each vehicle must then be new.
         let url = server.as_ref().unwrap().url();
@@ -153,7 +191,7 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
     let s = server.take().unwrap();
     let (status, _) = s.http_get("/readyz");
     assert_eq!(status, 200);
-    s.terminate();
+    s
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

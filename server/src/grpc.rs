@@ -16,7 +16,8 @@ use tonic::{Request, Response, Status};
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
 use crate::metrics::{Metrics, UploadResult};
-use crate::state::{MapState, Registry, Snapshot};
+use crate::residency::{self, ReadPlanes};
+use crate::state::{MapState, Registry, Snapshot, TileCell};
 use crate::store::{raster_sha256, Committed, NewUpload, Store};
 
 /// Longest map name, upload id or vehicle id, bytes.
@@ -177,12 +178,10 @@ impl MapServiceImpl {
     }
 }
 
-/// GetTiles on the registry (blocking work: compression of changed tiles). A tile's
-/// compressed planes are shared with the tile's cache, not copied.
-fn get_tiles(registry: &Registry, req: TilesRequest) -> Result<TilesReply> {
-    let map = registry.get(&req.map)?;
-    let keys: Vec<TileKey> = match req.selector {
-        TileSelector::Pose(pose) => covering_tiles(&pose),
+/// The tiles a GetTiles request names.
+fn requested_keys(req: &TilesRequest) -> Result<Vec<TileKey>> {
+    match &req.selector {
+        TileSelector::Pose(pose) => Ok(covering_tiles(pose)),
         TileSelector::Keys(keys) => {
             if keys.len() > MAX_TILES_PER_REQUEST {
                 return Err(ServerError::InvalidArgument(format!(
@@ -190,32 +189,45 @@ fn get_tiles(registry: &Registry, req: TilesRequest) -> Result<TilesReply> {
                     keys.len()
                 )));
             }
-            keys
+            Ok(keys.clone())
         }
-    };
-    let have: HashMap<TileKey, u64> = req.have.into_iter().collect();
+    }
+}
+
+/// GetTiles over the tiles read (blocking work: compression of changed tiles). A tile's
+/// compressed planes are shared with the tile's cache, not copied; tiles only in the store are
+/// served as stored.
+fn get_tiles(keys: Vec<TileKey>, have: Vec<(TileKey, u64)>, read: ReadPlanes) -> TilesReply {
+    let have: HashMap<TileKey, u64> = have.into_iter().collect();
     let mut reply = TilesReply::default();
     for key in keys {
-        let cell = map.tile(key);
-        let mut version = cell.as_ref().map_or(0, |c| c.version());
-        if let Some(c) = cell {
-            if version > 0 && have.get(&key) != Some(&version) {
-                let (v, zstd) = c.zstd();
-                version = v;
-                reply.tiles.push((key, version, zstd));
+        let (version, zstd) = match (read.cells.get(&key), read.stored.get(&key)) {
+            (Some(c), _) => {
+                let version = c.version();
+                let wanted = version > 0 && have.get(&key) != Some(&version);
+                (version, wanted.then(|| c.zstd().1))
             }
+            (None, Some((version, zstd))) => {
+                let wanted = have.get(&key) != Some(version);
+                (*version, wanted.then(|| zstd.clone()))
+            }
+            (None, None) => (0, None),
+        };
+        if let Some(zstd) = zstd {
+            reply.tiles.push((key, version, zstd));
         }
         reply.versions.push((key, version));
     }
-    Ok(reply)
+    reply
 }
 
-/// GetRegion on the registry (blocking work: reading and compressing the region).
-fn get_region(registry: &Registry, req: RegionRequest) -> Result<RegionReply> {
-    let map = registry.get(&req.map)?;
+/// GetRegion over read cells (blocking work: reading and compressing the region).
+fn get_region(
+    map: &MapState,
+    req: RegionRequest,
+    cells: Vec<(TileKey, Arc<TileCell>)>,
+) -> Result<RegionReply> {
     let values = {
-        let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
-        let cells = map.cells(keys);
         let snapshot = Snapshot::new(&cells);
         read_region(
             &snapshot,
@@ -305,12 +317,14 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetTilesRequest>,
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
-        let registry = self.registry.clone();
-        let work = TilesRequest::try_from(request.into_inner()).map_err(ServerError::from);
-        let reply = match work {
-            Ok(req) => blocking(move || get_tiles(&registry, req)).await,
-            Err(e) => Err(e),
-        };
+        let reply = async {
+            let req = TilesRequest::try_from(request.into_inner())?;
+            let map = self.registry.get(&req.map)?;
+            let keys = requested_keys(&req)?;
+            let read = residency::read_planes(&self.store, &map, &keys).await?;
+            blocking(move || Ok(get_tiles(keys, req.have, read))).await
+        }
+        .await;
         match reply {
             Ok(r) => Ok(Response::new(r.into())),
             Err(e) => self.fail(e),
@@ -321,8 +335,15 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetRegionRequest>,
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
-        let (registry, req) = (self.registry.clone(), request.into_inner().into());
-        match blocking(move || get_region(&registry, req)).await {
+        let reply = async {
+            let req: RegionRequest = request.into_inner().into();
+            let map = self.registry.get(&req.map)?;
+            let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
+            let cells = residency::read_cells(&self.store, &map, &keys).await?;
+            blocking(move || get_region(&map, req, cells)).await
+        }
+        .await;
+        match reply {
             Ok(r) => Ok(Response::new(r.into())),
             Err(e) => self.fail(e),
         }

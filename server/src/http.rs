@@ -65,6 +65,7 @@ async fn metrics(State(s): State<HttpState>) -> Response {
         .map(|m| MapGauges {
             name: m.name.clone(),
             tiles: m.tile_count(),
+            tiles_in_memory: m.resident_count(),
             uploads: m.uploads(),
         })
         .collect();
@@ -100,8 +101,12 @@ async fn tile_picture(
         Err(e) => return e.into_response(),
     };
     let key = TileKey::new(tx, ty);
-    let png = match map.tile(key) {
-        Some(cell) => tile_png(&cell.read().tile),
+    let cells = match crate::residency::read_cells(&s.store, &map, &[key]).await {
+        Ok(cells) => cells,
+        Err(e) => return e.into_response(),
+    };
+    let png = match cells.first() {
+        Some((_, cell)) => tile_png(&cell.read().tile),
         None => tile_png(&Tile::filled(map.policy.params.initial)),
     };
     ([(header::CONTENT_TYPE, "image/png")], png).into_response()

@@ -15,7 +15,8 @@ use crate::error::{Result, ServerError};
 use crate::fatal::Fatal;
 use crate::merge::{merge_batch, MergeItem};
 use crate::metrics::{Metrics, UploadResult};
-use crate::state::MapState;
+use crate::residency;
+use crate::state::{MapState, Registry};
 use crate::store::{Committed, NewUpload, Store};
 
 /// An upload waiting for its commit.
@@ -48,6 +49,8 @@ pub struct IngestConfig {
     pub max_queued: usize,
     /// Threads merging one batch.
     pub merge_workers: usize,
+    /// Most decoded tiles kept in memory between batches (None: no bound).
+    pub max_tiles: Option<usize>,
 }
 
 /// The wait a refused upload is told to take before it retries, milliseconds (about the
@@ -59,6 +62,7 @@ impl Ingest {
     /// A commit whose outcome is unknown raises `fatal` (the server stops).
     pub fn start(
         store: Store,
+        registry: Arc<Registry>,
         metrics: Arc<Metrics>,
         merged_seq: Arc<AtomicU64>,
         config: IngestConfig,
@@ -67,7 +71,7 @@ impl Ingest {
         let (tx, rx) = mpsc::channel(config.max_queued.max(1));
         let (merge_tx, merge_rx) = mpsc::channel(2);
         let committer = tokio::spawn(commit_loop(
-            store,
+            store.clone(),
             metrics.clone(),
             rx,
             merge_tx,
@@ -75,6 +79,8 @@ impl Ingest {
             fatal.clone(),
         ));
         let merger = tokio::spawn(merge_loop(
+            store,
+            registry,
             metrics,
             merged_seq,
             merge_rx,
@@ -200,6 +206,8 @@ fn refuse(metrics: &Metrics, batch: Vec<Job>, error: impl Fn() -> ServerError) {
 }
 
 async fn merge_loop(
+    store: Store,
+    registry: Arc<Registry>,
     metrics: Arc<Metrics>,
     merged_seq: Arc<AtomicU64>,
     mut rx: mpsc::Receiver<(Vec<Job>, Vec<Committed>)>,
@@ -219,6 +227,14 @@ async fn merge_loop(
                     masks: job.masks,
                     seq,
                 });
+            }
+        }
+        if config.max_tiles.is_some() {
+            if let Err(e) = residency::load_for_merge(&store, &items).await {
+                // Committed but not merged: only a restart (replay) merges the batch. Its
+                // uploads are not acknowledged.
+                fatal.raise(format!("loading tiles for a merge failed: {e}"));
+                return;
             }
         }
         let merged =
@@ -251,6 +267,15 @@ async fn merge_loop(
                 .upload_latency
                 .observe(received.elapsed().as_secs_f64());
             let _ = reply.send(Ok(c));
+        }
+        if let Some(max_tiles) = config.max_tiles {
+            match residency::evict(&store, &registry.all(), max_tiles).await {
+                Ok(n) => {
+                    metrics.tiles_evicted.inc_by(n as u64);
+                }
+                // The tiles stay in memory; the next batch tries again.
+                Err(e) => tracing::warn!(error = %e, "tile eviction failed"),
+            }
         }
     }
 }

@@ -17,6 +17,7 @@ pub mod metrics;
 mod picture;
 mod probe;
 mod recovery;
+mod residency;
 mod spawn;
 mod state;
 pub mod store;
@@ -68,6 +69,9 @@ pub struct Config {
     pub drain_timeout: Duration,
     /// Bounds on the connections of each listener.
     pub connections: ConnLimits,
+    /// Most decoded tiles held in memory, in MiB (between merge batches; least recently used
+    /// tiles beyond it are evicted and loaded again when needed). None: no bound.
+    pub tile_memory_mb: Option<u64>,
 }
 
 impl Config {
@@ -86,6 +90,7 @@ impl Config {
             max_maps: 10_000,
             drain_timeout: Duration::from_secs(10),
             connections: ConnLimits::default(),
+            tile_memory_mb: None,
         }
     }
 }
@@ -128,18 +133,21 @@ pub async fn run(
         config.merge_workers
     };
     let store = store::Store::open(&config.db_url, config.disk_reserve_bytes).await?;
-    let registry = Arc::new(recovery::load_all(&store, workers).await?);
+    let max_tiles = config.tile_memory_mb.map(residency::max_tiles);
+    let registry = Arc::new(recovery::load_all(&store, workers, max_tiles).await?);
     let merged_seq = Arc::new(AtomicU64::new(store.max_seq().await?));
     let metrics = Arc::new(metrics::Metrics::default());
     let fatal = fatal::Fatal::default();
     let (ingest, ingest_done) = ingest::Ingest::start(
         store.clone(),
+        registry.clone(),
         metrics.clone(),
         merged_seq.clone(),
         ingest::IngestConfig {
             max_batch: config.max_batch.max(1),
             max_queued: config.max_queued_uploads.max(1),
             merge_workers: workers,
+            max_tiles,
         },
         fatal.clone(),
     );

@@ -58,6 +58,11 @@ enum Command {
         /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
         #[arg(long, default_value_t = 10_000)]
         max_maps: usize,
+        /// Most MiB of decoded tiles held in memory (192 KiB a tile; at least 16 tiles): least
+        /// recently used tiles beyond it are written if changed, dropped, and loaded again
+        /// when needed [default: no bound].
+        #[arg(long)]
+        tile_memory_mb: Option<u64>,
         /// Seconds a new connection has to bring its first complete request.
         #[arg(long, default_value_t = 10.0)]
         handshake_timeout_s: f64,
@@ -108,6 +113,7 @@ async fn serve() -> anyhow::Result<()> {
         drain_timeout_s,
         disk_reserve_mb,
         max_maps,
+        tile_memory_mb,
         handshake_timeout_s,
         idle_timeout_s,
         max_connections,
@@ -137,6 +143,7 @@ async fn serve() -> anyhow::Result<()> {
     config.max_queued_uploads = max_queued_uploads;
     config.max_inflight_uploads = max_inflight_uploads;
     config.compact_upload_log = compact_upload_log;
+    config.tile_memory_mb = tile_memory_mb;
     config.drain_timeout = drain_timeout;
     config.disk_reserve_bytes = disk_reserve_mb.map(|mb| mb.saturating_mul(1 << 20));
     config.max_maps = max_maps;

@@ -59,6 +59,8 @@ pub struct Metrics {
     pub commit_batch_size: Histogram,
     /// Tiles written by checkpoints.
     pub tiles_checkpointed: Counter,
+    /// Tiles dropped from memory under the tile bound.
+    pub tiles_evicted: Counter,
     /// Connections of the gRPC listener.
     pub grpc_connections: Arc<ConnStats>,
     /// Connections of the HTTP listener.
@@ -86,8 +88,10 @@ pub struct StoreGauges {
 pub struct MapGauges {
     /// The map's name.
     pub name: String,
-    /// Tiles held.
+    /// Tiles of the map, in memory and only in the store.
     pub tiles: usize,
+    /// Tiles in memory.
+    pub tiles_in_memory: usize,
     /// Uploads applied.
     pub uploads: u64,
 }
@@ -123,6 +127,7 @@ impl Default for Metrics {
             commit: histogram(&LATENCY_S),
             commit_batch_size: histogram(&BATCH),
             tiles_checkpointed: Counter::default(),
+            tiles_evicted: Counter::default(),
             grpc_connections,
             http_connections,
             scrape,
@@ -139,6 +144,11 @@ impl Default for Metrics {
             "hrmap_tiles_checkpointed",
             "Tiles written to the database by checkpoints.",
             m.tiles_checkpointed.clone(),
+        );
+        r.register(
+            "hrmap_tiles_evicted",
+            "Tiles dropped from memory under --tile-memory-mb (written first when changed).",
+            m.tiles_evicted.clone(),
         );
         r.register(
             "hrmap_upload_latency_seconds",
@@ -222,8 +232,13 @@ impl Collector for ScrapeValues {
         for (name, help, pick) in [
             (
                 "hrmap_tiles",
-                "Tiles held per map.",
+                "Tiles per map (in memory and only in the store).",
                 (|m: &MapGauges| m.tiles as u64) as fn(&_) -> u64,
+            ),
+            (
+                "hrmap_tiles_in_memory",
+                "Decoded tiles held in memory per map.",
+                |m| m.tiles_in_memory as u64,
             ),
             ("hrmap_map_uploads", "Uploads applied per map.", |m| {
                 m.uploads
@@ -330,6 +345,7 @@ mod tests {
         let city = MapGauges {
             name: "city".into(),
             tiles: 12,
+            tiles_in_memory: 10,
             uploads: 345,
         };
         let text = m.render(vec![city], store);
@@ -342,6 +358,7 @@ mod tests {
             "hrmap_upload_latency_seconds_bucket{le=\"0.005\"} 1",
             "hrmap_upload_latency_seconds_count 1",
             "hrmap_tiles{map=\"city\"} 12",
+            "hrmap_tiles_in_memory{map=\"city\"} 10",
             "hrmap_map_uploads{map=\"city\"} 345",
             "hrmap_disk_free_bytes 1073741824",
             "hrmap_store_failing 1",

@@ -1,5 +1,6 @@
-//! Start-up: load every map's checkpointed tiles and replay the uploads committed after its
-//! checkpoint, so the map in memory is exactly the one the commit order defines. A map whose
+//! Start-up: load every map's checkpointed tiles (under a tile bound, only their keys: the
+//! tiles load when needed) and replay the uploads committed after its checkpoint, so the map
+//! in memory is exactly the one the commit order defines. A map whose
 //! stored rows do not decode is quarantined (reported and served as unavailable); the other
 //! maps are served.
 
@@ -9,23 +10,28 @@ use hrmap_core::{decode_raster_payload, PixelMasks, Tile};
 
 use crate::error::{Result, ServerError};
 use crate::merge::{merge_batch, MergeItem};
+use crate::residency;
 use crate::state::{MapState, Registry, TileCell, TileTable};
 use crate::store::{MapRow, Store};
 
 /// Uploads replayed per merge batch.
 const REPLAY_BATCH: usize = 1024;
 
-/// Loads one map; returns it and how many uploads were replayed.
+/// Loads one map; returns it and how many uploads were replayed. Under a tile bound
+/// (`max_tiles`) its tiles stay in the store until a replayed upload or a request needs them.
 pub async fn load_map(
     store: &Store,
     row: &MapRow,
     workers: usize,
+    max_tiles: Option<usize>,
 ) -> Result<(Arc<MapState>, usize)> {
     let mut tiles = TileTable::new();
-    for (key, version, zstd) in store.load_tiles(row.id).await? {
-        let tile = Tile::decode_zstd(&zstd)
-            .map_err(|e| ServerError::Corrupt(format!("map '{}' tile {key}: {e}", row.name)))?;
-        tiles.insert(key, Arc::new(TileCell::stored(tile, version, zstd)));
+    if max_tiles.is_none() {
+        for (key, version, zstd) in store.load_tiles(row.id).await? {
+            let tile = Tile::decode_zstd(&zstd)
+                .map_err(|e| ServerError::Corrupt(format!("map '{}' tile {key}: {e}", row.name)))?;
+            tiles.insert(key, Arc::new(TileCell::stored(tile, version, zstd)));
+        }
     }
     let map = Arc::new(MapState::new(
         row.id,
@@ -35,6 +41,9 @@ pub async fn load_map(
         0,
         0,
     ));
+    if max_tiles.is_some() {
+        map.set_cold(store.tile_keys(row.id).await?);
+    }
     let pending = store.uploads_after(row.id, row.checkpoint_seq).await?;
     let replayed = pending.len();
     for chunk in pending.chunks(REPLAY_BATCH) {
@@ -51,10 +60,16 @@ pub async fn load_map(
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        if max_tiles.is_some() {
+            residency::load_for_merge(store, &items).await?;
+        }
         // On the blocking pool: start-up works on any runtime (a current-thread one too).
         tokio::task::spawn_blocking(move || merge_batch(&mut items, workers))
             .await
             .map_err(|e| ServerError::Serve(format!("replay merge failed: {e}")))?;
+        if let Some(max) = max_tiles {
+            residency::evict(store, std::slice::from_ref(&map), max).await?;
+        }
     }
     let counts = store.map_counts(row.id).await?;
     map.set_counts(counts.uploads, counts.last_seq);
@@ -65,7 +80,7 @@ pub async fn load_map(
 
 /// Loads every map into a registry; maps whose rows do not decode are quarantined. Database
 /// errors (not decoding errors) fail the start.
-pub async fn load_all(store: &Store, workers: usize) -> Result<Registry> {
+pub async fn load_all(store: &Store, workers: usize, max_tiles: Option<usize>) -> Result<Registry> {
     let registry = Registry::default();
     for row in store.list_maps().await? {
         let row = match row {
@@ -75,7 +90,7 @@ pub async fn load_all(store: &Store, workers: usize) -> Result<Registry> {
                 continue;
             }
         };
-        match load_map(store, &row, workers).await {
+        match load_map(store, &row, workers, max_tiles).await {
             Ok((map, replayed)) => {
                 tracing::info!(
                     map = %row.name,
@@ -85,6 +100,9 @@ pub async fn load_all(store: &Store, workers: usize) -> Result<Registry> {
                     "map loaded"
                 );
                 registry.insert(map);
+                if let Some(max) = max_tiles {
+                    residency::evict(store, &registry.all(), max).await?;
+                }
             }
             Err(ServerError::Corrupt(reason)) => quarantine(&registry, row.name, reason),
             Err(ServerError::Core(e)) => quarantine(&registry, row.name, e.to_string()),

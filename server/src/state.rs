@@ -1,6 +1,7 @@
 //! In-memory state: the maps by name (and the quarantined ones, with why), each map's tiles
 //! (updated in place by the merger under a per-tile lock; readers lock a tile only to copy or
-//! compress it) and the tiles changed since the last checkpoint.
+//! compress it), the keys of its tiles that are only in the store (evicted under a tile memory
+//! bound, see `residency`) and the tiles changed since the last checkpoint.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::AtomicBool;
@@ -30,7 +31,12 @@ pub struct TileCell {
     data: RwLock<TileData>,
     zstd: Mutex<Option<(u64, Bytes)>>,
     persisted: AtomicU64,
+    /// When the tile was last used ([`CLOCK`]): the eviction order.
+    last_used: AtomicU64,
 }
+
+/// A counter of tile uses, for least-recently-used eviction.
+static CLOCK: AtomicU64 = AtomicU64::new(0);
 
 impl TileCell {
     fn new(tile: Tile, version: u64, zstd: Option<Vec<u8>>, persisted: u64) -> Self {
@@ -38,7 +44,19 @@ impl TileCell {
             data: RwLock::new(TileData { tile, version }),
             zstd: Mutex::new(zstd.map(|z| (version, Bytes::from(z)))),
             persisted: AtomicU64::new(persisted),
+            last_used: AtomicU64::new(CLOCK.fetch_add(1, Ordering::Relaxed)),
         }
+    }
+
+    /// Records a use of the tile.
+    pub fn touch(&self) {
+        self.last_used
+            .store(CLOCK.fetch_add(1, Ordering::Relaxed), Ordering::Relaxed);
+    }
+
+    /// When the tile was last used (larger is more recent).
+    pub fn last_used(&self) -> u64 {
+        self.last_used.load(Ordering::Relaxed)
     }
 
     /// A tile loaded from the database (already compressed and stored).
@@ -101,6 +119,8 @@ pub struct MapState {
     /// The policy compiled for the merge kernel.
     pub lut: MergeLut,
     tiles: RwLock<TileTable>,
+    /// Tiles in the store that are not in memory (evicted, or not loaded yet).
+    cold: Mutex<HashSet<TileKey>>,
     /// Tiles merged into since the checkpoint last took them.
     dirty: Mutex<HashSet<TileKey>>,
     uploads: AtomicU64,
@@ -129,6 +149,7 @@ impl MapState {
             lut: policy.lut(),
             policy,
             tiles: RwLock::new(tiles),
+            cold: Mutex::new(HashSet::new()),
             dirty: Mutex::new(HashSet::new()),
             uploads: AtomicU64::new(uploads),
             last_seq: AtomicU64::new(last_seq),
@@ -196,16 +217,25 @@ impl MapState {
         self.tiles.read().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// A tile, when it exists.
+    /// A tile in memory, when it is.
     pub fn tile(&self, key: TileKey) -> Option<Arc<TileCell>> {
-        self.table().get(&key).cloned()
+        let cell = self.table().get(&key).cloned();
+        if let Some(c) = &cell {
+            c.touch();
+        }
+        cell
     }
 
-    /// A tile, created at the initial value when absent (for the merger).
+    /// A tile, created at the initial value when absent (for the merger, which has loaded the
+    /// cold tiles it needs first: `residency::load_for_merge`).
     pub fn tile_or_insert(&self, key: TileKey) -> Arc<TileCell> {
         if let Some(cell) = self.tile(key) {
             return cell;
         }
+        debug_assert!(
+            !self.is_cold(key),
+            "tile {key} is in the store: load it before merging into it"
+        );
         let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
         table
             .entry(key)
@@ -228,6 +258,57 @@ impl MapState {
         }
     }
 
+    fn cold_set(&self) -> std::sync::MutexGuard<'_, HashSet<TileKey>> {
+        self.cold.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Whether tile `key` is in the store and not in memory.
+    pub fn is_cold(&self, key: TileKey) -> bool {
+        self.cold_set().contains(&key)
+    }
+
+    /// Records tiles that are in the store and not in memory (at start, under a bound).
+    pub fn set_cold(&self, keys: impl IntoIterator<Item = TileKey>) {
+        self.cold_set().extend(keys);
+    }
+
+    /// Which of `keys` are in the store and not in memory.
+    pub fn cold_keys(&self, keys: &[TileKey]) -> Vec<TileKey> {
+        let cold = self.cold_set();
+        keys.iter().copied().filter(|k| cold.contains(k)).collect()
+    }
+
+    /// Puts a tile loaded from the store back in memory (unless it is there already).
+    pub fn insert_loaded(&self, key: TileKey, cell: TileCell) {
+        let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
+        table.entry(key).or_insert_with(|| Arc::new(cell));
+        self.cold_set().remove(&key);
+    }
+
+    /// Drops tile `key` from memory if it is still `cell` and its version is stored; the key
+    /// is recorded as cold first, so a reader that misses it in memory finds it in the store.
+    /// Returns whether it was dropped.
+    pub fn evict(&self, key: TileKey, cell: &Arc<TileCell>) -> bool {
+        let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
+        let same = table.get(&key).is_some_and(|c| Arc::ptr_eq(c, cell));
+        if !same || cell.is_dirty() || cell.version() == 0 {
+            return false;
+        }
+        self.cold_set().insert(key);
+        table.remove(&key);
+        true
+    }
+
+    /// The tiles in memory.
+    pub fn resident(&self) -> Vec<(TileKey, Arc<TileCell>)> {
+        self.table().iter().map(|(k, c)| (*k, c.clone())).collect()
+    }
+
+    /// Number of tiles in memory.
+    pub fn resident_count(&self) -> usize {
+        self.table().len()
+    }
+
     /// Counts uploads merged (and queues the map: its checkpoint can advance).
     pub fn count_uploads(self: &Arc<Self>, uploads: u64, last_seq: u64) {
         self.uploads.fetch_add(uploads, Ordering::Relaxed);
@@ -235,11 +316,16 @@ impl MapState {
         self.enqueue();
     }
 
-    /// The cells of `keys` that exist.
+    /// The cells of `keys` that are in memory.
     pub fn cells(&self, keys: impl IntoIterator<Item = TileKey>) -> Vec<(TileKey, Arc<TileCell>)> {
         let table = self.table();
         keys.into_iter()
-            .filter_map(|k| table.get(&k).map(|c| (k, c.clone())))
+            .filter_map(|k| {
+                table.get(&k).map(|c| {
+                    c.touch();
+                    (k, c.clone())
+                })
+            })
             .collect()
     }
 
@@ -253,9 +339,15 @@ impl MapState {
         self.last_seq.load(Ordering::Acquire)
     }
 
-    /// Number of tiles in memory.
+    /// Number of tiles of the map, in memory and only in the store.
     pub fn tile_count(&self) -> usize {
-        self.table().len()
+        let table = self.table();
+        table.len()
+            + self
+                .cold_set()
+                .iter()
+                .filter(|k| !table.contains_key(k))
+                .count()
     }
 
     /// Sets the counters (after recovery, from the database).

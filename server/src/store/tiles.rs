@@ -7,6 +7,12 @@ use sqlx::Row;
 use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
+/// Column `i` of a tile row as a tile coordinate.
+fn tile_coord(row: &sqlx::sqlite::SqliteRow, i: usize, name: &str) -> Result<i32> {
+    i32::try_from(row.try_get::<i64, _>(i)?)
+        .map_err(|_| ServerError::Corrupt(format!("tile {name} out of range")))
+}
+
 impl Store {
     /// The stored tiles of a map: `(key, version, zstd planes)`.
     pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
@@ -16,10 +22,7 @@ impl Store {
             .await?;
         rows.iter()
             .map(|row| {
-                let coord = |i: usize, name: &str| -> Result<i32> {
-                    i32::try_from(row.try_get::<i64, _>(i)?)
-                        .map_err(|_| ServerError::Corrupt(format!("tile {name} out of range")))
-                };
+                let coord = |i: usize, name: &str| tile_coord(row, i, name);
                 let version = row.try_get::<i64, _>(2)?;
                 let version = u64::try_from(version)
                     .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
@@ -30,6 +33,49 @@ impl Store {
                 ))
             })
             .collect()
+    }
+
+    /// The keys of a map's stored tiles (without their planes).
+    pub async fn tile_keys(&self, map_id: i64) -> Result<Vec<TileKey>> {
+        let rows = sqlx::query("SELECT tx, ty FROM tiles WHERE map_id = ?")
+            .bind(map_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter()
+            .map(|row| {
+                Ok(TileKey::new(
+                    tile_coord(row, 0, "tx")?,
+                    tile_coord(row, 1, "ty")?,
+                ))
+            })
+            .collect()
+    }
+
+    /// The stored tiles among `keys`: `(key, version, zstd planes)` (absent ones are left out).
+    pub async fn load_tiles_at(
+        &self,
+        map_id: i64,
+        keys: &[TileKey],
+    ) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
+        let mut out = Vec::with_capacity(keys.len());
+        let mut conn = self.pool.acquire().await?;
+        for &key in keys {
+            let row = sqlx::query(
+                "SELECT version, data FROM tiles WHERE map_id = ? AND tx = ? AND ty = ?",
+            )
+            .bind(map_id)
+            .bind(key.tx)
+            .bind(key.ty)
+            .fetch_optional(&mut *conn)
+            .await?;
+            if let Some(row) = row {
+                let version = row.try_get::<i64, _>(0)?;
+                let version = u64::try_from(version)
+                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
+                out.push((key, version, row.try_get::<Vec<u8>, _>(1)?));
+            }
+        }
+        Ok(out)
     }
 
     /// Writes tiles (each only if newer than the stored version), in one transaction.

@@ -1,0 +1,152 @@
+//! A bounded tile memory (`Config::tile_memory_mb`) against a real in-process server and a real
+//! SQLite file: uploads spread over far more tiles than the bound holds are acknowledged, the
+//! tiles in memory stay within the bound, and every tile, read or merged into after it was
+//! evicted, equals an unbounded in-memory reference built from the same uploads in commit
+//! order; after a restart under the same bound (tiles loaded lazily) too.
+
+mod common;
+
+use common::{http_get, start_with};
+use hrmap_client::{MapConnection, TileSelector, Upload};
+use hrmap_core::{LocalRaster, Policy, Pose2, Tile, TileKey, TileMap};
+
+/// A raster with a few lines, different per upload.
+fn raster(n: u64) -> LocalRaster {
+    let mut r = LocalRaster::zeros();
+    for k in 0..3 {
+        let c = ((n * 13 + k as u64 * 29) % 97) as usize;
+        for row in 0..200 {
+            r.set(k, row, c, 1);
+            r.set(k, row, (c + 1) % 100, 1);
+        }
+    }
+    r
+}
+
+/// Uploads `poses` (ids from `first`) and applies each to `reference` with its acknowledged seq.
+async fn upload_all(
+    conn: &mut MapConnection,
+    reference: &mut TileMap,
+    poses: &[Pose2],
+    first: u64,
+) {
+    assert!(!poses.is_empty());
+    for (n, pose) in poses.iter().enumerate() {
+        let n = first + n as u64;
+        let r = raster(n);
+        let id = format!("u{n}");
+        let ack = conn
+            .upload(
+                &Upload {
+                    map: "m",
+                    vehicle_id: "v",
+                    upload_id: &id,
+                    timestamp_ns: n as i64,
+                    pose: *pose,
+                    raster: &r,
+                },
+                true,
+            )
+            .await
+            .unwrap();
+        assert!(!ack.duplicate);
+        reference.apply_upload(pose, &r.pixel_masks(), ack.seq);
+    }
+}
+
+/// Every tile of the reference read back from the server, planes and version.
+async fn assert_tiles_equal(conn: &mut MapConnection, reference: &TileMap) {
+    let keys: Vec<TileKey> = reference.iter().map(|(k, _, _)| k).collect();
+    assert!(keys.len() > 40, "the uploads touch {} tiles", keys.len());
+    for chunk in keys.chunks(64) {
+        let reply = conn
+            .get_tiles("m", &TileSelector::Keys(chunk.to_vec()), &[])
+            .await
+            .unwrap();
+        assert_eq!(reply.tiles.len(), chunk.len());
+        for (key, version, zstd) in &reply.tiles {
+            let tile = Tile::decode_zstd(zstd).unwrap();
+            let (_, want, want_version) = reference.iter().find(|(k, _, _)| k == key).unwrap();
+            assert_eq!(*version, want_version, "version of tile {key}");
+            assert!(tile.as_bytes() == want.as_bytes(), "planes of tile {key}");
+        }
+    }
+    // A region across evicted and resident tiles.
+    let (i0, j0) = (keys[0].i0() - 300, keys[0].j0() - 100);
+    let got = conn.get_region("m", i0, j0, 1200, 500).await.unwrap();
+    assert!(
+        got == reference.region(i0, j0, 1200, 500).unwrap(),
+        "region"
+    );
+}
+
+/// The value of metric `name` for map `m` in the server's /metrics.
+async fn metric(http: std::net::SocketAddr, name: &str) -> u64 {
+    let (status, body) = http_get(http, "/metrics").await;
+    assert_eq!(status, 200);
+    let prefix = format!("{name}{{map=\"m\"}} ");
+    body.lines()
+        .find_map(|l| l.strip_prefix(&prefix))
+        .unwrap_or_else(|| panic!("{name} in {body}"))
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart() {
+    // 16 tiles (the least a bound keeps); the drive below covers about 100.
+    let bound = |c: &mut hrmap_server::Config| {
+        c.tile_memory_mb = Some(1);
+        c.checkpoint_interval = std::time::Duration::from_millis(200);
+    };
+    let server = start_with(bound).await;
+    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut reference = TileMap::new(Policy::paper());
+    // Out along a road 4 km long and back along the same road, 20 m to the side: the way back
+    // merges into tiles evicted on the way out.
+    let out: Vec<Pose2> = (0..200)
+        .map(|n| Pose2::new(n as f64 * 20.0, 5.0, 0.05).unwrap())
+        .collect();
+    let back: Vec<Pose2> = (0..200)
+        .map(|n| Pose2::new(4000.0 - n as f64 * 20.0, 25.0, 3.1).unwrap())
+        .collect();
+    upload_all(&mut conn, &mut reference, &out, 0).await;
+    assert!(metric(server.http, "hrmap_tiles_in_memory").await <= 16);
+    upload_all(&mut conn, &mut reference, &back, 1000).await;
+    let in_memory = metric(server.http, "hrmap_tiles_in_memory").await;
+    assert!((1..=16).contains(&in_memory), "{in_memory} tiles in memory");
+    assert_eq!(
+        metric(server.http, "hrmap_tiles").await,
+        reference.len() as u64
+    );
+    assert_tiles_equal(&mut conn, &reference).await;
+    let (_, body) = http_get(server.http, "/metrics").await;
+    let evicted: u64 = body
+        .lines()
+        .find_map(|l| l.strip_prefix("hrmap_tiles_evicted_total "))
+        .expect("hrmap_tiles_evicted_total")
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(evicted > 50, "{evicted} tiles evicted");
+
+    // Restart on the same file under the same bound: tiles load when needed.
+    let dir = server.dir;
+    server.server.stop().await.unwrap();
+    let db = format!("sqlite://{}", dir.path().join("api.db").display());
+    let mut config = hrmap_server::Config::new(db);
+    bound(&mut config);
+    let server = hrmap_server::spawn(config).await.unwrap();
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    assert!(metric(server.http, "hrmap_tiles_in_memory").await <= 16);
+    assert_tiles_equal(&mut conn, &reference).await;
+    // And merging into tiles that were only in the store.
+    let again: Vec<Pose2> = (0..60)
+        .map(|n| Pose2::new(n as f64 * 60.0, 15.0, -0.4).unwrap())
+        .collect();
+    upload_all(&mut conn, &mut reference, &again, 2000).await;
+    assert_tiles_equal(&mut conn, &reference).await;
+    server.stop().await.unwrap();
+}
