@@ -147,6 +147,9 @@ pub struct ReadPlanes {
 /// (down to 7/8 of it), writing first those changed since they were stored; returns how many
 /// were evicted. Runs between merges (the merger is the only writer of tiles).
 pub async fn evict(store: &Store, maps: &[Arc<MapState>], max_tiles: usize) -> Result<usize> {
+    if maps.iter().map(|m| m.resident_count()).sum::<usize>() <= max_tiles {
+        return Ok(0);
+    }
     let mut resident: Vec<(u64, usize, TileKey, Arc<TileCell>)> = Vec::new();
     for (m, map) in maps.iter().enumerate() {
         for (key, cell) in map.resident() {
