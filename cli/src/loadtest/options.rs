@@ -44,6 +44,9 @@ pub struct LoadtestOptions {
     pub warmup: Duration,
     /// Side of the street grid the vehicles drive, metres.
     pub area_m: f64,
+    /// Distinct routes (each rasterized once at start; vehicles share them, from different
+    /// offsets): more routes cover more of the area.
+    pub routes: usize,
     /// Tile fetches per upload (`GetTiles` at the upload's pose, as a real client fetches its
     /// priors; fractions are drawn).
     pub reads_per_upload: f64,
@@ -65,6 +68,9 @@ pub struct LoadtestOptions {
     pub seed: u64,
 }
 
+/// Most routes a run generates (rasterizing them takes about 40 ms each at start).
+pub const MAX_ROUTES: usize = 4096;
+
 impl Default for LoadtestOptions {
     fn default() -> Self {
         Self {
@@ -75,6 +81,7 @@ impl Default for LoadtestOptions {
             duration: Duration::from_secs(10),
             warmup: Duration::from_secs(1),
             area_m: 2000.0,
+            routes: 32,
             reads_per_upload: 0.0,
             mode: Mode::Open,
             verify: false,
@@ -121,6 +128,12 @@ impl LoadtestOptions {
         }
         if !(self.area_m.is_finite() && (100.0..=1e6).contains(&self.area_m)) {
             return bad(format!("--area-m {} is outside [100, 1e6]", self.area_m));
+        }
+        if !(1..=MAX_ROUTES).contains(&self.routes) {
+            return bad(format!(
+                "--routes {} is outside 1..={MAX_ROUTES}",
+                self.routes
+            ));
         }
         if self.connections_per_server == 0 || self.max_in_flight == 0 {
             return bad("connections and in-flight bounds must be at least 1".into());

@@ -23,8 +23,6 @@ use crate::progress::Progress;
 
 /// Poses per route; vehicles share routes (`vehicle mod routes`) from different offsets.
 const ROUTE_FRAMES: usize = 200;
-/// Most distinct routes generated (each rasterized once at start).
-const MAX_ROUTES: usize = 32;
 /// Longest wait for one answer.
 const ATTEMPT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the uploads not acknowledged during the run are sent again, at most.
@@ -272,7 +270,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     let grid = StreetGrid::new(options.area_m, 100.0)?;
     let routes = routes(
         &grid,
-        options.vehicles.min(MAX_ROUTES),
+        options.vehicles.min(options.routes),
         ROUTE_FRAMES,
         options.seed,
     )?;

@@ -26,6 +26,10 @@ pub struct LoadtestArgs {
     /// Side of the street grid the vehicles drive, metres.
     #[arg(long, default_value_t = 2000.0, allow_negative_numbers = true)]
     pub area_m: f64,
+    /// Distinct routes the vehicles share (each rasterized once at start, about 40 ms; more
+    /// routes cover more of the area), at most 4096.
+    #[arg(long, default_value_t = 32)]
+    pub routes: usize,
     /// Seconds at the start left out of the figures (still loss-checked).
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub warmup_s: f64,
@@ -77,6 +81,7 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         duration: seconds("duration-s", args.duration_s)?,
         warmup: seconds("warmup-s", args.warmup_s)?,
         area_m: args.area_m,
+        routes: args.routes,
         reads_per_upload: args.reads_per_upload,
         mode,
         verify: args.verify,
