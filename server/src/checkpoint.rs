@@ -6,12 +6,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use hrmap_core::TileKey;
+use hrmap_proto::Bytes;
 use tokio::sync::watch;
 
 use crate::error::Result;
 use crate::fatal::Fatal;
 use crate::metrics::Metrics;
-use crate::state::{MapState, Registry};
+use crate::state::{MapState, Registry, TileCell};
 use crate::store::Store;
 
 /// Tiles per checkpoint transaction: small, so upload commits interleave with a checkpoint
@@ -59,6 +60,34 @@ pub async fn checkpoint_all(
     Ok(written)
 }
 
+/// Tiles compressed at their current versions: `(key, version, zstd planes, cell)`.
+pub type EncodedTiles = Vec<(TileKey, u64, Bytes, Arc<TileCell>)>;
+
+/// Compresses `cells` at their current versions (blocking work; each once per version).
+pub fn encode_cells(cells: Vec<(TileKey, Arc<TileCell>)>) -> EncodedTiles {
+    cells
+        .into_iter()
+        .map(|(key, cell)| {
+            let (version, zstd) = cell.zstd();
+            (key, version, zstd, cell)
+        })
+        .collect()
+}
+
+/// Writes encoded tiles of map `map_id` in one transaction, then records each version as
+/// stored (checkpoints, and evictions under a tile bound).
+pub async fn write_encoded(store: &Store, map_id: i64, encoded: &EncodedTiles) -> Result<()> {
+    let rows: Vec<_> = encoded
+        .iter()
+        .map(|(k, v, z, _)| (*k, *v, z.clone()))
+        .collect();
+    store.write_tiles(map_id, &rows).await?;
+    for (_, version, _, cell) in encoded {
+        cell.mark_persisted(*version);
+    }
+    Ok(())
+}
+
 /// One map's checkpoint; returns the tiles written.
 async fn checkpoint_map(
     store: &Store,
@@ -76,29 +105,14 @@ async fn checkpoint_map(
     let mut written = 0;
     for (n, chunk) in cells.chunks(TILES_PER_TRANSACTION).enumerate() {
         let chunk_cells = chunk.to_vec();
-        let encoded = tokio::task::spawn_blocking(move || {
-            chunk_cells
-                .into_iter()
-                .map(|(key, cell)| {
-                    let (version, zstd) = cell.zstd();
-                    (key, version, zstd, cell)
-                })
-                .collect::<Vec<_>>()
-        })
-        .await
-        .expect("tile encoding panicked");
-        let rows: Vec<_> = encoded
-            .iter()
-            .map(|(k, v, z, _)| (*k, *v, z.clone()))
-            .collect();
-        if let Err(e) = store.write_tiles(map.id, &rows).await {
+        let encoded = tokio::task::spawn_blocking(move || encode_cells(chunk_cells))
+            .await
+            .expect("tile encoding panicked");
+        if let Err(e) = write_encoded(store, map.id, &encoded).await {
             map.restore_dirty(cells[n * TILES_PER_TRANSACTION..].iter().map(|(k, _)| *k));
             return Err(e);
         }
-        for (_, version, _, cell) in &encoded {
-            cell.mark_persisted(*version);
-        }
-        written += rows.len();
+        written += encoded.len();
     }
     if advance {
         store.advance_checkpoint(map.id, watermark).await?;

@@ -11,6 +11,7 @@ use std::sync::Arc;
 use hrmap_core::{footprint_tiles, Tile, TileKey, TILE_BYTES};
 use hrmap_proto::Bytes;
 
+use crate::checkpoint::{encode_cells, write_encoded};
 use crate::error::{Result, ServerError};
 use crate::merge::MergeItem;
 use crate::state::{MapState, TileCell};
@@ -170,25 +171,10 @@ pub async fn evict(store: &Store, maps: &[Arc<MapState>], max_tiles: usize) -> R
         }
     }
     for (m, cells) in dirty {
-        let encoded = tokio::task::spawn_blocking(move || {
-            cells
-                .into_iter()
-                .map(|(key, cell)| {
-                    let (version, zstd) = cell.zstd();
-                    (key, version, zstd, cell)
-                })
-                .collect::<Vec<_>>()
-        })
-        .await
-        .map_err(|e| ServerError::Serve(format!("tile encoding failed: {e}")))?;
-        let rows: Vec<_> = encoded
-            .iter()
-            .map(|(k, v, z, _)| (*k, *v, z.clone()))
-            .collect();
-        store.write_tiles(maps[m].id, &rows).await?;
-        for (_, version, _, cell) in &encoded {
-            cell.mark_persisted(*version);
-        }
+        let encoded = tokio::task::spawn_blocking(move || encode_cells(cells))
+            .await
+            .map_err(|e| ServerError::Serve(format!("tile encoding failed: {e}")))?;
+        write_encoded(store, maps[m].id, &encoded).await?;
     }
     Ok(resident
         .iter()
