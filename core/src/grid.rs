@@ -61,17 +61,11 @@ pub(crate) fn floor_near(q: f64, near: f64) -> (f64, bool) {
     (f, (frac < near) | (frac > 1.0 - near))
 }
 
-/// An integral f64 with `|f| < 2^51` as an integer, without a saturating cast.
+/// An f64 with `|f| < 2^51` as an integer, without a saturating cast: exact for an integral
+/// `f`, otherwise `f` rounded to the nearest integer (ties to even).
 #[inline(always)]
 pub fn f64_int_bits(f: f64) -> i64 {
     (f + ROUND_MAGIC).to_bits() as i64 - ROUND_MAGIC.to_bits() as i64
-}
-
-/// `v` rounded to the nearest integer (ties to even), for `|v| < 2^51`, without a saturating
-/// cast.
-#[inline(always)]
-pub(crate) fn round_to_i64(v: f64) -> i64 {
-    (v + ROUND_MAGIC).to_bits() as i64 - ROUND_MAGIC.to_bits() as i64
 }
 
 /// `floor(v / 0.3)`, bit-for-bit the value of the division, for `|v| <= 1e8`.

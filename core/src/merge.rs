@@ -1,7 +1,7 @@
 //! The update (paper eqs. 2-3) by inverse mapping: every global pixel whose centre falls in the
 //! local window is updated once per upload and channel from the local value it maps to.
 
-use crate::grid::{floor_near, round_to_i64, INV_RES};
+use crate::grid::{floor_near, INV_RES};
 use crate::{
     f64_int_bits, floor_div_res, ByteOp, MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_COLS,
     LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PLANE, TILE_PX,
@@ -177,8 +177,8 @@ impl TileWindow {
             return None;
         }
         let (i_lo, i_hi) = (self.i_lo - self.ti0, self.i_hi - self.ti0);
-        let ia = i_lo.max(round_to_i64(max_f64(lo, -4.0)) - 2);
-        let ib = i_hi.min(round_to_i64(min_f64(hi, 260.0)) + 2);
+        let ia = i_lo.max(f64_int_bits(max_f64(lo, -4.0)) - 2);
+        let ib = i_hi.min(f64_int_bits(min_f64(hi, 260.0)) + 2);
         (ia <= ib).then(|| (self.row_dy(j), ia + self.ti0, ib + self.ti0))
     }
 

@@ -16,7 +16,7 @@
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
-use crate::grid::round_to_i64;
+use crate::f64_int_bits;
 use crate::merge::TileWindow;
 use crate::policy::ShuffleTables;
 use crate::{MergeLut, PixelMasks, Pose2, Tile, TileKey, LOCAL_ROWS, TILE_PLANE};
@@ -118,7 +118,7 @@ unsafe fn plan_rows(
     let (qr_t, qc_t) = win.q_at(ti0, win.j_lo);
     // The tile's corner is within 600 pixels of the ego: far inside the plans' range.
     debug_assert!(qr_t.abs() < 2000.0 && qc_t.abs() < 2000.0);
-    let plan = |q: f64| round_to_i64(q * ONE_PLAN);
+    let plan = |q: f64| f64_int_bits(q * ONE_PLAN);
     let (qr_t, qc_t) = (
         plan(qr_t + PAD_ROWS_F) + BIAS_PLAN,
         plan(qc_t + PAD_COLS_F) + BIAS_PLAN,
@@ -185,8 +185,8 @@ unsafe fn merge_rows<const ADD_SUB_ONLY: bool>(
     let mut buf_a = RowMasks([0; ROW + BLOCK]);
     let mut buf_b = RowMasks([0; ROW + BLOCK]);
     let (mut cur, mut prev) = (&mut buf_a, &mut buf_b);
-    let step_r = round_to_i64(-win.c * ONE_FIX) as i32;
-    let step_c = round_to_i64(win.s * ONE_FIX) as i32;
+    let step_r = f64_int_bits(-win.c * ONE_FIX) as i32;
+    let step_c = f64_int_bits(win.s * ONE_FIX) as i32;
     let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     let lane_r = _mm256_mullo_epi32(lanes, _mm256_set1_epi32(step_r));
     let lane_c = _mm256_mullo_epi32(lanes, _mm256_set1_epi32(step_c));
