@@ -13,6 +13,12 @@ fn tile_coord(row: &sqlx::sqlite::SqliteRow, i: usize, name: &str) -> Result<i32
         .map_err(|_| ServerError::Corrupt(format!("tile {name} out of range")))
 }
 
+/// Column `i` of a tile row as a tile version.
+fn tile_version(row: &sqlx::sqlite::SqliteRow, i: usize) -> Result<u64> {
+    let version = row.try_get::<i64, _>(i)?;
+    u64::try_from(version).map_err(|_| ServerError::Corrupt(format!("tile version {version}")))
+}
+
 impl Store {
     /// The stored tiles of a map: `(key, version, zstd planes)`.
     pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
@@ -23,12 +29,9 @@ impl Store {
         rows.iter()
             .map(|row| {
                 let coord = |i: usize, name: &str| tile_coord(row, i, name);
-                let version = row.try_get::<i64, _>(2)?;
-                let version = u64::try_from(version)
-                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
                 Ok((
                     TileKey::new(coord(0, "tx")?, coord(1, "ty")?),
-                    version,
+                    tile_version(row, 2)?,
                     row.try_get::<Vec<u8>, _>(3)?,
                 ))
             })
@@ -69,10 +72,7 @@ impl Store {
             .fetch_optional(&mut *conn)
             .await?;
             if let Some(row) = row {
-                let version = row.try_get::<i64, _>(0)?;
-                let version = u64::try_from(version)
-                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
-                out.push((key, version, row.try_get::<Vec<u8>, _>(1)?));
+                out.push((key, tile_version(&row, 0)?, row.try_get::<Vec<u8>, _>(1)?));
             }
         }
         Ok(out)
