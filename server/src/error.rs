@@ -35,6 +35,11 @@ pub enum ServerError {
     /// the server stops, so that a restart replays exactly what is on disk.
     #[error("commit outcome unknown, the server stops: {0}")]
     CommitUnknown(String),
+    /// A `COMMIT` whose outcome is unknown (the connection to PostgreSQL broke before it
+    /// answered); the server finds out once the database answers again and merges the upload
+    /// if it was stored. Retrying with the same upload id is safe: it is stored at most once.
+    #[error("commit outcome unknown (the database connection broke); retry with the same upload_id: {0}")]
+    CommitInDoubt(String),
     /// The server stopped on a fatal condition (a commit of unknown outcome, a dead pipeline
     /// task): a restart replays exactly what is on disk.
     #[error("the server stopped: {0}")]
@@ -122,6 +127,7 @@ impl ServerError {
             Self::ShuttingDown
             | Self::CommitFailed(_)
             | Self::CommitUnknown(_)
+            | Self::CommitInDoubt(_)
             | Self::Fatal(_)
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
             Self::DiskReserve(_) | Self::TooManyMaps { .. } | Self::Overloaded { .. } => {

@@ -2,10 +2,17 @@
 //! commit: whatever arrived during the previous fsync forms the next batch), and a merger task
 //! merges each committed batch, in commit order, then acknowledges it. Committing batch N+1
 //! overlaps merging batch N.
+//!
+//! A commit whose outcome is unknown (the connection broke before `COMMIT` answered) is never
+//! acknowledged. On PostgreSQL the committer then asks the database, once it answers again,
+//! which of the batch's uploads are stored, and sends those to the merger (unanswered: their
+//! clients retry and get a duplicate of the stored original), so the map in memory stays the
+//! log's; on SQLite, or when the database does not answer within [`RESOLVE_TIMEOUT`], the
+//! server stops and a restart replays the log.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use hrmap_core::PixelMasks;
 use tokio::sync::{mpsc, oneshot};
@@ -26,6 +33,9 @@ struct Job {
     masks: PixelMasks,
     reply: oneshot::Sender<Result<Committed>>,
     received: Instant,
+    /// Already answered (a commit of unknown outcome, resolved as stored): merged, not
+    /// answered again nor counted.
+    answered: bool,
 }
 
 enum Msg {
@@ -56,6 +66,14 @@ pub struct IngestConfig {
 /// The wait a refused upload is told to take before it retries, milliseconds (about the
 /// time the committer takes to work off a full queue at capacity).
 pub const OVERLOAD_RETRY_AFTER_MS: u64 = 200;
+
+/// How long the pipeline waits for the database to answer again after a commit of unknown
+/// outcome (to resolve it) or a failed tile load (to merge a committed batch) before the
+/// server stops (a restart replays the log).
+pub const RESOLVE_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Time between tries while waiting for the database.
+const RETRY_INTERVAL: Duration = Duration::from_millis(250);
 
 impl Ingest {
     /// Starts the tasks. `merged_seq` is advanced once every upload up to it is merged.
@@ -114,6 +132,7 @@ impl Ingest {
             masks,
             reply,
             received: Instant::now(),
+            answered: false,
         };
         // Admission: a full queue refuses at once, so that past capacity the uploads accepted
         // keep a bounded wait and the refused ones learn it within microseconds.
@@ -144,6 +163,15 @@ async fn commit_loop(
     config: IngestConfig,
     fatal: Fatal,
 ) {
+    // The highest sequence number stored: rows above it after a commit of unknown outcome are
+    // that commit's.
+    let mut last_seq = match store.max_seq().await {
+        Ok(s) => s,
+        Err(e) => {
+            fatal.raise(format!("reading the upload log failed: {e}"));
+            return;
+        }
+    };
     let mut stopping = false;
     while !stopping {
         let Some(first) = rx.recv().await else {
@@ -177,6 +205,7 @@ async fn commit_loop(
         metrics.commit_batch_size.observe(batch.len() as f64);
         match result {
             Ok(committed) => {
+                last_seq = last_seq.max(max_new_seq(&committed).unwrap_or(0));
                 if merge_tx.send((batch, committed)).await.is_err() {
                     break;
                 }
@@ -185,13 +214,119 @@ async fn commit_loop(
                 tracing::error!(error = %e, uploads = batch.len(), "group commit failed; nothing acknowledged");
                 let msg = e.to_string();
                 let unknown = matches!(e, ServerError::CommitUnknown(_));
-                refuse(&metrics, batch, || ServerError::CommitFailed(msg.clone()));
-                if unknown {
+                if !unknown {
+                    refuse(&metrics, batch, || ServerError::CommitFailed(msg.clone()));
+                    continue;
+                }
+                if !store.backend().resolves_unknown_commits() {
                     // The batch may be on disk without being merged: only a restart (replay)
                     // makes the map in memory the map on disk again.
+                    refuse(&metrics, batch, || ServerError::CommitFailed(msg.clone()));
                     fatal.raise(msg);
                     break;
                 }
+                let batch = answer_unavailable(&metrics, batch, &msg);
+                match resolve(&store, batch, last_seq).await {
+                    Ok(Some((stored, committed))) => {
+                        last_seq = last_seq.max(max_new_seq(&committed).unwrap_or(0));
+                        tracing::warn!(
+                            uploads = stored.len(),
+                            "a commit of unknown outcome was stored; merging it"
+                        );
+                        if merge_tx.send((stored, committed)).await.is_err() {
+                            break;
+                        }
+                    }
+                    Ok(None) => tracing::warn!("a commit of unknown outcome stored nothing"),
+                    Err(e) => {
+                        fatal.raise(format!(
+                            "a commit of unknown outcome could not be resolved: {e}"
+                        ));
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The highest sequence number a batch stored.
+fn max_new_seq(committed: &[Committed]) -> Option<u64> {
+    committed
+        .iter()
+        .filter_map(|c| match c {
+            Committed::New(seq) => Some(*seq),
+            _ => None,
+        })
+        .max()
+}
+
+/// Answers every job of a batch UNAVAILABLE (a commit of unknown outcome) and keeps the jobs,
+/// marked answered, for [`resolve`].
+fn answer_unavailable(metrics: &Metrics, batch: Vec<Job>, msg: &str) -> Vec<Job> {
+    batch
+        .into_iter()
+        .map(|mut job| {
+            metrics.upload(UploadResult::Rejected);
+            let (unused, _) = oneshot::channel();
+            let reply = std::mem::replace(&mut job.reply, unused);
+            let _ = reply.send(Err(ServerError::CommitInDoubt(msg.to_owned())));
+            job.answered = true;
+            job
+        })
+        .collect()
+}
+
+/// After a commit of unknown outcome: asks the database (retrying until it answers, at most
+/// [`RESOLVE_TIMEOUT`]) which of the batch's uploads it stored, i.e. which ids now have a row
+/// above `last_seq`. Returns those jobs (first occurrences, in commit order) with their
+/// sequence numbers, or None when the commit stored nothing.
+async fn resolve(
+    store: &Store,
+    batch: Vec<Job>,
+    last_seq: u64,
+) -> Result<Option<(Vec<Job>, Vec<Committed>)>> {
+    let mut seen = std::collections::HashSet::new();
+    let firsts: Vec<Job> = batch
+        .into_iter()
+        .filter(|j| seen.insert((j.row.map_id, j.row.upload_id.clone())))
+        .collect();
+    let keys: Vec<(i64, &str)> = firsts
+        .iter()
+        .map(|j| (j.row.map_id, j.row.upload_id.as_str()))
+        .collect();
+    let seqs = retry_for(RESOLVE_TIMEOUT, || store.stored_seqs(&keys, last_seq)).await?;
+    let mut stored: Vec<(u64, Job)> = firsts
+        .into_iter()
+        .zip(seqs)
+        .filter_map(|(job, seq)| seq.map(|s| (s, job)))
+        .collect();
+    if stored.is_empty() {
+        return Ok(None);
+    }
+    stored.sort_by_key(|(seq, _)| *seq);
+    let committed = stored.iter().map(|(seq, _)| Committed::New(*seq)).collect();
+    Ok(Some((
+        stored.into_iter().map(|(_, j)| j).collect(),
+        committed,
+    )))
+}
+
+/// Runs `f` until it succeeds or `within` has passed (then its last error), every
+/// [`RETRY_INTERVAL`].
+async fn retry_for<T, F, Fut>(within: Duration, mut f: F) -> Result<T>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T>>,
+{
+    let deadline = Instant::now() + within;
+    loop {
+        match f().await {
+            Ok(v) => return Ok(v),
+            Err(e) if Instant::now() >= deadline => return Err(e),
+            Err(e) => {
+                tracing::debug!(error = %e, "waiting for the database");
+                tokio::time::sleep(RETRY_INTERVAL).await;
             }
         }
     }
@@ -219,7 +354,7 @@ async fn merge_loop(
         let mut replies = Vec::with_capacity(batch.len());
         let mut items = Vec::with_capacity(batch.len());
         for (job, c) in batch.into_iter().zip(&committed) {
-            replies.push((job.reply, job.received));
+            replies.push((job.reply, job.received, job.answered));
             if let Committed::New(seq) = *c {
                 items.push(MergeItem {
                     map: job.map,
@@ -230,9 +365,14 @@ async fn merge_loop(
             }
         }
         if config.max_tiles.is_some() {
-            if let Err(e) = residency::load_for_merge(&store, &items).await {
-                // Committed but not merged: only a restart (replay) merges the batch. Its
-                // uploads are not acknowledged.
+            // The batch is committed: wait for the database to load its tiles (it may be
+            // restarting). Past the wait, only a restart (replay) merges the batch; its uploads
+            // are not acknowledged.
+            let loaded = retry_for(RESOLVE_TIMEOUT, || {
+                residency::load_for_merge(&store, &items)
+            })
+            .await;
+            if let Err(e) = loaded {
                 fatal.raise(format!("loading tiles for a merge failed: {e}"));
                 return;
             }
@@ -247,17 +387,13 @@ async fn merge_loop(
             return;
         }
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());
-        if let Some(max) = committed
-            .iter()
-            .filter_map(|c| match c {
-                Committed::New(seq) => Some(*seq),
-                _ => None,
-            })
-            .max()
-        {
+        if let Some(max) = max_new_seq(&committed) {
             merged_seq.fetch_max(max, Ordering::AcqRel);
         }
-        for ((reply, received), c) in replies.into_iter().zip(committed) {
+        for ((reply, received, answered), c) in replies.into_iter().zip(committed) {
+            if answered {
+                continue;
+            }
             metrics.upload(match c {
                 Committed::New(_) => UploadResult::Accepted,
                 Committed::Duplicate(_) => UploadResult::Duplicate,

@@ -1,17 +1,23 @@
-//! The gRPC API against a real in-process server on loopback port 0 and a real SQLite file:
-//! every bad input gets a precise status and changes nothing; uploads are idempotent; tiles
-//! travel only when they changed; health and the HTTP endpoints answer.
+//! The gRPC API against a real in-process server on loopback port 0, on both backends (a real
+//! SQLite file, a fresh PostgreSQL database): every bad input gets a precise status and changes
+//! nothing; uploads are idempotent; tiles travel only when they changed; health and the HTTP
+//! endpoints answer; compaction and the recovery replay keep the map.
 
+#[macro_use]
 mod common;
 
-use common::{assert_status, http_get, ones, request, start, wire_pose};
+use common::{assert_status, http_get, ones, request, start_db, wire_pose, TestDb};
 use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
 use hrmap_core::{Policy, Pose2, PACKED_LEN};
 use hrmap_proto::v1;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_input_gets_a_precise_status_and_changes_nothing() {
-    let server = start().await;
+both_backends!(
+    bad_input_gets_a_precise_status_and_changes_nothing,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn bad_input_gets_a_precise_status_and_changes_nothing(db: TestDb) {
+    let server = start_db(&db, |_| {}).await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();
     conn.create_map("m", &Policy::paper()).await.unwrap();
     let before = conn.get_region("m", -200, -200, 400, 400).await.unwrap();
@@ -203,9 +209,13 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing() {
     server.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn uploads_are_idempotent_and_tiles_travel_only_when_changed() {
-    let server = start().await;
+both_backends!(
+    uploads_are_idempotent_and_tiles_travel_only_when_changed,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn uploads_are_idempotent_and_tiles_travel_only_when_changed(db: TestDb) {
+    let server = start_db(&db, |_| {}).await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();
     conn.create_map("m", &Policy::paper()).await.unwrap();
     let raster = ones();
@@ -263,9 +273,13 @@ async fn uploads_are_idempotent_and_tiles_travel_only_when_changed() {
     server.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn health_and_http_endpoints() {
-    let server = start().await;
+both_backends!(
+    health_and_http_endpoints,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn health_and_http_endpoints(db: TestDb) {
+    let server = start_db(&db, |_| {}).await;
     let channel = tonic::transport::Endpoint::from_shared(server.url.clone())
         .unwrap()
         .connect()
@@ -333,10 +347,13 @@ async fn spawn_reports_why_a_server_cannot_start() {
     assert!(err.to_string().contains("cannot open database"), "{err}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn compacted_upload_log_keeps_the_map_and_idempotency() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = format!("sqlite://{}", dir.path().join("compact.db").display());
+both_backends!(
+    compacted_upload_log_keeps_the_map_and_idempotency,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn compacted_upload_log_keeps_the_map_and_idempotency(test_db: TestDb) {
+    let db = test_db.url().to_owned();
     let raster = ones();
     let poses: Vec<Pose2> = (0..20)
         .map(|n| Pose2::new(n as f64 * 3.0 - 20.0, -5.0, 0.1 * n as f64).unwrap())
@@ -394,13 +411,15 @@ async fn compacted_upload_log_keeps_the_map_and_idempotency() {
     server.stop().await.unwrap();
 }
 
+both_backends!(
+    an_embedded_server_runs_on_a_current_thread_runtime,
+    flavor = "current_thread"
+);
 /// `hrmap_server::spawn` is documented for embedding: it must work on whatever runtime the
 /// embedder has, a current-thread one included (no `block_in_place` on any path: uploads,
 /// tiles, regions, the recovery replay at start).
-#[tokio::test(flavor = "current_thread")]
-async fn an_embedded_server_runs_on_a_current_thread_runtime() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = format!("sqlite://{}", dir.path().join("embed.db").display());
+async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
+    let db = test_db.url().to_owned();
     let raster = ones();
     let pose = Pose2::new(5.0, -3.0, 0.7).unwrap();
     let region = {

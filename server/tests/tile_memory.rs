@@ -4,9 +4,10 @@
 //! evicted, equals an unbounded in-memory reference built from the same uploads in commit
 //! order; after a restart under the same bound (tiles loaded lazily) too.
 
+#[macro_use]
 mod common;
 
-use common::{http_get, start_with};
+use common::{http_get, start_db, TestDb};
 use hrmap_client::{MapConnection, TileSelector, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, Tile, TileKey, TileMap};
 
@@ -93,14 +94,18 @@ async fn metric(http: std::net::SocketAddr, name: &str) -> u64 {
         .unwrap()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart() {
+both_backends!(
+    evicted_tiles_read_and_merge_exactly_and_survive_a_restart,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) {
     // 16 tiles (the least a bound keeps); the drive below covers about 100.
     let bound = |c: &mut hrmap_server::Config| {
         c.tile_memory_mb = Some(1);
         c.checkpoint_interval = std::time::Duration::from_millis(200);
     };
-    let server = start_with(bound).await;
+    let server = start_db(&db, bound).await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();
     conn.create_map("m", &Policy::paper()).await.unwrap();
     let mut reference = TileMap::new(Policy::paper());
@@ -132,11 +137,9 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart() {
         .unwrap();
     assert!(evicted > 50, "{evicted} tiles evicted");
 
-    // Restart on the same file under the same bound: tiles load when needed.
-    let dir = server.dir;
+    // Restart on the same database under the same bound: tiles load when needed.
     server.server.stop().await.unwrap();
-    let db = format!("sqlite://{}", dir.path().join("api.db").display());
-    let mut config = hrmap_server::Config::new(db);
+    let mut config = hrmap_server::Config::new(db.url());
     bound(&mut config);
     let server = hrmap_server::spawn(config).await.unwrap();
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();

@@ -3,9 +3,10 @@
 //! map bound, and a repeated upload id with other content (ALREADY_EXISTS, while the same
 //! content stays an idempotent duplicate). Each refusal names the field and changes nothing.
 
+#[macro_use]
 mod common;
 
-use common::{assert_status, ones, request, start, start_with, wire_pose};
+use common::{assert_status, ones, request, start, start_db, wire_pose, TestDb};
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use hrmap_proto::v1;
@@ -169,9 +170,13 @@ async fn yaw_outside_two_turns_is_invalid() {
     server.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_number_of_maps_is_bounded() {
-    let server = start_with(|c| c.max_maps = 3).await;
+both_backends!(
+    the_number_of_maps_is_bounded,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn the_number_of_maps_is_bounded(db: TestDb) {
+    let server = start_db(&db, |c| c.max_maps = 3).await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();
     for name in ["a", "b", "c"] {
         conn.create_map(name, &Policy::paper()).await.unwrap();
@@ -202,11 +207,15 @@ fn upload<'a>(id: &'a str, pose: Pose2, raster: &'a LocalRaster) -> Upload<'a> {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_repeated_upload_id_with_other_content_is_already_exists() {
+both_backends!(
+    a_repeated_upload_id_with_other_content_is_already_exists,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn a_repeated_upload_id_with_other_content_is_already_exists(db: TestDb) {
     // With compaction, so the stored rasters of the first uploads are gone by the time the
     // repeats arrive: the comparison runs on the kept hash.
-    let server = start_with(|c| {
+    let server = start_db(&db, |c| {
         c.compact_upload_log = true;
         c.checkpoint_interval = std::time::Duration::from_millis(50);
     })
@@ -269,11 +278,13 @@ fn new_upload(map_id: i64, id: &str, x_m: f64, raster: &LocalRaster) -> NewUploa
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn repeats_inside_one_group_commit_are_duplicates_or_conflicts() {
-    let dir = tempfile::tempdir().unwrap();
-    let url = format!("sqlite://{}", dir.path().join("batch.db").display());
-    let store = Store::open(&url, Some(0)).await.unwrap();
+both_backends!(
+    repeats_inside_one_group_commit_are_duplicates_or_conflicts,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn repeats_inside_one_group_commit_are_duplicates_or_conflicts(db: TestDb) {
+    let store = Store::open(db.url(), Some(0)).await.unwrap();
     let map = store.create_map("m", &Policy::paper()).await.unwrap();
     let raster = ones();
     let a = new_upload(map.id, "a", 1.0, &raster);

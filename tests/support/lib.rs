@@ -12,8 +12,10 @@ use std::time::Duration;
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
 mod replay;
+pub mod testdb;
 mod tmpfs;
 pub use replay::{replay, replay_ok, test_data};
+pub use testdb::TestDb;
 pub use tmpfs::Tmpfs;
 
 /// Path of a binary of this workspace, built by `cargo test --workspace`.

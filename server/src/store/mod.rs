@@ -1,33 +1,33 @@
-//! Durable storage through sqlx on SQLite (WAL, `synchronous = FULL`): maps, the upload log
-//! and checkpointed tiles. Schema in `migrations/`, applied at open after an integrity check.
+//! Durable storage through sqlx, on SQLite (WAL, `synchronous = FULL`; the embedded default)
+//! or PostgreSQL: maps, the upload log and checkpointed tiles. Schema in `migrations/sqlite` and
+//! `migrations/postgres`, applied at open (after an integrity check on SQLite). Every query is
+//! written once and runs on both through sqlx's `Any` driver ([`backend`] holds what differs).
 //!
-//! Every write goes through [`WriteTx`]: a connection of its own, `BEGIN IMMEDIATE`, `COMMIT`,
-//! and a connection that failed is closed, never reused. [`StoreHealth`] records whether the
-//! last write committed; [`DiskSpace`] watches the file system against the reserve.
+//! Every write goes through [`WriteTx`]: a connection of its own, `BEGIN`, `COMMIT`, and a
+//! connection that failed is closed, never reused. [`StoreHealth`] records whether the last
+//! write committed; [`DiskSpace`] watches the SQLite file's file system against the reserve.
 
+mod backend;
 mod health;
 mod tiles;
 mod uploads;
 mod write_tx;
 
+use std::path::PathBuf;
 use std::str::FromStr;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
 use hrmap_core::{Policy, PolicyKind, PolicyParams};
-use sqlx::sqlite::{
-    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
-};
+use sqlx::any::AnyRow;
+use sqlx::AnyPool;
 use sqlx::Row;
 
 use crate::error::{Result, ServerError};
 
+pub use backend::Backend;
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
-
-/// Most problems an integrity check lists in its error.
-const INTEGRITY_PROBLEMS_SHOWN: usize = 10;
 
 /// A map as stored.
 #[derive(Debug, Clone)]
@@ -58,57 +58,35 @@ pub struct BadMapRow {
 /// The database.
 #[derive(Clone)]
 pub struct Store {
-    pool: SqlitePool,
+    pool: AnyPool,
+    backend: Backend,
     health: Arc<StoreHealth>,
     disk: Arc<DiskSpace>,
 }
 
 impl Store {
-    /// Opens (creating if missing) the database at `url` (`sqlite://PATH`), checks its integrity
-    /// (`PRAGMA quick_check`) and migrates it. Uploads are refused while the file system has
-    /// fewer than `disk_reserve_bytes` free (None: the default rule of [`DiskSpace`]).
+    /// Opens the database at `url`: `sqlite://PATH` (created if missing, checked with
+    /// `PRAGMA quick_check`) or `postgres://USER@HOST:PORT/DB` (the database must exist), and
+    /// migrates it. Uploads are refused while the SQLite file's file system has fewer than
+    /// `disk_reserve_bytes` free (None: the default rule of [`DiskSpace`]).
     pub async fn open(url: &str, disk_reserve_bytes: Option<u64>) -> Result<Self> {
-        if !url.starts_with("sqlite:") {
-            return Err(ServerError::InvalidArgument(format!(
-                "unsupported database URL '{url}': use sqlite://PATH"
-            )));
-        }
-        let open_err = |reason: String| ServerError::Open {
-            url: url.to_owned(),
-            reason,
+        let backend = Backend::of_url(url)?;
+        let pool = backend::open(url, backend).await?;
+        let file = match backend {
+            Backend::Sqlite => sqlite_file(url),
+            Backend::Postgres => None,
         };
-        let options = SqliteConnectOptions::from_str(url)
-            .map_err(|e| open_err(e.to_string()))?
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Full)
-            .busy_timeout(Duration::from_secs(30))
-            .foreign_keys(true);
-        let file = options.get_filename().to_path_buf();
-        let in_memory = url.contains(":memory:") || url.contains("mode=memory");
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
-            .connect_with(options)
-            .await
-            .map_err(|e| open_err(e.to_string()))?;
-        integrity_check(&pool)
-            .await
-            .map_err(|problems| ServerError::Integrity {
-                url: url.to_owned(),
-                problems,
-            })?;
-        sqlx::migrate!("../migrations")
-            .run(&pool)
-            .await
-            .map_err(|e| open_err(format!("migration failed: {e}")))?;
         Ok(Self {
             pool,
+            backend,
             health: Arc::new(StoreHealth::default()),
-            disk: Arc::new(DiskSpace::new(
-                (!in_memory).then_some(file),
-                disk_reserve_bytes,
-            )),
+            disk: Arc::new(DiskSpace::new(file, disk_reserve_bytes)),
         })
+    }
+
+    /// Which database this is.
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     /// Whether the last write committed.
@@ -122,7 +100,7 @@ impl Store {
     }
 
     pub(crate) async fn write_tx(&self, writer: Writer) -> Result<WriteTx<'_>, TxError> {
-        WriteTx::begin(&self.pool, &self.health, writer).await
+        WriteTx::begin(&self.pool, self.backend, &self.health, writer).await
     }
 
     /// A round trip to the database.
@@ -157,7 +135,7 @@ impl Store {
         let mut tx = self.write_tx(Writer::Requests).await?;
         let res = sqlx::query(
             "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
-             created_at_ns) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+             created_at_ns) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
         )
         .bind(name)
         .bind(policy.kind.as_str())
@@ -206,7 +184,17 @@ impl Store {
     }
 }
 
-fn decode_map_row(row: &sqlx::sqlite::SqliteRow) -> std::result::Result<MapRow, String> {
+/// The SQLite file a `sqlite:` URL names (None for an in-memory database).
+fn sqlite_file(url: &str) -> Option<PathBuf> {
+    if url.contains(":memory:") || url.contains("mode=memory") {
+        return None;
+    }
+    sqlx::sqlite::SqliteConnectOptions::from_str(url)
+        .ok()
+        .map(|o| o.get_filename().to_path_buf())
+}
+
+fn decode_map_row(row: &AnyRow) -> std::result::Result<MapRow, String> {
     let kind = row
         .try_get::<String, _>(2)
         .map_err(|e| format!("policy: {e}"))
@@ -242,30 +230,4 @@ fn decode_map_row(row: &sqlx::sqlite::SqliteRow) -> std::result::Result<MapRow, 
         checkpoint_seq: seq_col(9, "checkpoint_seq")?,
         compacted_seq: seq_col(10, "compacted_seq")?,
     })
-}
-
-/// `PRAGMA quick_check`: `Ok` when SQLite reports `ok`, else the problems it lists.
-async fn integrity_check(pool: &SqlitePool) -> std::result::Result<(), Vec<String>> {
-    let started = Instant::now();
-    let rows = sqlx::query("PRAGMA quick_check")
-        .fetch_all(pool)
-        .await
-        .map_err(|e| vec![e.to_string()])?;
-    let lines: Vec<String> = rows
-        .iter()
-        .map(|r| r.try_get::<String, _>(0).unwrap_or_else(|e| e.to_string()))
-        .collect();
-    tracing::info!(
-        seconds = started.elapsed().as_secs_f64(),
-        "database integrity check"
-    );
-    if lines.len() == 1 && lines[0] == "ok" {
-        return Ok(());
-    }
-    let more = lines.len().saturating_sub(INTEGRITY_PROBLEMS_SHOWN);
-    let mut problems: Vec<String> = lines.into_iter().take(INTEGRITY_PROBLEMS_SHOWN).collect();
-    if more > 0 {
-        problems.push(format!("... and {more} more"));
-    }
-    Err(problems)
 }

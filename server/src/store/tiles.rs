@@ -2,19 +2,20 @@
 
 use hrmap_core::TileKey;
 use hrmap_proto::Bytes;
+use sqlx::any::AnyRow;
 use sqlx::Row;
 
 use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
 /// Column `i` of a tile row as a tile coordinate.
-fn tile_coord(row: &sqlx::sqlite::SqliteRow, i: usize, name: &str) -> Result<i32> {
+fn tile_coord(row: &AnyRow, i: usize, name: &str) -> Result<i32> {
     i32::try_from(row.try_get::<i64, _>(i)?)
         .map_err(|_| ServerError::Corrupt(format!("tile {name} out of range")))
 }
 
 /// Column `i` of a tile row as a tile version.
-fn tile_version(row: &sqlx::sqlite::SqliteRow, i: usize) -> Result<u64> {
+fn tile_version(row: &AnyRow, i: usize) -> Result<u64> {
     let version = row.try_get::<i64, _>(i)?;
     u64::try_from(version).map_err(|_| ServerError::Corrupt(format!("tile version {version}")))
 }
@@ -22,7 +23,7 @@ fn tile_version(row: &sqlx::sqlite::SqliteRow, i: usize) -> Result<u64> {
 impl Store {
     /// The stored tiles of a map: `(key, version, zstd planes)`.
     pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
-        let rows = sqlx::query("SELECT tx, ty, version, data FROM tiles WHERE map_id = ?")
+        let rows = sqlx::query("SELECT tx, ty, version, data FROM tiles WHERE map_id = $1")
             .bind(map_id)
             .fetch_all(&self.pool)
             .await?;
@@ -40,7 +41,7 @@ impl Store {
 
     /// The keys of a map's stored tiles (without their planes).
     pub async fn tile_keys(&self, map_id: i64) -> Result<Vec<TileKey>> {
-        let rows = sqlx::query("SELECT tx, ty FROM tiles WHERE map_id = ?")
+        let rows = sqlx::query("SELECT tx, ty FROM tiles WHERE map_id = $1")
             .bind(map_id)
             .fetch_all(&self.pool)
             .await?;
@@ -64,11 +65,11 @@ impl Store {
         let mut conn = self.pool.acquire().await?;
         for &key in keys {
             let row = sqlx::query(
-                "SELECT version, data FROM tiles WHERE map_id = ? AND tx = ? AND ty = ?",
+                "SELECT version, data FROM tiles WHERE map_id = $1 AND tx = $2 AND ty = $3",
             )
             .bind(map_id)
-            .bind(key.tx)
-            .bind(key.ty)
+            .bind(i64::from(key.tx))
+            .bind(i64::from(key.ty))
             .fetch_optional(&mut *conn)
             .await?;
             if let Some(row) = row {
@@ -83,13 +84,13 @@ impl Store {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
         for (key, version, data) in tiles {
             sqlx::query(
-                "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES (?, ?, ?, ?, ?) \
+                "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES ($1, $2, $3, $4, $5) \
                  ON CONFLICT (map_id, tx, ty) DO UPDATE SET version = excluded.version, \
                  data = excluded.data WHERE excluded.version > tiles.version",
             )
             .bind(map_id)
-            .bind(key.tx)
-            .bind(key.ty)
+            .bind(i64::from(key.tx))
+            .bind(i64::from(key.ty))
             .bind(*version as i64)
             .bind(&data[..])
             .execute(tx.conn())
@@ -104,7 +105,7 @@ impl Store {
     /// ids, poses, times and raster hashes stay. Returns the rows compacted.
     pub async fn compact_uploads(&self, map_id: i64) -> Result<u64> {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
-        let row = sqlx::query("SELECT compacted_seq, checkpoint_seq FROM maps WHERE id = ?")
+        let row = sqlx::query("SELECT compacted_seq, checkpoint_seq FROM maps WHERE id = $1")
             .bind(map_id)
             .fetch_one(tx.conn())
             .await
@@ -115,9 +116,11 @@ impl Store {
             return Ok(0);
         }
         let done = sqlx::query(
-            "UPDATE uploads SET raster = x'', raster_zstd = 0 \
-             WHERE seq > ? AND seq <= ? AND map_id = ?",
+            "UPDATE uploads SET raster = $1, raster_zstd = $2 \
+             WHERE seq > $3 AND seq <= $4 AND map_id = $5",
         )
+        .bind(&[][..] as &[u8])
+        .bind(false)
         .bind(from)
         .bind(to)
         .bind(map_id)
@@ -125,7 +128,7 @@ impl Store {
         .await
         .map_err(|e| tx.fail(e))?
         .rows_affected();
-        sqlx::query("UPDATE maps SET compacted_seq = ? WHERE id = ?")
+        sqlx::query("UPDATE maps SET compacted_seq = $1 WHERE id = $2")
             .bind(to)
             .bind(map_id)
             .execute(tx.conn())
@@ -138,12 +141,15 @@ impl Store {
     /// Advances a map's checkpoint: every stored tile includes the uploads up to `seq`.
     pub async fn advance_checkpoint(&self, map_id: i64, seq: u64) -> Result<()> {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
-        sqlx::query("UPDATE maps SET checkpoint_seq = MAX(checkpoint_seq, ?) WHERE id = ?")
-            .bind(seq as i64)
-            .bind(map_id)
-            .execute(tx.conn())
-            .await
-            .map_err(|e| tx.fail(e))?;
+        sqlx::query(
+            "UPDATE maps SET checkpoint_seq = CASE WHEN checkpoint_seq < $1 THEN $1 \
+             ELSE checkpoint_seq END WHERE id = $2",
+        )
+        .bind(seq as i64)
+        .bind(map_id)
+        .execute(tx.conn())
+        .await
+        .map_err(|e| tx.fail(e))?;
         tx.commit().await?;
         Ok(())
     }

@@ -6,13 +6,42 @@ use std::collections::HashMap;
 use hrmap_core::{decode_raster_payload, Pose2};
 use hrmap_proto::Bytes;
 use sha2::{Digest, Sha256};
+use sqlx::any::AnyRow;
 use sqlx::Row;
 
+use super::backend::get_flag;
 use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
-/// Rows per multi-row INSERT (10 parameters each, far below SQLite's limit).
+/// Rows per multi-row INSERT (10 parameters each, far below SQLite's and PostgreSQL's limits).
 pub const INSERT_CHUNK: usize = 256;
+
+/// Columns of a multi-row upload INSERT.
+const INSERT_COLUMNS: usize = 10;
+
+/// `INSERT INTO uploads ... VALUES ($1, ..., $10), ($11, ...) ... RETURNING ...` for `rows` rows.
+fn insert_sql(rows: usize) -> String {
+    let mut sql = String::from(
+        "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad, \
+         raster, raster_zstd, raster_sha256) VALUES ",
+    );
+    for r in 0..rows {
+        if r > 0 {
+            sql.push_str(", ");
+        }
+        sql.push('(');
+        for c in 0..INSERT_COLUMNS {
+            if c > 0 {
+                sql.push_str(", ");
+            }
+            sql.push('$');
+            sql.push_str(&(r * INSERT_COLUMNS + c + 1).to_string());
+        }
+        sql.push(')');
+    }
+    sql.push_str(" ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING map_id, upload_id, seq");
+    sql
+}
 
 /// SHA-256 of a decoded bit-packed raster: the content a repeated upload id is compared by
 /// (the stored payload may be compressed differently, or emptied by compaction).
@@ -98,7 +127,7 @@ pub struct MapCounts {
 }
 
 /// Whether a stored row holds the same content as `u`.
-fn stored_matches(row: &sqlx::sqlite::SqliteRow, u: &NewUpload) -> Result<bool> {
+fn stored_matches(row: &AnyRow, u: &NewUpload) -> Result<bool> {
     let pose = Pose2 {
         x_m: row.try_get(1)?,
         y_m: row.try_get(2)?,
@@ -116,7 +145,7 @@ fn stored_matches(row: &sqlx::sqlite::SqliteRow, u: &NewUpload) -> Result<bool> 
     if raster.is_empty() {
         return Ok(true);
     }
-    let bits = decode_raster_payload(&raster, row.try_get(6)?)
+    let bits = decode_raster_payload(&raster, get_flag(row, 6)?)
         .map_err(|e| ServerError::Corrupt(format!("stored upload '{}': {e}", u.upload_id)))?;
     Ok(raster_sha256(&bits) == u.raster_sha256)
 }
@@ -125,7 +154,7 @@ impl Store {
     /// Upload count and last sequence number of a map.
     pub async fn map_counts(&self, map_id: i64) -> Result<MapCounts> {
         let row =
-            sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = ?")
+            sqlx::query("SELECT COUNT(*), COALESCE(MAX(seq), 0) FROM uploads WHERE map_id = $1")
                 .bind(map_id)
                 .fetch_one(&self.pool)
                 .await?;
@@ -160,28 +189,22 @@ impl Store {
         let mut order: Vec<usize> = first_of.values().copied().collect();
         order.sort_unstable();
         for chunk in order.chunks(INSERT_CHUNK) {
-            let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, \
-                 yaw_rad, raster, raster_zstd, raster_sha256) ",
-            );
-            q.push_values(chunk.iter().map(|&n| batch[n]), |mut b, u| {
-                b.push_bind(u.map_id)
-                    .push_bind(u.upload_id.as_str())
-                    .push_bind(u.vehicle_id.as_str())
-                    .push_bind(u.timestamp_ns)
-                    .push_bind(u.pose.x_m)
-                    .push_bind(u.pose.y_m)
-                    .push_bind(u.pose.yaw_rad)
-                    .push_bind(&u.raster[..])
-                    .push_bind(u.raster_zstd)
-                    .push_bind(u.raster_sha256.as_slice());
-            });
-            q.push(" ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING map_id, upload_id, seq");
-            let rows = q
-                .build()
-                .fetch_all(tx.conn())
-                .await
-                .map_err(|e| tx.fail(e))?;
+            let sql = insert_sql(chunk.len());
+            let mut q = sqlx::query(&sql);
+            for u in chunk.iter().map(|&n| batch[n]) {
+                q = q
+                    .bind(u.map_id)
+                    .bind(u.upload_id.as_str())
+                    .bind(u.vehicle_id.as_str())
+                    .bind(u.timestamp_ns)
+                    .bind(u.pose.x_m)
+                    .bind(u.pose.y_m)
+                    .bind(u.pose.yaw_rad)
+                    .bind(&u.raster[..])
+                    .bind(u.raster_zstd)
+                    .bind(u.raster_sha256.as_slice());
+            }
+            let rows = q.fetch_all(tx.conn()).await.map_err(|e| tx.fail(e))?;
             for row in rows {
                 let key: (i64, String) = (row.get(0), row.get(1));
                 if let Some(&n) = first_of.get(&(key.0, key.1.as_str())) {
@@ -196,7 +219,7 @@ impl Store {
                 let u = batch[n];
                 let row = sqlx::query(
                     "SELECT seq, x_m, y_m, yaw_rad, raster_sha256, raster, raster_zstd \
-                     FROM uploads WHERE map_id = ? AND upload_id = ?",
+                     FROM uploads WHERE map_id = $1 AND upload_id = $2",
                 )
                 .bind(u.map_id)
                 .bind(&u.upload_id)
@@ -236,11 +259,34 @@ impl Store {
         Ok(outcomes)
     }
 
+    /// For each `(map, upload_id)`, the sequence number of its stored row when it is above
+    /// `after_seq` (None otherwise): which uploads of a commit of unknown outcome are stored.
+    pub async fn stored_seqs(
+        &self,
+        keys: &[(i64, &str)],
+        after_seq: u64,
+    ) -> Result<Vec<Option<u64>>> {
+        let mut conn = self.pool.acquire().await?;
+        let mut out = Vec::with_capacity(keys.len());
+        for &(map_id, upload_id) in keys {
+            let seq: Option<i64> = sqlx::query_scalar(
+                "SELECT seq FROM uploads WHERE map_id = $1 AND upload_id = $2 AND seq > $3",
+            )
+            .bind(map_id)
+            .bind(upload_id)
+            .bind(after_seq as i64)
+            .fetch_optional(&mut *conn)
+            .await?;
+            out.push(seq.map(|s| s as u64));
+        }
+        Ok(out)
+    }
+
     /// Uploads of a map after `seq`, in commit order.
     pub async fn uploads_after(&self, map_id: i64, seq: u64) -> Result<Vec<StoredUpload>> {
         let rows = sqlx::query(
             "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
-             WHERE map_id = ? AND seq > ? ORDER BY seq",
+             WHERE map_id = $1 AND seq > $2 ORDER BY seq",
         )
         .bind(map_id)
         .bind(seq as i64)
@@ -256,7 +302,7 @@ impl Store {
                     seq,
                     pose,
                     raster: row.try_get(4)?,
-                    raster_zstd: row.try_get(5)?,
+                    raster_zstd: get_flag(row, 5)?,
                 })
             })
             .collect()
@@ -281,6 +327,17 @@ mod tests {
         let b = Pose2::new(1.0, 2.0, 0.5 + 1e-12).unwrap();
         assert!(same_pose(&a, &a));
         assert!(!same_pose(&a, &b));
+    }
+
+    #[test]
+    fn inserts_number_their_placeholders_row_by_row() {
+        let sql = insert_sql(2);
+        assert!(
+            sql.contains("($1, $2, $3, $4, $5, $6, $7, $8, $9, $10), ($11,"),
+            "{sql}"
+        );
+        assert!(sql.contains("$20)"), "{sql}");
+        assert!(!sql.contains("$21"), "{sql}");
     }
 
     #[test]

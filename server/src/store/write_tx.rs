@@ -1,27 +1,28 @@
 //! One write transaction on one pooled connection, with fail-stop rules.
 //!
-//! The transaction is opened with a plain `BEGIN IMMEDIATE` and closed with a plain `COMMIT`
+//! The transaction is opened with a plain `BEGIN IMMEDIATE` (SQLite) or `BEGIN` (PostgreSQL)
+//! and closed with a plain `COMMIT`
 //! on a connection taken from the pool for it alone; sqlx's own transaction bookkeeping (which
 //! counts nesting depth itself and turns a second `begin` into a `SAVEPOINT`) is not used. A
 //! connection whose transaction did not commit is never given back to the pool: it is closed,
-//! which makes SQLite roll back whatever is still open on it. So a failed `COMMIT` can never
+//! which makes the database roll back whatever is still open on it. So a failed `COMMIT` can never
 //! leave a transaction open under a later one (whose "commit" would then only release a
 //! savepoint and write nothing durable), and `BEGIN IMMEDIATE` on a connection that somehow
 //! still had a transaction open fails instead of nesting.
 
 use sqlx::pool::PoolConnection;
-use sqlx::{Executor, Sqlite, SqliteConnection, SqlitePool};
+use sqlx::{Any, Executor};
+use sqlx::{AnyConnection, AnyPool};
 
+use super::backend::Backend;
 use super::health::{StoreHealth, Writer};
 use crate::error::{Result, ServerError};
 
-/// SQLite's primary result code for "database or disk is full".
-const SQLITE_FULL: i64 = 13;
-
 /// An open write transaction. Dropping it without [`WriteTx::commit`] closes its connection
-/// (SQLite rolls back), so a cancelled or failed writer never returns a dirty connection.
+/// (the database rolls back), so a cancelled or failed writer never returns a dirty connection.
 pub struct WriteTx<'a> {
-    conn: Option<PoolConnection<Sqlite>>,
+    conn: Option<PoolConnection<Any>>,
+    backend: Backend,
     health: &'a StoreHealth,
     writer: Writer,
 }
@@ -31,11 +32,12 @@ pub struct WriteTx<'a> {
 pub enum TxError {
     /// A statement before `COMMIT` failed (or `BEGIN`): nothing was written.
     RolledBack(sqlx::Error),
-    /// `COMMIT` itself failed with a full disk: SQLite wrote no commit record, nothing was
-    /// written.
-    CommitFull(sqlx::Error),
-    /// `COMMIT` failed otherwise (an I/O error while syncing): the commit record may or may not
-    /// be on disk, so the outcome is unknown until the database is reopened.
+    /// `COMMIT` itself failed in a way that wrote nothing: a full disk on SQLite (no commit
+    /// record), any error PostgreSQL answered (it rolled back).
+    CommitClean(sqlx::Error),
+    /// `COMMIT` failed otherwise (an I/O error while syncing, a connection that broke before
+    /// the answer): the transaction may or may not be durable, so the outcome is unknown until
+    /// the database is asked again (PostgreSQL) or reopened (SQLite).
     CommitUnknown(sqlx::Error),
 }
 
@@ -50,7 +52,7 @@ impl std::fmt::Display for TxError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::RolledBack(e) => write!(f, "{e}"),
-            Self::CommitFull(e) => write!(f, "commit failed: {e}"),
+            Self::CommitClean(e) => write!(f, "commit failed: {e}"),
             Self::CommitUnknown(e) => write!(f, "commit outcome unknown: {e}"),
         }
     }
@@ -66,21 +68,13 @@ impl From<TxError> for ServerError {
     }
 }
 
-fn is_disk_full(e: &sqlx::Error) -> bool {
-    match e {
-        sqlx::Error::Database(d) => d
-            .code()
-            .and_then(|c| c.parse::<i64>().ok())
-            .is_some_and(|c| c & 0xff == SQLITE_FULL),
-        _ => false,
-    }
-}
-
 impl<'a> WriteTx<'a> {
-    /// Takes a connection and starts `BEGIN IMMEDIATE` (the write lock is taken now, so the
-    /// transaction never fails to upgrade later). `writer` is who reports to `health`.
+    /// Takes a connection and starts the transaction (on SQLite `BEGIN IMMEDIATE`: the write
+    /// lock is taken now, so the transaction never fails to upgrade later). `writer` is who
+    /// reports to `health`.
     pub async fn begin(
-        pool: &SqlitePool,
+        pool: &AnyPool,
+        backend: Backend,
         health: &'a StoreHealth,
         writer: Writer,
     ) -> Result<Self, TxError> {
@@ -88,20 +82,21 @@ impl<'a> WriteTx<'a> {
             health.failed(writer, &e.to_string());
             TxError::RolledBack(e)
         })?;
-        if let Err(e) = conn.execute("BEGIN IMMEDIATE").await {
+        if let Err(e) = conn.execute(backend.begin_sql()).await {
             conn.close_on_drop();
             health.failed(writer, &e.to_string());
             return Err(TxError::RolledBack(e));
         }
         Ok(Self {
             conn: Some(conn),
+            backend,
             health,
             writer,
         })
     }
 
     /// The connection, for the transaction's statements.
-    pub fn conn(&mut self) -> &mut SqliteConnection {
+    pub fn conn(&mut self) -> &mut AnyConnection {
         self.conn
             .as_mut()
             .expect("an open transaction has its connection")
@@ -135,8 +130,8 @@ impl<'a> WriteTx<'a> {
             }
             Err(e) => {
                 self.health.failed(self.writer, &e.to_string());
-                Err(if is_disk_full(&e) {
-                    TxError::CommitFull(e)
+                Err(if self.backend.commit_failure_is_clean(&e) {
+                    TxError::CommitClean(e)
                 } else {
                     TxError::CommitUnknown(e)
                 })
@@ -167,11 +162,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn only_sqlite_full_counts_as_a_clean_commit_failure() {
-        assert!(!is_disk_full(&sqlx::Error::PoolTimedOut));
-        let e = TxError::CommitUnknown(sqlx::Error::PoolTimedOut);
-        assert!(e.is_ambiguous());
+    fn only_an_unknown_commit_is_ambiguous() {
+        assert!(TxError::CommitUnknown(sqlx::Error::PoolTimedOut).is_ambiguous());
         assert!(!TxError::RolledBack(sqlx::Error::PoolClosed).is_ambiguous());
-        assert!(!TxError::CommitFull(sqlx::Error::PoolClosed).is_ambiguous());
+        assert!(!TxError::CommitClean(sqlx::Error::PoolClosed).is_ambiguous());
     }
 }

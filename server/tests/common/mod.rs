@@ -1,5 +1,6 @@
-//! Helpers of the server's API tests: a real in-process server on loopback port 0 and a real
-//! SQLite file, wire requests, status assertions.
+//! Helpers of the server's API tests: a real in-process server on loopback port 0 on a real
+//! database (a SQLite file, or a fresh PostgreSQL database: [`TestDb`]), wire requests, status
+//! assertions.
 
 #![allow(dead_code)]
 
@@ -8,6 +9,11 @@ use std::time::Duration;
 use hrmap_client::ClientError;
 use hrmap_core::LocalRaster;
 use hrmap_proto::v1;
+
+#[macro_use]
+#[path = "../../../tests/support/testdb.rs"]
+pub mod testdb;
+pub use testdb::TestDb;
 
 pub struct TestServer {
     pub url: String,
@@ -24,6 +30,19 @@ pub async fn start() -> TestServer {
 pub async fn start_with(tune: impl FnOnce(&mut hrmap_server::Config)) -> TestServer {
     let dir = tempfile::tempdir().unwrap();
     let db = format!("sqlite://{}", dir.path().join("api.db").display());
+    start_on(&db, dir, tune).await
+}
+
+/// A server on the test database `db` (kept by the caller), with `tune` applied.
+pub async fn start_db(db: &TestDb, tune: impl FnOnce(&mut hrmap_server::Config)) -> TestServer {
+    start_on(db.url(), tempfile::tempdir().unwrap(), tune).await
+}
+
+async fn start_on(
+    db: &str,
+    dir: tempfile::TempDir,
+    tune: impl FnOnce(&mut hrmap_server::Config),
+) -> TestServer {
     let mut config = hrmap_server::Config::new(db);
     config.max_message_bytes = 64 * 1024;
     tune(&mut config);
