@@ -1,12 +1,13 @@
-//! Durability end to end: a restart restores the exact map; `kill -9` under concurrent uploads
-//! loses no acknowledged upload and applies none twice.
+//! Durability end to end, on both backends (a SQLite file, a fresh PostgreSQL database): a
+//! restart restores the exact map; `kill -9` under concurrent uploads loses no acknowledged
+//! upload and applies none twice; SIGTERM drains.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
-use hrmap_e2e::{random_raster, ServerProcess};
+use hrmap_e2e::{both_backends, random_raster, ServerProcess, TestDb};
 
 const VEHICLES: usize = 16;
 
@@ -105,25 +106,41 @@ async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice() {
+both_backends!(
+    kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(db: TestDb) {
     // Frequent checkpoints, each compacting the upload log, so kills land around both.
-    kill9_rounds(&["--checkpoint-interval-ms", "150", "--compact-upload-log"])
-        .await
-        .terminate();
+    kill9_rounds(
+        &db,
+        &["--checkpoint-interval-ms", "150", "--compact-upload-log"],
+    )
+    .await
+    .terminate();
 }
 
+both_backends!(
+    kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
 /// The same under a tile bound of 16 tiles while the vehicles cover about 60: tiles are
-/// evicted (written first) and loaded again throughout, and at each start loaded lazily.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice() {
-    let server = kill9_rounds(&[
-        "--checkpoint-interval-ms",
-        "150",
-        "--compact-upload-log",
-        "--tile-memory-mb",
-        "1",
-    ])
+/// evicted (written first) and loaded again throughout, and at each start loaded lazily. On
+/// PostgreSQL this is the parity check: merges and retrievals after kill -9 equal the
+/// reference while tiles are evicted and reloaded.
+async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice(db: TestDb) {
+    let server = kill9_rounds(
+        &db,
+        &[
+            "--checkpoint-interval-ms",
+            "150",
+            "--compact-upload-log",
+            "--tile-memory-mb",
+            "1",
+        ],
+    )
     .await;
     let (status, body) = server.http_get("/metrics");
     assert_eq!(status, 200);
@@ -146,10 +163,9 @@ async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice() {
 
 /// Three rounds of uploads from every vehicle, each ended by `kill -9`, with the map checked
 /// against the reference after every restart; returns the server started after the last.
-async fn kill9_rounds(args: &[&str]) -> ServerProcess {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("crash.db");
-    let server = ServerProcess::start(&db, args);
+async fn kill9_rounds(db: &TestDb, args: &[&str]) -> ServerProcess {
+    let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", args);
+    let server = start();
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
     conn.create_map("crash", &Policy::paper()).await.unwrap();
 
@@ -172,7 +188,7 @@ async fn kill9_rounds(args: &[&str]) -> ServerProcess {
             acked.iter().sum::<usize>()
         );
         assert!(acked.iter().sum::<usize>() > 0);
-        server = Some(ServerProcess::start(&db, args));
+        server = Some(start());
         // Whatever was in flight at the kill was committed or not: resending it (same id) settles
         // it either way; the next upload of each vehicle must then be new.
         let url = server.as_ref().unwrap().url();
@@ -194,12 +210,16 @@ async fn kill9_rounds(args: &[&str]) -> ServerProcess {
     s
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn restart_restores_the_exact_map() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("restart.db");
+both_backends!(
+    restart_restores_the_exact_map,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn restart_restores_the_exact_map(db: TestDb) {
     // A long checkpoint interval: the clean stop must write the final checkpoint itself.
-    let server = ServerProcess::start(&db, &["--checkpoint-interval-ms", "600000"]);
+    let args = ["--checkpoint-interval-ms", "600000"];
+    let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", &args);
+    let server = start();
     let url = server.url();
     let mut conn = MapConnection::connect(&url).await.unwrap();
     conn.create_map("crash", &Policy::paper()).await.unwrap();
@@ -214,7 +234,7 @@ async fn restart_restores_the_exact_map() {
     drop(conn);
     server.terminate();
 
-    let server = ServerProcess::start(&db, &[]);
+    let server = start();
     assert_map_equals(&server.url(), &expected, acked.iter().sum()).await;
     // The log goes on where it stopped.
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
@@ -230,16 +250,19 @@ async fn restart_restores_the_exact_map() {
     assert_map_equals(&server.url(), &reference(&more), more.iter().sum()).await;
     // A kill -9 right after a clean restart replays from the upload log alone.
     server.kill9();
-    let server = ServerProcess::start(&db, &[]);
+    let server = start();
     assert_map_equals(&server.url(), &reference(&more), more.iter().sum()).await;
     server.terminate();
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("term.db");
-    let server = ServerProcess::start(&db, &[]);
+both_backends!(
+    sigterm_under_concurrent_uploads_drains_and_loses_nothing,
+    flavor = "multi_thread",
+    worker_threads = 2
+);
+async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
+    let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
+    let server = start();
     let url = server.url();
     MapConnection::connect(&url)
         .await
@@ -262,7 +285,7 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing() {
     .await;
     stopper.await.unwrap();
     assert!(acked.iter().sum::<usize>() > 0);
-    let server = ServerProcess::start(&db, &[]);
+    let server = start();
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
     for (v, count) in acked.iter_mut().enumerate() {
         upload(&mut conn, v, *count).await.unwrap();

@@ -119,6 +119,10 @@ impl ServerError {
             }
             Self::MapNotFound(_) => tonic::Code::NotFound,
             Self::MapExists(_) | Self::UploadConflict { .. } => tonic::Code::AlreadyExists,
+            // The database out of reach (restarting, its pool empty): retry later.
+            Self::Store(
+                sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed,
+            ) => tonic::Code::Unavailable,
             Self::Store(_)
             | Self::Open { .. }
             | Self::Integrity { .. }

@@ -56,10 +56,16 @@ impl ServerProcess {
     /// Starts a server on `db` with gRPC on `grpc` (e.g. the address of a server that was
     /// killed, to restart it where its clients look for it) and HTTP on port 0.
     pub fn start_on(db: &Path, grpc: &str, extra: &[&str]) -> Self {
+        Self::start_url(&format!("sqlite://{}", db.display()), grpc, extra)
+    }
+
+    /// Starts a server on the database URL `db` (`sqlite://...` or `postgres://...`) with gRPC
+    /// on `grpc` and HTTP on port 0.
+    pub fn start_url(db: &str, grpc: &str, extra: &[&str]) -> Self {
         let mut child = Command::new(bin_path("hrmap-server"))
             .arg("serve")
             .arg("--db")
-            .arg(format!("sqlite://{}", db.display()))
+            .arg(db)
             .args(["--grpc", grpc, "--http", "127.0.0.1:0"])
             .args(extra)
             .env("RUST_LOG", "warn")
