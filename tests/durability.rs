@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
-use hrmap_e2e::{both_backends, random_raster, ServerProcess, TestDb};
+use hrmap_e2e::{both_backends, random_raster, PgCluster, ServerProcess, TestDb};
 
 const VEHICLES: usize = 16;
 
@@ -291,6 +291,111 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
         upload(&mut conn, v, *count).await.unwrap();
         *count += 1;
     }
+    assert_map_equals(&server.url(), &reference(&acked), acked.iter().sum()).await;
+    server.terminate();
+}
+
+/// The database killed under the server: a PostgreSQL of the test's own is SIGKILLed twice
+/// while 16 vehicles upload. Uploads in flight fail with UNAVAILABLE and are never
+/// acknowledged, `/readyz` turns 503 while the database is gone and 200 once it is back, the
+/// server reconnects by itself (the same process throughout), the vehicles' retries (same
+/// ids) settle every upload, and afterwards every acknowledged upload is present exactly once:
+/// in the server's map, and after a kill -9 of the server, in the map it replays. Under a tile
+/// bound, so tiles are evicted and reloaded across the outages.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
+    let mut pg = PgCluster::start();
+    let args = ["--checkpoint-interval-ms", "150", "--tile-memory-mb", "1"];
+    let server = ServerProcess::start_url(&pg.url(), "127.0.0.1:0", &args);
+    let url = server.url();
+    MapConnection::connect(&url)
+        .await
+        .unwrap()
+        .create_map("crash", &Policy::paper())
+        .await
+        .unwrap();
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let unavailable = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let mut vehicles = Vec::new();
+    for v in 0..VEHICLES {
+        let (url, stop, unavailable) = (url.clone(), stop.clone(), unavailable.clone());
+        vehicles.push(tokio::spawn(async move {
+            let mut conn = MapConnection::connect(&url).await.unwrap();
+            // At most 100 uploads: the vehicle stays on its stretch (assert_map_equals).
+            let mut n = 0;
+            while n < 100 && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                match upload(&mut conn, v, n).await {
+                    // A retry of an upload whose commit was in doubt may be a duplicate.
+                    Ok(_) => n += 1,
+                    Err(hrmap_client::ClientError::Status { code, .. })
+                        if code == tonic::Code::Unavailable =>
+                    {
+                        unavailable.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                    }
+                    Err(e) => panic!("v{v}-{n}: {e}"),
+                }
+                tokio::time::sleep(Duration::from_millis(25)).await;
+            }
+            n
+        }));
+    }
+    let readyz = |want: u16, within: Duration| {
+        let deadline = Instant::now() + within;
+        loop {
+            let (status, body) = server.http_get("/readyz");
+            if status == want {
+                return String::from_utf8_lossy(&body).to_string();
+            }
+            assert!(
+                Instant::now() < deadline,
+                "/readyz still {status} after {within:?}: {}",
+                String::from_utf8_lossy(&body)
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    for round in 0..2 {
+        tokio::time::sleep(Duration::from_millis(700)).await;
+        pg.kill9();
+        let why = tokio::task::block_in_place(|| readyz(503, Duration::from_secs(10)));
+        eprintln!("round {round}: database killed; /readyz: {}", why.trim());
+        // Down longer than the server waits for a connection (3 s): uploads fail meanwhile.
+        tokio::time::sleep(Duration::from_millis(4000)).await;
+        let down = Instant::now();
+        pg.restart();
+        tokio::task::block_in_place(|| readyz(200, Duration::from_secs(30)));
+        eprintln!(
+            "round {round}: database back; ready {:.2} s after its restart began",
+            down.elapsed().as_secs_f64()
+        );
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let mut acked = Vec::new();
+    for v in vehicles {
+        acked.push(v.await.unwrap());
+    }
+    let refused = unavailable.load(std::sync::atomic::Ordering::Relaxed);
+    eprintln!(
+        "{} uploads acknowledged, {refused} answered UNAVAILABLE",
+        acked.iter().sum::<usize>()
+    );
+    assert!(refused > 0, "no upload met the outage");
+    assert!(acked.iter().all(|&n| n > 0), "{acked:?}");
+    assert_map_equals(&url, &reference(&acked), acked.iter().sum()).await;
+    // Every acknowledged id is stored once: a repeat is a duplicate.
+    let mut conn = MapConnection::connect(&url).await.unwrap();
+    for v in 0..VEHICLES {
+        assert!(
+            upload(&mut conn, v, 0).await.unwrap(),
+            "v{v}-0 stored twice"
+        );
+    }
+    drop(conn);
+    // The same process served throughout, and a replay of the log gives the same map.
+    server.kill9();
+    let server = ServerProcess::start_url(&pg.url(), "127.0.0.1:0", &args);
     assert_map_equals(&server.url(), &reference(&acked), acked.iter().sum()).await;
     server.terminate();
 }

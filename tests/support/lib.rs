@@ -11,9 +11,11 @@ use std::time::Duration;
 
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
+mod pgcluster;
 mod replay;
 pub mod testdb;
 mod tmpfs;
+pub use pgcluster::PgCluster;
 pub use replay::{replay, replay_ok, test_data};
 pub use testdb::TestDb;
 pub use tmpfs::Tmpfs;
