@@ -327,9 +327,10 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
                 match upload(&mut conn, v, n).await {
                     // A retry of an upload whose commit was in doubt may be a duplicate.
                     Ok(_) => n += 1,
-                    Err(hrmap_client::ClientError::Status { code, .. })
-                        if code == tonic::Code::Unavailable =>
-                    {
+                    Err(hrmap_client::ClientError::Status {
+                        code: tonic::Code::Unavailable,
+                        ..
+                    }) => {
                         unavailable.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         tokio::time::sleep(Duration::from_millis(50)).await;
                     }

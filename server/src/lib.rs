@@ -41,7 +41,7 @@ pub use spawn::{spawn, RunningServer};
 /// Settings of a server.
 #[derive(Debug, Clone)]
 pub struct Config {
-    /// Database URL, `sqlite://PATH` (created if missing).
+    /// Database URL: `sqlite://PATH` (created if missing) or `postgres://USER@HOST:PORT/DB`.
     pub db_url: String,
     /// Time between checkpoints of changed tiles.
     pub checkpoint_interval: Duration,

@@ -17,7 +17,8 @@ struct Cli {
 enum Command {
     /// Serve gRPC and HTTP on the given database.
     Serve {
-        /// Database URL (`sqlite://PATH`; the file is created if missing).
+        /// Database URL: `sqlite://PATH` (the file is created if missing) or
+        /// `postgres://USER@HOST:PORT/DB` (the database must exist; the schema is created).
         #[arg(long, default_value = "sqlite://hrmap.db")]
         db: String,
         /// gRPC listen address (port 0 picks a free port).

@@ -345,6 +345,39 @@ async fn spawn_reports_why_a_server_cannot_start() {
         .err()
         .expect("no server on a missing directory");
     assert!(err.to_string().contains("cannot open database"), "{err}");
+    // Nothing listens on port 1: the cause is named at once, not a pool timeout.
+    let started = std::time::Instant::now();
+    let err = hrmap_server::spawn(hrmap_server::Config::new("postgres://u@127.0.0.1:1/db"))
+        .await
+        .err()
+        .expect("no server without its database");
+    assert!(err.to_string().contains("Connection refused"), "{err}");
+    assert!(started.elapsed() < std::time::Duration::from_secs(5));
+    let err = hrmap_server::spawn(hrmap_server::Config::new("mysql://h/db"))
+        .await
+        .err()
+        .expect("no server on an unsupported database");
+    assert!(
+        err.to_string().contains("use sqlite://PATH or postgres://"),
+        "{err}"
+    );
+}
+
+/// A PostgreSQL database that does not exist is refused with PostgreSQL's reason (the server
+/// creates the schema, never the database).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn a_missing_postgres_database_is_refused_at_start() {
+    let base = std::env::var(common::testdb::POSTGRES_URL_VAR).unwrap();
+    let url = common::testdb::with_database(&base, "hrmap_no_such_database");
+    let err = hrmap_server::spawn(hrmap_server::Config::new(url))
+        .await
+        .err()
+        .expect("no server on a missing database");
+    assert!(err.to_string().contains("does not exist"), "{err}");
 }
 
 both_backends!(

@@ -1,9 +1,10 @@
 //! The regions a replay measures: the trajectories' windows grouped into rectangles of
-//! global pixels (trajectories whose boxes overlap share one), each with its GT raster (the
-//! client's rasterization rule on the map-frame GT) and the pixels some window covered; and
-//! the measurement of the server's map over them.
+//! global pixels (trajectories whose boxes overlap share one; a rectangle larger than one
+//! region request is cut into bands of rows), each with its GT raster (the client's
+//! rasterization rule on the map-frame GT) and the pixels some window covered; and the
+//! measurement of the server's map over them.
 
-use hrmap_core::{rasterize_region, Pose2, DEFAULT_HALF_WIDTH_M, RES_M};
+use hrmap_core::{rasterize_region, Pose2, DEFAULT_HALF_WIDTH_M, MAX_REGION_PIXELS, RES_M};
 
 use super::metrics::{covered, IouCounts, MapIou};
 use crate::error::{CliError, Result};
@@ -12,8 +13,10 @@ use hrmap_core::MapFrameElement;
 
 /// How far beyond a pose its window can reach, metres (the window's circumradius is 33.6 m).
 const REACH_M: f64 = 35.0;
-/// The largest region measured, pixels (3 bytes each for the GT, 3 for the map).
-const MAX_REGION_AREA_PX: u64 = 64_000_000;
+/// The largest region measured, pixels (3 bytes each for the GT, 3 for the map, 1 for the
+/// coverage): 100 M pixels is 9 x 9 km at 0.3 m, a whole nuScenes location such as Boston
+/// Seaport (2.9 x 2.0 km with its windows), in about 700 MB.
+const MAX_REGION_AREA_PX: u64 = 100_000_000;
 
 /// One measured rectangle.
 #[derive(Debug, Clone)]
@@ -108,14 +111,22 @@ pub fn regions(trajectories: &[Vec<Pose2>], elements: &[MapFrameElement]) -> Res
             .iter()
             .flat_map(|&m| trajectories[m].iter().copied())
             .collect();
-        out.push(Region {
-            i0,
-            j0,
-            width,
-            height,
-            gt: rasterize_region(elements, i0, j0, width, height, DEFAULT_HALF_WIDTH_M)?,
-            covered: covered(&poses, i0, j0, width, height),
-        });
+        // A group larger than one region request is measured in bands of rows that each fit.
+        let band_rows = (MAX_REGION_PIXELS / u64::from(width.max(1))).clamp(1, u64::from(height));
+        let mut row = 0u32;
+        while row < height {
+            let rows = (band_rows as u32).min(height - row);
+            let j = j0 + i64::from(row);
+            out.push(Region {
+                i0,
+                j0: j,
+                width,
+                height: rows,
+                gt: rasterize_region(elements, i0, j, width, rows, DEFAULT_HALF_WIDTH_M)?,
+                covered: covered(&poses, i0, j, width, rows),
+            });
+            row += rows;
+        }
     }
     Ok(out)
 }
@@ -168,5 +179,34 @@ mod tests {
         assert!(near.gt.contains(&1) && near.covered_count() > 0);
         let far = r.iter().find(|r| r.i0 > 100).unwrap();
         assert!(!far.gt.contains(&1));
+    }
+
+    #[test]
+    fn a_group_larger_than_one_request_is_cut_into_bands_that_tile_it() {
+        // One trajectory 1.6 km east and 1.6 km north: about 5,570 x 5,570 pixels, more than
+        // one request (4096 x 4096) holds.
+        let poses: Vec<Pose2> = (0..=160)
+            .map(|k| Pose2::new(10.0 * k as f64, 10.0 * k as f64, 0.78).unwrap())
+            .collect();
+        let elements = vec![MapFrameElement {
+            class: ElementClass::Boundary,
+            points_map_m: vec![[0.0, 0.0], [1600.0, 1600.0]],
+        }];
+        let r = regions(&[poses], &elements).unwrap();
+        assert!(r.len() >= 2, "{} regions", r.len());
+        let (i0, width) = (r[0].i0, r[0].width);
+        let mut next_row = r[0].j0;
+        for band in &r {
+            assert_eq!((band.i0, band.width), (i0, width));
+            assert_eq!(band.j0, next_row, "bands follow each other");
+            assert!(u64::from(band.width) * u64::from(band.height) <= MAX_REGION_PIXELS);
+            assert_eq!(
+                band.gt.len(),
+                3 * band.width as usize * band.height as usize
+            );
+            assert!(band.gt.contains(&1) && band.covered_count() > 0);
+            next_row += i64::from(band.height);
+        }
+        assert!((next_row - r[0].j0) as f64 * RES_M >= 1600.0 + 70.0);
     }
 }

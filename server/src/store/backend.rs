@@ -11,12 +11,12 @@ use std::str::FromStr;
 use std::time::{Duration, Instant};
 
 use sqlx::any::AnyPoolOptions;
-use sqlx::postgres::PgPoolOptions;
+use sqlx::postgres::{PgConnection, PgPoolOptions};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 use sqlx::AnyPool;
-use sqlx::{Executor, Row};
+use sqlx::{Connection, Executor, Row};
 
 use crate::error::{Result, ServerError};
 
@@ -162,6 +162,12 @@ pub async fn open(url: &str, backend: Backend) -> Result<AnyPool> {
                 .map_err(|e| open_err(e.to_string()))
         }
         Backend::Postgres => {
+            // One plain connection first: its error names the cause (refused, unknown
+            // database, authentication), where a pool only reports that it timed out.
+            let probe = PgConnection::connect(url)
+                .await
+                .map_err(|e| open_err(e.to_string()))?;
+            let _ = probe.close().await;
             let native = PgPoolOptions::new()
                 .max_connections(1)
                 .acquire_timeout(Duration::from_secs(10))
