@@ -290,9 +290,17 @@ fn bad_database_url_and_unreachable_server_get_clear_errors() {
             .output()
             .unwrap()
     };
-    let out = serve("postgres://localhost/none");
+    let out = serve("mysql://localhost/none");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unsupported database URL"));
+    // PostgreSQL on a port nothing listens on: refused at once, with the cause.
+    let out = serve("postgres://u@127.0.0.1:1/none");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cannot open database") && err.contains("Connection refused"),
+        "{err}"
+    );
     let out = serve("sqlite:///nonexistent-dir/for/sure/hrmap.db");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open database"));

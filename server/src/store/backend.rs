@@ -92,12 +92,21 @@ impl Backend {
 
     /// Whether a failed `COMMIT` that answered `e` certainly wrote nothing. SQLite: only a full
     /// disk (an I/O error while syncing leaves the commit record's fate unknown). PostgreSQL:
-    /// any error the server itself answered (it rolled the transaction back); a connection that
-    /// broke before the answer leaves the outcome unknown.
+    /// an error the server answered about the transaction itself (a constraint, a
+    /// serialization failure, a full disk: it rolled back); a connection that broke before the
+    /// answer, or an answer of SQLSTATE class 08 (connection), 57 (operator intervention, e.g.
+    /// a shutdown), 58 (system) or XX (internal) leaves the outcome unknown.
     pub fn commit_failure_is_clean(self, e: &sqlx::Error) -> bool {
         match self {
             Self::Sqlite => self.is_disk_full(e),
-            Self::Postgres => matches!(e, sqlx::Error::Database(_)),
+            Self::Postgres => match e {
+                sqlx::Error::Database(d) => d.code().is_some_and(|code| {
+                    !["08", "57", "58", "XX"]
+                        .iter()
+                        .any(|class| code.starts_with(class))
+                }),
+                _ => false,
+            },
         }
     }
 
