@@ -323,3 +323,35 @@ fn bad_database_url_and_unreachable_server_get_clear_errors() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("Connection refused"));
 }
+
+/// SQLite serves one node: a second server on the same file is refused at start with the
+/// reason and the holder's pid, while the first goes on serving; once the first dies (kill -9),
+/// the file can be served again.
+#[test]
+fn a_second_server_on_the_same_sqlite_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("one.db");
+    let first = ServerProcess::start(&db, &[]);
+    let out = std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
+        .args(["serve", "--db"])
+        .arg(format!("sqlite://{}", db.display()))
+        .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("is in use by another hrmap-server")
+            && err.contains(&format!("pid {}", first.pid()))
+            && err.contains("PostgreSQL"),
+        "{err}"
+    );
+    assert!(out.stdout.is_empty(), "the second server never became ready");
+    let (status, _) = first.http_get("/readyz");
+    assert_eq!(status, 200);
+    first.kill9();
+    let again = ServerProcess::start(&db, &[]);
+    let (status, _) = again.http_get("/readyz");
+    assert_eq!(status, 200);
+    again.terminate();
+}

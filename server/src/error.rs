@@ -87,6 +87,16 @@ pub enum ServerError {
         /// Why.
         reason: String,
     },
+    /// Another server process holds the SQLite database (its single-node lock).
+    #[error("the SQLite database '{url}' is in use by another hrmap-server ({holder}; lock {lock}): SQLite serves one node, run several nodes on PostgreSQL")]
+    DatabaseInUse {
+        /// The URL given.
+        url: String,
+        /// The lock file.
+        lock: String,
+        /// Who holds it, as its lock file says.
+        holder: String,
+    },
     /// Stored data that does not decode (a corrupt database).
     #[error("corrupt stored data: {0}")]
     Corrupt(String),
@@ -125,6 +135,7 @@ impl ServerError {
             ) => tonic::Code::Unavailable,
             Self::Store(_)
             | Self::Open { .. }
+            | Self::DatabaseInUse { .. }
             | Self::Integrity { .. }
             | Self::Corrupt(_)
             | Self::Serve(_) => tonic::Code::Internal,
