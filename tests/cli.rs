@@ -346,11 +346,46 @@ fn a_second_server_on_the_same_sqlite_file_is_refused() {
             && err.contains("PostgreSQL"),
         "{err}"
     );
-    assert!(out.stdout.is_empty(), "the second server never became ready");
+    assert!(
+        out.stdout.is_empty(),
+        "the second server never became ready"
+    );
     let (status, _) = first.http_get("/readyz");
     assert_eq!(status, 200);
     first.kill9();
     let again = ServerProcess::start(&db, &[]);
+    let (status, _) = again.http_get("/readyz");
+    assert_eq!(status, 200);
+    again.terminate();
+}
+
+/// The same on PostgreSQL: a second server on a database another server is connected to is
+/// refused at start (after waiting 5 s for the other's connections to go), naming the other's
+/// pid; once the first dies (kill -9), a new one starts.
+#[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+fn a_second_server_on_the_same_postgres_database_is_refused() {
+    let db = hrmap_e2e::TestDb::postgres("second_server");
+    let first = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
+    let out = std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
+        .args(["serve", "--db", db.url()])
+        .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("is in use by another hrmap-server")
+            && err.contains(&format!("pid {}", first.pid())),
+        "{err}"
+    );
+    let (status, _) = first.http_get("/readyz");
+    assert_eq!(status, 200);
+    first.kill9();
+    let again = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
     let (status, _) = again.http_get("/readyz");
     assert_eq!(status, 200);
     again.terminate();

@@ -87,15 +87,16 @@ pub enum ServerError {
         /// Why.
         reason: String,
     },
-    /// Another server process holds the SQLite database (its single-node lock).
-    #[error("the SQLite database '{url}' is in use by another hrmap-server ({holder}; lock {lock}): SQLite serves one node, run several nodes on PostgreSQL")]
+    /// Another server process serves the database (the SQLite file's lock, or its connections
+    /// to the PostgreSQL database).
+    #[error("the database '{url}' is in use by another hrmap-server ({holder}; {how}): one server serves a database; several nodes on one PostgreSQL are a cluster's job")]
     DatabaseInUse {
         /// The URL given.
         url: String,
-        /// The lock file.
-        lock: String,
-        /// Who holds it, as its lock file says.
+        /// Who holds it: its pid (and host, on PostgreSQL).
         holder: String,
+        /// How it was found: the lock file, or the connections.
+        how: String,
     },
     /// Stored data that does not decode (a corrupt database).
     #[error("corrupt stored data: {0}")]

@@ -131,8 +131,10 @@ async fn serve() -> anyhow::Result<()> {
     let idle_timeout = seconds("idle-timeout-s", idle_timeout_s)?;
     anyhow::ensure!(max_maps > 0, "--max-maps must be at least 1");
     anyhow::ensure!(max_connections > 0, "--max-connections must be at least 1");
-    // One process per SQLite file, held until the process exits.
-    let _node_lock = hrmap_server::store::lock_single_node(&db).context("hrmap-server failed")?;
+    // One server per database: the SQLite file's lock is held until the process exits.
+    let _node_lock = hrmap_server::store::lock_single_node(&db)
+        .await
+        .context("hrmap-server failed")?;
     let grpc_listener = tokio::net::TcpListener::bind(grpc)
         .await
         .with_context(|| format!("binding gRPC address {grpc}"))?;

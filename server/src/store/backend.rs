@@ -188,17 +188,32 @@ pub async fn open(url: &str, backend: Backend) -> Result<AnyPool> {
                 .await
                 .map_err(|e| open_err(format!("migration failed: {e}")))?;
             native.close().await;
+            // Every connection named after this server (node_lock's guard looks for them).
+            let named = with_application_name(url);
             AnyPoolOptions::new()
                 .max_connections(8)
                 .acquire_timeout(POSTGRES_ACQUIRE_TIMEOUT)
                 // A connection broken by a database restart is found and replaced here, not
                 // by the statement that would use it.
                 .test_before_acquire(true)
-                .connect(url)
+                .connect(&named)
                 .await
                 .map_err(|e| open_err(e.to_string()))
         }
     }
+}
+
+/// `url` with `application_name=hrmap-server pid N` added (unless it names one already).
+fn with_application_name(url: &str) -> String {
+    if url.contains("application_name=") {
+        return url.to_owned();
+    }
+    let sep = if url.contains('?') { '&' } else { '?' };
+    format!(
+        "{url}{sep}application_name={}%20pid%20{}",
+        super::POSTGRES_APPLICATION_NAME,
+        std::process::id()
+    )
 }
 
 /// `PRAGMA quick_check`: `Ok` when SQLite reports `ok`, else the problems it lists.

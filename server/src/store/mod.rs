@@ -27,7 +27,7 @@ use crate::error::{Result, ServerError};
 
 pub use backend::Backend;
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
-pub use node_lock::{lock_single_node, NodeLock};
+pub use node_lock::{lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
 

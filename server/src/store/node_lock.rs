@@ -1,15 +1,21 @@
-//! One server process per SQLite file: `hrmap-server serve` holds an exclusive `flock` on
+//! One server process per database. SQLite: `hrmap-server serve` holds an exclusive `flock` on
 //! `PATH.lock` beside the database for as long as it runs, so a second process on the same file
 //! is refused at start with a clear error instead of serving a map that diverges from the
 //! first's. (SQLite's own locks order transactions; they do not stop two servers from each
-//! merging into a map of their own.) Several nodes share PostgreSQL instead.
+//! merging into a map of their own.) PostgreSQL: every connection of a server is named
+//! `hrmap-server pid N` (`application_name`), and a server starting while another one's
+//! connections are open on the same database is refused the same way. That is a guard against
+//! starting a second node by mistake, not a lock: two servers started in the same instant can
+//! both pass it. Several nodes dividing the work on one PostgreSQL is the cluster's job.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, Write};
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use rustix::fs::{flock, FlockOperation};
 use rustix::io::Errno;
+use sqlx::{Connection, Row};
 
 use super::backend::Backend;
 use super::sqlite_file;
@@ -23,11 +29,20 @@ pub struct NodeLock {
     pub path: PathBuf,
 }
 
-/// Takes the single-node lock of the SQLite database `url` (None for PostgreSQL or an
-/// in-memory database). Refused with [`ServerError::DatabaseInUse`] while another process holds
-/// it; the lock file records the holder's pid for the message.
-pub fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
-    if Backend::of_url(url)? != Backend::Sqlite {
+/// The `application_name` prefix of a server's PostgreSQL connections.
+pub const POSTGRES_APPLICATION_NAME: &str = "hrmap-server";
+
+/// How long a start waits for another server's PostgreSQL connections to go (a server killed
+/// just now leaves them for a moment) before it is refused.
+const POSTGRES_GONE_WAIT: Duration = Duration::from_secs(5);
+
+/// Takes the single-node lock of the SQLite database `url` (None for an in-memory database),
+/// or checks that no other server is connected to the PostgreSQL database `url` (None).
+/// Refused with [`ServerError::DatabaseInUse`] while another process holds it; the lock file
+/// (SQLite) or the connection's name (PostgreSQL) gives the holder's pid for the message.
+pub async fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
+    if Backend::of_url(url)? == Backend::Postgres {
+        no_other_postgres_server(url).await?;
         return Ok(None);
     }
     let Some(db) = sqlite_file(url) else {
@@ -54,8 +69,8 @@ pub fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
             let _ = file.read_to_string(&mut holder);
             return Err(ServerError::DatabaseInUse {
                 url: url.to_owned(),
-                lock: path.display().to_string(),
                 holder: holder.trim().to_owned(),
+                how: format!("lock {}", path.display()),
             });
         }
         Err(e) => return Err(open_err(format!("locking {}: {e}", path.display()))),
@@ -67,26 +82,72 @@ pub fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
     Ok(Some(NodeLock { _file: file, path }))
 }
 
+/// Err while another server's connections are open on the PostgreSQL database `url` (after
+/// waiting [`POSTGRES_GONE_WAIT`] for them to go).
+async fn no_other_postgres_server(url: &str) -> Result<()> {
+    let mut conn = sqlx::PgConnection::connect(url)
+        .await
+        .map_err(|e| ServerError::Open {
+            url: url.to_owned(),
+            reason: e.to_string(),
+        })?;
+    let deadline = Instant::now() + POSTGRES_GONE_WAIT;
+    let result = loop {
+        let others = sqlx::query(
+            "SELECT application_name, COALESCE(host(client_addr), 'local') FROM pg_stat_activity \
+             WHERE datname = current_database() AND application_name LIKE $1 \
+             AND pid <> pg_backend_pid()",
+        )
+        .bind(format!("{POSTGRES_APPLICATION_NAME}%"))
+        .fetch_all(&mut conn)
+        .await?;
+        let Some(row) = others.first() else {
+            break Ok(());
+        };
+        if Instant::now() >= deadline {
+            let name: String = row.try_get(0)?;
+            let host: String = row.try_get(1)?;
+            let pid = name
+                .strip_prefix(POSTGRES_APPLICATION_NAME)
+                .unwrap_or("")
+                .trim();
+            break Err(ServerError::DatabaseInUse {
+                url: url.to_owned(),
+                holder: format!("{pid} on {host}"),
+                how: format!(
+                    "{} connections named {POSTGRES_APPLICATION_NAME}",
+                    others.len()
+                ),
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let _ = conn.close().await;
+    result
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_second_holder_is_refused_until_the_first_lets_go() {
+    #[tokio::test]
+    async fn a_second_holder_is_refused_until_the_first_lets_go() {
         let dir = tempfile::tempdir().unwrap();
         let url = format!("sqlite://{}", dir.path().join("m.db").display());
-        let first = lock_single_node(&url).unwrap().expect("a lock for a file");
+        let first = lock_single_node(&url)
+            .await
+            .unwrap()
+            .expect("a lock for a file");
         assert!(first.path.ends_with("m.db.lock"));
         // A second open file description conflicts, as a second process would.
-        let err = lock_single_node(&url).unwrap_err().to_string();
+        let err = lock_single_node(&url).await.unwrap_err().to_string();
         assert!(err.contains("in use by another hrmap-server"), "{err}");
         assert!(
             err.contains(&format!("pid {}", std::process::id())),
             "{err}"
         );
         drop(first);
-        assert!(lock_single_node(&url).unwrap().is_some());
-        assert!(lock_single_node("postgres://u@h/db").unwrap().is_none());
-        assert!(lock_single_node("sqlite::memory:").unwrap().is_none());
+        assert!(lock_single_node(&url).await.unwrap().is_some());
+        assert!(lock_single_node("sqlite::memory:").await.unwrap().is_none());
     }
 }
