@@ -324,17 +324,13 @@ fn bad_database_url_and_unreachable_server_get_clear_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("Connection refused"));
 }
 
-/// SQLite serves one node: a second server on the same file is refused at start with the
-/// reason and the holder's pid, while the first goes on serving; once the first dies (kill -9),
-/// the file can be served again.
-#[test]
-fn a_second_server_on_the_same_sqlite_file_is_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("one.db");
-    let first = ServerProcess::start(&db, &[]);
+/// One server per database: a second server is refused at start with the reason and the
+/// holder's pid, while the first goes on serving; once the first dies (kill -9), the database
+/// can be served again.
+fn a_second_server_is_refused(db: &hrmap_e2e::TestDb) {
+    let first = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
     let out = std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
-        .args(["serve", "--db"])
-        .arg(format!("sqlite://{}", db.display()))
+        .args(["serve", "--db", db.url()])
         .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
         .output()
         .unwrap();
@@ -353,40 +349,24 @@ fn a_second_server_on_the_same_sqlite_file_is_refused() {
     let (status, _) = first.http_get("/readyz");
     assert_eq!(status, 200);
     first.kill9();
-    let again = ServerProcess::start(&db, &[]);
+    let again = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
     let (status, _) = again.http_get("/readyz");
     assert_eq!(status, 200);
     again.terminate();
 }
 
-/// The same on PostgreSQL: a second server on a database another server is connected to is
-/// refused at start (after waiting 5 s for the other's connections to go), naming the other's
-/// pid; once the first dies (kill -9), a new one starts.
+/// SQLite: the file's lock (`PATH.lock`).
+#[test]
+fn a_second_server_on_the_same_sqlite_file_is_refused() {
+    a_second_server_is_refused(&hrmap_e2e::TestDb::sqlite("one"));
+}
+
+/// PostgreSQL: the first server's named connections (the second waits 5 s for them to go).
 #[test]
 #[cfg_attr(
     not(hrmap_postgres_tests),
     ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
 )]
 fn a_second_server_on_the_same_postgres_database_is_refused() {
-    let db = hrmap_e2e::TestDb::postgres("second_server");
-    let first = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
-    let out = std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
-        .args(["serve", "--db", db.url()])
-        .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("is in use by another hrmap-server")
-            && err.contains(&format!("pid {}", first.pid())),
-        "{err}"
-    );
-    let (status, _) = first.http_get("/readyz");
-    assert_eq!(status, 200);
-    first.kill9();
-    let again = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
-    let (status, _) = again.http_get("/readyz");
-    assert_eq!(status, 200);
-    again.terminate();
+    a_second_server_is_refused(&hrmap_e2e::TestDb::postgres("second_server"));
 }
