@@ -3,7 +3,8 @@
 //! the test ends. [`both_backends!`] turns one test body into a test per backend; the
 //! PostgreSQL one is ignored (with the reason) when the crate was built without the variable.
 //!
-//! Shared by the end-to-end tests and the server's API tests (`#[path]`-included there).
+//! Databases left by a killed test process (their names carry its pid) are dropped by the next
+//! run. Shared by the end-to-end tests and the server's API tests (`#[path]`-included there).
 
 #![allow(dead_code)]
 
@@ -59,6 +60,7 @@ impl TestDb {
             N.fetch_add(1, Ordering::Relaxed),
             nanos
         );
+        drop_stale(base);
         admin(base, &format!("CREATE DATABASE {db}"));
         Self {
             url: with_database(base, &db),
@@ -91,6 +93,31 @@ impl Drop for TestDb {
     }
 }
 
+/// Drops the test databases left by test processes that are gone (killed before their
+/// databases were dropped): their names carry the creating process's pid.
+fn drop_stale(base: &str) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let names = admin_names(
+            base,
+            "SELECT datname FROM pg_database WHERE datname LIKE 'hrmap\\_t\\_%'",
+        );
+        for name in names {
+            let parts: Vec<&str> = name.rsplitn(4, '_').collect();
+            let Some(pid) = parts.get(2).and_then(|p| p.parse::<u32>().ok()) else {
+                continue;
+            };
+            let alive = std::path::Path::new(&format!("/proc/{pid}")).exists();
+            if pid != std::process::id() && !alive {
+                admin(
+                    base,
+                    &format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"),
+                );
+            }
+        }
+    });
+}
+
 /// Lower-case letters, digits and `_` only (a database name needs no quoting).
 fn sanitize(name: &str) -> String {
     name.chars()
@@ -120,6 +147,30 @@ pub fn with_database(base: &str, db: &str) -> String {
         Some(q) => format!("{server}/{db}?{q}"),
         None => format!("{server}/{db}"),
     }
+}
+
+/// The first column of a query's rows on `base` (from a thread of its own, as [`admin`]).
+fn admin_names(base: &str, sql: &str) -> Vec<String> {
+    let (base, sql) = (base.to_owned(), sql.to_owned());
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        rt.block_on(async {
+            let mut conn = sqlx::PgConnection::connect(&base)
+                .await
+                .unwrap_or_else(|e| panic!("connect to {base}: {e}"));
+            let names: Vec<String> = sqlx::query_scalar(sql.as_str())
+                .fetch_all(&mut conn)
+                .await
+                .unwrap_or_else(|e| panic!("{sql}: {e}"));
+            let _ = conn.close().await;
+            names
+        })
+    })
+    .join()
+    .expect("database admin thread")
 }
 
 /// Runs one statement on `base` from a thread of its own (callable inside or outside a runtime).
@@ -170,7 +221,33 @@ macro_rules! both_backends {
 
 #[cfg(test)]
 mod tests {
-    use super::with_database;
+    use super::{admin, admin_names, with_database, TestDb, POSTGRES_URL_VAR};
+
+    /// A database named as a test database of a process that is gone is dropped when the next
+    /// test database is created; a live process's is kept.
+    #[test]
+    #[cfg_attr(
+        not(hrmap_postgres_tests),
+        ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+    )]
+    fn databases_of_gone_test_processes_are_dropped() {
+        let base = std::env::var(POSTGRES_URL_VAR).unwrap();
+        // pid 0 is never a process of ours: stale.
+        admin(&base, "DROP DATABASE IF EXISTS hrmap_t_stale_0_0_0");
+        admin(&base, "CREATE DATABASE hrmap_t_stale_0_0_0");
+        let db = TestDb::postgres("fresh");
+        let names = admin_names(
+            &base,
+            "SELECT datname FROM pg_database WHERE datname LIKE 'hrmap\\_t\\_%'",
+        );
+        assert!(!names.is_empty());
+        assert!(
+            !names.iter().any(|n| n == "hrmap_t_stale_0_0_0"),
+            "{names:?}"
+        );
+        let own = db.url().rsplit('/').next().unwrap().to_owned();
+        assert!(names.contains(&own), "{names:?}");
+    }
 
     #[test]
     fn the_database_of_a_url_is_replaced() {
