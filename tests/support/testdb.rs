@@ -97,25 +97,27 @@ impl Drop for TestDb {
 /// databases were dropped): their names carry the creating process's pid.
 fn drop_stale(base: &str) {
     static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let names = admin_names(
-            base,
-            "SELECT datname FROM pg_database WHERE datname LIKE 'hrmap\\_t\\_%'",
-        );
-        for name in names {
-            let parts: Vec<&str> = name.rsplitn(4, '_').collect();
-            let Some(pid) = parts.get(2).and_then(|p| p.parse::<u32>().ok()) else {
-                continue;
-            };
-            let alive = std::path::Path::new(&format!("/proc/{pid}")).exists();
-            if pid != std::process::id() && !alive {
-                admin(
-                    base,
-                    &format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"),
-                );
-            }
+    ONCE.call_once(|| drop_stale_now(base));
+}
+
+fn drop_stale_now(base: &str) {
+    let names = admin_names(
+        base,
+        "SELECT datname FROM pg_database WHERE datname LIKE 'hrmap\\_t\\_%'",
+    );
+    for name in names {
+        let parts: Vec<&str> = name.rsplitn(4, '_').collect();
+        let Some(pid) = parts.get(2).and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        let alive = std::path::Path::new(&format!("/proc/{pid}")).exists();
+        if pid != std::process::id() && !alive {
+            admin(
+                base,
+                &format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"),
+            );
         }
-    });
+    }
 }
 
 /// Lower-case letters, digits and `_` only (a database name needs no quoting).
@@ -221,10 +223,10 @@ macro_rules! both_backends {
 
 #[cfg(test)]
 mod tests {
-    use super::{admin, admin_names, with_database, TestDb, POSTGRES_URL_VAR};
+    use super::{admin, admin_names, drop_stale_now, with_database, TestDb, POSTGRES_URL_VAR};
 
-    /// A database named as a test database of a process that is gone is dropped when the next
-    /// test database is created; a live process's is kept.
+    /// A database named as a test database of a process that is gone is dropped (as the first
+    /// test database of a run does); a live process's is kept.
     #[test]
     #[cfg_attr(
         not(hrmap_postgres_tests),
@@ -236,6 +238,7 @@ mod tests {
         admin(&base, "DROP DATABASE IF EXISTS hrmap_t_stale_0_0_0");
         admin(&base, "CREATE DATABASE hrmap_t_stale_0_0_0");
         let db = TestDb::postgres("fresh");
+        drop_stale_now(&base);
         let names = admin_names(
             &base,
             "SELECT datname FROM pg_database WHERE datname LIKE 'hrmap\\_t\\_%'",

@@ -20,6 +20,8 @@ pub enum Writer {
     Requests,
     /// Checkpoints (tiles, watermarks, compaction).
     Checkpoint,
+    /// Cluster lease rounds.
+    Cluster,
 }
 
 impl Writer {
@@ -27,6 +29,7 @@ impl Writer {
         match self {
             Self::Requests => "commit",
             Self::Checkpoint => "checkpoint",
+            Self::Cluster => "cluster",
         }
     }
 }

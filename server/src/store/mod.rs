@@ -9,6 +9,7 @@
 
 mod backend;
 mod health;
+mod leases;
 mod node_lock;
 mod tiles;
 mod uploads;
@@ -27,6 +28,7 @@ use crate::error::{Result, ServerError};
 
 pub use backend::Backend;
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
+pub use leases::{fair_share, Lease, NodeRow, LEASE_BUCKETS};
 pub use node_lock::{lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
@@ -101,7 +103,9 @@ impl Store {
         &self.disk
     }
 
-    pub(crate) async fn write_tx(&self, writer: Writer) -> Result<WriteTx<'_>, TxError> {
+    /// A write transaction on a connection of its own (see [`WriteTx`]); `writer` reports its
+    /// outcome to [`Store::health`].
+    pub async fn write_tx(&self, writer: Writer) -> Result<WriteTx<'_>, TxError> {
         WriteTx::begin(&self.pool, self.backend, &self.health, writer).await
     }
 

@@ -1,0 +1,111 @@
+//! Partition leases on a real PostgreSQL (a fresh database): two nodes share the buckets
+//! evenly, a node that stops renewing loses its buckets to the other once they expire, under a
+//! new epoch, and its old lease no longer passes the fence; a transaction holding the fence
+//! keeps its bucket from being taken until it ends.
+
+#[macro_use]
+mod common;
+
+use std::time::Duration;
+
+use common::TestDb;
+use hrmap_server::store::{fair_share, Store, Writer, LEASE_BUCKETS};
+
+async fn fence_holds(store: &Store, node: &str, lease: hrmap_server::store::Lease) -> bool {
+    let mut tx = store.write_tx(Writer::Cluster).await.unwrap();
+    let held = store.fence(&mut tx, node, lease).await.unwrap();
+    tx.commit().await.unwrap();
+    held
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn leases_are_shared_taken_over_after_expiry_and_fenced() {
+    let db = TestDb::postgres("leases");
+    let a = Store::open(db.url(), None).await.unwrap();
+    let b = Store::open(db.url(), None).await.unwrap();
+    let lease = Duration::from_millis(800);
+
+    a.heartbeat("a", "10.0.0.1:50051", "10.0.0.1:8080")
+        .await
+        .unwrap();
+    let live = a.live_nodes(Duration::from_secs(3)).await.unwrap();
+    assert_eq!(live.len(), 1);
+    assert_eq!(live[0].node_id, "a");
+    assert!(live[0].heartbeat_age_s < 1.0, "{live:?}");
+    let held_a = a.lease_round("a", lease, fair_share(1)).await.unwrap();
+    assert_eq!(held_a.len(), LEASE_BUCKETS);
+    assert!(held_a.iter().all(|l| l.epoch == 1), "{held_a:?}");
+
+    // A second node: each keeps an even share; the buckets a frees get a new epoch under b.
+    b.heartbeat("b", "10.0.0.2:50051", "10.0.0.2:8080")
+        .await
+        .unwrap();
+    let live = b.live_nodes(Duration::from_secs(3)).await.unwrap();
+    let ids: Vec<&str> = live.iter().map(|n| n.node_id.as_str()).collect();
+    assert_eq!(ids, ["a", "b"]);
+    let share = fair_share(live.len());
+    let held_a = a.lease_round("a", lease, share).await.unwrap();
+    let held_b = b.lease_round("b", lease, share).await.unwrap();
+    assert_eq!((held_a.len(), held_b.len()), (32, 32));
+    assert!(held_b.iter().all(|l| l.epoch == 2), "{held_b:?}");
+    assert!(held_a
+        .iter()
+        .all(|l| !held_b.iter().any(|m| m.bucket == l.bucket)));
+    let old = held_a[0];
+    assert!(fence_holds(&a, "a", old).await);
+    assert!(!fence_holds(&b, "b", old).await, "b never held a's bucket");
+
+    // a stops renewing: once its leases expire, b takes them under a new epoch, and a's old
+    // lease is fenced off.
+    tokio::time::sleep(lease + Duration::from_millis(300)).await;
+    let held_b = b.lease_round("b", lease, LEASE_BUCKETS).await.unwrap();
+    assert_eq!(held_b.len(), LEASE_BUCKETS);
+    let taken = held_b.iter().find(|l| l.bucket == old.bucket).unwrap();
+    assert_eq!(taken.epoch, old.epoch + 1);
+    assert!(
+        !fence_holds(&a, "a", old).await,
+        "an expired lease passed the fence"
+    );
+    assert!(fence_holds(&b, "b", *taken).await);
+    assert!(a.lease_round("a", lease, share).await.unwrap().is_empty());
+
+    // A transaction that passed the fence keeps the bucket until it ends, even past expiry.
+    let short = Duration::from_millis(300);
+    let held_b = b.lease_round("b", short, LEASE_BUCKETS).await.unwrap();
+    let first = held_b[0];
+    let mut tx = b.write_tx(Writer::Cluster).await.unwrap();
+    assert!(b.fence(&mut tx, "b", first).await.unwrap());
+    tokio::time::sleep(short + Duration::from_millis(300)).await;
+    let held_a = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
+    assert!(
+        !held_a.iter().any(|l| l.bucket == first.bucket),
+        "a bucket was taken while its holder's transaction held the fence"
+    );
+    assert!(
+        !held_a.is_empty(),
+        "the other expired buckets are free to take"
+    );
+    tx.commit().await.unwrap();
+    let held_a = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
+    assert!(held_a.iter().any(|l| l.bucket == first.bucket));
+    a.close().await;
+    b.close().await;
+}
+
+/// SQLite has no cluster: the lease calls say so.
+#[tokio::test]
+async fn sqlite_refuses_the_cluster_calls() {
+    let db = TestDb::sqlite("leases");
+    let store = Store::open(db.url(), None).await.unwrap();
+    let e = store
+        .heartbeat("a", "x:1", "x:2")
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("needs PostgreSQL"), "{e}");
+    store.close().await;
+}
