@@ -178,8 +178,9 @@ async fn the_commit_path_never_acknowledges_what_a_full_disk_did_not_store() {
 async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     let fs = Tmpfs::mount(16);
     let db = fs.path().join("full.db");
-    // Uploads stop at the reserve; checkpoints (every 3 s) still write and hit the full disk.
-    let args = ["--disk-reserve-mb", "1", "--checkpoint-interval-ms", "3000"];
+    // Uploads stop at the reserve; checkpoints (every 6 s: the 120 uploads below must fit
+    // before the first, on a debug build beside other tests) still write and hit the full disk.
+    let args = ["--disk-reserve-mb", "1", "--checkpoint-interval-ms", "6000"];
     let server = ServerProcess::start(&db, &args);
     let started = Instant::now();
     let mut conn = MapConnection::connect(&server.url()).await.unwrap();
@@ -192,8 +193,9 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
         s.acked = Some(s.send(&mut conn, true).await.unwrap().0);
         sent.push(s);
     }
+    eprintln!("120 uploads in {:.2} s", started.elapsed().as_secs_f64());
     assert!(
-        started.elapsed() < Duration::from_millis(2500),
+        started.elapsed() < Duration::from_millis(5000),
         "the uploads outlasted the first checkpoint interval; the test would not reach the \
          checkpoint path"
     );
@@ -245,7 +247,7 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     // Full again, then a crash: the restart must still have everything acknowledged.
     let _filler = fs.fill();
     drop(conn);
-    std::thread::sleep(Duration::from_millis(3500));
+    std::thread::sleep(Duration::from_millis(6500));
     server.kill9();
     fs.resize(128);
     let server = ServerProcess::start(&db, &args);
