@@ -151,9 +151,19 @@ pub fn with_database(base: &str, db: &str) -> String {
     }
 }
 
-/// The first column of a query's rows on `base` (from a thread of its own, as [`admin`]).
-fn admin_names(base: &str, sql: &str) -> Vec<String> {
-    let (base, sql) = (base.to_owned(), sql.to_owned());
+/// Runs `f` on a fresh connection to `base` from a thread of its own with its own runtime, so
+/// it can be called inside or outside a runtime (and from `Drop`).
+fn on_admin_connection<T, F>(base: &str, f: F) -> T
+where
+    T: Send + 'static,
+    F: for<'c> FnOnce(
+            &'c mut sqlx::PgConnection,
+        )
+            -> std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send + 'c>>
+        + Send
+        + 'static,
+{
+    let base = base.to_owned();
     std::thread::spawn(move || {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -163,38 +173,38 @@ fn admin_names(base: &str, sql: &str) -> Vec<String> {
             let mut conn = sqlx::PgConnection::connect(&base)
                 .await
                 .unwrap_or_else(|e| panic!("connect to {base}: {e}"));
-            let names: Vec<String> = sqlx::query_scalar(sql.as_str())
-                .fetch_all(&mut conn)
-                .await
-                .unwrap_or_else(|e| panic!("{sql}: {e}"));
+            let out = f(&mut conn).await;
             let _ = conn.close().await;
-            names
+            out
         })
     })
     .join()
     .expect("database admin thread")
 }
 
-/// Runs one statement on `base` from a thread of its own (callable inside or outside a runtime).
-fn admin(base: &str, sql: &str) {
-    let (base, sql) = (base.to_owned(), sql.to_owned());
-    std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .expect("runtime");
-        rt.block_on(async {
-            let mut conn = sqlx::PgConnection::connect(&base)
+/// The first column of a query's rows on `base`.
+fn admin_names(base: &str, sql: &str) -> Vec<String> {
+    let sql = sql.to_owned();
+    on_admin_connection(base, move |conn| {
+        Box::pin(async move {
+            sqlx::query_scalar(sql.as_str())
+                .fetch_all(conn)
                 .await
-                .unwrap_or_else(|e| panic!("connect to {base}: {e}"));
+                .unwrap_or_else(|e| panic!("{sql}: {e}"))
+        })
+    })
+}
+
+/// Runs one statement on `base`.
+fn admin(base: &str, sql: &str) {
+    let sql = sql.to_owned();
+    on_admin_connection(base, move |conn| {
+        Box::pin(async move {
             conn.execute(sql.as_str())
                 .await
                 .unwrap_or_else(|e| panic!("{sql}: {e}"));
-            let _ = conn.close().await;
-        });
+        })
     })
-    .join()
-    .expect("database admin thread");
 }
 
 /// `both_backends!(name);` (or `both_backends!(name, flavor = "multi_thread")` for the tokio
