@@ -76,6 +76,16 @@ async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) 
     out
 }
 
+/// Creates the map the vehicles upload into (paper policy).
+async fn create_crash_map(url: &str) {
+    MapConnection::connect(url)
+        .await
+        .unwrap()
+        .create_map("crash", &Policy::paper())
+        .await
+        .unwrap();
+}
+
 fn reference(acked: &[usize]) -> TileMap {
     let mut map = TileMap::new(Policy::paper());
     let mut seq = 0;
@@ -264,12 +274,7 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
     let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
     let server = start();
     let url = server.url();
-    MapConnection::connect(&url)
-        .await
-        .unwrap()
-        .create_map("crash", &Policy::paper())
-        .await
-        .unwrap();
+    create_crash_map(&url).await;
     let stopper = tokio::spawn(async move {
         tokio::time::sleep(Duration::from_millis(800)).await;
         // A clean stop: in-flight uploads finish, the rest are refused; exit status 0.
@@ -308,12 +313,7 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
     let args = ["--checkpoint-interval-ms", "150", "--tile-memory-mb", "1"];
     let server = ServerProcess::start_url(&pg.url(), "127.0.0.1:0", &args);
     let url = server.url();
-    MapConnection::connect(&url)
-        .await
-        .unwrap()
-        .create_map("crash", &Policy::paper())
-        .await
-        .unwrap();
+    create_crash_map(&url).await;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let unavailable = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let mut vehicles = Vec::new();
