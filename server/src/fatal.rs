@@ -1,6 +1,6 @@
 //! A condition that stops the server: raised where continuing could serve a map that differs
-//! from the one on disk (a commit whose outcome is unknown, a pipeline task that died); `run`
-//! returns an error with it.
+//! from the one on disk (a commit whose outcome is unknown and not resolved, a pipeline task
+//! that died); `run` returns an error with it.
 
 use std::sync::Arc;
 

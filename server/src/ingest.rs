@@ -76,8 +76,10 @@ pub const RESOLVE_TIMEOUT: Duration = Duration::from_secs(60);
 const RETRY_INTERVAL: Duration = Duration::from_millis(250);
 
 impl Ingest {
-    /// Starts the tasks. `merged_seq` is advanced once every upload up to it is merged.
-    /// A commit whose outcome is unknown raises `fatal` (the server stops).
+    /// Starts the tasks. `merged_seq` holds the highest sequence number stored (everything up
+    /// to it is merged) and is advanced as batches merge. A commit whose outcome is unknown
+    /// raises `fatal` (the server stops) on SQLite, or when PostgreSQL does not answer within
+    /// [`RESOLVE_TIMEOUT`].
     pub fn start(
         store: Store,
         registry: Arc<Registry>,
@@ -94,6 +96,7 @@ impl Ingest {
             rx,
             merge_tx,
             config,
+            merged_seq.load(Ordering::Acquire),
             fatal.clone(),
         ));
         let merger = tokio::spawn(merge_loop(
@@ -161,17 +164,11 @@ async fn commit_loop(
     mut rx: mpsc::Receiver<Msg>,
     merge_tx: mpsc::Sender<(Vec<Job>, Vec<Committed>)>,
     config: IngestConfig,
-    fatal: Fatal,
-) {
     // The highest sequence number stored: rows above it after a commit of unknown outcome are
     // that commit's.
-    let mut last_seq = match store.max_seq().await {
-        Ok(s) => s,
-        Err(e) => {
-            fatal.raise(format!("reading the upload log failed: {e}"));
-            return;
-        }
-    };
+    mut last_seq: u64,
+    fatal: Fatal,
+) {
     let mut stopping = false;
     while !stopping {
         let Some(first) = rx.recv().await else {

@@ -110,8 +110,8 @@ pub struct BoundAddrs {
 /// `on_ready` is called once recovery is done and both listeners serve.
 ///
 /// Returns an error without a final checkpoint on a fatal condition: a commit whose outcome is
-/// unknown, or a pipeline task that died (the map in memory may then differ from the one on
-/// disk; a restart replays the disk).
+/// unknown on SQLite (or not resolved on PostgreSQL within 60 s), or a pipeline task that died
+/// (the map in memory may then differ from the one on disk; a restart replays the disk).
 pub async fn run(
     config: Config,
     grpc_listener: TcpListener,
