@@ -40,6 +40,14 @@ pub enum ServerError {
     /// if it was stored. Retrying with the same upload id is safe: it is stored at most once.
     #[error("commit outcome unknown (the database connection broke); retry with the same upload_id: {0}")]
     CommitInDoubt(String),
+    /// Cluster: the upload is stored but the owners of its partitions did not apply it in
+    /// time (a node is being replaced). Retrying with the same upload id is safe: the retry is
+    /// answered as a duplicate once it is applied.
+    #[error("stored but not yet applied by the owners of its partitions after {waited_s} s; retry with the same upload_id")]
+    NotYetApplied {
+        /// Seconds waited.
+        waited_s: u64,
+    },
     /// The server stopped on a fatal condition (a commit of unknown outcome, a dead pipeline
     /// task): a restart replays exactly what is on disk.
     #[error("the server stopped: {0}")]
@@ -89,7 +97,7 @@ pub enum ServerError {
     },
     /// Another server process serves the database (the SQLite file's lock, or its connections
     /// to the PostgreSQL database).
-    #[error("the database '{url}' is in use by another hrmap-server ({holder}; {how}): one server serves a database; several nodes on one PostgreSQL are a cluster's job")]
+    #[error("the database '{url}' is in use by another hrmap-server ({holder}; {how}): one server serves a database, unless every server is a cluster node of PostgreSQL (--node-id, each id once)")]
     DatabaseInUse {
         /// The URL given.
         url: String,
@@ -144,6 +152,7 @@ impl ServerError {
             | Self::CommitFailed(_)
             | Self::CommitUnknown(_)
             | Self::CommitInDoubt(_)
+            | Self::NotYetApplied { .. }
             | Self::Fatal(_)
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
             Self::DiskReserve(_) | Self::TooManyMaps { .. } | Self::Overloaded { .. } => {

@@ -44,6 +44,9 @@ pub struct MapServiceImpl {
     /// Uploads being handled (validated, committed, merged) at once, at most
     /// `--max-inflight-uploads`; one more is refused before it is decoded.
     pub uploads_in_flight: tokio::sync::Semaphore,
+    /// A cluster node: maps are looked up in the database, reads go through the log
+    /// (`cluster::reads`), map counters come from the log.
+    pub cluster: bool,
 }
 
 /// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]`, the first a letter or digit (it
@@ -99,6 +102,32 @@ fn map_info(map: &MapState) -> MapInfo {
 }
 
 impl MapServiceImpl {
+    /// The map `name` (on a cluster node, also one another node created).
+    async fn map(&self, name: &str) -> Result<Arc<MapState>> {
+        if self.cluster {
+            crate::cluster::maps::get(&self.store, &self.registry, name).await
+        } else {
+            self.registry.get(name)
+        }
+    }
+
+    /// A map's info; on a cluster node its counters come from the log and its tiles are the
+    /// stored ones (as of the last checkpoint of each bucket).
+    async fn info(&self, map: &MapState) -> Result<MapInfo> {
+        if !self.cluster {
+            return Ok(map_info(map));
+        }
+        let counts = self.store.map_counts(map.id).await?;
+        Ok(MapInfo {
+            name: map.name.clone(),
+            policy: map.policy,
+            uploads: counts.uploads,
+            tiles: self.store.tile_keys(map.id).await?.len() as u64,
+            last_seq: counts.last_seq,
+            quarantined: None,
+        })
+    }
+
     fn fail<T>(&self, e: ServerError) -> std::result::Result<T, Status> {
         self.metrics.error(e.code());
         Err(e.into())
@@ -110,6 +139,9 @@ impl MapServiceImpl {
         let policy = req.policy;
         policy.validate_for_new_map()?;
         let _creating = self.create_lock.lock().await;
+        if self.cluster {
+            crate::cluster::maps::refresh(&self.store, &self.registry).await?;
+        }
         if self.registry.contains(&req.name) {
             return Err(ServerError::MapExists(req.name));
         }
@@ -143,7 +175,7 @@ impl MapServiceImpl {
                 limit: self.max_inflight_uploads,
                 retry_after_ms: crate::ingest::OVERLOAD_RETRY_AFTER_MS,
             })?;
-        let map = self.registry.get(&req.map)?;
+        let map = self.map(&req.map).await?;
         validate_id("upload_id", &req.upload_id)?;
         validate_id("vehicle_id", &req.vehicle_id)?;
         let req = UploadRequest::try_from(req)?;
@@ -158,6 +190,7 @@ impl MapServiceImpl {
             raster: req.raster,
             raster_zstd: req.zstd,
             raster_sha256: raster_sha256(&bits),
+            buckets: crate::cluster::partition::upload_mask(map.id, &req.pose),
         };
         let upload_id = row.upload_id.clone();
         match self.ingest.submit(map.clone(), row, masks).await? {
@@ -271,8 +304,12 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
-        match self.registry.get(&request.get_ref().name) {
-            Ok(m) => Ok(Response::new(map_info(&m).into())),
+        let info = async {
+            let map = self.map(&request.get_ref().name).await?;
+            self.info(&map).await
+        };
+        match info.await {
+            Ok(m) => Ok(Response::new(m.into())),
             Err(e) => self.fail(e),
         }
     }
@@ -281,7 +318,18 @@ impl MapService for MapServiceImpl {
         &self,
         _request: Request<v1::ListMapsRequest>,
     ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
-        let mut maps: Vec<MapInfo> = self.registry.all().iter().map(|m| map_info(m)).collect();
+        if self.cluster {
+            if let Err(e) = crate::cluster::maps::refresh(&self.store, &self.registry).await {
+                return self.fail(e);
+            }
+        }
+        let mut maps = Vec::new();
+        for m in self.registry.all() {
+            match self.info(&m).await {
+                Ok(info) => maps.push(info),
+                Err(e) => return self.fail(e),
+            }
+        }
         maps.extend(
             self.registry
                 .quarantined()
@@ -305,6 +353,7 @@ impl MapService for MapServiceImpl {
                         | ServerError::CommitUnknown(_)
                         | ServerError::DiskReserve(_)
                         | ServerError::UploadConflict { .. }
+                        | ServerError::NotYetApplied { .. }
                 ) {
                     self.metrics.upload(UploadResult::Rejected);
                 }
@@ -319,9 +368,13 @@ impl MapService for MapServiceImpl {
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
         let reply = async {
             let req = TilesRequest::try_from(request.into_inner())?;
-            let map = self.registry.get(&req.map)?;
+            let map = self.map(&req.map).await?;
             let keys = requested_keys(&req)?;
-            let read = residency::read_planes(&self.store, &map, &keys).await?;
+            let read = if self.cluster {
+                crate::cluster::reads::read_planes(&self.store, &map, &keys).await?
+            } else {
+                residency::read_planes(&self.store, &map, &keys).await?
+            };
             blocking(move || Ok(get_tiles(keys, req.have, read))).await
         }
         .await;
@@ -337,9 +390,13 @@ impl MapService for MapServiceImpl {
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
         let reply = async {
             let req: RegionRequest = request.into_inner().into();
-            let map = self.registry.get(&req.map)?;
+            let map = self.map(&req.map).await?;
             let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
-            let cells = residency::read_cells(&self.store, &map, &keys).await?;
+            let cells = if self.cluster {
+                crate::cluster::reads::read_cells(&self.store, &map, &keys).await?
+            } else {
+                residency::read_cells(&self.store, &map, &keys).await?
+            };
             blocking(move || get_region(&map, req, cells)).await
         }
         .await;

@@ -1,4 +1,5 @@
-//! HTTP (axum): `/healthz`, `/readyz`, `/metrics` and `/maps/{name}/tiles/{tx}/{ty}.png`.
+//! HTTP (axum): `/healthz`, `/readyz`, `/metrics`, `/maps/{name}/tiles/{tx}/{ty}.png` and, on a
+//! cluster node, `/cluster`.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -26,6 +27,8 @@ pub struct HttpState {
     pub metrics: Arc<Metrics>,
     /// False once shutdown begins.
     pub ready: Arc<AtomicBool>,
+    /// A cluster node's settings (None on a single server).
+    pub cluster: Option<crate::cluster::ClusterConfig>,
 }
 
 /// The router.
@@ -35,6 +38,7 @@ pub fn router(state: HttpState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/maps/{name}/tiles/{tx}/{file}", get(tile_picture))
+        .route("/cluster", get(cluster))
         .with_state(state)
 }
 
@@ -83,6 +87,26 @@ async fn metrics(State(s): State<HttpState>) -> Response {
         .into_response()
 }
 
+/// The cluster's nodes and buckets as JSON; 404 on a single server.
+async fn cluster(State(s): State<HttpState>) -> Response {
+    let Some(config) = &s.cluster else {
+        return (
+            StatusCode::NOT_FOUND,
+            "this server is a single node (started without --node-id)\n",
+        )
+            .into_response();
+    };
+    match crate::cluster::status::read(&s.store, &config.node_id, config.lease.as_secs_f64()).await
+    {
+        Ok(status) => (
+            [(header::CONTENT_TYPE, "application/json")],
+            serde_json::to_string_pretty(&status).unwrap_or_default() + "\n",
+        )
+            .into_response(),
+        Err(e) => e.into_response(),
+    }
+}
+
 async fn tile_picture(
     State(s): State<HttpState>,
     Path((name, tx, file)): Path<(String, String, String)>,
@@ -96,12 +120,20 @@ async fn tile_picture(
         )
         .into_response();
     };
-    let map = match s.registry.get(&name) {
+    let map = match &s.cluster {
+        Some(_) => crate::cluster::maps::get(&s.store, &s.registry, &name).await,
+        None => s.registry.get(&name),
+    };
+    let map = match map {
         Ok(m) => m,
         Err(e) => return e.into_response(),
     };
     let key = TileKey::new(tx, ty);
-    let cells = match crate::residency::read_cells(&s.store, &map, &[key]).await {
+    let cells = match &s.cluster {
+        Some(_) => crate::cluster::reads::read_cells(&s.store, &map, &[key]).await,
+        None => crate::residency::read_cells(&s.store, &map, &[key]).await,
+    };
+    let cells = match cells {
         Ok(cells) => cells,
         Err(e) => return e.into_response(),
     };

@@ -18,6 +18,7 @@ use hrmap_core::PixelMasks;
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
+use crate::cluster::acks::Acks;
 use crate::error::{Result, ServerError};
 use crate::fatal::Fatal;
 use crate::merge::{merge_batch, MergeItem};
@@ -61,7 +62,14 @@ pub struct IngestConfig {
     pub merge_workers: usize,
     /// Most decoded tiles kept in memory between batches (None: no bound).
     pub max_tiles: Option<usize>,
+    /// A cluster node: the owners of the partitions merge, this node acknowledges once they
+    /// have (see [`Ingest::start`]'s `cluster`).
+    pub cluster: bool,
 }
+
+/// How long a cluster node waits for the owners of an upload's buckets to apply it before it
+/// answers UNAVAILABLE (the upload is stored; a retry is a duplicate once applied).
+pub const CLUSTER_ACK_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// The wait a refused upload is told to take before it retries, milliseconds (about the
 /// time the committer takes to work off a full queue at capacity).
@@ -87,6 +95,7 @@ impl Ingest {
         merged_seq: Arc<AtomicU64>,
         config: IngestConfig,
         fatal: Fatal,
+        cluster: Option<Arc<Acks>>,
     ) -> (Self, JoinHandle<()>) {
         let (tx, rx) = mpsc::channel(config.max_queued.max(1));
         let (merge_tx, merge_rx) = mpsc::channel(2);
@@ -99,15 +108,18 @@ impl Ingest {
             merged_seq.load(Ordering::Acquire),
             fatal.clone(),
         ));
-        let merger = tokio::spawn(merge_loop(
-            store,
-            registry,
-            metrics,
-            merged_seq,
-            merge_rx,
-            config,
-            fatal.clone(),
-        ));
+        let merger = match cluster {
+            None => tokio::spawn(merge_loop(
+                store,
+                registry,
+                metrics,
+                merged_seq,
+                merge_rx,
+                config,
+                fatal.clone(),
+            )),
+            Some(acks) => tokio::spawn(ack_loop(acks, metrics, merge_rx)),
+        };
         // A pipeline task that dies (a panic) stops the server: uploads would otherwise be
         // answered UNAVAILABLE forever while it reports ready.
         let handle = tokio::spawn(async move {
@@ -223,6 +235,11 @@ async fn commit_loop(
                     break;
                 }
                 let batch = answer_unavailable(&metrics, batch, &msg);
+                if config.cluster {
+                    // The log is the truth and the owners apply whatever it holds: nothing
+                    // to merge here; the clients' retries find out.
+                    continue;
+                }
                 match resolve(&store, batch, last_seq).await {
                     Ok(Some((stored, committed))) => {
                         last_seq = last_seq.max(max_new_seq(&committed).unwrap_or(0));
@@ -335,6 +352,61 @@ fn refuse(metrics: &Metrics, batch: Vec<Job>, error: impl Fn() -> ServerError) {
         metrics.upload(UploadResult::Rejected);
         let _ = job.reply.send(Err(error()));
     }
+}
+
+/// A cluster node's second stage: each committed upload is answered once the owners of its
+/// buckets have applied it (the original, for a duplicate), or UNAVAILABLE after
+/// [`CLUSTER_ACK_TIMEOUT`]. Uploads of a batch wait concurrently.
+async fn ack_loop(
+    acks: Arc<Acks>,
+    metrics: Arc<Metrics>,
+    mut rx: mpsc::Receiver<(Vec<Job>, Vec<Committed>)>,
+) {
+    let mut waits = tokio::task::JoinSet::new();
+    while let Some((batch, committed)) = rx.recv().await {
+        for (job, c) in batch.into_iter().zip(committed) {
+            if job.answered {
+                continue;
+            }
+            let (acks, metrics) = (acks.clone(), metrics.clone());
+            waits.spawn(async move {
+                let result = match c {
+                    Committed::Conflict(_) => Ok(c),
+                    Committed::New(seq) | Committed::Duplicate(seq) => {
+                        let started = Instant::now();
+                        if acks
+                            .wait_applied(job.row.buckets, seq, CLUSTER_ACK_TIMEOUT)
+                            .await
+                        {
+                            metrics
+                                .cluster
+                                .ack_wait
+                                .observe(started.elapsed().as_secs_f64());
+                            Ok(c)
+                        } else {
+                            Err(ServerError::NotYetApplied {
+                                waited_s: CLUSTER_ACK_TIMEOUT.as_secs(),
+                            })
+                        }
+                    }
+                };
+                metrics.upload(match &result {
+                    Ok(Committed::New(_)) => UploadResult::Accepted,
+                    Ok(Committed::Duplicate(_)) => UploadResult::Duplicate,
+                    _ => UploadResult::Rejected,
+                });
+                if result.is_ok() {
+                    metrics
+                        .upload_latency
+                        .observe(job.received.elapsed().as_secs_f64());
+                }
+                let _ = job.reply.send(result);
+            });
+        }
+        // Reap the finished waits so the set stays small.
+        while waits.try_join_next().is_some() {}
+    }
+    while waits.join_next().await.is_some() {}
 }
 
 async fn merge_loop(

@@ -6,6 +6,7 @@
 //! the `hrmap-server` binary only parses options and calls it.
 
 mod checkpoint;
+pub mod cluster;
 pub mod error;
 mod fatal;
 mod grpc;
@@ -72,6 +73,8 @@ pub struct Config {
     /// Most decoded tiles held in memory, in MiB (between merge batches; least recently used
     /// tiles beyond it are evicted and loaded again when needed). None: no bound.
     pub tile_memory_mb: Option<u64>,
+    /// Run as a node of a cluster on PostgreSQL (None: a single server).
+    pub cluster: Option<cluster::ClusterConfig>,
 }
 
 impl Config {
@@ -91,6 +94,7 @@ impl Config {
             drain_timeout: Duration::from_secs(10),
             connections: ConnLimits::default(),
             tile_memory_mb: None,
+            cluster: None,
         }
     }
 }
@@ -132,12 +136,39 @@ pub async fn run(
     } else {
         config.merge_workers
     };
-    let store = store::Store::open(&config.db_url, config.disk_reserve_bytes).await?;
+    let node_id = config.cluster.as_ref().map(|c| c.node_id.as_str());
+    if let Some(c) = &config.cluster {
+        cluster::validate_node_id(&c.node_id)?;
+        if config.tile_memory_mb.is_some() || config.compact_upload_log {
+            return Err(ServerError::InvalidArgument(
+                "a cluster node does not take --tile-memory-mb or --compact-upload-log yet \
+                 (each node holds only the tiles of its partitions)"
+                    .into(),
+            ));
+        }
+    }
+    let store = store::Store::open_as(&config.db_url, config.disk_reserve_bytes, node_id).await?;
     let max_tiles = config.tile_memory_mb.map(residency::max_tiles);
-    let registry = Arc::new(recovery::load_all(&store, workers, max_tiles).await?);
+    let registry = Arc::new(match &config.cluster {
+        // Maps only: a node loads the tiles of the partitions it takes.
+        Some(_) => {
+            let registry = state::Registry::default();
+            cluster::maps::refresh(&store, &registry).await?;
+            registry
+        }
+        None => recovery::load_all(&store, workers, max_tiles).await?,
+    });
     let merged_seq = Arc::new(AtomicU64::new(store.max_seq().await?));
     let metrics = Arc::new(metrics::Metrics::default());
     let fatal = fatal::Fatal::default();
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let acks = match &config.cluster {
+        Some(c) => {
+            store.reset_node(&c.node_id).await?;
+            Some(cluster::acks::Acks::start(store.clone(), stop_rx.clone()))
+        }
+        None => None,
+    };
     let (ingest, ingest_done) = ingest::Ingest::start(
         store.clone(),
         registry.clone(),
@@ -148,22 +179,53 @@ pub async fn run(
             max_queued: config.max_queued_uploads.max(1),
             merge_workers: workers,
             max_tiles,
+            cluster: acks.is_some(),
         },
         fatal.clone(),
+        acks,
     );
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let checkpointer = tokio::spawn(checkpoint::checkpoint_loop(
-        store.clone(),
-        registry.clone(),
-        merged_seq.clone(),
-        metrics.clone(),
-        checkpoint::CheckpointConfig {
-            interval: config.checkpoint_interval,
-            compact: config.compact_upload_log,
-        },
-        fatal.clone(),
-        stop_rx.clone(),
-    ));
+    let (cluster_stop_tx, cluster_stop_rx) = watch::channel(false);
+    let checkpointer = match &config.cluster {
+        Some(c) => {
+            let (held_tx, held_rx) = watch::channel(cluster::leases::Held::default());
+            let lease_rows = cluster::leases::LeaseRows::default();
+            let leases = tokio::spawn(cluster::leases::lease_loop(
+                store.clone(),
+                c.clone(),
+                addrs.http.to_string(),
+                held_tx,
+                lease_rows.clone(),
+                cluster_stop_rx.clone(),
+            ));
+            let applier = cluster::applier::Applier {
+                store: store.clone(),
+                registry: registry.clone(),
+                metrics: metrics.clone(),
+                config: c.clone(),
+                workers,
+                checkpoint_interval: config.checkpoint_interval,
+                cursor: Arc::new(AtomicU64::new(0)),
+                lease_rows,
+            };
+            let applier = tokio::spawn(applier.run(held_rx, cluster_stop_rx.clone()));
+            tokio::spawn(async move {
+                let _ = leases.await;
+                let _ = applier.await;
+            })
+        }
+        None => tokio::spawn(checkpoint::checkpoint_loop(
+            store.clone(),
+            registry.clone(),
+            merged_seq.clone(),
+            metrics.clone(),
+            checkpoint::CheckpointConfig {
+                interval: config.checkpoint_interval,
+                compact: config.compact_upload_log,
+            },
+            fatal.clone(),
+            stop_rx.clone(),
+        )),
+    };
     let prober = tokio::spawn(probe::probe_loop(store.clone(), stop_rx.clone()));
 
     let service = grpc::MapServiceImpl {
@@ -175,6 +237,7 @@ pub async fn run(
         create_lock: tokio::sync::Mutex::new(()),
         uploads_in_flight: tokio::sync::Semaphore::new(config.max_inflight_uploads.max(1)),
         max_inflight_uploads: config.max_inflight_uploads.max(1),
+        cluster: config.cluster.is_some(),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -198,6 +261,7 @@ pub async fn run(
         store: store.clone(),
         metrics: metrics.clone(),
         ready: ready.clone(),
+        cluster: config.cluster.clone(),
     };
 
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
@@ -245,6 +309,7 @@ pub async fn run(
     if let Some(reason) = failure {
         // No drain and no checkpoint: the map in memory may lack a batch that is on disk.
         let _ = stop_tx.send(true);
+        let _ = cluster_stop_tx.send(true);
         grpc_task.abort();
         http_task.abort();
         let _ = checkpointer.await;
@@ -256,7 +321,9 @@ pub async fn run(
     );
     let (grpc_result, http_result) = tokio::join!(grpc_task, http_task);
     ingest.stop().await;
+    // A cluster node's acknowledgements still wait for the owners (the poller runs on).
     let _ = ingest_done.await;
+    let _ = cluster_stop_tx.send(true);
     let _ = stop_tx.send(true);
     let _ = checkpointer.await;
     let _ = prober.await;

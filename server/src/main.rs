@@ -73,6 +73,21 @@ enum Command {
         /// Most connections open at once on each listener.
         #[arg(long, default_value_t = 10_000)]
         max_connections: usize,
+        /// Run as a node of a cluster on one PostgreSQL database, under this id (unique among
+        /// the nodes; letters, digits, '.', '_', '-'). Needs --advertise.
+        #[arg(long, requires = "advertise")]
+        node_id: Option<String>,
+        /// The gRPC address other nodes and clients reach this node at (HOST:PORT), listed by
+        /// GET /cluster.
+        #[arg(long, requires = "node_id")]
+        advertise: Option<String>,
+        /// Cluster: milliseconds a partition lease lasts after its last renewal; a node that
+        /// stops renewing loses its partitions after this.
+        #[arg(long, default_value_t = 3000)]
+        lease_ms: u64,
+        /// Cluster: milliseconds between heartbeats (each renews the leases); under the lease.
+        #[arg(long, default_value_t = 1000)]
+        heartbeat_ms: u64,
     },
 }
 
@@ -118,6 +133,10 @@ async fn serve() -> anyhow::Result<()> {
         handshake_timeout_s,
         idle_timeout_s,
         max_connections,
+        node_id,
+        advertise,
+        lease_ms,
+        heartbeat_ms,
     } = Cli::parse().command;
     let seconds = |name: &str, v: f64| -> anyhow::Result<Duration> {
         Duration::try_from_secs_f64(v)
@@ -131,10 +150,33 @@ async fn serve() -> anyhow::Result<()> {
     let idle_timeout = seconds("idle-timeout-s", idle_timeout_s)?;
     anyhow::ensure!(max_maps > 0, "--max-maps must be at least 1");
     anyhow::ensure!(max_connections > 0, "--max-connections must be at least 1");
-    // One server per database: the SQLite file's lock is held until the process exits.
-    let _node_lock = hrmap_server::store::lock_single_node(&db)
-        .await
-        .context("hrmap-server failed")?;
+    let cluster = match (node_id, advertise) {
+        (Some(id), Some(advertise)) => {
+            hrmap_server::cluster::validate_node_id(&id)?;
+            anyhow::ensure!(
+                heartbeat_ms > 0 && heartbeat_ms < lease_ms,
+                "--heartbeat-ms ({heartbeat_ms}) must be positive and under --lease-ms ({lease_ms})"
+            );
+            let mut c = hrmap_server::cluster::ClusterConfig::new(id, advertise);
+            c.lease = Duration::from_millis(lease_ms);
+            c.heartbeat = Duration::from_millis(heartbeat_ms);
+            Some(c)
+        }
+        _ => None,
+    };
+    // One server per database (the SQLite file's lock is held until the process exits), or
+    // cluster nodes only, each id once.
+    let _node_lock = match &cluster {
+        None => hrmap_server::store::lock_single_node(&db)
+            .await
+            .context("hrmap-server failed")?,
+        Some(c) => {
+            hrmap_server::store::check_cluster_node(&db, &c.node_id)
+                .await
+                .context("hrmap-server failed")?;
+            None
+        }
+    };
     let grpc_listener = tokio::net::TcpListener::bind(grpc)
         .await
         .with_context(|| format!("binding gRPC address {grpc}"))?;
@@ -155,6 +197,7 @@ async fn serve() -> anyhow::Result<()> {
     config.connections.handshake_timeout = handshake_timeout;
     config.connections.idle_timeout = idle_timeout;
     config.connections.max_connections = max_connections;
+    config.cluster = cluster;
     hrmap_server::run(
         config,
         grpc_listener,

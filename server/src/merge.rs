@@ -25,6 +25,17 @@ pub struct MergeItem {
 /// for a tile whose version is already at or past its `seq` (it is in that tile already: this
 /// makes replay after a checkpoint exact). Uses up to `workers` threads.
 pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
+    merge_batch_where(items, workers, &|_, _| true);
+    count(items);
+}
+
+/// [`merge_batch`] into the tiles `keep(map_id, key)` accepts only (a cluster node's buckets),
+/// without counting uploads per map (a cluster counts them in the log).
+pub fn merge_batch_where(
+    items: &mut [MergeItem],
+    workers: usize,
+    keep: &(dyn Fn(i64, TileKey) -> bool + Sync),
+) {
     if items.is_empty() {
         return;
     }
@@ -33,8 +44,13 @@ pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
     let mut groups: HashMap<(i64, TileKey), Vec<usize>> = HashMap::new();
     for (n, item) in items.iter().enumerate() {
         for key in footprint_tiles(&item.pose) {
-            groups.entry((item.map.id, key)).or_default().push(n);
+            if keep(item.map.id, key) {
+                groups.entry((item.map.id, key)).or_default().push(n);
+            }
         }
+    }
+    if groups.is_empty() {
+        return;
     }
     let groups: Vec<((i64, TileKey), Vec<usize>)> = groups.into_iter().collect();
     let next = AtomicUsize::new(0);
@@ -57,7 +73,6 @@ pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
             work();
         });
     }
-    count(items);
 }
 
 /// Applies the uploads `members` (in commit order) to tile `key`, in place.

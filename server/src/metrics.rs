@@ -9,7 +9,7 @@ use prometheus_client::collector::Collector;
 use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
 use prometheus_client::metrics::counter::{ConstCounter, Counter};
 use prometheus_client::metrics::family::Family;
-use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::metrics::gauge::{ConstGauge, Gauge};
 use prometheus_client::metrics::histogram::Histogram;
 use prometheus_client::registry::Registry;
 
@@ -61,11 +61,34 @@ pub struct Metrics {
     pub tiles_checkpointed: Counter,
     /// Tiles dropped from memory under the tile bound.
     pub tiles_evicted: Counter,
+    /// Cluster: the node's share of the work and its failures.
+    pub cluster: ClusterMetrics,
     /// Connections of the gRPC listener.
     pub grpc_connections: Arc<ConnStats>,
     /// Connections of the HTTP listener.
     pub http_connections: Arc<ConnStats>,
     scrape: Arc<ScrapeValues>,
+}
+
+/// A cluster node's metrics (all 0 on a single node).
+#[derive(Debug, Clone)]
+pub struct ClusterMetrics {
+    /// Lease buckets held ready (merged by this node).
+    pub buckets_held: Gauge,
+    /// Every upload up to this sequence number is applied to the buckets held.
+    pub applied_seq: Gauge,
+    /// Uploads in the log past `applied_seq` at the last poll.
+    pub lag_seq: Gauge,
+    /// Buckets taken (each a new epoch: tiles loaded, log replayed).
+    pub buckets_acquired: Counter,
+    /// Buckets given up: released to a joining node, or lost (lease expired, fenced).
+    pub buckets_dropped: Counter,
+    /// Checkpoint writes of a bucket refused because its lease was no longer this node's.
+    pub fenced_writes: Counter,
+    /// Log rows read by the tail and applied (to at least one tile held).
+    pub uploads_applied: Counter,
+    /// Commit-to-acknowledgement wait for the owners to apply an upload, seconds.
+    pub ack_wait: Histogram,
 }
 
 /// The store's state, read when the metrics are rendered.
@@ -128,6 +151,16 @@ impl Default for Metrics {
             commit_batch_size: histogram(&BATCH),
             tiles_checkpointed: Counter::default(),
             tiles_evicted: Counter::default(),
+            cluster: ClusterMetrics {
+                buckets_held: Gauge::default(),
+                applied_seq: Gauge::default(),
+                lag_seq: Gauge::default(),
+                buckets_acquired: Counter::default(),
+                buckets_dropped: Counter::default(),
+                fenced_writes: Counter::default(),
+                uploads_applied: Counter::default(),
+                ack_wait: histogram(&LATENCY_S),
+            },
             grpc_connections,
             http_connections,
             scrape,
@@ -169,6 +202,47 @@ impl Default for Metrics {
             "hrmap_commit_batch_uploads",
             "Uploads per group commit.",
             m.commit_batch_size.clone(),
+        );
+        let c = &m.cluster;
+        r.register(
+            "hrmap_cluster_buckets_held",
+            "Lease buckets this node holds ready and merges (cluster).",
+            c.buckets_held.clone(),
+        );
+        r.register(
+            "hrmap_cluster_applied_seq",
+            "Every upload up to this sequence number is applied to the buckets held (cluster).",
+            c.applied_seq.clone(),
+        );
+        r.register(
+            "hrmap_cluster_lag_seq",
+            "Sequence numbers in the log past the applied one at the last poll (cluster).",
+            c.lag_seq.clone(),
+        );
+        r.register(
+            "hrmap_cluster_buckets_acquired",
+            "Buckets taken: tiles loaded and the log replayed under a new epoch (cluster).",
+            c.buckets_acquired.clone(),
+        );
+        r.register(
+            "hrmap_cluster_buckets_dropped",
+            "Buckets given up: released to another node or lost with the lease (cluster).",
+            c.buckets_dropped.clone(),
+        );
+        r.register(
+            "hrmap_cluster_fenced_writes",
+            "Checkpoint writes refused because the bucket's lease was no longer held (cluster).",
+            c.fenced_writes.clone(),
+        );
+        r.register(
+            "hrmap_cluster_uploads_applied",
+            "Log rows applied by this node to the tiles it holds (cluster).",
+            c.uploads_applied.clone(),
+        );
+        r.register(
+            "hrmap_cluster_ack_wait_seconds",
+            "Commit-to-acknowledgement wait for the owners to apply an upload (cluster).",
+            c.ack_wait.clone(),
         );
         r.register_collector(Box::new(m.scrape.clone()));
         // Every upload result is exported from the start, at 0 (a rate needs the series).

@@ -299,6 +299,22 @@ impl MapState {
         true
     }
 
+    /// Forgets every tile `drop(key)` selects: in memory, only in the store, or changed since
+    /// the last checkpoint (a cluster node giving up a bucket: the next owner rebuilds them
+    /// from the store and the log). Returns how many were in memory.
+    pub fn drop_tiles_where(&self, drop: impl Fn(TileKey) -> bool) -> usize {
+        let mut table = self.tiles.write().unwrap_or_else(|e| e.into_inner());
+        let before = table.len();
+        table.retain(|k, _| !drop(*k));
+        let dropped = before - table.len();
+        self.cold_set().retain(|k| !drop(*k));
+        self.dirty
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .retain(|k| !drop(*k));
+        dropped
+    }
+
     /// The tiles in memory.
     pub fn resident(&self) -> Vec<(TileKey, Arc<TileCell>)> {
         self.table().iter().map(|(k, c)| (*k, c.clone())).collect()

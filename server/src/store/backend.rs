@@ -121,7 +121,7 @@ impl Backend {
 
 /// Opens the pool for `url`: SQLite is created if missing, checked (`PRAGMA quick_check`) and
 /// migrated from `migrations/sqlite`; PostgreSQL is migrated from `migrations/postgres`.
-pub async fn open(url: &str, backend: Backend) -> Result<AnyPool> {
+pub async fn open(url: &str, backend: Backend, node_id: Option<&str>) -> Result<AnyPool> {
     sqlx::any::install_default_drivers();
     let open_err = |reason: String| ServerError::Open {
         url: url.to_owned(),
@@ -189,7 +189,7 @@ pub async fn open(url: &str, backend: Backend) -> Result<AnyPool> {
                 .map_err(|e| open_err(format!("migration failed: {e}")))?;
             native.close().await;
             // Every connection named after this server (node_lock's guard looks for them).
-            let named = with_application_name(url);
+            let named = with_application_name(url, node_id);
             AnyPoolOptions::new()
                 .max_connections(8)
                 .acquire_timeout(POSTGRES_ACQUIRE_TIMEOUT)
@@ -203,17 +203,34 @@ pub async fn open(url: &str, backend: Backend) -> Result<AnyPool> {
     }
 }
 
-/// `url` with `application_name=hrmap-server pid N` added (unless it names one already).
-fn with_application_name(url: &str) -> String {
+/// `url` with `application_name=hrmap-server pid N` (a single server) or
+/// `hrmap-server node NAME pid N` (a cluster node) added, unless it names one already.
+fn with_application_name(url: &str, node_id: Option<&str>) -> String {
     if url.contains("application_name=") {
         return url.to_owned();
     }
     let sep = if url.contains('?') { '&' } else { '?' };
+    let node = node_id.map_or(String::new(), |n| {
+        format!("%20node%20{}", urlencoding_min(n))
+    });
     format!(
-        "{url}{sep}application_name={}%20pid%20{}",
+        "{url}{sep}application_name={}{node}%20pid%20{}",
         super::POSTGRES_APPLICATION_NAME,
         std::process::id()
     )
+}
+
+/// Percent-encodes every byte of `s` outside `[A-Za-z0-9._-]` (node ids in a URL).
+fn urlencoding_min(s: &str) -> String {
+    s.bytes()
+        .map(|b| {
+            if b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-') {
+                (b as char).to_string()
+            } else {
+                format!("%{b:02X}")
+            }
+        })
+        .collect()
 }
 
 /// `PRAGMA quick_check`: `Ok` when SQLite reports `ok`, else the problems it lists.

@@ -3,8 +3,7 @@
 //! hash into are held through `cluster_leases` rows with an expiry on the database's clock and
 //! an epoch (the fencing token) that grows with every change of holder. [`Store::fence`] inside
 //! a write transaction lets it commit only while the writer still holds the lease it names.
-//!
-//! The building blocks only: no server task uses them yet (the cluster is being built).
+//! The cluster's tasks (`crate::cluster`) run on them.
 
 use std::time::Duration;
 
@@ -103,6 +102,31 @@ impl Store {
             .collect()
     }
 
+    /// Every registered node with its published applied sequence number, by id.
+    pub async fn all_nodes(&self) -> Result<Vec<(NodeRow, u64)>> {
+        self.require_postgres()?;
+        let rows = sqlx::query(
+            "SELECT node_id, advertise, http, \
+             EXTRACT(EPOCH FROM now() - heartbeat_at)::DOUBLE PRECISION, applied_seq \
+             FROM cluster_nodes ORDER BY node_id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok((
+                    NodeRow {
+                        node_id: r.try_get(0)?,
+                        advertise: r.try_get(1)?,
+                        http: r.try_get(2)?,
+                        heartbeat_age_s: r.try_get(3)?,
+                    },
+                    r.try_get::<i64, _>(4)?.max(0) as u64,
+                ))
+            })
+            .collect()
+    }
+
     /// One lease round of `node_id`, in one transaction: renews its unexpired leases for
     /// `lease`, claims expired or free buckets (a new epoch each) while it holds fewer than
     /// `want`, and frees the highest of its buckets beyond `want`. Returns what it holds now,
@@ -128,7 +152,7 @@ impl Store {
         let mut held: Vec<Lease> = renewed.iter().map(lease_of).collect::<Result<_>>()?;
         if held.len() < want {
             let claimed = sqlx::query(
-                "UPDATE cluster_leases SET node_id = $1, epoch = epoch + 1, \
+                "UPDATE cluster_leases SET node_id = $1, epoch = epoch + 1, ready = false, \
                  expires_at = now() + make_interval(secs => $2) \
                  WHERE bucket IN (SELECT bucket FROM cluster_leases \
                  WHERE node_id IS NULL OR expires_at <= now() ORDER BY bucket LIMIT $3 \
@@ -146,7 +170,7 @@ impl Store {
         while held.len() > want {
             let extra = held.pop().expect("more than want >= 0");
             sqlx::query(
-                "UPDATE cluster_leases SET node_id = NULL, expires_at = now() \
+                "UPDATE cluster_leases SET node_id = NULL, ready = false, expires_at = now() \
                  WHERE bucket = $1 AND node_id = $2 AND epoch = $3",
             )
             .bind(i64::from(extra.bucket))

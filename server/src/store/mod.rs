@@ -8,6 +8,7 @@
 //! write committed; [`DiskSpace`] watches the SQLite file's file system against the reserve.
 
 mod backend;
+mod cluster_log;
 mod health;
 mod leases;
 mod node_lock;
@@ -27,9 +28,10 @@ use sqlx::Row;
 use crate::error::{Result, ServerError};
 
 pub use backend::Backend;
+pub use cluster_log::{BucketRow, LogRow};
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
 pub use leases::{fair_share, Lease, NodeRow, LEASE_BUCKETS};
-pub use node_lock::{lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
+pub use node_lock::{check_cluster_node, lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
 pub use write_tx::{TxError, WriteTx};
 
@@ -66,6 +68,9 @@ pub struct Store {
     backend: Backend,
     health: Arc<StoreHealth>,
     disk: Arc<DiskSpace>,
+    /// Upload commits take one database-wide lock, so that the log's sequence numbers are in
+    /// commit order across every writer (a cluster of nodes).
+    serialize_commits: bool,
 }
 
 impl Store {
@@ -74,8 +79,27 @@ impl Store {
     /// migrates it. Uploads are refused while the SQLite file's file system has fewer than
     /// `disk_reserve_bytes` free (None: the default rule of [`DiskSpace`]).
     pub async fn open(url: &str, disk_reserve_bytes: Option<u64>) -> Result<Self> {
+        Self::open_as(url, disk_reserve_bytes, None).await
+    }
+
+    /// [`Store::open`] for the cluster node `node_id` when given (PostgreSQL only): its
+    /// connections are named after the node and upload commits take the log's lock
+    /// ([`uploads::UPLOAD_COMMIT_LOCK`]) so that sequence numbers are in commit order across
+    /// the nodes.
+    pub async fn open_as(
+        url: &str,
+        disk_reserve_bytes: Option<u64>,
+        node_id: Option<&str>,
+    ) -> Result<Self> {
         let backend = Backend::of_url(url)?;
-        let pool = backend::open(url, backend).await?;
+        if node_id.is_some() && backend != Backend::Postgres {
+            return Err(ServerError::InvalidArgument(
+                "a cluster node (--node-id) needs PostgreSQL (--db postgres://...); a SQLite \
+                 database has one server"
+                    .into(),
+            ));
+        }
+        let pool = backend::open(url, backend, node_id).await?;
         let file = match backend {
             Backend::Sqlite => sqlite_file(url),
             Backend::Postgres => None,
@@ -85,6 +109,7 @@ impl Store {
             backend,
             health: Arc::new(StoreHealth::default()),
             disk: Arc::new(DiskSpace::new(file, disk_reserve_bytes)),
+            serialize_commits: node_id.is_some(),
         })
     }
 

@@ -42,7 +42,7 @@ const POSTGRES_GONE_WAIT: Duration = Duration::from_secs(5);
 /// (SQLite) or the connection's name (PostgreSQL) gives the holder's pid for the message.
 pub async fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
     if Backend::of_url(url)? == Backend::Postgres {
-        no_other_postgres_server(url).await?;
+        no_other_postgres_server(url, None).await?;
         return Ok(None);
     }
     let Some(db) = sqlite_file(url) else {
@@ -82,9 +82,24 @@ pub async fn lock_single_node(url: &str) -> Result<Option<NodeLock>> {
     Ok(Some(NodeLock { _file: file, path }))
 }
 
-/// Err while another server's connections are open on the PostgreSQL database `url` (after
-/// waiting [`POSTGRES_GONE_WAIT`] for them to go).
-async fn no_other_postgres_server(url: &str) -> Result<()> {
+/// For the cluster node `node_id` on the PostgreSQL database `url`: refused while a single
+/// server (started without `--node-id`) or another process with the same node id is
+/// connected to it. Other nodes are welcome.
+pub async fn check_cluster_node(url: &str, node_id: &str) -> Result<()> {
+    if Backend::of_url(url)? != Backend::Postgres {
+        return Err(ServerError::InvalidArgument(
+            "a cluster node (--node-id) needs PostgreSQL (--db postgres://...); a SQLite \
+             database has one server"
+                .into(),
+        ));
+    }
+    no_other_postgres_server(url, Some(node_id)).await
+}
+
+/// Err while the connections of another server are open on the PostgreSQL database `url`
+/// (after waiting [`POSTGRES_GONE_WAIT`] for them to go): any server's for a single server
+/// (`node` None); for the cluster node `node`, a single server's or one with the same id.
+async fn no_other_postgres_server(url: &str, node: Option<&str>) -> Result<()> {
     let mut conn = sqlx::PgConnection::connect(url)
         .await
         .map_err(|e| ServerError::Open {
@@ -93,12 +108,21 @@ async fn no_other_postgres_server(url: &str) -> Result<()> {
         })?;
     let deadline = Instant::now() + POSTGRES_GONE_WAIT;
     let result = loop {
+        let (any_server, same_node) = match node {
+            None => (format!("{POSTGRES_APPLICATION_NAME}%"), String::new()),
+            Some(n) => (
+                format!("{POSTGRES_APPLICATION_NAME} pid %"),
+                format!("{POSTGRES_APPLICATION_NAME} node {n} pid "),
+            ),
+        };
         let others = sqlx::query(
             "SELECT application_name, COALESCE(host(client_addr), 'local') FROM pg_stat_activity \
-             WHERE datname = current_database() AND application_name LIKE $1 \
-             AND pid <> pg_backend_pid()",
+             WHERE datname = current_database() AND pid <> pg_backend_pid() \
+             AND (application_name LIKE $1 \
+             OR ($2 <> '' AND left(application_name, length($2)) = $2))",
         )
-        .bind(format!("{POSTGRES_APPLICATION_NAME}%"))
+        .bind(any_server)
+        .bind(same_node)
         .fetch_all(&mut conn)
         .await?;
         let Some(row) = others.first() else {
@@ -107,6 +131,7 @@ async fn no_other_postgres_server(url: &str) -> Result<()> {
         if Instant::now() >= deadline {
             let name: String = row.try_get(0)?;
             let host: String = row.try_get(1)?;
+            // "pid N" for a single server, "node NAME pid N" for a cluster node.
             let pid = name
                 .strip_prefix(POSTGRES_APPLICATION_NAME)
                 .unwrap_or("")

@@ -83,19 +83,7 @@ impl Store {
     pub async fn write_tiles(&self, map_id: i64, tiles: &[(TileKey, u64, Bytes)]) -> Result<()> {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
         for (key, version, data) in tiles {
-            sqlx::query(
-                "INSERT INTO tiles (map_id, tx, ty, version, data) VALUES ($1, $2, $3, $4, $5) \
-                 ON CONFLICT (map_id, tx, ty) DO UPDATE SET version = excluded.version, \
-                 data = excluded.data WHERE excluded.version > tiles.version",
-            )
-            .bind(map_id)
-            .bind(i64::from(key.tx))
-            .bind(i64::from(key.ty))
-            .bind(*version as i64)
-            .bind(&data[..])
-            .execute(tx.conn())
-            .await
-            .map_err(|e| tx.fail(e))?;
+            super::cluster_log::write_tile(&mut tx, map_id, *key, *version, data).await?;
         }
         tx.commit().await?;
         Ok(())

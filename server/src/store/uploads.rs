@@ -13,17 +13,17 @@ use super::backend::get_flag;
 use super::{Store, Writer};
 use crate::error::{Result, ServerError};
 
-/// Rows per multi-row INSERT (10 parameters each, far below SQLite's and PostgreSQL's limits).
+/// Rows per multi-row INSERT (11 parameters each, far below SQLite's and PostgreSQL's limits).
 pub const INSERT_CHUNK: usize = 256;
 
 /// Columns of a multi-row upload INSERT.
-const INSERT_COLUMNS: usize = 10;
+const INSERT_COLUMNS: usize = 11;
 
 /// `INSERT INTO uploads ... VALUES ($1, ..., $10), ($11, ...) ... RETURNING ...` for `rows` rows.
 fn insert_sql(rows: usize) -> String {
     let mut sql = String::from(
         "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad, \
-         raster, raster_zstd, raster_sha256) VALUES ",
+         raster, raster_zstd, raster_sha256, buckets) VALUES ",
     );
     for r in 0..rows {
         if r > 0 {
@@ -42,6 +42,10 @@ fn insert_sql(rows: usize) -> String {
     sql.push_str(" ON CONFLICT (map_id, upload_id) DO NOTHING RETURNING map_id, upload_id, seq");
     sql
 }
+
+/// The PostgreSQL advisory lock key every cluster node's upload commit holds (the bytes of
+/// "hrmaplog").
+pub const UPLOAD_COMMIT_LOCK: i64 = 0x6872_6d61_706c_6f67;
 
 /// SHA-256 of a decoded bit-packed raster: the content a repeated upload id is compared by
 /// (the stored payload may be compressed differently, or emptied by compaction).
@@ -68,6 +72,8 @@ pub struct NewUpload {
     pub raster_zstd: bool,
     /// [`raster_sha256`] of the decoded raster.
     pub raster_sha256: [u8; 32],
+    /// The lease buckets its tiles fall in (bit b = bucket b; `cluster::partition`).
+    pub buckets: u64,
 }
 
 impl NewUpload {
@@ -178,6 +184,15 @@ impl Store {
     /// raster are the same, a [`Committed::Conflict`] otherwise.
     pub async fn commit_uploads(&self, batch: &[&NewUpload]) -> Result<Vec<Committed>> {
         let mut tx = self.write_tx(Writer::Requests).await?;
+        if self.serialize_commits {
+            // Held to the commit: no other writer takes sequence numbers meanwhile, so a row
+            // is visible only after every row numbered before it (the tail relies on it).
+            sqlx::query("SELECT pg_advisory_xact_lock($1)")
+                .bind(UPLOAD_COMMIT_LOCK)
+                .execute(tx.conn())
+                .await
+                .map_err(|e| tx.fail(e))?;
+        }
         // The seq of each first occurrence this batch stores.
         let mut new_seq: Vec<Option<u64>> = vec![None; batch.len()];
         let mut first_of: HashMap<(i64, &str), usize> = HashMap::new();
@@ -202,7 +217,8 @@ impl Store {
                     .bind(u.pose.yaw_rad)
                     .bind(&u.raster[..])
                     .bind(u.raster_zstd)
-                    .bind(u.raster_sha256.as_slice());
+                    .bind(u.raster_sha256.as_slice())
+                    .bind(u.buckets as i64);
             }
             let rows = q.fetch_all(tx.conn()).await.map_err(|e| tx.fail(e))?;
             for row in rows {
@@ -333,11 +349,11 @@ mod tests {
     fn inserts_number_their_placeholders_row_by_row() {
         let sql = insert_sql(2);
         assert!(
-            sql.contains("($1, $2, $3, $4, $5, $6, $7, $8, $9, $10), ($11,"),
+            sql.contains("($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11), ($12,"),
             "{sql}"
         );
-        assert!(sql.contains("$20)"), "{sql}");
-        assert!(!sql.contains("$21"), "{sql}");
+        assert!(sql.contains("$22)"), "{sql}");
+        assert!(!sql.contains("$23"), "{sql}");
     }
 
     #[test]

@@ -1,0 +1,434 @@
+//! The applier of a cluster node, one task: it keeps the buckets it merges in step with the
+//! leases the lease task holds, tails the log for the rows of those buckets, and checkpoints
+//! their tiles under a fence.
+//!
+//! - Taking a bucket (a new lease or a new epoch): the stored tiles of the bucket are marked as
+//!   in the store (loaded when a merge needs them), the log from the bucket's checkpoint up to
+//!   the cursor is replayed into them, then the bucket is marked ready in its lease row.
+//! - The tail: the log's head first, then the rows after the cursor up to it that touch a
+//!   bucket held; commits are serialized, so every row up to the head is visible. After the
+//!   merge the cursor moves to the head and is published (`cluster_nodes.applied_seq`).
+//! - Giving a bucket up (released, expired, fenced): its tiles are forgotten, changed or not.
+//! - Checkpoints: the changed tiles of the buckets held and each bucket's watermark, in one
+//!   transaction that first checks (and locks) each lease; a bucket whose lease is gone writes
+//!   nothing and is given up.
+//!
+//! Per tile the uploads apply in sequence order, and an upload at or below a tile's version is
+//! skipped, so replaying from any watermark at or below the true one is exact.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hrmap_core::{decode_raster_payload, PixelMasks, TileKey};
+use hrmap_proto::Bytes;
+use tokio::sync::watch;
+
+use super::leases::Held;
+use super::partition::{bucket_of, mask_of};
+use super::ClusterConfig;
+use crate::error::{Result, ServerError};
+use crate::merge::{merge_batch_where, MergeItem};
+use crate::metrics::Metrics;
+use crate::state::{MapState, Registry, TileCell};
+use crate::store::{Lease, LogRow, Store};
+
+/// Log rows per tail query.
+const TAIL_LIMIT: usize = 1024;
+
+/// Wait after a failed round before the next.
+const ERROR_BACKOFF: Duration = Duration::from_millis(200);
+
+/// What the applier needs.
+pub struct Applier {
+    /// Database.
+    pub store: Store,
+    /// Maps.
+    pub registry: Arc<Registry>,
+    /// Metrics.
+    pub metrics: Arc<Metrics>,
+    /// The node.
+    pub config: ClusterConfig,
+    /// Threads merging one batch.
+    pub workers: usize,
+    /// Time between checkpoints.
+    pub checkpoint_interval: Duration,
+    /// The cursor, shared for `GET /cluster`.
+    pub cursor: Arc<AtomicU64>,
+    /// Shared with the lease task.
+    pub lease_rows: super::leases::LeaseRows,
+}
+
+struct State {
+    cursor: u64,
+    published: u64,
+    owned: BTreeMap<u32, Lease>,
+    maps: HashMap<i64, Arc<MapState>>,
+    checkpointed_at: u64,
+}
+
+impl Applier {
+    /// Runs until `stop` flips; then writes a final checkpoint and frees the node's leases,
+    /// so that the other nodes take its buckets at once.
+    pub async fn run(self, mut held: watch::Receiver<Held>, mut stop: watch::Receiver<bool>) {
+        let cursor = loop {
+            match self.store.max_seq().await {
+                Ok(c) => break c,
+                Err(e) => {
+                    tracing::warn!(error = %e, "cluster applier: reading the log's head");
+                    tokio::time::sleep(ERROR_BACKOFF).await;
+                }
+            }
+        };
+        let mut st = State {
+            cursor,
+            published: 0,
+            owned: BTreeMap::new(),
+            maps: HashMap::new(),
+            checkpointed_at: cursor,
+        };
+        self.cursor.store(cursor, Ordering::Release);
+        let mut last_checkpoint = Instant::now();
+        loop {
+            if *stop.borrow() {
+                break;
+            }
+            let holding = held.borrow_and_update().clone();
+            let mut busy = false;
+            let step = async {
+                self.reconcile(&mut st, &holding).await?;
+                busy = self.tail(&mut st).await?;
+                if last_checkpoint.elapsed() >= self.checkpoint_interval {
+                    last_checkpoint = Instant::now();
+                    self.checkpoint(&mut st).await?;
+                }
+                Ok::<_, ServerError>(())
+            };
+            let pause = match step.await {
+                Ok(()) if busy => Duration::ZERO,
+                Ok(()) => self.config.poll,
+                Err(e) => {
+                    tracing::warn!(error = %e, "cluster applier round failed; retrying");
+                    ERROR_BACKOFF
+                }
+            };
+            if !pause.is_zero() {
+                tokio::select! {
+                    _ = tokio::time::sleep(pause) => {}
+                    _ = held.changed() => {}
+                    _ = crate::listener::stopped(&mut stop) => {}
+                }
+            }
+        }
+        if let Err(e) = self.tail(&mut st).await {
+            tracing::warn!(error = %e, "cluster applier: last tail failed");
+        }
+        match self.checkpoint(&mut st).await {
+            Ok(()) => tracing::info!("final cluster checkpoint written"),
+            Err(e) => {
+                tracing::warn!(error = %e, "final cluster checkpoint failed; the log has every upload")
+            }
+        }
+        let _rows = self.lease_rows.lock().await;
+        if let Err(e) = self.store.reset_node(&self.config.node_id).await {
+            tracing::warn!(error = %e, "freeing the node's leases failed; they expire");
+        }
+    }
+
+    /// Gives up the buckets no longer held (or held under another epoch) and takes the new
+    /// ones.
+    async fn reconcile(&self, st: &mut State, held: &Held) -> Result<()> {
+        let want: BTreeMap<u32, Lease> = if held.until > Instant::now() {
+            held.leases.iter().map(|l| (l.bucket, *l)).collect()
+        } else {
+            BTreeMap::new()
+        };
+        let gone: Vec<u32> = st
+            .owned
+            .iter()
+            .filter(|(b, l)| want.get(b) != Some(l))
+            .map(|(b, _)| *b)
+            .collect();
+        self.give_up(st, &gone);
+        let new: Vec<Lease> = want
+            .values()
+            .filter(|l| !st.owned.contains_key(&l.bucket))
+            .copied()
+            .collect();
+        if !new.is_empty() {
+            self.take(st, &new).await?;
+        }
+        Ok(())
+    }
+
+    /// Forgets the tiles of `buckets`.
+    fn give_up(&self, st: &mut State, buckets: &[u32]) {
+        if buckets.is_empty() {
+            return;
+        }
+        let set: HashSet<u32> = buckets.iter().copied().collect();
+        for map in self.registry.all() {
+            map.drop_tiles_where(|k| set.contains(&bucket_of(map.id, k)));
+        }
+        for b in buckets {
+            st.owned.remove(b);
+        }
+        self.metrics
+            .cluster
+            .buckets_dropped
+            .inc_by(buckets.len() as u64);
+        self.metrics.cluster.buckets_held.set(st.owned.len() as i64);
+        tracing::info!(buckets = ?buckets, "buckets given up");
+    }
+
+    /// Takes `new` leases: their stored tiles, then the log from their checkpoint to the
+    /// cursor, then ready.
+    async fn take(&self, st: &mut State, new: &[Lease]) -> Result<()> {
+        let started = Instant::now();
+        self.refresh_maps(st).await?;
+        let set: HashSet<u32> = new.iter().map(|l| l.bucket).collect();
+        let mut cold: HashMap<i64, Vec<TileKey>> = HashMap::new();
+        for (map_id, key) in self.store.all_tile_keys().await? {
+            if set.contains(&bucket_of(map_id, key)) {
+                cold.entry(map_id).or_default().push(key);
+            }
+        }
+        for (map_id, keys) in cold {
+            if let Some(map) = st.maps.get(&map_id) {
+                map.set_cold(keys);
+            }
+        }
+        let rows = self.store.buckets().await?;
+        let floor = self.store.min_map_checkpoint().await?;
+        let mut from = rows
+            .iter()
+            .filter(|r| set.contains(&r.bucket))
+            .map(|r| r.checkpoint_seq.max(floor))
+            .min()
+            .unwrap_or(floor);
+        let mask = mask_of(set.iter().copied());
+        let mut replayed = 0;
+        while from < st.cursor {
+            let rows = self
+                .store
+                .log_range(from, st.cursor, mask, TAIL_LIMIT)
+                .await?;
+            let Some(last) = rows.last().map(|r| r.seq) else {
+                break;
+            };
+            replayed += rows.len();
+            let full = rows.len() == TAIL_LIMIT;
+            self.apply(st, rows, &set).await?;
+            if !full {
+                break;
+            }
+            from = last;
+        }
+        let mut taken = Vec::new();
+        for lease in new {
+            if self.store.mark_ready(&self.config.node_id, *lease).await? {
+                st.owned.insert(lease.bucket, *lease);
+                taken.push(lease.bucket);
+            } else {
+                // Lost before it was ready: forget what the replay loaded.
+                for map in self.registry.all() {
+                    map.drop_tiles_where(|k| bucket_of(map.id, k) == lease.bucket);
+                }
+            }
+        }
+        self.metrics
+            .cluster
+            .buckets_acquired
+            .inc_by(taken.len() as u64);
+        self.metrics.cluster.buckets_held.set(st.owned.len() as i64);
+        tracing::info!(
+            buckets = ?taken,
+            replayed,
+            seconds = started.elapsed().as_secs_f64(),
+            "buckets taken"
+        );
+        Ok(())
+    }
+
+    /// One tail query; returns whether it was full (more rows wait).
+    async fn tail(&self, st: &mut State) -> Result<bool> {
+        let head = self.store.max_seq().await?;
+        let mut full = false;
+        if head > st.cursor {
+            if st.owned.is_empty() {
+                st.cursor = head;
+            } else {
+                let set: HashSet<u32> = st.owned.keys().copied().collect();
+                let rows = self
+                    .store
+                    .log_range(st.cursor, head, mask_of(set.iter().copied()), TAIL_LIMIT)
+                    .await?;
+                full = rows.len() == TAIL_LIMIT;
+                let next = if full {
+                    rows.last().map_or(head, |r| r.seq)
+                } else {
+                    head
+                };
+                self.apply(st, rows, &set).await?;
+                st.cursor = next;
+            }
+        }
+        self.cursor.store(st.cursor, Ordering::Release);
+        self.metrics
+            .cluster
+            .lag_seq
+            .set((head - st.cursor.min(head)) as i64);
+        if st.cursor > st.published {
+            self.store
+                .publish_applied(&self.config.node_id, st.cursor)
+                .await?;
+            st.published = st.cursor;
+            self.metrics.cluster.applied_seq.set(st.cursor as i64);
+        }
+        Ok(full)
+    }
+
+    async fn refresh_maps(&self, st: &mut State) -> Result<()> {
+        super::maps::refresh(&self.store, &self.registry).await?;
+        st.maps = self.registry.all().into_iter().map(|m| (m.id, m)).collect();
+        Ok(())
+    }
+
+    /// Merges `rows` into the tiles of `buckets`.
+    async fn apply(&self, st: &mut State, rows: Vec<LogRow>, buckets: &HashSet<u32>) -> Result<()> {
+        if rows.is_empty() {
+            return Ok(());
+        }
+        if rows.iter().any(|r| !st.maps.contains_key(&r.map_id)) {
+            self.refresh_maps(st).await?;
+        }
+        let mut pending = Vec::with_capacity(rows.len());
+        for row in rows {
+            let map = st.maps.get(&row.map_id).cloned().ok_or_else(|| {
+                ServerError::Corrupt(format!(
+                    "upload {} names map id {}, which is not stored",
+                    row.seq, row.map_id
+                ))
+            })?;
+            // Covered by the map's checkpoint from a single-node run (maybe compacted).
+            if row.seq > map.checkpoint_seq() {
+                pending.push((map, row));
+            }
+        }
+        let n = pending.len() as u64;
+        let mut items = tokio::task::spawn_blocking(move || {
+            pending
+                .into_iter()
+                .map(|(map, row)| {
+                    let bits = decode_raster_payload(&row.raster, row.raster_zstd)
+                        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", row.seq)))?;
+                    Ok(MergeItem {
+                        map,
+                        pose: row.pose,
+                        masks: PixelMasks::from_packed(&bits)?,
+                        seq: row.seq,
+                    })
+                })
+                .collect::<Result<Vec<_>>>()
+        })
+        .await
+        .map_err(|e| ServerError::Serve(format!("decoding log rows failed: {e}")))??;
+        crate::residency::load_for_merge(&self.store, &items).await?;
+        let buckets = buckets.clone();
+        let workers = self.workers;
+        let started = Instant::now();
+        tokio::task::spawn_blocking(move || {
+            merge_batch_where(&mut items, workers, &|map_id, key| {
+                buckets.contains(&bucket_of(map_id, key))
+            })
+        })
+        .await
+        .map_err(|e| ServerError::Serve(format!("a merge failed: {e}")))?;
+        self.metrics
+            .merge_batch
+            .observe(started.elapsed().as_secs_f64());
+        self.metrics.cluster.uploads_applied.inc_by(n);
+        Ok(())
+    }
+
+    /// Writes the changed tiles of the buckets held and raises their watermarks to the cursor,
+    /// fenced; gives up the buckets whose lease is gone.
+    async fn checkpoint(&self, st: &mut State) -> Result<()> {
+        let mut taken: Vec<(Arc<MapState>, Vec<TileKey>)> = Vec::new();
+        let mut cells: Vec<(u32, i64, TileKey, Arc<TileCell>)> = Vec::new();
+        for map in self.registry.all() {
+            let keys = map.take_dirty();
+            if keys.is_empty() {
+                continue;
+            }
+            for (key, cell) in map.cells(keys.iter().copied()) {
+                let b = bucket_of(map.id, key);
+                if st.owned.contains_key(&b) && cell.is_dirty() {
+                    cells.push((b, map.id, key, cell));
+                }
+            }
+            taken.push((map, keys));
+        }
+        if cells.is_empty() && st.checkpointed_at == st.cursor {
+            return Ok(());
+        }
+        let encoded = tokio::task::spawn_blocking(move || {
+            cells
+                .into_iter()
+                .map(|(b, map_id, key, cell)| {
+                    let (version, zstd) = cell.zstd();
+                    (b, map_id, key, version, zstd, cell)
+                })
+                .collect::<Vec<_>>()
+        })
+        .await
+        .map_err(|e| ServerError::Serve(format!("tile encoding failed: {e}")))?;
+        let mut tiles: HashMap<u32, Vec<(i64, TileKey, u64, Bytes)>> = HashMap::new();
+        for (b, map_id, key, version, zstd, _) in &encoded {
+            tiles
+                .entry(*b)
+                .or_default()
+                .push((*map_id, *key, *version, zstd.clone()));
+        }
+        let leases: Vec<Lease> = st.owned.values().copied().collect();
+        let seq = st.cursor;
+        let written = {
+            let _rows = self.lease_rows.lock().await;
+            self.store
+                .checkpoint_buckets(&self.config.node_id, &leases, &tiles, seq)
+                .await
+        };
+        match written {
+            Ok(fenced) => {
+                for (b, _, _, version, _, cell) in &encoded {
+                    if !fenced.contains(b) {
+                        cell.mark_persisted(*version);
+                    }
+                }
+                let written: usize = tiles
+                    .iter()
+                    .filter(|(b, _)| !fenced.contains(b))
+                    .map(|(_, t)| t.len())
+                    .sum();
+                self.metrics.tiles_checkpointed.inc_by(written as u64);
+                st.checkpointed_at = seq;
+                if !fenced.is_empty() {
+                    tracing::warn!(buckets = ?fenced, "checkpoint fenced off: these leases are no longer held; nothing of theirs was written");
+                    self.metrics
+                        .cluster
+                        .fenced_writes
+                        .inc_by(fenced.len() as u64);
+                    self.give_up(st, &fenced);
+                }
+                Ok(())
+            }
+            Err(e) => {
+                for (map, keys) in taken {
+                    map.restore_dirty(keys);
+                }
+                Err(e)
+            }
+        }
+    }
+}

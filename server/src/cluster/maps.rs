@@ -1,0 +1,58 @@
+//! The registry of a cluster node follows the database: maps created on other nodes are added
+//! when a request names them, when the log mentions them and when the maps are listed. A node
+//! holds tiles only for the buckets it owns.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use crate::error::{Result, ServerError};
+use crate::state::{MapState, Registry};
+use crate::store::Store;
+
+/// Adds to `registry` the maps stored and not in it yet (quarantining rows that do not
+/// decode).
+pub async fn refresh(store: &Store, registry: &Registry) -> Result<()> {
+    for row in store.list_maps().await? {
+        match row {
+            Ok(row) => {
+                if !registry.contains(&row.name) {
+                    let map = MapState::new(row.id, row.name, row.policy, HashMap::new(), 0, 0);
+                    map.set_checkpoint_seq(row.checkpoint_seq);
+                    registry.insert(Arc::new(map));
+                }
+            }
+            Err(bad) => {
+                if !registry.contains(&bad.name) {
+                    registry.quarantine(bad.name, bad.reason);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The map `name`, looked up in the database when this node does not know it yet.
+pub async fn get(store: &Store, registry: &Registry, name: &str) -> Result<Arc<MapState>> {
+    match registry.get(name) {
+        Err(ServerError::MapNotFound(_)) => {
+            refresh(store, registry).await?;
+            registry.get(name)
+        }
+        other => other,
+    }
+}
+
+/// The map with database id `id`, looked up in the database when unknown.
+pub async fn by_id(store: &Store, registry: &Registry, id: i64) -> Result<Arc<MapState>> {
+    if let Some(m) = registry.all().into_iter().find(|m| m.id == id) {
+        return Ok(m);
+    }
+    refresh(store, registry).await?;
+    registry
+        .all()
+        .into_iter()
+        .find(|m| m.id == id)
+        .ok_or_else(|| {
+            ServerError::Corrupt(format!("the log names map id {id}, which is not stored"))
+        })
+}
