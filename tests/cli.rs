@@ -370,3 +370,74 @@ fn a_second_server_on_the_same_sqlite_file_is_refused() {
 fn a_second_server_on_the_same_postgres_database_is_refused() {
     a_second_server_is_refused(&hrmap_e2e::TestDb::postgres("second_server"));
 }
+
+/// `hrmap-server serve` with `args`, expected to be refused at start: its stderr.
+fn refused_start(db: &str, args: &[&str]) -> String {
+    let out = std::process::Command::new(hrmap_e2e::bin_path("hrmap-server"))
+        .args(["serve", "--db", db])
+        .args(["--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .args(args)
+        .output()
+        .unwrap();
+    // 1: refused at start; 2: the options do not parse.
+    assert!(matches!(out.status.code(), Some(1 | 2)), "{:?}", out.status);
+    assert!(out.stdout.is_empty(), "it never became ready");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A cluster node needs PostgreSQL: on a SQLite file `--node-id` is refused with the reason,
+/// and so is a node id that is not a plain name.
+#[test]
+fn a_cluster_node_on_sqlite_is_refused() {
+    let db = hrmap_e2e::TestDb::sqlite("node");
+    let err = refused_start(db.url(), &["--node-id", "n1", "--advertise", "127.0.0.1:1"]);
+    assert!(err.contains("needs PostgreSQL"), "{err}");
+    let err = refused_start(
+        db.url(),
+        &["--node-id", "n 1", "--advertise", "127.0.0.1:1"],
+    );
+    assert!(err.contains("node id 'n 1'"), "{err}");
+    let err = refused_start(db.url(), &["--node-id", "n1"]);
+    assert!(err.contains("--advertise"), "{err}");
+}
+
+/// On PostgreSQL, cluster nodes and a single server exclude each other, and a node id is
+/// taken once; other node ids join.
+#[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+fn cluster_nodes_and_a_single_server_exclude_each_other() {
+    let db = hrmap_e2e::TestDb::postgres("node_mix");
+    let node = |id: &str| ["--node-id", id, "--advertise", "127.0.0.1:1"].map(str::to_owned);
+    let n1 = ServerProcess::start_url(
+        db.url(),
+        "127.0.0.1:0",
+        &node("n1").each_ref().map(|s| s.as_str()),
+    );
+    let err = refused_start(db.url(), &[]);
+    assert!(
+        err.contains("in use by another hrmap-server") && err.contains("node n1"),
+        "{err}"
+    );
+    let err = refused_start(db.url(), &node("n1").each_ref().map(|s| s.as_str()));
+    assert!(err.contains("node n1"), "{err}");
+    let n2 = ServerProcess::start_url(
+        db.url(),
+        "127.0.0.1:0",
+        &node("n2").each_ref().map(|s| s.as_str()),
+    );
+    let (status, body) = n2.http_get("/cluster");
+    assert_eq!(status, 200);
+    let body = String::from_utf8(body).unwrap();
+    assert!(body.contains("\"n1\"") && body.contains("\"n2\""), "{body}");
+    n1.terminate();
+    n2.terminate();
+    let single = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
+    let err = refused_start(db.url(), &node("n3").each_ref().map(|s| s.as_str()));
+    assert!(err.contains(&format!("pid {}", single.pid())), "{err}");
+    let (status, _) = single.http_get("/cluster");
+    assert_eq!(status, 404);
+    single.terminate();
+}

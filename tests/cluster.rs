@@ -334,7 +334,7 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
     };
     let takeovers = Arc::new(Mutex::new(Vec::new()));
     for round in 0..20 {
-        tokio::time::sleep(Duration::from_millis(300 + next() % 700)).await;
+        tokio::time::sleep(Duration::from_millis(200 + next() % 600)).await;
         let k = (next() % 3) as usize;
         let survivor = (k + 1) % 3;
         let held = cluster_status(nodes[survivor].process())["nodes"][k]["buckets"]
@@ -359,8 +359,28 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
             "round {round}: killed n{} holding {held} buckets; all served again after {took:?}",
             k + 1
         );
-        let db_ref = &db;
-        nodes[k].restart(db_ref, args);
+        nodes[k].restart(&db, args);
+        // The restarted node takes its share before the next kill.
+        let (via, id) = (nodes[survivor].process.take().unwrap(), nodes[k].id.clone());
+        let via = tokio::task::spawn_blocking(move || {
+            let started = Instant::now();
+            while cluster_status(&via)["nodes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|n| n["node_id"] != id.as_str() || n["ready_buckets"] == 0)
+            {
+                assert!(
+                    started.elapsed() < Duration::from_secs(20),
+                    "{id} took no share"
+                );
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            via
+        })
+        .await
+        .unwrap();
+        nodes[survivor].process = Some(via);
     }
     tokio::time::sleep(Duration::from_secs(1)).await;
     stop.store(true, Ordering::Relaxed);
@@ -376,12 +396,8 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
         acked.len(),
         takeovers.len()
     );
-    // A node killed right after its restart may hold nothing yet: no takeover to time.
-    assert!(
-        takeovers.len() >= 10,
-        "{} kills of a node holding buckets",
-        takeovers.len()
-    );
+    // Each killed node held a share (the test waits for it after every restart).
+    assert_eq!(takeovers.len(), 20, "kills of a node holding buckets");
     assert!(max < 10.0, "a takeover took {max:.2} s");
 
     let log = log(&db).await;

@@ -364,6 +364,8 @@ async fn ack_loop(
 ) {
     let mut waits = tokio::task::JoinSet::new();
     while let Some((batch, committed)) = rx.recv().await {
+        // The local applier tails at once instead of at its next poll.
+        acks.committed.notify_one();
         for (job, c) in batch.into_iter().zip(committed) {
             if job.answered {
                 continue;

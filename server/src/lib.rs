@@ -182,11 +182,12 @@ pub async fn run(
             cluster: acks.is_some(),
         },
         fatal.clone(),
-        acks,
+        acks.clone(),
     );
     let (cluster_stop_tx, cluster_stop_rx) = watch::channel(false);
     let checkpointer = match &config.cluster {
         Some(c) => {
+            let acks = acks.clone().expect("a cluster node has acknowledgements");
             let (held_tx, held_rx) = watch::channel(cluster::leases::Held::default());
             let lease_rows = cluster::leases::LeaseRows::default();
             let leases = tokio::spawn(cluster::leases::lease_loop(
@@ -206,6 +207,7 @@ pub async fn run(
                 checkpoint_interval: config.checkpoint_interval,
                 cursor: Arc::new(AtomicU64::new(0)),
                 lease_rows,
+                acks,
             };
             let applier = tokio::spawn(applier.run(held_rx, cluster_stop_rx.clone()));
             tokio::spawn(async move {

@@ -109,3 +109,56 @@ async fn sqlite_refuses_the_cluster_calls() {
     assert!(e.contains("needs PostgreSQL"), "{e}");
     store.close().await;
 }
+
+/// A checkpoint of a bucket writes its tiles and watermark only while the lease is held: once
+/// another node took the bucket, the old holder's checkpoint writes nothing of it (and says
+/// which buckets it was fenced off), and it can no longer mark the bucket ready.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn a_checkpoint_writes_only_the_buckets_still_held() {
+    use hrmap_core::{Policy, Tile, TileKey};
+    let db = TestDb::postgres("fenced_ckpt");
+    let a = Store::open_as(db.url(), None, Some("a")).await.unwrap();
+    let b = Store::open_as(db.url(), None, Some("b")).await.unwrap();
+    let map = a.create_map("m", &Policy::paper()).await.unwrap();
+    let lease = Duration::from_millis(600);
+    a.heartbeat("a", "x:1", "x:2").await.unwrap();
+    let held = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
+    assert!(a.mark_ready("a", held[0]).await.unwrap());
+    let key = (0..)
+        .map(|tx| TileKey::new(tx, 0))
+        .find(|k| hrmap_server::cluster::partition::bucket_of(map.id, *k) == held[0].bucket)
+        .unwrap();
+    let tile = |v: u8| hrmap_proto::Bytes::from(Tile::filled(v).encode_zstd(1));
+    let tiles =
+        std::collections::HashMap::from([(held[0].bucket, vec![(map.id, key, 5, tile(1))])]);
+    let fenced = a
+        .checkpoint_buckets("a", &held[..1], &tiles, 7)
+        .await
+        .unwrap();
+    assert!(fenced.is_empty());
+    assert_eq!(a.bucket_checkpoint(held[0].bucket).await.unwrap(), 7);
+
+    // a stops renewing; b takes every bucket under a new epoch.
+    tokio::time::sleep(lease + Duration::from_millis(300)).await;
+    b.heartbeat("b", "y:1", "y:2").await.unwrap();
+    let taken = b.lease_round("b", lease, LEASE_BUCKETS).await.unwrap();
+    assert_eq!(taken.len(), LEASE_BUCKETS);
+    let stale =
+        std::collections::HashMap::from([(held[0].bucket, vec![(map.id, key, 9, tile(2))])]);
+    let fenced = a
+        .checkpoint_buckets("a", &held[..1], &stale, 11)
+        .await
+        .unwrap();
+    assert_eq!(fenced, vec![held[0].bucket]);
+    let stored = a.load_tiles_at(map.id, &[key]).await.unwrap();
+    assert_eq!(stored.len(), 1);
+    assert_eq!(stored[0].1, 5, "the fenced checkpoint wrote its tile");
+    assert_eq!(a.bucket_checkpoint(held[0].bucket).await.unwrap(), 7);
+    assert!(!a.mark_ready("a", held[0]).await.unwrap());
+    a.close().await;
+    b.close().await;
+}

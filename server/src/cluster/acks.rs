@@ -1,7 +1,8 @@
 //! Acknowledgement across nodes: an upload committed on any node is answered once, for every
 //! bucket its tiles fall in, the bucket's lease is unexpired, ready, and its holder has
 //! published an applied sequence number at or past the upload's. One task per node polls the
-//! lease rows while uploads wait and shares what it read.
+//! lease rows while uploads wait and shares what it read; the node's own applier reports the
+//! buckets it holds directly.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -22,8 +23,14 @@ pub type AppliedView = Arc<[u64; LEASE_BUCKETS]>;
 /// Shared by the upload handlers of a node.
 pub struct Acks {
     view: watch::Receiver<AppliedView>,
+    tx: watch::Sender<AppliedView>,
+    /// The last view read from the database, and what this node's own applier applied to the
+    /// buckets it holds ready: the view is their maximum per bucket.
+    parts: std::sync::Mutex<([u64; LEASE_BUCKETS], [u64; LEASE_BUCKETS])>,
     waiting: AtomicUsize,
     wake: Notify,
+    /// Woken after each local commit, so the local applier tails at once.
+    pub committed: Notify,
 }
 
 impl Acks {
@@ -32,11 +39,35 @@ impl Acks {
         let (tx, rx) = watch::channel(Arc::new([0; LEASE_BUCKETS]));
         let acks = Arc::new(Self {
             view: rx,
+            tx,
+            parts: std::sync::Mutex::new(([0; LEASE_BUCKETS], [0; LEASE_BUCKETS])),
             waiting: AtomicUsize::new(0),
             wake: Notify::new(),
+            committed: Notify::new(),
         });
-        tokio::spawn(poll_loop(store, acks.clone(), tx, stop));
+        tokio::spawn(poll_loop(store, acks.clone(), stop));
         acks
+    }
+
+    /// This node's applier has applied every upload up to `seq` to `held` (the buckets it
+    /// holds ready; the others are cleared): waiters on them wake without a database poll.
+    pub fn local_applied(&self, held: impl IntoIterator<Item = u32>, seq: u64) {
+        let mut parts = self.parts.lock().unwrap_or_else(|e| e.into_inner());
+        parts.1 = [0; LEASE_BUCKETS];
+        for b in held {
+            if let Some(v) = parts.1.get_mut(b as usize) {
+                *v = seq;
+            }
+        }
+        self.publish(&parts);
+    }
+
+    fn publish(&self, parts: &([u64; LEASE_BUCKETS], [u64; LEASE_BUCKETS])) {
+        let mut view = [0u64; LEASE_BUCKETS];
+        for (b, v) in view.iter_mut().enumerate() {
+            *v = parts.0[b].max(parts.1[b]);
+        }
+        self.tx.send_replace(Arc::new(view));
     }
 
     /// Waits until every bucket of `mask` is applied up to `seq`, at most `within`; returns
@@ -66,12 +97,7 @@ impl Acks {
     }
 }
 
-async fn poll_loop(
-    store: Store,
-    acks: Arc<Acks>,
-    tx: watch::Sender<AppliedView>,
-    mut stop: watch::Receiver<bool>,
-) {
+async fn poll_loop(store: Store, acks: Arc<Acks>, mut stop: watch::Receiver<bool>) {
     loop {
         if acks.waiting.load(Ordering::Acquire) == 0 {
             tokio::select! {
@@ -87,7 +113,9 @@ async fn poll_loop(
                         view[r.bucket as usize] = r.applied_seq;
                     }
                 }
-                tx.send_replace(Arc::new(view));
+                let mut parts = acks.parts.lock().unwrap_or_else(|e| e.into_inner());
+                parts.0 = view;
+                acks.publish(&parts);
             }
             Err(e) => tracing::debug!(error = %e, "reading the lease rows failed"),
         }

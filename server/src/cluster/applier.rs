@@ -58,6 +58,9 @@ pub struct Applier {
     pub cursor: Arc<AtomicU64>,
     /// Shared with the lease task.
     pub lease_rows: super::leases::LeaseRows,
+    /// The node's acknowledgements: told what this applier applied, and waking it after each
+    /// local commit.
+    pub acks: Arc<super::acks::Acks>,
 }
 
 struct State {
@@ -66,6 +69,102 @@ struct State {
     owned: BTreeMap<u32, Lease>,
     maps: HashMap<i64, Arc<MapState>>,
     checkpointed_at: u64,
+    /// The checkpoint being written, if any (one at a time).
+    writing: Option<tokio::task::JoinHandle<Result<Checkpointed>>>,
+}
+
+/// A checkpoint collected by the applier, written by a task of its own.
+struct CheckpointJob {
+    store: Store,
+    node_id: String,
+    lease_rows: super::leases::LeaseRows,
+    leases: Vec<Lease>,
+    cells: Vec<(u32, i64, TileKey, Arc<TileCell>)>,
+    taken: Vec<(Arc<MapState>, Vec<TileKey>)>,
+    seq: u64,
+}
+
+/// A checkpoint written: the buckets fenced off, the tiles stored, its watermark.
+struct Checkpointed {
+    fenced: Vec<u32>,
+    written: usize,
+    seq: u64,
+}
+
+impl CheckpointJob {
+    /// Compresses the tiles at their current versions (at or past `seq`: a tile that holds
+    /// more than the watermark is still exact, since reads and replays skip what it holds),
+    /// then writes them and the watermarks under the fence. On failure the tiles go back to
+    /// their maps' work lists.
+    async fn write(self) -> Result<Checkpointed> {
+        let CheckpointJob {
+            store,
+            node_id,
+            lease_rows,
+            leases,
+            cells,
+            taken,
+            seq,
+        } = self;
+        let encoded = tokio::task::spawn_blocking(move || {
+            cells
+                .into_iter()
+                .map(|(b, map_id, key, cell)| {
+                    let (version, zstd) = cell.zstd();
+                    (b, map_id, key, version, zstd, cell)
+                })
+                .collect::<Vec<_>>()
+        })
+        .await
+        .map_err(|e| ServerError::Serve(format!("tile encoding failed: {e}")));
+        let encoded = match encoded {
+            Ok(e) => e,
+            Err(e) => {
+                for (map, keys) in taken {
+                    map.restore_dirty(keys);
+                }
+                return Err(e);
+            }
+        };
+        let mut tiles: HashMap<u32, Vec<(i64, TileKey, u64, Bytes)>> = HashMap::new();
+        for (b, map_id, key, version, zstd, _) in &encoded {
+            tiles
+                .entry(*b)
+                .or_default()
+                .push((*map_id, *key, *version, zstd.clone()));
+        }
+        let result = {
+            let _rows = lease_rows.lock().await;
+            store
+                .checkpoint_buckets(&node_id, &leases, &tiles, seq)
+                .await
+        };
+        match result {
+            Ok(fenced) => {
+                for (b, _, _, version, _, cell) in &encoded {
+                    if !fenced.contains(b) {
+                        cell.mark_persisted(*version);
+                    }
+                }
+                let written = tiles
+                    .iter()
+                    .filter(|(b, _)| !fenced.contains(b))
+                    .map(|(_, t)| t.len())
+                    .sum();
+                Ok(Checkpointed {
+                    fenced,
+                    written,
+                    seq,
+                })
+            }
+            Err(e) => {
+                for (map, keys) in taken {
+                    map.restore_dirty(keys);
+                }
+                Err(e)
+            }
+        }
+    }
 }
 
 impl Applier {
@@ -87,6 +186,7 @@ impl Applier {
             owned: BTreeMap::new(),
             maps: HashMap::new(),
             checkpointed_at: cursor,
+            writing: None,
         };
         self.cursor.store(cursor, Ordering::Release);
         let mut last_checkpoint = Instant::now();
@@ -99,9 +199,17 @@ impl Applier {
             let step = async {
                 self.reconcile(&mut st, &holding).await?;
                 busy = self.tail(&mut st).await?;
-                if last_checkpoint.elapsed() >= self.checkpoint_interval {
+                if st.writing.as_ref().is_some_and(|w| w.is_finished()) {
+                    let done = st.writing.take().expect("a checkpoint in flight").await;
+                    self.checkpoint_done(&mut st, done);
+                }
+                if st.writing.is_none() && last_checkpoint.elapsed() >= self.checkpoint_interval {
                     last_checkpoint = Instant::now();
-                    self.checkpoint(&mut st).await?;
+                    // Written beside the tail: merging goes on while tiles are compressed and
+                    // stored.
+                    st.writing = self
+                        .checkpoint_job(&mut st)
+                        .map(|job| tokio::spawn(job.write()));
                 }
                 Ok::<_, ServerError>(())
             };
@@ -116,6 +224,7 @@ impl Applier {
             if !pause.is_zero() {
                 tokio::select! {
                     _ = tokio::time::sleep(pause) => {}
+                    _ = self.acks.committed.notified() => {}
                     _ = held.changed() => {}
                     _ = crate::listener::stopped(&mut stop) => {}
                 }
@@ -124,10 +233,16 @@ impl Applier {
         if let Err(e) = self.tail(&mut st).await {
             tracing::warn!(error = %e, "cluster applier: last tail failed");
         }
-        match self.checkpoint(&mut st).await {
-            Ok(()) => tracing::info!("final cluster checkpoint written"),
-            Err(e) => {
-                tracing::warn!(error = %e, "final cluster checkpoint failed; the log has every upload")
+        if let Some(w) = st.writing.take() {
+            let done = w.await;
+            self.checkpoint_done(&mut st, done);
+        }
+        if let Some(job) = self.checkpoint_job(&mut st) {
+            let done = job.write().await;
+            let ok = done.is_ok();
+            self.checkpoint_done(&mut st, Ok(done));
+            if ok {
+                tracing::info!("final cluster checkpoint written");
             }
         }
         let _rows = self.lease_rows.lock().await;
@@ -174,6 +289,7 @@ impl Applier {
         for b in buckets {
             st.owned.remove(b);
         }
+        self.acks.local_applied(st.owned.keys().copied(), st.cursor);
         self.metrics
             .cluster
             .buckets_dropped
@@ -286,6 +402,7 @@ impl Applier {
             st.published = st.cursor;
             self.metrics.cluster.applied_seq.set(st.cursor as i64);
         }
+        self.acks.local_applied(st.owned.keys().copied(), st.cursor);
         Ok(full)
     }
 
@@ -352,9 +469,9 @@ impl Applier {
         Ok(())
     }
 
-    /// Writes the changed tiles of the buckets held and raises their watermarks to the cursor,
-    /// fenced; gives up the buckets whose lease is gone.
-    async fn checkpoint(&self, st: &mut State) -> Result<()> {
+    /// Collects a checkpoint of the buckets held: their changed tiles and, as the watermark,
+    /// the cursor (every upload up to it is in those tiles). None when nothing changed.
+    fn checkpoint_job(&self, st: &mut State) -> Option<CheckpointJob> {
         let mut taken: Vec<(Arc<MapState>, Vec<TileKey>)> = Vec::new();
         let mut cells: Vec<(u32, i64, TileKey, Arc<TileCell>)> = Vec::new();
         for map in self.registry.all() {
@@ -371,64 +488,45 @@ impl Applier {
             taken.push((map, keys));
         }
         if cells.is_empty() && st.checkpointed_at == st.cursor {
-            return Ok(());
+            return None;
         }
-        let encoded = tokio::task::spawn_blocking(move || {
-            cells
-                .into_iter()
-                .map(|(b, map_id, key, cell)| {
-                    let (version, zstd) = cell.zstd();
-                    (b, map_id, key, version, zstd, cell)
-                })
-                .collect::<Vec<_>>()
+        Some(CheckpointJob {
+            store: self.store.clone(),
+            node_id: self.config.node_id.clone(),
+            lease_rows: self.lease_rows.clone(),
+            leases: st.owned.values().copied().collect(),
+            cells,
+            taken,
+            seq: st.cursor,
         })
-        .await
-        .map_err(|e| ServerError::Serve(format!("tile encoding failed: {e}")))?;
-        let mut tiles: HashMap<u32, Vec<(i64, TileKey, u64, Bytes)>> = HashMap::new();
-        for (b, map_id, key, version, zstd, _) in &encoded {
-            tiles
-                .entry(*b)
-                .or_default()
-                .push((*map_id, *key, *version, zstd.clone()));
-        }
-        let leases: Vec<Lease> = st.owned.values().copied().collect();
-        let seq = st.cursor;
-        let written = {
-            let _rows = self.lease_rows.lock().await;
-            self.store
-                .checkpoint_buckets(&self.config.node_id, &leases, &tiles, seq)
-                .await
-        };
-        match written {
-            Ok(fenced) => {
-                for (b, _, _, version, _, cell) in &encoded {
-                    if !fenced.contains(b) {
-                        cell.mark_persisted(*version);
-                    }
-                }
-                let written: usize = tiles
-                    .iter()
-                    .filter(|(b, _)| !fenced.contains(b))
-                    .map(|(_, t)| t.len())
-                    .sum();
-                self.metrics.tiles_checkpointed.inc_by(written as u64);
-                st.checkpointed_at = seq;
-                if !fenced.is_empty() {
-                    tracing::warn!(buckets = ?fenced, "checkpoint fenced off: these leases are no longer held; nothing of theirs was written");
-                    self.metrics
-                        .cluster
-                        .fenced_writes
-                        .inc_by(fenced.len() as u64);
-                    self.give_up(st, &fenced);
-                }
-                Ok(())
+    }
+
+    /// Takes in a checkpoint's outcome: gives up the buckets it was fenced off.
+    fn checkpoint_done(
+        &self,
+        st: &mut State,
+        done: std::result::Result<Result<Checkpointed>, tokio::task::JoinError>,
+    ) {
+        let done = match done {
+            Ok(Ok(done)) => done,
+            Ok(Err(e)) => {
+                tracing::warn!(error = %e, "cluster checkpoint failed; will retry");
+                return;
             }
             Err(e) => {
-                for (map, keys) in taken {
-                    map.restore_dirty(keys);
-                }
-                Err(e)
+                tracing::warn!(error = %e, "cluster checkpoint task failed; will retry");
+                return;
             }
+        };
+        self.metrics.tiles_checkpointed.inc_by(done.written as u64);
+        st.checkpointed_at = st.checkpointed_at.max(done.seq);
+        if !done.fenced.is_empty() {
+            tracing::warn!(buckets = ?done.fenced, "checkpoint fenced off: these leases are no longer held; nothing of theirs was written");
+            self.metrics
+                .cluster
+                .fenced_writes
+                .inc_by(done.fenced.len() as u64);
+            self.give_up(st, &done.fenced);
         }
     }
 }
