@@ -22,15 +22,47 @@ fn poses() -> Vec<Pose2> {
 fn cli_round_trip_matches_reference_for_both_policies() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
-    let url = server.url();
-    let (status, body) = server.http_get("/healthz");
+    cli_round_trip(&server, &server, dir.path());
+    server.terminate();
+}
+
+/// Two cluster nodes on one PostgreSQL database: the same round trip with every write through
+/// one node and every read through the other.
+#[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+fn cli_round_trip_across_two_cluster_nodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = hrmap_e2e::TestDb::postgres("cli_nodes");
+    let node = |id: &str| {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let addr = format!("127.0.0.1:{port}");
+        ServerProcess::start_url(db.url(), &addr, &["--node-id", id, "--advertise", &addr])
+    };
+    let (writer, reader) = (node("w"), node("r"));
+    cli_round_trip(&writer, &reader, dir.path());
+    writer.terminate();
+    reader.terminate();
+}
+
+/// Creates two maps (one per policy) and uploads through `writer`, then reads regions, local
+/// maps, the map list and a tile picture through `reader`; all equal the core's reference.
+fn cli_round_trip(writer: &ServerProcess, reader: &ServerProcess, dir: &std::path::Path) {
+    let (url, read_url) = (writer.url(), reader.url());
+    let (status, body) = reader.http_get("/healthz");
     assert_eq!((status, body.as_slice()), (200, b"ok\n".as_slice()));
 
     let poses = poses();
     let rasters: Vec<_> = (0..poses.len() as u64)
         .map(|s| random_raster(s, 150))
         .collect();
-    let (poses_csv, rasters_npy) = write_inputs(dir.path(), &poses, &rasters);
+    let (poses_csv, rasters_npy) = write_inputs(dir, &poses, &rasters);
 
     for (name, policy) in [
         ("boston", Policy::paper()),
@@ -59,11 +91,11 @@ fn cli_round_trip_matches_reference_for_both_policies() {
         }
 
         // Region with a negative origin spanning four tiles.
-        let region = dir.path().join(format!("{name}-region.npy"));
+        let region = dir.join(format!("{name}-region.npy"));
         hrmap_ok(&[
             "region",
             "--server",
-            &url,
+            &read_url,
             "--map",
             name,
             "--origin",
@@ -80,11 +112,11 @@ fn cli_round_trip_matches_reference_for_both_policies() {
 
         // Local maps, thresholded and raw.
         for raw in [false, true] {
-            let out = dir.path().join(format!("{name}-local-{raw}.npy"));
+            let out = dir.join(format!("{name}-local-{raw}.npy"));
             let mut args = vec![
                 "local-map",
                 "--server",
-                &url,
+                &read_url,
                 "--map",
                 name,
                 "--poses",
@@ -115,24 +147,23 @@ fn cli_round_trip_matches_reference_for_both_policies() {
     }
 
     // The map list and a tile picture.
-    let list = hrmap_ok(&["map", "list", "--server", &url]);
+    let list = hrmap_ok(&["map", "list", "--server", &read_url]);
     assert!(
         list.contains("boston") && list.contains("official"),
         "{list}"
     );
-    let (status, png) = server.http_get("/maps/boston/tiles/-1/-1.png");
+    let (status, png) = reader.http_get("/maps/boston/tiles/-1/-1.png");
     assert_eq!(status, 200);
     assert_eq!(&png[1..4], b"PNG");
-    let (status, _) = server.http_get("/maps/nope/tiles/0/0.png");
+    let (status, _) = reader.http_get("/maps/nope/tiles/0/0.png");
     assert_eq!(status, 404);
-    let (status, metrics) = server.http_get("/metrics");
+    let (status, metrics) = writer.http_get("/metrics");
     assert_eq!(status, 200);
     let metrics = String::from_utf8(metrics).unwrap();
     assert!(
         metrics.contains("hrmap_uploads_total{result=\"accepted\"} 10"),
         "{metrics}"
     );
-    server.terminate();
 }
 
 #[test]

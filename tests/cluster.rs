@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
-use hrmap_e2e::{random_raster, ServerProcess, TestDb};
+use hrmap_e2e::{random_raster, PgCluster, ServerProcess, TestDb};
 use sqlx::{Connection, Row};
 
 const MAP: &str = "city";
@@ -57,7 +57,7 @@ struct Node {
 }
 
 impl Node {
-    fn start(db: &TestDb, id: &str, port: u16, extra: &[&str]) -> Self {
+    fn start(db: &str, id: &str, port: u16, extra: &[&str]) -> Self {
         let mut node = Self {
             id: id.to_owned(),
             port,
@@ -67,11 +67,11 @@ impl Node {
         node
     }
 
-    fn restart(&mut self, db: &TestDb, extra: &[&str]) {
+    fn restart(&mut self, db: &str, extra: &[&str]) {
         let addr = format!("127.0.0.1:{}", self.port);
         let mut args = vec!["--node-id", &self.id, "--advertise", &addr];
         args.extend_from_slice(extra);
-        self.process = Some(ServerProcess::start_url(db.url(), &addr, &args));
+        self.process = Some(ServerProcess::start_url(db, &addr, &args));
     }
 
     fn url(&self) -> String {
@@ -192,8 +192,8 @@ fn start_vehicles(
 }
 
 /// The log of the map: `(seq, upload_id)` in sequence order.
-async fn log(db: &TestDb) -> Vec<(u64, String)> {
-    let mut conn = sqlx::PgConnection::connect(db.url()).await.unwrap();
+async fn log(db: &str) -> Vec<(u64, String)> {
+    let mut conn = sqlx::PgConnection::connect(db).await.unwrap();
     let rows = sqlx::query(
         "SELECT u.seq, u.upload_id FROM uploads u JOIN maps m ON m.id = u.map_id \
          WHERE m.name = $1 ORDER BY u.seq",
@@ -310,7 +310,7 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
     let db = TestDb::postgres("cluster_kill");
     let args: &[&str] = &["--checkpoint-interval-ms", "300"];
     let mut nodes: Vec<Node> = (1..=3)
-        .map(|k| Node::start(&db, &format!("n{k}"), free_port(), args))
+        .map(|k| Node::start(db.url(), &format!("n{k}"), free_port(), args))
         .collect();
     wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
     MapConnection::connect(&nodes[0].url())
@@ -359,7 +359,7 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
             "round {round}: killed n{} holding {held} buckets; all served again after {took:?}",
             k + 1
         );
-        nodes[k].restart(&db, args);
+        nodes[k].restart(db.url(), args);
         // The restarted node takes its share before the next kill.
         let (via, id) = (nodes[survivor].process.take().unwrap(), nodes[k].id.clone());
         let via = tokio::task::spawn_blocking(move || {
@@ -400,7 +400,7 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
     assert_eq!(takeovers.len(), 20, "kills of a node holding buckets");
     assert!(max < 10.0, "a takeover took {max:.2} s");
 
-    let log = log(&db).await;
+    let log = log(db.url()).await;
     check_log(&acked, &log);
     let expected = reference(&log);
     for node in &nodes {
@@ -447,8 +447,8 @@ fn metric(node: &ServerProcess, name: &str) -> f64 {
 }
 
 /// The stored tiles' versions.
-async fn tile_versions(db: &TestDb) -> HashMap<(i64, i64), i64> {
-    let mut conn = sqlx::PgConnection::connect(db.url()).await.unwrap();
+async fn tile_versions(db: &str) -> HashMap<(i64, i64), i64> {
+    let mut conn = sqlx::PgConnection::connect(db).await.unwrap();
     let rows = sqlx::query("SELECT tx, ty, version FROM tiles")
         .fetch_all(&mut conn)
         .await
@@ -468,7 +468,7 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     let db = TestDb::postgres("cluster_pause");
     let args: &[&str] = &["--checkpoint-interval-ms", "500"];
     let mut nodes: Vec<Node> = (1..=3)
-        .map(|k| Node::start(&db, &format!("n{k}"), free_port(), args))
+        .map(|k| Node::start(db.url(), &format!("n{k}"), free_port(), args))
         .collect();
     wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
     let mut conn = MapConnection::connect(&nodes[0].url()).await.unwrap();
@@ -504,7 +504,7 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     acked.extend(burst(&urls, &mut conns, 20, 20, 0).await);
     // Their checkpoints store the new uploads.
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    let before = tile_versions(&db).await;
+    let before = tile_versions(db.url()).await;
     assert!(!before.is_empty());
     assert!(
         stopped.elapsed() > Duration::from_secs(3),
@@ -523,7 +523,7 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
         dropped >= n3_buckets as f64,
         "n3 gave up {dropped} buckets, held {n3_buckets}"
     );
-    let after = tile_versions(&db).await;
+    let after = tile_versions(db.url()).await;
     for (key, version) in &before {
         assert!(
             after.get(key).is_some_and(|v| v >= version),
@@ -534,7 +534,7 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     // n3 takes a share again; more uploads through it; every node serves the log's map.
     wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
     acked.extend(burst(&urls, &mut conns, 40, 10, 2).await);
-    let log = log(&db).await;
+    let log = log(db.url()).await;
     check_log(&acked, &log);
     let expected = reference(&log);
     for node in &nodes {
@@ -544,6 +544,71 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
         "fenced checkpoint writes on n3: {}",
         metric(nodes[2].process(), "hrmap_cluster_fenced_writes_total")
     );
+    for node in &mut nodes {
+        node.process.take().unwrap().terminate();
+    }
+}
+
+/// The database restarted under the cluster: a PostgreSQL of the test's own is SIGKILLed under
+/// load and started again. Uploads meanwhile fail (never acknowledged) and are retried; once it
+/// is back the nodes claim the expired leases again under new epochs, replay, and acknowledge;
+/// afterwards nothing acknowledged is lost and every node serves the log's map.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_database_restarting_under_the_cluster_loses_nothing() {
+    let mut pg = PgCluster::start();
+    let db = pg.url();
+    let args: &[&str] = &["--checkpoint-interval-ms", "300"];
+    let mut nodes: Vec<Node> = (1..=2)
+        .map(|k| Node::start(&db, &format!("n{k}"), free_port(), args))
+        .collect();
+    wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
+    MapConnection::connect(&nodes[0].url())
+        .await
+        .unwrap()
+        .create_map(MAP, &Policy::paper())
+        .await
+        .unwrap();
+    let urls: Vec<String> = nodes.iter().map(Node::url).collect();
+    let stop = Arc::new(AtomicBool::new(false));
+    let vehicles = start_vehicles(urls, stop.clone());
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    pg.kill9();
+    // Down for longer than a lease: every lease has expired by the time it is back.
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    pg.restart();
+    let via = nodes[0].process.take().unwrap();
+    let (via, waited) = tokio::task::spawn_blocking(move || {
+        let started = Instant::now();
+        // /cluster itself fails until the nodes reconnect.
+        loop {
+            let (status, body) = via.http_get("/cluster");
+            if status == 200 && all_buckets_served(&serde_json::from_slice(&body).unwrap(), None) {
+                break;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(30),
+                "not served again"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        (via, started.elapsed())
+    })
+    .await
+    .unwrap();
+    nodes[0].process = Some(via);
+    eprintln!("every bucket served again {waited:.2?} after the database was back");
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    stop.store(true, Ordering::Relaxed);
+    let mut acked = Vec::new();
+    for v in vehicles {
+        acked.extend(v.await.unwrap());
+    }
+    let log = log(&db).await;
+    check_log(&acked, &log);
+    let expected = reference(&log);
+    for node in &nodes {
+        assert_map_equals(&node.url(), &expected, &format!("node {}", node.id)).await;
+    }
     for node in &mut nodes {
         node.process.take().unwrap().terminate();
     }

@@ -25,8 +25,11 @@ pub async fn read_planes(
     map: &Arc<MapState>,
     keys: &[TileKey],
 ) -> Result<ReadPlanes> {
+    // In this order: the head (every acknowledged upload is at or below it), the buckets'
+    // watermarks, then the tiles. A checkpoint committing meanwhile only makes the tiles read
+    // newer than the watermarks say, which the per-tile version floor handles; read the other
+    // way round, a tile from before a checkpoint would be taken to hold what it does not.
     let head = store.max_seq().await?;
-    let stored = store.load_tiles_at(map.id, keys).await?;
     let buckets: HashSet<u32> = keys.iter().map(|k| bucket_of(map.id, *k)).collect();
     let watermarks: HashMap<u32, u64> = store
         .buckets()
@@ -35,6 +38,7 @@ pub async fn read_planes(
         .filter(|r| buckets.contains(&r.bucket))
         .map(|r| (r.bucket, r.checkpoint_seq.max(map.checkpoint_seq())))
         .collect();
+    let stored = store.load_tiles_at(map.id, keys).await?;
     let versions: HashMap<TileKey, u64> = stored.iter().map(|(k, v, _)| (*k, *v)).collect();
     // Per tile, uploads at or below this are in its stored planes.
     let floor = |k: &TileKey| {
