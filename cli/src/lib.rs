@@ -12,6 +12,7 @@
 //!   server), their metrics, plots and progress display.
 
 pub mod commands;
+mod connect;
 pub mod datasets;
 mod error;
 pub mod formats;
@@ -19,4 +20,5 @@ pub mod loadtest;
 pub mod progress;
 pub mod replay;
 
+pub use connect::{connect, set_token};
 pub use error::{CliError, Result};

@@ -86,6 +86,8 @@ fn endpoint(url: &str) -> Result<Endpoint> {
 #[derive(Clone)]
 pub struct MapConnection {
     inner: MapServiceClient<Channel>,
+    /// `authorization: Bearer <token>` sent with every call (servers with `--auth tokens`).
+    authorization: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
 }
 
 impl MapConnection {
@@ -108,7 +110,27 @@ impl MapConnection {
     pub fn from_channel(channel: Channel) -> Self {
         Self {
             inner: MapServiceClient::new(channel).max_decoding_message_size(MAX_REPLY_BYTES),
+            authorization: None,
         }
+    }
+
+    /// Sends `token` (from `hrmap-server token create`) with every call, as
+    /// `authorization: Bearer <token>`.
+    pub fn with_token(mut self, token: &str) -> Result<Self> {
+        let value = format!("Bearer {}", token.trim()).parse().map_err(|_| {
+            ClientError::Config("a token is printable ASCII (hrmap_<id>_<secret>)".into())
+        })?;
+        self.authorization = Some(value);
+        Ok(self)
+    }
+
+    /// `message` as a request carrying the token, if any.
+    fn request<T>(&self, message: T) -> tonic::Request<T> {
+        let mut req = tonic::Request::new(message);
+        if let Some(a) = &self.authorization {
+            req.metadata_mut().insert("authorization", a.clone());
+        }
+        req
     }
 
     /// Creates a map with `policy`.
@@ -117,10 +139,8 @@ impl MapConnection {
             name: name.to_owned(),
             policy: *policy,
         };
-        let reply = self
-            .inner
-            .create_map(v1::CreateMapRequest::from(req))
-            .await?;
+        let req = self.request(v1::CreateMapRequest::from(req));
+        let reply = self.inner.create_map(req).await?;
         Ok(reply.into_inner().try_into()?)
     }
 
@@ -131,13 +151,15 @@ impl MapConnection {
 
     /// Describes a map.
     pub async fn get_map(&mut self, name: &str) -> Result<MapInfo> {
-        let reply = self.inner.get_map(GetMapRequest::from(name)).await?;
+        let req = self.request(GetMapRequest::from(name));
+        let reply = self.inner.get_map(req).await?;
         Ok(reply.into_inner().try_into()?)
     }
 
     /// All maps (quarantined ones with [`MapInfo::quarantined`] set).
     pub async fn list_maps(&mut self) -> Result<Vec<MapInfo>> {
-        let reply = self.inner.list_maps(ListMapsRequest {}).await?;
+        let req = self.request(ListMapsRequest {});
+        let reply = self.inner.list_maps(req).await?;
         Ok(reply.into_inner().try_into()?)
     }
 
@@ -162,6 +184,7 @@ impl MapConnection {
     /// conformance tools and tests that must send what [`MapConnection::upload`] cannot
     /// build (a missing pose, an out-of-range timestamp, a malformed raster).
     pub async fn upload_raw(&mut self, req: v1::UploadRequest) -> Result<UploadAck> {
+        let req = self.request(req);
         Ok(self.inner.upload(req).await?.into_inner().into())
     }
 
@@ -177,7 +200,8 @@ impl MapConnection {
             selector: selector.clone(),
             have: have.to_vec(),
         };
-        let reply = self.inner.get_tiles(v1::GetTilesRequest::from(req)).await?;
+        let req = self.request(v1::GetTilesRequest::from(req));
+        let reply = self.inner.get_tiles(req).await?;
         Ok(reply.into_inner().try_into()?)
     }
 
@@ -197,10 +221,8 @@ impl MapConnection {
             width,
             height,
         };
-        let reply = self
-            .inner
-            .get_region(v1::GetRegionRequest::from(req))
-            .await?;
+        let req = self.request(v1::GetRegionRequest::from(req));
+        let reply = self.inner.get_region(req).await?;
         let r = RegionReply::from(reply.into_inner());
         if (r.width, r.height) != (width, height) {
             return Err(ClientError::Protocol(format!(

@@ -15,7 +15,7 @@ pub enum ClientError {
         reason: String,
     },
     /// The server answered with an error status.
-    #[error("server error ({code:?}): {message}")]
+    #[error("server error ({}): {message}", code_name(*code))]
     Status {
         /// gRPC code.
         code: tonic::Code,
@@ -122,3 +122,34 @@ impl ClientError {
 
 /// Result type of the client.
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
+
+/// The canonical gRPC name of a status code (`UNAUTHENTICATED`, `RESOURCE_EXHAUSTED`, ...).
+pub fn code_name(code: tonic::Code) -> String {
+    let debug = format!("{code:?}");
+    let mut out = String::with_capacity(debug.len() + 4);
+    for (i, c) in debug.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(c.to_ascii_uppercase());
+    }
+    out
+}
+
+#[cfg(test)]
+mod code_tests {
+    #[test]
+    fn codes_have_their_canonical_names() {
+        use tonic::Code;
+        assert_eq!(super::code_name(Code::Unauthenticated), "UNAUTHENTICATED");
+        assert_eq!(
+            super::code_name(Code::PermissionDenied),
+            "PERMISSION_DENIED"
+        );
+        assert_eq!(
+            super::code_name(Code::ResourceExhausted),
+            "RESOURCE_EXHAUSTED"
+        );
+        assert_eq!(super::code_name(Code::Ok), "OK");
+    }
+}

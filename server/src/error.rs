@@ -124,6 +124,12 @@ pub enum ServerError {
         /// The suggested wait.
         retry_after_ms: u64,
     },
+    /// No valid token (`--auth tokens`): missing, malformed, unknown, expired or revoked.
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
+    /// The token does not allow the call.
+    #[error("permission denied: {0}")]
+    PermissionDenied(String),
     /// The server is shutting down and takes no more uploads.
     #[error("server is shutting down")]
     ShuttingDown,
@@ -137,6 +143,8 @@ impl ServerError {
                 tonic::Code::InvalidArgument
             }
             Self::MapNotFound(_) => tonic::Code::NotFound,
+            Self::Unauthenticated(_) => tonic::Code::Unauthenticated,
+            Self::PermissionDenied(_) => tonic::Code::PermissionDenied,
             Self::MapExists(_) | Self::UploadConflict { .. } => tonic::Code::AlreadyExists,
             // The database out of reach (restarting, its pool empty): retry later.
             Self::Store(

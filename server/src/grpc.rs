@@ -13,6 +13,7 @@ use hrmap_proto::{
 };
 use tonic::{Request, Response, Status};
 
+use crate::auth::{scoped_upload_id, Authenticator, Need, Principal};
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
 use crate::metrics::{Metrics, UploadResult};
@@ -47,6 +48,17 @@ pub struct MapServiceImpl {
     /// A cluster node: maps are looked up in the database, reads go through the log
     /// (`cluster::reads`), map counters come from the log.
     pub cluster: bool,
+    /// Who may call what (`--auth`).
+    pub auth: Arc<Authenticator>,
+}
+
+/// The `authorization` metadata of a request, when it is ASCII.
+fn authorization<T>(request: &Request<T>) -> Option<String> {
+    request
+        .metadata()
+        .get("authorization")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned)
 }
 
 /// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]`, the first a letter or digit (it
@@ -164,7 +176,7 @@ impl MapServiceImpl {
         Ok(map_info(&map))
     }
 
-    async fn upload(&self, req: v1::UploadRequest) -> Result<UploadAck> {
+    async fn upload(&self, req: v1::UploadRequest, auth: Option<String>) -> Result<UploadAck> {
         // Admission first: past capacity a refusal costs no decoding, and the uploads
         // accepted wait behind at most this many.
         let _slot = self
@@ -175,15 +187,25 @@ impl MapServiceImpl {
                 limit: self.max_inflight_uploads,
                 retry_after_ms: crate::ingest::OVERLOAD_RETRY_AFTER_MS,
             })?;
-        let map = self.map(&req.map).await?;
         validate_id("upload_id", &req.upload_id)?;
         validate_id("vehicle_id", &req.vehicle_id)?;
+        let principal = self
+            .auth
+            .authorize(
+                auth.as_deref(),
+                Need::Upload {
+                    map: &req.map,
+                    vehicle_id: &req.vehicle_id,
+                },
+            )
+            .await?;
+        let map = self.map(&req.map).await?;
         let req = UploadRequest::try_from(req)?;
         let bits = decode_raster_payload(&req.raster, req.zstd)?;
         let masks = PixelMasks::from_packed(&bits)?;
         let row = NewUpload {
             map_id: map.id,
-            upload_id: req.upload_id,
+            upload_id: scoped_upload_id(principal.as_ref(), &req.upload_id),
             vehicle_id: req.vehicle_id,
             timestamp_ns: req.timestamp_ns,
             pose: req.pose,
@@ -294,7 +316,14 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::CreateMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
-        match MapServiceImpl::create_map(self, request.into_inner()).await {
+        let auth = authorization(&request);
+        let created = async {
+            self.auth
+                .authorize(auth.as_deref(), Need::CreateMap)
+                .await?;
+            MapServiceImpl::create_map(self, request.into_inner()).await
+        };
+        match created.await {
             Ok(m) => Ok(Response::new(m.into())),
             Err(e) => self.fail(e),
         }
@@ -304,8 +333,13 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
+        let auth = authorization(&request);
         let info = async {
-            let map = self.map(&request.get_ref().name).await?;
+            let name = &request.get_ref().name;
+            self.auth
+                .authorize(auth.as_deref(), Need::Read(name))
+                .await?;
+            let map = self.map(name).await?;
             self.info(&map).await
         };
         match info.await {
@@ -316,15 +350,28 @@ impl MapService for MapServiceImpl {
 
     async fn list_maps(
         &self,
-        _request: Request<v1::ListMapsRequest>,
+        request: Request<v1::ListMapsRequest>,
     ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
+        let principal = match self
+            .auth
+            .authorize(authorization(&request).as_deref(), Need::List)
+            .await
+        {
+            Ok(p) => p,
+            Err(e) => return self.fail(e),
+        };
+        let visible = |name: &str| {
+            principal
+                .as_ref()
+                .is_none_or(|p: &Principal| p.may_use(name))
+        };
         if self.cluster {
             if let Err(e) = crate::cluster::maps::refresh(&self.store, &self.registry).await {
                 return self.fail(e);
             }
         }
         let mut maps = Vec::new();
-        for m in self.registry.all() {
+        for m in self.registry.all().into_iter().filter(|m| visible(&m.name)) {
             match self.info(&m).await {
                 Ok(info) => maps.push(info),
                 Err(e) => return self.fail(e),
@@ -334,6 +381,7 @@ impl MapService for MapServiceImpl {
             self.registry
                 .quarantined()
                 .into_iter()
+                .filter(|(name, _)| visible(name))
                 .map(|(name, reason)| MapInfo::quarantined(name, reason)),
         );
         Ok(Response::new(maps.into_iter().collect()))
@@ -343,7 +391,8 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::UploadRequest>,
     ) -> std::result::Result<Response<v1::UploadResponse>, Status> {
-        match MapServiceImpl::upload(self, request.into_inner()).await {
+        let auth = authorization(&request);
+        match MapServiceImpl::upload(self, request.into_inner(), auth).await {
             Ok(r) => Ok(Response::new(r.into())),
             Err(e) => {
                 // The committer counted the refusals it answered itself.
@@ -366,8 +415,12 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetTilesRequest>,
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
+        let auth = authorization(&request);
         let reply = async {
             let req = TilesRequest::try_from(request.into_inner())?;
+            self.auth
+                .authorize(auth.as_deref(), Need::Read(&req.map))
+                .await?;
             let map = self.map(&req.map).await?;
             let keys = requested_keys(&req)?;
             let read = if self.cluster {
@@ -388,8 +441,12 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetRegionRequest>,
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
+        let auth = authorization(&request);
         let reply = async {
             let req: RegionRequest = request.into_inner().into();
+            self.auth
+                .authorize(auth.as_deref(), Need::Read(&req.map))
+                .await?;
             let map = self.map(&req.map).await?;
             let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
             let cells = if self.cluster {

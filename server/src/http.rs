@@ -5,12 +5,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use axum::extract::{Path, State};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
 use hrmap_core::{Tile, TileKey};
 
+use crate::auth::Need;
 use crate::metrics::{MapGauges, Metrics, StoreGauges};
 use crate::picture::tile_png;
 use crate::state::Registry;
@@ -29,6 +30,20 @@ pub struct HttpState {
     pub ready: Arc<AtomicBool>,
     /// A cluster node's settings (None on a single server).
     pub cluster: Option<crate::cluster::ClusterConfig>,
+    /// Who may read `/metrics`, `/cluster` and tile pictures.
+    pub auth: Arc<crate::auth::Authenticator>,
+}
+
+/// With auth on: Ok when the request's `authorization` header passes `need`.
+async fn authorize(s: &HttpState, headers: &HeaderMap, need: Need<'_>) -> Result<(), Response> {
+    let header = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok());
+    s.auth
+        .authorize(header, need)
+        .await
+        .map(|_| ())
+        .map_err(IntoResponse::into_response)
 }
 
 /// The router.
@@ -61,7 +76,10 @@ async fn readyz(State(s): State<HttpState>) -> Response {
     }
 }
 
-async fn metrics(State(s): State<HttpState>) -> Response {
+async fn metrics(State(s): State<HttpState>, headers: HeaderMap) -> Response {
+    if let Err(denied) = authorize(&s, &headers, Need::List).await {
+        return denied;
+    }
     let maps: Vec<_> = s
         .registry
         .all()
@@ -88,7 +106,10 @@ async fn metrics(State(s): State<HttpState>) -> Response {
 }
 
 /// The cluster's nodes and buckets as JSON; 404 on a single server.
-async fn cluster(State(s): State<HttpState>) -> Response {
+async fn cluster(State(s): State<HttpState>, headers: HeaderMap) -> Response {
+    if let Err(denied) = authorize(&s, &headers, Need::List).await {
+        return denied;
+    }
     let Some(config) = &s.cluster else {
         return (
             StatusCode::NOT_FOUND,
@@ -110,7 +131,11 @@ async fn cluster(State(s): State<HttpState>) -> Response {
 async fn tile_picture(
     State(s): State<HttpState>,
     Path((name, tx, file)): Path<(String, String, String)>,
+    headers: HeaderMap,
 ) -> Response {
+    if let Err(denied) = authorize(&s, &headers, Need::Read(&name)).await {
+        return denied;
+    }
     let parsed = file
         .strip_suffix(".png")
         .and_then(|ty| Some((tx.parse::<i32>().ok()?, ty.parse::<i32>().ok()?)));

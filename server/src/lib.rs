@@ -5,6 +5,7 @@
 //! [`run`] takes its listeners from the caller, so tests bind port 0 and drive a real server;
 //! the `hrmap-server` binary only parses options and calls it.
 
+pub mod auth;
 mod checkpoint;
 pub mod cluster;
 pub mod error;
@@ -75,6 +76,8 @@ pub struct Config {
     pub tile_memory_mb: Option<u64>,
     /// Run as a node of a cluster on PostgreSQL (None: a single server).
     pub cluster: Option<cluster::ClusterConfig>,
+    /// `--auth`: who may call what (off by default).
+    pub auth: auth::AuthMode,
 }
 
 impl Config {
@@ -95,6 +98,7 @@ impl Config {
             connections: ConnLimits::default(),
             tile_memory_mb: None,
             cluster: None,
+            auth: auth::AuthMode::Off,
         }
     }
 }
@@ -230,6 +234,7 @@ pub async fn run(
     };
     let prober = tokio::spawn(probe::probe_loop(store.clone(), stop_rx.clone()));
 
+    let authenticator = Arc::new(auth::Authenticator::new(config.auth, store.clone()));
     let service = grpc::MapServiceImpl {
         registry: registry.clone(),
         store: store.clone(),
@@ -240,6 +245,7 @@ pub async fn run(
         uploads_in_flight: tokio::sync::Semaphore::new(config.max_inflight_uploads.max(1)),
         max_inflight_uploads: config.max_inflight_uploads.max(1),
         cluster: config.cluster.is_some(),
+        auth: authenticator.clone(),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -264,6 +270,7 @@ pub async fn run(
         metrics: metrics.clone(),
         ready: ready.clone(),
         cluster: config.cluster.clone(),
+        auth: authenticator,
     };
 
     let (shutdown_tx, shutdown_rx) = watch::channel(false);

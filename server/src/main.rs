@@ -88,6 +88,54 @@ enum Command {
         /// Cluster: milliseconds between heartbeats (each renews the leases); under the lease.
         #[arg(long, default_value_t = 1000)]
         heartbeat_ms: u64,
+        /// Who may call: `tokens` (bearer tokens from `hrmap-server token create`) or `off`.
+        /// Without it a listener on a non-loopback address is refused at start.
+        #[arg(long, value_parser = ["off", "tokens", "mtls"])]
+        auth: Option<String>,
+    },
+    /// Manage the access tokens of a database (`--auth tokens`).
+    Token {
+        #[command(subcommand)]
+        command: TokenCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum TokenCommand {
+    /// Create a token; the token is the last line of stdout (shown only now: the database
+    /// keeps a salted hash).
+    Create {
+        /// Database URL.
+        #[arg(long)]
+        db: String,
+        /// admin (create maps, read), vehicle (upload as --vehicle-id to --maps, read them) or
+        /// reader (read --maps).
+        #[arg(long, value_parser = ["admin", "vehicle", "reader"])]
+        role: String,
+        /// The vehicle id a vehicle token uploads as.
+        #[arg(long)]
+        vehicle_id: Option<String>,
+        /// The maps it may use, comma-separated [default: every map].
+        #[arg(long, value_delimiter = ',')]
+        maps: Option<Vec<String>>,
+        /// Seconds until it expires [default: never].
+        #[arg(long)]
+        expires_in_s: Option<u64>,
+    },
+    /// List the tokens (ids, roles, scopes, expiry, revocation; never secrets).
+    List {
+        /// Database URL.
+        #[arg(long)]
+        db: String,
+    },
+    /// Revoke a token (within 2 s on running servers).
+    Revoke {
+        /// Database URL.
+        #[arg(long)]
+        db: String,
+        /// Token id.
+        #[arg(long)]
+        id: i64,
     },
 }
 
@@ -116,6 +164,10 @@ async fn serve() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    let command = match Cli::parse().command {
+        Command::Token { command } => return token(command).await,
+        serve => serve,
+    };
     let Command::Serve {
         db,
         grpc,
@@ -137,7 +189,12 @@ async fn serve() -> anyhow::Result<()> {
         advertise,
         lease_ms,
         heartbeat_ms,
-    } = Cli::parse().command;
+        auth,
+    } = command
+    else {
+        unreachable!("tokens are handled above")
+    };
+    let auth = protected_mode(auth.as_deref(), &[grpc, http])?;
     let seconds = |name: &str, v: f64| -> anyhow::Result<Duration> {
         Duration::try_from_secs_f64(v)
             .ok()
@@ -198,6 +255,7 @@ async fn serve() -> anyhow::Result<()> {
     config.connections.idle_timeout = idle_timeout;
     config.connections.max_connections = max_connections;
     config.cluster = cluster;
+    config.auth = auth;
     hrmap_server::run(
         config,
         grpc_listener,
@@ -210,6 +268,122 @@ async fn serve() -> anyhow::Result<()> {
     )
     .await
     .context("hrmap-server failed")
+}
+
+/// The auth mode: `--auth` when given; without it, off on loopback listeners and a refusal
+/// otherwise (protected mode). `--auth off` on a public address starts with a warning.
+fn protected_mode(
+    auth: Option<&str>,
+    listeners: &[SocketAddr],
+) -> anyhow::Result<hrmap_server::auth::AuthMode> {
+    use hrmap_server::auth::AuthMode;
+    let public: Vec<String> = listeners
+        .iter()
+        .filter(|a| !a.ip().is_loopback())
+        .map(ToString::to_string)
+        .collect();
+    match auth {
+        Some("tokens") => Ok(AuthMode::Tokens),
+        Some("mtls") => anyhow::bail!(
+            "--auth mtls is not available yet; use --auth tokens (bearer tokens from \
+             `hrmap-server token create`)"
+        ),
+        Some(_) => {
+            if !public.is_empty() {
+                tracing::warn!(listeners = ?public, "--auth off on a non-loopback address: anyone who reaches it can create maps and upload");
+            }
+            Ok(AuthMode::Off)
+        }
+        None if public.is_empty() => Ok(AuthMode::Off),
+        None => anyhow::bail!(
+            "refusing to serve {} without authentication (protected mode): pass --auth tokens \
+             (create tokens with `hrmap-server token create --db URL --role ...`), or --auth \
+             off to serve anyone who reaches the address, or listen on loopback",
+            public.join(" and ")
+        ),
+    }
+}
+
+/// `hrmap-server token ...`.
+async fn token(command: TokenCommand) -> anyhow::Result<()> {
+    use hrmap_server::auth::{NewToken, Role};
+    let open = |db: String| async move {
+        hrmap_server::store::Store::open(&db, None)
+            .await
+            .with_context(|| format!("opening {db}"))
+    };
+    match command {
+        TokenCommand::Create {
+            db,
+            role,
+            vehicle_id,
+            maps,
+            expires_in_s,
+        } => {
+            let expires_at_ns = expires_in_s.map(|s| {
+                hrmap_server::auth::now_ns().saturating_add(
+                    i64::try_from(s.saturating_mul(1_000_000_000)).unwrap_or(i64::MAX),
+                )
+            });
+            let new = NewToken {
+                role: Role::parse(&role)?,
+                vehicle_id,
+                maps,
+                expires_at_ns,
+            };
+            new.validate()?;
+            let store = open(db).await?;
+            let (row, token) = store.create_token(&new).await?;
+            store.close().await;
+            println!(
+                "token {} created: role {}{}{}",
+                row.id,
+                row.role.as_str(),
+                row.vehicle_id
+                    .as_deref()
+                    .map_or(String::new(), |v| format!(", vehicle {v}")),
+                row.maps
+                    .as_ref()
+                    .map_or(", every map".to_owned(), |m| format!(
+                        ", maps {}",
+                        m.join(",")
+                    ))
+            );
+            println!("{token}");
+        }
+        TokenCommand::List { db } => {
+            let store = open(db).await?;
+            let now = hrmap_server::auth::now_ns();
+            println!("id\trole\tvehicle\tmaps\tstate");
+            for t in store.list_tokens().await? {
+                let state = if t.revoked_at_ns.is_some() {
+                    "revoked".to_owned()
+                } else if t.expires_at_ns.is_some_and(|e| e <= now) {
+                    "expired".to_owned()
+                } else if let Some(e) = t.expires_at_ns {
+                    format!("valid, expires in {} s", (e - now) / 1_000_000_000)
+                } else {
+                    "valid".to_owned()
+                };
+                println!(
+                    "{}\t{}\t{}\t{}\t{state}",
+                    t.id,
+                    t.role.as_str(),
+                    t.vehicle_id.as_deref().unwrap_or("-"),
+                    t.maps.as_ref().map_or("*".to_owned(), |m| m.join(",")),
+                );
+            }
+            store.close().await;
+        }
+        TokenCommand::Revoke { db, id } => {
+            let store = open(db).await?;
+            let found = store.revoke_token(id).await?;
+            store.close().await;
+            anyhow::ensure!(found, "no token {id}");
+            println!("token {id} revoked");
+        }
+    }
+    Ok(())
 }
 
 async fn shutdown_signal() {

@@ -232,7 +232,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     let mut conns = Vec::new();
     for url in &options.servers {
         for _ in 0..options.connections_per_server {
-            conns.push(MapConnection::connect(url).await?);
+            conns.push(crate::connect(url).await?);
         }
     }
     // The map is made on every server that lacks it (on a cluster, the first creation is

@@ -20,7 +20,6 @@ use crate::datasets::av2_poses::TimedPose as Pose2Timed;
 use crate::error::{CliError, Result};
 use crate::progress::Progress;
 use hrmap_client::ClientError;
-use hrmap_client::MapConnection;
 
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
 use super::report::{checkpoint, ReplayAp, ReplayOutcome, ReplayReport};
@@ -76,7 +75,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         .collect();
     let regions = Arc::new(regions(&all_poses, &source.elements)?);
 
-    let mut admin = MapConnection::connect(&options.server).await?;
+    let mut admin = crate::connect(&options.server).await?;
     let info = match admin.get_map(&options.map).await {
         Ok(info) => info,
         Err(ClientError::Status {
@@ -115,7 +114,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         let step = (total_frames / options.checkpoints.max(1) as u64).max(1);
         let wanted = options.checkpoints;
         tokio::spawn(async move {
-            let mut conn = MapConnection::connect(&server).await?;
+            let mut conn = crate::connect(&server).await?;
             let mut points = Vec::new();
             let mut next = step;
             while !done.load(Ordering::SeqCst) && points.len() < wanted {

@@ -14,7 +14,6 @@ use crate::datasets::av2_poses::TimedPose as Pose2Timed;
 use crate::error::Result;
 use crate::progress::Progress;
 use hrmap_client::onnx::OnnxPerception;
-use hrmap_client::MapConnection;
 use hrmap_client::{DriveConfig, Vehicle};
 
 fn eval_points(e: &MapElement) -> Vec<[f64; 2]> {
@@ -93,7 +92,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         progress,
     } = job;
     tokio::time::sleep(options.start_interval * v as u32).await;
-    let conn = MapConnection::connect(&options.server).await?;
+    let conn = crate::connect(&options.server).await?;
     let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
     config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
     config.refresh_timeout = Duration::from_secs(5);

@@ -13,6 +13,7 @@ mod health;
 mod leases;
 mod node_lock;
 mod tiles;
+mod tokens;
 mod uploads;
 mod write_tx;
 

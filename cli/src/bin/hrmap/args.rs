@@ -13,6 +13,9 @@ use crate::{loadtest_args, replay_args};
     about = "HRMap client: maps, uploads, priors, rasterizing, regions"
 )]
 pub struct Cli {
+    /// Access token for servers with `--auth tokens` (from `hrmap-server token create`).
+    #[arg(long, global = true, env = "HRMAP_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
     #[command(subcommand)]
     pub command: Command,
 }

@@ -23,11 +23,14 @@ fn pair<T: std::str::FromStr>(flag: &str, s: &str) -> anyhow::Result<(T, T)> {
 
 /// Connects to the server at `server`.
 pub async fn connect(server: &str) -> anyhow::Result<MapConnection> {
-    Ok(MapConnection::connect(server).await?)
+    Ok(hrmap_cli::connect(server).await?)
 }
 
 /// Runs one command.
 pub async fn run(cli: Cli) -> anyhow::Result<()> {
+    if let Some(token) = cli.token {
+        hrmap_cli::set_token(token);
+    }
     match cli.command {
         Command::Map { command } => map_cmd::run(command).await?,
         Command::Upload {
