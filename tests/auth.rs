@@ -357,3 +357,85 @@ fn a_public_address_without_auth_is_refused_and_bad_tokens_are_not_made() {
     let list = token_cmd(db.url(), &["list"]);
     assert_eq!(list.lines().count(), 1, "nothing was created: {list}");
 }
+
+/// `--vehicle-rate`/`--vehicle-burst`: a vehicle past its burst is refused RESOURCE_EXHAUSTED
+/// with a retry hint while another vehicle goes on; `--max-speed-mps`: a pose further than a
+/// car can drive since the vehicle's previous upload is FAILED_PRECONDITION, counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn limits_refuse_a_vehicle_over_its_rate_and_an_implausible_jump() {
+    use hrmap_client::{ClientError, MapConnection};
+    let db = TestDb::sqlite("limits");
+    let server = ServerProcess::start_url(
+        db.url(),
+        "127.0.0.1:0",
+        &[
+            "--vehicle-rate",
+            "2",
+            "--vehicle-burst",
+            "3",
+            "--max-speed-mps",
+            "70",
+        ],
+    );
+    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    conn.create_map("m", &hrmap_core::Policy::paper())
+        .await
+        .unwrap();
+    let raster = random_raster(1, 50);
+    for n in 0..3 {
+        send(&mut conn, &raster, "a", n, n as f64 * 0.1, n as f64)
+            .await
+            .unwrap();
+    }
+    match send(&mut conn, &raster, "a", 3, 0.3, 3.0).await {
+        Err(ClientError::Status {
+            code, retry_after, ..
+        }) => {
+            assert_eq!(code, tonic::Code::ResourceExhausted);
+            let wait = retry_after.expect("a retry hint");
+            assert!(
+                wait > Duration::ZERO && wait <= Duration::from_millis(500),
+                "{wait:?}"
+            );
+        }
+        other => panic!("expected RESOURCE_EXHAUSTED, got {other:?}"),
+    }
+    send(&mut conn, &raster, "b", 0, 0.0, 0.0).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    // 1 s after its last upload, 500 m away: no car does that.
+    let e = send(&mut conn, &raster, "a", 4, 1.2, 502.0)
+        .await
+        .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.contains("FAILED_PRECONDITION") && text.contains("moved"),
+        "{text}"
+    );
+    send(&mut conn, &raster, "a", 5, 1.2, 40.0).await.unwrap();
+    let (status, body) = server.http_get("/metrics");
+    assert_eq!(status, 200);
+    let body = String::from_utf8(body).unwrap();
+    assert!(body.contains("hrmap_uploads_implausible_total 1"), "{body}");
+    server.terminate();
+}
+
+/// One upload of `vehicle` (id `vehicle-n`) at `x_m`, timestamp `t_s`.
+async fn send(
+    conn: &mut hrmap_client::MapConnection,
+    raster: &hrmap_core::LocalRaster,
+    vehicle: &str,
+    n: usize,
+    t_s: f64,
+    x_m: f64,
+) -> hrmap_client::Result<()> {
+    let id = format!("{vehicle}-{n}");
+    let up = hrmap_client::Upload {
+        map: "m",
+        vehicle_id: vehicle,
+        upload_id: &id,
+        timestamp_ns: (t_s * 1e9) as i64,
+        pose: Pose2::new(x_m, 0.0, 0.0).unwrap(),
+        raster,
+    };
+    conn.upload(&up, true).await.map(|_| ())
+}

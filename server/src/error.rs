@@ -124,6 +124,21 @@ pub enum ServerError {
         /// The suggested wait.
         retry_after_ms: u64,
     },
+    /// The vehicle uploads faster than `--vehicle-rate` allows; retry after the wait.
+    #[error(
+        "vehicle '{vehicle}' is over its upload rate ({rate}/s); retry after {retry_after_ms} ms"
+    )]
+    VehicleRateLimited {
+        /// The vehicle.
+        vehicle: String,
+        /// The rate.
+        rate: f64,
+        /// The wait.
+        retry_after_ms: u64,
+    },
+    /// The upload's pose is implausibly far from the vehicle's previous one.
+    #[error("implausible upload: {0}")]
+    Implausible(String),
     /// No valid token (`--auth tokens`): missing, malformed, unknown, expired or revoked.
     #[error("unauthenticated: {0}")]
     Unauthenticated(String),
@@ -163,9 +178,11 @@ impl ServerError {
             | Self::NotYetApplied { .. }
             | Self::Fatal(_)
             | Self::MapQuarantined { .. } => tonic::Code::Unavailable,
-            Self::DiskReserve(_) | Self::TooManyMaps { .. } | Self::Overloaded { .. } => {
-                tonic::Code::ResourceExhausted
-            }
+            Self::DiskReserve(_)
+            | Self::TooManyMaps { .. }
+            | Self::Overloaded { .. }
+            | Self::VehicleRateLimited { .. } => tonic::Code::ResourceExhausted,
+            Self::Implausible(_) => tonic::Code::FailedPrecondition,
         }
     }
 }
@@ -204,7 +221,9 @@ impl From<sqlx::Error> for ServerError {
 impl From<ServerError> for tonic::Status {
     fn from(e: ServerError) -> Self {
         let mut status = tonic::Status::new(e.code(), e.to_string());
-        if let ServerError::Overloaded { retry_after_ms, .. } = e {
+        if let ServerError::Overloaded { retry_after_ms, .. }
+        | ServerError::VehicleRateLimited { retry_after_ms, .. } = e
+        {
             status
                 .metadata_mut()
                 .insert(hrmap_proto::RETRY_AFTER_MS_KEY, retry_after_ms.into());

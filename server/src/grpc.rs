@@ -50,6 +50,8 @@ pub struct MapServiceImpl {
     pub cluster: bool,
     /// Who may call what (`--auth`).
     pub auth: Arc<Authenticator>,
+    /// Per-vehicle rate and plausibility (`--vehicle-rate`, `--max-speed-mps`).
+    pub limits: crate::limits::VehicleLimits,
 }
 
 /// The `authorization` metadata of a request, when it is ASCII.
@@ -201,6 +203,15 @@ impl MapServiceImpl {
             .await?;
         let map = self.map(&req.map).await?;
         let req = UploadRequest::try_from(req)?;
+        if let Err(e) = self
+            .limits
+            .admit(map.id, &req.vehicle_id, req.timestamp_ns, &req.pose)
+        {
+            if matches!(e, ServerError::Implausible(_)) {
+                self.metrics.implausible.inc();
+            }
+            return Err(e);
+        }
         let bits = decode_raster_payload(&req.raster, req.zstd)?;
         let masks = PixelMasks::from_packed(&bits)?;
         let row = NewUpload {

@@ -13,6 +13,7 @@ mod fatal;
 mod grpc;
 mod http;
 mod ingest;
+pub mod limits;
 pub mod listener;
 mod merge;
 pub mod metrics;
@@ -78,6 +79,8 @@ pub struct Config {
     pub cluster: Option<cluster::ClusterConfig>,
     /// `--auth`: who may call what (off by default).
     pub auth: auth::AuthMode,
+    /// Per-vehicle upload rate and motion plausibility (off by default).
+    pub limits: limits::LimitConfig,
 }
 
 impl Config {
@@ -99,6 +102,7 @@ impl Config {
             tile_memory_mb: None,
             cluster: None,
             auth: auth::AuthMode::Off,
+            limits: limits::LimitConfig::default(),
         }
     }
 }
@@ -246,6 +250,7 @@ pub async fn run(
         max_inflight_uploads: config.max_inflight_uploads.max(1),
         cluster: config.cluster.is_some(),
         auth: authenticator.clone(),
+        limits: limits::VehicleLimits::new(config.limits),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter

@@ -92,6 +92,18 @@ enum Command {
         /// Without it a listener on a non-loopback address is refused at start.
         #[arg(long, value_parser = ["off", "tokens", "mtls"])]
         auth: Option<String>,
+        /// Uploads per second each vehicle may send (a token bucket per map and vehicle id;
+        /// beyond it RESOURCE_EXHAUSTED with retry-after-ms) [default: no limit].
+        #[arg(long, requires = "vehicle_burst")]
+        vehicle_rate: Option<f64>,
+        /// Uploads a vehicle may send at once before --vehicle-rate applies.
+        #[arg(long, requires = "vehicle_rate")]
+        vehicle_burst: Option<f64>,
+        /// Refuse (FAILED_PRECONDITION) an upload whose pose is further from the same
+        /// vehicle's latest one than this speed over the elapsed time, plus 5 m
+        /// [default: no check].
+        #[arg(long)]
+        max_speed_mps: Option<f64>,
     },
     /// Manage the access tokens of a database (`--auth tokens`).
     Token {
@@ -190,6 +202,9 @@ async fn serve() -> anyhow::Result<()> {
         lease_ms,
         heartbeat_ms,
         auth,
+        vehicle_rate,
+        vehicle_burst,
+        max_speed_mps,
     } = command
     else {
         unreachable!("tokens are handled above")
@@ -256,6 +271,20 @@ async fn serve() -> anyhow::Result<()> {
     config.connections.max_connections = max_connections;
     config.cluster = cluster;
     config.auth = auth;
+    if let (Some(rate), Some(burst)) = (vehicle_rate, vehicle_burst) {
+        anyhow::ensure!(
+            rate > 0.0 && rate.is_finite() && burst >= 1.0 && burst.is_finite(),
+            "--vehicle-rate must be positive and --vehicle-burst at least 1 (got {rate}, {burst})"
+        );
+        config.limits.rate = Some((rate, burst));
+    }
+    if let Some(v) = max_speed_mps {
+        anyhow::ensure!(
+            v > 0.0 && v.is_finite(),
+            "--max-speed-mps must be positive, got {v}"
+        );
+        config.limits.max_speed_mps = Some(v);
+    }
     hrmap_server::run(
         config,
         grpc_listener,

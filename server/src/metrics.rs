@@ -61,6 +61,8 @@ pub struct Metrics {
     pub tiles_checkpointed: Counter,
     /// Tiles dropped from memory under the tile bound.
     pub tiles_evicted: Counter,
+    /// Uploads refused by the plausibility check (`--max-speed-mps`).
+    pub implausible: Counter,
     /// Cluster: the node's share of the work and its failures.
     pub cluster: ClusterMetrics,
     /// Connections of the gRPC listener.
@@ -151,6 +153,7 @@ impl Default for Metrics {
             commit_batch_size: histogram(&BATCH),
             tiles_checkpointed: Counter::default(),
             tiles_evicted: Counter::default(),
+            implausible: Counter::default(),
             cluster: ClusterMetrics {
                 buckets_held: Gauge::default(),
                 applied_seq: Gauge::default(),
@@ -202,6 +205,11 @@ impl Default for Metrics {
             "hrmap_commit_batch_uploads",
             "Uploads per group commit.",
             m.commit_batch_size.clone(),
+        );
+        r.register(
+            "hrmap_uploads_implausible",
+            "Uploads refused: the pose moved further than --max-speed-mps allows.",
+            m.implausible.clone(),
         );
         let c = &m.cluster;
         r.register(

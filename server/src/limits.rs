@@ -1,0 +1,143 @@
+//! Per-vehicle limits on uploads: a token bucket per vehicle id (`--vehicle-rate` uploads a
+//! second, `--vehicle-burst` at once; past it `RESOURCE_EXHAUSTED` with `retry-after-ms`),
+//! and a plausibility check of motion (`--max-speed-mps`): an upload whose pose is further
+//! from the same vehicle's latest one (by timestamp) than the speed allows over the elapsed
+//! time, plus [`POSE_SLACK_M`], is `FAILED_PRECONDITION`. Both are off unless configured. The
+//! state is per process (a cluster node checks the uploads it receives).
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use hrmap_core::Pose2;
+
+use crate::error::{Result, ServerError};
+
+/// Distance a pose may jump beyond what the speed allows (localization corrections), metres.
+pub const POSE_SLACK_M: f64 = 5.0;
+
+/// Vehicles tracked before the table is cleared (a bound on memory).
+const MAX_VEHICLES: usize = 1_000_000;
+
+/// The limits (each None: off).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LimitConfig {
+    /// Uploads per second per vehicle, and the burst.
+    pub rate: Option<(f64, f64)>,
+    /// Fastest plausible speed, m/s.
+    pub max_speed_mps: Option<f64>,
+}
+
+#[derive(Debug)]
+struct Vehicle {
+    tokens: f64,
+    refilled: Instant,
+    last: Option<(i64, f64, f64)>,
+}
+
+/// The limits and their state.
+#[derive(Debug, Default)]
+pub struct VehicleLimits {
+    config: LimitConfig,
+    vehicles: Mutex<HashMap<(i64, String), Vehicle>>,
+}
+
+impl VehicleLimits {
+    /// Limits with `config`.
+    pub fn new(config: LimitConfig) -> Self {
+        Self {
+            config,
+            vehicles: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// Admits one upload of `vehicle` to map `map_id` at `pose`, timestamp `timestamp_ns`, or
+    /// says why not (nothing is recorded for a refused upload).
+    pub fn admit(&self, map_id: i64, vehicle: &str, timestamp_ns: i64, pose: &Pose2) -> Result<()> {
+        if self.config.rate.is_none() && self.config.max_speed_mps.is_none() {
+            return Ok(());
+        }
+        let now = Instant::now();
+        let mut vehicles = self.vehicles.lock().unwrap_or_else(|e| e.into_inner());
+        if vehicles.len() >= MAX_VEHICLES {
+            vehicles.clear();
+        }
+        let burst = self.config.rate.map_or(0.0, |(_, b)| b);
+        let v = vehicles
+            .entry((map_id, vehicle.to_owned()))
+            .or_insert(Vehicle {
+                tokens: burst,
+                refilled: now,
+                last: None,
+            });
+        if let Some((rate, burst)) = self.config.rate {
+            v.tokens = (v.tokens + rate * now.duration_since(v.refilled).as_secs_f64()).min(burst);
+            v.refilled = now;
+            if v.tokens < 1.0 {
+                let wait_s = (1.0 - v.tokens) / rate;
+                return Err(ServerError::VehicleRateLimited {
+                    vehicle: vehicle.to_owned(),
+                    rate,
+                    retry_after_ms: (wait_s * 1000.0).ceil().max(1.0) as u64,
+                });
+            }
+        }
+        if let (Some(max), Some((t0, x0, y0))) = (self.config.max_speed_mps, v.last) {
+            let dt_s = (timestamp_ns - t0) as f64 * 1e-9;
+            let moved_m = (pose.x_m - x0).hypot(pose.y_m - y0);
+            if moved_m > max * dt_s.abs() + POSE_SLACK_M {
+                return Err(ServerError::Implausible(format!(
+                    "vehicle '{vehicle}' moved {moved_m:.1} m in {dt_s:.3} s since its previous \
+                     upload (at most {max} m/s plus {POSE_SLACK_M} m)"
+                )));
+            }
+        }
+        if self.config.rate.is_some() {
+            v.tokens -= 1.0;
+        }
+        if v.last.is_none_or(|(t0, _, _)| timestamp_ns >= t0) {
+            v.last = Some((timestamp_ns, pose.x_m, pose.y_m));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_burst_passes_then_the_rate_holds() {
+        let l = VehicleLimits::new(LimitConfig {
+            rate: Some((10.0, 3.0)),
+            max_speed_mps: None,
+        });
+        let p = Pose2::new(0.0, 0.0, 0.0).unwrap();
+        for n in 0..3 {
+            l.admit(1, "a", n, &p).unwrap();
+        }
+        let e = l.admit(1, "a", 4, &p).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        // Another vehicle has its own bucket.
+        l.admit(1, "b", 0, &p).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(120));
+        l.admit(1, "a", 5, &p).unwrap();
+    }
+
+    #[test]
+    fn a_jump_faster_than_a_car_is_refused() {
+        let l = VehicleLimits::new(LimitConfig {
+            rate: None,
+            max_speed_mps: Some(70.0),
+        });
+        let at = |x: f64| Pose2::new(x, 0.0, 0.0).unwrap();
+        l.admit(1, "a", 0, &at(0.0)).unwrap();
+        // 1 s later, 60 m on: fine; 1 s later still, 200 m on: no car does that.
+        l.admit(1, "a", 1_000_000_000, &at(60.0)).unwrap();
+        let e = l.admit(1, "a", 2_000_000_000, &at(260.0)).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e}");
+        assert!(e.to_string().contains("moved 200.0 m"), "{e}");
+        // The refused pose was not recorded: the next plausible one passes.
+        l.admit(1, "a", 2_000_000_000, &at(120.0)).unwrap();
+    }
+}
