@@ -1,0 +1,119 @@
+//! What each fuzz target checks, on arbitrary bytes: decoding never panics, never allocates
+//! beyond its bound, and whatever decodes re-encodes to something that decodes to the same
+//! value. The libFuzzer binaries in `fuzz_targets/` call these; `tests/corpus.rs` runs them
+//! over the committed corpus (regression inputs included) on the stable toolchain.
+
+use hrmap_core::{decode_raster_payload, LocalRaster, PixelMasks, Tile};
+use hrmap_proto::{v1, CreateMap, MapInfo, RegionReply, RegionRequest, TilesReply, TilesRequest};
+use hrmap_proto::{UploadAck, UploadRequest};
+use prost::Message;
+
+/// An upload's raster payload as the server receives it: the first byte says whether it is
+/// zstd, the rest is the payload.
+pub fn upload_raster(data: &[u8]) {
+    let Some((&flag, payload)) = data.split_first() else {
+        return;
+    };
+    if let Ok(bits) = decode_raster_payload(payload, flag & 1 == 1) {
+        let masks = PixelMasks::from_packed(&bits).expect("a decoded payload has the packed size");
+        let raster =
+            LocalRaster::from_packed(&bits).expect("a decoded payload has the packed size");
+        assert_eq!(raster.to_packed(), bits, "packed -> raster -> packed");
+        let _ = masks;
+    }
+}
+
+/// Every request message, decoded from protobuf bytes and converted into the server's domain
+/// types; the first byte picks the message.
+pub fn proto_requests(data: &[u8]) {
+    let Some((&which, bytes)) = data.split_first() else {
+        return;
+    };
+    match which % 5 {
+        0 => {
+            if let Ok(m) = v1::UploadRequest::decode(bytes) {
+                if let Ok(req) = UploadRequest::try_from(m) {
+                    let again = UploadRequest::try_from(v1::UploadRequest::from(req.clone()))
+                        .expect("a converted upload converts back");
+                    assert_eq!(again.upload_id, req.upload_id);
+                    let _ = decode_raster_payload(&req.raster, req.zstd);
+                }
+            }
+        }
+        1 => {
+            if let Ok(m) = v1::GetTilesRequest::decode(bytes) {
+                if let Ok(req) = TilesRequest::try_from(m) {
+                    let _ = TilesRequest::try_from(v1::GetTilesRequest::from(req))
+                        .expect("a converted tile request converts back");
+                }
+            }
+        }
+        2 => {
+            if let Ok(m) = v1::CreateMapRequest::decode(bytes) {
+                if let Ok(req) = CreateMap::try_from(m) {
+                    let _ = req.policy.validate_for_new_map();
+                }
+            }
+        }
+        3 => {
+            if let Ok(m) = v1::GetRegionRequest::decode(bytes) {
+                let req = RegionRequest::from(m);
+                let _ = hrmap_core::region_tiles(req.i0, req.j0, req.width, req.height);
+            }
+        }
+        _ => {
+            let _ = v1::GetMapRequest::decode(bytes);
+            let _ = v1::ListMapsRequest::decode(bytes);
+        }
+    }
+}
+
+/// Every reply message, as the vehicle client decodes what a server (or an impostor) sends.
+pub fn proto_replies(data: &[u8]) {
+    let Some((&which, bytes)) = data.split_first() else {
+        return;
+    };
+    match which % 5 {
+        0 => {
+            if let Ok(m) = v1::GetTilesResponse::decode(bytes) {
+                if let Ok(reply) = TilesReply::try_from(m) {
+                    for (_, _, zstd) in &reply.tiles {
+                        let _ = Tile::decode_zstd(zstd);
+                    }
+                }
+            }
+        }
+        1 => {
+            if let Ok(m) = v1::GetRegionResponse::decode(bytes) {
+                let reply = RegionReply::from(m);
+                let n = 3 * reply.width as usize * reply.height as usize;
+                if n <= 3 * 4096 * 4096 {
+                    let _ = hrmap_core::decompress_exact(&reply.data_zstd, n, "region");
+                }
+            }
+        }
+        2 => {
+            if let Ok(m) = v1::Map::decode(bytes) {
+                let _ = MapInfo::try_from(m);
+            }
+        }
+        3 => {
+            if let Ok(m) = v1::ListMapsResponse::decode(bytes) {
+                let _ = Vec::<MapInfo>::try_from(m);
+            }
+        }
+        _ => {
+            if let Ok(m) = v1::UploadResponse::decode(bytes) {
+                let _ = UploadAck::from(m);
+            }
+        }
+    }
+}
+
+/// A stored or served tile's zstd planes.
+pub fn tile_codec(data: &[u8]) {
+    if let Ok(tile) = Tile::decode_zstd(data) {
+        let again = Tile::decode_zstd(&tile.encode_zstd(1)).expect("an encoded tile decodes");
+        assert!(again == tile, "tile -> zstd -> tile");
+    }
+}
