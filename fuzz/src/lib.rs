@@ -86,9 +86,11 @@ pub fn proto_replies(data: &[u8]) {
         1 => {
             if let Ok(m) = v1::GetRegionResponse::decode(bytes) {
                 let reply = RegionReply::from(m);
-                let n = 3 * reply.width as usize * reply.height as usize;
+                // As the client: a reply is only decoded at the size it asked for, at most
+                // 4096 x 4096 (the product in u128: the sizes are the sender's).
+                let n = 3 * u128::from(reply.width) * u128::from(reply.height);
                 if n <= 3 * 4096 * 4096 {
-                    let _ = hrmap_core::decompress_exact(&reply.data_zstd, n, "region");
+                    let _ = hrmap_core::decompress_exact(&reply.data_zstd, n as usize, "region");
                 }
             }
         }
