@@ -260,6 +260,12 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
     assert_eq!(status, 401);
     let (status, body) = http_get_with(&server, "/metrics", &reader);
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let (status, _) = http_get_with(&server, "/metrics", &car1);
+    assert_eq!(status, 403, "a vehicle token reads no metrics");
+    let (status, _) = http_get_with(&server, "/maps/boston/tiles/0/0.png", &car1);
+    assert_eq!(status, 200, "car-1 sees its map");
+    let (status, _) = http_get_with(&server, "/maps/paris/tiles/0/0.png", &car1);
+    assert_eq!(status, 403, "car-1 does not see paris");
 
     // Expiry and revocation.
     std::thread::sleep(Duration::from_millis(2500));

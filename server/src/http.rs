@@ -77,7 +77,7 @@ async fn readyz(State(s): State<HttpState>) -> Response {
 }
 
 async fn metrics(State(s): State<HttpState>, headers: HeaderMap) -> Response {
-    if let Err(denied) = authorize(&s, &headers, Need::List).await {
+    if let Err(denied) = authorize(&s, &headers, Need::Operations).await {
         return denied;
     }
     let maps: Vec<_> = s
@@ -107,7 +107,7 @@ async fn metrics(State(s): State<HttpState>, headers: HeaderMap) -> Response {
 
 /// The cluster's nodes and buckets as JSON; 404 on a single server.
 async fn cluster(State(s): State<HttpState>, headers: HeaderMap) -> Response {
-    if let Err(denied) = authorize(&s, &headers, Need::List).await {
+    if let Err(denied) = authorize(&s, &headers, Need::Operations).await {
         return denied;
     }
     let Some(config) = &s.cluster else {

@@ -5,7 +5,8 @@
 //! - `admin`: create maps, read every map (tokens are managed with `hrmap-server token`);
 //! - `vehicle`: upload as its own vehicle id to the maps it lists (every map when none), and
 //!   read those maps; an upload claiming another vehicle id is `PERMISSION_DENIED`;
-//! - `reader`: read (map info, tiles, regions, pictures, metrics) the maps it lists.
+//! - `reader`: read (map info, tiles, regions, pictures) the maps it lists, and the server's
+//!   metrics and cluster state (as admin may; a vehicle may not).
 //!
 //! With auth on, upload ids are scoped by the authenticated vehicle (stored as
 //! `<vehicle>/<upload_id>`), so no vehicle can take another's ids ahead of it.
@@ -60,6 +61,8 @@ pub enum Need<'a> {
     Read(&'a str),
     /// List maps (any role; the list is filtered by scope).
     List,
+    /// The server's own state: `/metrics`, `/cluster` (reader or admin).
+    Operations,
     /// Upload to map `name` as vehicle `vehicle_id` (a vehicle token bound to that id).
     Upload {
         /// Map.
@@ -86,7 +89,11 @@ impl Principal {
                 self.token_id,
                 self.role.as_str()
             )),
-            Need::CreateMap | Need::List => Ok(()),
+            Need::Operations if self.role == Role::Vehicle => deny(format!(
+                "metrics and cluster state need a reader or admin token; token {} is a vehicle's",
+                self.token_id
+            )),
+            Need::CreateMap | Need::List | Need::Operations => Ok(()),
             Need::Read(map) if !self.may_use(map) => {
                 deny(format!("token {} may not use map '{map}'", self.token_id))
             }
@@ -257,6 +264,8 @@ mod tests {
             ..vehicle(None)
         };
         assert!(reader.check(Need::Read("anything")).is_ok());
+        assert!(reader.check(Need::Operations).is_ok());
+        assert!(v.check(Need::Operations).is_err());
         assert!(reader
             .check(Need::Upload {
                 map: "a",
