@@ -5,9 +5,9 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use hrmap_core::{footprint_tiles, merge_into_tile, PixelMasks, Pose2, TileKey};
+use hrmap_core::{footprint_tiles, merge_into_tile, MergeLut, PixelMasks, Pose2, Tile, TileKey};
 
-use crate::state::MapState;
+use crate::state::{MapState, TileData};
 
 /// A committed upload to merge.
 pub struct MergeItem {
@@ -81,20 +81,40 @@ fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
     let cell = map.tile_or_insert(key);
     let mut data = cell.write();
     let before = data.version;
-    for &n in members {
-        let item = &items[n];
-        if item.seq > data.version
-            && merge_into_tile(&mut data.tile, key, &item.pose, &item.masks, &map.lut) > 0
-        {
-            data.version = item.seq;
-        }
-    }
+    let TileData { tile, version } = &mut *data;
+    apply_in_order(
+        tile,
+        version,
+        key,
+        &map.lut,
+        members.iter().map(|&n| {
+            let item = &items[n];
+            (item.seq, &item.pose, &item.masks)
+        }),
+    );
     let (untouched, changed) = (data.version == 0, data.version != before);
     drop(data);
     if untouched {
         map.remove_if_untouched(key);
     } else if changed {
         map.mark_dirty(key);
+    }
+}
+
+/// The replay rule, for every path that applies uploads to a tile (the merger, and a cluster
+/// read applying the log's suffix): uploads in commit order, each skipped when the tile's
+/// version is already at or past its seq; one that changes the tile makes its seq the version.
+pub fn apply_in_order<'a>(
+    tile: &mut Tile,
+    version: &mut u64,
+    key: TileKey,
+    lut: &MergeLut,
+    uploads: impl IntoIterator<Item = (u64, &'a Pose2, &'a PixelMasks)>,
+) {
+    for (seq, pose, masks) in uploads {
+        if seq > *version && merge_into_tile(tile, key, pose, masks, lut) > 0 {
+            *version = seq;
+        }
     }
 }
 

@@ -277,15 +277,19 @@ impl Applier {
         Ok(())
     }
 
-    /// Forgets the tiles of `buckets`.
+    /// Forgets every tile of `buckets`, in memory, in the store only, or changed.
+    fn forget(&self, buckets: &HashSet<u32>) {
+        for map in self.registry.all() {
+            map.drop_tiles_where(|k| buckets.contains(&bucket_of(map.id, k)));
+        }
+    }
+
+    /// Gives up `buckets`: forgets their tiles and stops merging them.
     fn give_up(&self, st: &mut State, buckets: &[u32]) {
         if buckets.is_empty() {
             return;
         }
-        let set: HashSet<u32> = buckets.iter().copied().collect();
-        for map in self.registry.all() {
-            map.drop_tiles_where(|k| set.contains(&bucket_of(map.id, k)));
-        }
+        self.forget(&buckets.iter().copied().collect());
         for b in buckets {
             st.owned.remove(b);
         }
@@ -348,9 +352,7 @@ impl Applier {
                 taken.push(lease.bucket);
             } else {
                 // Lost before it was ready: forget what the replay loaded.
-                for map in self.registry.all() {
-                    map.drop_tiles_where(|k| bucket_of(map.id, k) == lease.bucket);
-                }
+                self.forget(&HashSet::from([lease.bucket]));
             }
         }
         self.metrics

@@ -41,18 +41,3 @@ pub async fn get(store: &Store, registry: &Registry, name: &str) -> Result<Arc<M
         other => other,
     }
 }
-
-/// The map with database id `id`, looked up in the database when unknown.
-pub async fn by_id(store: &Store, registry: &Registry, id: i64) -> Result<Arc<MapState>> {
-    if let Some(m) = registry.all().into_iter().find(|m| m.id == id) {
-        return Ok(m);
-    }
-    refresh(store, registry).await?;
-    registry
-        .all()
-        .into_iter()
-        .find(|m| m.id == id)
-        .ok_or_else(|| {
-            ServerError::Corrupt(format!("the log names map id {id}, which is not stored"))
-        })
-}

@@ -7,9 +7,7 @@
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
-use hrmap_core::{
-    decode_raster_payload, footprint_tiles, merge_into_tile, PixelMasks, Tile, TileKey,
-};
+use hrmap_core::{decode_raster_payload, footprint_tiles, PixelMasks, Tile, TileKey};
 use hrmap_proto::Bytes;
 
 use super::partition::{bucket_of, mask_of};
@@ -110,14 +108,16 @@ fn apply_suffix(
             ),
             None => (Tile::filled(map.policy.params.initial), 0),
         };
-        for &n in members {
-            let row = &rows[n];
-            let masks = decoded[n].as_ref().expect("decoded when it touches a tile");
-            if row.seq > version && merge_into_tile(&mut tile, *key, &row.pose, masks, &map.lut) > 0
-            {
-                version = row.seq;
-            }
-        }
+        crate::merge::apply_in_order(
+            &mut tile,
+            &mut version,
+            *key,
+            &map.lut,
+            members.iter().map(|&n| {
+                let masks = decoded[n].as_ref().expect("decoded when it touches a tile");
+                (rows[n].seq, &rows[n].pose, masks)
+            }),
+        );
         if version > 0 {
             let zstd = tile.encode_zstd(1);
             planes
