@@ -83,6 +83,21 @@ impl Node {
     }
 }
 
+/// `count` nodes `n1..` on `db`, every bucket served, and the map created (paper policy).
+async fn start_cluster(db: &str, count: usize, args: &[&str]) -> Vec<Node> {
+    let nodes: Vec<Node> = (1..=count)
+        .map(|k| Node::start(db, &format!("n{k}"), free_port(), args))
+        .collect();
+    wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
+    MapConnection::connect(&nodes[0].url())
+        .await
+        .unwrap()
+        .create_map(MAP, &Policy::paper())
+        .await
+        .unwrap();
+    nodes
+}
+
 /// `GET /cluster` of `node` as JSON.
 fn cluster_status(node: &ServerProcess) -> serde_json::Value {
     let (status, body) = node.http_get("/cluster");
@@ -309,16 +324,7 @@ async fn single_node_rebuild(db: &TestDb, expected: &TileMap) {
 async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
     let db = TestDb::postgres("cluster_kill");
     let args: &[&str] = &["--checkpoint-interval-ms", "300"];
-    let mut nodes: Vec<Node> = (1..=3)
-        .map(|k| Node::start(db.url(), &format!("n{k}"), free_port(), args))
-        .collect();
-    wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
-    MapConnection::connect(&nodes[0].url())
-        .await
-        .unwrap()
-        .create_map(MAP, &Policy::paper())
-        .await
-        .unwrap();
+    let mut nodes = start_cluster(db.url(), 3, args).await;
     let urls: Vec<String> = nodes.iter().map(Node::url).collect();
     let stop = Arc::new(AtomicBool::new(false));
     let vehicles = start_vehicles(urls.clone(), stop.clone());
@@ -342,15 +348,10 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
             .map_or(0, Vec::len);
         nodes[k].process.take().unwrap().kill9();
         let killed = Instant::now();
-        let node_id = nodes[k].id.clone();
-        let via = nodes[survivor].process.take().unwrap();
-        let (via, waited) = tokio::task::spawn_blocking(move || {
-            let waited = wait_all_served(&via, Some(&node_id), Duration::from_secs(30));
-            (via, waited)
-        })
-        .await
-        .unwrap();
-        nodes[survivor].process = Some(via);
+        let waited = tokio::task::block_in_place(|| {
+            let not = Some(nodes[k].id.as_str());
+            wait_all_served(nodes[survivor].process(), not, Duration::from_secs(30))
+        });
         let took = killed.elapsed().min(waited + Duration::from_millis(50));
         if held > 0 {
             takeovers.lock().unwrap().push(took.as_secs_f64());
@@ -361,14 +362,14 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
         );
         nodes[k].restart(db.url(), args);
         // The restarted node takes its share before the next kill.
-        let (via, id) = (nodes[survivor].process.take().unwrap(), nodes[k].id.clone());
-        let via = tokio::task::spawn_blocking(move || {
+        let (via, id) = (nodes[survivor].process(), nodes[k].id.as_str());
+        tokio::task::block_in_place(|| {
             let started = Instant::now();
-            while cluster_status(&via)["nodes"]
+            while cluster_status(via)["nodes"]
                 .as_array()
                 .unwrap()
                 .iter()
-                .all(|n| n["node_id"] != id.as_str() || n["ready_buckets"] == 0)
+                .all(|n| n["node_id"] != id || n["ready_buckets"] == 0)
             {
                 assert!(
                     started.elapsed() < Duration::from_secs(20),
@@ -376,11 +377,7 @@ async fn three_nodes_survive_twenty_kill9s_with_nothing_lost_or_doubled() {
                 );
                 std::thread::sleep(Duration::from_millis(50));
             }
-            via
-        })
-        .await
-        .unwrap();
-        nodes[survivor].process = Some(via);
+        });
     }
     tokio::time::sleep(Duration::from_secs(1)).await;
     stop.store(true, Ordering::Relaxed);
@@ -467,12 +464,7 @@ async fn tile_versions(db: &str) -> HashMap<(i64, i64), i64> {
 async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     let db = TestDb::postgres("cluster_pause");
     let args: &[&str] = &["--checkpoint-interval-ms", "500"];
-    let mut nodes: Vec<Node> = (1..=3)
-        .map(|k| Node::start(db.url(), &format!("n{k}"), free_port(), args))
-        .collect();
-    wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
-    let mut conn = MapConnection::connect(&nodes[0].url()).await.unwrap();
-    conn.create_map(MAP, &Policy::paper()).await.unwrap();
+    let mut nodes = start_cluster(db.url(), 3, args).await;
     let urls: Vec<String> = nodes.iter().map(Node::url).collect();
     let mut conns = HashMap::new();
     let mut acked = Vec::new();
@@ -492,14 +484,9 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
         .success());
     let stopped = Instant::now();
     // The others take n3's buckets once its leases expire, and take uploads meanwhile.
-    let n1 = nodes[0].process.take().unwrap();
-    let (n1, waited) = tokio::task::spawn_blocking(move || {
-        let waited = wait_all_served(&n1, Some("n3"), Duration::from_secs(30));
-        (n1, waited)
-    })
-    .await
-    .unwrap();
-    nodes[0].process = Some(n1);
+    let waited = tokio::task::block_in_place(|| {
+        wait_all_served(nodes[0].process(), Some("n3"), Duration::from_secs(30))
+    });
     eprintln!("n3's buckets served by n1 and n2 {waited:?} after the pause");
     acked.extend(burst(&urls, &mut conns, 20, 20, 0).await);
     // Their checkpoints store the new uploads.
@@ -558,16 +545,7 @@ async fn the_database_restarting_under_the_cluster_loses_nothing() {
     let mut pg = PgCluster::start();
     let db = pg.url();
     let args: &[&str] = &["--checkpoint-interval-ms", "300"];
-    let mut nodes: Vec<Node> = (1..=2)
-        .map(|k| Node::start(&db, &format!("n{k}"), free_port(), args))
-        .collect();
-    wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
-    MapConnection::connect(&nodes[0].url())
-        .await
-        .unwrap()
-        .create_map(MAP, &Policy::paper())
-        .await
-        .unwrap();
+    let mut nodes = start_cluster(&db, 2, args).await;
     let urls: Vec<String> = nodes.iter().map(Node::url).collect();
     let stop = Arc::new(AtomicBool::new(false));
     let vehicles = start_vehicles(urls, stop.clone());
@@ -576,8 +554,8 @@ async fn the_database_restarting_under_the_cluster_loses_nothing() {
     // Down for longer than a lease: every lease has expired by the time it is back.
     tokio::time::sleep(Duration::from_secs(4)).await;
     pg.restart();
-    let via = nodes[0].process.take().unwrap();
-    let (via, waited) = tokio::task::spawn_blocking(move || {
+    let via = nodes[0].process();
+    let waited = tokio::task::block_in_place(|| {
         let started = Instant::now();
         // /cluster itself fails until the nodes reconnect.
         loop {
@@ -591,11 +569,8 @@ async fn the_database_restarting_under_the_cluster_loses_nothing() {
             );
             std::thread::sleep(Duration::from_millis(50));
         }
-        (via, started.elapsed())
-    })
-    .await
-    .unwrap();
-    nodes[0].process = Some(via);
+        started.elapsed()
+    });
     eprintln!("every bucket served again {waited:.2?} after the database was back");
     tokio::time::sleep(Duration::from_millis(1500)).await;
     stop.store(true, Ordering::Relaxed);
