@@ -8,60 +8,8 @@ use std::process::{Command, Output};
 use std::time::Duration;
 
 use hrmap_core::Pose2;
+use hrmap_e2e::auth::{assert_ok, assert_refused, hrmap_as, new_token, token_cmd};
 use hrmap_e2e::{bin_path, random_raster, write_inputs, ServerProcess, TestDb};
-
-/// `hrmap-server token ARGS --db DB`: stdout, asserting success.
-fn token_cmd(db: &str, args: &[&str]) -> String {
-    let out = Command::new(bin_path("hrmap-server"))
-        .arg("token")
-        .args(args)
-        .args(["--db", db])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "token {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// A new token: the last line of `token create`.
-fn new_token(db: &str, args: &[&str]) -> String {
-    let mut all = vec!["create"];
-    all.extend_from_slice(args);
-    let out = token_cmd(db, &all);
-    let token = out.lines().last().unwrap().trim().to_owned();
-    assert!(token.starts_with("hrmap_"), "{out}");
-    token
-}
-
-/// `hrmap ARGS` with `token` in HRMAP_TOKEN (None: none).
-fn hrmap_as(token: Option<&str>, args: &[&str]) -> Output {
-    let mut cmd = Command::new(bin_path("hrmap"));
-    cmd.args(args).env_remove("HRMAP_TOKEN");
-    if let Some(t) = token {
-        cmd.env("HRMAP_TOKEN", t);
-    }
-    cmd.output().unwrap()
-}
-
-fn assert_ok(out: &Output, what: &str) {
-    assert!(
-        out.status.success(),
-        "{what}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn assert_refused(out: &Output, status: &str, what: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains(status),
-        "{what}: expected {status}, got {:?}: {err}",
-        out.status
-    );
-}
 
 #[test]
 fn tokens_allow_each_role_its_calls_and_nothing_else() {

@@ -1,25 +1,27 @@
 //! Connecting to a server with the credentials the `hrmap` command line was given: every
-//! command, replay and load test connects through [`connect`], which sends the token set once
-//! by [`set_token`] (`--token` or `HRMAP_TOKEN`).
+//! command, replay and load test connects through [`connect`], which uses the options set
+//! once by [`set_options`] (`--token`/`HRMAP_TOKEN`, `--ca-cert`, `--client-cert`,
+//! `--client-key`).
 
 use std::sync::OnceLock;
 
-use hrmap_client::MapConnection;
+use hrmap_client::{ConnectOptions, MapConnection};
 
 use crate::error::Result;
 
-static TOKEN: OnceLock<String> = OnceLock::new();
+static OPTIONS: OnceLock<ConnectOptions> = OnceLock::new();
 
-/// Sets the token every later connection sends (the first call wins).
-pub fn set_token(token: String) {
-    let _ = TOKEN.set(token);
+/// Sets the options every later connection uses (the first call wins).
+pub fn set_options(options: ConnectOptions) {
+    let _ = OPTIONS.set(options);
 }
 
-/// Connects to `url`, with the token when one is set.
+/// The options set, or none.
+pub fn options() -> ConnectOptions {
+    OPTIONS.get().cloned().unwrap_or_default()
+}
+
+/// Connects to `url` with the options set.
 pub async fn connect(url: &str) -> Result<MapConnection> {
-    let conn = MapConnection::connect(url).await?;
-    Ok(match TOKEN.get() {
-        Some(t) => conn.with_token(t)?,
-        None => conn,
-    })
+    Ok(MapConnection::connect_with(url, &options()).await?)
 }

@@ -20,5 +20,5 @@ pub mod loadtest;
 pub mod progress;
 pub mod replay;
 
-pub use connect::{connect, set_token};
+pub use connect::{connect, options as connect_options, set_options};
 pub use error::{CliError, Result};

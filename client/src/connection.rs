@@ -11,7 +11,8 @@ use hrmap_proto::{
 };
 use tonic::transport::{Channel, Endpoint};
 
-use crate::error::{ClientError, Result};
+use crate::error::{error_chain, ClientError, Result};
+use crate::tls::ConnectOptions;
 
 /// Largest reply accepted (a region of 4096 x 4096 x 3 compresses to less).
 const MAX_REPLY_BYTES: usize = 64 << 20;
@@ -48,18 +49,6 @@ impl Upload<'_> {
     }
 }
 
-/// An error and its causes, `outer: inner: ...` (tonic's own message is only "transport error").
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut out = e.to_string();
-    let mut source = e.source();
-    while let Some(s) = source {
-        out.push_str(": ");
-        out.push_str(&s.to_string());
-        source = s.source();
-    }
-    out
-}
-
 fn connect_error(url: &str, reason: String) -> ClientError {
     ClientError::Connect {
         url: url.to_owned(),
@@ -68,18 +57,24 @@ fn connect_error(url: &str, reason: String) -> ClientError {
 }
 
 /// The endpoint of a server URL, checked, with the connection settings both ways of
-/// connecting share.
-fn endpoint(url: &str) -> Result<Endpoint> {
+/// connecting share (TLS for `https://`).
+fn endpoint(url: &str, options: &ConnectOptions) -> Result<Endpoint> {
     if !(url.starts_with("http://") || url.starts_with("https://")) {
         return Err(connect_error(
             url,
-            "the server URL must look like http://HOST:PORT".into(),
+            "the server URL must look like http://HOST:PORT (or https://HOST:PORT for TLS)".into(),
         ));
     }
-    Ok(Endpoint::from_shared(url.to_owned())
+    let endpoint = Endpoint::from_shared(url.to_owned())
         .map_err(|e| connect_error(url, format!("invalid URL: {e}")))?
         .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true))
+        .tcp_nodelay(true);
+    match options.tls_config(url)? {
+        Some(tls) => endpoint
+            .tls_config(tls)
+            .map_err(|e| connect_error(url, error_chain(&e))),
+        None => Ok(endpoint),
+    }
 }
 
 /// A connection to one server.
@@ -93,17 +88,36 @@ pub struct MapConnection {
 impl MapConnection {
     /// Connects to `url` (`http://HOST:PORT`).
     pub async fn connect(url: &str) -> Result<Self> {
-        let channel = endpoint(url)?
+        Self::connect_with(url, &ConnectOptions::default()).await
+    }
+
+    /// Connects to `url` with `options`: `https://HOST:PORT` is TLS, verified against
+    /// `options.ca_cert_pem` (and presenting the client certificate, if any); the token, if
+    /// any, goes with every call.
+    pub async fn connect_with(url: &str, options: &ConnectOptions) -> Result<Self> {
+        let channel = endpoint(url, options)?
             .connect()
             .await
             .map_err(|e| connect_error(url, error_chain(&e)))?;
-        Ok(Self::from_channel(channel))
+        Self::from_channel(channel).with_options(options)
     }
 
     /// A connection that is made on first use and remade after failures: for vehicles that
     /// start while the server is unreachable (calls fail as unavailable until it answers).
     pub fn connect_lazy(url: &str) -> Result<Self> {
-        Ok(Self::from_channel(endpoint(url)?.connect_lazy()))
+        Self::connect_lazy_with(url, &ConnectOptions::default())
+    }
+
+    /// [`Self::connect_lazy`] with `options` (as [`Self::connect_with`]).
+    pub fn connect_lazy_with(url: &str, options: &ConnectOptions) -> Result<Self> {
+        Self::from_channel(endpoint(url, options)?.connect_lazy()).with_options(options)
+    }
+
+    fn with_options(self, options: &ConnectOptions) -> Result<Self> {
+        match &options.token {
+            Some(t) => self.with_token(t),
+            None => Ok(self),
+        }
     }
 
     /// Uses an existing channel.

@@ -76,8 +76,69 @@ pub enum ClientError {
     BadReply(#[from] hrmap_proto::ConvertError),
 }
 
+/// An error and its causes, `outer: inner: ...`, each cause once (tonic's own message is only
+/// "transport error", and its causes often repeat each other), with a hint when the cause is
+/// a TLS mismatch.
+pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        source = s.source();
+    }
+    if let Some(hint) = tls_hint(&out) {
+        out.push_str(" (");
+        out.push_str(hint);
+        out.push(')');
+    }
+    out
+}
+
+/// What to do about a TLS failure described by `message`, if it is one.
+fn tls_hint(message: &str) -> Option<&'static str> {
+    if message.contains("UnknownIssuer") {
+        Some("the server's certificate is not signed by the CA given with --ca-cert")
+    } else if message.contains("NotValidForName") {
+        Some("the server's certificate does not name the host of the URL")
+    } else if message.contains("insufficient transport security") {
+        Some("the server speaks TLS: use an https:// URL and --ca-cert")
+    } else if message.contains("CertificateRequired") {
+        Some("the server wants a client certificate: --client-cert and --client-key")
+    } else if message.contains("UnknownCA")
+        || message.contains("BadCertificate")
+        || message.contains("DecryptError")
+    {
+        Some("the server refused the client certificate: it is not signed by the server's --client-ca")
+    } else if message.ends_with("connection closed") {
+        Some(
+            "the server closed the connection before answering: it may serve TLS (use an \
+             https:// URL) or have refused this client's certificate",
+        )
+    } else if message.contains("InvalidContentType") || message.contains("CorruptMessage") {
+        Some("the server does not speak TLS: use an http:// URL")
+    } else {
+        None
+    }
+}
+
 impl From<tonic::Status> for ClientError {
     fn from(s: tonic::Status) -> Self {
+        // A transport failure reaches the caller as a status whose causes say what happened.
+        let message = match std::error::Error::source(&s) {
+            Some(cause) => {
+                let chain = error_chain(cause);
+                if s.message().is_empty() {
+                    chain
+                } else {
+                    format!("{}: {chain}", s.message())
+                }
+            }
+            None => s.message().to_owned(),
+        };
         let retry_after = s
             .metadata()
             .get(hrmap_proto::RETRY_AFTER_MS_KEY)
@@ -86,7 +147,7 @@ impl From<tonic::Status> for ClientError {
             .map(std::time::Duration::from_millis);
         Self::Status {
             code: s.code(),
-            message: s.message().to_owned(),
+            message,
             retry_after,
         }
     }

@@ -47,6 +47,7 @@ mod error;
 pub mod onnx;
 mod perception;
 mod retry;
+mod tls;
 mod uploader;
 
 pub use cache::{
@@ -59,4 +60,5 @@ pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
 pub use hrmap_proto::{Bytes, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest};
 pub use perception::{Perception, PerceptionError};
 pub use retry::{upload_with_retry, Backoff, RetryPolicy};
+pub use tls::ConnectOptions;
 pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};

@@ -145,6 +145,9 @@ pub enum ServerError {
     /// The token does not allow the call.
     #[error("permission denied: {0}")]
     PermissionDenied(String),
+    /// The TLS files (`--tls-cert`, `--tls-key`, `--client-ca`) are missing or unusable.
+    #[error("TLS: {0}")]
+    Tls(String),
     /// The server is shutting down and takes no more uploads.
     #[error("server is shutting down")]
     ShuttingDown,
@@ -170,6 +173,7 @@ impl ServerError {
             | Self::DatabaseInUse { .. }
             | Self::Integrity { .. }
             | Self::Corrupt(_)
+            | Self::Tls(_)
             | Self::Serve(_) => tonic::Code::Internal,
             Self::ShuttingDown
             | Self::CommitFailed(_)

@@ -13,13 +13,14 @@ use hrmap_proto::{
 };
 use tonic::{Request, Response, Status};
 
-use crate::auth::{scoped_upload_id, Authenticator, Need, Principal};
+use crate::auth::{scoped_upload_id, Authenticator, Credentials, Need, Principal};
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
 use crate::metrics::{Metrics, UploadResult};
 use crate::residency::{self, ReadPlanes};
 use crate::state::{MapState, Registry, Snapshot, TileCell};
 use crate::store::{raster_sha256, Committed, NewUpload, Store};
+use crate::tls::PeerCertificate;
 
 /// Longest map name, upload id or vehicle id, bytes.
 pub const MAX_ID_LEN: usize = 256;
@@ -54,13 +55,20 @@ pub struct MapServiceImpl {
     pub limits: crate::limits::VehicleLimits,
 }
 
-/// The `authorization` metadata of a request, when it is ASCII.
-fn authorization<T>(request: &Request<T>) -> Option<String> {
-    request
-        .metadata()
-        .get("authorization")
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_owned)
+/// What a request brings to authenticate with: its `authorization` metadata (when ASCII)
+/// and its connection's client certificate.
+fn credentials<T>(request: &Request<T>) -> Credentials {
+    Credentials {
+        authorization: request
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_owned),
+        peer: request
+            .extensions()
+            .get::<PeerCertificate>()
+            .and_then(|p| p.0.clone()),
+    }
 }
 
 /// Checks a map name: 1-128 characters of `[A-Za-z0-9._-]`, the first a letter or digit (it
@@ -178,7 +186,7 @@ impl MapServiceImpl {
         Ok(map_info(&map))
     }
 
-    async fn upload(&self, req: v1::UploadRequest, auth: Option<String>) -> Result<UploadAck> {
+    async fn upload(&self, req: v1::UploadRequest, auth: Credentials) -> Result<UploadAck> {
         // Admission first: past capacity a refusal costs no decoding, and the uploads
         // accepted wait behind at most this many.
         let _slot = self
@@ -194,7 +202,7 @@ impl MapServiceImpl {
         let principal = self
             .auth
             .authorize(
-                auth.as_deref(),
+                &auth,
                 Need::Upload {
                     map: &req.map,
                     vehicle_id: &req.vehicle_id,
@@ -327,11 +335,9 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::CreateMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
-        let auth = authorization(&request);
+        let auth = credentials(&request);
         let created = async {
-            self.auth
-                .authorize(auth.as_deref(), Need::CreateMap)
-                .await?;
+            self.auth.authorize(&auth, Need::CreateMap).await?;
             MapServiceImpl::create_map(self, request.into_inner()).await
         };
         match created.await {
@@ -344,12 +350,10 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetMapRequest>,
     ) -> std::result::Result<Response<v1::Map>, Status> {
-        let auth = authorization(&request);
+        let auth = credentials(&request);
         let info = async {
             let name = &request.get_ref().name;
-            self.auth
-                .authorize(auth.as_deref(), Need::Read(name))
-                .await?;
+            self.auth.authorize(&auth, Need::Read(name)).await?;
             let map = self.map(name).await?;
             self.info(&map).await
         };
@@ -365,7 +369,7 @@ impl MapService for MapServiceImpl {
     ) -> std::result::Result<Response<v1::ListMapsResponse>, Status> {
         let principal = match self
             .auth
-            .authorize(authorization(&request).as_deref(), Need::List)
+            .authorize(&credentials(&request), Need::List)
             .await
         {
             Ok(p) => p,
@@ -402,7 +406,7 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::UploadRequest>,
     ) -> std::result::Result<Response<v1::UploadResponse>, Status> {
-        let auth = authorization(&request);
+        let auth = credentials(&request);
         match MapServiceImpl::upload(self, request.into_inner(), auth).await {
             Ok(r) => Ok(Response::new(r.into())),
             Err(e) => {
@@ -426,12 +430,10 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetTilesRequest>,
     ) -> std::result::Result<Response<v1::GetTilesResponse>, Status> {
-        let auth = authorization(&request);
+        let auth = credentials(&request);
         let reply = async {
             let req = TilesRequest::try_from(request.into_inner())?;
-            self.auth
-                .authorize(auth.as_deref(), Need::Read(&req.map))
-                .await?;
+            self.auth.authorize(&auth, Need::Read(&req.map)).await?;
             let map = self.map(&req.map).await?;
             let keys = requested_keys(&req)?;
             let read = if self.cluster {
@@ -452,12 +454,10 @@ impl MapService for MapServiceImpl {
         &self,
         request: Request<v1::GetRegionRequest>,
     ) -> std::result::Result<Response<v1::GetRegionResponse>, Status> {
-        let auth = authorization(&request);
+        let auth = credentials(&request);
         let reply = async {
             let req: RegionRequest = request.into_inner().into();
-            self.auth
-                .authorize(auth.as_deref(), Need::Read(&req.map))
-                .await?;
+            self.auth.authorize(&auth, Need::Read(&req.map)).await?;
             let map = self.map(&req.map).await?;
             let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
             let cells = if self.cluster {

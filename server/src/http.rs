@@ -8,6 +8,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use axum::Extension;
 use axum::Router;
 use hrmap_core::{Tile, TileKey};
 
@@ -16,6 +17,7 @@ use crate::metrics::{MapGauges, Metrics, StoreGauges};
 use crate::picture::tile_png;
 use crate::state::Registry;
 use crate::store::Store;
+use crate::tls::PeerCertificate;
 
 /// Shared state of the HTTP handlers.
 #[derive(Clone)]
@@ -34,13 +36,23 @@ pub struct HttpState {
     pub auth: Arc<crate::auth::Authenticator>,
 }
 
-/// With auth on: Ok when the request's `authorization` header passes `need`.
-async fn authorize(s: &HttpState, headers: &HeaderMap, need: Need<'_>) -> Result<(), Response> {
-    let header = headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok());
+/// With auth on: Ok when the request's `authorization` header (or, with `--auth mtls`, its
+/// connection's client certificate) passes `need`.
+async fn authorize(
+    s: &HttpState,
+    headers: &HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
+    need: Need<'_>,
+) -> Result<(), Response> {
+    let credentials = crate::auth::Credentials {
+        authorization: headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_owned),
+        peer: peer.and_then(|Extension(p)| p.0),
+    };
     s.auth
-        .authorize(header, need)
+        .authorize(&credentials, need)
         .await
         .map(|_| ())
         .map_err(IntoResponse::into_response)
@@ -76,8 +88,12 @@ async fn readyz(State(s): State<HttpState>) -> Response {
     }
 }
 
-async fn metrics(State(s): State<HttpState>, headers: HeaderMap) -> Response {
-    if let Err(denied) = authorize(&s, &headers, Need::Operations).await {
+async fn metrics(
+    State(s): State<HttpState>,
+    headers: HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
+) -> Response {
+    if let Err(denied) = authorize(&s, &headers, peer, Need::Operations).await {
         return denied;
     }
     let maps: Vec<_> = s
@@ -106,8 +122,12 @@ async fn metrics(State(s): State<HttpState>, headers: HeaderMap) -> Response {
 }
 
 /// The cluster's nodes and buckets as JSON; 404 on a single server.
-async fn cluster(State(s): State<HttpState>, headers: HeaderMap) -> Response {
-    if let Err(denied) = authorize(&s, &headers, Need::Operations).await {
+async fn cluster(
+    State(s): State<HttpState>,
+    headers: HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
+) -> Response {
+    if let Err(denied) = authorize(&s, &headers, peer, Need::Operations).await {
         return denied;
     }
     let Some(config) = &s.cluster else {
@@ -132,8 +152,9 @@ async fn tile_picture(
     State(s): State<HttpState>,
     Path((name, tx, file)): Path<(String, String, String)>,
     headers: HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
 ) -> Response {
-    if let Err(denied) = authorize(&s, &headers, Need::Read(&name)).await {
+    if let Err(denied) = authorize(&s, &headers, peer, Need::Read(&name)).await {
         return denied;
     }
     let parsed = file

@@ -8,6 +8,7 @@
 pub mod auth;
 mod checkpoint;
 pub mod cluster;
+mod deadline;
 pub mod error;
 mod fatal;
 mod grpc;
@@ -24,6 +25,7 @@ mod residency;
 mod spawn;
 mod state;
 pub mod store;
+pub mod tls;
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -81,6 +83,11 @@ pub struct Config {
     pub auth: auth::AuthMode,
     /// Per-vehicle upload rate and motion plausibility (off by default).
     pub limits: limits::LimitConfig,
+    /// TLS on both listeners (None: plaintext).
+    pub tls: Option<tls::TlsFiles>,
+    /// Most time a gRPC call may take (a client's shorter `grpc-timeout` wins); past it the
+    /// call is answered DEADLINE_EXCEEDED.
+    pub request_timeout: Duration,
 }
 
 impl Config {
@@ -103,6 +110,8 @@ impl Config {
             cluster: None,
             auth: auth::AuthMode::Off,
             limits: limits::LimitConfig::default(),
+            tls: None,
+            request_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -155,6 +164,24 @@ pub async fn run(
             ));
         }
     }
+    if config.auth == auth::AuthMode::Mtls
+        && config.tls.as_ref().is_none_or(|t| t.client_ca.is_none())
+    {
+        return Err(ServerError::InvalidArgument(
+            "--auth mtls needs TLS with client certificates: --tls-cert, --tls-key and \
+             --client-ca"
+                .into(),
+        ));
+    }
+    if config.tls.as_ref().is_some_and(|t| t.client_ca.is_some())
+        && config.auth != auth::AuthMode::Mtls
+    {
+        return Err(ServerError::InvalidArgument(
+            "--client-ca is for --auth mtls (client certificates are the callers' identity)".into(),
+        ));
+    }
+    // Before anything is opened: a bad certificate file stops the start with its name.
+    let acceptors = config.tls.as_ref().map(tls::acceptors).transpose()?;
     let store = store::Store::open_as(&config.db_url, config.disk_reserve_bytes, node_id).await?;
     let max_tiles = config.tile_memory_mb.map(residency::max_tiles);
     let registry = Arc::new(match &config.cluster {
@@ -292,23 +319,33 @@ pub async fn run(
                 .max_encoding_message_size(usize::MAX),
         )
         .prepare();
+    let routes = deadline::Deadline::new(routes, config.request_timeout, metrics.clone());
+    let listener_config =
+        |protocol, tls: Option<&tokio_rustls::TlsAcceptor>| listener::ListenerConfig {
+            protocol,
+            limits: config.connections,
+            drain_timeout: config.drain_timeout,
+            tls: tls.cloned(),
+        };
     let grpc_task = tokio::spawn(listener::serve(
         grpc_listener,
         routes,
-        listener::Protocol::Http2,
-        config.connections,
+        listener_config(
+            listener::Protocol::Http2,
+            acceptors.as_ref().map(|a| &a.grpc),
+        ),
         metrics.grpc_connections.clone(),
         shutdown_rx.clone(),
-        config.drain_timeout,
     ));
     let http_task = tokio::spawn(listener::serve(
         http_listener,
         http::router(http_state),
-        listener::Protocol::Http1,
-        config.connections,
+        listener_config(
+            listener::Protocol::Http1,
+            acceptors.as_ref().map(|a| &a.http),
+        ),
         metrics.http_connections.clone(),
         shutdown_rx.clone(),
-        config.drain_timeout,
     ));
     tracing::info!(grpc = %addrs.grpc, http = %addrs.http, "ready");
     on_ready(addrs);

@@ -5,7 +5,8 @@
 //! `idle_timeout` is shut down gracefully, HTTP/2 peers are pinged and dropped when they stop
 //! answering. At shutdown the listener closes, every connection is asked to finish (HTTP/2
 //! GOAWAY, HTTP/1 close after the response in flight) and whatever is still open after the
-//! drain timeout is closed.
+//! drain timeout is closed. A TLS listener ([`crate::tls`]) completes its handshake within the
+//! handshake timeout, and gives each request the client certificate it presented.
 //!
 //! The connections are hyper's own (HTTP/1 for axum, HTTP/2 for tonic's routes); each runs in
 //! a task this loop owns, so none can outlive the drain.
@@ -20,9 +21,13 @@ use hyper::body::Incoming;
 use hyper::server::conn::{http1, http2};
 use hyper::service::Service;
 use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::JoinSet;
+use tokio_rustls::TlsAcceptor;
+
+use crate::tls::{connection_identity, PeerCertificate};
 
 /// Bounds on the connections of one listener.
 #[derive(Debug, Clone, Copy)]
@@ -36,6 +41,9 @@ pub struct ConnLimits {
     /// HTTP/2: ping a peer this often; one that does not answer within the same time is
     /// dropped.
     pub http2_keepalive: Duration,
+    /// HTTP/2: most requests (streams) open at once on one connection; a client opening more
+    /// is refused the extra streams (REFUSED_STREAM) and retries them.
+    pub max_streams_per_connection: u32,
 }
 
 impl Default for ConnLimits {
@@ -45,6 +53,7 @@ impl Default for ConnLimits {
             idle_timeout: Duration::from_secs(120),
             max_connections: 10_000,
             http2_keepalive: Duration::from_secs(20),
+            max_streams_per_connection: 256,
         }
     }
 }
@@ -71,6 +80,9 @@ pub struct ConnStats {
     pub idle_closed: AtomicU64,
     /// Connections still open at the end of the drain, closed.
     pub drain_closed: AtomicU64,
+    /// TLS listeners: connections whose handshake failed (plaintext, an untrusted client
+    /// certificate, no common protocol).
+    pub tls_failures: AtomicU64,
 }
 
 /// What a connection did so far.
@@ -108,10 +120,12 @@ impl Drop for InFlight {
     }
 }
 
-/// A service that records each request in the connection's [`Activity`].
+/// A service that records each request in the connection's [`Activity`] and gives it the
+/// connection's client certificate (if any) as an extension.
 struct Tracked<S> {
     inner: S,
     activity: Arc<Activity>,
+    peer: PeerCertificate,
 }
 
 type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
@@ -128,7 +142,8 @@ where
     type Error = S::Error;
     type Future = BoxFuture<Result<Self::Response, Self::Error>>;
 
-    fn call(&self, req: hyper::Request<Incoming>) -> Self::Future {
+    fn call(&self, mut req: hyper::Request<Incoming>) -> Self::Future {
+        req.extensions_mut().insert(self.peer.clone());
         self.activity.requests.fetch_add(1, Ordering::AcqRel);
         self.activity.in_flight.fetch_add(1, Ordering::AcqRel);
         let guard = InFlight(self.activity.clone());
@@ -173,16 +188,27 @@ where
     }
 }
 
-/// Serves `listener` until `shutdown` turns true, then drains for at most `drain_timeout` and
-/// closes what is left. Returns once every connection is closed.
+/// How one listener serves.
+#[derive(Clone)]
+pub struct ListenerConfig {
+    /// Its wire protocol.
+    pub protocol: Protocol,
+    /// Bounds on its connections.
+    pub limits: ConnLimits,
+    /// How long a shutdown waits for its connections before closing them.
+    pub drain_timeout: Duration,
+    /// TLS (None: plaintext).
+    pub tls: Option<TlsAcceptor>,
+}
+
+/// Serves `listener` until `shutdown` turns true, then drains for at most the drain timeout
+/// and closes what is left. Returns once every connection is closed.
 pub async fn serve<S, B>(
     listener: TcpListener,
     service: S,
-    protocol: Protocol,
-    limits: ConnLimits,
+    config: ListenerConfig,
     stats: Arc<ConnStats>,
     shutdown: watch::Receiver<bool>,
-    drain_timeout: Duration,
 ) where
     S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
         + Clone
@@ -194,6 +220,12 @@ pub async fn serve<S, B>(
     B::Data: Send,
     B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
 {
+    let ListenerConfig {
+        protocol,
+        limits,
+        drain_timeout,
+        tls,
+    } = config;
     let mut conns = JoinSet::new();
     let mut stop = shutdown.clone();
     loop {
@@ -216,6 +248,7 @@ pub async fn serve<S, B>(
                     continue;
                 }
                 let (service, stats, shutdown) = (service.clone(), stats.clone(), shutdown.clone());
+                let tls = tls.clone();
                 conns.spawn(async move {
                     stats.open.fetch_add(1, Ordering::Relaxed);
                     let _open = OpenGuard(stats.clone());
@@ -223,29 +256,35 @@ pub async fn serve<S, B>(
                     // peer's delayed ACK: about 40 ms per request-reply round trip.
                     let _ = stream.set_nodelay(true);
                     let activity = Arc::new(Activity::new());
-                    let svc = Tracked {
-                        inner: service,
-                        activity: activity.clone(),
+                    let Some(acceptor) = tls else {
+                        let conn = Connection { activity, limits, stats: &stats, shutdown };
+                        return conn.serve(stream, service, PeerCertificate(None), protocol).await;
                     };
-                    let io = TokioIo::new(stream);
-                    match protocol {
-                        Protocol::Http1 => {
-                            let conn = http1::Builder::new()
-                                .timer(TokioTimer::new())
-                                .header_read_timeout(limits.handshake_timeout)
-                                .serve_connection(io, svc);
-                            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+                    // The handshake counts against the handshake timeout.
+                    let handshake = tokio::time::timeout(limits.handshake_timeout, async {
+                        if !starts_with_tls(&stream).await? {
+                            stats.tls_failures.fetch_add(1, Ordering::Relaxed);
+                            refuse_plaintext(stream, protocol).await;
+                            return Ok(None);
                         }
-                        Protocol::Http2 => {
-                            let conn = http2::Builder::new(TokioExecutor::new())
-                                .timer(TokioTimer::new())
-                                .keep_alive_interval(limits.http2_keepalive)
-                                .keep_alive_timeout(limits.http2_keepalive)
-                                .max_concurrent_streams(256)
-                                .serve_connection(io, svc);
-                            watch_connection(conn, &activity, limits, &stats, shutdown).await;
+                        acceptor.accept(stream).await.map(Some)
+                    });
+                    let stream = match handshake.await {
+                        Ok(Ok(None)) => return,
+                        Ok(Ok(Some(stream))) => stream,
+                        Ok(Err(e)) => {
+                            tracing::debug!(error = %e, ?protocol, "TLS handshake failed");
+                            stats.tls_failures.fetch_add(1, Ordering::Relaxed);
+                            return;
                         }
-                    }
+                        Err(_) => {
+                            stats.handshake_timeouts.fetch_add(1, Ordering::Relaxed);
+                            return;
+                        }
+                    };
+                    let peer = connection_identity(stream.get_ref().1);
+                    let conn = Connection { activity, limits, stats: &stats, shutdown };
+                    conn.serve(stream, service, peer, protocol).await;
                 });
             }
         }
@@ -268,6 +307,53 @@ pub async fn serve<S, B>(
     }
 }
 
+/// Whether the client's first byte opens a TLS handshake record (0x16); waits for it.
+async fn starts_with_tls(stream: &tokio::net::TcpStream) -> std::io::Result<bool> {
+    let mut first = [0u8; 1];
+    let n = stream.peek(&mut first).await?;
+    Ok(n == 1 && first[0] == 0x16)
+}
+
+/// The message a plaintext client of a TLS port is given.
+const SPEAKS_TLS: &str = "this port speaks TLS: use an https:// URL";
+
+/// Tells a plaintext client of a TLS listener what is wrong, in its own protocol, and closes:
+/// HTTP/1 gets `400` with the reason; HTTP/2 gets the server preface and a GOAWAY with
+/// INADEQUATE_SECURITY and the reason as its debug data.
+async fn refuse_plaintext(mut stream: tokio::net::TcpStream, protocol: Protocol) {
+    use tokio::io::AsyncWriteExt;
+    let reply = match protocol {
+        Protocol::Http1 => format!(
+            "HTTP/1.1 400 Bad Request\r\nContent-Type: text/plain\r\nConnection: close\r\n\
+             Content-Length: {}\r\n\r\n{SPEAKS_TLS}\n",
+            SPEAKS_TLS.len() + 1
+        )
+        .into_bytes(),
+        Protocol::Http2 => {
+            // An empty SETTINGS frame (the server preface), then GOAWAY: last stream 0,
+            // error INADEQUATE_SECURITY (0xc), debug data.
+            let mut frames = vec![0, 0, 0, 0x4, 0, 0, 0, 0, 0];
+            let len = 8 + SPEAKS_TLS.len();
+            frames.extend_from_slice(&(len as u32).to_be_bytes()[1..]);
+            frames.extend_from_slice(&[0x7, 0, 0, 0, 0, 0]);
+            frames.extend_from_slice(&0u32.to_be_bytes());
+            frames.extend_from_slice(&0xcu32.to_be_bytes());
+            frames.extend_from_slice(SPEAKS_TLS.as_bytes());
+            frames
+        }
+    };
+    let _ = stream.write_all(&reply).await;
+    let _ = stream.shutdown().await;
+    // Closing with the client's bytes unread would reset the connection and could discard the
+    // reply before the client reads it: read until the client closes (bounded by the
+    // handshake timeout around this).
+    let mut sink = [0u8; 4096];
+    while matches!(
+        tokio::io::AsyncReadExt::read(&mut stream, &mut sink).await,
+        Ok(n) if n > 0
+    ) {}
+}
+
 /// Resolves once `rx` reads true (the borrow of the value ends inside, so callers stay `Send`).
 pub async fn stopped(rx: &mut watch::Receiver<bool>) {
     let _ = rx.wait_for(|stop| *stop).await;
@@ -279,6 +365,57 @@ struct OpenGuard(Arc<ConnStats>);
 impl Drop for OpenGuard {
     fn drop(&mut self) {
         self.0.open.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// One accepted connection (after its TLS handshake, if any) and what watches it.
+struct Connection<'a> {
+    activity: Arc<Activity>,
+    limits: ConnLimits,
+    stats: &'a ConnStats,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl Connection<'_> {
+    /// Serves `io` with hyper's HTTP/1 or HTTP/2 until it closes or is closed.
+    async fn serve<I, S, B>(self, io: I, service: S, peer: PeerCertificate, protocol: Protocol)
+    where
+        I: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+        S: tower_service::Service<hyper::Request<Incoming>, Response = hyper::Response<B>>
+            + Clone
+            + Send
+            + 'static,
+        S::Future: Send + 'static,
+        S::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+        B: hyper::body::Body + Send + 'static,
+        B::Data: Send,
+        B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    {
+        let svc = Tracked {
+            inner: service,
+            activity: self.activity.clone(),
+            peer,
+        };
+        let io = TokioIo::new(io);
+        let limits = self.limits;
+        match protocol {
+            Protocol::Http1 => {
+                let conn = http1::Builder::new()
+                    .timer(TokioTimer::new())
+                    .header_read_timeout(limits.handshake_timeout)
+                    .serve_connection(io, svc);
+                watch_connection(conn, &self.activity, limits, self.stats, self.shutdown).await;
+            }
+            Protocol::Http2 => {
+                let conn = http2::Builder::new(TokioExecutor::new())
+                    .timer(TokioTimer::new())
+                    .keep_alive_interval(limits.http2_keepalive)
+                    .keep_alive_timeout(limits.http2_keepalive)
+                    .max_concurrent_streams(limits.max_streams_per_connection)
+                    .serve_connection(io, svc);
+                watch_connection(conn, &self.activity, limits, self.stats, self.shutdown).await;
+            }
+        }
     }
 }
 

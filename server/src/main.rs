@@ -90,8 +90,9 @@ enum Command {
         /// Cluster: milliseconds between heartbeats (each renews the leases); under the lease.
         #[arg(long, default_value_t = 1000)]
         heartbeat_ms: u64,
-        /// Who may call: `tokens` (bearer tokens from `hrmap-server token create`) or `off`.
-        /// Without it a listener on a non-loopback address is refused at start.
+        /// Who may call: `tokens` (bearer tokens from `hrmap-server token create`), `mtls`
+        /// (client certificates signed by --client-ca: OU the role, CN the vehicle id) or
+        /// `off`. Without it a listener on a non-loopback address is refused at start.
         #[arg(long, value_parser = ["off", "tokens", "mtls"])]
         auth: Option<String>,
         /// Uploads per second each vehicle may send (a token bucket per map and vehicle id;
@@ -106,6 +107,22 @@ enum Command {
         /// [default: no check].
         #[arg(long)]
         max_speed_mps: Option<f64>,
+        /// Serve both listeners over TLS with this certificate chain (PEM, leaf first).
+        #[arg(long, requires = "tls_key")]
+        tls_cert: Option<std::path::PathBuf>,
+        /// The private key of --tls-cert (PEM).
+        #[arg(long, requires = "tls_cert")]
+        tls_key: Option<std::path::PathBuf>,
+        /// CA certificates (PEM) that client certificates must chain to (--auth mtls).
+        #[arg(long, requires = "tls_cert")]
+        client_ca: Option<std::path::PathBuf>,
+        /// Seconds a gRPC call may take before it is answered DEADLINE_EXCEEDED (a client's
+        /// shorter grpc-timeout wins).
+        #[arg(long, default_value_t = 30.0)]
+        request_timeout_s: f64,
+        /// Most requests (HTTP/2 streams) open at once on one gRPC connection.
+        #[arg(long, default_value_t = 256)]
+        max_streams_per_connection: u32,
     },
     /// Manage the access tokens of a database (`--auth tokens`).
     Token {
@@ -207,6 +224,11 @@ async fn serve() -> anyhow::Result<()> {
         vehicle_rate,
         vehicle_burst,
         max_speed_mps,
+        tls_cert,
+        tls_key,
+        client_ca,
+        request_timeout_s,
+        max_streams_per_connection,
     } = command
     else {
         unreachable!("tokens are handled above")
@@ -222,6 +244,11 @@ async fn serve() -> anyhow::Result<()> {
         .with_context(|| format!("--drain-timeout-s must be >= 0, got {drain_timeout_s}"))?;
     let handshake_timeout = seconds("handshake-timeout-s", handshake_timeout_s)?;
     let idle_timeout = seconds("idle-timeout-s", idle_timeout_s)?;
+    let request_timeout = seconds("request-timeout-s", request_timeout_s)?;
+    anyhow::ensure!(
+        max_streams_per_connection > 0,
+        "--max-streams-per-connection must be at least 1"
+    );
     anyhow::ensure!(max_maps > 0, "--max-maps must be at least 1");
     anyhow::ensure!(max_connections > 0, "--max-connections must be at least 1");
     let cluster = match (node_id, advertise) {
@@ -271,6 +298,16 @@ async fn serve() -> anyhow::Result<()> {
     config.connections.handshake_timeout = handshake_timeout;
     config.connections.idle_timeout = idle_timeout;
     config.connections.max_connections = max_connections;
+    config.connections.max_streams_per_connection = max_streams_per_connection;
+    config.request_timeout = request_timeout;
+    config.tls = match (tls_cert, tls_key) {
+        (Some(cert), Some(key)) => Some(hrmap_server::tls::TlsFiles {
+            cert,
+            key,
+            client_ca,
+        }),
+        _ => None,
+    };
     config.cluster = cluster;
     config.auth = auth;
     if let (Some(rate), Some(burst)) = (vehicle_rate, vehicle_burst) {
@@ -315,10 +352,7 @@ fn protected_mode(
         .collect();
     match auth {
         Some("tokens") => Ok(AuthMode::Tokens),
-        Some("mtls") => anyhow::bail!(
-            "--auth mtls is not available yet; use --auth tokens (bearer tokens from \
-             `hrmap-server token create`)"
-        ),
+        Some("mtls") => Ok(AuthMode::Mtls),
         Some(_) => {
             if !public.is_empty() {
                 tracing::warn!(listeners = ?public, "--auth off on a non-loopback address: anyone who reaches it can create maps and upload");

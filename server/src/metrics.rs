@@ -393,6 +393,7 @@ impl Collector for ScrapeValues {
                 ("handshake_timeout", &c.handshake_timeouts),
                 ("idle", &c.idle_closed),
                 ("drain_timeout", &c.drain_closed),
+                ("tls_handshake_failed", &c.tls_failures),
             ] {
                 let labels = [("listener", listener), ("reason", reason)];
                 ConstCounter::new(v.load(Ordering::Relaxed))

@@ -494,3 +494,50 @@ async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
     assert_eq!(conn.get_map("m").await.unwrap().uploads, 3);
     server.stop().await.unwrap();
 }
+
+/// Request deadlines: a call past the client's `grpc-timeout`, or past the server's
+/// `--request-timeout-s`, is answered DEADLINE_EXCEEDED by the server (its own message) and
+/// counted; calls that fit are served as before.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_call_past_its_deadline_is_deadline_exceeded() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = format!("sqlite://{}", dir.path().join("deadline.db").display());
+    let server = common::start_url(&db, |_| {}).await;
+    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    conn.create_map("m", &Policy::paper()).await.unwrap();
+    // The largest region (4096 x 4096 pixels) takes far more than a millisecond to assemble.
+    let region = || v1::GetRegionRequest {
+        map: "m".into(),
+        i0: 0,
+        j0: 0,
+        width: 4096,
+        height: 4096,
+    };
+    let mut raw = common::raw_client(&server.url).await;
+    let mut req = tonic::Request::new(region());
+    req.set_timeout(std::time::Duration::from_millis(1));
+    let e = raw.get_region(req).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e:?}");
+    assert!(e.message().contains("no reply within 1 ms"), "{e:?}");
+    // Without a deadline of its own, the same call is served.
+    raw.get_region(region()).await.unwrap();
+    let (status, metrics) = http_get(server.http, "/metrics").await;
+    assert_eq!(status, 200);
+    assert!(
+        metrics
+            .lines()
+            .any(|l| l.contains("code=\"DeadlineExceeded\"") && l.ends_with(" 1")),
+        "{metrics}"
+    );
+    server.stop().await;
+
+    // The server's own bound applies to clients that send none.
+    let server = common::start_url(&db, |c| {
+        c.request_timeout = std::time::Duration::from_millis(1);
+    })
+    .await;
+    let mut raw = common::raw_client(&server.url).await;
+    let e = raw.get_region(region()).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e:?}");
+    server.stop().await;
+}

@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
+pub mod auth;
 mod pgcluster;
 mod replay;
 pub mod testdb;
@@ -193,6 +194,11 @@ pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
     .unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).expect("read HTTP response");
+    parse_http_response(&buf)
+}
+
+/// The `(status, body)` of a whole HTTP/1.1 response (chunked or not).
+pub fn parse_http_response(buf: &[u8]) -> (u16, Vec<u8>) {
     let split = buf
         .windows(4)
         .position(|w| w == b"\r\n\r\n")

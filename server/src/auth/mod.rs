@@ -8,6 +8,11 @@
 //! - `reader`: read (map info, tiles, regions, pictures) the maps it lists, and the server's
 //!   metrics and cluster state (as admin may; a vehicle may not).
 //!
+//! With `mtls`, the caller is the client certificate its connection presented (TLS with
+//! `--client-ca`, [`crate::tls`]): the subject's OU names the role (`admin`, `reader`, or
+//! `vehicle` when it has no OU), the CN is the vehicle id; a certificate may use every map.
+//! Bearer tokens are not read in this mode.
+//!
 //! With auth on, upload ids are scoped by the authenticated vehicle (stored as
 //! `<vehicle>/<upload_id>`), so no vehicle can take another's ids ahead of it.
 //! `/healthz` and `/readyz` stay open.
@@ -23,8 +28,11 @@ pub use tokens::{
     NewToken, Role, TokenRow, TOKEN_PREFIX,
 };
 
+use std::sync::Arc;
+
 use crate::error::{Result, ServerError};
 use crate::store::Store;
+use crate::tls::PeerIdentity;
 
 /// How long a verified token is trusted before its row is read again (so a revocation or an
 /// expiry takes effect within this).
@@ -37,13 +45,43 @@ pub enum AuthMode {
     Off,
     /// Bearer tokens.
     Tokens,
+    /// Client certificates signed by `--client-ca`.
+    Mtls,
+}
+
+/// What a request brings to authenticate with.
+#[derive(Debug, Clone, Default)]
+pub struct Credentials {
+    /// Its `authorization` header (metadata), when ASCII.
+    pub authorization: Option<String>,
+    /// The client certificate of its connection, when it presented one that chained to
+    /// `--client-ca`.
+    pub peer: Option<Arc<PeerIdentity>>,
+}
+
+/// What authenticated a principal.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Source {
+    /// A bearer token, by id.
+    Token(i64),
+    /// A client certificate, by subject CN.
+    Certificate(String),
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Token(id) => write!(f, "token {id}"),
+            Self::Certificate(cn) => write!(f, "certificate '{cn}'"),
+        }
+    }
 }
 
 /// The caller of a request, once authenticated.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Principal {
-    /// Token id.
-    pub token_id: i64,
+    /// The token or certificate it authenticated with.
+    pub source: Source,
     /// Role.
     pub role: Role,
     /// The vehicle id bound to a vehicle token.
@@ -85,37 +123,34 @@ impl Principal {
         let deny = |why: String| Err(ServerError::PermissionDenied(why));
         match need {
             Need::CreateMap if self.role != Role::Admin => deny(format!(
-                "creating maps needs an admin token; token {} is {}",
-                self.token_id,
+                "creating maps needs an admin token; {} is {}",
+                self.source,
                 self.role.as_str()
             )),
             Need::Operations if self.role == Role::Vehicle => deny(format!(
-                "metrics and cluster state need a reader or admin token; token {} is a vehicle's",
-                self.token_id
+                "metrics and cluster state need a reader or admin token; {} is a vehicle's",
+                self.source
             )),
             Need::CreateMap | Need::List | Need::Operations => Ok(()),
             Need::Read(map) if !self.may_use(map) => {
-                deny(format!("token {} may not use map '{map}'", self.token_id))
+                deny(format!("{} may not use map '{map}'", self.source))
             }
             Need::Read(_) => Ok(()),
             Need::Upload { map, vehicle_id } => {
                 if self.role != Role::Vehicle {
                     return deny(format!(
-                        "uploads need a vehicle token; token {} is {}",
-                        self.token_id,
+                        "uploads need a vehicle token; {} is {}",
+                        self.source,
                         self.role.as_str()
                     ));
                 }
                 if !self.may_use(map) {
-                    return deny(format!(
-                        "token {} may not upload to map '{map}'",
-                        self.token_id
-                    ));
+                    return deny(format!("{} may not upload to map '{map}'", self.source));
                 }
                 if self.vehicle_id.as_deref() != Some(vehicle_id) {
                     return deny(format!(
-                        "token {} is vehicle '{}', the upload claims vehicle '{vehicle_id}'",
-                        self.token_id,
+                        "{} is vehicle '{}', the upload claims vehicle '{vehicle_id}'",
+                        self.source,
                         self.vehicle_id.as_deref().unwrap_or("")
                     ));
                 }
@@ -147,18 +182,24 @@ impl Authenticator {
         self.mode
     }
 
-    /// The caller of a request with this `authorization` header value: None with auth off;
-    /// `UNAUTHENTICATED` without a header, with a malformed, unknown, wrong, expired or revoked
-    /// token; then `need` is checked (`PERMISSION_DENIED`).
+    /// The caller of a request with these credentials: None with auth off; with tokens,
+    /// `UNAUTHENTICATED` without an `authorization` header, with a malformed, unknown, wrong,
+    /// expired or revoked token; with mTLS, `UNAUTHENTICATED` without a client certificate or
+    /// with one whose subject gives no role and id; then `need` is checked
+    /// (`PERMISSION_DENIED`).
     pub async fn authorize(
         &self,
-        authorization: Option<&str>,
+        credentials: &Credentials,
         need: Need<'_>,
     ) -> Result<Option<Principal>> {
-        if self.mode == AuthMode::Off {
-            return Ok(None);
-        }
-        let principal = self.authenticate(authorization).await?;
+        let principal = match self.mode {
+            AuthMode::Off => return Ok(None),
+            AuthMode::Tokens => {
+                self.authenticate(credentials.authorization.as_deref())
+                    .await?
+            }
+            AuthMode::Mtls => certificate_principal(credentials.peer.as_deref())?,
+        };
         principal.check(need)?;
         Ok(Some(principal))
     }
@@ -198,7 +239,7 @@ impl Authenticator {
             return Err(unauth(&format!("token {id} has expired")));
         }
         let principal = Principal {
-            token_id: row.id,
+            source: Source::Token(row.id),
             role: row.role,
             vehicle_id: row.vehicle_id.clone(),
             maps: row.maps.clone(),
@@ -210,6 +251,38 @@ impl Authenticator {
         cache.insert(token.to_owned(), (principal.clone(), Instant::now()));
         Ok(principal)
     }
+}
+
+/// The principal of a client certificate (`--auth mtls`): role from the subject's OU
+/// (`admin`, `reader`, `vehicle`; none is `vehicle`), vehicle id from its CN, every map.
+pub fn certificate_principal(peer: Option<&PeerIdentity>) -> Result<Principal> {
+    let unauth = |why: String| ServerError::Unauthenticated(why);
+    let peer = peer.ok_or_else(|| {
+        unauth(
+            "no client certificate: connect over TLS with a certificate signed by the \
+             server's --client-ca"
+                .into(),
+        )
+    })?;
+    let cn = peer
+        .common_name
+        .as_deref()
+        .filter(|cn| !cn.is_empty())
+        .ok_or_else(|| unauth("the client certificate's subject has no common name (CN)".into()))?;
+    let role = match peer.organizational_unit.as_deref() {
+        None => Role::Vehicle,
+        Some(ou) => Role::parse(ou).map_err(|_| {
+            unauth(format!(
+                "the client certificate's OU '{ou}' is not a role (admin, vehicle, reader)"
+            ))
+        })?,
+    };
+    Ok(Principal {
+        source: Source::Certificate(cn.to_owned()),
+        role,
+        vehicle_id: (role == Role::Vehicle).then(|| cn.to_owned()),
+        maps: None,
+    })
 }
 
 /// The upload id as stored: scoped by the authenticated vehicle when there is one.
@@ -226,7 +299,7 @@ mod tests {
 
     fn vehicle(maps: Option<Vec<&str>>) -> Principal {
         Principal {
-            token_id: 7,
+            source: Source::Token(7),
             role: Role::Vehicle,
             vehicle_id: Some("car-1".into()),
             maps: maps.map(|m| m.into_iter().map(String::from).collect()),
@@ -285,5 +358,29 @@ mod tests {
         let v = vehicle(None);
         assert_eq!(scoped_upload_id(Some(&v), "x/1"), "car-1/x/1");
         assert_eq!(scoped_upload_id(None, "x/1"), "x/1");
+    }
+
+    #[test]
+    fn a_certificate_names_its_role_by_ou_and_its_vehicle_by_cn() {
+        let id = |cn: Option<&str>, ou: Option<&str>| PeerIdentity {
+            common_name: cn.map(String::from),
+            organizational_unit: ou.map(String::from),
+        };
+        let v = certificate_principal(Some(&id(Some("car-9"), None))).unwrap();
+        assert_eq!(v.role, Role::Vehicle);
+        assert_eq!(v.vehicle_id.as_deref(), Some("car-9"));
+        assert_eq!(v.source.to_string(), "certificate 'car-9'");
+        let admin = certificate_principal(Some(&id(Some("ops"), Some("admin")))).unwrap();
+        assert_eq!((admin.role, admin.vehicle_id), (Role::Admin, None));
+        for (bad, why) in [
+            (None, "no client certificate"),
+            (Some(id(None, None)), "no common name"),
+            (Some(id(Some(""), None)), "no common name"),
+            (Some(id(Some("x"), Some("root"))), "OU 'root' is not a role"),
+        ] {
+            let e = certificate_principal(bad.as_ref()).unwrap_err();
+            assert_eq!(e.code(), tonic::Code::Unauthenticated);
+            assert!(e.to_string().contains(why), "{e}");
+        }
     }
 }

@@ -38,6 +38,11 @@ pub async fn start_db(db: &TestDb, tune: impl FnOnce(&mut hrmap_server::Config))
     start_on(db.url(), tempfile::tempdir().unwrap(), tune).await
 }
 
+/// A server on the database URL `db` (kept by the caller), with `tune` applied.
+pub async fn start_url(db: &str, tune: impl FnOnce(&mut hrmap_server::Config)) -> TestServer {
+    start_on(db, tempfile::tempdir().unwrap(), tune).await
+}
+
 async fn start_on(
     db: &str,
     dir: tempfile::TempDir,

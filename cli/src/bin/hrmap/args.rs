@@ -16,6 +16,25 @@ pub struct Cli {
     /// Access token for servers with `--auth tokens` (from `hrmap-server token create`).
     #[arg(long, global = true, env = "HRMAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// CA certificate (PEM) that signed the server's, for https:// server URLs.
+    #[arg(long, global = true, env = "HRMAP_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
+    /// Client certificate (PEM) for servers with `--auth mtls`; needs --client-key.
+    #[arg(
+        long,
+        global = true,
+        env = "HRMAP_CLIENT_CERT",
+        requires = "client_key"
+    )]
+    pub client_cert: Option<PathBuf>,
+    /// The private key (PEM) of --client-cert.
+    #[arg(
+        long,
+        global = true,
+        env = "HRMAP_CLIENT_KEY",
+        requires = "client_cert"
+    )]
+    pub client_key: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Command,
 }

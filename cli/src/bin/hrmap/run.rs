@@ -28,9 +28,13 @@ pub async fn connect(server: &str) -> anyhow::Result<MapConnection> {
 
 /// Runs one command.
 pub async fn run(cli: Cli) -> anyhow::Result<()> {
-    if let Some(token) = cli.token {
-        hrmap_cli::set_token(token);
-    }
+    let mut options = hrmap_client::ConnectOptions::from_files(
+        cli.ca_cert.as_deref(),
+        cli.client_cert.as_deref(),
+        cli.client_key.as_deref(),
+    )?;
+    options.token = cli.token;
+    hrmap_cli::set_options(options);
     match cli.command {
         Command::Map { command } => map_cmd::run(command).await?,
         Command::Upload {
