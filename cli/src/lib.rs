@@ -16,6 +16,7 @@ mod connect;
 pub mod datasets;
 mod error;
 pub mod formats;
+pub mod fuzzing;
 pub mod loadtest;
 pub mod progress;
 pub mod replay;

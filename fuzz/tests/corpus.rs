@@ -9,6 +9,10 @@ use hrmap_proto::{v1, CreateMap, RegionReply, RegionRequest, TilesReply, TilesRe
 use hrmap_proto::{MapInfo, UploadAck, UploadRequest};
 use prost::Message;
 
+#[path = "common/mutate.rs"]
+mod mutate;
+use mutate::mutations;
+
 type Target = fn(&[u8]);
 
 const TARGETS: [(&str, Target); 4] = [
@@ -134,42 +138,6 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
         "tile_codec" => vec![tile.encode_zstd(1), Tile::filled(3).encode_zstd(3)],
         other => panic!("no target {other}"),
     }
-}
-
-/// Deterministic mutations of `seed`: flips, truncations, byte runs, splices.
-fn mutations(seed: &[u8], n: usize) -> Vec<Vec<u8>> {
-    let mut x = 0x9E37_79B9_7F4A_7C15u64 ^ seed.len() as u64;
-    let mut next = move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        x
-    };
-    (0..n)
-        .map(|k| {
-            let mut m = seed.to_vec();
-            match k % 4 {
-                0 if !m.is_empty() => {
-                    for _ in 0..1 + next() % 4 {
-                        let i = (next() as usize) % m.len();
-                        m[i] ^= 1 << (next() % 8);
-                    }
-                }
-                1 => m.truncate((next() as usize) % (seed.len() + 1)),
-                2 if !m.is_empty() => {
-                    let i = (next() as usize) % m.len();
-                    let len = (next() as usize % 16).min(m.len() - i);
-                    let b = next() as u8;
-                    m[i..i + len].iter_mut().for_each(|v| *v = b);
-                }
-                _ => {
-                    let extra = (next() % 64) as usize;
-                    m.extend((0..extra).map(|_| next() as u8));
-                }
-            }
-            m
-        })
-        .collect()
 }
 
 #[test]

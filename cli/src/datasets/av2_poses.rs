@@ -26,16 +26,21 @@ pub fn yaw_of_quaternion(w: f64, x: f64, y: f64, z: f64) -> f64 {
 
 /// Reads the poses of a feather file, in timestamp order.
 pub fn read_poses_feather(path: &Path) -> Result<Vec<TimedPose>> {
+    let bytes = std::fs::read(path).map_err(|source| CliError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    parse_poses_feather(path, &bytes)
+}
+
+/// The poses of a feather file's bytes (`path` names it in errors), in timestamp order.
+pub fn parse_poses_feather(path: &Path, bytes: &[u8]) -> Result<Vec<TimedPose>> {
     let bad = |reason: String| CliError::BadFile {
         path: path.display().to_string(),
         reason,
     };
-    let file = std::fs::File::open(path).map_err(|source| CliError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let reader =
-        arrow_ipc::reader::FileReader::try_new(file, None).map_err(|e| bad(e.to_string()))?;
+    let reader = arrow_ipc::reader::FileReader::try_new(std::io::Cursor::new(bytes), None)
+        .map_err(|e| bad(e.to_string()))?;
     let mut out = Vec::new();
     for batch in reader {
         let batch = batch.map_err(|e| bad(e.to_string()))?;

@@ -55,15 +55,20 @@ impl Scenario {
         } else {
             path.to_path_buf()
         };
+        let bytes = std::fs::read(&file).map_err(|source| CliError::Io {
+            path: file.display().to_string(),
+            source,
+        })?;
+        Self::parse(file, bytes)
+    }
+
+    /// The tracks of a scenario file's bytes (`file` names it in errors and in the result).
+    pub fn parse(file: PathBuf, bytes: Vec<u8>) -> Result<Self> {
         let bad = |reason: String| CliError::BadFile {
             path: file.display().to_string(),
             reason,
         };
-        let f = std::fs::File::open(&file).map_err(|source| CliError::Io {
-            path: file.display().to_string(),
-            source,
-        })?;
-        let reader = ParquetRecordBatchReaderBuilder::try_new(f)
+        let reader = ParquetRecordBatchReaderBuilder::try_new(hrmap_client::Bytes::from(bytes))
             .and_then(|b| b.build())
             .map_err(|e| bad(e.to_string()))?;
         let mut rows: BTreeMap<String, (String, Vec<TimedPose>)> = BTreeMap::new();

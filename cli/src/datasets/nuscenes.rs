@@ -91,21 +91,70 @@ pub struct NuScenes {
     pub scenes: Vec<NuScene>,
 }
 
-fn table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Vec<T>> {
-    let path = dir.join(format!("{name}.json"));
-    let text = read_text(&path)?;
-    serde_json::from_str(&text).map_err(|e| CliError::BadFile {
-        path: path.display().to_string(),
+/// The texts of the JSON tables a [`NuScenes`] is made of (`calibrated_sensor` and `sensor`
+/// are optional: absent, channels come from the file names).
+#[derive(Debug, Clone, Default)]
+pub struct NuScenesTables {
+    /// `scene.json`.
+    pub scene: String,
+    /// `sample.json`.
+    pub sample: String,
+    /// `sample_data.json`.
+    pub sample_data: String,
+    /// `ego_pose.json`.
+    pub ego_pose: String,
+    /// `log.json`.
+    pub log: String,
+    /// `calibrated_sensor.json`, if present.
+    pub calibrated_sensor: Option<String>,
+    /// `sensor.json`, if present.
+    pub sensor: Option<String>,
+}
+
+impl NuScenesTables {
+    /// The tables named in [`NuScenesTables`], in its field order.
+    pub const NAMES: [&'static str; 7] = [
+        "scene",
+        "sample",
+        "sample_data",
+        "ego_pose",
+        "log",
+        "calibrated_sensor",
+        "sensor",
+    ];
+
+    /// Reads the tables of the folder `dir`.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let required = |name: &str| read_text(&dir.join(format!("{name}.json")));
+        let optional = |name: &str| -> Result<Option<String>> {
+            let path = dir.join(format!("{name}.json"));
+            path.exists().then(|| read_text(&path)).transpose()
+        };
+        Ok(Self {
+            scene: required("scene")?,
+            sample: required("sample")?,
+            sample_data: required("sample_data")?,
+            ego_pose: required("ego_pose")?,
+            log: required("log")?,
+            calibrated_sensor: optional("calibrated_sensor")?,
+            sensor: optional("sensor")?,
+        })
+    }
+}
+
+fn table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str, text: &str) -> Result<Vec<T>> {
+    serde_json::from_str(text).map_err(|e| CliError::BadFile {
+        path: dir.join(format!("{name}.json")).display().to_string(),
         reason: e.to_string(),
     })
 }
 
-fn optional_table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Vec<T>> {
-    if dir.join(format!("{name}.json")).exists() {
-        table(dir, name)
-    } else {
-        Ok(Vec::new())
-    }
+fn optional_table<T: for<'de> Deserialize<'de>>(
+    dir: &Path,
+    name: &str,
+    text: Option<&str>,
+) -> Result<Vec<T>> {
+    text.map_or(Ok(Vec::new()), |t| table(dir, name, t))
 }
 
 impl NuScenes {
@@ -138,14 +187,24 @@ impl NuScenes {
                 }
             }
         };
-        let dir = dataroot.join(&version);
-        let scenes: Vec<SceneRow> = table(&dir, "scene")?;
-        let samples: Vec<SampleRow> = table(&dir, "sample")?;
-        let sample_data: Vec<SampleDataRow> = table(&dir, "sample_data")?;
-        let ego_poses: Vec<EgoPoseRow> = table(&dir, "ego_pose")?;
-        let logs: Vec<LogRow> = table(&dir, "log")?;
-        let calibrated: Vec<CalibratedSensorRow> = optional_table(&dir, "calibrated_sensor")?;
-        let sensors: Vec<SensorRow> = optional_table(&dir, "sensor")?;
+        let tables = NuScenesTables::read(&dataroot.join(&version))?;
+        Self::parse(dataroot, &version, &tables)
+    }
+
+    /// The scenes of the tables of `dataroot/version` (the paths name them in errors).
+    pub fn parse(dataroot: &Path, version: &str, tables: &NuScenesTables) -> Result<Self> {
+        let dir = dataroot.join(version);
+        let scenes: Vec<SceneRow> = table(&dir, "scene", &tables.scene)?;
+        let samples: Vec<SampleRow> = table(&dir, "sample", &tables.sample)?;
+        let sample_data: Vec<SampleDataRow> = table(&dir, "sample_data", &tables.sample_data)?;
+        let ego_poses: Vec<EgoPoseRow> = table(&dir, "ego_pose", &tables.ego_pose)?;
+        let logs: Vec<LogRow> = table(&dir, "log", &tables.log)?;
+        let calibrated: Vec<CalibratedSensorRow> = optional_table(
+            &dir,
+            "calibrated_sensor",
+            tables.calibrated_sensor.as_deref(),
+        )?;
+        let sensors: Vec<SensorRow> = optional_table(&dir, "sensor", tables.sensor.as_deref())?;
 
         let bad = |name: &str, reason: String| CliError::BadFile {
             path: dir.join(format!("{name}.json")).display().to_string(),
@@ -243,7 +302,7 @@ impl NuScenes {
         out.sort_by(|a, b| a.name.cmp(&b.name));
         Ok(Self {
             dataroot: dataroot.to_path_buf(),
-            version,
+            version: version.to_owned(),
             scenes: out,
         })
     }

@@ -20,7 +20,8 @@ pub enum Dtype {
 }
 
 impl Dtype {
-    fn size(self) -> usize {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
         match self {
             Self::U8 | Self::Bool => 1,
             Self::I64 => 8,

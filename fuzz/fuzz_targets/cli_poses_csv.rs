@@ -1,0 +1,4 @@
+//! libFuzzer target: `hrmap_cli::fuzzing::poses_csv` on each input.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| hrmap_cli::fuzzing::poses_csv(data));

@@ -1,0 +1,4 @@
+//! libFuzzer target: `hrmap_cli::fuzzing::av2_map` on each input.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| hrmap_cli::fuzzing::av2_map(data));
