@@ -487,3 +487,83 @@ fn bad_tls_settings_stop_the_start_with_the_reason() {
         );
     }
 }
+
+/// Two cluster nodes on one PostgreSQL database, each with TLS and `--auth tokens`: a token
+/// made once works on both, an upload through one is read through the other over TLS, and a
+/// revocation takes effect on both within the 2 s token cache.
+#[test]
+fn tls_and_tokens_hold_on_every_node_of_a_cluster() {
+    let pki = Pki::new();
+    let db = TestDb::postgres("tls_cluster");
+    let node = |id: &str| {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let addr = format!("127.0.0.1:{port}");
+        ServerProcess::start_url(
+            db.url(),
+            &addr,
+            &[
+                "--node-id",
+                id,
+                "--advertise",
+                &addr,
+                "--auth",
+                "tokens",
+                "--tls-cert",
+                &pki.server.0,
+                "--tls-key",
+                &pki.server.1,
+            ],
+        )
+    };
+    let (a, b) = (node("a"), node("b"));
+    let admin = new_token(db.url(), &["--role", "admin"]);
+    let car = new_token(db.url(), &["--role", "vehicle", "--vehicle-id", "car-1"]);
+    let reader_out = new_token(db.url(), &["--role", "reader"]);
+    let (url_a, url_b) = (format!("https://{}", a.grpc), format!("https://{}", b.grpc));
+    let run = |token: &str, url: &str, args: &[&str]| {
+        let mut all = args.to_vec();
+        all.extend_from_slice(&["--server", url, "--ca-cert", &pki.ca_pem]);
+        hrmap_as(Some(token), &all)
+    };
+    assert_ok(
+        &run(
+            &admin,
+            &url_a,
+            &["map", "create", "--name", "m", "--policy", "paper"],
+        ),
+        "create on a",
+    );
+    let (poses, rasters) = inputs(pki.path());
+    let upload = [
+        "upload",
+        "--map",
+        "m",
+        "--poses",
+        &poses,
+        "--rasters",
+        &rasters,
+    ];
+    let mut as_car = upload.to_vec();
+    as_car.extend_from_slice(&["--vehicle-id", "car-1"]);
+    assert_ok(&run(&car, &url_a, &as_car), "upload on a");
+    let out = run(&reader_out, &url_b, &["map", "get", "--name", "m"]);
+    assert_ok(&out, "read on b");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("uploads=4"));
+
+    let id = reader_out.split('_').nth(1).expect("token id").to_owned();
+    hrmap_e2e::auth::token_cmd(db.url(), &["revoke", "--id", &id]);
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    for url in [&url_a, &url_b] {
+        assert_refused(
+            &run(&reader_out, url, &["map", "get", "--name", "m"]),
+            "UNAUTHENTICATED",
+            "revoked token",
+        );
+    }
+    a.terminate();
+    b.terminate();
+}

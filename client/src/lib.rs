@@ -1,7 +1,9 @@
 //! The HRMap vehicle library: what vehicle software links to use the crowdsourced map. The
 //! `hrmap` command line, file formats, dataset readers and replays live in `hrmap-cli`.
 //!
-//! - [`MapConnection`]: typed gRPC calls to the map service.
+//! - [`MapConnection`]: typed gRPC calls to the map service; [`ConnectOptions`] for TLS
+//!   (`https://` URLs, the server's CA), a client certificate (servers with `--auth mtls`)
+//!   or a bearer token (`--auth tokens`).
 //! - [`TileCache`]: tiles keyed by map and tile with versions, refreshed by pose (only changed
 //!   tiles travel), prefetched along the heading, bounded in bytes with LRU eviction.
 //! - [`Priors`] (from `hrmap-core`): the feature-aggregation prior (local map `[3, 200, 100]`,
@@ -28,6 +30,13 @@
 //! }
 //!
 //! let conn = MapConnection::connect("http://127.0.0.1:50051").await?;
+//! // Over TLS, as a vehicle with its own certificate (a server with --auth mtls):
+//! let tls = hrmap_client::ConnectOptions::from_files(
+//!     Some("ca.crt".as_ref()),
+//!     Some("car-7.crt".as_ref()),
+//!     Some("car-7.key".as_ref()),
+//! )?;
+//! let _secure = MapConnection::connect_lazy_with("https://maps.example:50051", &tls)?;
 //! let config = DriveConfig::new("boston-seaport", "car-7");
 //! let mut vehicle = Vehicle::connect(conn, StraightAhead, config).await?;
 //! for (i, yaw) in [0.0, 0.01, 0.02].into_iter().enumerate() {
