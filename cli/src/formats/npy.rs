@@ -86,6 +86,20 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(bad(path, "not a .npy file (bad magic)"));
     }
+    // The header's length, checked against the file before npyz reads it: npyz allocates what
+    // the length field says, and a 4-byte field (format 2 and 3) can say 4 GiB in a tiny file.
+    let (len_at, len_bytes) = match bytes[6] {
+        1 => (8, 2),
+        2 | 3 => (8, 4),
+        v => return Err(bad(path, format!("unknown .npy format version {v}"))),
+    };
+    let header_end = bytes
+        .get(len_at..len_at + len_bytes)
+        .map(|b| b.iter().rev().fold(0usize, |n, &x| (n << 8) | usize::from(x)))
+        .map(|len| len_at + len_bytes + len);
+    if header_end.is_none_or(|end| end > bytes.len()) {
+        return Err(bad(path, "truncated .npy header"));
+    }
     let mut data = bytes;
     let header = npyz::NpyHeader::from_reader(&mut data)
         .map_err(|e| bad(path, format!("bad .npy header: {e}")))?;
@@ -198,6 +212,24 @@ pub fn write(path: &Path, shape: &[usize], dtype: Dtype, data: &[u8]) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_header_length_past_the_file_is_refused_before_any_allocation() {
+        // Found by libFuzzer (fuzz/regressions/cli_npy): 130 bytes whose format-3 header
+        // length says 4 GiB; npyz would allocate that much before failing.
+        let input = include_bytes!("../../../fuzz/regressions/cli_npy/header-length-4gib");
+        let e = parse(Path::new("x.npy"), input).unwrap_err().to_string();
+        assert!(e.contains("truncated .npy header"), "{e}");
+        for version in [1u8, 2, 3] {
+            let mut v = input.to_vec();
+            v[6] = version;
+            assert!(parse(Path::new("x.npy"), &v).is_err());
+        }
+        let mut v = input.to_vec();
+        v[6] = 9;
+        let e = parse(Path::new("x.npy"), &v).unwrap_err().to_string();
+        assert!(e.contains("unknown .npy format version 9"), "{e}");
+    }
 
     #[test]
     fn round_trip() {
