@@ -32,6 +32,19 @@ pub const TARGETS: [(&str, Target); 8] = [
     ("dataset_av2_scenario", av2_scenario),
 ];
 
+/// For libFuzzer: a panic hook that aborts (libFuzzer's crash) on every panic except one
+/// inside [`crate::datasets::guard::guarded`], which the readers turn into an error (a
+/// third-party decoder failing on corrupt data, as users see it). Call once at start.
+pub fn abort_on_unguarded_panics() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !crate::datasets::guard::in_guard() {
+            default(info);
+            std::process::abort();
+        }
+    }));
+}
+
 /// The byte that separates the tables of a `dataset_nuscenes_tables` input (never in UTF-8).
 pub const TABLE_SEPARATOR: u8 = 0xff;
 

@@ -1,4 +1,4 @@
 //! libFuzzer target: `hrmap_cli::fuzzing::nuscenes_map` on each input.
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| hrmap_cli::fuzzing::nuscenes_map(data));
+libfuzzer_sys::fuzz_target!(init: hrmap_cli::fuzzing::abort_on_unguarded_panics(), |data: &[u8]| hrmap_cli::fuzzing::nuscenes_map(data));

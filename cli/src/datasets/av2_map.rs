@@ -113,7 +113,12 @@ impl Av2Map {
             .filter(|p| p.len() >= 3)
             .collect();
         let areas: Vec<Area> = drivable.iter().map(|p| Area::new(p.clone())).collect();
-        for points in union_outline(&areas) {
+        let outline =
+            super::guard::guarded(|| union_outline(&areas)).map_err(|e| CliError::BadFile {
+                path: path.display().to_string(),
+                reason: format!("drivable areas: {e}"),
+            })?;
+        for points in outline {
             elements.push(MapFrameElement {
                 class: ElementClass::Boundary,
                 points_map_m: points,

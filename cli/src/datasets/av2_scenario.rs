@@ -68,12 +68,16 @@ impl Scenario {
             path: file.display().to_string(),
             reason,
         };
-        let reader = ParquetRecordBatchReaderBuilder::try_new(hrmap_client::Bytes::from(bytes))
-            .and_then(|b| b.build())
-            .map_err(|e| bad(e.to_string()))?;
+        let batches = super::guard::guarded(|| {
+            ParquetRecordBatchReaderBuilder::try_new(hrmap_client::Bytes::from(bytes))?
+                .build()?
+                .collect::<std::result::Result<Vec<_>, _>>()
+                .map_err(parquet::errors::ParquetError::from)
+        })
+        .map_err(bad)?
+        .map_err(|e| bad(e.to_string()))?;
         let mut rows: BTreeMap<String, (String, Vec<TimedPose>)> = BTreeMap::new();
-        for batch in reader {
-            let batch = batch.map_err(|e| bad(e.to_string()))?;
+        for batch in batches {
             let ids = column::<StringArray>(&batch, "track_id", &file)?;
             let types = column::<StringArray>(&batch, "object_type", &file)?;
             let steps = column::<Int64Array>(&batch, "timestep", &file)?;

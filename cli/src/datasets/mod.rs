@@ -6,6 +6,7 @@ pub mod av2_poses;
 pub mod av2_scenario;
 mod columns;
 pub mod files;
+pub mod guard;
 pub mod nuscenes;
 mod nuscenes_map;
 pub mod nuscenes_splits;

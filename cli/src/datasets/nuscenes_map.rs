@@ -183,7 +183,9 @@ impl NuScenesMap {
             .into_iter()
             .filter(|a| a.exterior.len() >= 3)
             .collect();
-        for points in union_outline(&road) {
+        let outline = super::guard::guarded(|| union_outline(&road))
+            .map_err(|e| bad(format!("road polygons: {e}")))?;
+        for points in outline {
             elements.push(MapFrameElement {
                 class: ElementClass::Boundary,
                 points_map_m: points,

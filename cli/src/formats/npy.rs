@@ -95,7 +95,11 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     };
     let header_end = bytes
         .get(len_at..len_at + len_bytes)
-        .map(|b| b.iter().rev().fold(0usize, |n, &x| (n << 8) | usize::from(x)))
+        .map(|b| {
+            b.iter()
+                .rev()
+                .fold(0usize, |n, &x| (n << 8) | usize::from(x))
+        })
         .map(|len| len_at + len_bytes + len);
     if header_end.is_none_or(|end| end > bytes.len()) {
         return Err(bad(path, "truncated .npy header"));
