@@ -43,8 +43,8 @@ mod tests {
         assert_eq!(guarded(|| 7), Ok(7));
         let e = guarded(|| {
             assert!(in_guard());
-            let v: Option<u8> = None;
-            v.expect("length")
+            let lengths: Vec<u8> = Vec::new();
+            lengths.first().copied().expect("length")
         })
         .unwrap_err();
         assert!(e.contains("length"), "{e}");
