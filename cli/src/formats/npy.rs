@@ -104,6 +104,24 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     if header_end.is_none_or(|end| end > bytes.len()) {
         return Err(bad(path, "truncated .npy header"));
     }
+    // A plain array's header is a dict holding a shape tuple: nesting deeper is refused before
+    // npyz parses it (its parser backtracks exponentially on nested brackets: a 200-byte
+    // header of '{{{...' ran for minutes).
+    let header_text = &bytes[len_at + len_bytes..header_end.unwrap_or(0)];
+    let mut depth = 0usize;
+    for &b in header_text {
+        match b {
+            b'{' | b'(' | b'[' => depth += 1,
+            b'}' | b')' | b']' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        if depth > 2 {
+            return Err(bad(
+                path,
+                "the .npy header nests deeper than a plain array's (a dict with a shape tuple)",
+            ));
+        }
+    }
     let mut data = bytes;
     let header = npyz::NpyHeader::from_reader(&mut data)
         .map_err(|e| bad(path, format!("bad .npy header: {e}")))?;
@@ -233,6 +251,20 @@ mod tests {
         v[6] = 9;
         let e = parse(Path::new("x.npy"), &v).unwrap_err().to_string();
         assert!(e.contains("unknown .npy format version 9"), "{e}");
+    }
+
+    #[test]
+    fn a_header_nested_past_a_plain_arrays_is_refused_at_once() {
+        // Found by libFuzzer (fuzz/regressions/cli_npy): nested '{' in the shape made npyz's
+        // header parser run for minutes.
+        let input = include_bytes!("../../../fuzz/regressions/cli_npy/nested-header-hang");
+        let started = std::time::Instant::now();
+        let e = parse(Path::new("x.npy"), input).unwrap_err().to_string();
+        assert!(e.contains("nests deeper"), "{e}");
+        assert!(started.elapsed() < std::time::Duration::from_secs(1));
+        // Real headers still parse.
+        let ok = encode(&[2, 3, 4], Dtype::U8, &[0; 24]);
+        assert_eq!(parse(Path::new("x.npy"), &ok).unwrap().shape, [2, 3, 4]);
     }
 
     #[test]
