@@ -36,15 +36,7 @@ fn cli_round_trip_matches_reference_for_both_policies() {
 fn cli_round_trip_across_two_cluster_nodes() {
     let dir = tempfile::tempdir().unwrap();
     let db = hrmap_e2e::TestDb::postgres("cli_nodes");
-    let node = |id: &str| {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let addr = format!("127.0.0.1:{port}");
-        ServerProcess::start_url(db.url(), &addr, &["--node-id", id, "--advertise", &addr])
-    };
+    let node = |id: &str| ServerProcess::start_node(db.url(), id, &[]);
     let (writer, reader) = (node("w"), node("r"));
     cli_round_trip(&writer, &reader, dir.path());
     writer.terminate();
@@ -340,11 +332,7 @@ fn bad_database_url_and_unreachable_server_get_clear_errors() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("http://HOST:PORT"));
     // A port nothing listens on (bound, then released).
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = hrmap_e2e::free_port();
     let out = hrmap(&[
         "map",
         "list",

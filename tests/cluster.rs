@@ -5,14 +5,13 @@
 //! log's order, and a single server rebuilding from the log alone).
 
 use std::collections::HashMap;
-use std::net::TcpListener;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hrmap_client::{MapConnection, Upload};
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
-use hrmap_e2e::{random_raster, PgCluster, ServerProcess, TestDb};
+use hrmap_e2e::{free_port, random_raster, PgCluster, ServerProcess, TestDb};
 use sqlx::{Connection, Row};
 
 const MAP: &str = "city";
@@ -39,14 +38,6 @@ fn raster(v: usize, n: usize) -> LocalRaster {
 
 fn id_of(v: usize, n: usize) -> String {
     format!("v{v}-{n}")
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// A node of the test cluster: its fixed gRPC port (a restart listens where clients look).

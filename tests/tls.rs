@@ -496,20 +496,10 @@ fn tls_and_tokens_hold_on_every_node_of_a_cluster() {
     let pki = Pki::new();
     let db = TestDb::postgres("tls_cluster");
     let node = |id: &str| {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let addr = format!("127.0.0.1:{port}");
-        ServerProcess::start_url(
+        ServerProcess::start_node(
             db.url(),
-            &addr,
+            id,
             &[
-                "--node-id",
-                id,
-                "--advertise",
-                &addr,
                 "--auth",
                 "tokens",
                 "--tls-cert",

@@ -21,6 +21,14 @@ pub use replay::{replay, replay_ok, test_data};
 pub use testdb::TestDb;
 pub use tmpfs::Tmpfs;
 
+/// A loopback port nothing listens on now (bound, then released).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
 pub fn bin_path(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
@@ -109,6 +117,15 @@ impl ServerProcess {
             http,
             stderr: err_rx,
         }
+    }
+
+    /// Starts a cluster node `id` on the PostgreSQL URL `db`: gRPC on a free loopback port it
+    /// also advertises, HTTP on port 0, then `extra`.
+    pub fn start_node(db: &str, id: &str, extra: &[&str]) -> Self {
+        let addr = format!("127.0.0.1:{}", free_port());
+        let mut args = vec!["--node-id", id, "--advertise", &addr];
+        args.extend_from_slice(extra);
+        Self::start_url(db, &addr, &args)
     }
 
     /// The process id.

@@ -3,12 +3,13 @@
 //! again on the same data. Uses the installed PostgreSQL 15 (`/usr/lib/postgresql/15/bin`, or
 //! `HRMAP_PG_BINDIR`). As root, the server runs as the `postgres` user (PostgreSQL refuses root).
 
-use std::net::TcpListener;
 use std::os::unix::fs::chown;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+
+use crate::free_port;
 
 /// A PostgreSQL server started by the test.
 pub struct PgCluster {
@@ -225,12 +226,4 @@ fn postgres_ids() -> (u32, u32) {
             Some((f[2].parse().ok()?, f[3].parse().ok()?))
         })
         .expect("running as root needs a 'postgres' user to run PostgreSQL as")
-}
-
-/// A loopback port nothing listens on now.
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
 }
