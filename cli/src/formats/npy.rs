@@ -81,6 +81,9 @@ fn dtype_of(descr: &str) -> Option<Dtype> {
     }
 }
 
+/// The longest header read, as numpy's `max_header_size`.
+const MAX_HEADER_BYTES: usize = 10_000;
+
 /// Parses a `.npy` file's bytes (the header by `npyz`; the data is kept as little-endian bytes).
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
@@ -103,6 +106,13 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         .map(|len| len_at + len_bytes + len);
     if header_end.is_none_or(|end| end > bytes.len()) {
         return Err(bad(path, "truncated .npy header"));
+    }
+    // numpy itself refuses headers over 10,000 bytes (`max_header_size`); so does this.
+    if header_end.is_some_and(|end| end - len_at - len_bytes > MAX_HEADER_BYTES) {
+        return Err(bad(
+            path,
+            format!("the .npy header is over {MAX_HEADER_BYTES} bytes, as numpy refuses"),
+        ));
     }
     // A plain array's header is a dict holding a shape tuple: nesting deeper is refused before
     // npyz parses it (its parser backtracks exponentially on nested brackets: a 200-byte
@@ -265,6 +275,12 @@ mod tests {
         // Real headers still parse.
         let ok = encode(&[2, 3, 4], Dtype::U8, &[0; 24]);
         assert_eq!(parse(Path::new("x.npy"), &ok).unwrap().shape, [2, 3, 4]);
+        // A header over numpy's 10,000 bytes is refused (format 2: a 4-byte length).
+        let mut long = b"\x93NUMPY\x02\x00".to_vec();
+        long.extend_from_slice(&20_000u32.to_le_bytes());
+        long.extend(std::iter::repeat_n(b' ', 20_000));
+        let e = parse(Path::new("x.npy"), &long).unwrap_err().to_string();
+        assert!(e.contains("over 10000 bytes"), "{e}");
     }
 
     #[test]
