@@ -133,4 +133,60 @@ mod tests {
             assert_eq!(grpc_timeout(&h), None, "{bad:?}");
         }
     }
+
+    /// Answers after `delay` with an empty 200.
+    #[derive(Clone)]
+    struct Slow {
+        delay: Duration,
+    }
+
+    impl tower_service::Service<http::Request<()>> for Slow {
+        type Response = http::Response<tonic::body::Body>;
+        type Error = std::convert::Infallible;
+        type Future = BoxFuture<Result<Self::Response, Self::Error>>;
+
+        fn poll_ready(
+            &mut self,
+            _: &mut std::task::Context<'_>,
+        ) -> std::task::Poll<Result<(), Self::Error>> {
+            std::task::Poll::Ready(Ok(()))
+        }
+
+        fn call(&mut self, _: http::Request<()>) -> Self::Future {
+            let delay = self.delay;
+            Box::pin(async move {
+                tokio::time::sleep(delay).await;
+                Ok(http::Response::new(tonic::body::Body::empty()))
+            })
+        }
+    }
+
+    /// The grpc-status of a reply (None: the inner service's own answer).
+    async fn status_of(max: Duration, header: Option<&str>, delay: Duration) -> Option<String> {
+        use tower_service::Service;
+        let mut svc = Deadline::new(Slow { delay }, max, Arc::new(Metrics::default()));
+        let mut req = http::Request::new(());
+        if let Some(h) = header {
+            req.headers_mut().insert("grpc-timeout", h.parse().unwrap());
+        }
+        let reply = svc.call(req).await.unwrap();
+        reply
+            .headers()
+            .get("grpc-status")
+            .map(|v| v.to_str().unwrap().to_owned())
+    }
+
+    #[tokio::test]
+    async fn the_shorter_of_the_server_bound_and_the_client_header_applies() {
+        let (ms, s) = (Duration::from_millis, Duration::from_secs);
+        let deadline = Some("4".to_owned()); // DEADLINE_EXCEEDED
+                                             // The client's shorter header wins over the server's bound.
+        assert_eq!(status_of(s(30), Some("20m"), ms(200)).await, deadline);
+        // The server's bound wins over a longer header, and applies without one.
+        assert_eq!(status_of(ms(20), Some("5S"), ms(200)).await, deadline);
+        assert_eq!(status_of(ms(20), None, ms(200)).await, deadline);
+        // A call within both is the inner service's own answer; a malformed header is ignored.
+        assert_eq!(status_of(s(30), Some("5S"), ms(200)).await, None);
+        assert_eq!(status_of(s(30), Some("soon"), ms(200)).await, None);
+    }
 }

@@ -495,9 +495,11 @@ async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
     server.stop().await.unwrap();
 }
 
-/// Request deadlines: a call past the client's `grpc-timeout`, or past the server's
-/// `--request-timeout-s`, is answered DEADLINE_EXCEEDED by the server (its own message) and
-/// counted; calls that fit are served as before.
+/// Request deadlines: a call past the server's `--request-timeout-s` is answered
+/// DEADLINE_EXCEEDED by the server (its own message) and counted, and the server goes on
+/// serving; a client's own `grpc-timeout` bounds the call too. (That the server takes the
+/// shorter of the two is a unit test of `deadline`: tonic's client enforces its deadline
+/// itself, and usually first.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_call_past_its_deadline_is_deadline_exceeded() {
     let dir = tempfile::tempdir().unwrap();
@@ -517,18 +519,14 @@ async fn a_call_past_its_deadline_is_deadline_exceeded() {
     let mut req = tonic::Request::new(region());
     req.set_timeout(std::time::Duration::from_millis(1));
     let e = raw.get_region(req).await.unwrap_err();
-    assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e:?}");
-    assert!(e.message().contains("no reply within 1 ms"), "{e:?}");
+    // Whichever side's timer fires first: the server's answer, or tonic's own.
+    assert!(
+        (e.code() == tonic::Code::DeadlineExceeded && e.message().contains("no reply within 1 ms"))
+            || (e.code() == tonic::Code::Cancelled && e.message().contains("Timeout expired")),
+        "{e:?}"
+    );
     // Without a deadline of its own, the same call is served.
     raw.get_region(region()).await.unwrap();
-    let (status, metrics) = http_get(server.http, "/metrics").await;
-    assert_eq!(status, 200);
-    assert!(
-        metrics
-            .lines()
-            .any(|l| l.contains("code=\"DeadlineExceeded\"") && l.ends_with(" 1")),
-        "{metrics}"
-    );
     server.stop().await;
 
     // The server's own bound applies to clients that send none.
@@ -539,5 +537,14 @@ async fn a_call_past_its_deadline_is_deadline_exceeded() {
     let mut raw = common::raw_client(&server.url).await;
     let e = raw.get_region(region()).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e:?}");
+    assert!(e.message().contains("no reply within 1 ms"), "{e:?}");
+    let (status, metrics) = http_get(server.http, "/metrics").await;
+    assert_eq!(status, 200);
+    assert!(
+        metrics
+            .lines()
+            .any(|l| l.contains("code=\"DeadlineExceeded\"") && l.ends_with(" 1")),
+        "{metrics}"
+    );
     server.stop().await;
 }
