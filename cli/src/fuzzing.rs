@@ -83,14 +83,15 @@ pub fn vectors_json(data: &[u8]) {
     }
 }
 
-/// nuScenes tables: the input is `scene`, `sample`, `sample_data`, `ego_pose`, `log`,
-/// `calibrated_sensor`, `sensor` (the last two optional), separated by [`TABLE_SEPARATOR`].
-pub fn nuscenes_tables(data: &[u8]) {
+/// The tables of a `dataset_nuscenes_tables` input: `scene`, `sample`, `sample_data`,
+/// `ego_pose`, `log`, `calibrated_sensor`, `sensor` (the last two absent when empty),
+/// separated by [`TABLE_SEPARATOR`]; missing parts are empty.
+pub fn split_tables(data: &[u8]) -> NuScenesTables {
     let mut parts = data
         .split(|&b| b == TABLE_SEPARATOR)
         .map(|p| String::from_utf8_lossy(p).into_owned());
     let mut next = || parts.next().unwrap_or_default();
-    let tables = NuScenesTables {
+    NuScenesTables {
         scene: next(),
         sample: next(),
         sample_data: next(),
@@ -98,7 +99,12 @@ pub fn nuscenes_tables(data: &[u8]) {
         log: next(),
         calibrated_sensor: Some(next()).filter(|t| !t.is_empty()),
         sensor: Some(next()).filter(|t| !t.is_empty()),
-    };
+    }
+}
+
+/// nuScenes tables ([`split_tables`]): decoded scenes have finite poses.
+pub fn nuscenes_tables(data: &[u8]) {
+    let tables = split_tables(data);
     if let Ok(n) = NuScenes::parse(Path::new("fuzz"), "v1.0-fuzz", &tables) {
         for scene in &n.scenes {
             for p in &scene.trajectory.poses {

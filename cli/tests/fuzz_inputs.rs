@@ -259,20 +259,12 @@ fn the_seeds_decode() {
     use hrmap_cli::datasets::nuscenes::{NuScenes, NuScenesTables};
     // The nuScenes seed is a valid input: the mutations start from something that decodes.
     let seed = nuscenes_tables_seed();
-    let parts: Vec<String> = seed
-        .split(|&b| b == TABLE_SEPARATOR)
-        .map(|p| String::from_utf8(p.to_vec()).unwrap())
-        .collect();
-    assert_eq!(parts.len(), NuScenesTables::NAMES.len());
-    let tables = NuScenesTables {
-        scene: parts[0].clone(),
-        sample: parts[1].clone(),
-        sample_data: parts[2].clone(),
-        ego_pose: parts[3].clone(),
-        log: parts[4].clone(),
-        calibrated_sensor: Some(parts[5].clone()),
-        sensor: Some(parts[6].clone()),
-    };
+    assert_eq!(
+        seed.split(|&b| b == TABLE_SEPARATOR).count(),
+        NuScenesTables::NAMES.len()
+    );
+    let tables = hrmap_cli::fuzzing::split_tables(&seed);
+    assert!(tables.calibrated_sensor.is_some() && tables.sensor.is_some());
     let n = NuScenes::parse(Path::new("x"), "v1.0-x", &tables).unwrap();
     assert_eq!(n.scenes.len(), 1);
     assert!(!n.scenes[0].trajectory.poses.is_empty());
