@@ -14,6 +14,7 @@ use hrmap_proto::{
 use tonic::{Request, Response, Status};
 
 use crate::auth::{scoped_upload_id, Authenticator, Credentials, Need, Principal};
+use crate::catalog;
 use crate::error::{Result, ServerError};
 use crate::ingest::Ingest;
 use crate::metrics::{Metrics, UploadResult};
@@ -112,42 +113,15 @@ fn validate_id(field: &str, value: &str) -> Result<()> {
     Ok(())
 }
 
-fn map_info(map: &MapState) -> MapInfo {
-    MapInfo {
-        name: map.name.clone(),
-        policy: map.policy,
-        uploads: map.uploads(),
-        tiles: map.tile_count() as u64,
-        last_seq: map.last_seq(),
-        quarantined: None,
-    }
-}
-
 impl MapServiceImpl {
     /// The map `name` (on a cluster node, also one another node created).
     async fn map(&self, name: &str) -> Result<Arc<MapState>> {
-        if self.cluster {
-            crate::cluster::maps::get(&self.store, &self.registry, name).await
-        } else {
-            self.registry.get(name)
-        }
+        catalog::find(&self.store, &self.registry, self.cluster, name).await
     }
 
-    /// A map's info; on a cluster node its counters come from the log and its tiles are the
-    /// stored ones (as of the last checkpoint of each bucket).
+    /// A map's info (`catalog::info`).
     async fn info(&self, map: &MapState) -> Result<MapInfo> {
-        if !self.cluster {
-            return Ok(map_info(map));
-        }
-        let counts = self.store.map_counts(map.id).await?;
-        Ok(MapInfo {
-            name: map.name.clone(),
-            policy: map.policy,
-            uploads: counts.uploads,
-            tiles: self.store.tile_keys(map.id).await?.len() as u64,
-            last_seq: counts.last_seq,
-            quarantined: None,
-        })
+        catalog::info(&self.store, map, self.cluster).await
     }
 
     fn fail<T>(&self, e: ServerError) -> std::result::Result<T, Status> {
@@ -183,7 +157,7 @@ impl MapServiceImpl {
         ));
         self.registry.insert(map.clone());
         tracing::info!(map = %map.name, policy = policy.kind.as_str(), "map created");
-        Ok(map_info(&map))
+        self.info(&map).await
     }
 
     async fn upload(&self, req: v1::UploadRequest, auth: Credentials) -> Result<UploadAck> {
@@ -380,26 +354,10 @@ impl MapService for MapServiceImpl {
                 .as_ref()
                 .is_none_or(|p: &Principal| p.may_use(name))
         };
-        if self.cluster {
-            if let Err(e) = crate::cluster::maps::refresh(&self.store, &self.registry).await {
-                return self.fail(e);
-            }
+        match catalog::list(&self.store, &self.registry, self.cluster, visible).await {
+            Ok(maps) => Ok(Response::new(maps.into_iter().collect())),
+            Err(e) => self.fail(e),
         }
-        let mut maps = Vec::new();
-        for m in self.registry.all().into_iter().filter(|m| visible(&m.name)) {
-            match self.info(&m).await {
-                Ok(info) => maps.push(info),
-                Err(e) => return self.fail(e),
-            }
-        }
-        maps.extend(
-            self.registry
-                .quarantined()
-                .into_iter()
-                .filter(|(name, _)| visible(name))
-                .map(|(name, reason)| MapInfo::quarantined(name, reason)),
-        );
-        Ok(Response::new(maps.into_iter().collect()))
     }
 
     async fn upload(

@@ -1,5 +1,5 @@
-//! HTTP (axum): `/healthz`, `/readyz`, `/metrics`, `/maps/{name}/tiles/{tx}/{ty}.png` and, on a
-//! cluster node, `/cluster`.
+//! HTTP (axum): `/healthz`, `/readyz`, `/metrics`, `/maps/{name}/tiles/{tx}/{ty}.png`, on a
+//! cluster node `/cluster`, and the viewer's pages and data ([`crate::viewer`]).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -36,23 +36,55 @@ pub struct HttpState {
     pub auth: Arc<crate::auth::Authenticator>,
 }
 
-/// With auth on: Ok when the request's `authorization` header (or, with `--auth mtls`, its
-/// connection's client certificate) passes `need`.
-async fn authorize(
+/// The cookie the viewer's sign-in form sets: a browser sends it with every page, picture and
+/// poll, where it cannot add an `authorization` header to an `<img>`.
+pub const TOKEN_COOKIE: &str = "hrmap_token";
+
+/// A request's credentials: its `authorization` header or, without one, the
+/// [`TOKEN_COOKIE`] cookie as a bearer token, and its connection's client certificate.
+pub(crate) fn credentials(
+    headers: &HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
+) -> crate::auth::Credentials {
+    let header = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
+    let cookie = || {
+        headers
+            .get_all(header::COOKIE)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(';'))
+            .filter_map(|pair| pair.trim().split_once('='))
+            .find(|(name, _)| *name == TOKEN_COOKIE)
+            .map(|(_, value)| format!("Bearer {}", value.trim()))
+    };
+    crate::auth::Credentials {
+        authorization: header.or_else(cookie),
+        peer: peer.and_then(|Extension(p)| p.0),
+    }
+}
+
+/// With auth on: the principal when the request's credentials ([`credentials`]) pass `need`
+/// (None with auth off).
+pub(crate) async fn principal(
+    s: &HttpState,
+    headers: &HeaderMap,
+    peer: Option<Extension<PeerCertificate>>,
+    need: Need<'_>,
+) -> crate::error::Result<Option<crate::auth::Principal>> {
+    s.auth.authorize(&credentials(headers, peer), need).await
+}
+
+/// With auth on: Ok when the request's credentials pass `need`; the refusal as a response.
+pub(crate) async fn authorize(
     s: &HttpState,
     headers: &HeaderMap,
     peer: Option<Extension<PeerCertificate>>,
     need: Need<'_>,
 ) -> Result<(), Response> {
-    let credentials = crate::auth::Credentials {
-        authorization: headers
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .map(str::to_owned),
-        peer: peer.and_then(|Extension(p)| p.0),
-    };
-    s.auth
-        .authorize(&credentials, need)
+    principal(s, headers, peer, need)
         .await
         .map(|_| ())
         .map_err(IntoResponse::into_response)
@@ -66,6 +98,7 @@ pub fn router(state: HttpState) -> Router {
         .route("/metrics", get(metrics))
         .route("/maps/{name}/tiles/{tx}/{file}", get(tile_picture))
         .route("/cluster", get(cluster))
+        .merge(crate::viewer::routes())
         .with_state(state)
 }
 
@@ -148,6 +181,14 @@ async fn cluster(
     }
 }
 
+/// The map `name`: from the registry, or on a cluster node also from the database.
+pub(crate) async fn find_map(
+    s: &HttpState,
+    name: &str,
+) -> crate::error::Result<Arc<crate::state::MapState>> {
+    crate::catalog::find(&s.store, &s.registry, s.cluster.is_some(), name).await
+}
+
 async fn tile_picture(
     State(s): State<HttpState>,
     Path((name, tx, file)): Path<(String, String, String)>,
@@ -166,11 +207,7 @@ async fn tile_picture(
         )
         .into_response();
     };
-    let map = match &s.cluster {
-        Some(_) => crate::cluster::maps::get(&s.store, &s.registry, &name).await,
-        None => s.registry.get(&name),
-    };
-    let map = match map {
+    let map = match find_map(&s, &name).await {
         Ok(m) => m,
         Err(e) => return e.into_response(),
     };

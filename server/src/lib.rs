@@ -6,6 +6,7 @@
 //! the `hrmap-server` binary only parses options and calls it.
 
 pub mod auth;
+mod catalog;
 mod checkpoint;
 pub mod cluster;
 mod deadline;
@@ -26,6 +27,7 @@ mod spawn;
 mod state;
 pub mod store;
 pub mod tls;
+mod viewer;
 
 use std::future::Future;
 use std::net::SocketAddr;

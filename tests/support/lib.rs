@@ -12,10 +12,12 @@ use std::time::Duration;
 use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
 pub mod auth;
+mod browser;
 mod pgcluster;
 mod replay;
 pub mod testdb;
 mod tmpfs;
+pub use browser::Browser;
 pub use pgcluster::PgCluster;
 pub use replay::{replay, replay_ok, test_data};
 pub use testdb::TestDb;
@@ -201,12 +203,18 @@ impl Drop for ServerProcess {
 
 /// A minimal HTTP/1.1 GET (no client library needed): `(status, body)`.
 pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    http_get_with(addr, path, &[])
+}
+
+/// [`http_get`] with extra header lines (`"Cookie: a=b"`).
+pub fn http_get_with(addr: SocketAddr, path: &str, headers: &[&str]) -> (u16, Vec<u8>) {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(addr).expect("connect HTTP");
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let extra: String = headers.iter().map(|h| format!("{h}\r\n")).collect();
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{extra}Connection: close\r\n\r\n"
     )
     .unwrap();
     let mut buf = Vec::new();

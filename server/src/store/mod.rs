@@ -15,6 +15,7 @@ mod node_lock;
 mod tiles;
 mod tokens;
 mod uploads;
+mod views;
 mod write_tx;
 
 use std::path::PathBuf;
@@ -34,6 +35,7 @@ pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
 pub use leases::{fair_share, Lease, NodeRow, LEASE_BUCKETS};
 pub use node_lock::{check_cluster_node, lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};
+pub use views::UploadPose;
 pub use write_tx::{TxError, WriteTx};
 
 /// A map as stored.

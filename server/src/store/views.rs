@@ -1,0 +1,81 @@
+//! Reads for the viewer and for map export: every stored tile's version (without its planes),
+//! the latest uploads' poses and the poses of the log after a sequence number.
+
+use hrmap_core::{Pose2, TileKey};
+use sqlx::Row;
+
+use super::Store;
+use crate::error::{Result, ServerError};
+
+/// An upload as the viewer shows it: who, when and where.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UploadPose {
+    /// Commit order.
+    pub seq: u64,
+    /// Uploading vehicle.
+    pub vehicle_id: String,
+    /// Client timestamp, ns.
+    pub timestamp_ns: i64,
+    /// Pose of the ego in the map.
+    pub pose: Pose2,
+}
+
+impl Store {
+    /// The keys and versions of a map's stored tiles.
+    pub async fn tile_versions(&self, map_id: i64) -> Result<Vec<(TileKey, u64)>> {
+        let rows = sqlx::query("SELECT tx, ty, version FROM tiles WHERE map_id = $1")
+            .bind(map_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter()
+            .map(|row| {
+                let coord = |i: usize| {
+                    i32::try_from(row.try_get::<i64, _>(i)?)
+                        .map_err(|_| ServerError::Corrupt("tile coordinate out of range".into()))
+                };
+                let version = row.try_get::<i64, _>(2)?;
+                let version = u64::try_from(version)
+                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
+                Ok((TileKey::new(coord(0)?, coord(1)?), version))
+            })
+            .collect()
+    }
+
+    /// The map's last `limit` uploads, newest first.
+    pub async fn recent_uploads(&self, map_id: i64, limit: u32) -> Result<Vec<UploadPose>> {
+        let rows = sqlx::query(
+            "SELECT seq, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad FROM uploads \
+             WHERE map_id = $1 ORDER BY seq DESC LIMIT $2",
+        )
+        .bind(map_id)
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(upload_pose).collect()
+    }
+
+    /// The map's uploads after `seq`, in commit order, without their rasters.
+    pub async fn upload_poses_after(&self, map_id: i64, seq: u64) -> Result<Vec<UploadPose>> {
+        let rows = sqlx::query(
+            "SELECT seq, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad FROM uploads \
+             WHERE map_id = $1 AND seq > $2 ORDER BY seq",
+        )
+        .bind(map_id)
+        .bind(seq as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(upload_pose).collect()
+    }
+}
+
+fn upload_pose(row: &sqlx::any::AnyRow) -> Result<UploadPose> {
+    let seq = row.try_get::<i64, _>(0)? as u64;
+    let pose = Pose2::stored(row.try_get(3)?, row.try_get(4)?, row.try_get(5)?)
+        .map_err(|e| ServerError::Corrupt(format!("upload {seq}: stored pose: {e}")))?;
+    Ok(UploadPose {
+        seq,
+        vehicle_id: row.try_get(1)?,
+        timestamp_ns: row.try_get(2)?,
+        pose,
+    })
+}
