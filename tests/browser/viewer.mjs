@@ -10,6 +10,7 @@
 //   absent KEY                answer whether the picture KEY has no source (no data there)
 //   poses N                   wait until at least N upload poses are drawn
 //   status                    the page's status line and whether it reloaded since `open`
+//   settle                    wait until every picture with a source has loaded
 //   screenshot PATH           a PNG of the page
 //   quit
 //
@@ -112,6 +113,14 @@ const commands = {
       notReloaded: window.hrmapNotReloaded === true,
       tiles: document.querySelectorAll("img.hrmap-tile").length,
     }));
+  },
+  async settle() {
+    // Every picture with a source has loaded (or failed).
+    const pending = await waitFor("pictures loaded", () => {
+      const imgs = [...document.querySelectorAll("img.hrmap-tile[src]")];
+      return imgs.every((i) => i.dataset.loaded === "1" || i.dataset.loaded === "error") ? imgs.length : null;
+    });
+    return { pictures: pending };
   },
   async screenshot(path) {
     await page.screenshot({ path });

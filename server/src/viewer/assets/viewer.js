@@ -103,20 +103,28 @@
   // Upload poses: a dot and an 8 m heading line each, one colour per vehicle.
   const poses = L.layerGroup().addTo(map);
   function vehicleColour(id) {
-    let h = 0;
-    for (let i = 0; i < id.length; i++) h = (h * 31 + id.charCodeAt(i)) >>> 0;
-    return "hsl(" + (h % 360) + ", 90%, 60%)";
+    // FNV-1a, then the golden-ratio hue sequence: nearby ids get far-apart hues.
+    let h = 2166136261;
+    for (let i = 0; i < id.length; i++) h = Math.imul(h ^ id.charCodeAt(i), 16777619) >>> 0;
+    return "hsl(" + Math.round(((h * 0.618033988749895) % 1) * 360) + ", 95%, 62%)";
   }
   function drawPoses(uploads) {
     poses.clearLayers();
+    // Newest first: the first pose of each vehicle is where it is now.
+    const latest = new Set();
     for (const u of uploads) {
       const colour = vehicleColour(u.vehicle_id);
       const at = L.latLng(u.y_m, u.x_m);
-      const ahead = L.latLng(u.y_m + 8 * Math.sin(u.yaw_rad), u.x_m + 8 * Math.cos(u.yaw_rad));
-      L.polyline([at, ahead], { color: colour, weight: 2, interactive: false, className: "hrmap-heading" }).addTo(poses);
-      L.circleMarker(at, { radius: 4, color: colour, weight: 1, fillOpacity: 0.9, className: "hrmap-pose" })
-        .bindTooltip(u.vehicle_id + " · upload " + u.seq)
-        .addTo(poses);
+      const now = !latest.has(u.vehicle_id);
+      latest.add(u.vehicle_id);
+      if (now) {
+        const ahead = L.latLng(u.y_m + 8 * Math.sin(u.yaw_rad), u.x_m + 8 * Math.cos(u.yaw_rad));
+        L.polyline([at, ahead], { color: colour, weight: 2, interactive: false, className: "hrmap-heading" }).addTo(poses);
+      }
+      L.circleMarker(at, {
+        radius: now ? 5 : 2, color: colour, weight: now ? 2 : 0, fillOpacity: now ? 0.9 : 0.6,
+        className: "hrmap-pose",
+      }).bindTooltip(u.vehicle_id + " · upload " + u.seq).addTo(poses);
     }
   }
 
