@@ -6,8 +6,8 @@ use hrmap_core::{decompress_exact, LocalRaster, Policy, PolicyKind, Pose2, TileK
 use hrmap_proto::v1::map_service_client::MapServiceClient;
 use hrmap_proto::v1::{self, GetMapRequest, ListMapsRequest};
 use hrmap_proto::{
-    Bytes, CreateMap, MapInfo, RegionReply, RegionRequest, TileSelector, TilesReply, TilesRequest,
-    UploadAck, UploadRequest,
+    Bytes, CreateMap, ImportChunk, MapInfo, RegionReply, RegionRequest, TileSelector, TileVersions,
+    TilesReply, TilesRequest, UploadAck, UploadRequest,
 };
 use tonic::transport::{Channel, Endpoint};
 
@@ -246,5 +246,23 @@ impl MapConnection {
         }
         let len = CHANNELS * width as usize * height as usize;
         Ok(decompress_exact(&r.data_zstd, len, "zstd region")?)
+    }
+
+    /// Every tile of map `name` holding a written value, with its version.
+    pub async fn list_tiles(&mut self, name: &str) -> Result<Vec<(TileKey, u64)>> {
+        let req = self.request(v1::ListTilesRequest {
+            map: name.to_owned(),
+        });
+        let reply = self.inner.list_tiles(req).await?;
+        Ok(TileVersions::try_from(reply.into_inner())?.0)
+    }
+
+    /// Creates a map from `chunks` (the first names the map and its policy), all or nothing.
+    pub async fn import_map(&mut self, chunks: Vec<ImportChunk>) -> Result<MapInfo> {
+        let messages: Vec<v1::ImportMapChunk> = chunks.into_iter().map(Into::into).collect();
+        let stream = tonic::codegen::tokio_stream::iter(messages);
+        let req = self.request(stream);
+        let reply = self.inner.import_map(req).await?;
+        Ok(reply.into_inner().try_into()?)
     }
 }

@@ -66,7 +66,9 @@ pub use connection::{MapConnection, Upload};
 pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
 pub use error::{ClientError, Result};
 pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
-pub use hrmap_proto::{Bytes, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest};
+pub use hrmap_proto::{
+    Bytes, CreateMap, ImportChunk, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest,
+};
 pub use perception::{Perception, PerceptionError};
 pub use retry::{upload_with_retry, Backoff, RetryPolicy};
 pub use tls::ConnectOptions;

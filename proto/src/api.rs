@@ -494,3 +494,74 @@ mod tests {
         assert!(matches!(e, ConvertError::Missing("tiles.key")), "{e}");
     }
 }
+
+/// Every tile of a map with its version (`ListTiles`).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct TileVersions(pub Vec<(TileKey, u64)>);
+
+impl From<TileVersions> for v1::ListTilesResponse {
+    fn from(r: TileVersions) -> Self {
+        Self {
+            tiles: r.0.into_iter().map(version_to_wire).collect(),
+        }
+    }
+}
+
+impl TryFrom<v1::ListTilesResponse> for TileVersions {
+    type Error = ConvertError;
+    fn try_from(r: v1::ListTilesResponse) -> Result<Self, ConvertError> {
+        Ok(Self(
+            r.tiles
+                .iter()
+                .map(|v| version_from_wire(v, "tiles.key"))
+                .collect::<Result<_, _>>()?,
+        ))
+    }
+}
+
+/// One message of an import stream: the new map (first message only) and tiles
+/// `(key, version, zstd planes)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportChunk {
+    /// The map to create (first message only).
+    pub map: Option<CreateMap>,
+    /// Tiles.
+    pub tiles: Vec<(TileKey, u64, Bytes)>,
+}
+
+impl From<ImportChunk> for v1::ImportMapChunk {
+    fn from(c: ImportChunk) -> Self {
+        Self {
+            map: c.map.map(Into::into),
+            tiles: c
+                .tiles
+                .into_iter()
+                .map(|(key, version, data_zstd)| v1::Tile {
+                    key: Some(key.into()),
+                    version,
+                    data_zstd,
+                })
+                .collect(),
+        }
+    }
+}
+
+impl TryFrom<v1::ImportMapChunk> for ImportChunk {
+    type Error = ConvertError;
+    fn try_from(c: v1::ImportMapChunk) -> Result<Self, ConvertError> {
+        Ok(Self {
+            map: c.map.map(CreateMap::try_from).transpose()?,
+            tiles: c
+                .tiles
+                .into_iter()
+                .map(|t| {
+                    Ok((
+                        key_from_wire(t.key.as_ref(), "tiles.key")?,
+                        t.version,
+                        t.data_zstd,
+                    ))
+                })
+                .collect::<Result<_, ConvertError>>()?,
+        })
+    }
+}

@@ -14,8 +14,8 @@ mod api;
 mod convert;
 
 pub use api::{
-    CreateMap, MapInfo, RegionReply, RegionRequest, TileSelector, TilesReply, TilesRequest,
-    UploadAck, UploadRequest,
+    CreateMap, ImportChunk, MapInfo, RegionReply, RegionRequest, TileSelector, TileVersions,
+    TilesReply, TilesRequest, UploadAck, UploadRequest,
 };
 pub use prost::bytes::Bytes;
 

@@ -431,4 +431,47 @@ impl MapService for MapServiceImpl {
             Err(e) => self.fail(e),
         }
     }
+
+    async fn list_tiles(
+        &self,
+        request: Request<v1::ListTilesRequest>,
+    ) -> std::result::Result<Response<v1::ListTilesResponse>, Status> {
+        let auth = credentials(&request);
+        let reply = async {
+            let name = request.into_inner().map;
+            self.auth.authorize(&auth, Need::Read(&name)).await?;
+            let map = self.map(&name).await?;
+            let versions = catalog::tile_versions(&self.store, &map, self.cluster).await?;
+            Ok::<_, ServerError>(hrmap_proto::TileVersions(versions.into_iter().collect()))
+        }
+        .await;
+        match reply {
+            Ok(r) => Ok(Response::new(r.into())),
+            Err(e) => self.fail(e),
+        }
+    }
+
+    async fn import_map(
+        &self,
+        request: Request<tonic::Streaming<v1::ImportMapChunk>>,
+    ) -> std::result::Result<Response<v1::Map>, Status> {
+        let auth = credentials(&request);
+        let reply = async {
+            self.auth.authorize(&auth, Need::CreateMap).await?;
+            let target = crate::import::ImportTarget {
+                store: &self.store,
+                registry: &self.registry,
+                cluster: self.cluster,
+                create_lock: &self.create_lock,
+                max_maps: self.max_maps,
+            };
+            let map = crate::import::import(target, request.into_inner()).await?;
+            self.info(&map).await
+        }
+        .await;
+        match reply {
+            Ok(m) => Ok(Response::new(m.into())),
+            Err(e) => self.fail(e),
+        }
+    }
 }

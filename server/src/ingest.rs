@@ -435,7 +435,8 @@ async fn merge_loop(
                 });
             }
         }
-        if config.max_tiles.is_some() {
+        // Tiles only in the store: under a tile bound, and an imported map's until used.
+        if config.max_tiles.is_some() || items.iter().any(|i| i.map.has_cold()) {
             // The batch is committed: wait for the database to load its tiles (it may be
             // restarting). Past the wait, only a restart (replay) merges the batch; its uploads
             // are not acknowledged.

@@ -14,6 +14,7 @@ pub mod error;
 mod fatal;
 mod grpc;
 mod http;
+mod import;
 mod ingest;
 pub mod limits;
 pub mod listener;

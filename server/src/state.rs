@@ -262,6 +262,12 @@ impl MapState {
         self.cold.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// Whether any of its tiles is in the store and not in memory (under a tile bound, or
+    /// after an import).
+    pub fn has_cold(&self) -> bool {
+        !self.cold_set().is_empty()
+    }
+
     /// Whether tile `key` is in the store and not in memory.
     pub fn is_cold(&self, key: TileKey) -> bool {
         self.cold_set().contains(&key)

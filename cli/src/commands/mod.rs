@@ -4,6 +4,7 @@ mod eval;
 mod infer;
 mod local_map;
 mod local_server;
+mod map_transfer;
 mod prior;
 mod rasterize;
 mod region;
@@ -15,6 +16,7 @@ pub use infer::{
 };
 pub use local_map::local_map;
 pub use local_server::LocalServer;
+pub use map_transfer::{export_map, import_map, Exported, EXPORT_ROUNDS, IMPORT_MESSAGE_BYTES};
 pub use prior::{priors, PriorArrays};
 pub use rasterize::rasterize_file;
 pub use region::region;

@@ -1,6 +1,7 @@
 //! The file formats the tools read and write: NumPy `.npy` arrays, pose CSV files and
 //! vectorized elements as JSON.
 
+pub mod map_file;
 pub mod npy;
 mod poses;
 mod vectors;

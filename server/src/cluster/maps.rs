@@ -18,6 +18,11 @@ pub async fn refresh(store: &Store, registry: &Registry) -> Result<()> {
                 if !registry.contains(&row.name) {
                     let map = MapState::new(row.id, row.name, row.policy, HashMap::new(), 0, 0);
                     map.set_checkpoint_seq(row.checkpoint_seq);
+                    // An imported map has stored tiles from its first moment (a created one
+                    // has none yet): they are in the store, loaded when a merge needs them.
+                    if row.checkpoint_seq > 0 {
+                        map.set_cold(store.tile_keys(row.id).await?);
+                    }
                     registry.insert(Arc::new(map));
                 }
             }

@@ -10,6 +10,7 @@
 mod backend;
 mod cluster_log;
 mod health;
+mod import;
 mod leases;
 mod node_lock;
 mod tiles;
@@ -32,6 +33,7 @@ use crate::error::{Result, ServerError};
 pub use backend::Backend;
 pub use cluster_log::{BucketRow, LogRow};
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
+pub use import::IMPORT_UPLOAD_ID;
 pub use leases::{fair_share, Lease, NodeRow, LEASE_BUCKETS};
 pub use node_lock::{check_cluster_node, lock_single_node, NodeLock, POSTGRES_APPLICATION_NAME};
 pub use uploads::{raster_sha256, Committed, MapCounts, NewUpload, StoredUpload, INSERT_CHUNK};

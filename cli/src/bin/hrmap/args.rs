@@ -80,6 +80,27 @@ pub enum MapCommand {
         #[arg(long)]
         name: String,
     },
+    /// Write a map to one self-describing file (format version, name, policy, tiles with
+    /// versions, zstd; docs/DESIGN.md "Map files").
+    Export {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Create a map on a server from a map file (`map export`, or the model's
+    /// `hrmapnet.convert_official`), all or nothing.
+    Import {
+        #[arg(long)]
+        server: String,
+        #[arg(long)]
+        file: PathBuf,
+        /// The new map's name (default: the name in the file).
+        #[arg(long)]
+        name: Option<String>,
+    },
 }
 
 #[derive(Subcommand)]

@@ -1,4 +1,4 @@
-//! `hrmap map create|list|get`: managing maps and printing them.
+//! `hrmap map create|list|get|export|import`: managing maps, printing them, moving them.
 
 use hrmap_core::{Policy, PolicyKind};
 
@@ -58,6 +58,37 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
                 m.uploads,
                 m.tiles,
                 m.last_seq
+            );
+        }
+        MapCommand::Export { server, map, out } => {
+            let mut conn = connect(&server).await?;
+            let exported = hrmap_cli::commands::export_map(&mut conn, &map).await?;
+            if exported.changing {
+                eprintln!(
+                    "warning: tiles of '{map}' were still changing after {} rounds (uploads \
+                     arriving): each tile is as of its last read",
+                    hrmap_cli::commands::EXPORT_ROUNDS
+                );
+            }
+            hrmap_cli::formats::map_file::write(&out, &exported.file)?;
+            let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+            println!(
+                "exported map '{map}': {} tiles, {bytes} bytes to {}",
+                exported.file.tiles.len(),
+                out.display()
+            );
+        }
+        MapCommand::Import { server, file, name } => {
+            let map_file = hrmap_cli::formats::map_file::read(&file)?;
+            let mut conn = connect(&server).await?;
+            let info =
+                hrmap_cli::commands::import_map(&mut conn, &map_file, name.as_deref()).await?;
+            println!(
+                "imported map '{}' with policy {}: {} tiles from {}",
+                info.name,
+                describe(&info.policy),
+                map_file.tiles.len(),
+                file.display()
             );
         }
     }

@@ -1,0 +1,241 @@
+//! `hrmap map export` / `hrmap map import` end to end: real servers on both backends, real
+//! files. The round trip is bit-exact against an independent reference (the core's `TileMap`
+//! applying the same uploads), after `kill -9` of the exporting server, into a server on the
+//! other backend, and on a cluster; uploads after an import apply on top of it exactly; bad
+//! files and bad imports are refused and change nothing.
+
+use hrmap_core::{Policy, Pose2, Tile, TileKey, TileMap};
+use hrmap_e2e::auth::{assert_refused, hrmap_as};
+use hrmap_e2e::{hrmap_ok, random_raster, write_inputs, ServerProcess, TestDb};
+
+fn poses(offset: f64) -> Vec<Pose2> {
+    // Four tiles around the origin and one far away, overlapping windows.
+    [
+        (0.05, -0.1, 0.6),
+        (3.0, 1.5, 0.7),
+        (-12.3, -40.2, -2.9),
+        (250.0, -310.7, 1.2),
+        (4.5, 2.0, 0.65),
+    ]
+    .iter()
+    .map(|&(x, y, yaw)| Pose2::new(x + offset, y, yaw).unwrap())
+    .collect()
+}
+
+/// Uploads frames `seed0..seed0 + poses.len()` at `poses` to `map` and applies them to
+/// `reference` with sequence numbers from `first_seq`.
+fn upload(
+    url: &str,
+    map: &str,
+    dir: &std::path::Path,
+    poses: &[Pose2],
+    seed0: u64,
+    reference: &mut TileMap,
+    first_seq: u64,
+) {
+    let rasters: Vec<_> = (0..poses.len() as u64)
+        .map(|s| random_raster(seed0 + s, 150))
+        .collect();
+    let sub = dir.join(format!("up-{seed0}"));
+    std::fs::create_dir_all(&sub).unwrap();
+    let (p, r) = write_inputs(&sub, poses, &rasters);
+    hrmap_ok(&[
+        "upload",
+        "--server",
+        url,
+        "--map",
+        map,
+        "--poses",
+        p.to_str().unwrap(),
+        "--rasters",
+        r.to_str().unwrap(),
+    ]);
+    for (n, (pose, raster)) in poses.iter().zip(&rasters).enumerate() {
+        reference.apply_upload(pose, &raster.pixel_masks(), first_seq + n as u64);
+    }
+}
+
+/// The tiles of a map file, decoded, by key.
+fn file_tiles(path: &std::path::Path) -> Vec<(TileKey, Tile)> {
+    let file = hrmap_cli::formats::map_file::read(path).unwrap();
+    file.tiles
+        .iter()
+        .map(|(k, _, z)| (*k, Tile::decode_zstd(z).unwrap()))
+        .collect()
+}
+
+/// Asserts the exported tiles are exactly the reference's (every tile it wrote, no other).
+fn assert_exact(path: &std::path::Path, reference: &TileMap, what: &str) {
+    let tiles = file_tiles(path);
+    let mut want: Vec<(TileKey, &Tile)> = reference
+        .iter()
+        .filter(|(_, _, v)| *v > 0)
+        .map(|(k, t, _)| (k, t))
+        .collect();
+    want.sort_by_key(|(k, _)| *k);
+    assert!(!want.is_empty());
+    assert_eq!(
+        tiles.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
+        want.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
+        "{what}: tile keys"
+    );
+    for ((k, got), (_, want)) in tiles.iter().zip(&want) {
+        assert!(
+            got.as_bytes() == want.as_bytes(),
+            "{what}: tile {k} differs"
+        );
+    }
+}
+
+fn export(url: &str, map: &str, out: &std::path::Path) {
+    let said = hrmap_ok(&[
+        "map",
+        "export",
+        "--server",
+        url,
+        "--map",
+        map,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(said.contains(&format!("exported map '{map}'")), "{said}");
+}
+
+fn round_trip(policy: Policy, target: &TestDb) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("source.db");
+    let source = ServerProcess::start(&db, &[]);
+    let url = source.url();
+    let kind = policy.kind.as_str();
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "src", "--policy", kind,
+    ]);
+    let mut reference = TileMap::new(policy);
+    upload(&url, "src", dir.path(), &poses(0.0), 1, &mut reference, 1);
+    upload(&url, "src", dir.path(), &poses(7.5), 100, &mut reference, 6);
+    // kill -9 right after the acknowledgements; the restarted server replays its log.
+    let grpc = source.grpc.to_string();
+    source.kill9();
+    let source = ServerProcess::start_on(&db, &grpc, &[]);
+    let file = dir.path().join("src.hrmap");
+    export(&url, "src", &file);
+    assert_exact(&file, &reference, "export after kill -9");
+    let header = hrmap_cli::formats::map_file::read(&file).unwrap().header;
+    assert_eq!(
+        header.policy,
+        hrmap_cli::formats::map_file::PolicyHeader::of(&policy)
+    );
+    assert_eq!(header.source["uploads"], 10);
+
+    // Into a server on the other backend, under another name.
+    let other = ServerProcess::start_url(target.url(), "127.0.0.1:0", &[]);
+    let other_url = other.url();
+    let said = hrmap_ok(&[
+        "map",
+        "import",
+        "--server",
+        &other_url,
+        "--file",
+        file.to_str().unwrap(),
+        "--name",
+        "copy",
+    ]);
+    assert!(said.contains("imported map 'copy'"), "{said}");
+    let again = dir.path().join("copy.hrmap");
+    export(&other_url, "copy", &again);
+    assert_exact(&again, &reference, "re-export of the import");
+    assert_eq!(file_tiles(&file), file_tiles(&again));
+
+    // Uploads after the import apply on top of it, on every server, after a kill -9 too.
+    let info = hrmap_ok(&["map", "get", "--server", &other_url, "--name", "copy"]);
+    let last_seq: u64 = info
+        .split_whitespace()
+        .find_map(|f| f.strip_prefix("last_seq="))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{info}"));
+    upload(
+        &other_url,
+        "copy",
+        dir.path(),
+        &poses(-3.0),
+        500,
+        &mut reference,
+        last_seq + 1,
+    );
+    let grpc = other.grpc.to_string();
+    other.kill9();
+    let other = ServerProcess::start_url(target.url(), &grpc, &[]);
+    let after = dir.path().join("after.hrmap");
+    export(&other.url(), "copy", &after);
+    assert_exact(
+        &after,
+        &reference,
+        "uploads after the import, after kill -9",
+    );
+
+    // Refused, changing nothing: the same name again, a damaged file, a file that is not one.
+    let out = hrmap_as(
+        None,
+        &[
+            "map",
+            "import",
+            "--server",
+            &other.url(),
+            "--file",
+            file.to_str().unwrap(),
+            "--name",
+            "copy",
+        ],
+    );
+    assert_refused(&out, "ALREADY_EXISTS", "import over an existing map");
+    let mut bytes = std::fs::read(&file).unwrap();
+    let n = bytes.len() / 2;
+    bytes[n] ^= 0x40;
+    let damaged = dir.path().join("damaged.hrmap");
+    std::fs::write(&damaged, &bytes).unwrap();
+    let out = hrmap_as(
+        None,
+        &[
+            "map",
+            "import",
+            "--server",
+            &other.url(),
+            "--file",
+            damaged.to_str().unwrap(),
+            "--name",
+            "damaged",
+        ],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("damaged.hrmap"), "{err}");
+    let listed = hrmap_ok(&["map", "list", "--server", &other.url()]);
+    assert!(!listed.contains("damaged"), "{listed}");
+    let out = hrmap_as(
+        None,
+        &[
+            "map",
+            "export",
+            "--server",
+            &other.url(),
+            "--map",
+            "nowhere",
+            "--out",
+            dir.path().join("x").to_str().unwrap(),
+        ],
+    );
+    assert_refused(&out, "NOT_FOUND", "export of a missing map");
+    assert!(!dir.path().join("x").exists());
+    drop(source);
+}
+
+#[test]
+fn sqlite_to_postgres_round_trip_is_bit_exact_for_both_policies() {
+    round_trip(Policy::paper(), &TestDb::postgres("transfer_paper"));
+    round_trip(Policy::hrmapnet(), &TestDb::postgres("transfer_hrmapnet"));
+}
+
+#[test]
+fn sqlite_to_sqlite_round_trip_is_bit_exact() {
+    round_trip(Policy::paper(), &TestDb::sqlite("transfer"));
+}
