@@ -13,6 +13,7 @@ mod deadline;
 pub mod error;
 mod fatal;
 mod grpc;
+pub mod healthcheck;
 mod http;
 mod import;
 mod ingest;

@@ -129,6 +129,15 @@ enum Command {
         #[command(subcommand)]
         command: TokenCommand,
     },
+    /// Exit 0 when a server answers 200 on a health URL (for container health checks).
+    Healthcheck {
+        /// Plain-HTTP URL: `/healthz` (the process serves) or `/readyz` (it takes uploads).
+        #[arg(long, default_value = "http://127.0.0.1:8080/readyz")]
+        url: String,
+        /// Seconds to wait for the answer.
+        #[arg(long, default_value_t = 3.0)]
+        timeout_s: f64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -197,6 +206,15 @@ async fn serve() -> anyhow::Result<()> {
         .init();
     let command = match Cli::parse().command {
         Command::Token { command } => return token(command).await,
+        Command::Healthcheck { url, timeout_s } => {
+            let timeout = Duration::try_from_secs_f64(timeout_s)
+                .ok()
+                .filter(|t| !t.is_zero())
+                .context("--timeout-s must be a positive number of seconds")?;
+            let body = hrmap_server::healthcheck::check(&url, timeout).await?;
+            println!("{body}");
+            return Ok(());
+        }
         serve => serve,
     };
     let Command::Serve {

@@ -75,12 +75,15 @@ impl ServerProcess {
     /// Starts a server on the database URL `db` (`sqlite://...` or `postgres://...`) with gRPC
     /// on `grpc` and HTTP on port 0.
     pub fn start_url(db: &str, grpc: &str, extra: &[&str]) -> Self {
+        let mut args = vec!["serve", "--db", db, "--grpc", grpc, "--http", "127.0.0.1:0"];
+        args.extend_from_slice(extra);
+        Self::start_args(&args)
+    }
+
+    /// Starts `hrmap-server ARGS` (a whole `serve` command line) and waits for its ready line.
+    pub fn start_args(args: &[&str]) -> Self {
         let mut child = Command::new(bin_path("hrmap-server"))
-            .arg("serve")
-            .arg("--db")
-            .arg(db)
-            .args(["--grpc", grpc, "--http", "127.0.0.1:0"])
-            .args(extra)
+            .args(args)
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
