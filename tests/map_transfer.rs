@@ -239,3 +239,95 @@ fn sqlite_to_postgres_round_trip_is_bit_exact_for_both_policies() {
 fn sqlite_to_sqlite_round_trip_is_bit_exact() {
     round_trip(Policy::paper(), &TestDb::sqlite("transfer"));
 }
+
+#[test]
+fn an_import_on_a_cluster_is_served_and_merged_by_every_node() {
+    let dir = tempfile::tempdir().unwrap();
+    // The map, built on a single SQLite server and exported.
+    let source = ServerProcess::start(&dir.path().join("source.db"), &[]);
+    hrmap_ok(&["map", "create", "--server", &source.url(), "--name", "src"]);
+    let mut reference = TileMap::new(Policy::paper());
+    upload(
+        &source.url(),
+        "src",
+        dir.path(),
+        &poses(0.0),
+        1,
+        &mut reference,
+        1,
+    );
+    let file = dir.path().join("src.hrmap");
+    export(&source.url(), "src", &file);
+    assert_exact(&file, &reference, "export");
+
+    // Imported through node b of a two-node cluster (b joined last: node a holds the buckets
+    // it has not taken yet, and learns of the map from the database), read through node a.
+    let db = TestDb::postgres("transfer_cluster");
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    let b = ServerProcess::start_node(db.url(), "b", &[]);
+    hrmap_ok(&[
+        "map",
+        "import",
+        "--server",
+        &b.url(),
+        "--file",
+        file.to_str().unwrap(),
+        "--name",
+        "city",
+    ]);
+    let via_a = dir.path().join("via-a.hrmap");
+    export(&a.url(), "city", &via_a);
+    assert_exact(&via_a, &reference, "the import read through the other node");
+
+    // Uploads through a, merged by whichever node holds each bucket, on top of the import.
+    let info = hrmap_ok(&["map", "get", "--server", &a.url(), "--name", "city"]);
+    let last_seq: u64 = info
+        .split_whitespace()
+        .find_map(|f| f.strip_prefix("last_seq="))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{info}"));
+    upload(
+        &a.url(),
+        "city",
+        dir.path(),
+        &poses(2.0),
+        900,
+        &mut reference,
+        last_seq + 1,
+    );
+    // Once every bucket has checkpointed them, the stored tiles alone hold the map: a node
+    // that merged onto tiles it did not know were imported would have overwritten them.
+    let head = last_seq + poses(2.0).len() as u64;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let (status, body) = a.http_get("/cluster");
+        assert_eq!(status, 200);
+        let cluster: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        let buckets = cluster["buckets"].as_array().unwrap();
+        assert!(!buckets.is_empty());
+        if buckets
+            .iter()
+            .all(|b| b["checkpoint_seq"].as_u64().unwrap() >= head)
+        {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "buckets never checkpointed: {cluster}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let via_b = dir.path().join("via-b.hrmap");
+    export(&b.url(), "city", &via_b);
+    assert_exact(
+        &via_b,
+        &reference,
+        "uploads after the import, read through the importing node",
+    );
+    // After both nodes restart, from the database alone.
+    drop((a, b));
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    let again = dir.path().join("again.hrmap");
+    export(&a.url(), "city", &again);
+    assert_exact(&again, &reference, "after the cluster restarted");
+}
