@@ -11,9 +11,9 @@
 use hrmap_core::{Policy, TileKey};
 use hrmap_proto::Bytes;
 
-use super::uploads::{raster_sha256, UPLOAD_COMMIT_LOCK};
+use super::uploads::{lock_upload_commits, raster_sha256};
 use super::{MapRow, Store, Writer};
-use crate::error::{Result, ServerError};
+use crate::error::Result;
 
 /// Upload id and vehicle id of the log row an import takes its sequence number with.
 pub const IMPORT_UPLOAD_ID: &str = "#import";
@@ -28,41 +28,15 @@ impl Store {
         policy: &Policy,
         tiles: &[(TileKey, Bytes)],
     ) -> Result<MapRow> {
-        let p = &policy.params;
         let now_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as i64);
         let mut tx = self.write_tx(Writer::Requests).await?;
         if self.serialize_commits {
             // As an upload commit: no other writer takes sequence numbers meanwhile.
-            sqlx::query("SELECT pg_advisory_xact_lock($1)")
-                .bind(UPLOAD_COMMIT_LOCK)
-                .execute(tx.conn())
-                .await
-                .map_err(|e| tx.fail(e))?;
+            lock_upload_commits(&mut tx).await?;
         }
-        let res = sqlx::query(
-            "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
-             created_at_ns) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
-        )
-        .bind(name)
-        .bind(policy.kind.as_str())
-        .bind(i64::from(p.initial))
-        .bind(i64::from(p.s_plus))
-        .bind(i64::from(p.s_minus))
-        .bind(i64::from(p.s_th))
-        .bind(i64::from(p.v_min))
-        .bind(i64::from(p.v_max))
-        .bind(now_ns)
-        .fetch_one(tx.conn())
-        .await;
-        let id: i64 = match res {
-            Ok(row) => sqlx::Row::get(&row, 0),
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
-                return Err(ServerError::MapExists(name.to_owned()))
-            }
-            Err(e) => return Err(tx.fail(e).into()),
-        };
+        let id = super::insert_map(&mut tx, name, policy).await?;
         let row = sqlx::query(
             "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad, \
              raster, raster_zstd, raster_sha256, buckets) \

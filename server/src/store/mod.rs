@@ -164,33 +164,8 @@ impl Store {
 
     /// Creates a map; `MapExists` when the name is taken.
     pub async fn create_map(&self, name: &str, policy: &Policy) -> Result<MapRow> {
-        let p = &policy.params;
-        let now_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as i64);
         let mut tx = self.write_tx(Writer::Requests).await?;
-        let res = sqlx::query(
-            "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
-             created_at_ns) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
-        )
-        .bind(name)
-        .bind(policy.kind.as_str())
-        .bind(i64::from(p.initial))
-        .bind(i64::from(p.s_plus))
-        .bind(i64::from(p.s_minus))
-        .bind(i64::from(p.s_th))
-        .bind(i64::from(p.v_min))
-        .bind(i64::from(p.v_max))
-        .bind(now_ns)
-        .fetch_one(tx.conn())
-        .await;
-        let id: i64 = match res {
-            Ok(row) => row.get(0),
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
-                return Err(ServerError::MapExists(name.to_owned()))
-            }
-            Err(e) => return Err(tx.fail(e).into()),
-        };
+        let id = insert_map(&mut tx, name, policy).await?;
         tx.commit().await?;
         Ok(MapRow {
             id,
@@ -217,6 +192,36 @@ impl Store {
                 decode_map_row(row).map_err(|reason| BadMapRow { id, name, reason })
             })
             .collect())
+    }
+}
+
+/// Inserts map `name`'s row inside `tx`; its id, or `MapExists` when the name is taken.
+async fn insert_map(tx: &mut WriteTx<'_>, name: &str, policy: &Policy) -> Result<i64> {
+    let p = &policy.params;
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    let res = sqlx::query(
+        "INSERT INTO maps (name, policy, initial, s_plus, s_minus, s_th, v_min, v_max, \
+         created_at_ns) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
+    )
+    .bind(name)
+    .bind(policy.kind.as_str())
+    .bind(i64::from(p.initial))
+    .bind(i64::from(p.s_plus))
+    .bind(i64::from(p.s_minus))
+    .bind(i64::from(p.s_th))
+    .bind(i64::from(p.v_min))
+    .bind(i64::from(p.v_max))
+    .bind(now_ns)
+    .fetch_one(tx.conn())
+    .await;
+    match res {
+        Ok(row) => Ok(row.get(0)),
+        Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+            Err(ServerError::MapExists(name.to_owned()))
+        }
+        Err(e) => Err(tx.fail(e).into()),
     }
 }
 

@@ -10,7 +10,7 @@ use sqlx::any::AnyRow;
 use sqlx::Row;
 
 use super::backend::get_flag;
-use super::{Store, Writer};
+use super::{Store, WriteTx, Writer};
 use crate::error::{Result, ServerError};
 
 /// Rows per multi-row INSERT (11 parameters each, far below SQLite's and PostgreSQL's limits).
@@ -110,6 +110,17 @@ impl Committed {
     }
 }
 
+/// Takes the database-wide upload-commit lock ([`UPLOAD_COMMIT_LOCK`], PostgreSQL), held by
+/// `tx` until it ends.
+pub(super) async fn lock_upload_commits(tx: &mut WriteTx<'_>) -> Result<()> {
+    sqlx::query("SELECT pg_advisory_xact_lock($1)")
+        .bind(UPLOAD_COMMIT_LOCK)
+        .execute(tx.conn())
+        .await
+        .map_err(|e| tx.fail(e))?;
+    Ok(())
+}
+
 /// A stored upload read back for replay.
 #[derive(Debug, Clone)]
 pub struct StoredUpload {
@@ -187,11 +198,7 @@ impl Store {
         if self.serialize_commits {
             // Held to the commit: no other writer takes sequence numbers meanwhile, so a row
             // is visible only after every row numbered before it (the tail relies on it).
-            sqlx::query("SELECT pg_advisory_xact_lock($1)")
-                .bind(UPLOAD_COMMIT_LOCK)
-                .execute(tx.conn())
-                .await
-                .map_err(|e| tx.fail(e))?;
+            lock_upload_commits(&mut tx).await?;
         }
         // The seq of each first occurrence this batch stores.
         let mut new_seq: Vec<Option<u64>> = vec![None; batch.len()];
