@@ -37,6 +37,33 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     // 15.9 s at 10 Hz = 155 frames per vehicle; every upload acknowledged.
     assert_eq!(report["frames"], serde_json::json!(310));
     assert_eq!(report["uploads"], serde_json::json!(310));
+    // Upload volume: per vehicle and in total, consistent with each other.
+    let per_vehicle = report["per_vehicle"].as_array().unwrap();
+    assert_eq!(per_vehicle.len(), 2, "{report}");
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
+    for v in per_vehicle {
+        // 15.9 s of one log: tens to hundreds of metres; 155 uploads of 50 B to 8 KB each.
+        let km = f(v, "km_driven");
+        assert!((0.02..0.5).contains(&km), "{v}");
+        // Both drive the whole log; the second starts part-way, so the one step from the log's
+        // end back to its start is not driven, nor the step into its starting pose.
+        assert!(
+            (f(v, "km_driven") - f(&per_vehicle[0], "km_driven")).abs() < 0.005,
+            "{v}"
+        );
+        let bytes = f(v, "upload_bytes");
+        assert!((155.0 * 50.0..155.0 * 8000.0).contains(&bytes), "{v}");
+        assert!(
+            (f(v, "kb_per_km") - bytes / 1000.0 / km).abs() < 1e-9,
+            "{v}"
+        );
+    }
+    let total_bytes: f64 = per_vehicle.iter().map(|v| f(v, "upload_bytes")).sum();
+    let total_km: f64 = per_vehicle.iter().map(|v| f(v, "km_driven")).sum();
+    assert_eq!(f(&report, "upload_bytes"), total_bytes);
+    assert!((f(&report, "km_driven") - total_km).abs() < 1e-12);
+    assert!((f(&report, "kb_per_km") - total_bytes / 1000.0 / total_km).abs() < 1e-9);
+    assert!(msg.contains("KB/km"), "{msg}");
     let miou = report["miou"].as_f64().unwrap();
     for class in ["divider", "ped_crossing", "boundary"] {
         let iou = report["iou"][class].as_f64().unwrap();

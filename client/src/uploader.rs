@@ -70,6 +70,11 @@ impl EncodedUpload {
     pub fn payload_len(&self) -> usize {
         self.request.raster.len()
     }
+
+    /// Bytes of the whole request's protobuf encoding (raster, pose, ids, time).
+    pub fn wire_len(&self) -> usize {
+        self.request.encoded_len()
+    }
 }
 
 /// Size of the queue and patience of the retries.
@@ -126,6 +131,10 @@ pub struct UploadStats {
     pub abandoned: u64,
     /// Uploads queued or being sent now.
     pub pending: u64,
+    /// Request bytes ([`EncodedUpload::wire_len`]) of every attempt sent, retries included.
+    pub bytes_sent: u64,
+    /// Request bytes of the uploads acknowledged (applied or duplicate), each counted once.
+    pub bytes_acknowledged: u64,
 }
 
 struct State {
@@ -316,7 +325,9 @@ async fn send_with_retries(
     upload: EncodedUpload,
 ) {
     let mut backoff = Backoff::new(config.initial_backoff, config.max_backoff);
+    let wire_len = upload.wire_len() as u64;
     loop {
+        shared.lock().stats.bytes_sent += wire_len;
         let attempt = tokio::time::timeout(
             config.attempt_timeout,
             conn.send_upload(upload.request.clone()),
@@ -325,6 +336,7 @@ async fn send_with_retries(
         let (error, wait) = match attempt {
             Ok(Ok(ack)) => {
                 let mut st = shared.lock();
+                st.stats.bytes_acknowledged += wire_len;
                 if ack.duplicate {
                     st.stats.duplicates += 1;
                 } else {
@@ -418,6 +430,15 @@ mod tests {
             ),
             (5, 3, 2, 0, 0)
         );
+        // Every failed attempt sent the whole request; none was acknowledged.
+        let wire = upload(3).wire_len() as u64;
+        assert!(wire > upload(3).payload_len() as u64);
+        assert!(
+            stats.bytes_sent >= wire && stats.bytes_sent % wire == 0,
+            "{stats:?}"
+        );
+        assert!(stats.bytes_sent <= (stats.retries + 2) * wire, "{stats:?}");
+        assert_eq!(stats.bytes_acknowledged, 0);
     }
 
     #[tokio::test]

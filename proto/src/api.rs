@@ -155,6 +155,14 @@ pub struct UploadRequest {
     pub zstd: bool,
 }
 
+impl UploadRequest {
+    /// Bytes of the request's protobuf encoding: what the upload puts on the link besides the
+    /// gRPC and HTTP/2 framing (5 + 9 bytes per message) and headers.
+    pub fn encoded_len(&self) -> usize {
+        prost::Message::encoded_len(&v1::UploadRequest::from(self.clone()))
+    }
+}
+
 impl From<UploadRequest> for v1::UploadRequest {
     fn from(u: UploadRequest) -> Self {
         Self {

@@ -110,6 +110,9 @@ pub struct LoadReport {
     pub reads: Option<LatencySummary>,
     /// Mean encoded raster size, bytes.
     pub payload_bytes_mean: f64,
+    /// Mean request size (protobuf encoding of the whole upload: raster, pose, ids, time),
+    /// bytes.
+    pub bytes_per_upload: f64,
     /// Uploads the server applied to the map during the test (its count after minus before).
     pub server_uploads_applied: u64,
     /// The `--verify` check, when asked for.

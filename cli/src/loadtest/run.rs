@@ -80,6 +80,8 @@ struct Shared {
     rejected: AtomicU64,
     acked_measured: AtomicU64,
     payload_bytes: AtomicU64,
+    /// Request bytes (protobuf encoding) of the uploads sent.
+    request_bytes: AtomicU64,
     latency: Mutex<Histogram<u64>>,
     reads: Mutex<Histogram<u64>>,
     /// Uploads not acknowledged during the run: `(vehicle, k)`.
@@ -129,6 +131,8 @@ impl Shared {
         self.sent.fetch_add(1, Ordering::Relaxed);
         self.payload_bytes
             .fetch_add(request.raster.len() as u64, Ordering::Relaxed);
+        self.request_bytes
+            .fetch_add(request.encoded_len() as u64, Ordering::Relaxed);
         let mut conn = self.conn(v);
         let outcome =
             classify(tokio::time::timeout(ATTEMPT_TIMEOUT, conn.send_upload(request)).await);
@@ -298,6 +302,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         rejected: AtomicU64::new(0),
         acked_measured: AtomicU64::new(0),
         payload_bytes: AtomicU64::new(0),
+        request_bytes: AtomicU64::new(0),
         latency: Mutex::new(histogram()),
         reads: Mutex::new(histogram()),
         pending: Mutex::new(Vec::new()),
@@ -493,6 +498,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         reads: (options.reads_per_upload > 0.0).then(|| LatencySummary::of(&reads)),
         payload_bytes_mean: shared.payload_bytes.load(Ordering::Relaxed) as f64
             / sent.max(1) as f64,
+        bytes_per_upload: shared.request_bytes.load(Ordering::Relaxed) as f64 / sent.max(1) as f64,
         server_uploads_applied: server_applied,
         verify: options.verify.then_some(verify),
         last_error: shared.last_error.lock().ok().and_then(|e| e.clone()),

@@ -27,6 +27,6 @@ pub use plot::{
     IOU_CHART_PX,
 };
 pub use regions::{measure, regions, Region};
-pub use report::{ReplayAp, ReplayOutcome, ReplayReport};
+pub use report::{ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
 pub use run::replay;
 pub use source::{av2_source, nuscenes_source, ReplaySource};

@@ -22,6 +22,26 @@ pub struct ReplayAp {
     pub frames: usize,
 }
 
+/// One vehicle's upload volume.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct VehicleBytes {
+    /// Vehicle index.
+    pub vehicle: usize,
+    /// Request bytes of its acknowledged uploads (protobuf encoding: raster, pose, ids, time).
+    pub upload_bytes: u64,
+    /// Kilometres it drove (along its legs; jumps between them are not driven).
+    pub km_driven: f64,
+    /// `upload_bytes / 1000 / km_driven` (None when it did not move).
+    pub kb_per_km: Option<f64>,
+}
+
+impl VehicleBytes {
+    /// `kb_per_km` of `bytes` over `km` (None for no distance).
+    pub fn kb_per_km(bytes: u64, km: f64) -> Option<f64> {
+        (km > 0.0).then(|| bytes as f64 / 1000.0 / km)
+    }
+}
+
 /// The replay's result (`report.json`).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ReplayReport {
@@ -51,6 +71,14 @@ pub struct ReplayReport {
     pub wall_s: f64,
     /// Uploads per second of wall time.
     pub uploads_per_s: f64,
+    /// Request bytes of every acknowledged upload, all vehicles.
+    pub upload_bytes: u64,
+    /// Kilometres driven, all vehicles.
+    pub km_driven: f64,
+    /// `upload_bytes / 1000 / km_driven` (None when no vehicle moved).
+    pub kb_per_km: Option<f64>,
+    /// The same per vehicle.
+    pub per_vehicle: Vec<VehicleBytes>,
     /// Chamfer AP of the per-frame predictions against the per-frame GT.
     pub chamfer_ap: Option<ReplayAp>,
     /// The map measured while the fleet drove, the final state last.

@@ -22,7 +22,7 @@ use crate::progress::Progress;
 use hrmap_client::ClientError;
 
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
-use super::report::{checkpoint, ReplayAp, ReplayOutcome, ReplayReport};
+use super::report::{checkpoint, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
 use super::vehicle::{drive_vehicle, perception_for, VehicleJob};
 
 /// Replays `source` (see the module docs).
@@ -148,12 +148,19 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         })));
     }
     let (mut frames, mut uploads, mut eval) = (0, 0, Vec::new());
+    let mut per_vehicle = Vec::new();
     let mut failure = None;
     for t in tasks {
         match t.await {
             Ok(Ok(r)) => {
                 frames += r.frames;
                 uploads += r.uploads;
+                per_vehicle.push(VehicleBytes {
+                    vehicle: r.v,
+                    upload_bytes: r.upload_bytes,
+                    km_driven: r.driven_m / 1000.0,
+                    kb_per_km: VehicleBytes::kb_per_km(r.upload_bytes, r.driven_m / 1000.0),
+                });
                 eval.extend(r.eval);
             }
             Ok(Err(e)) => failure = failure.or(Some(e)),
@@ -213,6 +220,9 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         None if options.noise.is_oracle() => "oracle".to_owned(),
         None => "noisy".to_owned(),
     };
+    per_vehicle.sort_by_key(|b| b.vehicle);
+    let upload_bytes: u64 = per_vehicle.iter().map(|b| b.upload_bytes).sum();
+    let km_driven: f64 = per_vehicle.iter().map(|b| b.km_driven).sum();
     let report = ReplayReport {
         source: source.description.clone(),
         perception,
@@ -227,6 +237,10 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         covered_pixels: m.covered_pixels,
         wall_s,
         uploads_per_s: uploads as f64 / wall_s.max(1e-9),
+        upload_bytes,
+        km_driven,
+        kb_per_km: VehicleBytes::kb_per_km(upload_bytes, km_driven),
+        per_vehicle,
         chamfer_ap,
         timeline,
     };

@@ -26,8 +26,14 @@ fn eval_points(e: &MapElement) -> Vec<[f64; 2]> {
 
 /// What one vehicle did.
 pub(super) struct VehicleRun {
+    pub(super) v: usize,
     pub(super) frames: u64,
     pub(super) uploads: u64,
+    /// Request bytes of its acknowledged uploads.
+    pub(super) upload_bytes: u64,
+    /// Distance between its consecutive true poses along each leg, metres (the jumps from
+    /// one leg to the next, and a leg's wrap to its start, are not driven).
+    pub(super) driven_m: f64,
     pub(super) eval: Vec<EvalFrame>,
 }
 
@@ -99,15 +105,27 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
     let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed);
     let mut out = VehicleRun {
+        v,
         frames: 0,
         uploads: 0,
+        upload_bytes: 0,
+        driven_m: 0.0,
         eval: Vec::new(),
     };
     for t in 0..options.traversals {
-        let poses = route
-            .iter()
-            .flat_map(|(leg, start)| (0..leg.len()).map(move |n| leg[(n + start) % leg.len()]));
-        for p in poses {
+        // Each pose with whether it follows the previous one along the road.
+        let poses = route.iter().flat_map(|(leg, start)| {
+            (0..leg.len()).map(move |n| {
+                let i = (n + start) % leg.len();
+                (leg[i], n > 0 && i > 0)
+            })
+        });
+        let mut last: Option<hrmap_core::Pose2> = None;
+        for (p, follows) in poses {
+            if let (true, Some(prev)) = (follows, last) {
+                out.driven_m += (p.pose.x_m - prev.x_m).hypot(p.pose.y_m - prev.y_m);
+            }
+            last = Some(p.pose);
             let believed = believed_pose(&p.pose, &options.noise, &mut rng);
             vehicle
                 .step(&p.pose, believed, p.timestamp_ns + t as i64)
@@ -141,5 +159,6 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     }
     let stats = vehicle.shutdown(Duration::from_secs(60)).await;
     out.uploads = stats.applied + stats.duplicates;
+    out.upload_bytes = stats.bytes_acknowledged;
     Ok(out)
 }

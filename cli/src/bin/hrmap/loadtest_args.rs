@@ -100,7 +100,7 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
     println!(
         "{} loop: {} sent, {} acked, {} rejected, {} failed ({} acked when resent, {} unresolved); \
          {:.0} acked/s; latency ms p50 {:.2} p90 {:.2} p99 {:.2} p999 {:.2} max {:.2}; \
-         server applied {}, lost {}",
+         {:.0} bytes per upload; server applied {}, lost {}",
         r.mode,
         u.sent,
         u.acked + u.duplicates,
@@ -114,6 +114,7 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         r.latency_ms.p99,
         r.latency_ms.p999,
         r.latency_ms.max,
+        r.bytes_per_upload,
         r.server_uploads_applied,
         u.lost
     );

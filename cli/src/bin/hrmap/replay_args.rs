@@ -182,14 +182,20 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         .chamfer_ap
         .as_ref()
         .map_or(String::new(), |a| format!(", Chamfer mAP {:.4}", a.map));
+    let rate = r
+        .kb_per_km
+        .map_or(String::new(), |k| format!(", {k:.1} KB/km"));
     println!(
-        "replayed {} frames with {} vehicles on {} trajectories: mIoU {:.4}{ap}, {} uploads in {:.1} s; wrote {}",
+        "replayed {} frames with {} vehicles on {} trajectories: mIoU {:.4}{ap}, {} uploads in {:.1} s \
+         ({:.1} KB over {:.2} km{rate}); wrote {}",
         r.frames,
         r.vehicles,
         r.trajectories,
         r.miou,
         r.uploads,
         r.wall_s,
+        r.upload_bytes as f64 / 1000.0,
+        r.km_driven,
         out.join("report.json").display()
     );
     Ok(())
