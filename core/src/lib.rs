@@ -22,6 +22,7 @@ mod codec;
 mod element;
 mod error;
 mod eval;
+mod fused;
 mod grid;
 mod merge;
 #[cfg(target_arch = "x86_64")]
@@ -48,6 +49,7 @@ pub use eval::{
     chamfer_ap, chamfer_distance, resample_polyline, ApReport, EvalFrame, EvalGt, EvalPred,
     EVAL_SAMPLES,
 };
+pub use fused::{FusedOp, MAX_FUSED_ADD};
 pub use grid::{
     f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,
     local_col_centre_y_m, local_row_centre_x_m, PixelIndex, TileKey, CHANNELS, CHANNEL_NAMES,

@@ -1,8 +1,8 @@
 //! Property tests of the core against DESIGN.md's formulas, written out independently here.
 
 use hrmap_core::{
-    LocalRaster, PixelMasks, Policy, PolicyKind, PolicyParams, Pose2, TileKey, TileMap, LOCAL_COLS,
-    LOCAL_ROWS, RES_M,
+    FusedOp, LocalRaster, PixelMasks, Policy, PolicyKind, PolicyParams, Pose2, TileKey, TileMap,
+    LOCAL_COLS, LOCAL_ROWS, RES_M,
 };
 use proptest::prelude::*;
 
@@ -130,6 +130,48 @@ proptest! {
             reference = design_rule(policy.kind, &policy.params, reference, m);
             prop_assert_eq!(v, reference);
             prop_assert!(v >= policy.params.v_min && v <= policy.params.v_max);
+        }
+    }
+}
+
+proptest! {
+    /// A run of updates fused into one operation gives, for every starting value, exactly the
+    /// result of applying the policy's rule (DESIGN.md's formulas, written out here) update by
+    /// update; any policy parameters, both rules, runs of any length.
+    #[test]
+    fn fused_updates_equal_updates_one_by_one(
+        hrmapnet in any::<bool>(),
+        initial in 0u8..=255, s_plus in 0u8..=255, s_minus in 0u8..=255,
+        v_min in 0u8..=128, v_max in 128u8..=255,
+        seq in proptest::collection::vec(any::<bool>(), 0..400),
+    ) {
+        let mut policy = if hrmapnet { Policy::hrmapnet() } else { Policy::paper() };
+        policy.params = PolicyParams { initial: initial.clamp(v_min, v_max), s_plus, s_minus, s_th: 0, v_min, v_max };
+        let fused = FusedOp::of_updates(&policy, seq.iter().copied());
+        prop_assert!(fused.lo <= fused.hi);
+        // Every value a map can hold: [v_min, v_max] (the initial value is in it and every
+        // update keeps it there).
+        for start in v_min..=v_max {
+            let one_by_one = seq.iter().fold(start, |v, &m| design_rule(policy.kind, &policy.params, v, m));
+            prop_assert_eq!(fused.apply(start), one_by_one, "start {}", start);
+        }
+    }
+
+    /// Composition of any two clamps of shifts is one, and associative as a function.
+    #[test]
+    fn fused_operations_compose(
+        ops in proptest::collection::vec((-256i16..=256, any::<u8>(), any::<u8>()), 1..6),
+    ) {
+        let ops: Vec<FusedOp> = ops
+            .into_iter()
+            .map(|(a, x, y)| FusedOp::new(a, x.min(y), x.max(y)).unwrap())
+            .collect();
+        let left = ops.iter().fold(FusedOp::IDENTITY, |f, g| f.then(*g));
+        let right = ops.iter().rev().fold(FusedOp::IDENTITY, |g, f| f.then(g));
+        for v in 0..=255u8 {
+            let step = ops.iter().fold(v, |x, f| f.apply(x));
+            prop_assert_eq!(left.apply(v), step);
+            prop_assert_eq!(right.apply(v), step);
         }
     }
 }
