@@ -74,8 +74,37 @@ pub async fn list(
     Ok(maps)
 }
 
-/// Every tile of the map that holds a written value, with its current version (the sequence
-/// number of the last upload merged into it).
+/// The tiles `(tx, ty)` with `min.tx <= tx <= max.tx` and `min.ty <= ty <= max.ty`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TileBounds {
+    /// Lower corner (inclusive).
+    pub min: TileKey,
+    /// Upper corner (inclusive).
+    pub max: TileKey,
+}
+
+impl TileBounds {
+    /// Every tile.
+    pub const ALL: Self = Self {
+        min: TileKey {
+            tx: i32::MIN,
+            ty: i32::MIN,
+        },
+        max: TileKey {
+            tx: i32::MAX,
+            ty: i32::MAX,
+        },
+    };
+
+    /// Whether `key` is inside.
+    pub fn contains(&self, key: TileKey) -> bool {
+        (self.min.tx..=self.max.tx).contains(&key.tx)
+            && (self.min.ty..=self.max.ty).contains(&key.ty)
+    }
+}
+
+/// Every tile of the map within `bounds` that holds a written value, with its current version
+/// (the sequence number of the last upload merged into it).
 ///
 /// On a single server: the stored tiles, overridden by the tiles in memory (which are at
 /// least as new). On a cluster node: the stored tiles, raised by the uploads of the log after
@@ -86,9 +115,13 @@ pub async fn tile_versions(
     store: &Store,
     map: &MapState,
     cluster: bool,
+    bounds: TileBounds,
 ) -> Result<BTreeMap<TileKey, u64>> {
-    let mut versions: BTreeMap<TileKey, u64> =
-        store.tile_versions(map.id).await?.into_iter().collect();
+    let mut versions: BTreeMap<TileKey, u64> = store
+        .tile_versions(map.id, bounds.min, bounds.max)
+        .await?
+        .into_iter()
+        .collect();
     if cluster {
         let buckets = store.buckets().await?;
         let oldest = if buckets.len() < LEASE_BUCKETS {
@@ -98,7 +131,10 @@ pub async fn tile_versions(
         };
         let from = oldest.max(map.checkpoint_seq());
         for upload in store.upload_poses_after(map.id, from).await? {
-            for key in footprint_tiles(&upload.pose) {
+            for key in footprint_tiles(&upload.pose)
+                .into_iter()
+                .filter(|k| bounds.contains(*k))
+            {
                 let v = versions.entry(key).or_insert(0);
                 *v = (*v).max(upload.seq);
             }
@@ -106,7 +142,7 @@ pub async fn tile_versions(
     } else {
         for (key, cell) in map.resident() {
             let version = cell.version();
-            if version > 0 {
+            if version > 0 && bounds.contains(key) {
                 versions.insert(key, version);
             }
         }

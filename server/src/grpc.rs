@@ -441,7 +441,9 @@ impl MapService for MapServiceImpl {
             let name = request.into_inner().map;
             self.auth.authorize(&auth, Need::Read(&name)).await?;
             let map = self.map(&name).await?;
-            let versions = catalog::tile_versions(&self.store, &map, self.cluster).await?;
+            let versions =
+                catalog::tile_versions(&self.store, &map, self.cluster, catalog::TileBounds::ALL)
+                    .await?;
             Ok::<_, ServerError>(hrmap_proto::TileVersions(versions.into_iter().collect()))
         }
         .await;

@@ -55,6 +55,33 @@ impl Store {
             .collect()
     }
 
+    /// The keys and versions of a map's stored tiles with `min <= (tx, ty) <= max` on both
+    /// axes (without their planes).
+    pub async fn tile_versions(
+        &self,
+        map_id: i64,
+        min: TileKey,
+        max: TileKey,
+    ) -> Result<Vec<(TileKey, u64)>> {
+        let rows = sqlx::query(
+            "SELECT tx, ty, version FROM tiles WHERE map_id = $1 \
+             AND tx BETWEEN $2 AND $3 AND ty BETWEEN $4 AND $5",
+        )
+        .bind(map_id)
+        .bind(i64::from(min.tx))
+        .bind(i64::from(max.tx))
+        .bind(i64::from(min.ty))
+        .bind(i64::from(max.ty))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                let key = TileKey::new(tile_coord(row, 0, "tx")?, tile_coord(row, 1, "ty")?);
+                Ok((key, tile_version(row, 2)?))
+            })
+            .collect()
+    }
+
     /// The stored tiles among `keys`: `(key, version, zstd planes)` (absent ones are left out).
     pub async fn load_tiles_at(
         &self,

@@ -1,7 +1,7 @@
-//! Reads for the viewer and for map export: every stored tile's version (without its planes),
-//! the latest uploads' poses and the poses of the log after a sequence number.
+//! Reads for the viewer and for map export: the latest uploads' poses and the poses of the log
+//! after a sequence number (tile versions are in `tiles.rs`).
 
-use hrmap_core::{Pose2, TileKey};
+use hrmap_core::Pose2;
 use sqlx::Row;
 
 use super::Store;
@@ -21,26 +21,6 @@ pub struct UploadPose {
 }
 
 impl Store {
-    /// The keys and versions of a map's stored tiles.
-    pub async fn tile_versions(&self, map_id: i64) -> Result<Vec<(TileKey, u64)>> {
-        let rows = sqlx::query("SELECT tx, ty, version FROM tiles WHERE map_id = $1")
-            .bind(map_id)
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter()
-            .map(|row| {
-                let coord = |i: usize| {
-                    i32::try_from(row.try_get::<i64, _>(i)?)
-                        .map_err(|_| ServerError::Corrupt("tile coordinate out of range".into()))
-                };
-                let version = row.try_get::<i64, _>(2)?;
-                let version = u64::try_from(version)
-                    .map_err(|_| ServerError::Corrupt(format!("tile version {version}")))?;
-                Ok((TileKey::new(coord(0)?, coord(1)?), version))
-            })
-            .collect()
-    }
-
     /// The map's last `limit` uploads, newest first.
     pub async fn recent_uploads(&self, map_id: i64, limit: u32) -> Result<Vec<UploadPose>> {
         let rows = sqlx::query(

@@ -30,6 +30,7 @@ use hrmap_core::TileKey;
 use serde::{Deserialize, Serialize};
 
 use crate::auth::{AuthMode, Need};
+use crate::catalog::TileBounds;
 use crate::error::ServerError;
 use crate::http::{find_map, principal, HttpState};
 use crate::picture::{LevelPicture, ALL_CLASSES, MAX_LEVEL};
@@ -162,7 +163,8 @@ async fn live(
         } else {
             map.last_seq()
         };
-        let versions = crate::catalog::tile_versions(&s.store, &map, cluster).await?;
+        let versions =
+            crate::catalog::tile_versions(&s.store, &map, cluster, TileBounds::ALL).await?;
         let limit = q.uploads.unwrap_or(RECENT_UPLOADS).min(MAX_RECENT_UPLOADS);
         let uploads = s.store.recent_uploads(map.id, limit).await?;
         Ok::<_, ServerError>(Live {
@@ -236,6 +238,17 @@ fn parse_level_path(level: &str, x: &str, file: &str) -> Result<(u32, i32, i32),
     Ok((level, x, y))
 }
 
+/// The tiles level picture `(x, y)` at `level` covers (`parse_level_path` checked they are
+/// tile coordinates).
+fn level_bounds(level: u32, x: i32, y: i32) -> TileBounds {
+    let corner = |c: i32| (c << level, (((i64::from(c) + 1) << level) - 1) as i32);
+    let ((x0, x1), (y0, y1)) = (corner(x), corner(y));
+    TileBounds {
+        min: TileKey::new(x0, y0),
+        max: TileKey::new(x1, y1),
+    }
+}
+
 /// The tiles among `versions` under level picture `(x, y)` at `level`, with their offsets in it.
 fn tiles_under(
     versions: &BTreeMap<TileKey, u64>,
@@ -266,7 +279,10 @@ async fn level_picture(
         let (level, x, y) = parse_level_path(&level, &x, &file)?;
         let map = find_map(&s, &name).await?;
         let cluster = s.cluster.is_some();
-        let versions = crate::catalog::tile_versions(&s.store, &map, cluster).await?;
+        // Only the picture's own tiles are read (a page asks for dozens of pictures at once).
+        let versions =
+            crate::catalog::tile_versions(&s.store, &map, cluster, level_bounds(level, x, y))
+                .await?;
         let under = tiles_under(&versions, level, x, y);
         let params = map.policy.params;
         let mut picture = LevelPicture::new(level, params.initial);
@@ -354,5 +370,14 @@ mod tests {
         let under = tiles_under(&versions, 2, -1, 0);
         assert_eq!(under, vec![(TileKey::new(-4, 2), 0, 2)]);
         assert!(tiles_under(&versions, 0, 9, 9).is_empty());
+        // The bounds a picture reads are exactly the tiles it covers.
+        let b = level_bounds(2, -1, 0);
+        assert_eq!((b.min, b.max), (TileKey::new(-4, 0), TileKey::new(-1, 3)));
+        let b = level_bounds(8, 8_388_607, -8_388_608);
+        assert_eq!((b.min.tx, b.max.tx), (2_147_483_392, i32::MAX));
+        assert_eq!((b.min.ty, b.max.ty), (i32::MIN, -2_147_483_393));
+        for (key, _, _) in tiles_under(&versions, 2, 0, 0) {
+            assert!(level_bounds(2, 0, 0).contains(key));
+        }
     }
 }
