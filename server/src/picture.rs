@@ -16,16 +16,7 @@ pub fn tile_png(tile: &Tile) -> Vec<u8> {
             rgb[o + 2] = tile.get(1, il, jl);
         }
     }
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, side as u32, side as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        // Writing to a Vec cannot fail.
-        let mut writer = enc.write_header().expect("png header to memory");
-        writer.write_image_data(&rgb).expect("png data to memory");
-    }
-    out
+    encode_rgb(&rgb)
 }
 
 /// The deepest zoomed-out level the viewer serves: a level-8 picture covers 256 x 256 tiles
@@ -107,6 +98,7 @@ impl LevelPicture {
     }
 }
 
+/// A 256 x 256 RGB image (rows top first) as a PNG (fast deflate: png's default).
 fn encode_rgb(rgb: &[u8]) -> Vec<u8> {
     let side = TILE_PX as u32;
     let mut out = Vec::new();
