@@ -125,24 +125,20 @@ async fn add_checked(
             "an import holds at most {MAX_IMPORT_TILES} tiles"
         )));
     }
+    // Against the earlier messages and within this one.
+    let mut seen = std::collections::HashSet::new();
     for (key, _, _) in &new {
-        if tiles.contains_key(key) {
+        if tiles.contains_key(key) || !seen.insert(*key) {
             return Err(ServerError::InvalidArgument(format!(
                 "tile {key} appears twice in the import"
             )));
         }
     }
     let new = tokio::task::spawn_blocking(move || {
-        let mut seen = std::collections::HashSet::new();
         for (key, _, data) in &new {
-            if !seen.insert(*key) {
-                return Err(ServerError::InvalidArgument(format!(
-                    "tile {key} appears twice in the import"
-                )));
-            }
             check_tile(*key, data, &policy)?;
         }
-        Ok(new)
+        Ok::<_, ServerError>(new)
     })
     .await
     .map_err(|e| ServerError::Serve(format!("an import check failed: {e}")))??;
