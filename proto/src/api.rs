@@ -257,6 +257,24 @@ fn version_from_wire(
     Ok((key_from_wire(v.key.as_ref(), field)?, v.version))
 }
 
+/// A tile `(key, version, zstd planes)` as a message.
+fn tile_to_wire((key, version, data_zstd): (TileKey, u64, Bytes)) -> v1::Tile {
+    v1::Tile {
+        key: Some(key.into()),
+        version,
+        data_zstd,
+    }
+}
+
+/// A tile message as `(key, version, zstd planes)`; its key is field `tiles.key`.
+fn tile_from_wire(t: v1::Tile) -> Result<(TileKey, u64, Bytes), ConvertError> {
+    Ok((
+        key_from_wire(t.key.as_ref(), "tiles.key")?,
+        t.version,
+        t.data_zstd,
+    ))
+}
+
 impl From<TilesRequest> for v1::GetTilesRequest {
     fn from(r: TilesRequest) -> Self {
         let selector = match r.selector {
@@ -314,15 +332,7 @@ pub struct TilesReply {
 impl From<TilesReply> for v1::GetTilesResponse {
     fn from(r: TilesReply) -> Self {
         Self {
-            tiles: r
-                .tiles
-                .into_iter()
-                .map(|(key, version, data_zstd)| v1::Tile {
-                    key: Some(key.into()),
-                    version,
-                    data_zstd,
-                })
-                .collect(),
+            tiles: r.tiles.into_iter().map(tile_to_wire).collect(),
             versions: r.versions.into_iter().map(version_to_wire).collect(),
         }
     }
@@ -335,13 +345,7 @@ impl TryFrom<v1::GetTilesResponse> for TilesReply {
             tiles: r
                 .tiles
                 .into_iter()
-                .map(|t| {
-                    Ok((
-                        key_from_wire(t.key.as_ref(), "tiles.key")?,
-                        t.version,
-                        t.data_zstd,
-                    ))
-                })
+                .map(tile_from_wire)
                 .collect::<Result<_, ConvertError>>()?,
             versions: r
                 .versions
@@ -541,15 +545,7 @@ impl From<ImportChunk> for v1::ImportMapChunk {
     fn from(c: ImportChunk) -> Self {
         Self {
             map: c.map.map(Into::into),
-            tiles: c
-                .tiles
-                .into_iter()
-                .map(|(key, version, data_zstd)| v1::Tile {
-                    key: Some(key.into()),
-                    version,
-                    data_zstd,
-                })
-                .collect(),
+            tiles: c.tiles.into_iter().map(tile_to_wire).collect(),
         }
     }
 }
@@ -562,13 +558,7 @@ impl TryFrom<v1::ImportMapChunk> for ImportChunk {
             tiles: c
                 .tiles
                 .into_iter()
-                .map(|t| {
-                    Ok((
-                        key_from_wire(t.key.as_ref(), "tiles.key")?,
-                        t.version,
-                        t.data_zstd,
-                    ))
-                })
+                .map(tile_from_wire)
                 .collect::<Result<_, ConvertError>>()?,
         })
     }
