@@ -87,6 +87,15 @@ fn assert_exact(path: &std::path::Path, reference: &TileMap, what: &str) {
     }
 }
 
+/// The map's last sequence number, as `hrmap map get` prints it.
+fn last_seq(url: &str, map: &str) -> u64 {
+    let info = hrmap_ok(&["map", "get", "--server", url, "--name", map]);
+    info.split_whitespace()
+        .find_map(|f| f.strip_prefix("last_seq="))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{info}"))
+}
+
 fn export(url: &str, map: &str, out: &std::path::Path) {
     let said = hrmap_ok(&[
         "map",
@@ -147,12 +156,7 @@ fn round_trip(policy: Policy, target: &TestDb) {
     assert_eq!(file_tiles(&file), file_tiles(&again));
 
     // Uploads after the import apply on top of it, on every server, after a kill -9 too.
-    let info = hrmap_ok(&["map", "get", "--server", &other_url, "--name", "copy"]);
-    let last_seq: u64 = info
-        .split_whitespace()
-        .find_map(|f| f.strip_prefix("last_seq="))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{info}"));
+    let last_seq = last_seq(&other_url, "copy");
     upload(
         &other_url,
         "copy",
@@ -280,12 +284,7 @@ fn an_import_on_a_cluster_is_served_and_merged_by_every_node() {
     assert_exact(&via_a, &reference, "the import read through the other node");
 
     // Uploads through a, merged by whichever node holds each bucket, on top of the import.
-    let info = hrmap_ok(&["map", "get", "--server", &a.url(), "--name", "city"]);
-    let last_seq: u64 = info
-        .split_whitespace()
-        .find_map(|f| f.strip_prefix("last_seq="))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{info}"));
+    let last_seq = last_seq(&a.url(), "city");
     upload(
         &a.url(),
         "city",

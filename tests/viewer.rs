@@ -34,12 +34,9 @@ fn upload(
     poses: &[Pose2],
     rasters: &[LocalRaster],
 ) {
-    let sub = dir.join(format!(
-        "up-{}",
-        rasters.len() + poses.len() * 7 + poses[0].x_m as usize
-    ));
-    std::fs::create_dir_all(&sub).unwrap();
-    let (p, r) = write_inputs(&sub, poses, rasters);
+    // A folder of its own for each upload's input files.
+    let sub = tempfile::tempdir_in(dir).unwrap();
+    let (p, r) = write_inputs(sub.path(), poses, rasters);
     let out = hrmap_as(
         token,
         &[
