@@ -125,3 +125,72 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     );
     assert!(!nowhere.exists(), "a failed replay wrote its output");
 }
+
+/// The compact strategy on the forecasting scenario's six vehicles: the same map quality as
+/// every frame uploaded (oracle and noisy) for a small part of the bytes; bad options refused.
+#[test]
+fn compact_uploads_build_the_same_map_for_fewer_bytes() {
+    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("compact.db"), &[]);
+    let url = server.url();
+    let run = |map: &str, perception: &str, strategy: &[&str]| -> serde_json::Value {
+        let args = [
+            &[
+                "--perception",
+                perception,
+                "--vehicles",
+                "6",
+                "--ap-every",
+                "0",
+            ][..],
+            strategy,
+        ]
+        .concat();
+        replay_ok(&url, map, &dir.path().join(map), "av2", &scenario, &args)
+    };
+    for perception in ["oracle", "noisy"] {
+        let every = run(&format!("e{perception}"), perception, &[]);
+        let compact = run(
+            &format!("c{perception}"),
+            perception,
+            &["--upload-strategy", "compact"],
+        );
+        assert_eq!(every["upload_strategy"], "every-frame");
+        assert_eq!(compact["upload_strategy"], "compact");
+        let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+        let (m_every, m_compact) = (f(&every, "miou"), f(&compact, "miou"));
+        assert!(
+            (m_every - m_compact).abs() <= 0.01 && m_every > 0.5,
+            "{perception}: every frame {m_every}, compact {m_compact}"
+        );
+        // One upload per vehicle (each drives less than the 200 m between uploads).
+        assert_eq!(f(&compact, "uploads"), 6.0, "{compact}");
+        assert_eq!(f(&every, "km_driven"), f(&compact, "km_driven"));
+        let (b_every, b_compact) = (f(&every, "upload_bytes"), f(&compact, "upload_bytes"));
+        assert!(
+            b_compact > 0.0 && b_compact * 2.5 < b_every,
+            "{perception}: every frame {b_every} B, compact {b_compact} B"
+        );
+    }
+    let nowhere = dir.path().join("nowhere");
+    for (args, expect) in [
+        (
+            &["--upload-strategy", "sometimes"][..],
+            "every-frame or compact",
+        ),
+        (
+            &["--upload-strategy", "compact", "--compact-every-m", "0"][..],
+            "every_m",
+        ),
+        (&["--compact-keep-agreeing"][..], "goes with"),
+    ] {
+        let r = replay(&url, "x", &nowhere, "av2", &scenario, args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && stderr.contains(expect),
+            "{args:?}: {stderr}"
+        );
+    }
+    assert!(!nowhere.exists());
+}

@@ -45,6 +45,7 @@ impl Upload<'_> {
             pose: self.pose,
             raster,
             zstd,
+            compact: false,
         }
     }
 }

@@ -11,6 +11,7 @@ use hrmap_core::{
 };
 
 use crate::cache::{CacheConfig, TileCache};
+use crate::compact::{Compactor, UploadStrategy};
 use crate::connection::MapConnection;
 use crate::error::{ClientError, Result};
 use crate::perception::Perception;
@@ -38,11 +39,13 @@ pub struct DriveConfig {
     pub cache: CacheConfig,
     /// Upload queue size and retries.
     pub uploads: UploadQueueConfig,
+    /// One upload per frame, or fused compact uploads.
+    pub strategy: UploadStrategy,
 }
 
 impl DriveConfig {
     /// Defaults for `map` and `vehicle_id`: 0.45 m half width, 50 ms refresh deadline,
-    /// K = 5,000, compressed uploads, the default cache and queue.
+    /// K = 5,000, compressed uploads, the default cache and queue, one upload per frame.
     pub fn new(map: impl Into<String>, vehicle_id: impl Into<String>) -> Self {
         Self {
             map: map.into(),
@@ -54,6 +57,7 @@ impl DriveConfig {
             compress: true,
             cache: CacheConfig::default(),
             uploads: UploadQueueConfig::default(),
+            strategy: UploadStrategy::EveryFrame,
         }
     }
 }
@@ -101,7 +105,8 @@ pub enum Freshness {
 pub struct FrameReport {
     /// Frame number in this run, from 0.
     pub frame: u64,
-    /// The id its upload carries.
+    /// The id its upload carries (under the compact strategy, the last compact upload queued
+    /// in this frame, or empty when the frame was only fused).
     pub upload_id: String,
     /// Elements rasterized.
     pub elements: usize,
@@ -130,6 +135,10 @@ pub struct Vehicle<P: Perception> {
     config: DriveConfig,
     id_prefix: String,
     frame: u64,
+    /// The compact strategy's fused frames (None: every frame is uploaded).
+    compactor: Option<Compactor>,
+    /// Compact uploads queued so far.
+    compact_sent: u64,
 }
 
 impl<P: Perception> Vehicle<P> {
@@ -160,6 +169,10 @@ impl<P: Perception> Vehicle<P> {
                 .map_or(0, |d| d.as_nanos());
             format!("{}-{ns}", config.vehicle_id)
         });
+        let compactor = match config.strategy {
+            UploadStrategy::EveryFrame => None,
+            UploadStrategy::Compact(c) => Some(Compactor::new(policy, c)?),
+        };
         Ok(Self {
             conn,
             cache,
@@ -172,6 +185,8 @@ impl<P: Perception> Vehicle<P> {
             config,
             id_prefix,
             frame: 0,
+            compactor,
+            compact_sent: 0,
         })
     }
 
@@ -226,17 +241,29 @@ impl<P: Perception> Vehicle<P> {
         timings.rasterize = t.elapsed();
 
         let t = Instant::now();
-        let upload_id = format!("{}-{}", self.id_prefix, self.frame);
-        let encoded = EncodedUpload::encode(
-            &self.config.map,
-            &self.config.vehicle_id,
-            &upload_id,
-            timestamp_ns,
-            pose,
-            &self.raster,
-            self.config.compress,
-        );
-        let enqueued = self.uploads.enqueue(encoded)?;
+        let (upload_id, enqueued) = match self.compactor.as_mut() {
+            None => {
+                let upload_id = format!("{}-{}", self.id_prefix, self.frame);
+                let encoded = EncodedUpload::encode(
+                    &self.config.map,
+                    &self.config.vehicle_id,
+                    &upload_id,
+                    timestamp_ns,
+                    pose,
+                    &self.raster,
+                    self.config.compress,
+                );
+                (upload_id, self.uploads.enqueue(encoded)?)
+            }
+            Some(c) => {
+                c.add_frame(&pose, &self.raster.pixel_masks(), timestamp_ns);
+                if c.due() {
+                    self.flush_compact()?
+                } else {
+                    (String::new(), Enqueued::Fused)
+                }
+            }
+        };
         timings.upload = t.elapsed();
 
         let report = FrameReport {
@@ -277,8 +304,43 @@ impl<P: Perception> Vehicle<P> {
         &mut self.perception
     }
 
-    /// Flushes the upload queue (retrying until `timeout`) and returns its final counters.
-    pub async fn shutdown(self, timeout: Duration) -> UploadStats {
+    /// Under the compact strategy, queues what was fused since the last compact upload (as
+    /// one or more uploads; none when nothing would change); returns the last id queued and
+    /// what the queue did with it, or `(String::new(), Enqueued::Fused)` when nothing was
+    /// queued. Does nothing under the every-frame strategy.
+    pub fn flush_compact(&mut self) -> Result<(String, Enqueued)> {
+        let Some(c) = self.compactor.as_mut() else {
+            return Ok((String::new(), Enqueued::Fused));
+        };
+        let level = match self.config.strategy {
+            UploadStrategy::Compact(cfg) => cfg.zstd_level,
+            UploadStrategy::EveryFrame => unreachable!("a compactor exists only when compact"),
+        };
+        let pending = c.take(&self.cache.view(&self.config.map)?);
+        let mut last = (String::new(), Enqueued::Fused);
+        for p in pending {
+            let upload_id = format!("{}-c{}", self.id_prefix, self.compact_sent);
+            self.compact_sent += 1;
+            let encoded = EncodedUpload::encode_compact(
+                &self.config.map,
+                &self.config.vehicle_id,
+                &upload_id,
+                p.timestamp_ns,
+                p.pose,
+                &p.update,
+                level,
+            );
+            last = (upload_id, self.uploads.enqueue(encoded)?);
+        }
+        Ok(last)
+    }
+
+    /// Queues what the compact strategy has fused ([`Self::flush_compact`]), then flushes the
+    /// upload queue (retrying until `timeout`) and returns its final counters.
+    pub async fn shutdown(mut self, timeout: Duration) -> UploadStats {
+        if let Err(e) = self.flush_compact() {
+            tracing::warn!(error = %e, "the last compact upload could not be queued");
+        }
         self.uploads.shutdown(timeout).await
     }
 }

@@ -57,6 +57,32 @@ impl EncodedUpload {
                 pose,
                 raster: payload.into(),
                 zstd: compress,
+                compact: false,
+            },
+        }
+    }
+
+    /// Encodes a compact update (zstd at `level`) with the pose and time of the last frame
+    /// it fuses.
+    pub fn encode_compact(
+        map: &str,
+        vehicle_id: &str,
+        upload_id: &str,
+        timestamp_ns: i64,
+        pose: Pose2,
+        update: &hrmap_core::CompactUpdate,
+        level: i32,
+    ) -> Self {
+        Self {
+            request: UploadRequest {
+                map: map.to_owned(),
+                vehicle_id: vehicle_id.to_owned(),
+                upload_id: upload_id.to_owned(),
+                timestamp_ns,
+                pose,
+                raster: update.encode(level).into(),
+                zstd: true,
+                compact: true,
             },
         }
     }
@@ -110,6 +136,8 @@ pub enum Enqueued {
     Accepted,
     /// Queued; the queue was full, so the oldest queued upload (this id) was dropped.
     DroppedOldest(String),
+    /// Nothing queued: the frame was fused into the next compact upload.
+    Fused,
 }
 
 /// Counters of a queue.

@@ -60,6 +60,30 @@ pub fn decompress_exact(
     Ok(out)
 }
 
+/// Decompresses `data` to at most `limit` bytes (never allocating more): larger output is
+/// rejected.
+pub fn decompress_bounded(
+    data: &[u8],
+    limit: usize,
+    what: &'static str,
+) -> Result<Vec<u8>, CoreError> {
+    DECOMPRESSOR
+        .with(|cell| {
+            let mut cell = cell.borrow_mut();
+            if cell.is_none() {
+                *cell = Some(zstd::bulk::Decompressor::new()?);
+            }
+            cell.as_mut()
+                .expect("decompressor just set")
+                .decompress(data, limit)
+        })
+        .map_err(|e| CoreError::Zstd {
+            what,
+            limit,
+            reason: e.to_string(),
+        })
+}
+
 /// The bit-packed raster carried by an upload, decompressed (bounded) when `zstd` is set.
 pub fn decode_raster_payload(payload: &[u8], zstd: bool) -> Result<Vec<u8>, CoreError> {
     if zstd {

@@ -78,6 +78,9 @@ pub enum CoreError {
     /// A rasterizer half width that is not a positive distance of at most 15 m.
     #[error("half width must be a finite distance in (0, 15] m, got {0}")]
     InvalidHalfWidth(f64),
+    /// A compact update that does not parse or breaks its contract.
+    #[error("invalid compact update: {0}")]
+    InvalidCompact(String),
     /// A query-prior capacity of 0 or above the 5,000 cells of the 0.6 m grid.
     #[error("query prior capacity must be in 1..=5000, got {0}")]
     InvalidCapacity(usize),

@@ -63,6 +63,21 @@ impl FusedOp {
         (i32::from(v) + i32::from(self.add)).clamp(i32::from(self.lo), i32::from(self.hi)) as u8
     }
 
+    /// The one representation of this operation's function on `[v_min, v_max]`: `lo` and `hi`
+    /// become its values at `v_min` and `v_max`, and `add` is 0 when it is constant there. Two
+    /// operations that agree on every value of the range have the same canonical form.
+    pub fn canonical(self, v_min: u8, v_max: u8) -> Self {
+        let (lo, hi) = (self.apply(v_min), self.apply(v_max));
+        let add = if lo == hi {
+            0
+        } else {
+            // Not constant, so v_min + add < hi and v_max + add > lo: the shift is exact in
+            // between (lo = max(v_min + add, self.lo) etc.).
+            self.add.clamp(-255, 255)
+        };
+        Self { add, lo, hi }
+    }
+
     /// `self`, then `next`: one operation with the result of applying both in that order.
     pub fn then(self, next: Self) -> Self {
         // clamp(clamp(v + a1, l1, h1) + a2, l2, h2) = clamp(v + a1 + a2, clamp(l1 + a2, l2, h2),

@@ -19,6 +19,7 @@
 
 mod clip;
 mod codec;
+mod compact;
 mod element;
 mod error;
 mod eval;
@@ -40,9 +41,14 @@ mod retrieve;
 mod simd;
 mod tile;
 mod tilemap;
+mod update;
 
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
-pub use codec::{compress, decode_raster_payload, decompress_exact};
+pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
+pub use compact::{
+    identity_op, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT, MAX_COMPACT_BODY,
+    MAX_COMPACT_TILES, MAX_PALETTE,
+};
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
 pub use eval::{
@@ -67,6 +73,7 @@ pub use region_raster::rasterize_region;
 pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
 pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
 pub use tilemap::TileMap;
+pub use update::Update;
 
 /// Result type of this crate.
 pub type Result<T, E = CoreError> = std::result::Result<T, E>;

@@ -51,6 +51,28 @@ impl TileMap {
         changed
     }
 
+    /// Applies a compact update (sequence number `seq`); returns the tiles it lists.
+    pub fn apply_compact(&mut self, update: &crate::CompactUpdate, seq: u64) -> Vec<TileKey> {
+        let initial = self.policy.params.initial;
+        let keys = update.keys();
+        for &key in &keys {
+            let entry = self
+                .tiles
+                .entry(key)
+                .or_insert_with(|| (Tile::filled(initial), 0));
+            update.apply_to_tile(&mut entry.0, key);
+            entry.1 = seq;
+        }
+        keys
+    }
+
+    /// A copy of a tile, or a tile at the initial value when absent.
+    pub fn tile_or_initial(&self, key: TileKey) -> Tile {
+        self.tiles
+            .get(&key)
+            .map_or_else(|| Tile::filled(self.policy.params.initial), |t| t.0.clone())
+    }
+
     /// Inserts or replaces a tile.
     pub fn insert(&mut self, key: TileKey, tile: Tile, version: u64) {
         self.tiles.insert(key, (tile, version));

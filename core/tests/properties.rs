@@ -176,6 +176,27 @@ proptest! {
     }
 }
 
+proptest! {
+    /// The canonical form of an operation is the same function on its range, and two
+    /// operations that agree there have the same canonical form.
+    #[test]
+    fn canonical_operations_are_the_same_function(
+        a in (-256i16..=256, any::<u8>(), any::<u8>()),
+        b in (-256i16..=256, any::<u8>(), any::<u8>()),
+        v_min in 0u8..=128, v_max in 128u8..=255,
+    ) {
+        let op = |(add, x, y): (i16, u8, u8)| FusedOp::new(add, x.min(y), x.max(y)).unwrap();
+        let (a, b) = (op(a), op(b));
+        let (ca, cb) = (a.canonical(v_min, v_max), b.canonical(v_min, v_max));
+        prop_assert!(FusedOp::new(ca.add, ca.lo, ca.hi).is_some());
+        let same = (v_min..=v_max).all(|v| a.apply(v) == b.apply(v));
+        for v in v_min..=v_max {
+            prop_assert_eq!(ca.apply(v), a.apply(v), "v {}", v);
+        }
+        prop_assert_eq!(same, ca == cb);
+    }
+}
+
 /// An upload centred on the origin straddles tiles (-1,-1), (0,-1), (-1,0), (0,0); every pixel of
 /// all four is updated iff its centre lies in the window.
 #[test]

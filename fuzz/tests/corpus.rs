@@ -63,6 +63,7 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
                     pose,
                     raster: zstd.clone().into(),
                     zstd: true,
+                    compact: false,
                 })
                 .encode_to_vec(),
             ),

@@ -153,6 +153,9 @@ pub struct UploadRequest {
     pub raster: Bytes,
     /// Whether `raster` is zstd-compressed.
     pub zstd: bool,
+    /// Whether `raster` is a compact update (DESIGN.md "Compact uploads") instead of a local
+    /// raster.
+    pub compact: bool,
 }
 
 impl UploadRequest {
@@ -173,6 +176,7 @@ impl From<UploadRequest> for v1::UploadRequest {
             pose: Some(u.pose.into()),
             raster: u.raster,
             zstd: u.zstd,
+            compact: u.compact,
         }
     }
 }
@@ -188,6 +192,7 @@ impl TryFrom<v1::UploadRequest> for UploadRequest {
             upload_id: u.upload_id,
             raster: u.raster,
             zstd: u.zstd,
+            compact: u.compact,
         })
     }
 }
@@ -461,6 +466,7 @@ mod tests {
             pose: pose(),
             raster: Bytes::from_static(&[1, 2, 3]),
             zstd: true,
+            compact: true,
         };
         let wire = v1::UploadRequest::from(up.clone());
         assert_eq!(UploadRequest::try_from(wire).unwrap(), up);

@@ -88,6 +88,7 @@ fn main() {
                         pose,
                         raster: payloads[(n as usize + v) % payloads.len()].clone(),
                         zstd: true,
+                        compact: false,
                     };
                     let t = Instant::now();
                     conn.send_upload(up).await.expect("upload");

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use hrmap_core::{
-    covering_tiles, decode_raster_payload, read_region, region_tiles, PixelMasks, TileKey,
+    covering_tiles, decode_raster_payload, read_region, region_tiles, PixelMasks, TileKey, Update,
 };
 use hrmap_proto::v1::map_service_server::MapService;
 use hrmap_proto::{
@@ -194,8 +194,19 @@ impl MapServiceImpl {
             }
             return Err(e);
         }
-        let bits = decode_raster_payload(&req.raster, req.zstd)?;
-        let masks = PixelMasks::from_packed(&bits)?;
+        let (update, content_sha256, buckets) = if req.compact {
+            let update = decode_compact(&req.raster, req.zstd, &map.policy)?;
+            let buckets = crate::cluster::partition::tiles_mask(map.id, update.keys());
+            (None, raster_sha256(&update.to_body()), buckets)
+        } else {
+            let bits = decode_raster_payload(&req.raster, req.zstd)?;
+            let update = Update::Window {
+                pose: req.pose,
+                masks: PixelMasks::from_packed(&bits)?,
+            };
+            let buckets = crate::cluster::partition::upload_mask(map.id, &req.pose);
+            (Some(update), raster_sha256(&bits), buckets)
+        };
         let row = NewUpload {
             map_id: map.id,
             upload_id: scoped_upload_id(principal.as_ref(), &req.upload_id),
@@ -204,11 +215,12 @@ impl MapServiceImpl {
             pose: req.pose,
             raster: req.raster,
             raster_zstd: req.zstd,
-            raster_sha256: raster_sha256(&bits),
-            buckets: crate::cluster::partition::upload_mask(map.id, &req.pose),
+            raster_sha256: content_sha256,
+            buckets,
+            compact: req.compact,
         };
         let upload_id = row.upload_id.clone();
-        match self.ingest.submit(map.clone(), row, masks).await? {
+        match self.ingest.submit(map.clone(), row, update).await? {
             Committed::New(seq) => Ok(UploadAck {
                 seq,
                 duplicate: false,
@@ -224,6 +236,23 @@ impl MapServiceImpl {
             }),
         }
     }
+}
+
+/// A compact upload's payload decoded and checked against the map's policy (DESIGN.md
+/// "Compact uploads").
+fn decode_compact(
+    payload: &[u8],
+    zstd: bool,
+    policy: &hrmap_core::Policy,
+) -> Result<hrmap_core::CompactUpdate> {
+    if !zstd {
+        return Err(ServerError::InvalidArgument(
+            "raster: a compact update is always zstd-compressed; set zstd".into(),
+        ));
+    }
+    let update = hrmap_core::CompactUpdate::decode(payload)?;
+    update.check_policy(policy)?;
+    Ok(update)
 }
 
 /// The tiles a GetTiles request names.

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_core::PixelMasks;
+use hrmap_core::Update;
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
@@ -31,7 +31,9 @@ use crate::store::{Committed, NewUpload, Store};
 struct Job {
     map: Arc<MapState>,
     row: NewUpload,
-    masks: PixelMasks,
+    /// The decoded content of a window upload; a compact one is decoded again from `row` when
+    /// it merges, so that queued uploads hold only their compressed payload.
+    update: Option<Update>,
     reply: oneshot::Sender<Result<Committed>>,
     received: Instant,
     /// Already answered (a commit of unknown outcome, resolved as stored): merged, not
@@ -133,18 +135,20 @@ impl Ingest {
         (Self { tx }, handle)
     }
 
-    /// Commits and merges one upload; returns once it is durable and applied.
+    /// Commits and merges one upload (its decoded content `update` given for a window, None
+    /// for a compact update, decoded from `row` when it merges); returns once it is durable
+    /// and applied.
     pub async fn submit(
         &self,
         map: Arc<MapState>,
         row: NewUpload,
-        masks: PixelMasks,
+        update: Option<Update>,
     ) -> Result<Committed> {
         let (reply, rx) = oneshot::channel();
         let job = Job {
             map,
             row,
-            masks,
+            update,
             reply,
             received: Instant::now(),
             answered: false,
@@ -427,12 +431,27 @@ async fn merge_loop(
         for (job, c) in batch.into_iter().zip(&committed) {
             replies.push((job.reply, job.received, job.answered));
             if let Committed::New(seq) = *c {
-                items.push(MergeItem {
-                    map: job.map,
-                    pose: job.row.pose,
-                    masks: job.masks,
-                    seq,
-                });
+                let update = match job.update {
+                    Some(u) => Ok(u),
+                    None => Update::decode(
+                        job.row.pose,
+                        &job.row.raster,
+                        job.row.raster_zstd,
+                        job.row.compact,
+                    ),
+                };
+                match update {
+                    Ok(update) => items.push(MergeItem {
+                        map: job.map,
+                        update,
+                        seq,
+                    }),
+                    // Checked when it was received: only a restart (replay) can tell more.
+                    Err(e) => {
+                        fatal.raise(format!("upload {seq} no longer decodes: {e}"));
+                        return;
+                    }
+                }
             }
         }
         // Tiles only in the store: under a tile bound, and an imported map's until used.

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use hrmap_core::{footprint_tiles, merge_into_tile, MergeLut, PixelMasks, Pose2, Tile, TileKey};
+use hrmap_core::{MergeLut, Tile, TileKey, Update};
 
 use crate::state::{MapState, TileData};
 
@@ -13,10 +13,8 @@ use crate::state::{MapState, TileData};
 pub struct MergeItem {
     /// Its map.
     pub map: Arc<MapState>,
-    /// Its pose.
-    pub pose: Pose2,
-    /// Its decoded raster.
-    pub masks: PixelMasks,
+    /// Its decoded content.
+    pub update: Update,
     /// Its commit sequence number.
     pub seq: u64,
 }
@@ -43,7 +41,7 @@ pub fn merge_batch_where(
     let items: &[MergeItem] = items;
     let mut groups: HashMap<(i64, TileKey), Vec<usize>> = HashMap::new();
     for (n, item) in items.iter().enumerate() {
-        for key in footprint_tiles(&item.pose) {
+        for key in item.update.tiles() {
             if keep(item.map.id, key) {
                 groups.entry((item.map.id, key)).or_default().push(n);
             }
@@ -89,7 +87,7 @@ fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
         &map.lut,
         members.iter().map(|&n| {
             let item = &items[n];
-            (item.seq, &item.pose, &item.masks)
+            (item.seq, &item.update)
         }),
     );
     let (untouched, changed) = (data.version == 0, data.version != before);
@@ -103,16 +101,16 @@ fn merge_tile(items: &[MergeItem], key: TileKey, members: &[usize]) {
 
 /// The replay rule, for every path that applies uploads to a tile (the merger, and a cluster
 /// read applying the log's suffix): uploads in commit order, each skipped when the tile's
-/// version is already at or past its seq; one that changes the tile makes its seq the version.
+/// version is already at or past its seq; one that touches the tile makes its seq the version.
 pub fn apply_in_order<'a>(
     tile: &mut Tile,
     version: &mut u64,
     key: TileKey,
     lut: &MergeLut,
-    uploads: impl IntoIterator<Item = (u64, &'a Pose2, &'a PixelMasks)>,
+    uploads: impl IntoIterator<Item = (u64, &'a Update)>,
 ) {
-    for (seq, pose, masks) in uploads {
-        if seq > *version && merge_into_tile(tile, key, pose, masks, lut) > 0 {
+    for (seq, update) in uploads {
+        if seq > *version && update.apply_to_tile(tile, key, lut) {
             *version = seq;
         }
     }

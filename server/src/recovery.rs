@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 
-use hrmap_core::{decode_raster_payload, PixelMasks, Tile};
+use hrmap_core::Tile;
 
 use crate::error::{Result, ServerError};
 use crate::merge::{merge_batch, MergeItem};
@@ -50,12 +50,9 @@ pub async fn load_map(
         let mut items = chunk
             .iter()
             .map(|u| {
-                let bits = decode_raster_payload(&u.raster, u.raster_zstd)
-                    .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", u.seq)))?;
                 Ok(MergeItem {
                     map: map.clone(),
-                    pose: u.pose,
-                    masks: PixelMasks::from_packed(&bits)?,
+                    update: u.update()?,
                     seq: u.seq,
                 })
             })

@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use hrmap_core::{footprint_tiles, Tile, TileKey, TILE_BYTES};
+use hrmap_core::{Tile, TileKey, TILE_BYTES};
 use hrmap_proto::Bytes;
 
 use crate::checkpoint::{encode_cells, write_encoded};
@@ -70,7 +70,7 @@ pub async fn load_for_merge(store: &Store, items: &[MergeItem]) -> Result<()> {
         let (_, keys) = by_map
             .entry(item.map.id)
             .or_insert_with(|| (item.map.clone(), Vec::new()));
-        keys.extend(footprint_tiles(&item.pose));
+        keys.extend(item.update.tiles());
     }
     for (map, mut keys) in by_map.into_values() {
         keys.sort_unstable_by_key(|k| (k.tx, k.ty));

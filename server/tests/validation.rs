@@ -275,6 +275,7 @@ fn new_upload(map_id: i64, id: &str, x_m: f64, raster: &LocalRaster) -> NewUploa
         raster_sha256: raster_sha256(&packed),
         raster: packed.into(),
         raster_zstd: false,
+        compact: false,
         buckets: hrmap_server::cluster::partition::upload_mask(
             map_id,
             &Pose2::new(x_m, 0.0, 0.0).unwrap(),

@@ -110,6 +110,7 @@ impl Shared {
             pose: route.poses[at],
             raster: route.payloads[at].clone(),
             zstd: true,
+            compact: false,
         }
     }
 

@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use super::noisy::NoiseOptions;
 use hrmap_client::onnx::OnnxOptions;
+use hrmap_client::UploadStrategy;
 
 /// The Chamfer thresholds of the replay's AP, metres.
 pub const AP_THRESHOLDS_M: [f64; 3] = [0.5, 1.0, 1.5];
@@ -39,11 +40,13 @@ pub struct ReplayOptions {
     pub tour: bool,
     /// Vehicle `v` starts `v` times this later (0: all at once).
     pub start_interval: Duration,
+    /// How the vehicles upload.
+    pub strategy: UploadStrategy,
 }
 
 impl ReplayOptions {
     /// Defaults: 1 vehicle, 1 traversal, 10 Hz, the oracle, AP on every 5th frame, 20
-    /// checkpoints, no progress bar.
+    /// checkpoints, no progress bar, one upload per frame.
     pub fn new(server: impl Into<String>, map: impl Into<String>) -> Self {
         Self {
             server: server.into(),
@@ -59,6 +62,7 @@ impl ReplayOptions {
             progress: false,
             tour: false,
             start_interval: Duration::ZERO,
+            strategy: UploadStrategy::EveryFrame,
         }
     }
 }

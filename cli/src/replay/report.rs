@@ -71,6 +71,8 @@ pub struct ReplayReport {
     pub wall_s: f64,
     /// Uploads per second of wall time.
     pub uploads_per_s: f64,
+    /// `every-frame` or `compact`.
+    pub upload_strategy: String,
     /// Request bytes of every acknowledged upload, all vehicles.
     pub upload_bytes: u64,
     /// Kilometres driven, all vehicles.

@@ -237,6 +237,11 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         covered_pixels: m.covered_pixels,
         wall_s,
         uploads_per_s: uploads as f64 / wall_s.max(1e-9),
+        upload_strategy: match options.strategy {
+            hrmap_client::UploadStrategy::EveryFrame => "every-frame",
+            hrmap_client::UploadStrategy::Compact(_) => "compact",
+        }
+        .to_owned(),
         upload_bytes,
         km_driven,
         kb_per_km: VehicleBytes::kb_per_km(upload_bytes, km_driven),

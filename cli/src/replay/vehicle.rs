@@ -102,6 +102,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
     config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
     config.refresh_timeout = Duration::from_secs(5);
+    config.strategy = options.strategy;
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
     let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed);
     let mut out = VehicleRun {

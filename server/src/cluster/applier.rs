@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_core::{decode_raster_payload, PixelMasks, TileKey};
+use hrmap_core::TileKey;
 use hrmap_proto::Bytes;
 use tokio::sync::watch;
 
@@ -440,12 +440,9 @@ impl Applier {
             pending
                 .into_iter()
                 .map(|(map, row)| {
-                    let bits = decode_raster_payload(&row.raster, row.raster_zstd)
-                        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", row.seq)))?;
                     Ok(MergeItem {
                         map,
-                        pose: row.pose,
-                        masks: PixelMasks::from_packed(&bits)?,
+                        update: row.update()?,
                         seq: row.seq,
                     })
                 })

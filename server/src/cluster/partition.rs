@@ -28,8 +28,12 @@ pub fn bucket_of(map_id: i64, key: TileKey) -> u32 {
 
 /// The mask (bit b = bucket b) of the buckets an upload at `pose` of map `map_id` touches.
 pub fn upload_mask(map_id: i64, pose: &Pose2) -> u64 {
-    footprint_tiles(pose)
-        .into_iter()
+    tiles_mask(map_id, footprint_tiles(pose))
+}
+
+/// The mask of the buckets tiles `keys` of map `map_id` fall in (a compact upload's).
+pub fn tiles_mask(map_id: i64, keys: impl IntoIterator<Item = TileKey>) -> u64 {
+    keys.into_iter()
         .fold(0, |m, key| m | 1 << bucket_of(map_id, key))
 }
 

@@ -7,7 +7,7 @@
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
-use hrmap_core::{decode_raster_payload, footprint_tiles, PixelMasks, Tile, TileKey};
+use hrmap_core::{footprint_tiles, Tile, TileKey, Update};
 use hrmap_proto::Bytes;
 
 use super::partition::{bucket_of, mask_of};
@@ -69,21 +69,29 @@ fn apply_suffix(
     let wanted: HashSet<TileKey> = keys.iter().copied().collect();
     // The suffix rows touching each wanted tile, in sequence order.
     let mut touching: HashMap<TileKey, Vec<usize>> = HashMap::new();
-    let mut decoded: Vec<Option<PixelMasks>> = Vec::with_capacity(rows.len());
+    let mut decoded: Vec<Option<Update>> = Vec::with_capacity(rows.len());
     for (n, row) in rows.iter().enumerate() {
         let mut used = false;
-        for key in footprint_tiles(&row.pose) {
+        // A window's tiles follow from its pose; a compact update's are in its payload.
+        let update = if row.compact {
+            Some(row.update()?)
+        } else {
+            None
+        };
+        let keys = match &update {
+            Some(u) => u.tiles(),
+            None => footprint_tiles(&row.pose),
+        };
+        for key in keys {
             if wanted.contains(&key) && row.seq > floors.get(&key).copied().unwrap_or(0) {
                 touching.entry(key).or_default().push(n);
                 used = true;
             }
         }
-        decoded.push(if used {
-            let bits = decode_raster_payload(&row.raster, row.raster_zstd)
-                .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", row.seq)))?;
-            Some(PixelMasks::from_packed(&bits)?)
-        } else {
-            None
+        decoded.push(match (used, update) {
+            (false, _) => None,
+            (true, Some(u)) => Some(u),
+            (true, None) => Some(row.update()?),
         });
     }
     let mut planes = ReadPlanes {
@@ -114,8 +122,8 @@ fn apply_suffix(
             *key,
             &map.lut,
             members.iter().map(|&n| {
-                let masks = decoded[n].as_ref().expect("decoded when it touches a tile");
-                (rows[n].seq, &rows[n].pose, masks)
+                let update = decoded[n].as_ref().expect("decoded when it touches a tile");
+                (rows[n].seq, update)
             }),
         );
         if version > 0 {

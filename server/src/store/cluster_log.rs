@@ -27,6 +27,16 @@ pub struct LogRow {
     pub raster: Vec<u8>,
     /// Whether `raster` is zstd-compressed.
     pub raster_zstd: bool,
+    /// Whether `raster` is a compact update.
+    pub compact: bool,
+}
+
+impl LogRow {
+    /// The row's update, decoded.
+    pub fn update(&self) -> Result<hrmap_core::Update> {
+        hrmap_core::Update::decode(self.pose, &self.raster, self.raster_zstd, self.compact)
+            .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
+    }
 }
 
 /// One bucket as the lease table has it.
@@ -63,6 +73,7 @@ fn log_row(row: &sqlx::any::AnyRow) -> Result<LogRow> {
         pose,
         raster: row.try_get(5)?,
         raster_zstd: get_flag(row, 6)?,
+        compact: get_flag(row, 7)?,
     })
 }
 
@@ -82,7 +93,7 @@ impl Store {
         limit: usize,
     ) -> Result<Vec<LogRow>> {
         let rows = sqlx::query(
-            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
+            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
              WHERE seq > $1 AND seq <= $2 AND (buckets IS NULL OR (buckets & $3) <> 0) \
              ORDER BY seq LIMIT $4",
         )
@@ -105,7 +116,7 @@ impl Store {
         mask: u64,
     ) -> Result<Vec<LogRow>> {
         let rows = sqlx::query(
-            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
+            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
              WHERE map_id = $1 AND seq > $2 AND seq <= $3 \
              AND (buckets IS NULL OR (buckets & $4) <> 0) ORDER BY seq",
         )

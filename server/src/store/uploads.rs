@@ -13,17 +13,17 @@ use super::backend::get_flag;
 use super::{Store, WriteTx, Writer};
 use crate::error::{Result, ServerError};
 
-/// Rows per multi-row INSERT (11 parameters each, far below SQLite's and PostgreSQL's limits).
+/// Rows per multi-row INSERT (12 parameters each, far below SQLite's and PostgreSQL's limits).
 pub const INSERT_CHUNK: usize = 256;
 
 /// Columns of a multi-row upload INSERT.
-const INSERT_COLUMNS: usize = 11;
+const INSERT_COLUMNS: usize = 12;
 
 /// `INSERT INTO uploads ... VALUES ($1, ..., $10), ($11, ...) ... RETURNING ...` for `rows` rows.
 fn insert_sql(rows: usize) -> String {
     let mut sql = String::from(
         "INSERT INTO uploads (map_id, upload_id, vehicle_id, timestamp_ns, x_m, y_m, yaw_rad, \
-         raster, raster_zstd, raster_sha256, buckets) VALUES ",
+         raster, raster_zstd, raster_sha256, buckets, compact) VALUES ",
     );
     for r in 0..rows {
         if r > 0 {
@@ -70,15 +70,19 @@ pub struct NewUpload {
     pub raster: Bytes,
     /// Whether `raster` is zstd-compressed.
     pub raster_zstd: bool,
-    /// [`raster_sha256`] of the decoded raster.
+    /// [`raster_sha256`] of the decoded raster (of a compact update's body).
     pub raster_sha256: [u8; 32],
+    /// Whether `raster` is a compact update.
+    pub compact: bool,
     /// The lease buckets its tiles fall in (bit b = bucket b; `cluster::partition`).
     pub buckets: u64,
 }
 
 impl NewUpload {
     fn same_content(&self, other: &NewUpload) -> bool {
-        same_pose(&self.pose, &other.pose) && self.raster_sha256 == other.raster_sha256
+        same_pose(&self.pose, &other.pose)
+            && self.raster_sha256 == other.raster_sha256
+            && self.compact == other.compact
     }
 }
 
@@ -132,6 +136,16 @@ pub struct StoredUpload {
     pub raster: Vec<u8>,
     /// Whether `raster` is zstd-compressed.
     pub raster_zstd: bool,
+    /// Whether `raster` is a compact update.
+    pub compact: bool,
+}
+
+impl StoredUpload {
+    /// The row's update, decoded.
+    pub fn update(&self) -> Result<hrmap_core::Update> {
+        hrmap_core::Update::decode(self.pose, &self.raster, self.raster_zstd, self.compact)
+            .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
+    }
 }
 
 /// Counters of one map.
@@ -150,7 +164,7 @@ fn stored_matches(row: &AnyRow, u: &NewUpload) -> Result<bool> {
         y_m: row.try_get(2)?,
         yaw_rad: row.try_get(3)?,
     };
-    if !same_pose(&pose, &u.pose) {
+    if !same_pose(&pose, &u.pose) || get_flag(row, 7)? != u.compact {
         return Ok(false);
     }
     let hash: Option<Vec<u8>> = row.try_get(4)?;
@@ -225,7 +239,8 @@ impl Store {
                     .bind(&u.raster[..])
                     .bind(u.raster_zstd)
                     .bind(u.raster_sha256.as_slice())
-                    .bind(u.buckets as i64);
+                    .bind(u.buckets as i64)
+                    .bind(u.compact);
             }
             let rows = q.fetch_all(tx.conn()).await.map_err(|e| tx.fail(e))?;
             for row in rows {
@@ -241,7 +256,7 @@ impl Store {
             if new_seq[n].is_none() {
                 let u = batch[n];
                 let row = sqlx::query(
-                    "SELECT seq, x_m, y_m, yaw_rad, raster_sha256, raster, raster_zstd \
+                    "SELECT seq, x_m, y_m, yaw_rad, raster_sha256, raster, raster_zstd, compact \
                      FROM uploads WHERE map_id = $1 AND upload_id = $2",
                 )
                 .bind(u.map_id)
@@ -308,7 +323,7 @@ impl Store {
     /// Uploads of a map after `seq`, in commit order.
     pub async fn uploads_after(&self, map_id: i64, seq: u64) -> Result<Vec<StoredUpload>> {
         let rows = sqlx::query(
-            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd FROM uploads \
+            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
              WHERE map_id = $1 AND seq > $2 ORDER BY seq",
         )
         .bind(map_id)
@@ -326,6 +341,7 @@ impl Store {
                     pose,
                     raster: row.try_get(4)?,
                     raster_zstd: get_flag(row, 5)?,
+                    compact: get_flag(row, 6)?,
                 })
             })
             .collect()
@@ -356,11 +372,11 @@ mod tests {
     fn inserts_number_their_placeholders_row_by_row() {
         let sql = insert_sql(2);
         assert!(
-            sql.contains("($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11), ($12,"),
+            sql.contains("($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12), ($13,"),
             "{sql}"
         );
-        assert!(sql.contains("$22)"), "{sql}");
-        assert!(!sql.contains("$23"), "{sql}");
+        assert!(sql.contains("$24)"), "{sql}");
+        assert!(!sql.contains("$25"), "{sql}");
     }
 
     #[test]

@@ -84,6 +84,7 @@ pub fn request(
         pose,
         raster: raster.into(),
         zstd,
+        compact: false,
     }
 }
 

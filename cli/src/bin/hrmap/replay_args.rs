@@ -79,6 +79,16 @@ pub struct ReplayArgs {
     /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
     #[arg(long, default_value_t = 5)]
     pub ap_every: usize,
+    /// every-frame (one upload per frame) or compact (fused uploads, DESIGN.md "Compact
+    /// uploads").
+    #[arg(long, default_value = "every-frame")]
+    pub upload_strategy: String,
+    /// compact: metres driven between uploads.
+    #[arg(long, default_value_t = hrmap_client::CompactConfig::default().every_m)]
+    pub compact_every_m: f64,
+    /// compact: also send the pixels whose operation agrees with the vehicle's cached tiles.
+    #[arg(long)]
+    pub compact_keep_agreeing: bool,
     /// No progress bar on stderr.
     #[arg(long)]
     pub quiet: bool,
@@ -112,6 +122,9 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         tour,
         start_interval_ms,
         ap_every,
+        upload_strategy,
+        compact_every_m,
+        compact_keep_agreeing,
         quiet,
         out,
     } = args;
@@ -130,6 +143,24 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
     options.ap_every = ap_every;
     options.tour = tour;
     options.start_interval = std::time::Duration::from_millis(start_interval_ms);
+    options.strategy = match upload_strategy.as_str() {
+        "every-frame" => {
+            if compact_keep_agreeing {
+                bail!("--compact-keep-agreeing goes with --upload-strategy compact");
+            }
+            hrmap_client::UploadStrategy::EveryFrame
+        }
+        "compact" => {
+            let c = hrmap_client::CompactConfig {
+                every_m: compact_every_m,
+                skip_agreeing: !compact_keep_agreeing,
+                ..hrmap_client::CompactConfig::default()
+            };
+            c.validate()?;
+            hrmap_client::UploadStrategy::Compact(c)
+        }
+        other => bail!("--upload-strategy {other}: every-frame or compact"),
+    };
     options.progress = !quiet;
     match perception.split_once(':') {
         None if perception == "oracle" => options.noise = localization,

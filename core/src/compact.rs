@@ -1,0 +1,453 @@
+//! Compact uploads (DESIGN.md "Compact uploads"). A vehicle fuses a run of its frames into
+//! one [`FusedOp`] per pixel and channel of every tile they touch ([`FusedTile`]: exact, its
+//! result on any value a map can hold is that of the frames' updates applied one by one),
+//! leaves out the pixels whose operation would not change the value it holds for them, and
+//! sends the rest as [`CompactUpdate`]: per tile a palette of at most 256 operations and one
+//! palette index per pixel and channel, zstd-compressed.
+
+use crate::merge::TileWindow;
+use crate::{
+    codec, CoreError, FusedOp, PixelMasks, Policy, Pose2, Tile, TileKey, CHANNELS, TILE_BYTES,
+};
+
+/// The format byte that starts a compact update's body.
+pub const COMPACT_FORMAT: u8 = 1;
+/// Most tiles in one compact update (a vehicle sends more as several uploads).
+pub const MAX_COMPACT_TILES: usize = 16;
+/// Most operations in one tile's palette.
+pub const MAX_PALETTE: usize = 256;
+/// Bytes of a tile's header in the body: `tx`, `ty` (i32), palette length (u16).
+const TILE_HEADER: usize = 10;
+/// Bytes of one palette entry: `add` (i16), `lo`, `hi`.
+const OP_BYTES: usize = 4;
+/// The largest body a compact update can have (the decompression bound).
+pub const MAX_COMPACT_BODY: usize =
+    2 + MAX_COMPACT_TILES * (TILE_HEADER + MAX_PALETTE * OP_BYTES + TILE_BYTES);
+
+/// The operation that leaves every value of `policy`'s range unchanged: `(0, v_min, v_max)`.
+pub fn identity_op(policy: &Policy) -> FusedOp {
+    FusedOp {
+        add: 0,
+        lo: policy.params.v_min,
+        hi: policy.params.v_max,
+    }
+}
+
+/// One tile's fused operations, `[3, 256, 256]` in the tile layout ([`Tile::index`]).
+#[derive(Clone, PartialEq, Eq)]
+pub struct FusedTile {
+    ops: Box<[FusedOp]>,
+}
+
+impl std::fmt::Debug for FusedTile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FusedTile").finish_non_exhaustive()
+    }
+}
+
+impl FusedTile {
+    /// Every pixel at `policy`'s identity ([`identity_op`]).
+    pub fn new(policy: &Policy) -> Self {
+        Self {
+            ops: vec![identity_op(policy); TILE_BYTES].into_boxed_slice(),
+        }
+    }
+
+    /// The operations, [`Tile::index`] order.
+    pub fn ops(&self) -> &[FusedOp] {
+        &self.ops
+    }
+
+    /// Mutable operations, [`Tile::index`] order.
+    pub fn ops_mut(&mut self) -> &mut [FusedOp] {
+        &mut self.ops
+    }
+
+    /// Composes one frame of `policy` (the window at `pose` with local values `masks`) after
+    /// the operations held: each pixel the update of DESIGN.md's inverse mapping reaches
+    /// (the same pixels and local cells as [`crate::merge_into_tile`]) gets the frame's hit
+    /// or miss operation per channel. Returns the pixels reached.
+    pub fn fuse_window(
+        &mut self,
+        key: TileKey,
+        pose: &Pose2,
+        masks: &PixelMasks,
+        policy: &Policy,
+    ) -> usize {
+        let Some(win) = TileWindow::new(key, pose) else {
+            return 0;
+        };
+        let ops = [
+            FusedOp::of_update(policy, false),
+            FusedOp::of_update(policy, true),
+        ];
+        let masks = masks.padded();
+        let (ti0, tj0) = (key.i0(), key.j0());
+        let mut reached = 0;
+        for j in win.j_lo..=win.j_hi {
+            let Some((dy, ia, ib)) = win.row_run(j) else {
+                continue;
+            };
+            for i in ia..=ib {
+                let Some(local) = win.exact_local(i, dy) else {
+                    continue;
+                };
+                let m = masks[local];
+                let (il, jl) = ((i - ti0) as usize, (j - tj0) as usize);
+                for k in 0..CHANNELS {
+                    let slot = &mut self.ops[Tile::index(k, il, jl)];
+                    *slot = slot.then(ops[usize::from(m >> k & 1)]);
+                }
+                reached += 1;
+            }
+        }
+        reached
+    }
+
+    /// Applies the operations to `tile` in place.
+    pub fn apply(&self, tile: &mut Tile) {
+        for (v, op) in tile.as_mut_bytes().iter_mut().zip(self.ops.iter()) {
+            *v = op.apply(*v);
+        }
+    }
+}
+
+/// One tile of a compact update: a palette and one index per pixel and channel.
+#[derive(Clone, PartialEq, Eq)]
+pub struct CompactTile {
+    /// The tile.
+    pub key: TileKey,
+    /// 1 to [`MAX_PALETTE`] operations.
+    pub palette: Vec<FusedOp>,
+    /// [`TILE_BYTES`] palette indices, [`Tile::index`] order.
+    pub index: Box<[u8]>,
+}
+
+impl std::fmt::Debug for CompactTile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CompactTile")
+            .field("key", &self.key)
+            .field("palette", &self.palette.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl CompactTile {
+    /// Applies the tile's operations to `tile` in place.
+    pub fn apply(&self, tile: &mut Tile) {
+        for (v, &n) in tile.as_mut_bytes().iter_mut().zip(self.index.iter()) {
+            *v = self.palette[usize::from(n)].apply(*v);
+        }
+    }
+
+    /// The operation of channel `k` at in-tile column `il`, row `jl`.
+    pub fn op(&self, k: usize, il: usize, jl: usize) -> FusedOp {
+        self.palette[usize::from(self.index[Tile::index(k, il, jl)])]
+    }
+
+    /// `fused` as compact tiles of at most [`MAX_PALETTE`] operations each (several when it
+    /// holds more distinct operations; applied in order they give `fused`'s result, since each
+    /// pixel's operation is in exactly one of them and the others hold `identity` there).
+    /// Each operation is listed in its canonical form on `identity`'s range
+    /// ([`FusedOp::canonical`]; the same function there), and those equal to `identity` are
+    /// not listed; none when every operation is.
+    pub fn from_fused(key: TileKey, fused: &FusedTile, identity: FusedOp) -> Vec<CompactTile> {
+        let mut out: Vec<CompactTile> = Vec::new();
+        let mut place: std::collections::HashMap<FusedOp, (usize, u8)> =
+            std::collections::HashMap::new();
+        for (n, &op) in fused.ops().iter().enumerate() {
+            let op = op.canonical(identity.lo, identity.hi);
+            if op == identity {
+                continue;
+            }
+            let (layer, slot) = match place.get(&op) {
+                Some(&p) => p,
+                None => {
+                    if out.last().is_none_or(|t| t.palette.len() == MAX_PALETTE) {
+                        out.push(CompactTile {
+                            key,
+                            palette: vec![identity],
+                            index: vec![0u8; TILE_BYTES].into_boxed_slice(),
+                        });
+                    }
+                    let layer = out.len() - 1;
+                    let tile = &mut out[layer];
+                    tile.palette.push(op);
+                    let p = (layer, (tile.palette.len() - 1) as u8);
+                    place.insert(op, p);
+                    p
+                }
+            };
+            out[layer].index[n] = slot;
+        }
+        out
+    }
+}
+
+/// A compact upload's content: tiles applied in the order listed (a key may repeat).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct CompactUpdate {
+    /// 1 to [`MAX_COMPACT_TILES`] tiles.
+    pub tiles: Vec<CompactTile>,
+}
+
+impl CompactUpdate {
+    /// The tiles it updates, each once, in first-listed order.
+    pub fn keys(&self) -> Vec<TileKey> {
+        let mut keys: Vec<TileKey> = Vec::with_capacity(self.tiles.len());
+        for t in &self.tiles {
+            if !keys.contains(&t.key) {
+                keys.push(t.key);
+            }
+        }
+        keys
+    }
+
+    /// Applies its tiles at `key` to `tile`, in order; whether any is listed.
+    pub fn apply_to_tile(&self, tile: &mut Tile, key: TileKey) -> bool {
+        let mut listed = false;
+        for t in self.tiles.iter().filter(|t| t.key == key) {
+            t.apply(tile);
+            listed = true;
+        }
+        listed
+    }
+
+    /// Checks the update against `policy`: every palette operation keeps values within
+    /// `[v_min, v_max]` (`v_min <= lo <= hi <= v_max`).
+    pub fn check_policy(&self, policy: &Policy) -> Result<(), CoreError> {
+        let (v_min, v_max) = (policy.params.v_min, policy.params.v_max);
+        for (n, t) in self.tiles.iter().enumerate() {
+            if let Some(op) = t.palette.iter().find(|op| op.lo < v_min || op.hi > v_max) {
+                return Err(CoreError::InvalidCompact(format!(
+                    "tile {n} ({}, {}): operation ({}, {}, {}) leaves the policy's range \
+                     [{v_min}, {v_max}]",
+                    t.key.tx, t.key.ty, op.add, op.lo, op.hi
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The body (DESIGN.md "Compact uploads"), before compression.
+    pub fn to_body(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(2 + self.tiles.len() * (TILE_HEADER + TILE_BYTES));
+        out.push(COMPACT_FORMAT);
+        out.push(self.tiles.len() as u8);
+        for t in &self.tiles {
+            out.extend_from_slice(&t.key.tx.to_le_bytes());
+            out.extend_from_slice(&t.key.ty.to_le_bytes());
+            out.extend_from_slice(&(t.palette.len() as u16).to_le_bytes());
+            for op in &t.palette {
+                out.extend_from_slice(&op.add.to_le_bytes());
+                out.push(op.lo);
+                out.push(op.hi);
+            }
+            out.extend_from_slice(&t.index);
+        }
+        out
+    }
+
+    /// The payload: the body, zstd-compressed at `level`.
+    pub fn encode(&self, level: i32) -> Vec<u8> {
+        codec::compress(&self.to_body(), level)
+    }
+
+    /// Decodes a payload (decompression bounded by [`MAX_COMPACT_BODY`]); see
+    /// [`Self::from_body`] for what is checked.
+    pub fn decode(payload: &[u8]) -> Result<Self, CoreError> {
+        let body = codec::decompress_bounded(payload, MAX_COMPACT_BODY, "zstd compact update")?;
+        Self::from_body(&body)
+    }
+
+    /// Parses a body: the format byte, 1 to [`MAX_COMPACT_TILES`] tiles, palettes of 1 to
+    /// [`MAX_PALETTE`] valid operations (`lo <= hi`, `|add| <= 256`), indices within their
+    /// palette, and nothing after the last tile.
+    pub fn from_body(body: &[u8]) -> Result<Self, CoreError> {
+        let bad = |what: String| CoreError::InvalidCompact(what);
+        let mut r = Reader { body, at: 0 };
+        let format = r.take(1).ok_or_else(|| bad("empty body".into()))?[0];
+        if format != COMPACT_FORMAT {
+            return Err(bad(format!(
+                "format {format}; this server reads format {COMPACT_FORMAT}"
+            )));
+        }
+        let count = usize::from(r.take(1).ok_or_else(|| bad("no tile count".into()))?[0]);
+        if count == 0 || count > MAX_COMPACT_TILES {
+            return Err(bad(format!(
+                "{count} tiles; a compact update holds 1 to {MAX_COMPACT_TILES}"
+            )));
+        }
+        let mut tiles = Vec::with_capacity(count);
+        for n in 0..count {
+            let short = || bad(format!("tile {n} is cut short"));
+            let h = r.take(TILE_HEADER).ok_or_else(short)?;
+            let tx = i32::from_le_bytes([h[0], h[1], h[2], h[3]]);
+            let ty = i32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+            let p = usize::from(u16::from_le_bytes([h[8], h[9]]));
+            if p == 0 || p > MAX_PALETTE {
+                return Err(bad(format!(
+                    "tile {n}: palette of {p} operations; 1 to {MAX_PALETTE} allowed"
+                )));
+            }
+            let raw = r.take(p * OP_BYTES).ok_or_else(short)?;
+            let palette = raw
+                .chunks_exact(OP_BYTES)
+                .enumerate()
+                .map(|(e, c)| {
+                    let add = i16::from_le_bytes([c[0], c[1]]);
+                    FusedOp::new(add, c[2], c[3]).ok_or_else(|| {
+                        bad(format!(
+                            "tile {n}: palette entry {e} ({add}, {}, {}) is not an operation \
+                             (lo <= hi, |add| <= 256)",
+                            c[2], c[3]
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let index = r.take(TILE_BYTES).ok_or_else(short)?;
+            if let Some(pos) = index.iter().position(|&i| usize::from(i) >= p) {
+                return Err(bad(format!(
+                    "tile {n}: index {} at position {pos} is outside its palette of {p}",
+                    index[pos]
+                )));
+            }
+            tiles.push(CompactTile {
+                key: TileKey::new(tx, ty),
+                palette,
+                index: index.to_vec().into_boxed_slice(),
+            });
+        }
+        if r.at != body.len() {
+            return Err(bad(format!(
+                "{} bytes after the last tile",
+                body.len() - r.at
+            )));
+        }
+        Ok(Self { tiles })
+    }
+}
+
+struct Reader<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let out = self.body.get(self.at..self.at.checked_add(n)?)?;
+        self.at += n;
+        Some(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{LocalRaster, TileMap};
+
+    fn frames() -> Vec<(Pose2, PixelMasks)> {
+        (0..40)
+            .map(|n| {
+                let pose = Pose2::new(5.0 + 0.4 * n as f64, -3.0 + 0.05 * n as f64, 0.3).unwrap();
+                let mut r = LocalRaster::zeros();
+                for row in 0..200 {
+                    r.set(0, row, 50 + (row + n) % 7, 1);
+                    r.set(2, row, (row * 3 + n) % 100, 1);
+                }
+                (pose, r.pixel_masks())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn fused_frames_equal_frames_one_by_one() {
+        for policy in [Policy::paper(), Policy::hrmapnet()] {
+            let mut reference = TileMap::new(policy);
+            let mut fused = std::collections::BTreeMap::<TileKey, FusedTile>::new();
+            for (seq, (pose, masks)) in frames().iter().enumerate() {
+                reference.apply_upload(pose, masks, seq as u64 + 1);
+                for key in crate::footprint_tiles(pose) {
+                    fused
+                        .entry(key)
+                        .or_insert_with(|| FusedTile::new(&policy))
+                        .fuse_window(key, pose, masks, &policy);
+                }
+            }
+            assert!(!fused.is_empty());
+            let identity = identity_op(&policy);
+            let tiles: Vec<CompactTile> = fused
+                .iter()
+                .flat_map(|(k, f)| CompactTile::from_fused(*k, f, identity))
+                .collect();
+            assert!(!tiles.is_empty());
+            let update = CompactUpdate::decode(&CompactUpdate { tiles }.encode(3)).unwrap();
+            update.check_policy(&policy).unwrap();
+            for (key, _) in fused {
+                let mut tile = Tile::filled(policy.params.initial);
+                assert!(update.apply_to_tile(&mut tile, key));
+                let want = reference.tile_or_initial(key);
+                assert!(tile == want, "{policy:?} {key:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn palettes_split_past_256_operations() {
+        let p = Policy::paper();
+        let mut f = FusedTile::new(&p);
+        for (n, op) in f.ops_mut().iter_mut().enumerate().take(600) {
+            *op = FusedOp::new((n % 300) as i16 - 150, 0, 255).unwrap();
+        }
+        let tiles = CompactTile::from_fused(TileKey::new(0, 0), &f, identity_op(&p));
+        assert_eq!(tiles.len(), 2);
+        let mut a = Tile::filled(100);
+        let mut b = Tile::filled(100);
+        f.apply(&mut a);
+        for t in &tiles {
+            t.apply(&mut b);
+        }
+        assert!(a == b);
+    }
+
+    #[test]
+    fn malformed_bodies_are_refused() {
+        let p = Policy::paper();
+        let mut f = FusedTile::new(&p);
+        f.ops_mut()[7] = FusedOp::new(30, 0, 255).unwrap();
+        let good = CompactUpdate {
+            tiles: CompactTile::from_fused(TileKey::new(-2, 3), &f, identity_op(&p)),
+        };
+        let body = good.to_body();
+        assert_eq!(CompactUpdate::from_body(&body).unwrap(), good);
+        let mut cases: Vec<(Vec<u8>, &str)> = vec![
+            (vec![], "empty"),
+            ([&[2u8][..], &body[1..]].concat(), "format 2"),
+            ([&[1u8, 0][..]].concat(), "0 tiles"),
+            ([&[1u8, 17][..], &body[2..]].concat(), "17 tiles"),
+            (body[..body.len() - 1].to_vec(), "cut short"),
+            ([&body[..], &[0u8][..]].concat(), "after the last tile"),
+        ];
+        let mut zero_palette = body.clone();
+        zero_palette[10..12].copy_from_slice(&0u16.to_le_bytes());
+        cases.push((zero_palette, "palette of 0"));
+        let mut bad_op = body.clone();
+        bad_op[16] = 200; // lo of entry 1
+        bad_op[17] = 100; // hi
+        cases.push((bad_op, "not an operation"));
+        let mut bad_index = body.clone();
+        let last = bad_index.len() - 1;
+        bad_index[last] = 9;
+        cases.push((bad_index, "outside its palette"));
+        for (b, want) in cases {
+            let e = CompactUpdate::from_body(&b).unwrap_err().to_string();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        assert!(CompactUpdate::decode(b"not zstd").is_err());
+        let bomb = codec::compress(&vec![0u8; MAX_COMPACT_BODY + 1], 19);
+        assert!(CompactUpdate::decode(&bomb).is_err());
+        // Out of the hrmapnet range.
+        assert!(good.check_policy(&Policy::hrmapnet()).is_err());
+        good.check_policy(&p).unwrap();
+    }
+}

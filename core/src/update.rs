@@ -1,0 +1,64 @@
+//! What one upload changes: a window (a pose and its local raster, merged by the policy's
+//! rule) or a compact update (explicit operations per pixel). Every path that applies uploads
+//! to tiles (live merge, recovery replay, cluster reads) goes through [`Update`].
+
+use crate::{
+    decode_raster_payload, footprint_tiles, merge_into_tile, CompactUpdate, CoreError, MergeLut,
+    PixelMasks, Pose2, Tile, TileKey,
+};
+
+/// One upload's content, decoded.
+#[derive(Debug, Clone)]
+pub enum Update {
+    /// A frame: the window at `pose` with local values `masks`.
+    Window {
+        /// The ego pose.
+        pose: Pose2,
+        /// The decoded local raster.
+        masks: PixelMasks,
+    },
+    /// A compact update.
+    Compact(CompactUpdate),
+}
+
+impl Update {
+    /// Decodes an upload's payload: a local raster (bit-packed, zstd when `zstd`) at `pose`,
+    /// or with `compact` a compact update (always zstd).
+    pub fn decode(
+        pose: Pose2,
+        payload: &[u8],
+        zstd: bool,
+        compact: bool,
+    ) -> Result<Self, CoreError> {
+        if compact {
+            if !zstd {
+                return Err(CoreError::InvalidCompact(
+                    "a compact update is always zstd-compressed; the zstd flag is not set".into(),
+                ));
+            }
+            return Ok(Self::Compact(CompactUpdate::decode(payload)?));
+        }
+        let bits = decode_raster_payload(payload, zstd)?;
+        Ok(Self::Window {
+            pose,
+            masks: PixelMasks::from_packed(&bits)?,
+        })
+    }
+
+    /// The tiles it may update (for a window a superset: [`footprint_tiles`]).
+    pub fn tiles(&self) -> Vec<TileKey> {
+        match self {
+            Self::Window { pose, .. } => footprint_tiles(pose),
+            Self::Compact(c) => c.keys(),
+        }
+    }
+
+    /// Applies it to tile `key` in place; whether it touched the tile (a window reached one
+    /// of its pixels; a compact update lists it).
+    pub fn apply_to_tile(&self, tile: &mut Tile, key: TileKey, lut: &MergeLut) -> bool {
+        match self {
+            Self::Window { pose, masks } => merge_into_tile(tile, key, pose, masks, lut) > 0,
+            Self::Compact(c) => c.apply_to_tile(tile, key),
+        }
+    }
+}
