@@ -130,11 +130,18 @@ pub async fn tile_versions(
             buckets.iter().map(|b| b.checkpoint_seq).min().unwrap_or(0)
         };
         let from = oldest.max(map.checkpoint_seq());
+        // A window's tiles follow from its pose, a compact upload's are in its payload.
+        let compact: BTreeMap<u64, Vec<TileKey>> = store
+            .compact_tiles_after(map.id, from)
+            .await?
+            .into_iter()
+            .collect();
         for upload in store.upload_poses_after(map.id, from).await? {
-            for key in footprint_tiles(&upload.pose)
-                .into_iter()
-                .filter(|k| bounds.contains(*k))
-            {
+            let keys = match compact.get(&upload.seq) {
+                Some(keys) => keys.clone(),
+                None => footprint_tiles(&upload.pose),
+            };
+            for key in keys.into_iter().filter(|k| bounds.contains(*k)) {
                 let v = versions.entry(key).or_insert(0);
                 *v = (*v).max(upload.seq);
             }

@@ -1,7 +1,7 @@
 //! Reads for the viewer and for map export: the latest uploads' poses and the poses of the log
 //! after a sequence number (tile versions are in `tiles.rs`).
 
-use hrmap_core::Pose2;
+use hrmap_core::{Pose2, TileKey};
 use sqlx::Row;
 
 use super::Store;
@@ -32,6 +32,35 @@ impl Store {
         .fetch_all(&self.pool)
         .await?;
         rows.iter().map(upload_pose).collect()
+    }
+
+    /// The tiles of each of the map's compact uploads after `seq`, in commit order (their
+    /// payloads decoded; rows whose payload compaction removed are left out).
+    pub async fn compact_tiles_after(
+        &self,
+        map_id: i64,
+        seq: u64,
+    ) -> Result<Vec<(u64, Vec<TileKey>)>> {
+        let rows = sqlx::query(
+            "SELECT seq, raster FROM uploads WHERE map_id = $1 AND seq > $2 AND compact \
+             ORDER BY seq",
+        )
+        .bind(map_id)
+        .bind(seq as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in &rows {
+            let seq = row.try_get::<i64, _>(0)? as u64;
+            let raster: Vec<u8> = row.try_get(1)?;
+            if raster.is_empty() {
+                continue;
+            }
+            let update = hrmap_core::CompactUpdate::decode(&raster)
+                .map_err(|e| ServerError::Corrupt(format!("upload {seq}: {e}")))?;
+            out.push((seq, update.keys()));
+        }
+        Ok(out)
     }
 
     /// The map's uploads after `seq`, in commit order, without their rasters.

@@ -1,0 +1,115 @@
+//! Compact uploads on a two-node cluster (one fresh PostgreSQL database): a vehicle sends
+//! compact uploads through one node and window uploads through the other, over two areas far
+//! apart (different partition blocks); both nodes serve the map the frames define, bit for
+//! bit (the core's reference applying every frame one by one), before and after a restart.
+
+use hrmap_client::{CompactConfig, Compactor, MapConnection, Upload, UploadRequest};
+use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
+use hrmap_e2e::{hrmap_ok, random_raster, ServerProcess, TestDb};
+
+/// The two areas, metres: around the origin, and 5 km away.
+const AREAS: [(f64, f64); 2] = [(0.0, 0.0), (5000.0, -3000.0)];
+
+fn frame(n: usize) -> (Pose2, LocalRaster) {
+    let (x0, y0) = AREAS[(n / 30) % 2];
+    let k = (n % 30) as f64;
+    let pose = Pose2::new(x0 - 20.0 + 1.5 * k, y0 + 0.4 * k, 0.2 + 0.02 * k).unwrap();
+    (pose, random_raster(n as u64 + 77, 40))
+}
+
+async fn regions(url: &str) -> Vec<Vec<u8>> {
+    let mut conn = MapConnection::connect(url).await.unwrap();
+    let mut out = Vec::new();
+    for (x0, y0) in AREAS {
+        let (i0, j0) = ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400);
+        out.push(conn.get_region("c", i0, j0, 800, 800).await.unwrap());
+    }
+    out
+}
+
+fn reference_regions(map: &TileMap) -> Vec<Vec<u8>> {
+    AREAS
+        .iter()
+        .map(|&(x0, y0)| {
+            let (i0, j0) = ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400);
+            map.region(i0, j0, 800, 800).unwrap()
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn compact_uploads_apply_exactly_on_a_cluster() {
+    let db = TestDb::postgres("compact_cluster");
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    let b = ServerProcess::start_node(db.url(), "b", &[]);
+    hrmap_ok(&["map", "create", "--server", &a.url(), "--name", "c"]);
+    let policy = Policy::paper();
+    let mut reference = TileMap::new(policy);
+    let mut via_a = MapConnection::connect(&a.url()).await.unwrap();
+    let mut via_b = MapConnection::connect(&b.url()).await.unwrap();
+    let config = CompactConfig {
+        skip_agreeing: false,
+        every_m: 10_000.0,
+        ..CompactConfig::default()
+    };
+    let mut compacts = 0;
+    // Frames in runs of 30 (one area each): even runs fused and sent through b, odd runs as
+    // windows through a.
+    for run in 0..6 {
+        let mut fused = Compactor::new(policy, config).unwrap();
+        let mut last = None;
+        for n in run * 30..(run + 1) * 30 {
+            let (pose, raster) = frame(n);
+            reference.apply_upload(&pose, &raster.pixel_masks(), n as u64 + 1);
+            last = Some(pose);
+            if run % 2 == 0 {
+                fused.add_frame(&pose, &raster.pixel_masks(), n as i64);
+            } else {
+                let id = format!("w{n}");
+                let up = Upload {
+                    map: "c",
+                    vehicle_id: "veh",
+                    upload_id: &id,
+                    timestamp_ns: 1,
+                    pose,
+                    raster: &raster,
+                };
+                via_a.upload(&up, true).await.unwrap();
+            }
+        }
+        if run % 2 == 0 {
+            let pending = fused.take(&TileMap::new(policy));
+            assert!(!pending.is_empty());
+            for p in pending {
+                let req = UploadRequest {
+                    map: "c".into(),
+                    vehicle_id: "veh".into(),
+                    upload_id: format!("c{compacts}"),
+                    timestamp_ns: 1,
+                    pose: last.unwrap(),
+                    raster: p.update.encode(3).into(),
+                    zstd: true,
+                    compact: true,
+                };
+                compacts += 1;
+                via_b.send_upload(req).await.unwrap();
+            }
+        }
+    }
+    assert!(compacts >= 3);
+    let want = reference_regions(&reference);
+    assert!(want.iter().all(|r| r.iter().any(|&v| v != 0)));
+    for (node, url) in [("a", a.url()), ("b", b.url())] {
+        assert!(regions(&url).await == want, "read through node {node}");
+    }
+    drop((a, b));
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    assert!(
+        regions(&a.url()).await == want,
+        "after the cluster restarted"
+    );
+}
