@@ -194,3 +194,135 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
     }
     assert!(!nowhere.exists());
 }
+
+/// A stale-map replay: a divider shifted by a lane width after the first pass of two vehicles
+/// over the forecasting scenario; the map is measured after every pass against the world the
+/// vehicles saw, the changed area's IoU drops with the change, and bad plans are refused.
+#[test]
+fn a_changed_world_is_measured_pass_by_pass() {
+    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("stale.db"), &[]);
+    let url = server.url();
+    let common = [
+        "--perception",
+        "oracle",
+        "--vehicles",
+        "2",
+        "--ap-every",
+        "0",
+        "--passes",
+        "3",
+    ];
+    let change = ["--change", "shift:divider:3.5", "--change-after-pass", "1"];
+    let changed_ious = |r: &serde_json::Value| -> Vec<f64> {
+        let passes = r["passes"].as_array().unwrap();
+        assert_eq!(passes.len(), 3, "{r}");
+        let worlds: Vec<&str> = passes
+            .iter()
+            .map(|p| p["world"].as_str().unwrap())
+            .collect();
+        assert_eq!(worlds, ["original", "changed", "changed"]);
+        let changed: Vec<f64> = passes
+            .iter()
+            .map(|p| p["changed_iou"].as_f64().unwrap())
+            .collect();
+        // recovery_passes is the first pass after the change back within 0.02.
+        let first_ok = changed[1..]
+            .iter()
+            .position(|&c| c >= changed[0] - 0.02)
+            .map(|p| p as u64 + 1);
+        assert_eq!(r["recovery_passes"].as_u64(), first_ok, "{r}");
+        changed
+    };
+    // The paper rule: the old divider fades by 1 a miss, so a pass after the change the map
+    // still shows it.
+    let paper = replay_ok(
+        &url,
+        "paper",
+        &dir.path().join("paper"),
+        "av2",
+        &scenario,
+        &[&common[..], &change[..]].concat(),
+    );
+    let c = changed_ious(&paper);
+    assert!(c[0] > 0.6 && c[1] < c[0] - 0.05, "{c:?}");
+    // Symmetric updates: it fades within the pass.
+    let symmetric = [
+        &common[..],
+        &change[..],
+        &["--s-minus", "30", "--s-th", "90"],
+    ]
+    .concat();
+    let fast = replay_ok(
+        &url,
+        "fast",
+        &dir.path().join("fast"),
+        "av2",
+        &scenario,
+        &symmetric,
+    );
+    let c = changed_ious(&fast);
+    assert!(c[0] > 0.6, "{c:?}");
+    assert_eq!(fast["recovery_passes"], 1, "{fast}");
+    let info = hrmap_ok(&["map", "get", "--server", &url, "--name", "fast"]);
+    assert!(
+        info.contains("s_minus=30") && info.contains("s_th=90"),
+        "{info}"
+    );
+    // Without a change: a measurement per pass and no recovery.
+    let plain = replay_ok(
+        &url,
+        "plain",
+        &dir.path().join("plain"),
+        "av2",
+        &scenario,
+        &common,
+    );
+    assert_eq!(plain["passes"].as_array().unwrap().len(), 3);
+    assert!(plain["recovery_passes"].is_null() && plain["passes"][0]["changed_iou"].is_null());
+
+    let nowhere = dir.path().join("nowhere");
+    for (args, expect) in [
+        (&["--change", "remove:divider"][..], "need --passes"),
+        (
+            &[
+                "--passes",
+                "2",
+                "--change",
+                "remove:divider",
+                "--change-after-pass",
+                "2",
+            ][..],
+            "must be in 1..2",
+        ),
+        (
+            &["--passes", "2", "--change-after-pass", "1"][..],
+            "go together",
+        ),
+        (
+            &[
+                "--passes",
+                "2",
+                "--change",
+                "move:divider",
+                "--change-after-pass",
+                "1",
+            ][..],
+            "unknown change",
+        ),
+        (
+            &["--passes", "2", "--traversals", "2"][..],
+            "replaces --traversals",
+        ),
+        (&["--passes", "0"][..], "at least 1"),
+    ] {
+        let r = replay(&url, "x", &nowhere, "av2", &scenario, args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && stderr.contains(expect),
+            "{args:?}: {stderr}"
+        );
+    }
+    assert!(!nowhere.exists());
+}

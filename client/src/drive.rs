@@ -337,10 +337,15 @@ impl<P: Perception> Vehicle<P> {
 
     /// Queues what the compact strategy has fused ([`Self::flush_compact`]), then flushes the
     /// upload queue (retrying until `timeout`) and returns its final counters.
-    pub async fn shutdown(mut self, timeout: Duration) -> UploadStats {
+    pub async fn shutdown(self, timeout: Duration) -> UploadStats {
+        self.finish(timeout).await.0
+    }
+
+    /// [`Self::shutdown`], handing the perception stage back (to drive on with it).
+    pub async fn finish(mut self, timeout: Duration) -> (UploadStats, P) {
         if let Err(e) = self.flush_compact() {
             tracing::warn!(error = %e, "the last compact upload could not be queued");
         }
-        self.uploads.shutdown(timeout).await
+        (self.uploads.shutdown(timeout).await, self.perception)
     }
 }

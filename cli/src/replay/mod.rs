@@ -5,6 +5,7 @@
 //! Perception is the oracle, the oracle with noise and localization error (`NoiseOptions`;
 //! all zero is the oracle), or an ONNX model.
 
+mod change;
 mod metrics;
 mod noisy;
 mod options;
@@ -17,9 +18,10 @@ mod run;
 mod source;
 mod vehicle;
 
+pub use change::Change;
 pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
-pub use options::{ReplayOptions, AP_THRESHOLDS_M};
+pub use options::{PassPlan, ReplayOptions, AP_THRESHOLDS_M};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};
 pub use plot::{
@@ -27,6 +29,6 @@ pub use plot::{
     IOU_CHART_PX,
 };
 pub use regions::{measure, regions, Region};
-pub use report::{ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
+pub use report::{PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
 pub use run::replay;
 pub use source::{av2_source, nuscenes_source, ReplaySource};

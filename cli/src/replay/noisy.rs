@@ -120,6 +120,11 @@ impl NoisyPerception {
 }
 
 impl NoisyPerception {
+    /// From now on the ground truth is `oracle`'s.
+    pub fn set_world(&mut self, oracle: OraclePerception) {
+        self.oracle = oracle;
+    }
+
     /// The elements seen from `true_pose` with their scores: detections score U(0.5, 1),
     /// false positives U(0.4, 0.8) (a detector whose ranking is informative but imperfect).
     pub fn perceive_scored(&mut self, true_pose: &Pose2) -> Vec<ScoredElement> {

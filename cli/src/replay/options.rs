@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use super::change::Change;
 use super::noisy::NoiseOptions;
 use hrmap_client::onnx::OnnxOptions;
 use hrmap_client::UploadStrategy;
@@ -15,8 +16,10 @@ pub const AP_THRESHOLDS_M: [f64; 3] = [0.5, 1.0, 1.5];
 pub struct ReplayOptions {
     /// Server URL.
     pub server: String,
-    /// Map name (created with the paper policy when missing).
+    /// Map name (created with `policy` when missing).
     pub map: String,
+    /// The policy of the map when the replay creates it.
+    pub policy: hrmap_core::Policy,
     /// Vehicles driving at once.
     pub vehicles: usize,
     /// Times each vehicle drives its trajectory.
@@ -42,15 +45,50 @@ pub struct ReplayOptions {
     pub start_interval: Duration,
     /// How the vehicles upload.
     pub strategy: UploadStrategy,
+    /// Drive pass by pass, measuring after each (and maybe change the world); replaces
+    /// `traversals`.
+    pub passes: Option<PassPlan>,
+}
+
+/// A pass-by-pass replay (`--passes N`, `--change SPEC --change-after-pass K`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PassPlan {
+    /// Passes, each one traversal of every vehicle's route, the next starting once all are
+    /// done.
+    pub passes: usize,
+    /// The world changes after this many passes (None: it never does).
+    pub change_after: Option<usize>,
+    /// The changes.
+    pub changes: Vec<Change>,
+}
+
+impl PassPlan {
+    /// Checks that passes are positive and the change falls within them.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        let bad = |m: String| Err(crate::error::CliError::Config(m));
+        if self.passes == 0 {
+            return bad("--passes must be at least 1".into());
+        }
+        match (self.change_after, self.changes.is_empty()) {
+            (Some(k), false) if k >= 1 && k < self.passes => Ok(()),
+            (Some(k), false) => bad(format!(
+                "--change-after-pass {k} must be in 1..{} (at least one pass before and one after the change)",
+                self.passes
+            )),
+            (None, true) => Ok(()),
+            _ => bad("--change and --change-after-pass go together".into()),
+        }
+    }
 }
 
 impl ReplayOptions {
-    /// Defaults: 1 vehicle, 1 traversal, 10 Hz, the oracle, AP on every 5th frame, 20
+    /// Defaults: the paper policy, 1 vehicle, 1 traversal, 10 Hz, the oracle, AP on every 5th frame, 20
     /// checkpoints, no progress bar, one upload per frame.
     pub fn new(server: impl Into<String>, map: impl Into<String>) -> Self {
         Self {
             server: server.into(),
             map: map.into(),
+            policy: hrmap_core::Policy::paper(),
             vehicles: 1,
             traversals: 1,
             frame_interval_ns: 100_000_000,
@@ -63,6 +101,7 @@ impl ReplayOptions {
             tour: false,
             start_interval: Duration::ZERO,
             strategy: UploadStrategy::EveryFrame,
+            passes: None,
         }
     }
 }

@@ -45,6 +45,21 @@ impl Scored {
     pub fn last(&self) -> &[ScoredElement] {
         &self.last
     }
+
+    /// The perception it wraps.
+    pub fn into_inner(self) -> ReplayPerception {
+        self.inner
+    }
+}
+
+impl ReplayPerception {
+    /// From now on the ground truth is `world` (a stale-map replay's changed world); a model
+    /// has no ground truth to change.
+    pub fn set_world(&mut self, world: &super::oracle::OraclePerception) {
+        if let Self::Noisy(p) = self {
+            p.set_world(world.clone());
+        }
+    }
 }
 
 impl Perception for Scored {

@@ -83,8 +83,26 @@ pub struct ReplayReport {
     pub per_vehicle: Vec<VehicleBytes>,
     /// Chamfer AP of the per-frame predictions against the per-frame GT.
     pub chamfer_ap: Option<ReplayAp>,
+    /// A pass-by-pass replay's measurement after each pass (empty otherwise).
+    pub passes: Vec<PassMeasure>,
+    /// With a change: the passes after it until the changed area's IoU was back within 0.02
+    /// of its level just before it (null: never, or no change).
+    pub recovery_passes: Option<usize>,
     /// The map measured while the fleet drove, the final state last.
     pub timeline: Vec<Checkpoint>,
+}
+
+/// The map after one pass of a pass-by-pass replay.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PassMeasure {
+    /// Pass number, from 1.
+    pub pass: usize,
+    /// `original` or `changed`: the world the vehicles saw and the map is measured against.
+    pub world: String,
+    /// Mean IoU of the map against that world's GT.
+    pub miou: f64,
+    /// With a change: the IoU over the changed area, all classes pooled.
+    pub changed_iou: Option<f64>,
 }
 
 /// A report and what the pictures need.

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_core::{chamfer_ap, PolicyKind, Pose2, CHANNEL_NAMES};
+use hrmap_core::{chamfer_ap, EvalFrame, Pose2, CHANNEL_NAMES};
 
 use super::oracle::OraclePerception;
 use super::regions::{measure, regions};
@@ -21,9 +21,17 @@ use crate::error::{CliError, Result};
 use crate::progress::Progress;
 use hrmap_client::ClientError;
 
+use super::change::{changed_area, changed_world, recovery_passes};
+use super::metrics::IouCounts;
+use super::options::PassPlan;
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
-use super::report::{checkpoint, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
-use super::vehicle::{drive_vehicle, perception_for, VehicleJob};
+use super::perception::ReplayPerception;
+use super::regions::Region;
+use super::report::{checkpoint, PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
+use super::vehicle::{drive_vehicle, perception_for, Route, VehicleJob, VehicleRun};
+
+/// A changed area has recovered once its IoU is within this of its level before the change.
+pub const RECOVERY_TOLERANCE: f64 = 0.02;
 
 /// Replays `source` (see the module docs).
 pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<ReplayOutcome> {
@@ -49,7 +57,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         return Err(CliError::Config("no trajectory has a pose".into()));
     }
     let n_traj = trajectories.len();
-    let routes: Vec<Vec<(Arc<Vec<Pose2Timed>>, usize)>> = (0..options.vehicles)
+    let routes: Vec<Route> = (0..options.vehicles)
         .map(|v| {
             let t = v % n_traj;
             let sharing = (options.vehicles - t).div_ceil(n_traj);
@@ -62,17 +70,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
                 .collect()
         })
         .collect();
-    // Only the trajectories some vehicle drives count for the coverage.
-    let driven = if options.tour {
-        n_traj
-    } else {
-        options.vehicles.min(n_traj)
-    };
-    let all_poses: Vec<Vec<Pose2>> = trajectories
-        .iter()
-        .take(driven)
-        .map(|t| t.iter().map(|p| p.pose).collect())
-        .collect();
+    let all_poses = driven_poses(&trajectories, options);
     let regions = Arc::new(regions(&all_poses, &source.elements)?);
 
     let mut admin = crate::connect(&options.server).await?;
@@ -81,11 +79,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         Err(ClientError::Status {
             code: tonic::Code::NotFound,
             ..
-        }) => {
-            admin
-                .create_map_default(&options.map, PolicyKind::Paper)
-                .await?
-        }
+        }) => admin.create_map(&options.map, &options.policy).await?,
         Err(e) => return Err(e.into()),
     };
     let s_th = info.policy.params.s_th;
@@ -93,10 +87,14 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let run_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
+    let traversals = options
+        .passes
+        .as_ref()
+        .map_or(options.traversals, |p| p.passes);
     let total_frames: u64 = routes
         .iter()
         .flatten()
-        .map(|(t, _)| (t.len() * options.traversals) as u64)
+        .map(|(t, _)| (t.len() * traversals) as u64)
         .sum();
     let progress = Arc::new(Progress::new(
         "replay",
@@ -134,44 +132,55 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         })
     };
 
-    let mut tasks = Vec::new();
-    for (v, (route, perception)) in routes.into_iter().zip(perceptions).enumerate() {
-        tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
-            v,
-            perception,
-            route,
-            oracle: oracle.clone(),
-            options: options.clone(),
-            policy: info.policy,
-            run_id,
-            progress: progress.clone(),
-        })));
-    }
-    let (mut frames, mut uploads, mut eval) = (0, 0, Vec::new());
-    let mut per_vehicle = Vec::new();
+    let fleet = Fleet {
+        routes: &routes,
+        options,
+        policy: info.policy,
+        run_id,
+        progress: progress.clone(),
+    };
+    let mut totals = FleetTotals::default();
+    let mut passes = Vec::new();
+    let mut changed_regions = None;
     let mut failure = None;
-    for t in tasks {
-        match t.await {
-            Ok(Ok(r)) => {
-                frames += r.frames;
-                uploads += r.uploads;
-                per_vehicle.push(VehicleBytes {
-                    vehicle: r.v,
-                    upload_bytes: r.upload_bytes,
-                    km_driven: r.driven_m / 1000.0,
-                    kb_per_km: VehicleBytes::kb_per_km(r.upload_bytes, r.driven_m / 1000.0),
-                });
-                eval.extend(r.eval);
+    match &options.passes {
+        None => {
+            match fleet
+                .drive(perceptions, &oracle, 0..options.traversals)
+                .await
+            {
+                Ok((_, t)) => totals.add(t),
+                Err(e) => failure = Some(e),
             }
-            Ok(Err(e)) => failure = failure.or(Some(e)),
-            Err(e) => {
-                failure = failure.or(Some(CliError::Task {
-                    task: "a simulated vehicle",
-                    source: e,
-                }))
+        }
+        Some(plan) => {
+            let outcome = drive_passes(
+                &fleet,
+                plan,
+                perceptions,
+                &source,
+                &trajectories,
+                &regions,
+                &mut admin,
+                s_th,
+            )
+            .await;
+            match outcome {
+                Ok((t, p, changed)) => {
+                    totals.add(t);
+                    passes = p;
+                    changed_regions = changed;
+                }
+                Err(e) => failure = Some(e),
             }
         }
     }
+    let FleetTotals {
+        frames,
+        uploads,
+        eval,
+        per_vehicle,
+    } = totals;
     let wall_s = start.elapsed().as_secs_f64();
     done.store(true, Ordering::SeqCst);
     progress.finish();
@@ -183,7 +192,9 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         return Err(e);
     }
 
-    let (m, values) = measure(&mut admin, &options.map, &regions, s_th, true).await?;
+    // After a change, the map is measured against the world the vehicles saw last.
+    let regions: &[Region] = changed_regions.as_deref().unwrap_or(&regions);
+    let (m, values) = measure(&mut admin, &options.map, regions, s_th, true).await?;
     timeline.push(checkpoint(&m, uploads, wall_s));
     let chamfer_ap = if eval.is_empty() {
         None
@@ -220,7 +231,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         None if options.noise.is_oracle() => "oracle".to_owned(),
         None => "noisy".to_owned(),
     };
-    per_vehicle.sort_by_key(|b| b.vehicle);
+    let recovery_passes = options.passes.as_ref().and_then(|plan| {
+        let k = plan.change_after?;
+        let before = passes.get(k.checked_sub(1)?)?.changed_iou?;
+        let after: Vec<f64> = passes[k..].iter().filter_map(|p| p.changed_iou).collect();
+        recovery_passes(before, &after, RECOVERY_TOLERANCE)
+    });
     let upload_bytes: u64 = per_vehicle.iter().map(|b| b.upload_bytes).sum();
     let km_driven: f64 = per_vehicle.iter().map(|b| b.km_driven).sum();
     let report = ReplayReport {
@@ -247,6 +263,8 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         kb_per_km: VehicleBytes::kb_per_km(upload_bytes, km_driven),
         per_vehicle,
         chamfer_ap,
+        passes,
+        recovery_passes,
         timeline,
     };
     // The picture: the largest region.
@@ -257,4 +275,222 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         picture,
         s_th,
     })
+}
+
+/// What every vehicle of a replay shares.
+struct Fleet<'a> {
+    routes: &'a [Route],
+    options: &'a ReplayOptions,
+    policy: hrmap_core::Policy,
+    run_id: u128,
+    progress: Arc<Progress>,
+}
+
+/// What the vehicles did, summed.
+#[derive(Default)]
+struct FleetTotals {
+    frames: u64,
+    uploads: u64,
+    eval: Vec<EvalFrame>,
+    per_vehicle: Vec<VehicleBytes>,
+}
+
+impl FleetTotals {
+    fn add(&mut self, other: FleetTotals) {
+        self.frames += other.frames;
+        self.uploads += other.uploads;
+        self.eval.extend(other.eval);
+        for b in other.per_vehicle {
+            match self.per_vehicle.iter_mut().find(|a| a.vehicle == b.vehicle) {
+                Some(a) => {
+                    a.upload_bytes += b.upload_bytes;
+                    a.km_driven += b.km_driven;
+                    a.kb_per_km = VehicleBytes::kb_per_km(a.upload_bytes, a.km_driven);
+                }
+                None => self.per_vehicle.push(b),
+            }
+        }
+        self.per_vehicle.sort_by_key(|b| b.vehicle);
+    }
+
+    fn of_runs(runs: &[VehicleRun]) -> Self {
+        let mut t = Self::default();
+        for r in runs {
+            t.frames += r.frames;
+            t.uploads += r.uploads;
+            t.per_vehicle.push(VehicleBytes {
+                vehicle: r.v,
+                upload_bytes: r.upload_bytes,
+                km_driven: r.driven_m / 1000.0,
+                kb_per_km: VehicleBytes::kb_per_km(r.upload_bytes, r.driven_m / 1000.0),
+            });
+        }
+        t
+    }
+}
+
+impl Fleet<'_> {
+    /// Every vehicle drives `traversals` of its route at once with its perception; returns
+    /// the perceptions (to drive on with) and the totals.
+    async fn drive(
+        &self,
+        perceptions: Vec<ReplayPerception>,
+        oracle: &OraclePerception,
+        traversals: std::ops::Range<usize>,
+    ) -> Result<(Vec<ReplayPerception>, FleetTotals)> {
+        let mut tasks = Vec::new();
+        for (v, (route, perception)) in self.routes.iter().zip(perceptions).enumerate() {
+            tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
+                v,
+                perception,
+                route: route.clone(),
+                traversals: traversals.clone(),
+                oracle: oracle.clone(),
+                options: self.options.clone(),
+                policy: self.policy,
+                run_id: self.run_id,
+                progress: self.progress.clone(),
+            })));
+        }
+        let mut runs = Vec::new();
+        let mut failure = None;
+        for t in tasks {
+            match t.await {
+                Ok(Ok(r)) => runs.push(r),
+                Ok(Err(e)) => failure = failure.or(Some(e)),
+                Err(e) => {
+                    failure = failure.or(Some(CliError::Task {
+                        task: "a simulated vehicle",
+                        source: e,
+                    }))
+                }
+            }
+        }
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let mut totals = FleetTotals::of_runs(&runs);
+        let mut perceptions = Vec::with_capacity(runs.len());
+        for r in runs {
+            totals.eval.extend(r.eval);
+            perceptions.push(r.perception);
+        }
+        Ok((perceptions, totals))
+    }
+}
+
+/// A pass-by-pass replay: the fleet drives one traversal at a time, the map is measured after
+/// each, and with a change the world changes after pass `change_after` (see
+/// [`super::change`]).
+#[allow(clippy::too_many_arguments)]
+async fn drive_passes(
+    fleet: &Fleet<'_>,
+    plan: &PassPlan,
+    mut perceptions: Vec<ReplayPerception>,
+    source: &ReplaySource,
+    trajectories: &[Arc<Vec<Pose2Timed>>],
+    regions: &[Region],
+    conn: &mut hrmap_client::MapConnection,
+    s_th: u8,
+) -> Result<(FleetTotals, Vec<PassMeasure>, Option<Vec<Region>>)> {
+    let before = OraclePerception::new(source.elements.clone());
+    let changed = match plan.change_after {
+        Some(_) => {
+            let first: Vec<Pose2> = trajectories[0].iter().map(|p| p.pose).collect();
+            let world = changed_world(&source.elements, &plan.changes, &first)?;
+            let after =
+                super::regions::regions(&driven_poses(trajectories, fleet.options), &world)?;
+            if after.len() != regions.len() {
+                return Err(CliError::Config(
+                    "the changed world's regions differ from the world's".into(),
+                ));
+            }
+            let gts: Vec<Vec<u8>> = after.into_iter().map(|r| r.gt).collect();
+            let areas: Vec<Vec<bool>> = regions
+                .iter()
+                .zip(&gts)
+                .map(|(r, gt)| changed_area(r, gt))
+                .collect();
+            if !areas.iter().flatten().any(|&c| c) {
+                return Err(CliError::Config(
+                    "--change changes nothing the vehicles see".into(),
+                ));
+            }
+            Some((OraclePerception::new(Arc::new(world)), gts, areas))
+        }
+        None => None,
+    };
+    let mut totals = FleetTotals::default();
+    let mut out = Vec::with_capacity(plan.passes);
+    for pass in 0..plan.passes {
+        let stale = plan.change_after.is_some_and(|k| pass >= k);
+        let oracle = match (&changed, stale) {
+            (Some((after, _, _)), true) => after,
+            _ => &before,
+        };
+        if stale && plan.change_after == Some(pass) {
+            for p in &mut perceptions {
+                p.set_world(oracle);
+            }
+        }
+        let (back, t) = fleet.drive(perceptions, oracle, pass..pass + 1).await?;
+        perceptions = back;
+        totals.add(t);
+        // The map against the world the vehicles now see, and over the changed area.
+        let (mut all, mut area) = (IouCounts::default(), IouCounts::default());
+        for (n, r) in regions.iter().enumerate() {
+            let values =
+                crate::commands::region(conn, &fleet.options.map, r.i0, r.j0, r.width, r.height)
+                    .await?;
+            let gt = match (&changed, stale) {
+                (Some((_, gts, _)), true) => &gts[n],
+                _ => &r.gt,
+            };
+            all.add(&values, s_th, gt, &r.covered);
+            if let Some((_, _, areas)) = &changed {
+                area.add(&values, s_th, gt, &areas[n]);
+            }
+        }
+        let m = all.finish();
+        out.push(PassMeasure {
+            pass: pass + 1,
+            world: if stale { "changed" } else { "original" }.to_owned(),
+            miou: m.miou,
+            changed_iou: changed.as_ref().map(|_| pooled_iou(&area)),
+        });
+    }
+    // The regions with the changed world's GT (what the final measurement compares with).
+    let changed_regions = changed.map(|(_, gts, _)| {
+        regions
+            .iter()
+            .zip(gts)
+            .map(|(r, gt)| Region { gt, ..r.clone() })
+            .collect()
+    });
+    Ok((totals, out, changed_regions))
+}
+
+/// The poses of every trajectory some vehicle drives (the regions' input: only those count
+/// for the coverage).
+fn driven_poses(trajectories: &[Arc<Vec<Pose2Timed>>], options: &ReplayOptions) -> Vec<Vec<Pose2>> {
+    let driven = if options.tour {
+        trajectories.len()
+    } else {
+        options.vehicles.min(trajectories.len())
+    };
+    trajectories
+        .iter()
+        .take(driven)
+        .map(|t| t.iter().map(|p| p.pose).collect())
+        .collect()
+}
+
+/// IoU over all three channels together (1 when neither map nor GT has a pixel).
+fn pooled_iou(c: &IouCounts) -> f64 {
+    let (inter, union): (u64, u64) = (c.inter.iter().sum(), c.union.iter().sum());
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
 }

@@ -35,6 +35,8 @@ pub(super) struct VehicleRun {
     /// one leg to the next, and a leg's wrap to its start, are not driven).
     pub(super) driven_m: f64,
     pub(super) eval: Vec<EvalFrame>,
+    /// Its perception, to drive on with (the next pass of a pass-by-pass replay).
+    pub(super) perception: ReplayPerception,
 }
 
 /// The seed of vehicle `v`'s noise and localization error.
@@ -71,14 +73,18 @@ pub(super) fn perception_for(
     })
 }
 
+/// Legs driven in order each traversal: a trajectory and the pose to start it at.
+pub(super) type Route = Vec<(Arc<Vec<Pose2Timed>>, usize)>;
+
 /// One vehicle's assignment.
 pub(super) struct VehicleJob {
     pub(super) v: usize,
     pub(super) perception: ReplayPerception,
     /// The GT the frames are scored against.
     pub(super) oracle: OraclePerception,
-    /// Legs driven in order each traversal: a trajectory and the pose to start it at.
-    pub(super) route: Vec<(Arc<Vec<Pose2Timed>>, usize)>,
+    pub(super) route: Route,
+    /// The traversals of the route to drive (their numbers offset the timestamps).
+    pub(super) traversals: std::ops::Range<usize>,
     pub(super) options: ReplayOptions,
     pub(super) policy: hrmap_core::Policy,
     pub(super) run_id: u128,
@@ -91,6 +97,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         v,
         perception,
         route,
+        traversals,
         oracle,
         options,
         policy,
@@ -100,20 +107,13 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     tokio::time::sleep(options.start_interval * v as u32).await;
     let conn = crate::connect(&options.server).await?;
     let mut config = DriveConfig::new(&options.map, format!("replay-v{v}"));
-    config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}"));
+    config.upload_id_prefix = Some(format!("replay-{run_id}-v{v}-t{}", traversals.start));
     config.refresh_timeout = Duration::from_secs(5);
     config.strategy = options.strategy;
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
-    let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed);
-    let mut out = VehicleRun {
-        v,
-        frames: 0,
-        uploads: 0,
-        upload_bytes: 0,
-        driven_m: 0.0,
-        eval: Vec::new(),
-    };
-    for t in 0..options.traversals {
+    let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed ^ traversals.start as u64);
+    let (mut frames, mut driven_m, mut eval) = (0u64, 0.0, Vec::new());
+    for t in traversals {
         // Each pose with whether it follows the previous one along the road.
         let poses = route.iter().flat_map(|(leg, start)| {
             (0..leg.len()).map(move |n| {
@@ -124,14 +124,14 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         let mut last: Option<hrmap_core::Pose2> = None;
         for (p, follows) in poses {
             if let (true, Some(prev)) = (follows, last) {
-                out.driven_m += (p.pose.x_m - prev.x_m).hypot(p.pose.y_m - prev.y_m);
+                driven_m += (p.pose.x_m - prev.x_m).hypot(p.pose.y_m - prev.y_m);
             }
             last = Some(p.pose);
             let believed = believed_pose(&p.pose, &options.noise, &mut rng);
             vehicle
                 .step(&p.pose, believed, p.timestamp_ns + t as i64)
                 .await?;
-            if options.ap_every > 0 && out.frames.is_multiple_of(options.ap_every as u64) {
+            if options.ap_every > 0 && frames.is_multiple_of(options.ap_every as u64) {
                 let gt = clip_to_window(&oracle.elements_at(&p.pose));
                 let mut pred = Vec::new();
                 for s in vehicle.perception_mut().last() {
@@ -143,7 +143,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
                         });
                     }
                 }
-                out.eval.push(EvalFrame {
+                eval.push(EvalFrame {
                     gt: gt
                         .iter()
                         .map(|e| EvalGt {
@@ -154,12 +154,18 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
                     pred,
                 });
             }
-            out.frames += 1;
+            frames += 1;
             progress.inc();
         }
     }
-    let stats = vehicle.shutdown(Duration::from_secs(60)).await;
-    out.uploads = stats.applied + stats.duplicates;
-    out.upload_bytes = stats.bytes_acknowledged;
-    Ok(out)
+    let (stats, perception) = vehicle.finish(Duration::from_secs(60)).await;
+    Ok(VehicleRun {
+        v,
+        frames,
+        uploads: stats.applied + stats.duplicates,
+        upload_bytes: stats.bytes_acknowledged,
+        driven_m,
+        eval,
+        perception: perception.into_inner(),
+    })
 }

@@ -45,6 +45,42 @@ pub enum PolicyArg {
     Hrmapnet,
 }
 
+/// A merge policy and its parameters (they default to DESIGN.md's).
+#[derive(clap::Args)]
+pub struct PolicyArgs {
+    #[arg(long, value_enum, default_value = "paper")]
+    pub policy: PolicyArg,
+    /// Override S+.
+    #[arg(long)]
+    pub s_plus: Option<u8>,
+    /// Override S-.
+    #[arg(long)]
+    pub s_minus: Option<u8>,
+    /// Override S_th (a prior when v > S_th).
+    #[arg(long)]
+    pub s_th: Option<u8>,
+    /// Override the initial value.
+    #[arg(long)]
+    pub initial: Option<u8>,
+}
+
+impl PolicyArgs {
+    /// The policy, checked as a new map's.
+    pub fn policy(&self) -> anyhow::Result<hrmap_core::Policy> {
+        let kind = match self.policy {
+            PolicyArg::Paper => hrmap_core::PolicyKind::Paper,
+            PolicyArg::Hrmapnet => hrmap_core::PolicyKind::Hrmapnet,
+        };
+        let mut p = hrmap_core::Policy::default_for(kind);
+        p.params.s_plus = self.s_plus.unwrap_or(p.params.s_plus);
+        p.params.s_minus = self.s_minus.unwrap_or(p.params.s_minus);
+        p.params.s_th = self.s_th.unwrap_or(p.params.s_th);
+        p.params.initial = self.initial.unwrap_or(p.params.initial);
+        p.validate_for_new_map()?;
+        Ok(p)
+    }
+}
+
 #[derive(Subcommand)]
 pub enum MapCommand {
     /// Create a map with a merge policy (parameters default to DESIGN.md's).
@@ -53,20 +89,8 @@ pub enum MapCommand {
         server: String,
         #[arg(long)]
         name: String,
-        #[arg(long, value_enum, default_value = "paper")]
-        policy: PolicyArg,
-        /// Override S+.
-        #[arg(long)]
-        s_plus: Option<u8>,
-        /// Override S-.
-        #[arg(long)]
-        s_minus: Option<u8>,
-        /// Override S_th (a prior when v > S_th).
-        #[arg(long)]
-        s_th: Option<u8>,
-        /// Override the initial value.
-        #[arg(long)]
-        initial: Option<u8>,
+        #[command(flatten)]
+        policy: PolicyArgs,
     },
     /// List maps.
     List {

@@ -1,8 +1,8 @@
 //! `hrmap map create|list|get|export|import`: managing maps, printing them, moving them.
 
-use hrmap_core::{Policy, PolicyKind};
+use hrmap_core::Policy;
 
-use crate::args::{MapCommand, PolicyArg};
+use crate::args::MapCommand;
 use crate::run::connect;
 
 /// Runs one `hrmap map` subcommand.
@@ -12,21 +12,8 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             server,
             name,
             policy,
-            s_plus,
-            s_minus,
-            s_th,
-            initial,
         } => {
-            let kind = match policy {
-                PolicyArg::Paper => PolicyKind::Paper,
-                PolicyArg::Hrmapnet => PolicyKind::Hrmapnet,
-            };
-            let mut p = Policy::default_for(kind);
-            p.params.s_plus = s_plus.unwrap_or(p.params.s_plus);
-            p.params.s_minus = s_minus.unwrap_or(p.params.s_minus);
-            p.params.s_th = s_th.unwrap_or(p.params.s_th);
-            p.params.initial = initial.unwrap_or(p.params.initial);
-            p.validate_for_new_map()?;
+            let p = policy.policy()?;
             let info = connect(&server).await?.create_map(&name, &p).await?;
             println!(
                 "created map '{}' with policy {}",

@@ -25,6 +25,9 @@ pub struct ReplayArgs {
     pub db: Option<String>,
     #[arg(long)]
     pub map: String,
+    /// The policy of the map when the replay creates it (an existing map keeps its own).
+    #[command(flatten)]
+    pub policy: crate::args::PolicyArgs,
     /// oracle, noisy or model:FILE.onnx.
     #[arg(long, default_value = "oracle")]
     pub perception: String,
@@ -89,6 +92,17 @@ pub struct ReplayArgs {
     /// compact: also send the pixels whose operation agrees with the vehicle's cached tiles.
     #[arg(long)]
     pub compact_keep_agreeing: bool,
+    /// Drive pass by pass (every vehicle one traversal of its route, then the next pass),
+    /// measuring the map after each (report.json `passes`); instead of --traversals.
+    #[arg(long)]
+    pub passes: Option<usize>,
+    /// Change the world after --change-after-pass passes (repeatable): shift:CLASS:METRES,
+    /// remove:CLASS or add:ped_crossing (see README "Stale maps").
+    #[arg(long)]
+    pub change: Vec<String>,
+    /// The passes driven in the original world before --change applies.
+    #[arg(long)]
+    pub change_after_pass: Option<usize>,
     /// No progress bar on stderr.
     #[arg(long)]
     pub quiet: bool,
@@ -104,6 +118,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         server,
         db,
         map,
+        policy,
         perception,
         split,
         scenes,
@@ -125,6 +140,9 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         upload_strategy,
         compact_every_m,
         compact_keep_agreeing,
+        passes,
+        change,
+        change_after_pass,
         quiet,
         out,
     } = args;
@@ -138,11 +156,33 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         bail!("--db goes with --server local (a server given by URL has its own database)");
     }
     let mut options = ReplayOptions::new(server.clone(), map);
+    options.policy = policy.policy()?;
     options.vehicles = vehicles;
     options.traversals = traversals;
     options.ap_every = ap_every;
     options.tour = tour;
     options.start_interval = std::time::Duration::from_millis(start_interval_ms);
+    options.passes = match passes {
+        Some(passes) => {
+            if traversals != 1 {
+                bail!("--passes replaces --traversals; give one of them");
+            }
+            let plan = replay::PassPlan {
+                passes,
+                change_after: change_after_pass,
+                changes: change
+                    .iter()
+                    .map(|c| c.parse())
+                    .collect::<Result<Vec<replay::Change>, _>>()?,
+            };
+            plan.validate()?;
+            Some(plan)
+        }
+        None if !change.is_empty() || change_after_pass.is_some() => {
+            bail!("--change and --change-after-pass need --passes")
+        }
+        None => None,
+    };
     options.strategy = match upload_strategy.as_str() {
         "every-frame" => {
             if compact_keep_agreeing {
