@@ -8,6 +8,7 @@
 mod change;
 mod metrics;
 mod noisy;
+mod official;
 mod options;
 mod oracle;
 mod perception;
@@ -21,6 +22,7 @@ mod vehicle;
 pub use change::Change;
 pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
+pub use official::{compare_official, ClassAgreement, OfficialComparison, OfficialMap};
 pub use options::{PassPlan, ReplayOptions, AP_THRESHOLDS_M};
 pub use oracle::OraclePerception;
 pub use perception::{ReplayPerception, Scored};

@@ -215,6 +215,18 @@ pub enum Command {
     /// Replay a dataset's trajectories with simulated vehicles against a server and measure
     /// the map it builds (DIR/report.json, DIR/iou.png, DIR/map.png).
     Replay(Box<replay_args::ReplayArgs>),
+    /// Apply a dataset's frames (oracle perception, 10 Hz) to HRMap's `hrmapnet` policy and to
+    /// the official HRMapNet update, and compare the two maps (FILE: report JSON).
+    CompareOfficial {
+        /// av2 (a sensor log folder, a folder of logs, a forecasting scenario) or nuscenes (a
+        /// dataroot, every scene).
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Load a running server with simulated vehicles (open loop by default) and check that
     /// nothing acknowledged is lost (DIR/report.json, DIR/latency.png).
     Loadtest(Box<loadtest_args::LoadtestArgs>),

@@ -88,6 +88,32 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} local maps to {}", poses.len(), out.display());
         }
         Command::Replay(args) => replay_args::run(*args).await?,
+        Command::CompareOfficial { dataset, root, out } => {
+            let source = match dataset.as_str() {
+                "av2" => hrmap_cli::replay::av2_source(&root)?,
+                "nuscenes" => hrmap_cli::replay::nuscenes_source(&root, None, None, None, None)?,
+                other => anyhow::bail!("--dataset {other}: av2 or nuscenes"),
+            };
+            let c = hrmap_cli::replay::compare_official(&source, 100_000_000)?;
+            println!(
+                "{} uploads over {} pixels: {:.2}% of values equal; {} pixels never written by the official update ({:.0} holes and {:.0} colliding cells per upload)",
+                c.uploads,
+                c.covered_pixels,
+                100.0 * c.equal_fraction,
+                c.never_written,
+                c.holes_per_upload,
+                c.colliding_cells_per_upload
+            );
+            for a in &c.prior_iou {
+                println!(
+                    "{}: prior IoU between the maps {:.4}; against GT HRMap {:.4}, official {:.4}",
+                    a.class, a.between_maps, a.hrmap_vs_gt, a.official_vs_gt
+                );
+            }
+            if let Some(out) = out {
+                std::fs::write(&out, serde_json::to_string_pretty(&c)? + "\n")?;
+            }
+        }
         Command::Loadtest(args) => loadtest_args::run(*args).await?,
         Command::Eval { input, out } => {
             let report = commands::eval_file(&input, &out)?;
