@@ -86,6 +86,19 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     let oracle = one("o", &["--perception", "oracle"]);
     let zero = one("z", &NO_PERCEPTION_NOISE);
     assert_eq!(oracle, zero);
+    // The correlated model with no noise is the oracle too; a per-pass localization bias
+    // costs mIoU.
+    let correlated = [&NO_PERCEPTION_NOISE[..], &["--noise-model", "correlated"]].concat();
+    assert_eq!(one("cz", &correlated), oracle);
+    let biased = one(
+        "cb",
+        &[
+            &correlated[..],
+            &["--loc-bias-m", "0.3", "--loc-bias-rad", "0.01"],
+        ]
+        .concat(),
+    );
+    assert!(biased < oracle - 0.05, "oracle {oracle}, biased {biased}");
     let lost = one(
         "l",
         &[
@@ -114,6 +127,18 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         &log,
         &["--perception", "noisy", "--miss-rate", "2"],
         "miss rate",
+    );
+    fails_with(
+        "av2",
+        &log,
+        &["--perception", "noisy", "--loc-bias-m", "0.3"],
+        "correlated noise model",
+    );
+    fails_with(
+        "av2",
+        &log,
+        &["--perception", "noisy", "--noise-model", "sometimes"],
+        "independent or correlated",
     );
     // Bad input: an unknown dataset, a folder that is not a log.
     fails_with("kitti", ".", &[], "--dataset kitti");

@@ -23,6 +23,32 @@ pub fn upload_raster(data: &[u8]) {
     }
 }
 
+/// A compact upload's content as the server receives it: the first byte says whether the
+/// rest is the zstd payload (odd) or the body itself (even). Whatever decodes re-encodes to the
+/// same body, and applies to a tile.
+pub fn compact_update(data: &[u8]) {
+    let Some((&flag, bytes)) = data.split_first() else {
+        return;
+    };
+    let decoded = if flag & 1 == 1 {
+        hrmap_core::CompactUpdate::decode(bytes)
+    } else {
+        hrmap_core::CompactUpdate::from_body(bytes)
+    };
+    if let Ok(update) = decoded {
+        let body = update.to_body();
+        if flag & 1 == 0 {
+            assert_eq!(body, bytes, "body -> update -> body");
+        }
+        let again = hrmap_core::CompactUpdate::from_body(&body).expect("a body it wrote parses");
+        assert_eq!(again, update);
+        let keys = update.keys();
+        assert!(!keys.is_empty(), "a compact update lists a tile");
+        let mut tile = Tile::filled(100);
+        assert!(update.apply_to_tile(&mut tile, keys[0]));
+    }
+}
+
 /// Every request message, decoded from protobuf bytes and converted into the server's domain
 /// types; the first byte picks the message.
 pub fn proto_requests(data: &[u8]) {

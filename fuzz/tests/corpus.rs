@@ -15,8 +15,9 @@ use mutate::mutations;
 
 type Target = fn(&[u8]);
 
-const TARGETS: [(&str, Target); 4] = [
+const TARGETS: [(&str, Target); 5] = [
     ("upload_raster", hrmap_fuzz::upload_raster),
+    ("compact_update", hrmap_fuzz::compact_update),
     ("proto_requests", hrmap_fuzz::proto_requests),
     ("proto_replies", hrmap_fuzz::proto_replies),
     ("tile_codec", hrmap_fuzz::tile_codec),
@@ -137,6 +138,20 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
             ),
         ],
         "tile_codec" => vec![tile.encode_zstd(1), Tile::filled(3).encode_zstd(3)],
+        "compact_update" => {
+            let policy = Policy::paper();
+            let mut fused = hrmap_core::FusedTile::new(&policy);
+            let key = TileKey::new(0, 0);
+            fused.fuse_window(key, &pose, &raster().pixel_masks(), &policy);
+            let update = hrmap_core::CompactUpdate {
+                tiles: hrmap_core::CompactTile::from_fused(
+                    key,
+                    &fused,
+                    hrmap_core::identity_op(&policy),
+                ),
+            };
+            vec![tagged(0, update.to_body()), tagged(1, update.encode(3))]
+        }
         other => panic!("no target {other}"),
     }
 }

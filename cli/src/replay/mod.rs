@@ -21,7 +21,7 @@ mod vehicle;
 
 pub use change::Change;
 pub use metrics::{covered, IouCounts, MapIou};
-pub use noisy::{believed_pose, seeded, NoiseOptions, NoisyPerception, Rng};
+pub use noisy::{believed_pose, seeded, LocalizationError, NoiseOptions, NoisyPerception, Rng};
 pub use official::{compare_official, ClassAgreement, OfficialComparison, OfficialMap};
 pub use options::{PassPlan, ReplayOptions, AP_THRESHOLDS_M};
 pub use oracle::OraclePerception;

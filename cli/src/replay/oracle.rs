@@ -42,18 +42,32 @@ impl OraclePerception {
 impl OraclePerception {
     /// The elements that can reach the window of `pose`, in its ego frame (unclipped).
     pub fn elements_at(&self, pose: &Pose2) -> Vec<MapElement> {
+        self.elements_at_indexed(pose)
+            .into_iter()
+            .map(|(_, e)| e)
+            .collect()
+    }
+
+    /// [`Self::elements_at`] with each element's position in the oracle's list.
+    pub fn elements_at_indexed(&self, pose: &Pose2) -> Vec<(usize, MapElement)> {
         // The window's circumcircle is 33.6 m; anything wholly farther cannot reach it.
         let reach = 34.0;
         self.elements
             .iter()
             .zip(self.bboxes.iter())
-            .filter(|(_, &(lo_x, hi_x, lo_y, hi_y))| {
+            .enumerate()
+            .filter(|(_, (_, &(lo_x, hi_x, lo_y, hi_y)))| {
                 hi_x >= pose.x_m - reach
                     && lo_x <= pose.x_m + reach
                     && hi_y >= pose.y_m - reach
                     && lo_y <= pose.y_m + reach
             })
-            .map(|(e, _)| MapElement::new(e.class, pose.points_map_to_ego(&e.points_map_m)))
+            .map(|(n, (e, _))| {
+                (
+                    n,
+                    MapElement::new(e.class, pose.points_map_to_ego(&e.points_map_m)),
+                )
+            })
             .collect()
     }
 }

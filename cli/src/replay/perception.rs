@@ -50,6 +50,13 @@ impl Scored {
     pub fn into_inner(self) -> ReplayPerception {
         self.inner
     }
+
+    /// A new pass begins (the correlated noise draws its per-pass errors).
+    pub fn start_pass(&mut self, pass: u64) {
+        if let ReplayPerception::Noisy(p) = &mut self.inner {
+            p.start_pass(pass);
+        }
+    }
 }
 
 impl ReplayPerception {

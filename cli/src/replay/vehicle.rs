@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use hrmap_core::{clip_to_window, EvalFrame, EvalGt, EvalPred, MapElement};
 
-use super::noisy::{believed_pose, seeded, NoisyPerception};
+use super::noisy::{seeded, LocalizationError, NoisyPerception};
 use super::options::ReplayOptions;
 use super::oracle::OraclePerception;
 use super::perception::{ReplayPerception, Scored};
@@ -113,7 +113,10 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
     let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed ^ traversals.start as u64);
     let (mut frames, mut driven_m, mut eval) = (0u64, 0.0, Vec::new());
+    let mut localization = LocalizationError::new(options.noise);
     for t in traversals {
+        localization.start_pass(&mut rng);
+        vehicle.perception_mut().start_pass(t as u64);
         // Each pose with whether it follows the previous one along the road.
         let poses = route.iter().flat_map(|(leg, start)| {
             (0..leg.len()).map(move |n| {
@@ -127,7 +130,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
                 driven_m += (p.pose.x_m - prev.x_m).hypot(p.pose.y_m - prev.y_m);
             }
             last = Some(p.pose);
-            let believed = believed_pose(&p.pose, &options.noise, &mut rng);
+            let believed = localization.believed(&p.pose, &mut rng);
             vehicle
                 .step(&p.pose, believed, p.timestamp_ns + t as i64)
                 .await?;

@@ -58,6 +58,22 @@ pub struct ReplayArgs {
     /// noisy and model: localization error sigma_r, radians.
     #[arg(long, default_value_t = 0.0)]
     pub sigma_r: f64,
+    /// noisy and model: independent (errors drawn per frame) or correlated (misses last a
+    /// pass, false positives --fp-frames frames, localization carries a bias and a walk).
+    #[arg(long, default_value = "independent")]
+    pub noise_model: String,
+    /// correlated: standard deviation of each pass's localization bias, metres.
+    #[arg(long, default_value_t = 0.0)]
+    pub loc_bias_m: f64,
+    /// correlated: standard deviation of each pass's yaw bias, radians.
+    #[arg(long, default_value_t = 0.0)]
+    pub loc_bias_rad: f64,
+    /// correlated: standard deviation of the localization walk's step per frame, metres.
+    #[arg(long, default_value_t = 0.0)]
+    pub loc_walk_m: f64,
+    /// correlated: frames a false positive lasts.
+    #[arg(long, default_value_t = 30)]
+    pub fp_frames: u32,
     /// noisy and model: seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -129,6 +145,11 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         false_positives,
         sigma_t,
         sigma_r,
+        noise_model,
+        loc_bias_m,
+        loc_bias_rad,
+        loc_walk_m,
+        fp_frames,
         seed,
         score_threshold,
         device,
@@ -146,10 +167,20 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         quiet,
         out,
     } = args;
+    let correlated = match noise_model.as_str() {
+        "independent" => false,
+        "correlated" => true,
+        other => bail!("--noise-model {other}: independent or correlated"),
+    };
     let localization = NoiseOptions {
         sigma_t_m: sigma_t,
         sigma_r_rad: sigma_r,
         seed,
+        correlated,
+        loc_bias_m,
+        loc_bias_rad,
+        loc_walk_m,
+        fp_frames,
         ..NoiseOptions::default()
     };
     if db.is_some() && server != "local" {
