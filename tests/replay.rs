@@ -351,3 +351,73 @@ fn a_changed_world_is_measured_pass_by_pass() {
     }
     assert!(!nowhere.exists());
 }
+
+/// Crowd gain under correlated errors (misses for a whole pass, lasting false positives, a
+/// per-pass localization bias): with the evidence policy and compact uploads fused by vote the
+/// map improves from pass 1 to pass 4; under the paper rule with every frame uploaded it does
+/// not, and stays below.
+#[test]
+fn the_evidence_policy_gains_from_every_pass_under_correlated_errors() {
+    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("crowd.db"), &[]);
+    let url = server.url();
+    let noisy = [
+        "--perception",
+        "noisy",
+        "--noise-model",
+        "correlated",
+        "--loc-bias-m",
+        "0.2",
+        "--loc-bias-rad",
+        "0.005",
+        "--loc-walk-m",
+        "0.01",
+        "--vehicles",
+        "6",
+        "--ap-every",
+        "0",
+        "--passes",
+        "4",
+    ];
+    let mious = |map: &str, extra: &[&str]| -> Vec<f64> {
+        let r = replay_ok(
+            &url,
+            map,
+            &dir.path().join(map),
+            "av2",
+            &scenario,
+            &[&noisy[..], extra].concat(),
+        );
+        r["passes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["miou"].as_f64().unwrap())
+            .collect()
+    };
+    let evidence = mious(
+        "evidence",
+        &[
+            "--policy",
+            "evidence",
+            "--upload-strategy",
+            "compact",
+            "--compact-fusion",
+            "vote",
+        ],
+    );
+    let paper = mious("paper", &[]);
+    assert_eq!((evidence.len(), paper.len()), (4, 4));
+    assert!(evidence[3] > evidence[0] + 0.01, "evidence {evidence:?}");
+    assert!(paper[3] <= paper[0] + 0.01, "paper {paper:?}");
+    assert!(
+        evidence[3] > paper[3] + 0.1,
+        "evidence {evidence:?}, paper {paper:?}"
+    );
+    let info = hrmap_ok(&["map", "get", "--server", &url, "--name", "evidence"]);
+    assert!(
+        info.contains("initial=128") && info.contains("s_plus=17"),
+        "{info}"
+    );
+}

@@ -9,8 +9,8 @@
 use std::collections::BTreeMap;
 
 use hrmap_core::{
-    footprint_tiles, identity_op, CompactTile, CompactUpdate, FusedTile, PixelMasks, Policy, Pose2,
-    TileKey, TileSource, MAX_COMPACT_TILES, TILE_BYTES,
+    footprint_tiles, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, PixelMasks,
+    Policy, Pose2, TileKey, TileSource, MAX_COMPACT_TILES, TILE_BYTES,
 };
 
 use crate::error::{ClientError, Result};
@@ -26,16 +26,32 @@ pub struct CompactConfig {
     pub skip_agreeing: bool,
     /// zstd level of the payload (1 to 22).
     pub zstd_level: i32,
+    /// How a stretch's frames become one operation per pixel.
+    pub fusion: Fusion,
+}
+
+/// How a compact upload combines the frames of its stretch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Fusion {
+    /// The frames' updates composed: exactly the frames uploaded one by one.
+    #[default]
+    Exact,
+    /// One update per pixel and channel, with the value most of the stretch's frames saw
+    /// there (none on a tie): a stretch counts as one observation, not as the hundred
+    /// overlapping frames that saw each pixel.
+    Vote,
 }
 
 impl Default for CompactConfig {
-    /// Every 200 m or 3,000 frames (5 minutes at 10 Hz), skipping agreeing pixels, zstd 19.
+    /// Every 200 m or 3,000 frames (5 minutes at 10 Hz), skipping agreeing pixels, zstd 19,
+    /// exact fusion.
     fn default() -> Self {
         Self {
             every_m: 200.0,
             max_frames: 3000,
             skip_agreeing: true,
             zstd_level: 19,
+            fusion: Fusion::Exact,
         }
     }
 }
@@ -92,6 +108,8 @@ pub struct Compactor {
     policy: Policy,
     config: CompactConfig,
     tiles: BTreeMap<TileKey, FusedTile>,
+    /// Under [`Fusion::Vote`]: per tile, pixel and channel, frames that saw it and hits.
+    votes: BTreeMap<TileKey, Vec<(u16, u16)>>,
     frames: u32,
     driven_m: f64,
     last: Option<(Pose2, i64)>,
@@ -105,6 +123,7 @@ impl Compactor {
             policy,
             config,
             tiles: BTreeMap::new(),
+            votes: BTreeMap::new(),
             frames: 0,
             driven_m: 0.0,
             last: None,
@@ -120,10 +139,25 @@ impl Compactor {
     pub fn add_frame(&mut self, pose: &Pose2, masks: &PixelMasks, timestamp_ns: i64) {
         for key in footprint_tiles(pose) {
             let policy = self.policy;
-            self.tiles
-                .entry(key)
-                .or_insert_with(|| FusedTile::new(&policy))
-                .fuse_window(key, pose, masks, &policy);
+            match self.config.fusion {
+                Fusion::Exact => {
+                    self.tiles
+                        .entry(key)
+                        .or_insert_with(|| FusedTile::new(&policy))
+                        .fuse_window(key, pose, masks, &policy);
+                }
+                Fusion::Vote => {
+                    let votes = self
+                        .votes
+                        .entry(key)
+                        .or_insert_with(|| vec![(0, 0); TILE_BYTES]);
+                    hrmap_core::visit_window(key, pose, masks, |n, seen| {
+                        let (frames, hits) = &mut votes[n];
+                        *frames = frames.saturating_add(1);
+                        *hits = hits.saturating_add(u16::from(seen));
+                    });
+                }
+            }
         }
         if let Some((prev, _)) = self.last {
             self.driven_m += (pose.x_m - prev.x_m).hypot(pose.y_m - prev.y_m);
@@ -141,7 +175,23 @@ impl Compactor {
     /// (in tile order; an empty list when nothing would change), and starts over. `held` gives
     /// the values the vehicle holds (absent tiles hold the initial value).
     pub fn take(&mut self, held: &dyn TileSource) -> Vec<PendingCompact> {
-        let tiles = std::mem::take(&mut self.tiles);
+        let mut tiles = std::mem::take(&mut self.tiles);
+        for (key, votes) in std::mem::take(&mut self.votes) {
+            let (hit, miss) = (
+                FusedOp::of_update(&self.policy, true),
+                FusedOp::of_update(&self.policy, false),
+            );
+            let mut fused = FusedTile::new(&self.policy);
+            for (op, &(frames, hits)) in fused.ops_mut().iter_mut().zip(&votes) {
+                let (hits, misses) = (u32::from(hits), u32::from(frames) - u32::from(hits));
+                if hits > misses {
+                    *op = hit;
+                } else if misses > hits {
+                    *op = miss;
+                }
+            }
+            tiles.insert(key, fused);
+        }
         let frames = std::mem::replace(&mut self.frames, 0);
         self.driven_m = 0.0;
         let Some((pose, timestamp_ns)) = self.last else {
@@ -231,6 +281,36 @@ mod tests {
             // The second pass over the same world finds the map agreeing almost everywhere.
             assert!(sent[0] > 0 && sent[1] * 2 < sent[0], "{policy:?} {sent:?}");
         }
+    }
+
+    #[test]
+    fn a_vote_applies_the_rule_once_with_the_majority_value() {
+        let policy = Policy::paper();
+        let config = CompactConfig {
+            fusion: Fusion::Vote,
+            ..CompactConfig::default()
+        };
+        let mut c = Compactor::new(policy, config).unwrap();
+        let mut reference = TileMap::new(policy);
+        for n in 0..40 {
+            let (pose, masks) = frame(n);
+            c.add_frame(&pose, &masks, n as i64);
+            reference.apply_upload(&pose, &masks, n as u64 + 1);
+        }
+        let mut map = TileMap::new(policy);
+        for p in c.take(&map) {
+            map.apply_compact(&p.update, 1);
+        }
+        // The divider's pixels took one hit (30), whatever the 40 frames' count; nothing else
+        // changed (a miss on 0 is 0). The frames one by one saturate them instead.
+        let values: Vec<u8> = map
+            .iter()
+            .flat_map(|(_, t, _)| t.as_bytes().to_vec())
+            .collect();
+        assert!(values.contains(&30) && values.iter().all(|&v| v == 0 || v == 30));
+        assert!(reference
+            .iter()
+            .any(|(_, t, _)| t.as_bytes().iter().any(|&v| v > 30)));
     }
 
     #[test]

@@ -74,40 +74,54 @@ impl FusedTile {
         masks: &PixelMasks,
         policy: &Policy,
     ) -> usize {
-        let Some(win) = TileWindow::new(key, pose) else {
-            return 0;
-        };
         let ops = [
             FusedOp::of_update(policy, false),
             FusedOp::of_update(policy, true),
         ];
-        let masks = masks.padded();
-        let (ti0, tj0) = (key.i0(), key.j0());
         let mut reached = 0;
-        for j in win.j_lo..=win.j_hi {
-            let Some((dy, ia, ib)) = win.row_run(j) else {
-                continue;
-            };
-            for i in ia..=ib {
-                let Some(local) = win.exact_local(i, dy) else {
-                    continue;
-                };
-                let m = masks[local];
-                let (il, jl) = ((i - ti0) as usize, (j - tj0) as usize);
-                for k in 0..CHANNELS {
-                    let slot = &mut self.ops[Tile::index(k, il, jl)];
-                    *slot = slot.then(ops[usize::from(m >> k & 1)]);
-                }
-                reached += 1;
-            }
-        }
-        reached
+        visit_window(key, pose, masks, |n, seen| {
+            let slot = &mut self.ops[n];
+            *slot = slot.then(ops[usize::from(seen)]);
+            reached += 1;
+        });
+        reached / CHANNELS
     }
 
     /// Applies the operations to `tile` in place.
     pub fn apply(&self, tile: &mut Tile) {
         for (v, op) in tile.as_mut_bytes().iter_mut().zip(self.ops.iter()) {
             *v = op.apply(*v);
+        }
+    }
+}
+
+/// Calls `visit(n, seen)` for each pixel and channel of tile `key` that the window at `pose`
+/// reaches (DESIGN.md's inverse mapping, as [`crate::merge_into_tile`]): `n` its
+/// [`Tile::index`], `seen` its local value in `masks`.
+pub fn visit_window(
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    mut visit: impl FnMut(usize, bool),
+) {
+    let Some(win) = TileWindow::new(key, pose) else {
+        return;
+    };
+    let masks = masks.padded();
+    let (ti0, tj0) = (key.i0(), key.j0());
+    for j in win.j_lo..=win.j_hi {
+        let Some((dy, ia, ib)) = win.row_run(j) else {
+            continue;
+        };
+        for i in ia..=ib {
+            let Some(local) = win.exact_local(i, dy) else {
+                continue;
+            };
+            let m = masks[local];
+            let (il, jl) = ((i - ti0) as usize, (j - tj0) as usize);
+            for k in 0..CHANNELS {
+                visit(Tile::index(k, il, jl), m >> k & 1 == 1);
+            }
         }
     }
 }

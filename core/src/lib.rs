@@ -46,8 +46,8 @@ mod update;
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
 pub use compact::{
-    identity_op, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT, MAX_COMPACT_BODY,
-    MAX_COMPACT_TILES, MAX_PALETTE,
+    identity_op, visit_window, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT,
+    MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
 };
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;

@@ -79,6 +79,25 @@ impl Policy {
         }
     }
 
+    /// `evidence`: the paper rule with near-symmetric, bounded steps, a counter of evidence
+    /// centred on "unknown": initial 128, `S+ = 17`, `S- = 16`, a prior when `v > 128` (as
+    /// many hits as misses leave a prior, by 1 per pair). With one vote per pixel per vehicle
+    /// and stretch (compact uploads with vote fusion) a pixel holds the net votes of about 8
+    /// stretches either way, so one vote cannot overturn what several others observed.
+    pub const fn evidence() -> Self {
+        Self {
+            kind: PolicyKind::Paper,
+            params: PolicyParams {
+                initial: 128,
+                s_plus: 17,
+                s_minus: 16,
+                s_th: 128,
+                v_min: 0,
+                v_max: 255,
+            },
+        }
+    }
+
     /// The official implementation's evaluation mode: initial 100, `n = 100 + 30 m`, S- 1,
     /// clamp to `[2, 240]`, a prior when `v > 124`.
     pub const fn hrmapnet() -> Self {
@@ -299,6 +318,29 @@ impl ShuffleTables {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn evidence_is_the_paper_rule_with_bounded_votes() {
+        let p = Policy::evidence();
+        p.validate_for_new_map().unwrap();
+        assert_eq!(p.kind, PolicyKind::Paper);
+        // One hit from unknown is a prior, one miss is not; a hit and a miss lean to a prior.
+        assert_eq!(p.update(128, true), 145);
+        assert_eq!(p.update(128, false), 112);
+        assert!(p.update(p.update(128, true), false) > p.params.s_th);
+        // One bad upload against six agreeing votes: the paper rule turns a free pixel into a
+        // prior with one sighting, evidence does not.
+        let six_misses = (0..6).fold(128, |v, _| p.update(v, false));
+        assert!(p.update(six_misses, true) <= p.params.s_th);
+        let paper = Policy::paper();
+        assert!(paper.update(0, true) > paper.params.s_th);
+        // Eight misses from the top are needed to stop being a prior.
+        let mut v = 255;
+        for n in 1..=8 {
+            v = p.update(v, false);
+            assert_eq!(v > p.params.s_th, n < 8, "after {n} misses: {v}");
+        }
+    }
 
     #[test]
     fn paper_rule() {

@@ -43,6 +43,9 @@ pub struct Cli {
 pub enum PolicyArg {
     Paper,
     Hrmapnet,
+    /// The paper rule with bounded evidence votes: initial 128, S+ 17, S- 16, a prior
+    /// above 128 (DESIGN.md "Policies").
+    Evidence,
 }
 
 /// A merge policy and its parameters (they default to DESIGN.md's).
@@ -67,11 +70,11 @@ pub struct PolicyArgs {
 impl PolicyArgs {
     /// The policy, checked as a new map's.
     pub fn policy(&self) -> anyhow::Result<hrmap_core::Policy> {
-        let kind = match self.policy {
-            PolicyArg::Paper => hrmap_core::PolicyKind::Paper,
-            PolicyArg::Hrmapnet => hrmap_core::PolicyKind::Hrmapnet,
+        let mut p = match self.policy {
+            PolicyArg::Paper => hrmap_core::Policy::paper(),
+            PolicyArg::Hrmapnet => hrmap_core::Policy::hrmapnet(),
+            PolicyArg::Evidence => hrmap_core::Policy::evidence(),
         };
-        let mut p = hrmap_core::Policy::default_for(kind);
         p.params.s_plus = self.s_plus.unwrap_or(p.params.s_plus);
         p.params.s_minus = self.s_minus.unwrap_or(p.params.s_minus);
         p.params.s_th = self.s_th.unwrap_or(p.params.s_th);

@@ -108,6 +108,10 @@ pub struct ReplayArgs {
     /// compact: also send the pixels whose operation agrees with the vehicle's cached tiles.
     #[arg(long)]
     pub compact_keep_agreeing: bool,
+    /// compact: exact (the frames' updates composed) or vote (one update per pixel with the
+    /// value most frames of the stretch saw).
+    #[arg(long, default_value = "exact")]
+    pub compact_fusion: String,
     /// Drive pass by pass (every vehicle one traversal of its route, then the next pass),
     /// measuring the map after each (report.json `passes`); instead of --traversals.
     #[arg(long)]
@@ -161,6 +165,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         upload_strategy,
         compact_every_m,
         compact_keep_agreeing,
+        compact_fusion,
         passes,
         change,
         change_after_pass,
@@ -216,15 +221,21 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
     };
     options.strategy = match upload_strategy.as_str() {
         "every-frame" => {
-            if compact_keep_agreeing {
-                bail!("--compact-keep-agreeing goes with --upload-strategy compact");
+            if compact_keep_agreeing || compact_fusion != "exact" {
+                bail!("--compact-keep-agreeing and --compact-fusion go with --upload-strategy compact");
             }
             hrmap_client::UploadStrategy::EveryFrame
         }
         "compact" => {
+            let fusion = match compact_fusion.as_str() {
+                "exact" => hrmap_client::Fusion::Exact,
+                "vote" => hrmap_client::Fusion::Vote,
+                other => bail!("--compact-fusion {other}: exact or vote"),
+            };
             let c = hrmap_client::CompactConfig {
                 every_m: compact_every_m,
                 skip_agreeing: !compact_keep_agreeing,
+                fusion,
                 ..hrmap_client::CompactConfig::default()
             };
             c.validate()?;
