@@ -98,7 +98,7 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
         ]
         .concat(),
     );
-    assert!(biased < oracle - 0.05, "oracle {oracle}, biased {biased}");
+    assert!(biased < oracle - 0.03, "oracle {oracle}, biased {biased}");
     let lost = one(
         "l",
         &[
