@@ -151,11 +151,29 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     assert!(!nowhere.exists(), "a failed replay wrote its output");
 }
 
+/// Each replay of `cases` (arguments, a phrase its error has) fails with it and writes nothing.
+fn assert_refused(url: &str, root: &str, dir: &std::path::Path, cases: &[(&[&str], &str)]) {
+    assert!(!cases.is_empty());
+    let nowhere = dir.join("nowhere");
+    for (args, expect) in cases {
+        let r = replay(url, "x", &nowhere, "av2", root, args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && stderr.contains(expect),
+            "{args:?}: {stderr}"
+        );
+    }
+    assert!(!nowhere.exists());
+}
+
+/// The forecasting scenario (6 moving vehicles) in tests/data.
+const FORECASTING: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
+
 /// The compact strategy on the forecasting scenario's six vehicles: the same map quality as
 /// every frame uploaded (oracle and noisy) for a small part of the bytes; bad options refused.
 #[test]
 fn compact_uploads_build_the_same_map_for_fewer_bytes() {
-    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let scenario = test_data(FORECASTING);
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("compact.db"), &[]);
     let url = server.url();
@@ -198,26 +216,22 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
             "{perception}: every frame {b_every} B, compact {b_compact} B"
         );
     }
-    let nowhere = dir.path().join("nowhere");
-    for (args, expect) in [
-        (
-            &["--upload-strategy", "sometimes"][..],
-            "every-frame or compact",
-        ),
-        (
-            &["--upload-strategy", "compact", "--compact-every-m", "0"][..],
-            "every_m",
-        ),
-        (&["--compact-keep-agreeing"][..], "goes with"),
-    ] {
-        let r = replay(&url, "x", &nowhere, "av2", &scenario, args);
-        let stderr = String::from_utf8_lossy(&r.stderr);
-        assert!(
-            !r.status.success() && stderr.contains(expect),
-            "{args:?}: {stderr}"
-        );
-    }
-    assert!(!nowhere.exists());
+    assert_refused(
+        &url,
+        &scenario,
+        dir.path(),
+        &[
+            (
+                &["--upload-strategy", "sometimes"][..],
+                "every-frame or compact",
+            ),
+            (
+                &["--upload-strategy", "compact", "--compact-every-m", "0"][..],
+                "every_m",
+            ),
+            (&["--compact-keep-agreeing"][..], "goes with"),
+        ],
+    );
 }
 
 /// A stale-map replay: a divider shifted by a lane width after the first pass of two vehicles
@@ -225,7 +239,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
 /// vehicles saw, the changed area's IoU drops with the change, and bad plans are refused.
 #[test]
 fn a_changed_world_is_measured_pass_by_pass() {
-    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let scenario = test_data(FORECASTING);
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("stale.db"), &[]);
     let url = server.url();
@@ -307,49 +321,45 @@ fn a_changed_world_is_measured_pass_by_pass() {
     assert_eq!(plain["passes"].as_array().unwrap().len(), 3);
     assert!(plain["recovery_passes"].is_null() && plain["passes"][0]["changed_iou"].is_null());
 
-    let nowhere = dir.path().join("nowhere");
-    for (args, expect) in [
-        (&["--change", "remove:divider"][..], "need --passes"),
-        (
-            &[
-                "--passes",
-                "2",
-                "--change",
-                "remove:divider",
-                "--change-after-pass",
-                "2",
-            ][..],
-            "must be in 1..2",
-        ),
-        (
-            &["--passes", "2", "--change-after-pass", "1"][..],
-            "go together",
-        ),
-        (
-            &[
-                "--passes",
-                "2",
-                "--change",
-                "move:divider",
-                "--change-after-pass",
-                "1",
-            ][..],
-            "unknown change",
-        ),
-        (
-            &["--passes", "2", "--traversals", "2"][..],
-            "replaces --traversals",
-        ),
-        (&["--passes", "0"][..], "at least 1"),
-    ] {
-        let r = replay(&url, "x", &nowhere, "av2", &scenario, args);
-        let stderr = String::from_utf8_lossy(&r.stderr);
-        assert!(
-            !r.status.success() && stderr.contains(expect),
-            "{args:?}: {stderr}"
-        );
-    }
-    assert!(!nowhere.exists());
+    assert_refused(
+        &url,
+        &scenario,
+        dir.path(),
+        &[
+            (&["--change", "remove:divider"][..], "need --passes"),
+            (
+                &[
+                    "--passes",
+                    "2",
+                    "--change",
+                    "remove:divider",
+                    "--change-after-pass",
+                    "2",
+                ][..],
+                "must be in 1..2",
+            ),
+            (
+                &["--passes", "2", "--change-after-pass", "1"][..],
+                "go together",
+            ),
+            (
+                &[
+                    "--passes",
+                    "2",
+                    "--change",
+                    "move:divider",
+                    "--change-after-pass",
+                    "1",
+                ][..],
+                "unknown change",
+            ),
+            (
+                &["--passes", "2", "--traversals", "2"][..],
+                "replaces --traversals",
+            ),
+            (&["--passes", "0"][..], "at least 1"),
+        ],
+    );
 }
 
 /// Crowd gain under correlated errors (misses for a whole pass, lasting false positives, a
@@ -358,7 +368,7 @@ fn a_changed_world_is_measured_pass_by_pass() {
 /// not, and stays below.
 #[test]
 fn the_evidence_policy_gains_from_every_pass_under_correlated_errors() {
-    let scenario = test_data("av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let scenario = test_data(FORECASTING);
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("crowd.db"), &[]);
     let url = server.url();

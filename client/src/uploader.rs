@@ -48,18 +48,12 @@ impl EncodedUpload {
         } else {
             packed
         };
-        Self {
-            request: UploadRequest {
-                map: map.to_owned(),
-                vehicle_id: vehicle_id.to_owned(),
-                upload_id: upload_id.to_owned(),
-                timestamp_ns,
-                pose,
-                raster: payload.into(),
-                zstd: compress,
-                compact: false,
-            },
-        }
+        let ids = Ids {
+            map,
+            vehicle_id,
+            upload_id,
+        };
+        ids.request(timestamp_ns, pose, payload, compress, false)
     }
 
     /// Encodes a compact update (zstd at `level`) with the pose and time of the last frame
@@ -73,18 +67,12 @@ impl EncodedUpload {
         update: &hrmap_core::CompactUpdate,
         level: i32,
     ) -> Self {
-        Self {
-            request: UploadRequest {
-                map: map.to_owned(),
-                vehicle_id: vehicle_id.to_owned(),
-                upload_id: upload_id.to_owned(),
-                timestamp_ns,
-                pose,
-                raster: update.encode(level).into(),
-                zstd: true,
-                compact: true,
-            },
-        }
+        let ids = Ids {
+            map,
+            vehicle_id,
+            upload_id,
+        };
+        ids.request(timestamp_ns, pose, update.encode(level), true, true)
     }
 
     /// The upload id.
@@ -100,6 +88,37 @@ impl EncodedUpload {
     /// Bytes of the whole request's protobuf encoding (raster, pose, ids, time).
     pub fn wire_len(&self) -> usize {
         self.request.encoded_len()
+    }
+}
+
+/// Who sends an upload, to which map, under which id.
+struct Ids<'a> {
+    map: &'a str,
+    vehicle_id: &'a str,
+    upload_id: &'a str,
+}
+
+impl Ids<'_> {
+    fn request(
+        &self,
+        timestamp_ns: i64,
+        pose: Pose2,
+        payload: Vec<u8>,
+        zstd: bool,
+        compact: bool,
+    ) -> EncodedUpload {
+        EncodedUpload {
+            request: UploadRequest {
+                map: self.map.to_owned(),
+                vehicle_id: self.vehicle_id.to_owned(),
+                upload_id: self.upload_id.to_owned(),
+                timestamp_ns,
+                pose,
+                raster: payload.into(),
+                zstd,
+                compact,
+            },
+        }
     }
 }
 

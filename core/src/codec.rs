@@ -35,21 +35,7 @@ pub fn decompress_exact(
     expected: usize,
     what: &'static str,
 ) -> Result<Vec<u8>, CoreError> {
-    let out = DECOMPRESSOR
-        .with(|cell| {
-            let mut cell = cell.borrow_mut();
-            if cell.is_none() {
-                *cell = Some(zstd::bulk::Decompressor::new()?);
-            }
-            cell.as_mut()
-                .expect("decompressor just set")
-                .decompress(data, expected)
-        })
-        .map_err(|e| CoreError::Zstd {
-            what,
-            limit: expected,
-            reason: e.to_string(),
-        })?;
+    let out = decompress_bounded(data, expected, what)?;
     if out.len() != expected {
         return Err(CoreError::WrongSize {
             what,
