@@ -229,7 +229,23 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
                 &["--upload-strategy", "compact", "--compact-every-m", "0"][..],
                 "every_m",
             ),
-            (&["--compact-keep-agreeing"][..], "goes with"),
+            (
+                &["--compact-keep-agreeing"][..],
+                "go with --upload-strategy compact",
+            ),
+            (
+                &["--compact-fusion", "vote"][..],
+                "go with --upload-strategy compact",
+            ),
+            (
+                &[
+                    "--upload-strategy",
+                    "compact",
+                    "--compact-fusion",
+                    "sometimes",
+                ][..],
+                "exact or vote",
+            ),
         ],
     );
 }
