@@ -9,8 +9,8 @@ mod common;
 use common::{assert_status, raw_client, start_db, TestDb};
 use hrmap_client::{CompactConfig, Compactor, MapConnection};
 use hrmap_core::{
-    compress, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, LocalRaster, PixelMasks,
-    Policy, Pose2, TileKey, TileMap,
+    compress, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, LocalRaster, Policy,
+    Pose2, TileKey, TileMap,
 };
 use hrmap_proto::{v1, UploadRequest};
 use tonic::Code::InvalidArgument;
@@ -20,7 +20,7 @@ const REGION: (i64, i64, u32, u32) = (-300, -300, 700, 600);
 
 /// Frame `n` of a vehicle curving through four tiles around the origin, with dividers and
 /// boundaries that move with it, so some pixels see both hits and misses.
-fn frame(n: usize) -> (Pose2, PixelMasks) {
+fn frame(n: usize) -> (Pose2, LocalRaster) {
     let yaw = 0.4 + 0.01 * n as f64;
     let pose = Pose2::new(-40.0 + 0.8 * n as f64, -20.0 + 0.3 * n as f64, yaw).unwrap();
     let mut r = LocalRaster::zeros();
@@ -31,7 +31,7 @@ fn frame(n: usize) -> (Pose2, PixelMasks) {
             r.set(1, row, 50, 1);
         }
     }
-    (pose, r.pixel_masks())
+    (pose, r)
 }
 
 fn compact_request(map: &str, id: &str, pose: Pose2, update: &CompactUpdate) -> UploadRequest {
@@ -94,14 +94,14 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
             });
             let mut last_pose = None;
             for n in range {
-                let (pose, masks) = frame(n);
+                let (pose, raster) = frame(n);
+                let masks = raster.pixel_masks();
                 seq += 1;
                 reference.apply_upload(&pose, &masks, seq);
                 last_pose = Some(pose);
                 match fused.as_mut() {
                     Some(c) => c.add_frame(&pose, &masks, n as i64),
                     None => {
-                        let raster = masks_to_raster(&masks);
                         let id = format!("w{n}");
                         let up = hrmap_client::Upload {
                             map: name,
@@ -159,21 +159,6 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
     server.stop().await;
 }
 
-fn masks_to_raster(masks: &PixelMasks) -> LocalRaster {
-    let mut r = LocalRaster::zeros();
-    for row in 0..200 {
-        for col in 0..100 {
-            let m = masks.get(row, col);
-            for k in 0..3 {
-                if m >> k & 1 != 0 {
-                    r.set(k, row, col, 1);
-                }
-            }
-        }
-    }
-    r
-}
-
 both_backends!(
     malformed_compact_uploads_are_refused_and_change_nothing,
     flavor = "multi_thread",
@@ -186,7 +171,8 @@ async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
     conn.create_map("m", &policy).await.unwrap();
     // One good compact upload first, so "nothing changed" compares real values.
     let mut fused = FusedTile::new(&policy);
-    let (pose, masks) = frame(3);
+    let (pose, raster) = frame(3);
+    let masks = raster.pixel_masks();
     let key = TileKey::new(-1, -1);
     assert!(fused.fuse_window(key, &pose, &masks, &policy) > 0);
     let good = CompactUpdate {

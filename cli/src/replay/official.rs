@@ -11,8 +11,8 @@
 use std::collections::{HashMap, HashSet};
 
 use hrmap_core::{
-    LocalRaster, Policy, Pose2, Rasterizer, TileMap, CHANNELS, DEFAULT_HALF_WIDTH_M, LOCAL_COLS,
-    LOCAL_ROWS,
+    footprint_tiles, visit_window, LocalRaster, Policy, Pose2, Rasterizer, TileMap, CHANNELS,
+    DEFAULT_HALF_WIDTH_M, LOCAL_COLS, LOCAL_ROWS, TILE_PLANE, TILE_PX,
 };
 use serde::Serialize;
 
@@ -223,27 +223,20 @@ pub fn compare_official(
     })
 }
 
-/// The global pixels HRMap's rule updates for a window at `pose` (centre inside).
-fn window_pixels(pose: &Pose2) -> impl Iterator<Item = (i64, i64)> + '_ {
-    let mut ones = LocalRaster::zeros();
-    for r in 0..LOCAL_ROWS {
-        for c in 0..LOCAL_COLS {
-            ones.set(0, r, c, 1);
-        }
+/// The global pixels HRMap's rule updates for a window at `pose` (centre inside), through the
+/// core's own visit of the window's pixels.
+fn window_pixels(pose: &Pose2) -> impl Iterator<Item = (i64, i64)> {
+    let masks = LocalRaster::zeros().pixel_masks();
+    let mut cells = Vec::new();
+    for key in footprint_tiles(pose) {
+        visit_window(key, pose, &masks, |n, _| {
+            // Channel 0's plane only: one entry per pixel.
+            if n < TILE_PLANE {
+                let (il, jl) = (n % TILE_PX as usize, n / TILE_PX as usize);
+                cells.push((key.i0() + il as i64, key.j0() + jl as i64));
+            }
+        });
     }
-    let mut map = TileMap::new(Policy::paper());
-    map.apply_upload(pose, &ones.pixel_masks(), 1);
-    let cells: Vec<(i64, i64)> = map
-        .iter()
-        .flat_map(|(key, tile, _)| {
-            let (ti, tj) = (key.i0(), key.j0());
-            (0..256usize).flat_map(move |jl| {
-                (0..256usize)
-                    .filter(move |&il| tile.get(0, il, jl) != 0)
-                    .map(move |il| (ti + il as i64, tj + jl as i64))
-            })
-        })
-        .collect();
     cells.into_iter()
 }
 
