@@ -170,7 +170,8 @@ fn assert_refused(url: &str, root: &str, dir: &std::path::Path, cases: &[(&[&str
 const FORECASTING: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 
 /// The compact strategy on the forecasting scenario's six vehicles: the same map quality as
-/// every frame uploaded (oracle and noisy) for a small part of the bytes; bad options refused.
+/// every frame uploaded (oracle and noisy) for a small part of the bytes, votes on the evidence
+/// policy a better map for a fortieth of them; bad options refused.
 #[test]
 fn compact_uploads_build_the_same_map_for_fewer_bytes() {
     let scenario = test_data(FORECASTING);
@@ -203,8 +204,12 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         assert_eq!(compact["upload_strategy"], "compact");
         let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
         let (m_every, m_compact) = (f(&every, "miou"), f(&compact, "miou"));
+        // The six vehicles' uploads commit in an order that changes from run to run and the
+        // paper rule depends on the order: with noisy perception repeated runs of the same
+        // replay differ by about 0.01 (README "Upload volume"), so that case gets 0.015.
+        let tolerance = if perception == "oracle" { 0.01 } else { 0.015 };
         assert!(
-            (m_every - m_compact).abs() <= 0.01 && m_every > 0.5,
+            (m_every - m_compact).abs() <= tolerance && m_every > 0.5,
             "{perception}: every frame {m_every}, compact {m_compact}"
         );
         // One upload per vehicle (each drives less than the 200 m between uploads).
@@ -214,6 +219,25 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         assert!(
             b_compact > 0.0 && b_compact * 2.5 < b_every,
             "{perception}: every frame {b_every} B, compact {b_compact} B"
+        );
+        // Votes on the evidence policy: a better map for a fortieth of every frame's bytes
+        // (the README measures 17.8 and 18.8 KB/km against 963 and 1,012).
+        let vote = run(
+            &format!("v{perception}"),
+            perception,
+            &[
+                "--upload-strategy",
+                "compact",
+                "--compact-fusion",
+                "vote",
+                "--policy",
+                "evidence",
+            ],
+        );
+        let (m_vote, kb_vote) = (f(&vote, "miou"), f(&vote, "kb_per_km"));
+        assert!(
+            m_vote > m_every && kb_vote > 0.0 && kb_vote * 40.0 < f(&every, "kb_per_km"),
+            "{perception}: vote {kb_vote} KB/km at {m_vote}, every frame {every}"
         );
     }
     assert_refused(
@@ -245,6 +269,25 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
                     "sometimes",
                 ][..],
                 "exact or vote",
+            ),
+            (
+                &["--compact-settle", "2"][..],
+                "go with --upload-strategy compact",
+            ),
+            (
+                &["--upload-strategy", "compact", "--compact-settle", "2"][..],
+                "goes with --compact-fusion vote",
+            ),
+            (
+                &[
+                    "--upload-strategy",
+                    "compact",
+                    "--compact-fusion",
+                    "vote",
+                    "--compact-settle",
+                    "300",
+                ][..],
+                "300",
             ),
         ],
     );

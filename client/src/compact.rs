@@ -1,16 +1,18 @@
 //! The `compact` upload strategy (DESIGN.md "Compact uploads"): the vehicle fuses its frames
 //! into one operation per pixel and channel of the tiles they reach ([`FusedTile`], exact),
 //! and every [`CompactConfig::every_m`] metres driven (or [`CompactConfig::max_frames`]
-//! frames) sends what it fused as compact updates. Before it sends, each pixel whose operation
-//! leaves the value the vehicle holds for it unchanged (its cached tile, or the initial value)
-//! is set to the identity: on a map that already agrees with what the vehicle saw, almost
-//! nothing is left to send.
+//! frames) sends what it fused as compact updates (format 2, range-coded, with a footprint of
+//! the stretch's poses). Before it sends, each pixel whose operation leaves the value the
+//! vehicle holds for it unchanged (its cached tile, or the initial value, with its own updates
+//! sent since that tile's version applied) is set to the identity: on a map that already
+//! agrees with what the vehicle saw, almost nothing is left to send.
 
 use std::collections::BTreeMap;
 
 use hrmap_core::{
-    footprint_tiles, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, PixelMasks,
-    Policy, Pose2, TileKey, TileSource, MAX_COMPACT_TILES, TILE_BYTES,
+    footprint_tiles, identity_op, CompactTile, CompactUpdate, FootprintPose, FusedOp, FusedTile,
+    PixelMasks, Policy, Pose2, Tile, TileKey, TileSource, MAX_COMPACT_TILES, MAX_FOOTPRINT_POSES,
+    TILE_BYTES,
 };
 
 use crate::error::{ClientError, Result};
@@ -39,7 +41,37 @@ pub enum Fusion {
     /// One update per pixel and channel, with the value most of the stretch's frames saw
     /// there (none on a tie): a stretch counts as one observation, not as the hundred
     /// overlapping frames that saw each pixel.
-    Vote,
+    Vote {
+        /// Leave out a vote on a pixel already settled on its side: the value held is on the
+        /// vote's side of the threshold and would stay there after `settle` opposite updates
+        /// (0: send every vote). [`DEFAULT_SETTLE`] by default.
+        settle: u8,
+    },
+}
+
+/// The default [`Fusion::Vote`] `settle`: every vote is sent (settling saves bytes on roads
+/// the map knows, but the map then stops averaging their errors; see the README).
+pub const DEFAULT_SETTLE: u8 = 0;
+
+impl Fusion {
+    /// Vote fusion with the default [`DEFAULT_SETTLE`].
+    pub fn vote() -> Self {
+        Self::Vote {
+            settle: DEFAULT_SETTLE,
+        }
+    }
+}
+
+/// Whether a `seen` vote on a pixel holding `v` is already settled under `policy`: `v` is on
+/// the vote's side of `s_th` and stays there after `settle` updates of the other value.
+fn settled(policy: &Policy, v: u8, seen: bool, settle: u8) -> bool {
+    if settle == 0 {
+        return false;
+    }
+    let prior = |x: u8| x > policy.params.s_th;
+    let against = FusedOp::of_update(policy, !seen);
+    let after = (0..settle).fold(v, |w, _| against.apply(w));
+    prior(v) == seen && prior(after) == seen
 }
 
 impl Default for CompactConfig {
@@ -113,7 +145,20 @@ pub struct Compactor {
     frames: u32,
     driven_m: f64,
     last: Option<(Pose2, i64)>,
+    /// Per tile sent since its held version: that version and the values expected there.
+    sent: BTreeMap<TileKey, (u64, Tile)>,
+    /// Poses of some of the frames (format 2's footprint): the first, then one every
+    /// [`FOOTPRINT_EVERY_M`] or [`FOOTPRINT_EVERY_MRAD`] of turn, and the last at `take`.
+    footprint: Vec<FootprintPose>,
 }
+
+/// Most tiles whose expected values a compactor keeps (about 12 MB).
+const MAX_EXPECTED: usize = 64;
+
+/// Distance between the footprint's poses, metres.
+const FOOTPRINT_EVERY_M: f64 = 5.0;
+/// Turn between the footprint's poses, milliradians.
+const FOOTPRINT_EVERY_MRAD: i32 = 50;
 
 impl Compactor {
     /// An empty compactor for a map with `policy`.
@@ -127,6 +172,8 @@ impl Compactor {
             frames: 0,
             driven_m: 0.0,
             last: None,
+            sent: BTreeMap::new(),
+            footprint: Vec::new(),
         })
     }
 
@@ -146,7 +193,7 @@ impl Compactor {
                         .or_insert_with(|| FusedTile::new(&policy))
                         .fuse_window(key, pose, masks, &policy);
                 }
-                Fusion::Vote => {
+                Fusion::Vote { .. } => {
                     let votes = self
                         .votes
                         .entry(key)
@@ -162,8 +209,27 @@ impl Compactor {
         if let Some((prev, _)) = self.last {
             self.driven_m += (pose.x_m - prev.x_m).hypot(pose.y_m - prev.y_m);
         }
+        if let Some(q) = FootprintPose::quantize(pose) {
+            let far = self.footprint.last().is_none_or(|p| {
+                let (dx, dy) = (f64::from(q.x_dm - p.x_dm), f64::from(q.y_dm - p.y_dm));
+                dx.hypot(dy) >= FOOTPRINT_EVERY_M * 10.0
+                    || (i32::from(q.yaw_mrad) - i32::from(p.yaw_mrad)).abs() >= FOOTPRINT_EVERY_MRAD
+            });
+            if far {
+                self.push_footprint(q);
+            }
+        }
         self.last = Some((*pose, timestamp_ns));
         self.frames += 1;
+    }
+
+    /// Appends `q` to the footprint when there is room and it can follow the last pose (a
+    /// jump too long for the format ends the footprint: it only guides the coding).
+    fn push_footprint(&mut self, q: FootprintPose) {
+        let fits = self.footprint.last().is_none_or(|p| p.can_precede(&q));
+        if fits && self.footprint.len() < MAX_FOOTPRINT_POSES && self.footprint.last() != Some(&q) {
+            self.footprint.push(q);
+        }
     }
 
     /// Whether an upload is due (the distance or the frame count reached).
@@ -171,23 +237,62 @@ impl Compactor {
         self.frames >= self.config.max_frames || self.driven_m >= self.config.every_m
     }
 
+    /// [`Self::take_versioned`] for a `held` that already holds what the vehicle sent (a map
+    /// the caller applies the updates to): its values are compared as they are.
+    pub fn take(&mut self, held: &dyn TileSource) -> Vec<PendingCompact> {
+        self.take_with(held, None)
+    }
+
     /// Takes what was fused as compact updates of at most [`MAX_COMPACT_TILES`] tiles each
     /// (in tile order; an empty list when nothing would change), and starts over. `held` gives
-    /// the values the vehicle holds (absent tiles hold the initial value).
-    pub fn take(&mut self, held: &dyn TileSource) -> Vec<PendingCompact> {
+    /// the values the vehicle holds (absent tiles hold the initial value) and `version` the
+    /// version of each held tile. Where the vehicle sent an update of a tile since it last
+    /// held a new version of it, the values compared are the held ones with its own updates
+    /// applied (what the server holds once they commit, if no other vehicle's do first), so a
+    /// cache not yet refreshed does not make it leave out what changed.
+    pub fn take_versioned(
+        &mut self,
+        held: &dyn TileSource,
+        version: &dyn Fn(TileKey) -> u64,
+    ) -> Vec<PendingCompact> {
+        self.take_with(held, Some(version))
+    }
+
+    fn take_with(
+        &mut self,
+        held: &dyn TileSource,
+        version: Option<&dyn Fn(TileKey) -> u64>,
+    ) -> Vec<PendingCompact> {
+        match version {
+            Some(version) => self.sent.retain(|key, (v, _)| *v == version(*key)),
+            None => self.sent.clear(),
+        }
+        let sent = std::mem::take(&mut self.sent);
+        let base = |key: TileKey| -> Option<&Tile> {
+            sent.get(&key).map(|(_, t)| t).or_else(|| held.tile(key))
+        };
         let mut tiles = std::mem::take(&mut self.tiles);
+        let settle = match self.config.fusion {
+            Fusion::Vote { settle } => settle,
+            Fusion::Exact => 0,
+        };
+        let initial = self.policy.params.initial;
         for (key, votes) in std::mem::take(&mut self.votes) {
             let (hit, miss) = (
                 FusedOp::of_update(&self.policy, true),
                 FusedOp::of_update(&self.policy, false),
             );
+            let held_tile = base(key);
             let mut fused = FusedTile::new(&self.policy);
-            for (op, &(frames, hits)) in fused.ops_mut().iter_mut().zip(&votes) {
+            for (n, (op, &(frames, hits))) in fused.ops_mut().iter_mut().zip(&votes).enumerate() {
                 let (hits, misses) = (u32::from(hits), u32::from(frames) - u32::from(hits));
-                if hits > misses {
-                    *op = hit;
-                } else if misses > hits {
-                    *op = miss;
+                if hits == misses {
+                    continue;
+                }
+                let seen = hits > misses;
+                let v = held_tile.map_or(initial, |t| t.as_bytes()[n]);
+                if !settled(&self.policy, v, seen, settle) {
+                    *op = if seen { hit } else { miss };
                 }
             }
             tiles.insert(key, fused);
@@ -195,30 +300,47 @@ impl Compactor {
         let frames = std::mem::replace(&mut self.frames, 0);
         self.driven_m = 0.0;
         let Some((pose, timestamp_ns)) = self.last else {
+            self.sent = sent;
             return Vec::new();
         };
+        if let Some(q) = FootprintPose::quantize(&pose) {
+            self.push_footprint(q);
+        }
+        let footprint = std::mem::take(&mut self.footprint);
         let identity = identity_op(&self.policy);
-        let initial = self.policy.params.initial;
         let mut compact: Vec<CompactTile> = Vec::new();
+        let mut expected: BTreeMap<TileKey, (u64, Tile)> = BTreeMap::new();
         for (key, mut fused) in tiles {
+            let mut tile = base(key).cloned().unwrap_or_else(|| Tile::filled(initial));
             if self.config.skip_agreeing {
-                let tile = held.tile(key);
-                for n in 0..TILE_BYTES {
-                    let v = tile.map_or(initial, |t| t.as_bytes()[n]);
-                    let op = &mut fused.ops_mut()[n];
-                    if op.apply(v) == v {
+                for (v, op) in tile.as_bytes().iter().zip(fused.ops_mut()) {
+                    if op.apply(*v) == *v {
                         *op = identity;
                     }
                 }
             }
-            compact.extend(CompactTile::from_fused(key, &fused, identity));
+            let listed = CompactTile::from_fused(key, &fused, identity);
+            if let (Some(version), false) = (version, listed.is_empty()) {
+                fused.apply(&mut tile);
+                expected.insert(key, (version(key), tile));
+            }
+            compact.extend(listed);
         }
+        // What the vehicle expects the server to hold: its updates on the held tiles, kept
+        // until a new version of the tile is held, at most MAX_EXPECTED tiles.
+        let mut sent = sent;
+        sent.extend(expected);
+        while sent.len() > MAX_EXPECTED {
+            sent.pop_first();
+        }
+        self.sent = sent;
         let mut out = Vec::new();
         let mut rest = compact.into_iter().peekable();
         while rest.peek().is_some() {
             out.push(PendingCompact {
                 update: CompactUpdate {
                     tiles: rest.by_ref().take(MAX_COMPACT_TILES).collect(),
+                    footprint: footprint.clone(),
                 },
                 pose,
                 timestamp_ns,
@@ -233,6 +355,15 @@ impl Compactor {
 mod tests {
     use super::*;
     use hrmap_core::{LocalRaster, TileMap};
+
+    /// Pixels and channels an update changes (index 0 is the identity, as from_fused lists it).
+    fn pixels_sent(update: &CompactUpdate) -> usize {
+        update
+            .tiles
+            .iter()
+            .map(|t| t.index.iter().filter(|&&n| n != 0).count())
+            .sum()
+    }
 
     /// A vehicle driving along its heading past a static divider 3 m to its left.
     fn frame(n: usize) -> (Pose2, PixelMasks) {
@@ -259,7 +390,7 @@ mod tests {
             let mut sent = Vec::new();
             let mut seq = 0;
             for pass in 0..2 {
-                let mut bytes = 0;
+                let mut pixels = 0usize;
                 for n in 0..60 {
                     let (pose, masks) = frame(n);
                     seq += 1;
@@ -267,12 +398,13 @@ mod tests {
                     c.add_frame(&pose, &masks, n as i64);
                     if c.due() || n == 59 {
                         for p in c.take(&map) {
-                            bytes += p.update.encode(3).len();
+                            pixels += pixels_sent(&p.update);
+                            assert!(!p.update.encode(3).is_empty());
                             map.apply_compact(&p.update, seq);
                         }
                     }
                 }
-                sent.push(bytes);
+                sent.push(pixels);
                 // Skipping agreeing pixels is exact here: one vehicle holds the map's values.
                 for (key, tile, _) in reference.iter() {
                     assert!(map.tile_or_initial(key) == *tile, "{policy:?} pass {pass}");
@@ -287,7 +419,7 @@ mod tests {
     fn a_vote_applies_the_rule_once_with_the_majority_value() {
         let policy = Policy::paper();
         let config = CompactConfig {
-            fusion: Fusion::Vote,
+            fusion: Fusion::Vote { settle: 0 },
             ..CompactConfig::default()
         };
         let mut c = Compactor::new(policy, config).unwrap();
@@ -311,6 +443,95 @@ mod tests {
         assert!(reference
             .iter()
             .any(|(_, t, _)| t.as_bytes().iter().any(|&v| v > 30)));
+    }
+
+    #[test]
+    fn a_stale_cache_does_not_make_it_leave_out_changes() {
+        let policy = Policy::paper();
+        let config = CompactConfig {
+            every_m: 10.0,
+            ..CompactConfig::default()
+        };
+        // The vehicle's cache never refreshes (an empty map at version 0); the server applies
+        // what it sends. Only the vehicle's own expected values keep the skip exact.
+        let drive = |versioned: bool| {
+            let mut c = Compactor::new(policy, config).unwrap();
+            let (mut reference, mut server) = (TileMap::new(policy), TileMap::new(policy));
+            let stale = TileMap::new(policy);
+            let mut seq = 0;
+            for pass in 0..2 {
+                for n in 0..60 {
+                    // The divider is gone on the second pass: only misses are left to send.
+                    let (pose, mut masks) = frame(n);
+                    if pass == 1 {
+                        masks = LocalRaster::zeros().pixel_masks();
+                    }
+                    seq += 1;
+                    reference.apply_upload(&pose, &masks, seq);
+                    c.add_frame(&pose, &masks, n as i64);
+                    if c.due() || n == 59 {
+                        let pending = if versioned {
+                            c.take_versioned(&stale, &|_| 0)
+                        } else {
+                            c.take(&stale)
+                        };
+                        for p in pending {
+                            server.apply_compact(&p.update, seq);
+                        }
+                    }
+                }
+            }
+            let same = reference
+                .iter()
+                .all(|(key, tile, _)| server.tile_or_initial(key) == *tile);
+            assert!(reference.iter().next().is_some());
+            same
+        };
+        assert!(drive(true));
+        assert!(!drive(false));
+    }
+
+    #[test]
+    fn settled_votes_are_left_out() {
+        let policy = Policy::evidence();
+        let sent_per_stretch = |settle: u8| {
+            let config = CompactConfig {
+                fusion: Fusion::Vote { settle },
+                ..CompactConfig::default()
+            };
+            let mut c = Compactor::new(policy, config).unwrap();
+            let mut map = TileMap::new(policy);
+            let mut sent = Vec::new();
+            for stretch in 0..5u64 {
+                for n in 0..40 {
+                    let (pose, masks) = frame(n);
+                    c.add_frame(&pose, &masks, n as i64);
+                }
+                let mut pixels = 0;
+                for p in c.take(&map) {
+                    pixels += pixels_sent(&p.update);
+                    map.apply_compact(&p.update, stretch + 1);
+                }
+                sent.push(pixels);
+            }
+            (sent, map)
+        };
+        let (all, all_map) = sent_per_stretch(0);
+        let (settled, settled_map) = sent_per_stretch(2);
+        // Every vote is sent without settling (hits saturate after 8, misses after 8).
+        assert!(all.iter().all(|&n| n > 0), "{all:?}");
+        assert_eq!(settled[0], all[0]);
+        // Hits settle after 2 votes (162 - 2 * 16 > 128), misses after 3 (80 + 2 * 17 <= 128):
+        // from the fourth stretch on nothing is left to send.
+        assert!(settled[1] == all[1] && settled[2] > 0 && settled[2] < all[2]);
+        assert_eq!(&settled[3..], &[0, 0], "{settled:?}");
+        // The priors (v > s_th) are the same either way.
+        for (key, tile, _) in all_map.iter() {
+            let other = settled_map.tile_or_initial(key);
+            for (a, b) in tile.as_bytes().iter().zip(other.as_bytes()) {
+                assert_eq!(*a > policy.params.s_th, *b > policy.params.s_th);
+            }
+        }
     }
 
     #[test]

@@ -316,7 +316,8 @@ impl<P: Perception> Vehicle<P> {
             UploadStrategy::Compact(cfg) => cfg.zstd_level,
             UploadStrategy::EveryFrame => unreachable!("a compactor exists only when compact"),
         };
-        let pending = c.take(&self.cache.view(&self.config.map)?);
+        let (cache, map) = (&self.cache, self.config.map.as_str());
+        let pending = c.take_versioned(&cache.view(map)?, &|key| cache.version(map, key));
         let mut last = (String::new(), Enqueued::Fused);
         for p in pending {
             let upload_id = format!("{}-c{}", self.id_prefix, self.compact_sent);

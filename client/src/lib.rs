@@ -63,7 +63,9 @@ mod uploader;
 pub use cache::{
     CacheConfig, CacheStats, CachedMap, RefreshPlan, RefreshReport, TileCache, MIN_CACHE_BYTES,
 };
-pub use compact::{CompactConfig, Compactor, Fusion, PendingCompact, UploadStrategy};
+pub use compact::{
+    CompactConfig, Compactor, Fusion, PendingCompact, UploadStrategy, DEFAULT_SETTLE,
+};
 pub use connection::{MapConnection, Upload};
 pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
 pub use error::{ClientError, Result};

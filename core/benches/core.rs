@@ -1,13 +1,18 @@
 //! Core benchmarks (a bench binary, one thread): (1) the merge kernel in uploads per second,
 //! 200x100x3 windows at random yaw; (2) unpacking an upload's bits into the kernel's masks;
-//! (3) local-map retrieval from tiles in memory, µs per window.
+//! (3) local-map retrieval from tiles in memory, µs per window; (4) a compact update of a 37 m
+//! drive (370 noisy frames with two dividers and two boundaries, fused exactly): coding and
+//! decoding its format 2 body, and its sizes.
 //!
 //! Run: `cargo bench -p hrmap-core --bench core`
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use hrmap_core::{LocalRaster, PixelMasks, Policy, Pose2, TileMap};
+use hrmap_core::{
+    footprint_tiles, identity_op, CompactTile, CompactUpdate, FootprintPose, FusedTile,
+    LocalRaster, PixelMasks, Policy, Pose2, TileKey, TileMap,
+};
 
 /// A small deterministic generator (xorshift64*), so runs are repeatable.
 struct Rng(u64);
@@ -125,10 +130,73 @@ fn main() {
     measure("unpack upload masks", "upload", min_time, |n| {
         black_box(PixelMasks::from_packed(&packed[n as usize % packed.len()]).unwrap());
     });
+    let update = drive_update(&mut rng);
+    let coded = hrmap_core::compress(&update.to_coded_body(), 19);
+    println!(
+        "compact update of a 37 m drive: {} tiles, format 2 {} B, format 1 {} B (zstd 19)",
+        update.tiles.len(),
+        coded.len(),
+        update.encode_plain(19).len()
+    );
+    measure(
+        "compact: code the format 2 body",
+        "update",
+        min_time,
+        |_| {
+            black_box(update.to_coded_body());
+        },
+    );
+    measure(
+        "compact: decode the format 2 payload",
+        "update",
+        min_time,
+        |_| {
+            black_box(CompactUpdate::decode(&coded).unwrap());
+        },
+    );
     let mut out = hrmap_core::LocalValues::filled(0);
     measure("retrieve local map", "window", min_time, |n| {
         let pose = &poses[n as usize % poses.len()];
         hrmap_core::retrieve_local_into(&map, pose, 0, &mut out);
         black_box(&out);
     });
+}
+
+/// The exact fusion of a 37 m drive at 10 Hz past two dividers and two boundaries, each
+/// frame seeing each line a pixel left or right at random (perception noise), with its
+/// footprint every 5 m.
+fn drive_update(rng: &mut Rng) -> CompactUpdate {
+    let policy = Policy::paper();
+    let mut tiles: std::collections::BTreeMap<TileKey, FusedTile> = Default::default();
+    let mut footprint = Vec::new();
+    for n in 0..370 {
+        let mut raster = LocalRaster::zeros();
+        for (k, col) in [(0, 38), (0, 61), (2, 12), (2, 88)] {
+            let col = col + (rng.next_f64() * 3.0) as usize - 1;
+            for row in 0..200 {
+                for c in col..col + 3 {
+                    raster.set(k, row, c, 1);
+                }
+            }
+        }
+        let masks = raster.pixel_masks();
+        let (yaw, d) = (0.3 + 0.0004 * n as f64, 0.1 * n as f64);
+        let pose = Pose2::new(100.0 + d * yaw.cos(), 40.0 + d * yaw.sin(), yaw).unwrap();
+        for key in footprint_tiles(&pose) {
+            tiles
+                .entry(key)
+                .or_insert_with(|| FusedTile::new(&policy))
+                .fuse_window(key, &pose, &masks, &policy);
+        }
+        if n % 50 == 0 || n == 369 {
+            footprint.push(FootprintPose::quantize(&pose).unwrap());
+        }
+    }
+    CompactUpdate {
+        tiles: tiles
+            .iter()
+            .flat_map(|(k, f)| CompactTile::from_fused(*k, f, identity_op(&policy)))
+            .collect(),
+        footprint,
+    }
 }

@@ -3,15 +3,21 @@
 //! result on any value a map can hold is that of the frames' updates applied one by one),
 //! leaves out the pixels whose operation would not change the value it holds for them, and
 //! sends the rest as [`CompactUpdate`]: per tile a palette of at most 256 operations and one
-//! palette index per pixel and channel, zstd-compressed.
+//! palette index per pixel and channel, the indices either plain (format 1) or range-coded
+//! under a context model (format 2, [`crate::compact_code`]), zstd-compressed.
 
+use crate::compact_code;
+use crate::footprint::{self, FootprintPose};
 use crate::merge::TileWindow;
 use crate::{
     codec, CoreError, FusedOp, PixelMasks, Policy, Pose2, Tile, TileKey, CHANNELS, TILE_BYTES,
 };
 
-/// The format byte that starts a compact update's body.
+/// The format byte of a body whose indices are plain bytes.
 pub const COMPACT_FORMAT: u8 = 1;
+/// The format byte of a body whose indices are range-coded (what [`CompactUpdate::encode`]
+/// writes, unless the plain body is smaller).
+pub const COMPACT_FORMAT_CODED: u8 = 2;
 /// Most tiles in one compact update (a vehicle sends more as several uploads).
 pub const MAX_COMPACT_TILES: usize = 16;
 /// Most operations in one tile's palette.
@@ -154,6 +160,18 @@ impl CompactTile {
         }
     }
 
+    /// Writes the tile's header: `tx`, `ty`, the palette's length and entries.
+    fn write_header(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.key.tx.to_le_bytes());
+        out.extend_from_slice(&self.key.ty.to_le_bytes());
+        out.extend_from_slice(&(self.palette.len() as u16).to_le_bytes());
+        for op in &self.palette {
+            out.extend_from_slice(&op.add.to_le_bytes());
+            out.push(op.lo);
+            out.push(op.hi);
+        }
+    }
+
     /// The operation of channel `k` at in-tile column `il`, row `jl`.
     pub fn op(&self, k: usize, il: usize, jl: usize) -> FusedOp {
         self.palette[usize::from(self.index[Tile::index(k, il, jl)])]
@@ -194,7 +212,30 @@ impl CompactTile {
             };
             out[layer].index[n] = slot;
         }
+        for t in &mut out {
+            t.sort_palette();
+        }
         out
+    }
+
+    /// Orders the palette after its first entry (the identity, as [`Self::from_fused`] lists
+    /// it) by use, most used first (ties in listed order), and renumbers the indices: the same
+    /// function per pixel, and what format 2's context model codes best.
+    pub fn sort_palette(&mut self) {
+        let mut uses = vec![0usize; self.palette.len()];
+        for &n in self.index.iter() {
+            uses[usize::from(n)] += 1;
+        }
+        let mut order: Vec<usize> = (0..self.palette.len()).collect();
+        order[1..].sort_by_key(|&e| std::cmp::Reverse(uses[e]));
+        let mut renumber = vec![0u8; self.palette.len()];
+        for (new, &old) in order.iter().enumerate() {
+            renumber[old] = new as u8;
+        }
+        self.palette = order.iter().map(|&e| self.palette[e]).collect();
+        for n in self.index.iter_mut() {
+            *n = renumber[usize::from(*n)];
+        }
     }
 }
 
@@ -203,6 +244,10 @@ impl CompactTile {
 pub struct CompactUpdate {
     /// 1 to [`MAX_COMPACT_TILES`] tiles.
     pub tiles: Vec<CompactTile>,
+    /// Poses of some of the frames fused (at most [`crate::MAX_FOOTPRINT_POSES`], each able to
+    /// precede the next): format 2 codes the indices knowing where their windows reached.
+    /// It changes what the update costs, not what it does; format 1 does not carry it.
+    pub footprint: Vec<FootprintPose>,
 }
 
 impl CompactUpdate {
@@ -243,27 +288,86 @@ impl CompactUpdate {
         Ok(())
     }
 
-    /// The body (DESIGN.md "Compact uploads"), before compression.
+    /// The format 1 body (DESIGN.md "Compact uploads"), before compression: indices as plain
+    /// bytes. Also the content the server hashes for idempotency, whatever the format.
     pub fn to_body(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(2 + self.tiles.len() * (TILE_HEADER + TILE_BYTES));
+        let mut out = Vec::with_capacity(self.plain_body_len());
         out.push(COMPACT_FORMAT);
         out.push(self.tiles.len() as u8);
         for t in &self.tiles {
-            out.extend_from_slice(&t.key.tx.to_le_bytes());
-            out.extend_from_slice(&t.key.ty.to_le_bytes());
-            out.extend_from_slice(&(t.palette.len() as u16).to_le_bytes());
-            for op in &t.palette {
-                out.extend_from_slice(&op.add.to_le_bytes());
-                out.push(op.lo);
-                out.push(op.hi);
-            }
+            t.write_header(&mut out);
             out.extend_from_slice(&t.index);
         }
         out
     }
 
-    /// The payload: the body, zstd-compressed at `level`.
+    /// The format 2 body, before compression: every tile's header, the footprint, then the
+    /// indices of all tiles range-coded ([`crate::compact_code`]).
+    pub fn to_coded_body(&self) -> Vec<u8> {
+        let mut out = vec![COMPACT_FORMAT_CODED, self.tiles.len() as u8];
+        for t in &self.tiles {
+            t.write_header(&mut out);
+        }
+        footprint::write(&self.footprint, &mut out);
+        let indices: Vec<&[u8]> = self.tiles.iter().map(|t| &t.index[..]).collect();
+        out.extend_from_slice(&compact_code::encode(&indices, &self.seen_masks()));
+        out
+    }
+
+    /// Each tile's footprint mask, in listed order.
+    fn seen_masks(&self) -> Vec<Vec<u8>> {
+        let keys: Vec<TileKey> = self.tiles.iter().map(|t| t.key).collect();
+        self.seen_masks_of(&keys)
+    }
+
+    /// The footprint mask of each of `keys` (computed once per distinct key).
+    fn seen_masks_of(&self, keys: &[TileKey]) -> Vec<Vec<u8>> {
+        let mut masks: Vec<(TileKey, Vec<u8>)> = Vec::new();
+        keys.iter()
+            .map(|&key| {
+                if let Some((_, m)) = masks.iter().find(|(k, _)| *k == key) {
+                    return m.clone();
+                }
+                let m = footprint::mask(&self.footprint, key);
+                masks.push((key, m.clone()));
+                m
+            })
+            .collect()
+    }
+
+    /// The length of [`Self::to_body`].
+    pub fn plain_body_len(&self) -> usize {
+        2 + self
+            .tiles
+            .iter()
+            .map(|t| TILE_HEADER + t.palette.len() * OP_BYTES + TILE_BYTES)
+            .sum::<usize>()
+    }
+
+    /// The payload, zstd-compressed at `level`: the smallest of the format 2 body with the
+    /// footprint, without it (when the footprint costs more than it saves, as on a map that
+    /// already agrees almost everywhere), and the format 1 body (when zstd's matches beat the
+    /// context model, as on long runs of exactly repeated operations).
     pub fn encode(&self, level: i32) -> Vec<u8> {
+        let mut best = codec::compress(&self.to_coded_body(), level);
+        let mut keep = |candidate: Vec<u8>| {
+            if candidate.len() < best.len() {
+                best = candidate;
+            }
+        };
+        if !self.footprint.is_empty() {
+            let bare = Self {
+                tiles: self.tiles.clone(),
+                footprint: Vec::new(),
+            };
+            keep(codec::compress(&bare.to_coded_body(), level));
+        }
+        keep(self.encode_plain(level));
+        best
+    }
+
+    /// The format 1 payload: the plain body, zstd-compressed at `level`.
+    pub fn encode_plain(&self, level: i32) -> Vec<u8> {
         codec::compress(&self.to_body(), level)
     }
 
@@ -274,16 +378,18 @@ impl CompactUpdate {
         Self::from_body(&body)
     }
 
-    /// Parses a body: the format byte, 1 to [`MAX_COMPACT_TILES`] tiles, palettes of 1 to
-    /// [`MAX_PALETTE`] valid operations (`lo <= hi`, `|add| <= 256`), indices within their
-    /// palette, and nothing after the last tile.
+    /// Parses a body of either format: the format byte, 1 to [`MAX_COMPACT_TILES`] tiles,
+    /// palettes of 1 to [`MAX_PALETTE`] valid operations (`lo <= hi`, `|add| <= 256`),
+    /// indices within their palette, and nothing after the last tile (format 2: the body ends
+    /// where the coded indices end).
     pub fn from_body(body: &[u8]) -> Result<Self, CoreError> {
         let bad = |what: String| CoreError::InvalidCompact(what);
         let mut r = Reader { body, at: 0 };
         let format = r.take(1).ok_or_else(|| bad("empty body".into()))?[0];
-        if format != COMPACT_FORMAT {
+        if format != COMPACT_FORMAT && format != COMPACT_FORMAT_CODED {
             return Err(bad(format!(
-                "format {format}; this server reads format {COMPACT_FORMAT}"
+                "format {format}; this server reads formats {COMPACT_FORMAT} and \
+                 {COMPACT_FORMAT_CODED}"
             )));
         }
         let count = usize::from(r.take(1).ok_or_else(|| bad("no tile count".into()))?[0]);
@@ -293,53 +399,105 @@ impl CompactUpdate {
             )));
         }
         let mut tiles = Vec::with_capacity(count);
-        for n in 0..count {
-            let short = || bad(format!("tile {n} is cut short"));
-            let h = r.take(TILE_HEADER).ok_or_else(short)?;
-            let tx = i32::from_le_bytes([h[0], h[1], h[2], h[3]]);
-            let ty = i32::from_le_bytes([h[4], h[5], h[6], h[7]]);
-            let p = usize::from(u16::from_le_bytes([h[8], h[9]]));
-            if p == 0 || p > MAX_PALETTE {
+        if format == COMPACT_FORMAT {
+            for n in 0..count {
+                let (key, palette) = read_header(&mut r, n)?;
+                let index = r
+                    .take(TILE_BYTES)
+                    .ok_or_else(|| bad(format!("tile {n} is cut short")))?;
+                if let Some(pos) = index.iter().position(|&i| usize::from(i) >= palette.len()) {
+                    return Err(bad(format!(
+                        "tile {n}: index {} at position {pos} is outside its palette of {}",
+                        index[pos],
+                        palette.len()
+                    )));
+                }
+                tiles.push(CompactTile {
+                    key,
+                    palette,
+                    index: index.to_vec().into_boxed_slice(),
+                });
+            }
+            if r.at != body.len() {
                 return Err(bad(format!(
-                    "tile {n}: palette of {p} operations; 1 to {MAX_PALETTE} allowed"
+                    "{} bytes after the last tile",
+                    body.len() - r.at
                 )));
             }
-            let raw = r.take(p * OP_BYTES).ok_or_else(short)?;
-            let palette = raw
-                .chunks_exact(OP_BYTES)
-                .enumerate()
-                .map(|(e, c)| {
-                    let add = i16::from_le_bytes([c[0], c[1]]);
-                    FusedOp::new(add, c[2], c[3]).ok_or_else(|| {
-                        bad(format!(
-                            "tile {n}: palette entry {e} ({add}, {}, {}) is not an operation \
-                             (lo <= hi, |add| <= 256)",
-                            c[2], c[3]
-                        ))
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            let index = r.take(TILE_BYTES).ok_or_else(short)?;
-            if let Some(pos) = index.iter().position(|&i| usize::from(i) >= p) {
-                return Err(bad(format!(
-                    "tile {n}: index {} at position {pos} is outside its palette of {p}",
-                    index[pos]
-                )));
+        } else {
+            let mut headers = Vec::with_capacity(count);
+            for n in 0..count {
+                headers.push(read_header(&mut r, n)?);
             }
-            tiles.push(CompactTile {
-                key: TileKey::new(tx, ty),
-                palette,
-                index: index.to_vec().into_boxed_slice(),
-            });
+            let (footprint, used) = footprint::read(&body[r.at..])?;
+            let stream = &body[r.at + used..];
+            let lens: Vec<usize> = headers.iter().map(|(_, p)| p.len()).collect();
+            let mut update = Self {
+                tiles: Vec::new(),
+                footprint,
+            };
+            let keys: Vec<TileKey> = headers.iter().map(|(k, _)| *k).collect();
+            let seen = update.seen_masks_of(&keys);
+            let indices = compact_code::decode(stream, &lens, &seen).map_err(|e| match e {
+                compact_code::DecodeError::OutsidePalette {
+                    tile,
+                    position,
+                    index,
+                } => bad(format!(
+                    "tile {tile}: index {index} at position {position} is outside its palette \
+                     of {}",
+                    lens[tile]
+                )),
+                compact_code::DecodeError::Length { needed, len } => bad(format!(
+                    "the coded indices end after {needed} bytes, the body after {len} (cut \
+                     short, or bytes after the last tile)"
+                )),
+            })?;
+            for ((key, palette), index) in headers.into_iter().zip(indices) {
+                update.tiles.push(CompactTile {
+                    key,
+                    palette,
+                    index,
+                });
+            }
+            return Ok(update);
         }
-        if r.at != body.len() {
-            return Err(bad(format!(
-                "{} bytes after the last tile",
-                body.len() - r.at
-            )));
-        }
-        Ok(Self { tiles })
+        Ok(Self {
+            tiles,
+            footprint: Vec::new(),
+        })
     }
+}
+
+/// Reads tile `n`'s header: its key and palette.
+fn read_header(r: &mut Reader<'_>, n: usize) -> Result<(TileKey, Vec<FusedOp>), CoreError> {
+    let bad = |what: String| CoreError::InvalidCompact(what);
+    let short = || bad(format!("tile {n} is cut short"));
+    let h = r.take(TILE_HEADER).ok_or_else(short)?;
+    let tx = i32::from_le_bytes([h[0], h[1], h[2], h[3]]);
+    let ty = i32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+    let p = usize::from(u16::from_le_bytes([h[8], h[9]]));
+    if p == 0 || p > MAX_PALETTE {
+        return Err(bad(format!(
+            "tile {n}: palette of {p} operations; 1 to {MAX_PALETTE} allowed"
+        )));
+    }
+    let raw = r.take(p * OP_BYTES).ok_or_else(short)?;
+    let palette = raw
+        .chunks_exact(OP_BYTES)
+        .enumerate()
+        .map(|(e, c)| {
+            let add = i16::from_le_bytes([c[0], c[1]]);
+            FusedOp::new(add, c[2], c[3]).ok_or_else(|| {
+                bad(format!(
+                    "tile {n}: palette entry {e} ({add}, {}, {}) is not an operation \
+                     (lo <= hi, |add| <= 256)",
+                    c[2], c[3]
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((TileKey::new(tx, ty), palette))
 }
 
 struct Reader<'a> {
@@ -395,7 +553,28 @@ mod tests {
                 .flat_map(|(k, f)| CompactTile::from_fused(*k, f, identity))
                 .collect();
             assert!(!tiles.is_empty());
-            let update = CompactUpdate::decode(&CompactUpdate { tiles }.encode(3)).unwrap();
+            // The frames' poses as the footprint: the coding knows where they reached.
+            let footprint: Vec<FootprintPose> = frames()
+                .iter()
+                .step_by(8)
+                .map(|(pose, _)| FootprintPose::quantize(pose).unwrap())
+                .collect();
+            let sent = CompactUpdate { tiles, footprint };
+            let bare = CompactUpdate {
+                footprint: Vec::new(),
+                ..sent.clone()
+            };
+            let (with, without) = (sent.to_coded_body(), bare.to_coded_body());
+            assert!(
+                with.len() < without.len(),
+                "{} {}",
+                with.len(),
+                without.len()
+            );
+            assert_eq!(CompactUpdate::from_body(&with).unwrap(), sent);
+            assert_eq!(CompactUpdate::from_body(&without).unwrap(), bare);
+            let update = CompactUpdate::decode(&sent.encode(3)).unwrap();
+            assert_eq!(update.tiles, sent.tiles);
             update.check_policy(&policy).unwrap();
             for (key, _) in fused {
                 let mut tile = Tile::filled(policy.params.initial);
@@ -431,12 +610,13 @@ mod tests {
         f.ops_mut()[7] = FusedOp::new(30, 0, 255).unwrap();
         let good = CompactUpdate {
             tiles: CompactTile::from_fused(TileKey::new(-2, 3), &f, identity_op(&p)),
+            footprint: Vec::new(),
         };
         let body = good.to_body();
         assert_eq!(CompactUpdate::from_body(&body).unwrap(), good);
         let mut cases: Vec<(Vec<u8>, &str)> = vec![
             (vec![], "empty"),
-            ([&[2u8][..], &body[1..]].concat(), "format 2"),
+            ([&[3u8][..], &body[1..]].concat(), "format 3"),
             ([&[1u8, 0][..]].concat(), "0 tiles"),
             ([&[1u8, 17][..], &body[2..]].concat(), "17 tiles"),
             (body[..body.len() - 1].to_vec(), "cut short"),
@@ -463,5 +643,98 @@ mod tests {
         // Out of the hrmapnet range.
         assert!(good.check_policy(&Policy::hrmapnet()).is_err());
         good.check_policy(&p).unwrap();
+    }
+
+    /// Two tiles with strokes and a palette past 3 entries (literals coded too).
+    fn coded_sample() -> CompactUpdate {
+        let p = Policy::paper();
+        let mut tiles = Vec::new();
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        for tx in [4, 5] {
+            let mut f = FusedTile::new(&p);
+            // Per channel, strokes wandering down the rows, each row's edge moving at random.
+            let mut at = [[40usize, 120, 200]; CHANNELS];
+            let mut edge = 10usize;
+            for jl in 20..200 {
+                edge = (edge + (next() % 3) as usize)
+                    .saturating_sub(1)
+                    .clamp(5, 20);
+                for (k, strokes) in at.iter_mut().enumerate() {
+                    for c in strokes.iter_mut() {
+                        *c = (*c + (next() % 3) as usize)
+                            .saturating_sub(1)
+                            .clamp(30, 230);
+                    }
+                    for il in edge..240 {
+                        let stroke = strokes.iter().any(|&c| il.abs_diff(c) < 2);
+                        f.ops_mut()[Tile::index(k, il, jl)] = if stroke {
+                            FusedOp::new(30 + (next() % 5) as i16, 0, 255).unwrap()
+                        } else {
+                            FusedOp::new(-1, 0, 255).unwrap()
+                        };
+                    }
+                }
+            }
+            tiles.extend(CompactTile::from_fused(
+                TileKey::new(tx, -7),
+                &f,
+                identity_op(&p),
+            ));
+        }
+        CompactUpdate {
+            tiles,
+            footprint: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn coded_bodies_round_trip_smaller_than_plain() {
+        let update = coded_sample();
+        assert_eq!(update.tiles.len(), 2);
+        assert!(update.tiles.iter().all(|t| t.palette.len() == 7));
+        let coded = update.to_coded_body();
+        assert_eq!(coded[0], COMPACT_FORMAT_CODED);
+        assert_eq!(CompactUpdate::from_body(&coded).unwrap(), update);
+        let (coded_z, plain_z) = (update.encode(19), update.encode_plain(19));
+        assert_eq!(CompactUpdate::decode(&coded_z).unwrap(), update);
+        assert_eq!(CompactUpdate::decode(&plain_z).unwrap(), update);
+        assert!(
+            coded_z.len() * 3 < plain_z.len() * 2,
+            "coded {} plain {}",
+            coded_z.len(),
+            plain_z.len()
+        );
+    }
+
+    #[test]
+    fn tampered_coded_bodies_are_refused() {
+        let update = coded_sample();
+        let body = update.to_coded_body();
+        let header_end = 2 + 2 * (TILE_HEADER + 7 * OP_BYTES);
+        let mut cases: Vec<(Vec<u8>, &str)> = vec![
+            (body[..body.len() - 1].to_vec(), ""),
+            (body[..header_end].to_vec(), ""),
+            (
+                [&body[..], &[0u8][..]].concat(),
+                "bytes after the last tile",
+            ),
+            (body[..header_end - 3].to_vec(), "cut short"),
+        ];
+        let mut flipped = body.clone();
+        flipped[header_end + 40] ^= 0x10;
+        cases.push((flipped, ""));
+        let mut small_palette = body.clone();
+        small_palette[10..12].copy_from_slice(&2u16.to_le_bytes());
+        cases.push((small_palette, ""));
+        for (b, want) in cases {
+            let e = CompactUpdate::from_body(&b).unwrap_err().to_string();
+            assert!(e.contains(want), "{want}: {e}");
+        }
     }
 }

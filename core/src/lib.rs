@@ -20,9 +20,11 @@
 mod clip;
 mod codec;
 mod compact;
+mod compact_code;
 mod element;
 mod error;
 mod eval;
+mod footprint;
 mod fused;
 mod grid;
 mod merge;
@@ -32,6 +34,7 @@ mod policy;
 mod pose;
 mod prior;
 mod query;
+mod rangecode;
 mod raster;
 mod rasterize;
 mod region;
@@ -47,7 +50,7 @@ pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
 pub use compact::{
     identity_op, visit_window, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT,
-    MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
+    COMPACT_FORMAT_CODED, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
 };
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
@@ -55,6 +58,7 @@ pub use eval::{
     chamfer_ap, chamfer_distance, resample_polyline, ApReport, EvalFrame, EvalGt, EvalPred,
     EVAL_SAMPLES,
 };
+pub use footprint::{FootprintPose, MAX_FOOTPRINT_POSES};
 pub use fused::{FusedOp, MAX_FUSED_ADD};
 pub use grid::{
     f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,

@@ -38,9 +38,17 @@ pub fn compact_update(data: &[u8]) {
     if let Ok(update) = decoded {
         let body = update.to_body();
         if flag & 1 == 0 {
-            assert_eq!(body, bytes, "body -> update -> body");
+            let written = if bytes[0] == hrmap_core::COMPACT_FORMAT {
+                body.clone()
+            } else {
+                update.to_coded_body()
+            };
+            assert_eq!(written, bytes, "body -> update -> body");
         }
         let again = hrmap_core::CompactUpdate::from_body(&body).expect("a body it wrote parses");
+        assert_eq!(again.tiles, update.tiles);
+        let coded = update.to_coded_body();
+        let again = hrmap_core::CompactUpdate::from_body(&coded).expect("a coded body parses");
         assert_eq!(again, update);
         let keys = update.keys();
         assert!(!keys.is_empty(), "a compact update lists a tile");

@@ -149,8 +149,13 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
                     &fused,
                     hrmap_core::identity_op(&policy),
                 ),
+                footprint: vec![hrmap_core::FootprintPose::quantize(&pose).unwrap()],
             };
-            vec![tagged(0, update.to_body()), tagged(1, update.encode(3))]
+            vec![
+                tagged(0, update.to_body()),
+                tagged(0, update.to_coded_body()),
+                tagged(1, update.encode(3)),
+            ]
         }
         other => panic!("no target {other}"),
     }

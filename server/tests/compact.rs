@@ -177,6 +177,7 @@ async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
     assert!(fused.fuse_window(key, &pose, &masks, &policy) > 0);
     let good = CompactUpdate {
         tiles: CompactTile::from_fused(key, &fused, identity_op(&policy)),
+        footprint: vec![hrmap_core::FootprintPose::quantize(&pose).unwrap()],
     };
     conn.send_upload(compact_request("m", "good", pose, &good))
         .await
@@ -190,10 +191,10 @@ async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
         ("not zstd", body.clone(), false, "always zstd"),
         ("garbage", b"definitely not zstd".to_vec(), true, "zstd"),
         (
-            "format 2",
-            with_body(&[&[2u8][..], &body[1..]].concat()),
+            "format 3",
+            with_body(&[&[3u8][..], &body[1..]].concat()),
             true,
-            "format 2",
+            "format 3",
         ),
         (
             "17 tiles",
@@ -220,6 +221,29 @@ async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
             "larger than",
         ),
     ];
+    // Format 2 (range-coded indices): bytes after the stream, the stream cut short.
+    let coded = good.to_coded_body();
+    cases.push((
+        "coded trailing",
+        with_body(&[&coded[..], &[0u8; 2][..]].concat()),
+        true,
+        "bytes after the last tile",
+    ));
+    cases.push((
+        "coded cut short",
+        with_body(&coded[..coded.len() - 4]),
+        true,
+        "",
+    ));
+    // A footprint of 300 poses (the count sits after the tile headers).
+    let at = 2 + good
+        .tiles
+        .iter()
+        .map(|t| 10 + 4 * t.palette.len())
+        .sum::<usize>();
+    let mut many = coded.clone();
+    many[at..at + 2].copy_from_slice(&300u16.to_le_bytes());
+    cases.push(("footprint", with_body(&many), true, "300 poses"));
     // An index beyond the palette (the last pixel of the last plane).
     let mut bad_index = body.clone();
     let last = bad_index.len() - 1;

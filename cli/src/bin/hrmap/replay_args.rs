@@ -112,6 +112,10 @@ pub struct ReplayArgs {
     /// value most frames of the stretch saw).
     #[arg(long, default_value = "exact")]
     pub compact_fusion: String,
+    /// compact vote: leave out agreeing votes on pixels that N contrary votes could not flip
+    /// (0: send every vote).
+    #[arg(long, value_name = "N")]
+    pub compact_settle: Option<u8>,
     /// Drive pass by pass (every vehicle one traversal of its route, then the next pass),
     /// measuring the map after each (report.json `passes`); instead of --traversals.
     #[arg(long)]
@@ -166,6 +170,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         compact_every_m,
         compact_keep_agreeing,
         compact_fusion,
+        compact_settle,
         passes,
         change,
         change_after_pass,
@@ -221,16 +226,22 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
     };
     options.strategy = match upload_strategy.as_str() {
         "every-frame" => {
-            if compact_keep_agreeing || compact_fusion != "exact" {
-                bail!("--compact-keep-agreeing and --compact-fusion go with --upload-strategy compact");
+            if compact_keep_agreeing || compact_fusion != "exact" || compact_settle.is_some() {
+                bail!(
+                    "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
+                     --upload-strategy compact"
+                );
             }
             hrmap_client::UploadStrategy::EveryFrame
         }
         "compact" => {
-            let fusion = match compact_fusion.as_str() {
-                "exact" => hrmap_client::Fusion::Exact,
-                "vote" => hrmap_client::Fusion::Vote,
-                other => bail!("--compact-fusion {other}: exact or vote"),
+            let fusion = match (compact_fusion.as_str(), compact_settle) {
+                ("exact", None) => hrmap_client::Fusion::Exact,
+                ("exact", Some(_)) => bail!("--compact-settle goes with --compact-fusion vote"),
+                ("vote", settle) => hrmap_client::Fusion::Vote {
+                    settle: settle.unwrap_or(hrmap_client::DEFAULT_SETTLE),
+                },
+                (other, _) => bail!("--compact-fusion {other}: exact or vote"),
             };
             let c = hrmap_client::CompactConfig {
                 every_m: compact_every_m,
