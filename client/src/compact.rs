@@ -53,15 +53,6 @@ pub enum Fusion {
 /// the map knows, but the map then stops averaging their errors; see the README).
 pub const DEFAULT_SETTLE: u8 = 0;
 
-impl Fusion {
-    /// Vote fusion with the default [`DEFAULT_SETTLE`].
-    pub fn vote() -> Self {
-        Self::Vote {
-            settle: DEFAULT_SETTLE,
-        }
-    }
-}
-
 /// Whether a `seen` vote on a pixel holding `v` is already settled under `policy`: `v` is on
 /// the vote's side of `s_th` and stays there after `settle` updates of the other value.
 fn settled(policy: &Policy, v: u8, seen: bool, settle: u8) -> bool {

@@ -16,7 +16,7 @@ use crate::{
 /// The format byte of a body whose indices are plain bytes.
 pub const COMPACT_FORMAT: u8 = 1;
 /// The format byte of a body whose indices are range-coded (what [`CompactUpdate::encode`]
-/// writes, unless the plain body is smaller).
+/// writes, unless format 1 compresses smaller).
 pub const COMPACT_FORMAT_CODED: u8 = 2;
 /// Most tiles in one compact update (a vehicle sends more as several uploads).
 pub const MAX_COMPACT_TILES: usize = 16;
@@ -221,7 +221,10 @@ impl CompactTile {
     /// Orders the palette after its first entry (the identity, as [`Self::from_fused`] lists
     /// it) by use, most used first (ties in listed order), and renumbers the indices: the same
     /// function per pixel, and what format 2's context model codes best.
-    pub fn sort_palette(&mut self) {
+    fn sort_palette(&mut self) {
+        if self.palette.len() < 3 {
+            return;
+        }
         let mut uses = vec![0usize; self.palette.len()];
         for &n in self.index.iter() {
             uses[usize::from(n)] += 1;
