@@ -11,6 +11,7 @@ use crate::footprint::{self, FootprintPose};
 use crate::merge::TileWindow;
 use crate::{
     codec, CoreError, FusedOp, PixelMasks, Policy, Pose2, Tile, TileKey, CHANNELS, TILE_BYTES,
+    TILE_PLANE,
 };
 
 /// The format byte of a body whose indices are plain bytes.
@@ -110,10 +111,28 @@ pub fn visit_window(
     masks: &PixelMasks,
     mut visit: impl FnMut(usize, bool),
 ) {
+    let masks = masks.padded();
+    reach(key, pose, |local, pixel| {
+        let m = masks[local];
+        for k in 0..CHANNELS {
+            visit(k * TILE_PLANE + pixel, m >> k & 1 == 1);
+        }
+    });
+}
+
+/// Calls `visit(pixel)` once for each pixel of tile `key` that the window at `pose` reaches
+/// (the pixels [`visit_window`] visits, whatever the masks), `pixel` its index in one channel's
+/// plane (`jl * 256 + il`, [`Tile::index`] of channel 0).
+pub fn window_reach(key: TileKey, pose: &Pose2, mut visit: impl FnMut(usize)) {
+    reach(key, pose, |_, pixel| visit(pixel));
+}
+
+/// The inverse mapping's walk over tile `key` for the window at `pose`: `visit(local, pixel)`
+/// with the padded local cell and the in-plane pixel index.
+fn reach(key: TileKey, pose: &Pose2, mut visit: impl FnMut(usize, usize)) {
     let Some(win) = TileWindow::new(key, pose) else {
         return;
     };
-    let masks = masks.padded();
     let (ti0, tj0) = (key.i0(), key.j0());
     for j in win.j_lo..=win.j_hi {
         let Some((dy, ia, ib)) = win.row_run(j) else {
@@ -123,11 +142,8 @@ pub fn visit_window(
             let Some(local) = win.exact_local(i, dy) else {
                 continue;
             };
-            let m = masks[local];
             let (il, jl) = ((i - ti0) as usize, (j - tj0) as usize);
-            for k in 0..CHANNELS {
-                visit(Tile::index(k, il, jl), m >> k & 1 == 1);
-            }
+            visit(local, Tile::index(0, il, jl));
         }
     }
 }
@@ -339,7 +355,7 @@ impl CompactUpdate {
     }
 
     /// The length of [`Self::to_body`].
-    pub fn plain_body_len(&self) -> usize {
+    fn plain_body_len(&self) -> usize {
         2 + self
             .tiles
             .iter()

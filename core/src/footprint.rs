@@ -3,7 +3,7 @@
 //! side information for the context model only ([`crate::compact_code`]): it changes what the
 //! indices cost, never what they are.
 
-use crate::{visit_window, CoreError, LocalRaster, PixelMasks, Pose2, TileKey, TILE_PLANE};
+use crate::{window_reach, CoreError, Pose2, TileKey, TILE_PLANE};
 
 /// Most poses in a footprint.
 pub const MAX_FOOTPRINT_POSES: usize = 256;
@@ -137,14 +137,9 @@ pub(crate) fn mask(poses: &[FootprintPose], key: TileKey) -> Vec<u8> {
     if poses.is_empty() {
         return out;
     }
-    let none: PixelMasks = LocalRaster::zeros().pixel_masks();
     for p in poses {
         let pose = p.pose().expect("footprint poses were checked");
-        visit_window(key, &pose, &none, |n, _| {
-            if n < TILE_PLANE {
-                out[n] = 1;
-            }
-        });
+        window_reach(key, &pose, |pixel| out[pixel] = 1);
     }
     out
 }
@@ -152,6 +147,7 @@ pub(crate) fn mask(poses: &[FootprintPose], key: TileKey) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::{visit_window, LocalRaster};
 
     #[test]
     fn poses_round_trip_and_bad_footprints_are_refused() {

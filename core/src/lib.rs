@@ -49,7 +49,7 @@ mod update;
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
 pub use compact::{
-    identity_op, visit_window, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT,
+    identity_op, visit_window, window_reach, CompactTile, CompactUpdate, FusedTile, COMPACT_FORMAT,
     COMPACT_FORMAT_CODED, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
 };
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};

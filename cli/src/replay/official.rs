@@ -11,8 +11,8 @@
 use std::collections::{HashMap, HashSet};
 
 use hrmap_core::{
-    footprint_tiles, visit_window, LocalRaster, Policy, Pose2, Rasterizer, TileMap, CHANNELS,
-    DEFAULT_HALF_WIDTH_M, LOCAL_COLS, LOCAL_ROWS, TILE_PLANE, TILE_PX,
+    footprint_tiles, window_reach, LocalRaster, Policy, Pose2, Rasterizer, TileMap, CHANNELS,
+    DEFAULT_HALF_WIDTH_M, LOCAL_COLS, LOCAL_ROWS, TILE_PX,
 };
 use serde::Serialize;
 
@@ -224,17 +224,13 @@ pub fn compare_official(
 }
 
 /// The global pixels HRMap's rule updates for a window at `pose` (centre inside), through the
-/// core's own visit of the window's pixels.
+/// core's own walk of the window's pixels.
 fn window_pixels(pose: &Pose2) -> impl Iterator<Item = (i64, i64)> {
-    let masks = LocalRaster::zeros().pixel_masks();
     let mut cells = Vec::new();
     for key in footprint_tiles(pose) {
-        visit_window(key, pose, &masks, |n, _| {
-            // Channel 0's plane only: one entry per pixel.
-            if n < TILE_PLANE {
-                let (il, jl) = (n % TILE_PX as usize, n / TILE_PX as usize);
-                cells.push((key.i0() + il as i64, key.j0() + jl as i64));
-            }
+        window_reach(key, pose, |pixel| {
+            let (il, jl) = (pixel % TILE_PX as usize, pixel / TILE_PX as usize);
+            cells.push((key.i0() + il as i64, key.j0() + jl as i64));
         });
     }
     cells.into_iter()
