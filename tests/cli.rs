@@ -158,6 +158,50 @@ fn cli_round_trip(writer: &ServerProcess, reader: &ServerProcess, dir: &std::pat
     );
 }
 
+/// `hrmap map create` without `--policy` makes the recommended preset, `evidence`, and every
+/// listing names a preset map by its preset; the paper rule stays available by name.
+#[test]
+fn a_new_map_gets_the_recommended_policy_and_is_listed_by_its_preset() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
+    let url = server.url();
+    let created = hrmap_ok(&["map", "create", "--server", &url, "--name", "d"]);
+    assert!(
+        created.contains("policy evidence (initial=128 s_plus=17 s_minus=16 s_th=128"),
+        "{created}"
+    );
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "p", "--policy", "paper",
+    ]);
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "c", "--s-plus", "20",
+    ]);
+    let get = hrmap_ok(&["map", "get", "--server", &url, "--name", "d"]);
+    assert!(get.starts_with("d\tevidence (initial=128"), "{get}");
+    let list = hrmap_ok(&["map", "list", "--server", &url]);
+    let lines: Vec<&str> = list.lines().collect();
+    assert_eq!(lines.len(), 3, "{list}");
+    assert!(
+        lines.iter().any(|l| l.starts_with("d\tevidence (")),
+        "{list}"
+    );
+    assert!(
+        lines.iter().any(|l| l.starts_with("p\tpaper (initial=0 ")),
+        "{list}"
+    );
+    // Another parameter: the rule's name, not the preset's.
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("c\tpaper (initial=128 s_plus=20 ")),
+        "{list}"
+    );
+    let (status, index) = server.http_get("/");
+    assert_eq!(status, 200);
+    let index = String::from_utf8(index).unwrap();
+    assert!(index.contains("evidence (initial 128, S+ 17"), "{index}");
+}
+
 #[test]
 fn cli_rejects_bad_input_and_uploads_nothing() {
     let dir = tempfile::tempdir().unwrap();

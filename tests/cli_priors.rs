@@ -127,7 +127,9 @@ fn prior_writes_both_priors_of_the_map_the_server_holds() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
     let url = server.url();
-    hrmap_ok(&["map", "create", "--server", &url, "--name", "town"]);
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "town", "--policy", "paper",
+    ]);
     let poses: Vec<Pose2> = (0..6)
         .map(|n| Pose2::new(n as f64 * 7.5 - 20.0, 3.0 - n as f64, 0.4 * n as f64).unwrap())
         .collect();

@@ -46,7 +46,16 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
     let db = TestDb::postgres("compact_cluster");
     let a = ServerProcess::start_node(db.url(), "a", &[]);
     let b = ServerProcess::start_node(db.url(), "b", &[]);
-    hrmap_ok(&["map", "create", "--server", &a.url(), "--name", "c"]);
+    hrmap_ok(&[
+        "map",
+        "create",
+        "--server",
+        &a.url(),
+        "--name",
+        "c",
+        "--policy",
+        "paper",
+    ]);
     let policy = Policy::paper();
     let mut reference = TileMap::new(policy);
     let mut via_a = MapConnection::connect(&a.url()).await.unwrap();
@@ -54,6 +63,7 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
     let config = CompactConfig {
         skip_agreeing: false,
         every_m: 10_000.0,
+        fusion: hrmap_client::Fusion::Exact,
         ..CompactConfig::default()
     };
     let mut compacts = 0;

@@ -208,6 +208,10 @@ fn copy_tree(from: &Path, to: &Path) {
 }
 
 #[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
 fn the_compose_files_nodes_serve_as_one_cluster() {
     let compose = docker_file("docker/compose.yaml");
     let commands = compose_commands(&compose);
@@ -300,6 +304,8 @@ fn the_compose_files_nodes_serve_as_one_cluster() {
             &servers[0].url(),
             "--name",
             "city",
+            "--policy",
+            "paper",
         ],
     );
     assert_ok(&out, "create through node1");

@@ -96,6 +96,8 @@ fn a_vehicle_drives_through_a_server_restart_and_every_accepted_upload_arrives_o
             .unwrap();
 
         let mut config = DriveConfig::new("road", "car-1");
+        // Every frame an upload: the test follows each one.
+        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
         config.upload_id_prefix = Some("car-1-run-1".into());
         config.refresh_timeout = Duration::from_secs(2);
         config.uploads.initial_backoff = Duration::from_millis(20);
@@ -221,6 +223,8 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
         // The vehicle starts with the server down: it drives on stale (empty) priors and
         // queues its uploads; once the server is back they all arrive.
         let mut config = DriveConfig::new("road", "car-2");
+        // Every frame an upload: the test follows each one.
+        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
         config.uploads.initial_backoff = Duration::from_millis(20);
         config.uploads.max_backoff = Duration::from_millis(100);
         let conn = MapConnection::connect_lazy(&url).unwrap();
@@ -246,7 +250,8 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
 
         // Uploads to a map that does not exist are rejected once, not retried forever.
         let conn = MapConnection::connect(&url).await.unwrap();
-        let config = DriveConfig::new("ghost", "car-3");
+        let mut config = DriveConfig::new("ghost", "car-3");
+        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
         let mut ghost =
             Vehicle::with_policy(conn, Policy::paper(), RoadOracle::new(), config).unwrap();
         for frame in 0..3 {

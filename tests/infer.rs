@@ -40,7 +40,9 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
     let url = server.url();
-    hrmap_ok(&["map", "create", "--server", &url, "--name", "town"]);
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "town", "--policy", "paper",
+    ]);
     let poses: Vec<Pose2> = (0..3)
         .map(|n| Pose2::new(n as f64 * 10.0, 5.0, 0.2).unwrap())
         .collect();
@@ -261,9 +263,10 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
         let spec = model.spec();
         let frame = CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
         let conn = MapConnection::connect(&url).await.unwrap();
-        let mut vehicle = Vehicle::connect(conn, model, DriveConfig::new("loop", "car-onnx"))
-            .await
-            .unwrap();
+        // Every frame an upload: the test counts them.
+        let mut every_frame = DriveConfig::new("loop", "car-onnx");
+        every_frame.strategy = hrmap_client::UploadStrategy::EveryFrame;
+        let mut vehicle = Vehicle::connect(conn, model, every_frame).await.unwrap();
         for n in 0..4 {
             let pose = Pose2::new(n as f64 * 5.0, 0.0, 0.0).unwrap();
             let report = vehicle.step(&frame, pose, n).await.unwrap();

@@ -234,6 +234,10 @@ fn round_trip(policy: Policy, target: &TestDb) {
 }
 
 #[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
 fn sqlite_to_postgres_round_trip_is_bit_exact_for_both_policies() {
     round_trip(Policy::paper(), &TestDb::postgres("transfer_paper"));
     round_trip(Policy::hrmapnet(), &TestDb::postgres("transfer_hrmapnet"));
@@ -245,11 +249,24 @@ fn sqlite_to_sqlite_round_trip_is_bit_exact() {
 }
 
 #[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
 fn an_import_on_a_cluster_is_served_and_merged_by_every_node() {
     let dir = tempfile::tempdir().unwrap();
     // The map, built on a single SQLite server and exported.
     let source = ServerProcess::start(&dir.path().join("source.db"), &[]);
-    hrmap_ok(&["map", "create", "--server", &source.url(), "--name", "src"]);
+    hrmap_ok(&[
+        "map",
+        "create",
+        "--server",
+        &source.url(),
+        "--name",
+        "src",
+        "--policy",
+        "paper",
+    ]);
     let mut reference = TileMap::new(Policy::paper());
     upload(
         &source.url(),

@@ -1,7 +1,7 @@
 //! `hrmap replay` on the real Argoverse 2 sensor log (tests/data) against a real server
 //! process, oracle perception: the map the vehicles build is measured against the ground truth.
 
-use hrmap_e2e::{hrmap_ok, replay, replay_ok, test_data, ServerProcess};
+use hrmap_e2e::{hrmap_ok, replay, replay_defaults_ok, replay_ok, test_data, ServerProcess};
 
 /// Noisy perception with no perception noise: only the localization error (if any) remains.
 const NO_PERCEPTION_NOISE: [&str; 8] = [
@@ -151,6 +151,32 @@ fn an_oracle_replay_of_the_av2_log_builds_the_map() {
     assert!(!nowhere.exists(), "a failed replay wrote its output");
 }
 
+/// Without a policy or strategy flag, a replay uses the recommended configuration: it creates
+/// an `evidence` map (listed by that name) and its vehicles send compact uploads fused by vote,
+/// a small part of every frame's bytes.
+#[test]
+fn a_replay_without_strategy_flags_uses_evidence_and_compact_votes() {
+    let log = test_data("av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede");
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("defaults.db"), &[]);
+    let url = server.url();
+    let r = replay_defaults_ok(
+        &url,
+        "PIT",
+        &dir.path().join("out"),
+        "av2",
+        &log,
+        &["--ap-every", "0"],
+    );
+    assert_eq!(r["upload_strategy"], "compact", "{r}");
+    let kb_per_km = r["kb_per_km"].as_f64().unwrap();
+    // Every frame costs 1,260-1,330 KB/km on this log; compact votes tens.
+    assert!(kb_per_km > 0.0 && kb_per_km < 100.0, "{r}");
+    assert!(r["miou"].as_f64().unwrap() > 0.5, "{r}");
+    let info = hrmap_ok(&["map", "get", "--server", &url, "--name", "PIT"]);
+    assert!(info.contains("\tevidence (initial=128"), "{info}");
+}
+
 /// Each replay of `cases` (arguments, a phrase its error has) fails with it and writes nothing.
 fn assert_refused(url: &str, root: &str, dir: &std::path::Path, cases: &[(&[&str], &str)]) {
     assert!(!cases.is_empty());
@@ -275,7 +301,14 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
                 "go with --upload-strategy compact",
             ),
             (
-                &["--upload-strategy", "compact", "--compact-settle", "2"][..],
+                &[
+                    "--upload-strategy",
+                    "compact",
+                    "--compact-fusion",
+                    "exact",
+                    "--compact-settle",
+                    "2",
+                ][..],
                 "goes with --compact-fusion vote",
             ),
             (

@@ -58,6 +58,8 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
         &url,
         "--name",
         "sym",
+        "--policy",
+        "paper",
         "--s-minus",
         "30",
     ]);

@@ -492,6 +492,10 @@ fn bad_tls_settings_stop_the_start_with_the_reason() {
 /// made once works on both, an upload through one is read through the other over TLS, and a
 /// revocation takes effect on both within the 2 s token cache.
 #[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
 fn tls_and_tokens_hold_on_every_node_of_a_cluster() {
     let pki = Pki::new();
     let db = TestDb::postgres("tls_cluster");

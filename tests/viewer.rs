@@ -65,7 +65,9 @@ fn the_viewer_draws_the_map_and_a_new_upload_without_a_reload() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
     let url = server.url();
-    hrmap_ok(&["map", "create", "--server", &url, "--name", "viewed"]);
+    hrmap_ok(&[
+        "map", "create", "--server", &url, "--name", "viewed", "--policy", "paper",
+    ]);
     upload(
         None,
         &url,
@@ -137,7 +139,9 @@ fn with_auth_on_the_viewer_takes_a_reader_token() {
         assert_ok(
             &hrmap_as(
                 Some(&admin),
-                &["map", "create", "--server", &url, "--name", name],
+                &[
+                    "map", "create", "--server", &url, "--name", name, "--policy", "paper",
+                ],
             ),
             "create",
         );

@@ -33,10 +33,9 @@ pub struct CompactConfig {
 }
 
 /// How a compact upload combines the frames of its stretch.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fusion {
     /// The frames' updates composed: exactly the frames uploaded one by one.
-    #[default]
     Exact,
     /// One update per pixel and channel, with the value most of the stretch's frames saw
     /// there (none on a tie): a stretch counts as one observation, not as the hundred
@@ -47,6 +46,15 @@ pub enum Fusion {
         /// (0: send every vote). [`DEFAULT_SETTLE`] by default.
         settle: u8,
     },
+}
+
+impl Default for Fusion {
+    /// [`Fusion::Vote`] with [`DEFAULT_SETTLE`]: the measured best with the `evidence` policy.
+    fn default() -> Self {
+        Self::Vote {
+            settle: DEFAULT_SETTLE,
+        }
+    }
 }
 
 /// The default [`Fusion::Vote`] `settle`: every vote is sent (settling saves bytes on roads
@@ -67,14 +75,14 @@ fn settled(policy: &Policy, v: u8, seen: bool, settle: u8) -> bool {
 
 impl Default for CompactConfig {
     /// Every 200 m or 3,000 frames (5 minutes at 10 Hz), skipping agreeing pixels, zstd 19,
-    /// exact fusion.
+    /// fusion by vote (every vote sent).
     fn default() -> Self {
         Self {
             every_m: 200.0,
             max_frames: 3000,
             skip_agreeing: true,
             zstd_level: 19,
-            fusion: Fusion::Exact,
+            fusion: Fusion::default(),
         }
     }
 }
@@ -104,13 +112,21 @@ impl CompactConfig {
 }
 
 /// How a vehicle uploads.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UploadStrategy {
     /// One upload per frame (its local raster).
-    #[default]
     EveryFrame,
     /// Fused compact uploads.
     Compact(CompactConfig),
+}
+
+impl Default for UploadStrategy {
+    /// Compact uploads with [`CompactConfig::default`] (every 200 m, fused by vote): on the
+    /// committed AV2 sensor log about 17 KB/km against 1,260-1,330 KB/km for every frame, and,
+    /// with the `evidence` policy, the best map measured (docs/results.md).
+    fn default() -> Self {
+        Self::Compact(CompactConfig::default())
+    }
 }
 
 /// A compact update ready to send: its content and the pose and time of its last frame.
@@ -374,6 +390,7 @@ mod tests {
         for policy in [Policy::paper(), Policy::hrmapnet()] {
             let config = CompactConfig {
                 every_m: 10.0,
+                fusion: Fusion::Exact,
                 ..CompactConfig::default()
             };
             let mut c = Compactor::new(policy, config).unwrap();
@@ -441,6 +458,7 @@ mod tests {
         let policy = Policy::paper();
         let config = CompactConfig {
             every_m: 10.0,
+            fusion: Fusion::Exact,
             ..CompactConfig::default()
         };
         // The vehicle's cache never refreshes (an empty map at version 0); the server applies

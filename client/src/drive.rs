@@ -45,7 +45,8 @@ pub struct DriveConfig {
 
 impl DriveConfig {
     /// Defaults for `map` and `vehicle_id`: 0.45 m half width, 50 ms refresh deadline,
-    /// K = 5,000, compressed uploads, the default cache and queue, one upload per frame.
+    /// K = 5,000, compressed uploads, the default cache and queue, and the default upload
+    /// strategy ([`UploadStrategy::default`]: compact uploads every 200 m, fused by vote).
     pub fn new(map: impl Into<String>, vehicle_id: impl Into<String>) -> Self {
         Self {
             map: map.into(),
@@ -57,7 +58,7 @@ impl DriveConfig {
             compress: true,
             cache: CacheConfig::default(),
             uploads: UploadQueueConfig::default(),
-            strategy: UploadStrategy::EveryFrame,
+            strategy: UploadStrategy::default(),
         }
     }
 }

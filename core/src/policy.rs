@@ -114,6 +114,31 @@ impl Policy {
         }
     }
 
+    /// The policy a new map gets when none is named: [`Policy::evidence`], the best measured
+    /// configuration with the vehicles' default uploads (vote-fused compact uploads): on the
+    /// committed AV2 sensor log, 8 noisy passes map at mIoU 0.965 with it against 0.728 under
+    /// the `paper` defaults (docs/results.md).
+    pub const fn recommended() -> Self {
+        Self::evidence()
+    }
+
+    /// The named presets, by the name the CLI takes (`--policy NAME`).
+    pub const PRESETS: [(&'static str, Policy); 3] = [
+        ("evidence", Self::evidence()),
+        ("paper", Self::paper()),
+        ("hrmapnet", Self::hrmapnet()),
+    ];
+
+    /// The preset this policy is, by name (`evidence`, `paper`, `hrmapnet`), or None when its
+    /// parameters are not exactly a preset's. (An `evidence` map is stored as a `paper` map
+    /// with the evidence parameters: the name comes from the parameters.)
+    pub fn preset_name(&self) -> Option<&'static str> {
+        Self::PRESETS
+            .iter()
+            .find(|(_, p)| p == self)
+            .map(|(name, _)| *name)
+    }
+
     /// The defaults of a rule.
     pub const fn default_for(kind: PolicyKind) -> Self {
         match kind {
@@ -315,8 +340,59 @@ impl ShuffleTables {
     }
 }
 
+impl Default for Policy {
+    /// [`Policy::recommended`].
+    fn default() -> Self {
+        Self::recommended()
+    }
+}
+
+impl Policy {
+    /// What a listing calls this policy: its preset's name when it is one, else its rule's.
+    pub fn label(&self) -> &'static str {
+        self.preset_name().unwrap_or(self.kind.as_str())
+    }
+}
+
+impl std::fmt::Display for Policy {
+    /// [`Policy::label`] and every parameter: `evidence (initial 128, S+ 17, S- 16, S_th 128,
+    /// [0, 255])`, or `paper (initial 0, S+ 40, ...)` for the paper rule with other parameters.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = &self.params;
+        write!(
+            f,
+            "{} (initial {}, S+ {}, S- {}, S_th {}, [{}, {}])",
+            self.label(),
+            p.initial,
+            p.s_plus,
+            p.s_minus,
+            p.s_th,
+            p.v_min,
+            p.v_max
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn presets_are_named_by_their_parameters() {
+        assert_eq!(Policy::default(), Policy::evidence());
+        assert_eq!(
+            Policy::evidence().to_string(),
+            "evidence (initial 128, S+ 17, S- 16, S_th 128, [0, 255])"
+        );
+        assert_eq!(Policy::paper().label(), "paper");
+        assert_eq!(Policy::hrmapnet().label(), "hrmapnet");
+        let mut p = Policy::evidence();
+        p.params.s_plus = 20;
+        assert_eq!(p.preset_name(), None);
+        assert_eq!(
+            p.to_string(),
+            "paper (initial 128, S+ 20, S- 16, S_th 128, [0, 255])"
+        );
+    }
+
     use super::*;
 
     #[test]

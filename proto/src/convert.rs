@@ -79,6 +79,10 @@ fn u8_param(field: &'static str, v: u32) -> Result<u8, ConvertError> {
 /// A validated policy from the wire: an omitted `params` takes the rule's defaults.
 /// An unknown `kind` number is an error (prost would read it as unspecified, i.e. paper).
 pub fn policy_from_wire(policy: Option<&v1::Policy>) -> Result<Policy, ConvertError> {
+    // Nothing said (no policy, or neither a kind nor parameters): the recommended preset.
+    if policy.is_none_or(|p| p.kind == v1::PolicyKind::Unspecified as i32 && p.params.is_none()) {
+        return Ok(Policy::recommended());
+    }
     let kind = match policy.map(|p| v1::PolicyKind::try_from(p.kind)) {
         None | Some(Ok(v1::PolicyKind::Paper | v1::PolicyKind::Unspecified)) => PolicyKind::Paper,
         Some(Ok(v1::PolicyKind::Hrmapnet)) => PolicyKind::Hrmapnet,
@@ -134,7 +138,20 @@ mod tests {
     fn policy_round_trip_and_defaults() {
         let p = Policy::hrmapnet();
         assert_eq!(policy_from_wire(Some(&policy_to_wire(&p))).unwrap(), p);
-        assert_eq!(policy_from_wire(None).unwrap(), Policy::paper());
+        assert_eq!(policy_from_wire(None).unwrap(), Policy::evidence());
+        let unspecified = v1::Policy {
+            kind: v1::PolicyKind::Unspecified as i32,
+            params: None,
+        };
+        assert_eq!(
+            policy_from_wire(Some(&unspecified)).unwrap(),
+            Policy::evidence()
+        );
+        let paper = v1::Policy {
+            kind: v1::PolicyKind::Paper as i32,
+            params: None,
+        };
+        assert_eq!(policy_from_wire(Some(&paper)).unwrap(), Policy::paper());
         let mut w = policy_to_wire(&p);
         w.params.as_mut().unwrap().s_plus = 300;
         assert!(policy_from_wire(Some(&w)).is_err());

@@ -11,6 +11,9 @@ pub enum ServerError {
     /// A malformed field.
     #[error("{0}")]
     InvalidArgument(String),
+    /// A setting the server does not start with (it names the flag, or the file and key).
+    #[error("{0}")]
+    Config(String),
     /// A wire message that does not convert.
     #[error(transparent)]
     Convert(#[from] ConvertError),
@@ -171,6 +174,7 @@ impl ServerError {
             Self::Store(_)
             | Self::Open { .. }
             | Self::DatabaseInUse { .. }
+            | Self::Config(_)
             | Self::Integrity { .. }
             | Self::Corrupt(_)
             | Self::Tls(_)

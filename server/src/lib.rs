@@ -2,13 +2,16 @@
 //! committed to the database (group commit), merged into a tiled global map with the policy's
 //! S+/S- update in commit order, and acknowledged; tiles are served back by pose or by list.
 //!
-//! [`run`] takes its listeners from the caller, so tests bind port 0 and drive a real server;
-//! the `hrmap-server` binary only parses options and calls it.
+//! [`serve`] binds the configured addresses and runs; [`run`] takes its listeners from the
+//! caller, so tests bind port 0 and drive a real server. Both check the whole [`Config`] and
+//! take the single-server lock first; the `hrmap-server` binary parses its settings into a
+//! [`Config`] and calls [`serve`].
 
 pub mod auth;
 mod catalog;
 mod checkpoint;
 pub mod cluster;
+pub mod config;
 mod deadline;
 pub mod error;
 mod fatal;
@@ -35,90 +38,16 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
 
 use hrmap_proto::v1::map_service_server::MapServiceServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
+pub use config::Config;
 pub use error::{Result, ServerError};
 pub use grpc::validate_map_name;
 pub use ingest::OVERLOAD_RETRY_AFTER_MS;
-pub use listener::ConnLimits;
 pub use spawn::{spawn, RunningServer};
-
-/// Settings of a server.
-#[derive(Debug, Clone)]
-pub struct Config {
-    /// Database URL: `sqlite://PATH` (created if missing) or `postgres://USER@HOST:PORT/DB`.
-    pub db_url: String,
-    /// Time between checkpoints of changed tiles.
-    pub checkpoint_interval: Duration,
-    /// Largest gRPC message accepted, bytes.
-    pub max_message_bytes: usize,
-    /// Most uploads per group commit.
-    pub max_batch: usize,
-    /// Most uploads waiting to be committed; beyond, uploads are refused at once
-    /// (RESOURCE_EXHAUSTED, `retry-after-ms` in the metadata).
-    pub max_queued_uploads: usize,
-    /// Most uploads handled at once (from receipt to acknowledgement); beyond, uploads are
-    /// refused before they are decoded (RESOURCE_EXHAUSTED, `retry-after-ms`).
-    pub max_inflight_uploads: usize,
-    /// Threads merging one batch (0 = one per core).
-    pub merge_workers: usize,
-    /// Empty the stored rasters of uploads once a checkpoint covers them (ids, poses and times
-    /// stay, so idempotency holds); off by default so the log can rebuild a map.
-    pub compact_upload_log: bool,
-    /// Uploads are refused (RESOURCE_EXHAUSTED) while the database's file system has fewer
-    /// free bytes than this. None: 64 MiB, or 5 % of the file system when that is less.
-    pub disk_reserve_bytes: Option<u64>,
-    /// Most maps the server holds; CreateMap beyond is RESOURCE_EXHAUSTED.
-    pub max_maps: usize,
-    /// How long a shutdown waits for requests in flight before it closes every connection.
-    pub drain_timeout: Duration,
-    /// Bounds on the connections of each listener.
-    pub connections: ConnLimits,
-    /// Most decoded tiles held in memory, in MiB (between merge batches; least recently used
-    /// tiles beyond it are evicted and loaded again when needed). None: no bound.
-    pub tile_memory_mb: Option<u64>,
-    /// Run as a node of a cluster on PostgreSQL (None: a single server).
-    pub cluster: Option<cluster::ClusterConfig>,
-    /// `--auth`: who may call what (off by default).
-    pub auth: auth::AuthMode,
-    /// Per-vehicle upload rate and motion plausibility (off by default).
-    pub limits: limits::LimitConfig,
-    /// TLS on both listeners (None: plaintext).
-    pub tls: Option<tls::TlsFiles>,
-    /// Most time a gRPC call may take (a client's shorter `grpc-timeout` wins); past it the
-    /// call is answered DEADLINE_EXCEEDED.
-    pub request_timeout: Duration,
-}
-
-impl Config {
-    /// Defaults with the given database URL.
-    pub fn new(db_url: impl Into<String>) -> Self {
-        Self {
-            db_url: db_url.into(),
-            checkpoint_interval: Duration::from_secs(1),
-            max_message_bytes: 1 << 20,
-            max_batch: 512,
-            max_queued_uploads: 2048,
-            max_inflight_uploads: 512,
-            merge_workers: 0,
-            compact_upload_log: false,
-            disk_reserve_bytes: None,
-            max_maps: 10_000,
-            drain_timeout: Duration::from_secs(10),
-            connections: ConnLimits::default(),
-            tile_memory_mb: None,
-            cluster: None,
-            auth: auth::AuthMode::Off,
-            limits: limits::LimitConfig::default(),
-            tls: None,
-            request_timeout: Duration::from_secs(30),
-        }
-    }
-}
 
 /// Addresses a running server listens on.
 #[derive(Debug, Clone, Copy)]
@@ -152,38 +81,84 @@ pub async fn run(
             .local_addr()
             .map_err(|e| ServerError::Serve(e.to_string()))?,
     };
+    let (checked, lock) = check_and_lock(&config, &[addrs.grpc, addrs.http]).await?;
+    run_checked(
+        checked,
+        lock,
+        (grpc_listener, http_listener),
+        addrs,
+        shutdown,
+        on_ready,
+    )
+    .await
+}
+
+/// [`run`] on listeners bound to the configured addresses (`config.grpc`, `config.http`),
+/// once the configuration is checked and the database is this server's.
+pub async fn serve(
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    on_ready: impl FnOnce(BoundAddrs) + Send,
+) -> Result<()> {
+    let (checked, lock) = check_and_lock(&config, &[config.grpc, config.http]).await?;
+    let bind = |addr: SocketAddr, what: &'static str| async move {
+        TcpListener::bind(addr)
+            .await
+            .map_err(|e| ServerError::Serve(format!("binding {what} address {addr}: {e}")))
+    };
+    let grpc_listener = bind(config.grpc, "gRPC").await?;
+    let http_listener = bind(config.http, "HTTP").await?;
+    let addrs = BoundAddrs {
+        grpc: grpc_listener
+            .local_addr()
+            .map_err(|e| ServerError::Serve(e.to_string()))?,
+        http: http_listener
+            .local_addr()
+            .map_err(|e| ServerError::Serve(e.to_string()))?,
+    };
+    run_checked(
+        checked,
+        lock,
+        (grpc_listener, http_listener),
+        addrs,
+        shutdown,
+        on_ready,
+    )
+    .await
+}
+
+/// Every check of the configuration, then one server per database: the SQLite file's lock
+/// (held until the returned guard drops), or, on PostgreSQL, no other server's connections
+/// (cluster nodes: no single server, and no other node with the same id).
+async fn check_and_lock(
+    config: &Config,
+    listeners: &[SocketAddr],
+) -> Result<(config::Checked, Option<store::NodeLock>)> {
+    let checked = config.check(listeners)?;
+    let lock = match &checked.cluster {
+        None => store::lock_single_node(&checked.db_url).await?,
+        Some(c) => {
+            store::check_cluster_node(&checked.db_url, &c.node_id).await?;
+            None
+        }
+    };
+    Ok((checked, lock))
+}
+
+async fn run_checked(
+    config: config::Checked,
+    _lock: Option<store::NodeLock>,
+    (grpc_listener, http_listener): (TcpListener, TcpListener),
+    addrs: BoundAddrs,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    on_ready: impl FnOnce(BoundAddrs) + Send,
+) -> Result<()> {
     let workers = if config.merge_workers == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
         config.merge_workers
     };
     let node_id = config.cluster.as_ref().map(|c| c.node_id.as_str());
-    if let Some(c) = &config.cluster {
-        cluster::validate_node_id(&c.node_id)?;
-        if config.tile_memory_mb.is_some() || config.compact_upload_log {
-            return Err(ServerError::InvalidArgument(
-                "a cluster node does not take --tile-memory-mb or --compact-upload-log yet \
-                 (each node holds only the tiles of its partitions)"
-                    .into(),
-            ));
-        }
-    }
-    if config.auth == auth::AuthMode::Mtls
-        && config.tls.as_ref().is_none_or(|t| t.client_ca.is_none())
-    {
-        return Err(ServerError::InvalidArgument(
-            "--auth mtls needs TLS with client certificates: --tls-cert, --tls-key and \
-             --client-ca"
-                .into(),
-        ));
-    }
-    if config.tls.as_ref().is_some_and(|t| t.client_ca.is_some())
-        && config.auth != auth::AuthMode::Mtls
-    {
-        return Err(ServerError::InvalidArgument(
-            "--client-ca is for --auth mtls (client certificates are the callers' identity)".into(),
-        ));
-    }
     // Before anything is opened: a bad certificate file stops the start with its name.
     let acceptors = config.tls.as_ref().map(tls::acceptors).transpose()?;
     let store = store::Store::open_as(&config.db_url, config.disk_reserve_bytes, node_id).await?;
@@ -214,8 +189,8 @@ pub async fn run(
         metrics.clone(),
         merged_seq.clone(),
         ingest::IngestConfig {
-            max_batch: config.max_batch.max(1),
-            max_queued: config.max_queued_uploads.max(1),
+            max_batch: config.max_batch,
+            max_queued: config.max_queued_uploads,
             merge_workers: workers,
             max_tiles,
             cluster: acks.is_some(),
@@ -277,8 +252,8 @@ pub async fn run(
         metrics: metrics.clone(),
         max_maps: config.max_maps,
         create_lock: tokio::sync::Mutex::new(()),
-        uploads_in_flight: tokio::sync::Semaphore::new(config.max_inflight_uploads.max(1)),
-        max_inflight_uploads: config.max_inflight_uploads.max(1),
+        uploads_in_flight: tokio::sync::Semaphore::new(config.max_inflight_uploads),
+        max_inflight_uploads: config.max_inflight_uploads,
         cluster: config.cluster.is_some(),
         auth: authenticator.clone(),
         limits: limits::VehicleLimits::new(config.limits),

@@ -46,18 +46,6 @@ pub struct ConnLimits {
     pub max_streams_per_connection: u32,
 }
 
-impl Default for ConnLimits {
-    fn default() -> Self {
-        Self {
-            handshake_timeout: Duration::from_secs(10),
-            idle_timeout: Duration::from_secs(120),
-            max_connections: 10_000,
-            http2_keepalive: Duration::from_secs(20),
-            max_streams_per_connection: 256,
-        }
-    }
-}
-
 /// The wire protocol of a listener.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Protocol {

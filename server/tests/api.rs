@@ -531,7 +531,7 @@ async fn a_call_past_its_deadline_is_deadline_exceeded() {
 
     // The server's own bound applies to clients that send none.
     let server = common::start_url(&db, |c| {
-        c.request_timeout = std::time::Duration::from_millis(1);
+        c.request_timeout_s = 0.001;
     })
     .await;
     let mut raw = common::raw_client(&server.url).await;

@@ -88,6 +88,7 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
                 let config = CompactConfig {
                     skip_agreeing,
                     every_m: 10_000.0,
+                    fusion: hrmap_client::Fusion::Exact,
                     ..CompactConfig::default()
                 };
                 Compactor::new(policy, config).unwrap()

@@ -103,7 +103,7 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
     // 16 tiles (the least a bound keeps); the drive below covers about 100.
     let bound = |c: &mut hrmap_server::Config| {
         c.tile_memory_mb = Some(1);
-        c.checkpoint_interval = std::time::Duration::from_millis(200);
+        c.checkpoint_interval_ms = 200;
     };
     let server = start_db(&db, bound).await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();

@@ -217,7 +217,7 @@ async fn a_repeated_upload_id_with_other_content_is_already_exists(db: TestDb) {
     // repeats arrive: the comparison runs on the kept hash.
     let server = start_db(&db, |c| {
         c.compact_upload_log = true;
-        c.checkpoint_interval = std::time::Duration::from_millis(50);
+        c.checkpoint_interval_ms = 50;
     })
     .await;
     let mut conn = MapConnection::connect(&server.url).await.unwrap();

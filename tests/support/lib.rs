@@ -19,7 +19,7 @@ pub mod testdb;
 mod tmpfs;
 pub use browser::Browser;
 pub use pgcluster::PgCluster;
-pub use replay::{replay, replay_ok, test_data};
+pub use replay::{replay, replay_defaults, replay_defaults_ok, replay_ok, test_data};
 pub use testdb::TestDb;
 pub use tmpfs::Tmpfs;
 
@@ -82,8 +82,14 @@ impl ServerProcess {
 
     /// Starts `hrmap-server ARGS` (a whole `serve` command line) and waits for its ready line.
     pub fn start_args(args: &[&str]) -> Self {
+        Self::start_args_env(args, &[])
+    }
+
+    /// [`ServerProcess::start_args`] with the environment variables `env` set.
+    pub fn start_args_env(args: &[&str], env: &[(&str, &str)]) -> Self {
         let mut child = Command::new(bin_path("hrmap-server"))
             .args(args)
+            .envs(env.iter().copied())
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

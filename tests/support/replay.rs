@@ -17,8 +17,33 @@ pub fn test_data(rel: &str) -> String {
         .to_owned()
 }
 
-/// `hrmap replay --dataset DATASET --root ROOT --server URL --map MAP --out OUT --quiet ARGS`.
+/// `hrmap replay --dataset DATASET --root ROOT --server URL --map MAP --out OUT --quiet ARGS`,
+/// with `--policy paper` unless ARGS name a policy and `--upload-strategy every-frame` unless
+/// they name a strategy: the replay tests measure the paper rule and every-frame uploads (the
+/// tool's defaults before they became `evidence` and compact votes) against the other
+/// configurations. [`replay_defaults`] runs with the tool's own defaults.
 pub fn replay(
+    url: &str,
+    map: &str,
+    out: &Path,
+    dataset: &str,
+    root: &str,
+    args: &[&str],
+) -> Output {
+    let mut all: Vec<&str> = Vec::new();
+    if !args.contains(&"--policy") {
+        all.extend(["--policy", "paper"]);
+    }
+    if !args.contains(&"--upload-strategy") {
+        all.extend(["--upload-strategy", "every-frame"]);
+    }
+    all.extend_from_slice(args);
+    replay_defaults(url, map, out, dataset, root, &all)
+}
+
+/// `hrmap replay --dataset DATASET --root ROOT --server URL --map MAP --out OUT --quiet ARGS`,
+/// nothing else.
+pub fn replay_defaults(
     url: &str,
     map: &str,
     out: &Path,
@@ -53,7 +78,27 @@ pub fn replay_ok(
     root: &str,
     args: &[&str],
 ) -> Value {
-    let r = replay(url, map, out, dataset, root, args);
+    report(replay(url, map, out, dataset, root, args), out, args)
+}
+
+/// [`replay_defaults`], asserting success; returns `OUT/report.json`.
+pub fn replay_defaults_ok(
+    url: &str,
+    map: &str,
+    out: &Path,
+    dataset: &str,
+    root: &str,
+    args: &[&str],
+) -> Value {
+    report(
+        replay_defaults(url, map, out, dataset, root, args),
+        out,
+        args,
+    )
+}
+
+/// `OUT/report.json` of a replay that must have succeeded.
+fn report(r: Output, out: &Path, args: &[&str]) -> Value {
     assert!(
         r.status.success(),
         "hrmap replay {args:?}: {}",

@@ -32,7 +32,7 @@ pub struct LoadtestOptions {
     /// Server URLs; vehicles are spread over them (`http://HOST:PORT`). The map's count is
     /// read from the first.
     pub servers: Vec<String>,
-    /// The map (created with the paper policy when missing).
+    /// The map (created with the recommended policy, `evidence`, when missing).
     pub map: String,
     /// Simulated vehicles.
     pub vehicles: usize,

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use hrmap_client::{ClientError, MapConnection, TileSelector, UploadAck, UploadRequest};
-use hrmap_core::{PolicyKind, TileKey};
+use hrmap_core::{Policy, TileKey};
 use tokio::sync::Semaphore;
 use tokio::time::Instant;
 
@@ -249,10 +249,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             Err(ClientError::Status {
                 code: tonic::Code::NotFound,
                 ..
-            }) => match conn
-                .create_map_default(&options.map, PolicyKind::Paper)
-                .await
-            {
+            }) => match conn.create_map(&options.map, &Policy::recommended()).await {
                 Ok(_)
                 | Err(ClientError::Status {
                     code: tonic::Code::AlreadyExists,

@@ -82,13 +82,14 @@ impl PassPlan {
 }
 
 impl ReplayOptions {
-    /// Defaults: the paper policy, 1 vehicle, 1 traversal, 10 Hz, the oracle, AP on every 5th frame, 20
-    /// checkpoints, no progress bar, one upload per frame.
+    /// Defaults: the recommended policy (`evidence`), 1 vehicle, 1 traversal, 10 Hz, the
+    /// oracle, AP on every 5th frame, 20 checkpoints, no progress bar, the vehicles' default
+    /// uploads (compact, fused by vote).
     pub fn new(server: impl Into<String>, map: impl Into<String>) -> Self {
         Self {
             server: server.into(),
             map: map.into(),
-            policy: hrmap_core::Policy::paper(),
+            policy: hrmap_core::Policy::recommended(),
             vehicles: 1,
             traversals: 1,
             frame_interval_ns: 100_000_000,
@@ -100,7 +101,7 @@ impl ReplayOptions {
             progress: false,
             tour: false,
             start_interval: Duration::ZERO,
-            strategy: UploadStrategy::EveryFrame,
+            strategy: UploadStrategy::default(),
             passes: None,
         }
     }

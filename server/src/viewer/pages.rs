@@ -33,19 +33,9 @@ fn page(title: &str, class: &str, head: &str, body: &str) -> String {
     )
 }
 
-/// A policy in words: its kind and parameters.
+/// A policy in words: its preset's name (or rule) and parameters.
 pub fn policy_text(info: &MapInfo) -> String {
-    let p = &info.policy.params;
-    format!(
-        "{} (initial {}, S+ {}, S- {}, S_th {}, [{}, {}])",
-        info.policy.kind.as_str(),
-        p.initial,
-        p.s_plus,
-        p.s_minus,
-        p.s_th,
-        p.v_min,
-        p.v_max
-    )
+    info.policy.to_string()
 }
 
 /// `GET /`: every map with its policy, uploads, tiles and tile area, linking to its page.

@@ -41,17 +41,20 @@ pub struct Cli {
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum PolicyArg {
-    Paper,
-    Hrmapnet,
-    /// The paper rule with bounded evidence votes: initial 128, S+ 17, S- 16, a prior
-    /// above 128 (DESIGN.md "Policies").
+    /// The recommended preset: the paper rule with bounded evidence votes (initial 128, S+ 17,
+    /// S- 16, a prior above 128; DESIGN.md "Policies").
     Evidence,
+    /// The paper's parameters (initial 0, S+ 30, S- 1, a prior above 24).
+    Paper,
+    /// The official HRMapNet code's evaluation rule (initial 100, clamp [2, 240]).
+    Hrmapnet,
 }
 
 /// A merge policy and its parameters (they default to DESIGN.md's).
 #[derive(clap::Args)]
 pub struct PolicyArgs {
-    #[arg(long, value_enum, default_value = "paper")]
+    /// The merge policy (a named preset; the flags below override its parameters).
+    #[arg(long, value_enum, default_value = "evidence")]
     pub policy: PolicyArg,
     /// Override S+.
     #[arg(long)]

@@ -13,7 +13,7 @@ pub struct LoadtestArgs {
     /// the map's count is read from the first.
     #[arg(long, value_delimiter = ',', required = true)]
     pub server: Vec<String>,
-    /// The map (created with the paper policy when missing).
+    /// The map (created with the recommended policy, `evidence`, when missing).
     #[arg(long)]
     pub map: String,
     #[arg(long, default_value_t = 100)]

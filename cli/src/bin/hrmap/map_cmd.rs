@@ -82,11 +82,12 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The policy's preset name (or rule) and every parameter.
 fn describe(p: &Policy) -> String {
     let q = &p.params;
     format!(
         "{} (initial={} s_plus={} s_minus={} s_th={} v_min={} v_max={})",
-        p.kind.as_str(),
+        p.label(),
         q.initial,
         q.s_plus,
         q.s_minus,

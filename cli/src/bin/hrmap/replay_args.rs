@@ -98,9 +98,9 @@ pub struct ReplayArgs {
     /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
     #[arg(long, default_value_t = 5)]
     pub ap_every: usize,
-    /// every-frame (one upload per frame) or compact (fused uploads, DESIGN.md "Compact
-    /// uploads").
-    #[arg(long, default_value = "every-frame")]
+    /// compact (fused uploads, DESIGN.md "Compact uploads"; the vehicles' default) or
+    /// every-frame (one upload per frame).
+    #[arg(long, default_value = "compact")]
     pub upload_strategy: String,
     /// compact: metres driven between uploads.
     #[arg(long, default_value_t = hrmap_client::CompactConfig::default().every_m)]
@@ -108,10 +108,10 @@ pub struct ReplayArgs {
     /// compact: also send the pixels whose operation agrees with the vehicle's cached tiles.
     #[arg(long)]
     pub compact_keep_agreeing: bool,
-    /// compact: exact (the frames' updates composed) or vote (one update per pixel with the
-    /// value most frames of the stretch saw).
-    #[arg(long, default_value = "exact")]
-    pub compact_fusion: String,
+    /// compact: vote (one update per pixel with the value most frames of the stretch saw; the
+    /// default) or exact (the frames' updates composed).
+    #[arg(long)]
+    pub compact_fusion: Option<String>,
     /// compact vote: leave out agreeing votes on pixels that N contrary votes could not flip
     /// (0: send every vote).
     #[arg(long, value_name = "N")]
@@ -226,7 +226,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
     };
     options.strategy = match upload_strategy.as_str() {
         "every-frame" => {
-            if compact_keep_agreeing || compact_fusion != "exact" || compact_settle.is_some() {
+            if compact_keep_agreeing || compact_fusion.is_some() || compact_settle.is_some() {
                 bail!(
                     "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
                      --upload-strategy compact"
@@ -235,7 +235,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
             hrmap_client::UploadStrategy::EveryFrame
         }
         "compact" => {
-            let fusion = match (compact_fusion.as_str(), compact_settle) {
+            let fusion = match (compact_fusion.as_deref().unwrap_or("vote"), compact_settle) {
                 ("exact", None) => hrmap_client::Fusion::Exact,
                 ("exact", Some(_)) => bail!("--compact-settle goes with --compact-fusion vote"),
                 ("vote", settle) => hrmap_client::Fusion::Vote {
