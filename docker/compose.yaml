@@ -14,6 +14,10 @@ x-node: &node
     dockerfile: docker/Dockerfile
   image: hrmap-server
   restart: unless-stopped
+  environment: &node-env
+    # The database URL, password included, reaches the server through its environment
+    # (HRMAP_DB), never its command line.
+    HRMAP_DB: postgres://hrmap:hrmap@postgres:5432/hrmap
   depends_on:
     postgres:
       condition: service_healthy
@@ -42,26 +46,27 @@ services:
 
   node1:
     <<: *node
-    command: ["serve", "--db", "postgres://hrmap:hrmap@postgres:5432/hrmap", "--node-id", "node1", "--advertise", "node1:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
+    command: ["serve", "--node-id", "node1", "--advertise", "node1:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
     ports: ["50051:50051", "8080:8080"]
 
   node2:
     <<: *node
-    command: ["serve", "--db", "postgres://hrmap:hrmap@postgres:5432/hrmap", "--node-id", "node2", "--advertise", "node2:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
+    command: ["serve", "--node-id", "node2", "--advertise", "node2:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
     ports: ["50052:50051", "8081:8080"]
 
   node3:
     <<: *node
-    command: ["serve", "--db", "postgres://hrmap:hrmap@postgres:5432/hrmap", "--node-id", "node3", "--advertise", "node3:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
+    command: ["serve", "--node-id", "node3", "--advertise", "node3:50051", "--grpc", "0.0.0.0:50051", "--http", "0.0.0.0:8080", "--auth", "tokens"]
     ports: ["50053:50051", "8082:8080"]
 
   admin-token:
     image: hrmap-server
     profiles: ["tools"]
+    environment: *node-env
     depends_on:
       postgres:
         condition: service_healthy
-    command: ["token", "create", "--db", "postgres://hrmap:hrmap@postgres:5432/hrmap", "--role", "admin"]
+    command: ["token", "create", "--role", "admin"]
 
 volumes:
   pgdata:

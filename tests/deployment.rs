@@ -231,27 +231,34 @@ fn the_compose_files_nodes_serve_as_one_cluster() {
         })
         .expect("the nodes' health check");
     assert_eq!(health[0], "CMD");
-    let compose_db = "postgres://hrmap:hrmap@postgres:5432/hrmap";
+    // The database URL, with its password, comes from the environment: no command has it.
+    let compose_db = compose
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("HRMAP_DB: "))
+        .expect("the nodes' HRMAP_DB")
+        .to_owned();
+    assert_eq!(compose_db, "postgres://hrmap:hrmap@postgres:5432/hrmap");
+    assert!(
+        commands
+            .iter()
+            .all(|(_, c)| !c.iter().any(|a| a.contains("postgres://"))),
+        "a database URL on a command line: {commands:?}"
+    );
 
     let db = TestDb::postgres("compose");
     let mut servers = Vec::new();
     for (name, cmd) in &nodes {
-        assert!(
-            cmd.iter().any(|a| a == compose_db),
-            "{name} uses the compose database"
-        );
         let port = free_port();
         let args = subst(
             cmd,
             &[
-                (compose_db, db.url().to_owned()),
                 (&format!("{name}:50051"), format!("127.0.0.1:{port}")),
                 ("0.0.0.0:50051", format!("127.0.0.1:{port}")),
                 ("0.0.0.0:8080", "127.0.0.1:0".to_owned()),
             ],
         );
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let server = ServerProcess::start_args(&args);
+        let server = ServerProcess::start_args_env(&args, &[("HRMAP_DB", db.url())]);
         let check = subst(&health[1..], &[("127.0.0.1:8080", server.http.to_string())]);
         assert_ok(&run_healthcheck(&check), &format!("{name}'s health check"));
         servers.push(server);
@@ -260,9 +267,9 @@ fn the_compose_files_nodes_serve_as_one_cluster() {
         .iter()
         .find(|(s, _)| s == "admin-token")
         .expect("the admin-token tool");
-    let token_args = subst(token_cmd, &[(compose_db, db.url().to_owned())]);
     let out = Command::new(bin_path("hrmap-server"))
-        .args(&token_args)
+        .args(token_cmd)
+        .env("HRMAP_DB", db.url())
         .output()
         .unwrap();
     assert_ok(&out, "admin-token");

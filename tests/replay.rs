@@ -224,7 +224,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         let compact = run(
             &format!("c{perception}"),
             perception,
-            &["--upload-strategy", "compact"],
+            &["--upload-strategy", "compact", "--compact-fusion", "exact"],
         );
         assert_eq!(every["upload_strategy"], "every-frame");
         assert_eq!(compact["upload_strategy"], "compact");
@@ -232,7 +232,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         let (m_every, m_compact) = (f(&every, "miou"), f(&compact, "miou"));
         // The six vehicles' uploads commit in an order that changes from run to run and the
         // paper rule depends on the order: with noisy perception repeated runs of the same
-        // replay differ by about 0.01 (README "Upload volume"), so that case gets 0.015.
+        // replay differ by about 0.01 (docs/results.md "Upload volume"), so that case gets 0.015.
         let tolerance = if perception == "oracle" { 0.01 } else { 0.015 };
         assert!(
             (m_every - m_compact).abs() <= tolerance && m_every > 0.5,
@@ -247,7 +247,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
             "{perception}: every frame {b_every} B, compact {b_compact} B"
         );
         // Votes on the evidence policy: a better map for a fortieth of every frame's bytes
-        // (the README measures 17.8 and 18.8 KB/km against 963 and 1,012).
+        // (docs/results.md measures 17.8 and 18.8 KB/km against 963 and 1,012).
         let vote = run(
             &format!("v{perception}"),
             perception,

@@ -58,7 +58,7 @@ impl Default for Fusion {
 }
 
 /// The default [`Fusion::Vote`] `settle`: every vote is sent (settling saves bytes on roads
-/// the map knows, but the map then stops averaging their errors; see the README).
+/// the map knows, but the map then stops averaging their errors; see docs/results.md).
 pub const DEFAULT_SETTLE: u8 = 0;
 
 /// Whether a `seen` vote on a pixel holding `v` is already settled under `policy`: `v` is on

@@ -61,7 +61,7 @@ enum TokenCommand {
     /// keeps a salted hash).
     Create {
         /// Database URL.
-        #[arg(long)]
+        #[arg(long, env = "HRMAP_DB")]
         db: String,
         /// admin (create maps, read), vehicle (upload as --vehicle-id to --maps, read them) or
         /// reader (read --maps).
@@ -80,13 +80,13 @@ enum TokenCommand {
     /// List the tokens (ids, roles, scopes, expiry, revocation; never secrets).
     List {
         /// Database URL.
-        #[arg(long)]
+        #[arg(long, env = "HRMAP_DB")]
         db: String,
     },
     /// Revoke a token (within 2 s on running servers).
     Revoke {
         /// Database URL.
-        #[arg(long)]
+        #[arg(long, env = "HRMAP_DB")]
         db: String,
         /// Token id.
         #[arg(long)]

@@ -6,6 +6,10 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::{loadtest_args, replay_args};
 
+/// The server a command talks to without `--server` (or `HRMAP_SERVER`): `hrmap-server serve`'s
+/// default gRPC address.
+pub const DEFAULT_SERVER: &str = "http://127.0.0.1:50051";
+
 #[derive(Parser)]
 #[command(
     name = "hrmap",
@@ -91,7 +95,8 @@ impl PolicyArgs {
 pub enum MapCommand {
     /// Create a map with a merge policy (parameters default to DESIGN.md's).
     Create {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         name: String,
@@ -100,12 +105,14 @@ pub enum MapCommand {
     },
     /// List maps.
     List {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
     },
     /// Describe a map.
     Get {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         name: String,
@@ -113,7 +120,8 @@ pub enum MapCommand {
     /// Write a map to one self-describing file (format version, name, policy, tiles with
     /// versions, zstd; docs/DESIGN.md "Map files").
     Export {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,
@@ -123,7 +131,8 @@ pub enum MapCommand {
     /// Create a map on a server from a map file (`map export`, or the model's
     /// `hrmapnet.convert_official`), all or nothing.
     Import {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         file: PathBuf,
@@ -152,7 +161,8 @@ pub enum Command {
     },
     /// Upload rasters `[N,3,200,100]` (0/1) at poses (CSV `x,y,yaw`), in file order.
     Upload {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,
@@ -173,7 +183,8 @@ pub enum Command {
     },
     /// Write the local prior at each pose: uint8 `[Q,3,200,100]`, 0/1 (`v > S_th`) or raw.
     LocalMap {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,
@@ -200,7 +211,8 @@ pub enum Command {
     /// Write both HRMapNet priors at each pose into DIR: local.npy uint8 `[Q,3,200,100]`,
     /// query_map.npy uint8 `[Q,3,100,50]`, query_cells.npy int64 `[Q,5000]` (-1 = padding).
     Prior {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,
@@ -233,6 +245,19 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Print the poses of a dataset's trajectories as the CSV rows (`x,y,yaw`, map frame) that
+    /// `local-map`, `prior` and `infer` take with `--poses`, header first.
+    Trajectory {
+        /// av2 (a sensor log folder, a folder of logs, a forecasting scenario) or nuscenes (a
+        /// dataroot, every scene).
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        root: PathBuf,
+        /// Every n-th pose of each trajectory (1: all).
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+    },
     /// Load a running server with simulated vehicles (open loop by default) and check that
     /// nothing acknowledged is lost (DIR/report.json, DIR/latency.png).
     Loadtest(Box<loadtest_args::LoadtestArgs>),
@@ -245,7 +270,8 @@ pub enum Command {
     Infer {
         #[arg(long)]
         model: PathBuf,
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,
@@ -266,7 +292,8 @@ pub enum Command {
     },
     /// Write raw values of global pixels: uint8 `[3,H,W]`, element `[k, j-J0, i-I0]`.
     Region {
-        #[arg(long)]
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
         server: String,
         #[arg(long)]
         map: String,

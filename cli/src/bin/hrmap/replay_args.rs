@@ -17,7 +17,7 @@ pub struct ReplayArgs {
     pub root: PathBuf,
     /// The server's URL, or `local`: start hrmap-server (beside this executable) on
     /// loopback for this replay and stop it at the end.
-    #[arg(long)]
+    #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
     pub server: String,
     /// With --server local: the database URL to keep the map in (default: a temporary
     /// SQLite file, removed at the end).
@@ -121,7 +121,7 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub passes: Option<usize>,
     /// Change the world after --change-after-pass passes (repeatable): shift:CLASS:METRES,
-    /// remove:CLASS or add:ped_crossing (see README "Stale maps").
+    /// remove:CLASS or add:ped_crossing (see docs/results.md "Stale maps").
     #[arg(long)]
     pub change: Vec<String>,
     /// The passes driven in the original world before --change applies.

@@ -88,12 +88,22 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} local maps to {}", poses.len(), out.display());
         }
         Command::Replay(args) => replay_args::run(*args).await?,
+        Command::Trajectory {
+            dataset,
+            root,
+            every,
+        } => {
+            anyhow::ensure!(every >= 1, "--every must be at least 1");
+            let source = dataset_source(&dataset, &root)?;
+            println!("x,y,yaw");
+            for t in &source.trajectories {
+                for p in t.poses.iter().step_by(every) {
+                    println!("{:?},{:?},{:?}", p.pose.x_m, p.pose.y_m, p.pose.yaw_rad);
+                }
+            }
+        }
         Command::CompareOfficial { dataset, root, out } => {
-            let source = match dataset.as_str() {
-                "av2" => hrmap_cli::replay::av2_source(&root)?,
-                "nuscenes" => hrmap_cli::replay::nuscenes_source(&root, None, None, None, None)?,
-                other => anyhow::bail!("--dataset {other}: av2 or nuscenes"),
-            };
+            let source = dataset_source(&dataset, &root)?;
             let c = hrmap_cli::replay::compare_official(&source, 100_000_000)?;
             println!(
                 "{} uploads over {} pixels: {:.2}% of values equal; {} pixels never written by the official update ({:.0} holes and {:.0} colliding cells per upload)",
@@ -244,4 +254,16 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The trajectories (and maps) of `--dataset DATASET --root ROOT`, every scene.
+fn dataset_source(
+    dataset: &str,
+    root: &std::path::Path,
+) -> anyhow::Result<hrmap_cli::replay::ReplaySource> {
+    Ok(match dataset {
+        "av2" => hrmap_cli::replay::av2_source(root)?,
+        "nuscenes" => hrmap_cli::replay::nuscenes_source(root, None, None, None, None)?,
+        other => anyhow::bail!("--dataset {other}: av2 or nuscenes"),
+    })
 }
