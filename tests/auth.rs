@@ -331,8 +331,12 @@ async fn limits_refuse_a_vehicle_over_its_rate_and_an_implausible_jump() {
             "70",
         ],
     );
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("m", &hrmap_core::Policy::paper())
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("m", &hrmap_core::Policy::paper())
         .await
         .unwrap();
     let raster = random_raster(1, 50);
@@ -383,7 +387,7 @@ async fn send(
     x_m: f64,
 ) -> hrmap_client::Result<()> {
     let id = format!("{vehicle}-{n}");
-    let up = hrmap_client::Upload {
+    let up = hrmap_client::upload::Upload {
         map: "m",
         vehicle_id: vehicle,
         upload_id: &id,

@@ -9,7 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
 use hrmap_e2e::{free_port, random_raster, PgCluster, ServerProcess, TestDb};
 use sqlx::{Connection, Row};
@@ -80,9 +81,11 @@ async fn start_cluster(db: &str, count: usize, args: &[&str]) -> Vec<Node> {
         .map(|k| Node::start(db, &format!("n{k}"), free_port(), args))
         .collect();
     wait_all_served(nodes[0].process(), None, Duration::from_secs(20));
-    MapConnection::connect(&nodes[0].url())
+    MapConnection::builder(&nodes[0].url())
+        .connect()
         .await
         .unwrap()
+        .admin()
         .create_map(MAP, &Policy::paper())
         .await
         .unwrap();
@@ -147,7 +150,7 @@ async fn upload_until_acked(
         }
         let conn = match conns.get_mut(&node) {
             Some(c) => c,
-            None => match MapConnection::connect(&urls[node]).await {
+            None => match MapConnection::builder(&urls[node]).connect().await {
                 Ok(c) => conns.entry(node).or_insert(c),
                 Err(_) => {
                     node = (node + 1) % urls.len();
@@ -242,7 +245,7 @@ fn check_log(acked: &[(String, u64)], log: &[(u64, String)]) {
 
 /// The map read from `url` equals `expected` over the vehicles' area, bit for bit.
 async fn assert_map_equals(url: &str, expected: &TileMap, what: &str) {
-    let mut conn = MapConnection::connect(url).await.unwrap();
+    let mut conn = MapConnection::builder(url).connect().await.unwrap();
     let half = AREA_SIDE / 2;
     let mut known = 0;
     for (di, dj) in [(0, 0), (1, 0), (0, 1), (1, 1)] {

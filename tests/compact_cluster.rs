@@ -3,7 +3,11 @@
 //! apart (different partition blocks); both nodes serve the map the frames define, bit for
 //! bit (the core's reference applying every frame one by one), before and after a restart.
 
-use hrmap_client::{CompactConfig, Compactor, MapConnection, Upload, UploadRequest};
+use hrmap_client::connection::UploadRequest;
+use hrmap_client::upload::CompactConfig;
+use hrmap_client::upload::Compactor;
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
 use hrmap_e2e::{hrmap_ok, random_raster, ServerProcess, TestDb};
 
@@ -18,7 +22,7 @@ fn frame(n: usize) -> (Pose2, LocalRaster) {
 }
 
 async fn regions(url: &str) -> Vec<Vec<u8>> {
-    let mut conn = MapConnection::connect(url).await.unwrap();
+    let mut conn = MapConnection::builder(url).connect().await.unwrap();
     let mut out = Vec::new();
     for (x0, y0) in AREAS {
         let (i0, j0) = ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400);
@@ -58,12 +62,12 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
     ]);
     let policy = Policy::paper();
     let mut reference = TileMap::new(policy);
-    let mut via_a = MapConnection::connect(&a.url()).await.unwrap();
-    let mut via_b = MapConnection::connect(&b.url()).await.unwrap();
+    let mut via_a = MapConnection::builder(&a.url()).connect().await.unwrap();
+    let mut via_b = MapConnection::builder(&b.url()).connect().await.unwrap();
     let config = CompactConfig {
         skip_agreeing: false,
         every_m: 10_000.0,
-        fusion: hrmap_client::Fusion::Exact,
+        fusion: hrmap_client::upload::Fusion::Exact,
         ..CompactConfig::default()
     };
     let mut compacts = 0;

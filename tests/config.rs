@@ -165,7 +165,9 @@ fn bad_settings_are_refused_at_start_naming_the_key_or_file_and_create_nothing()
     let bad_check = write(dir.path(), "check.toml", "handshake-timeout-s = 0\n");
     let missing = dir.path().join("missing.toml");
     let missing = missing.to_str().unwrap();
-    let cases: Vec<(Vec<&str>, Vec<(&str, &str)>, Vec<&str>)> = vec![
+    // (arguments, environment, what the refusal names)
+    type Case<'a> = (Vec<&'a str>, Vec<(&'a str, &'a str)>, Vec<&'a str>);
+    let cases: Vec<Case> = vec![
         (vec!["--config", missing], vec![], vec!["missing.toml"]),
         (
             vec!["--config", &unknown],

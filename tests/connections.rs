@@ -8,7 +8,8 @@ use std::net::{SocketAddr, TcpStream};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{Policy, Pose2};
 use hrmap_e2e::{random_raster, ServerProcess};
 
@@ -70,9 +71,11 @@ async fn sigterm_exits_within_the_drain_timeout_despite_hostile_connections() {
     // A long handshake timeout: only the drain can close the hostile sockets in time.
     let args = ["--drain-timeout-s", "2", "--handshake-timeout-s", "60"];
     let server = ServerProcess::start(&db, &args);
-    MapConnection::connect(&server.url())
+    MapConnection::builder(&server.url())
+        .connect()
         .await
         .unwrap()
+        .admin()
         .create_map("m", &Policy::paper())
         .await
         .unwrap();
@@ -88,7 +91,7 @@ async fn sigterm_exits_within_the_drain_timeout_despite_hostile_connections() {
     for v in 0..4 {
         let (url, acked) = (server.url(), acked.clone());
         vehicles.push(tokio::spawn(async move {
-            let mut conn = MapConnection::connect(&url).await.unwrap();
+            let mut conn = MapConnection::builder(&url).connect().await.unwrap();
             for n in 0.. {
                 let id = format!("v{v}-{n}");
                 match upload(&mut conn, &id, v * 10_000 + n).await {
@@ -127,7 +130,10 @@ async fn sigterm_exits_within_the_drain_timeout_despite_hostile_connections() {
         "nothing was acknowledged before the stop"
     );
     let server = ServerProcess::start(&db, &args);
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     for (id, n) in &acked {
         assert!(upload(&mut conn, id, *n).await.unwrap(), "{id} was lost");
     }
@@ -171,8 +177,14 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
 
     // A client that made a request and then went quiet is shut down after the idle timeout;
     // its next request reconnects transparently.
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     tokio::time::sleep(Duration::from_millis(2500)).await;
     assert!(
         metric(
@@ -222,7 +234,13 @@ async fn connections_over_the_bound_are_refused() {
         assert!(Instant::now() < deadline, "closed sockets still counted");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     server.terminate();
 }

@@ -7,7 +7,8 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use hrmap_client::{ClientError, MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
 use hrmap_e2e::{random_raster, ServerProcess, Tmpfs};
 
@@ -76,7 +77,10 @@ fn wait_readyz(server: &ServerProcess, status: u16, within: Duration) -> String 
 /// come back as a duplicate with its seq; one that was refused may or may not be stored. Then
 /// the map must equal every stored upload applied in seq order.
 async fn check_after_restart(server: &ServerProcess, sent: &[Sent]) {
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     let mut stored = BTreeMap::new();
     for s in sent {
         let (seq, duplicate) = s.send(&mut conn, true).await.unwrap();
@@ -122,8 +126,14 @@ async fn the_commit_path_never_acknowledges_what_a_full_disk_did_not_store() {
     let db = fs.path().join("full.db");
     let args = ["--disk-reserve-mb", "0"];
     let server = ServerProcess::start(&db, &args);
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("full", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("full", &Policy::paper())
+        .await
+        .unwrap();
     // Random rasters sent uncompressed (7,500 bytes each, they do not compress), all at one
     // place so the tiles stay few.
     let pose = |n: usize| Pose2::new(10.0 + (n % 7) as f64, -3.0, 0.1).unwrap();
@@ -183,8 +193,14 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     let args = ["--disk-reserve-mb", "1", "--checkpoint-interval-ms", "6000"];
     let server = ServerProcess::start(&db, &args);
     let started = Instant::now();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("full", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("full", &Policy::paper())
+        .await
+        .unwrap();
     // Each upload 100 m from the last: every one dirties tiles of its own.
     let pose = |n: usize| Pose2::new(100.0 * n as f64, 7.0, 0.3).unwrap();
     let mut sent = Vec::new();
@@ -262,8 +278,14 @@ async fn the_default_reserve_refuses_uploads_before_a_small_disk_is_full() {
     let fs = Tmpfs::mount(8);
     let db = fs.path().join("full.db");
     let server = ServerProcess::start(&db, &[]);
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("full", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("full", &Policy::paper())
+        .await
+        .unwrap();
     let pose = |n: usize| Pose2::new(10.0 + (n % 7) as f64, -3.0, 0.1).unwrap();
     let mut sent = Vec::new();
     let mut refused_by_reserve = 0;

@@ -102,3 +102,58 @@ fn links_are_found_outside_code_blocks_only() {
     let text = "see [a](x.md) and [b](y.md#z), not `f[i](v)`\n```sh\n[c](nope.md)\n```\n";
     assert_eq!(links(text), ["x.md", "y.md#z"]);
 }
+
+/// The names `client/src/lib.rs` makes public at the crate's top: its `pub mod`s and what its
+/// top-level `pub use`s bring in (the front page of `cargo doc -p hrmap-client`).
+fn client_top_level() -> Vec<String> {
+    let lib = std::fs::read_to_string(root().join("client/src/lib.rs")).unwrap();
+    let mut names = Vec::new();
+    let mut pending = String::new();
+    for line in lib.lines() {
+        if !pending.is_empty() || line.starts_with("pub use ") {
+            pending.push_str(line);
+            if !line.trim_end().ends_with(';') {
+                continue;
+            }
+            let body = pending.trim_start_matches("pub use ").trim_end_matches(';');
+            let list = match body.split_once('{') {
+                Some((_, inner)) => inner.trim_end_matches('}').to_owned(),
+                None => body.rsplit("::").next().unwrap().to_owned(),
+            };
+            names.extend(
+                list.split(',')
+                    .map(str::trim)
+                    .filter(|n| !n.is_empty())
+                    .map(String::from),
+            );
+            pending.clear();
+        } else if let Some(rest) = line.strip_prefix("pub mod ") {
+            names.push(rest.trim_end_matches([';', ' ', '{']).to_owned());
+        }
+    }
+    names
+}
+
+#[test]
+fn the_vehicle_library_shows_the_drive_path_at_its_top() {
+    let names = client_top_level();
+    assert!(!names.is_empty());
+    for needed in [
+        "Vehicle",
+        "DriveConfig",
+        "Perception",
+        "MapConnection",
+        "ClientError",
+        "onnx",
+    ] {
+        assert!(
+            names.iter().any(|n| n == needed),
+            "{needed} not at the top: {names:?}"
+        );
+    }
+    assert!(
+        names.len() <= 12,
+        "{} names at the top: {names:?}",
+        names.len()
+    );
+}

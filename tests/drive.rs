@@ -4,9 +4,9 @@
 
 use std::time::Duration;
 
-use hrmap_client::{
-    DriveConfig, Enqueued, Freshness, MapConnection, Perception, PerceptionError, Vehicle,
-};
+use hrmap_client::report::Freshness;
+use hrmap_client::upload::Enqueued;
+use hrmap_client::{DriveConfig, MapConnection, Perception, PerceptionError, Vehicle};
 use hrmap_core::{
     ElementClass, MapElement, MapFrameElement, Policy, PolicyKind, Pose2, Priors, QueryPrior,
     TileMap, QUERY_CELLS,
@@ -89,20 +89,21 @@ fn a_vehicle_drives_through_a_server_restart_and_every_accepted_upload_arrives_o
     let url = server.as_ref().unwrap().url();
     let rt = runtime();
     rt.block_on(async {
-        let mut admin = MapConnection::connect(&url).await.unwrap();
+        let mut admin = MapConnection::builder(&url).connect().await.unwrap();
         admin
+            .admin()
             .create_map_default("road", PolicyKind::Paper)
             .await
             .unwrap();
 
         let mut config = DriveConfig::new("road", "car-1");
         // Every frame an upload: the test follows each one.
-        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
+        config.strategy = hrmap_client::upload::UploadStrategy::EveryFrame;
         config.upload_id_prefix = Some("car-1-run-1".into());
         config.refresh_timeout = Duration::from_secs(2);
         config.uploads.initial_backoff = Duration::from_millis(20);
         config.uploads.max_backoff = Duration::from_millis(200);
-        let conn = MapConnection::connect(&url).await.unwrap();
+        let conn = MapConnection::builder(&url).connect().await.unwrap();
         let mut vehicle = Vehicle::connect(conn, RoadOracle::new(), config)
             .await
             .unwrap();
@@ -191,7 +192,7 @@ fn a_vehicle_drives_through_a_server_restart_and_every_accepted_upload_arrives_o
         // Exactly once: the server counts FRAMES distinct uploads and its map is the
         // reference, pixel for pixel, over the whole drive (a lost upload or one applied twice
         // would show).
-        let mut admin = MapConnection::connect(&url).await.unwrap();
+        let mut admin = MapConnection::builder(&url).connect().await.unwrap();
         let info = admin.get_map("road").await.unwrap();
         assert_eq!(info.uploads, FRAMES);
         let (i0, j0, w, h) = (-150, -50, 1200, 250);
@@ -213,8 +214,9 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
     let (grpc, url) = (first.grpc.to_string(), first.url());
     let rt = runtime();
     rt.block_on(async {
-        let mut admin = MapConnection::connect(&url).await.unwrap();
+        let mut admin = MapConnection::builder(&url).connect().await.unwrap();
         admin
+            .admin()
             .create_map_default("road", PolicyKind::Paper)
             .await
             .unwrap();
@@ -224,10 +226,10 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
         // queues its uploads; once the server is back they all arrive.
         let mut config = DriveConfig::new("road", "car-2");
         // Every frame an upload: the test follows each one.
-        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
+        config.strategy = hrmap_client::upload::UploadStrategy::EveryFrame;
         config.uploads.initial_backoff = Duration::from_millis(20);
         config.uploads.max_backoff = Duration::from_millis(100);
-        let conn = MapConnection::connect_lazy(&url).unwrap();
+        let conn = MapConnection::builder(&url).lazy().unwrap();
         let mut vehicle =
             Vehicle::with_policy(conn, Policy::paper(), RoadOracle::new(), config).unwrap();
         for frame in 0..5 {
@@ -245,13 +247,13 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
             (10, 10, 0),
             "{stats:?}"
         );
-        let mut admin = MapConnection::connect(&url).await.unwrap();
+        let mut admin = MapConnection::builder(&url).connect().await.unwrap();
         assert_eq!(admin.get_map("road").await.unwrap().uploads, 10);
 
         // Uploads to a map that does not exist are rejected once, not retried forever.
-        let conn = MapConnection::connect(&url).await.unwrap();
+        let conn = MapConnection::builder(&url).connect().await.unwrap();
         let mut config = DriveConfig::new("ghost", "car-3");
-        config.strategy = hrmap_client::UploadStrategy::EveryFrame;
+        config.strategy = hrmap_client::upload::UploadStrategy::EveryFrame;
         let mut ghost =
             Vehicle::with_policy(conn, Policy::paper(), RoadOracle::new(), config).unwrap();
         for frame in 0..3 {
@@ -271,7 +273,9 @@ fn a_vehicle_started_while_its_server_is_down_catches_up_and_invalid_uploads_are
 
 #[test]
 fn the_cache_refetches_only_the_tiles_that_changed_on_a_real_server() {
-    use hrmap_client::{CacheConfig, TileCache, Upload};
+    use hrmap_client::cache::CacheConfig;
+    use hrmap_client::cache::TileCache;
+    use hrmap_client::upload::Upload;
     use hrmap_core::{LocalRaster, TileKey};
 
     let dir = tempfile::tempdir().unwrap();
@@ -281,8 +285,12 @@ fn the_cache_refetches_only_the_tiles_that_changed_on_a_real_server() {
         .build()
         .unwrap();
     rt.block_on(async {
-        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-        conn.create_map_default("c", PolicyKind::Paper)
+        let mut conn = MapConnection::builder(&server.url())
+            .connect()
+            .await
+            .unwrap();
+        conn.admin()
+            .create_map_default("c", PolicyKind::Paper)
             .await
             .unwrap();
         let full = LocalRaster::from_values(vec![1; hrmap_core::LOCAL_LEN]).unwrap();
@@ -314,7 +322,10 @@ fn the_cache_refetches_only_the_tiles_that_changed_on_a_real_server() {
         })
         .unwrap();
         cache.add_map("c", Policy::paper());
-        let mut c2 = MapConnection::connect(&server.url()).await.unwrap();
+        let mut c2 = MapConnection::builder(&server.url())
+            .connect()
+            .await
+            .unwrap();
         assert_eq!(cache.refresh(&mut c2, "c", &a).await.unwrap().fetched, 2);
         assert_eq!(cache.refresh(&mut c2, "c", &a).await.unwrap().fetched, 0);
         let (v00, v10) = (

@@ -5,7 +5,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
 use hrmap_e2e::{both_backends, random_raster, PgCluster, ServerProcess, TestDb};
 
@@ -50,7 +51,7 @@ async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) 
     for (v, &first) in start.iter().enumerate() {
         let (url, acked) = (url.clone(), acked.clone());
         tasks.push(tokio::spawn(async move {
-            let Ok(mut conn) = MapConnection::connect(&url).await else {
+            let Ok(mut conn) = MapConnection::builder(&url).connect().await else {
                 return;
             };
             let mut n = first;
@@ -78,9 +79,11 @@ async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) 
 
 /// Creates the map the vehicles upload into (paper policy).
 async fn create_crash_map(url: &str) {
-    MapConnection::connect(url)
+    MapConnection::builder(url)
+        .connect()
         .await
         .unwrap()
+        .admin()
         .create_map("crash", &Policy::paper())
         .await
         .unwrap();
@@ -99,7 +102,7 @@ fn reference(acked: &[usize]) -> TileMap {
 }
 
 async fn assert_map_equals(url: &str, expected: &TileMap, uploads: usize) {
-    let mut conn = MapConnection::connect(url).await.unwrap();
+    let mut conn = MapConnection::builder(url).connect().await.unwrap();
     let info = conn.get_map("crash").await.unwrap();
     assert_eq!(info.uploads as usize, uploads, "uploads applied");
     for v in 0..VEHICLES {
@@ -176,8 +179,14 @@ async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice(db: Te
 async fn kill9_rounds(db: &TestDb, args: &[&str]) -> ServerProcess {
     let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", args);
     let server = start();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("crash", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("crash", &Policy::paper())
+        .await
+        .unwrap();
 
     let mut acked = vec![0usize; VEHICLES];
     let mut server = Some(server);
@@ -202,7 +211,7 @@ async fn kill9_rounds(db: &TestDb, args: &[&str]) -> ServerProcess {
         // Whatever was in flight at the kill was committed or not: resending it (same id) settles
         // it either way; the next upload of each vehicle must then be new.
         let url = server.as_ref().unwrap().url();
-        let mut conn = MapConnection::connect(&url).await.unwrap();
+        let mut conn = MapConnection::builder(&url).connect().await.unwrap();
         for (v, count) in acked.iter_mut().enumerate() {
             upload(&mut conn, v, *count).await.unwrap();
             *count += 1;
@@ -231,8 +240,11 @@ async fn restart_restores_the_exact_map(db: TestDb) {
     let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", &args);
     let server = start();
     let url = server.url();
-    let mut conn = MapConnection::connect(&url).await.unwrap();
-    conn.create_map("crash", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&url).connect().await.unwrap();
+    conn.admin()
+        .create_map("crash", &Policy::paper())
+        .await
+        .unwrap();
     let acked = vec![12usize; VEHICLES];
     for (v, &count) in acked.iter().enumerate() {
         for n in 0..count {
@@ -247,7 +259,10 @@ async fn restart_restores_the_exact_map(db: TestDb) {
     let server = start();
     assert_map_equals(&server.url(), &expected, acked.iter().sum()).await;
     // The log goes on where it stopped.
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     let mut more = acked.clone();
     for (v, count) in more.iter_mut().enumerate() {
         assert!(
@@ -291,7 +306,10 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
     stopper.await.unwrap();
     assert!(acked.iter().sum::<usize>() > 0);
     let server = start();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     for (v, count) in acked.iter_mut().enumerate() {
         upload(&mut conn, v, *count).await.unwrap();
         *count += 1;
@@ -320,7 +338,7 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
     for v in 0..VEHICLES {
         let (url, stop, unavailable) = (url.clone(), stop.clone(), unavailable.clone());
         vehicles.push(tokio::spawn(async move {
-            let mut conn = MapConnection::connect(&url).await.unwrap();
+            let mut conn = MapConnection::builder(&url).connect().await.unwrap();
             // At most 100 uploads: the vehicle stays on its stretch (assert_map_equals).
             let mut n = 0;
             while n < 100 && !stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -386,7 +404,7 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
     assert!(acked.iter().all(|&n| n > 0), "{acked:?}");
     assert_map_equals(&url, &reference(&acked), acked.iter().sum()).await;
     // Every acknowledged id is stored once: a repeat is a duplicate.
-    let mut conn = MapConnection::connect(&url).await.unwrap();
+    let mut conn = MapConnection::builder(&url).connect().await.unwrap();
     for v in 0..VEHICLES {
         assert!(
             upload(&mut conn, v, 0).await.unwrap(),

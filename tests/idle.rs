@@ -4,7 +4,8 @@
 
 use std::time::Duration;
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{Policy, Pose2};
 use hrmap_e2e::{random_raster, ServerProcess};
 
@@ -37,9 +38,10 @@ async fn an_idle_server_with_10000_maps_is_idle() {
     for c in 0..8 {
         let url = url.clone();
         creators.push(tokio::spawn(async move {
-            let mut conn = MapConnection::connect(&url).await.unwrap();
+            let mut conn = MapConnection::builder(&url).connect().await.unwrap();
             for n in (c..MAPS).step_by(8) {
-                conn.create_map(&format!("map{n:05}"), &Policy::paper())
+                conn.admin()
+                    .create_map(&format!("map{n:05}"), &Policy::paper())
                     .await
                     .unwrap();
             }
@@ -48,7 +50,7 @@ async fn an_idle_server_with_10000_maps_is_idle() {
     for c in creators {
         c.await.unwrap();
     }
-    let mut conn = MapConnection::connect(&url).await.unwrap();
+    let mut conn = MapConnection::builder(&url).connect().await.unwrap();
     assert_eq!(conn.list_maps().await.unwrap().len(), MAPS);
     // A few maps change once: their tiles are checkpointed once, then nothing is left to do.
     for n in 0..20 {

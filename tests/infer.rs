@@ -249,8 +249,9 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
     let rt = runtime();
     rt.block_on(async {
         let url = server.url();
-        let mut admin = MapConnection::connect(&url).await.unwrap();
+        let mut admin = MapConnection::builder(&url).connect().await.unwrap();
         admin
+            .admin()
             .create_map_default("loop", PolicyKind::Paper)
             .await
             .unwrap();
@@ -262,10 +263,10 @@ fn a_vehicle_runs_the_whole_loop_with_the_onnx_model() {
         let model = OnnxPerception::load(&model_dir().join("hrmapnet-tiny.onnx"), options).unwrap();
         let spec = model.spec();
         let frame = CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
-        let conn = MapConnection::connect(&url).await.unwrap();
+        let conn = MapConnection::builder(&url).connect().await.unwrap();
         // Every frame an upload: the test counts them.
         let mut every_frame = DriveConfig::new("loop", "car-onnx");
-        every_frame.strategy = hrmap_client::UploadStrategy::EveryFrame;
+        every_frame.strategy = hrmap_client::upload::UploadStrategy::EveryFrame;
         let mut vehicle = Vehicle::connect(conn, model, every_frame).await.unwrap();
         for n in 0..4 {
             let pose = Pose2::new(n as f64 * 5.0, 0.0, 0.0).unwrap();

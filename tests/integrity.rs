@@ -6,7 +6,8 @@ use std::io::{Seek, SeekFrom, Write};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{Policy, Pose2};
 use hrmap_e2e::{bin_path, random_raster, ServerProcess};
 
@@ -15,8 +16,14 @@ async fn a_database_with_garbage_in_the_middle_is_refused_at_start() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("damaged.db");
     let server = ServerProcess::start(&db, &[]);
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     for n in 0..300 {
         let raster = random_raster(n, 400);
         let id = format!("u{n}");

@@ -5,7 +5,8 @@
 
 use std::sync::OnceLock;
 
-use hrmap_client::{ConnectOptions, MapConnection};
+use hrmap_client::connection::ConnectOptions;
+use hrmap_client::MapConnection;
 
 use crate::error::Result;
 
@@ -23,5 +24,8 @@ pub fn options() -> ConnectOptions {
 
 /// Connects to `url` with the options set.
 pub async fn connect(url: &str) -> Result<MapConnection> {
-    Ok(MapConnection::connect_with(url, &options()).await?)
+    Ok(MapConnection::builder(url)
+        .options(options())
+        .connect()
+        .await?)
 }

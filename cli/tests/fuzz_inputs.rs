@@ -179,10 +179,11 @@ fn small_parquet() -> Vec<u8> {
     let bytes = read(&format!(
         "{AV2_SCENARIO}/scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
     ));
-    let mut reader = ParquetRecordBatchReaderBuilder::try_new(hrmap_client::Bytes::from(bytes))
-        .unwrap()
-        .build()
-        .unwrap();
+    let mut reader =
+        ParquetRecordBatchReaderBuilder::try_new(hrmap_client::connection::Bytes::from(bytes))
+            .unwrap()
+            .build()
+            .unwrap();
     let batch = reader.next().unwrap().unwrap().slice(0, 60);
     let mut out = Vec::new();
     let mut writer = parquet::arrow::ArrowWriter::try_new(&mut out, batch.schema(), None).unwrap();

@@ -10,7 +10,10 @@ mod common;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use hrmap_client::{EncodedUpload, MapConnection, UploadQueue, UploadQueueConfig};
+use hrmap_client::upload::EncodedUpload;
+use hrmap_client::upload::UploadQueue;
+use hrmap_client::upload::UploadQueueConfig;
+use hrmap_client::MapConnection;
 use hrmap_core::{
     ElementClass, LocalRaster, MapElement, Policy, Pose2, Priors, Rasterizer, TileMap,
     DEFAULT_HALF_WIDTH_M, QUERY_CELLS,
@@ -181,7 +184,7 @@ fn main() {
         .unwrap();
     let _guard = rt.enter();
     let queue = UploadQueue::spawn(
-        MapConnection::connect_lazy("http://127.0.0.1:1").unwrap(),
+        MapConnection::builder("http://127.0.0.1:1").lazy().unwrap(),
         UploadQueueConfig::default(),
     )
     .unwrap();

@@ -1,18 +1,27 @@
-//! A connection to the map service: typed calls over the generated gRPC client.
+//! A connection to the map service: typed calls over the generated gRPC client. One way to
+//! make one ([`MapConnection::builder`]); the calls a vehicle makes (read tiles, upload) on
+//! [`MapConnection`], those that change which maps exist on [`MapConnection::admin`]; the
+//! wire types they take and return.
+
+mod admin;
+mod builder;
 
 use std::time::Duration;
 
-use hrmap_core::{decompress_exact, LocalRaster, Policy, PolicyKind, Pose2, TileKey, CHANNELS};
+use hrmap_core::{decompress_exact, LocalRaster, Pose2, TileKey, CHANNELS};
 use hrmap_proto::v1::map_service_client::MapServiceClient;
 use hrmap_proto::v1::{self, GetMapRequest, ListMapsRequest};
-use hrmap_proto::{
-    Bytes, CreateMap, ImportChunk, MapInfo, RegionReply, RegionRequest, TileSelector, TileVersions,
-    TilesReply, TilesRequest, UploadAck, UploadRequest,
-};
+use hrmap_proto::{RegionReply, RegionRequest, TileVersions, TilesRequest};
 use tonic::transport::{Channel, Endpoint};
 
+pub use admin::Admin;
+pub use builder::Connector;
+pub use hrmap_proto::{
+    Bytes, CreateMap, ImportChunk, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest,
+};
+
 use crate::error::{error_chain, ClientError, Result};
-use crate::tls::ConnectOptions;
+pub use crate::tls::ConnectOptions;
 
 /// Largest reply accepted (a region of 4096 x 4096 x 3 compresses to less).
 const MAX_REPLY_BYTES: usize = 64 << 20;
@@ -87,15 +96,10 @@ pub struct MapConnection {
 }
 
 impl MapConnection {
-    /// Connects to `url` (`http://HOST:PORT`).
-    pub async fn connect(url: &str) -> Result<Self> {
-        Self::connect_with(url, &ConnectOptions::default()).await
-    }
-
-    /// Connects to `url` with `options`: `https://HOST:PORT` is TLS, verified against
+    /// Connects to `url` now with `options`: `https://HOST:PORT` is TLS, verified against
     /// `options.ca_cert_pem` (and presenting the client certificate, if any); the token, if
     /// any, goes with every call.
-    pub async fn connect_with(url: &str, options: &ConnectOptions) -> Result<Self> {
+    async fn connect_eager(url: &str, options: &ConnectOptions) -> Result<Self> {
         let channel = endpoint(url, options)?
             .connect()
             .await
@@ -103,40 +107,26 @@ impl MapConnection {
         Self::from_channel(channel).with_options(options)
     }
 
-    /// A connection that is made on first use and remade after failures: for vehicles that
-    /// start while the server is unreachable (calls fail as unavailable until it answers).
-    pub fn connect_lazy(url: &str) -> Result<Self> {
-        Self::connect_lazy_with(url, &ConnectOptions::default())
-    }
-
-    /// [`Self::connect_lazy`] with `options` (as [`Self::connect_with`]).
-    pub fn connect_lazy_with(url: &str, options: &ConnectOptions) -> Result<Self> {
+    /// A connection made on first use and remade after failures.
+    fn connect_lazy(url: &str, options: &ConnectOptions) -> Result<Self> {
         Self::from_channel(endpoint(url, options)?.connect_lazy()).with_options(options)
     }
 
-    fn with_options(self, options: &ConnectOptions) -> Result<Self> {
-        match &options.token {
-            Some(t) => self.with_token(t),
-            None => Ok(self),
+    fn with_options(mut self, options: &ConnectOptions) -> Result<Self> {
+        if let Some(token) = &options.token {
+            let value = format!("Bearer {}", token.trim()).parse().map_err(|_| {
+                ClientError::Config("a token is printable ASCII (hrmap_<id>_<secret>)".into())
+            })?;
+            self.authorization = Some(value);
         }
+        Ok(self)
     }
 
-    /// Uses an existing channel.
-    pub fn from_channel(channel: Channel) -> Self {
+    fn from_channel(channel: Channel) -> Self {
         Self {
             inner: MapServiceClient::new(channel).max_decoding_message_size(MAX_REPLY_BYTES),
             authorization: None,
         }
-    }
-
-    /// Sends `token` (from `hrmap-server token create`) with every call, as
-    /// `authorization: Bearer <token>`.
-    pub fn with_token(mut self, token: &str) -> Result<Self> {
-        let value = format!("Bearer {}", token.trim()).parse().map_err(|_| {
-            ClientError::Config("a token is printable ASCII (hrmap_<id>_<secret>)".into())
-        })?;
-        self.authorization = Some(value);
-        Ok(self)
     }
 
     /// `message` as a request carrying the token, if any.
@@ -146,22 +136,6 @@ impl MapConnection {
             req.metadata_mut().insert("authorization", a.clone());
         }
         req
-    }
-
-    /// Creates a map with `policy`.
-    pub async fn create_map(&mut self, name: &str, policy: &Policy) -> Result<MapInfo> {
-        let req = CreateMap {
-            name: name.to_owned(),
-            policy: *policy,
-        };
-        let req = self.request(v1::CreateMapRequest::from(req));
-        let reply = self.inner.create_map(req).await?;
-        Ok(reply.into_inner().try_into()?)
-    }
-
-    /// Creates a map with a rule's default parameters.
-    pub async fn create_map_default(&mut self, name: &str, kind: PolicyKind) -> Result<MapInfo> {
-        self.create_map(name, &Policy::default_for(kind)).await
     }
 
     /// Describes a map.
@@ -192,13 +166,19 @@ impl MapConnection {
 
     /// Sends an upload request whose raster is already encoded.
     pub async fn send_upload(&mut self, request: UploadRequest) -> Result<UploadAck> {
-        self.upload_raw(request.into()).await
+        self.send_wire(request.into()).await
     }
 
     /// Sends a wire upload request as given, without the checks the domain types make: for
     /// conformance tools and tests that must send what [`MapConnection::upload`] cannot
-    /// build (a missing pose, an out-of-range timestamp, a malformed raster).
+    /// build (a missing pose, an out-of-range timestamp, a malformed raster). Only with the
+    /// `conformance` feature: a vehicle never needs it.
+    #[cfg(feature = "conformance")]
     pub async fn upload_raw(&mut self, req: v1::UploadRequest) -> Result<UploadAck> {
+        self.send_wire(req).await
+    }
+
+    async fn send_wire(&mut self, req: v1::UploadRequest) -> Result<UploadAck> {
         let req = self.request(req);
         Ok(self.inner.upload(req).await?.into_inner().into())
     }
@@ -256,14 +236,5 @@ impl MapConnection {
         });
         let reply = self.inner.list_tiles(req).await?;
         Ok(TileVersions::try_from(reply.into_inner())?.0)
-    }
-
-    /// Creates a map from `chunks` (the first names the map and its policy), all or nothing.
-    pub async fn import_map(&mut self, chunks: Vec<ImportChunk>) -> Result<MapInfo> {
-        let messages: Vec<v1::ImportMapChunk> = chunks.into_iter().map(Into::into).collect();
-        let stream = tonic::codegen::tokio_stream::iter(messages);
-        let req = self.request(stream);
-        let reply = self.inner.import_map(req).await?;
-        Ok(reply.into_inner().try_into()?)
     }
 }

@@ -1,16 +1,14 @@
 //! The HRMap vehicle library: what vehicle software links to use the crowdsourced map. The
 //! `hrmap` command line, file formats, dataset readers and replays live in `hrmap-cli`.
 //!
-//! - [`MapConnection`]: typed gRPC calls to the map service; [`ConnectOptions`] for TLS
-//!   (`https://` URLs, the server's CA), a client certificate (servers with `--auth mtls`)
-//!   or a bearer token (`--auth tokens`).
-//! - [`TileCache`]: tiles keyed by map and tile with versions, refreshed by pose (only changed
-//!   tiles travel), prefetched along the heading, bounded in bytes with LRU eviction.
-//! - [`Priors`] (from `hrmap-core`): the feature-aggregation prior (local map `[3, 200, 100]`,
-//!   thresholded and raw) and the query-initialization prior (0.6 m cells, padded with a mask).
-//! - [`Rasterizer`]: vectorized elements back to the local raster that is uploaded.
-//! - [`UploadQueue`]: uploads that never block the caller, retried on the same id.
-//! - [`Perception`] and [`Vehicle`]: the drive loop in HRMapNet's order with per-stage timings.
+//! The drive path is at the top: a [`Vehicle`] runs the loop (refresh the tiles around the
+//! pose, build HRMapNet's two priors, perceive, upload) with a [`DriveConfig`] and any
+//! [`Perception`] (HRMapNet in ONNX Runtime is [`onnx::OnnxPerception`]) over a
+//! [`MapConnection`] made by [`MapConnection::builder`] (URL, TLS, token, now or on first use).
+//! Errors are [`ClientError`]. The building blocks stay available in their modules:
+//! [`cache`] (the tile cache), [`upload`] (strategies, the queue, the compactor),
+//! [`connection`] (the builder, map administration, the wire types), [`report`] (what a step
+//! reports) and [`onnx`].
 //!
 //! ```no_run
 //! # async fn demo() -> hrmap_client::Result<()> {
@@ -29,14 +27,16 @@
 //!     }
 //! }
 //!
-//! let conn = MapConnection::connect("http://127.0.0.1:50051").await?;
-//! // Over TLS, as a vehicle with its own certificate (a server with --auth mtls):
-//! let tls = hrmap_client::ConnectOptions::from_files(
-//!     Some("ca.crt".as_ref()),
-//!     Some("car-7.crt".as_ref()),
-//!     Some("car-7.key".as_ref()),
-//! )?;
-//! let _secure = MapConnection::connect_lazy_with("https://maps.example:50051", &tls)?;
+//! // Over TLS as a vehicle with its own certificate (a server with --auth mtls), connecting on
+//! // first use so that the vehicle starts even while the server is unreachable:
+//! let conn = MapConnection::builder("https://maps.example:50051")
+//!     .tls_files(
+//!         Some("ca.crt".as_ref()),
+//!         Some("car-7.crt".as_ref()),
+//!         Some("car-7.key".as_ref()),
+//!     )?
+//!     .lazy()?;
+//! // Compact uploads fused by vote every 200 m: the default strategy.
 //! let config = DriveConfig::new("boston-seaport", "car-7");
 //! let mut vehicle = Vehicle::connect(conn, StraightAhead, config).await?;
 //! for (i, yaw) in [0.0, 0.01, 0.02].into_iter().enumerate() {
@@ -49,9 +49,9 @@
 //! # Ok(()) }
 //! ```
 
-mod cache;
+pub mod cache;
 mod compact;
-mod connection;
+pub mod connection;
 mod drive;
 mod error;
 pub mod onnx;
@@ -60,20 +60,26 @@ mod retry;
 mod tls;
 mod uploader;
 
-pub use cache::{
-    CacheConfig, CacheStats, CachedMap, RefreshPlan, RefreshReport, TileCache, MIN_CACHE_BYTES,
-};
-pub use compact::{
-    CompactConfig, Compactor, Fusion, PendingCompact, UploadStrategy, DEFAULT_SETTLE,
-};
-pub use connection::{MapConnection, Upload};
-pub use drive::{DriveConfig, FrameReport, Freshness, StageTimings, Vehicle};
+pub use connection::MapConnection;
+pub use drive::{DriveConfig, Vehicle};
 pub use error::{ClientError, Result};
-pub use hrmap_core::{Priors, QueryPrior, Rasterizer};
-pub use hrmap_proto::{
-    Bytes, CreateMap, ImportChunk, MapInfo, TileSelector, TilesReply, UploadAck, UploadRequest,
-};
 pub use perception::{Perception, PerceptionError};
-pub use retry::{upload_with_retry, Backoff, RetryPolicy};
-pub use tls::ConnectOptions;
-pub use uploader::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats};
+
+/// The drive loop's reports: what [`Vehicle::step`] says of a frame.
+pub mod report {
+    pub use crate::drive::{FrameReport, Freshness, StageTimings};
+}
+
+/// Uploads: how a vehicle sends what it saw ([`upload::UploadStrategy`], compact uploads by
+/// default), the non-blocking queue that sends and retries them, and the compactor that fuses
+/// frames.
+pub mod upload {
+    pub use crate::compact::{
+        CompactConfig, Compactor, Fusion, PendingCompact, UploadStrategy, DEFAULT_SETTLE,
+    };
+    pub use crate::connection::Upload;
+    pub use crate::retry::{upload_with_retry, Backoff, RetryPolicy};
+    pub use crate::uploader::{
+        EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats,
+    };
+}

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use crate::error::{ClientError, Result};
 
-/// Credentials and trust for [`crate::MapConnection::connect_with`].
+/// Credentials and trust for a connection ([`crate::MapConnection::builder`]).
 #[derive(Clone, Default)]
 pub struct ConnectOptions {
     /// Sent with every call as `authorization: Bearer <token>`.

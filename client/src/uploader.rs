@@ -438,7 +438,7 @@ mod tests {
     #[tokio::test]
     async fn a_full_queue_drops_the_oldest_and_shutdown_counts_what_it_gave_up() {
         // Nothing listens on port 1: every attempt fails as unavailable.
-        let conn = MapConnection::connect_lazy("http://127.0.0.1:1").unwrap();
+        let conn = MapConnection::builder("http://127.0.0.1:1").lazy().unwrap();
         let config = UploadQueueConfig {
             capacity: 2,
             initial_backoff: Duration::from_millis(10),
@@ -490,7 +490,7 @@ mod tests {
 
     #[tokio::test]
     async fn bad_configuration_is_refused() {
-        let conn = MapConnection::connect_lazy("http://127.0.0.1:1").unwrap();
+        let conn = MapConnection::builder("http://127.0.0.1:1").lazy().unwrap();
         let zero = UploadQueueConfig {
             capacity: 0,
             ..UploadQueueConfig::default()
@@ -502,6 +502,6 @@ mod tests {
             ..UploadQueueConfig::default()
         };
         assert!(UploadQueue::spawn(conn, backwards).is_err());
-        assert!(MapConnection::connect_lazy("127.0.0.1:1").is_err());
+        assert!(MapConnection::builder("127.0.0.1:1").lazy().is_err());
     }
 }

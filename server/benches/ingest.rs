@@ -9,7 +9,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_client::{Bytes, MapConnection, UploadRequest};
+use hrmap_client::connection::Bytes;
+use hrmap_client::connection::UploadRequest;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use tokio::sync::Mutex;
 
@@ -53,9 +55,9 @@ fn main() {
         let (url, http_addr) = (server.url(), server.http);
         let mut conns = Vec::new();
         for _ in 0..connections {
-            conns.push(MapConnection::connect(&url).await.unwrap());
+            conns.push(MapConnection::builder(&url).connect().await.unwrap());
         }
-        conns[0].create_map("bench", &Policy::paper()).await.unwrap();
+        conns[0].admin().create_map("bench", &Policy::paper()).await.unwrap();
         let rasters: Vec<LocalRaster> = (0..32).map(raster).collect();
         // Each distinct raster is packed and compressed once, as a vehicle does for each frame;
         // the load generator then only sends (it shares the server's two cores).

@@ -7,7 +7,9 @@
 mod common;
 
 use common::{assert_status, http_get, ones, request, start_db, wire_pose, TestDb};
-use hrmap_client::{ClientError, MapConnection, TileSelector, Upload};
+use hrmap_client::connection::TileSelector;
+use hrmap_client::upload::Upload;
+use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{Policy, Pose2, PACKED_LEN};
 use hrmap_proto::v1;
 
@@ -18,8 +20,11 @@ both_backends!(
 );
 async fn bad_input_gets_a_precise_status_and_changes_nothing(db: TestDb) {
     let server = start_db(&db, |_| {}).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let before = conn.get_region("m", -200, -200, 400, 400).await.unwrap();
     let good = ones().to_packed();
     let pose = || wire_pose(1.0, -2.0, 0.4);
@@ -27,24 +32,24 @@ async fn bad_input_gets_a_precise_status_and_changes_nothing(db: TestDb) {
 
     // Map names and policies.
     assert_status(
-        conn.create_map("", &Policy::paper()).await,
+        conn.admin().create_map("", &Policy::paper()).await,
         InvalidArgument,
         "empty",
     );
     assert_status(
-        conn.create_map("a/b", &Policy::paper()).await,
+        conn.admin().create_map("a/b", &Policy::paper()).await,
         InvalidArgument,
         "'/'",
     );
     assert_status(
-        conn.create_map("m", &Policy::hrmapnet()).await,
+        conn.admin().create_map("m", &Policy::hrmapnet()).await,
         AlreadyExists,
         "already exists",
     );
     let mut bad_policy = Policy::paper();
     bad_policy.params.v_min = 10;
     assert_status(
-        conn.create_map("p", &bad_policy).await,
+        conn.admin().create_map("p", &bad_policy).await,
         InvalidArgument,
         "initial",
     );
@@ -216,8 +221,11 @@ both_backends!(
 );
 async fn uploads_are_idempotent_and_tiles_travel_only_when_changed(db: TestDb) {
     let server = start_db(&db, |_| {}).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let raster = ones();
     let pose = Pose2::new(0.05, -0.1, 0.6).unwrap();
     let up = |id: &'static str, pose: Pose2| Upload {
@@ -397,9 +405,15 @@ async fn compacted_upload_log_keeps_the_map_and_idempotency(test_db: TestDb) {
         let mut config = hrmap_server::Config::new(db.clone());
         config.compact_upload_log = compact;
         let server = hrmap_server::spawn(config).await.unwrap();
-        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+        let mut conn = MapConnection::builder(&server.url())
+            .connect()
+            .await
+            .unwrap();
         if !compact {
-            conn.create_map("m", &Policy::paper()).await.unwrap();
+            conn.admin()
+                .create_map("m", &Policy::paper())
+                .await
+                .unwrap();
             for (pose, id) in poses.iter().zip(&ids) {
                 let up = Upload {
                     map: "m",
@@ -426,7 +440,10 @@ async fn compacted_upload_log_keeps_the_map_and_idempotency(test_db: TestDb) {
     let server = hrmap_server::spawn(hrmap_server::Config::new(db.clone()))
         .await
         .unwrap();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     assert_eq!(
         conn.get_region("m", -200, -100, 400, 200).await.unwrap(),
         before
@@ -459,8 +476,14 @@ async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
         let server = hrmap_server::spawn(hrmap_server::Config::new(db.clone()))
             .await
             .unwrap();
-        let mut conn = MapConnection::connect(&server.url()).await.unwrap();
-        conn.create_map("m", &Policy::paper()).await.unwrap();
+        let mut conn = MapConnection::builder(&server.url())
+            .connect()
+            .await
+            .unwrap();
+        conn.admin()
+            .create_map("m", &Policy::paper())
+            .await
+            .unwrap();
         for n in 0..3 {
             let id = format!("u{n}");
             let up = Upload {
@@ -486,7 +509,10 @@ async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
     let server = hrmap_server::spawn(hrmap_server::Config::new(db))
         .await
         .unwrap();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     assert_eq!(
         conn.get_region("m", -100, -100, 200, 200).await.unwrap(),
         region
@@ -505,8 +531,11 @@ async fn a_call_past_its_deadline_is_deadline_exceeded() {
     let dir = tempfile::tempdir().unwrap();
     let db = format!("sqlite://{}", dir.path().join("deadline.db").display());
     let server = common::start_url(&db, |_| {}).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     // The largest region (4096 x 4096 pixels) takes far more than a millisecond to assemble.
     let region = || v1::GetRegionRequest {
         map: "m".into(),

@@ -7,7 +7,9 @@
 mod common;
 
 use common::{assert_status, raw_client, start_db, TestDb};
-use hrmap_client::{CompactConfig, Compactor, MapConnection};
+use hrmap_client::upload::CompactConfig;
+use hrmap_client::upload::Compactor;
+use hrmap_client::MapConnection;
 use hrmap_core::{
     compress, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, LocalRaster, Policy,
     Pose2, TileKey, TileMap,
@@ -65,10 +67,10 @@ both_backends!(
 async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
     let tune = |c: &mut hrmap_server::Config| c.max_message_bytes = 4 << 20;
     let server = start_db(&db, tune).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     let mut expected = Vec::new();
     for (name, policy) in [("p", Policy::paper()), ("h", Policy::hrmapnet())] {
-        conn.create_map(name, &policy).await.unwrap();
+        conn.admin().create_map(name, &policy).await.unwrap();
         // Frames 0-19 as windows, 20-59 fused (all pixels sent), 60-79 as windows, 80-119
         // fused leaving out what agrees with the map the vehicle holds (here the server's
         // own, as it is the only writer), 120-129 windows. The reference applies every frame
@@ -88,7 +90,7 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
                 let config = CompactConfig {
                     skip_agreeing,
                     every_m: 10_000.0,
-                    fusion: hrmap_client::Fusion::Exact,
+                    fusion: hrmap_client::upload::Fusion::Exact,
                     ..CompactConfig::default()
                 };
                 Compactor::new(policy, config).unwrap()
@@ -104,7 +106,7 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
                     Some(c) => c.add_frame(&pose, &masks, n as i64),
                     None => {
                         let id = format!("w{n}");
-                        let up = hrmap_client::Upload {
+                        let up = hrmap_client::upload::Upload {
                             map: name,
                             vehicle_id: "veh",
                             upload_id: &id,
@@ -150,7 +152,7 @@ async fn compact_uploads_apply_exactly_as_their_frames(db: TestDb) {
     // A restart replays the log (compact rows too).
     server.stop().await;
     let server = start_db(&db, tune).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     for (name, want) in expected {
         assert!(
             region(&mut conn, name).await == want,
@@ -167,9 +169,9 @@ both_backends!(
 );
 async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
     let server = start_db(&db, |c| c.max_message_bytes = 4 << 20).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     let policy = Policy::hrmapnet();
-    conn.create_map("m", &policy).await.unwrap();
+    conn.admin().create_map("m", &policy).await.unwrap();
     // One good compact upload first, so "nothing changed" compares real values.
     let mut fused = FusedTile::new(&policy);
     let (pose, raster) = frame(3);

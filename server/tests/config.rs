@@ -12,7 +12,8 @@ fn sqlite(dir: &std::path::Path) -> String {
 async fn an_embedded_server_with_a_bad_configuration_is_refused_naming_the_setting() {
     let dir = tempfile::tempdir().unwrap();
     let db = sqlite(dir.path());
-    let cases: Vec<(Box<dyn Fn(&mut Config)>, &str)> = vec![
+    type Tune = Box<dyn Fn(&mut Config)>;
+    let cases: Vec<(Tune, &str)> = vec![
         (
             Box::new(|c| c.handshake_timeout_s = 0.0),
             "--handshake-timeout-s",
@@ -84,7 +85,8 @@ async fn a_second_embedded_server_on_the_same_sqlite_file_is_refused() {
         "{err}"
     );
     // The first serves on; once it stops, the file is free again.
-    let mut conn = hrmap_client::MapConnection::connect(&first.url())
+    let mut conn = hrmap_client::MapConnection::builder(&first.url())
+        .connect()
         .await
         .unwrap();
     conn.list_maps().await.unwrap();

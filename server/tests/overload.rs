@@ -5,7 +5,8 @@
 #[macro_use]
 mod common;
 
-use hrmap_client::{ClientError, MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{PolicyKind, Pose2};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -30,8 +31,9 @@ async fn too_many_uploads_in_flight_are_refused_before_decoding() {
 /// applied.
 async fn burst(tune: impl FnOnce(&mut hrmap_server::Config), bound: &str) {
     let server = common::start_with(tune).await;
-    let mut admin = MapConnection::connect(&server.url).await.unwrap();
+    let mut admin = MapConnection::builder(&server.url).connect().await.unwrap();
     admin
+        .admin()
         .create_map_default("busy", PolicyKind::Paper)
         .await
         .unwrap();

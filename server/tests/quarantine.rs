@@ -6,12 +6,17 @@
 mod common;
 
 use common::{assert_status, http_get, ones};
-use hrmap_client::{MapConnection, TileSelector, Upload};
+use hrmap_client::connection::TileSelector;
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{Policy, Pose2};
 use tonic::Code::{AlreadyExists, Unavailable};
 
 async fn fill(conn: &mut MapConnection, map: &str) {
-    conn.create_map(map, &Policy::paper()).await.unwrap();
+    conn.admin()
+        .create_map(map, &Policy::paper())
+        .await
+        .unwrap();
     let raster = ones();
     for n in 0..5 {
         let id = format!("{map}-{n}");
@@ -43,7 +48,10 @@ async fn a_map_with_rows_that_do_not_decode_is_quarantined_and_the_rest_served()
     let server = hrmap_server::spawn(hrmap_server::Config::new(url.clone()))
         .await
         .unwrap();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     for map in ["good", "bad-tile", "bad-upload", "bad-policy"] {
         fill(&mut conn, map).await;
     }
@@ -71,7 +79,10 @@ async fn a_map_with_rows_that_do_not_decode_is_quarantined_and_the_rest_served()
     let server = hrmap_server::spawn(hrmap_server::Config::new(url.clone()))
         .await
         .expect("the server starts despite the damaged maps");
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     let maps = conn.list_maps().await.unwrap();
     assert_eq!(maps.len(), 4, "{maps:?}");
     let quarantined: Vec<(&str, &str)> = maps
@@ -108,7 +119,7 @@ async fn a_map_with_rows_that_do_not_decode_is_quarantined_and_the_rest_served()
         };
         assert_status(conn.upload(&up, true).await, Unavailable, "quarantined");
         assert_status(
-            conn.create_map(name, &Policy::paper()).await,
+            conn.admin().create_map(name, &Policy::paper()).await,
             AlreadyExists,
             "already exists",
         );

@@ -8,7 +8,9 @@
 mod common;
 
 use common::{http_get, start_db, TestDb};
-use hrmap_client::{MapConnection, TileSelector, Upload};
+use hrmap_client::connection::TileSelector;
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2, Tile, TileKey, TileMap};
 
 /// A raster with a few lines, different per upload.
@@ -106,8 +108,11 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
         c.checkpoint_interval_ms = 200;
     };
     let server = start_db(&db, bound).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let mut reference = TileMap::new(Policy::paper());
     // Out along a road 4 km long and back along the same road, 20 m to the side: the way back
     // merges into tiles evicted on the way out.
@@ -142,7 +147,10 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
     let mut config = hrmap_server::Config::new(db.url());
     bound(&mut config);
     let server = hrmap_server::spawn(config).await.unwrap();
-    let mut conn = MapConnection::connect(&server.url()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url())
+        .connect()
+        .await
+        .unwrap();
     assert!(metric(server.http, "hrmap_tiles_in_memory").await <= 16);
     assert_tiles_equal(&mut conn, &reference).await;
     // And merging into tiles that were only in the store.

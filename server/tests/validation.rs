@@ -7,7 +7,8 @@
 mod common;
 
 use common::{assert_status, ones, request, start, start_db, wire_pose, TestDb};
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use hrmap_proto::v1;
 use hrmap_server::store::{raster_sha256, Committed, NewUpload, Store};
@@ -41,7 +42,7 @@ async fn an_unknown_policy_kind_is_invalid_not_paper() {
         "{}",
         status.message()
     );
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     assert!(map_names(&mut conn).await.is_empty());
     server.stop().await;
 }
@@ -49,26 +50,26 @@ async fn an_unknown_policy_kind_is_invalid_not_paper() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn parameters_that_never_change_the_map_or_never_yield_a_prior_are_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     let mut frozen = Policy::paper();
     frozen.params.s_plus = 0;
     frozen.params.s_minus = 0;
     assert_status(
-        conn.create_map("frozen", &frozen).await,
+        conn.admin().create_map("frozen", &frozen).await,
         InvalidArgument,
         "never change",
     );
     let mut blind = Policy::paper();
     blind.params.s_th = 255;
     assert_status(
-        conn.create_map("blind", &blind).await,
+        conn.admin().create_map("blind", &blind).await,
         InvalidArgument,
         "policy.params.s_th",
     );
     let mut blind_hrmapnet = Policy::hrmapnet();
     blind_hrmapnet.params.s_th = blind_hrmapnet.params.v_max;
     assert_status(
-        conn.create_map("blind2", &blind_hrmapnet).await,
+        conn.admin().create_map("blind2", &blind_hrmapnet).await,
         InvalidArgument,
         "policy.params.s_th",
     );
@@ -79,16 +80,17 @@ async fn parameters_that_never_change_the_map_or_never_yield_a_prior_are_invalid
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dot_and_dash_names_are_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     for name in [".", "..", "-", "-x", ".hidden", "_"] {
         assert_status(
-            conn.create_map(name, &Policy::paper()).await,
+            conn.admin().create_map(name, &Policy::paper()).await,
             InvalidArgument,
             "must start with a letter or a digit",
         );
     }
     // Dots, dashes and underscores inside a name are fine.
-    conn.create_map("boston-seaport_v1.2", &Policy::paper())
+    conn.admin()
+        .create_map("boston-seaport_v1.2", &Policy::paper())
         .await
         .unwrap();
     assert_eq!(map_names(&mut conn).await, ["boston-seaport_v1.2"]);
@@ -98,8 +100,11 @@ async fn dot_and_dash_names_are_invalid() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn timestamps_before_1970_or_after_2100_are_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let good = ones().to_packed();
     for (n, ts) in [i64::MIN, -1, hrmap_proto::MAX_TIMESTAMP_NS + 1, i64::MAX]
         .into_iter()
@@ -125,8 +130,11 @@ async fn timestamps_before_1970_or_after_2100_are_invalid() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn yaw_outside_two_turns_is_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let good = ones().to_packed();
     for (n, yaw) in [1e300, -1e300, 13.0, -13.0].into_iter().enumerate() {
         let req = request(
@@ -177,18 +185,21 @@ both_backends!(
 );
 async fn the_number_of_maps_is_bounded(db: TestDb) {
     let server = start_db(&db, |c| c.max_maps = 3).await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
     for name in ["a", "b", "c"] {
-        conn.create_map(name, &Policy::paper()).await.unwrap();
+        conn.admin()
+            .create_map(name, &Policy::paper())
+            .await
+            .unwrap();
     }
     assert_status(
-        conn.create_map("d", &Policy::paper()).await,
+        conn.admin().create_map("d", &Policy::paper()).await,
         ResourceExhausted,
         "--max-maps",
     );
     // A taken name is still ALREADY_EXISTS, not the bound.
     assert_status(
-        conn.create_map("a", &Policy::paper()).await,
+        conn.admin().create_map("a", &Policy::paper()).await,
         AlreadyExists,
         "already exists",
     );
@@ -220,8 +231,11 @@ async fn a_repeated_upload_id_with_other_content_is_already_exists(db: TestDb) {
         c.checkpoint_interval_ms = 50;
     })
     .await;
-    let mut conn = MapConnection::connect(&server.url).await.unwrap();
-    conn.create_map("m", &Policy::paper()).await.unwrap();
+    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
+    conn.admin()
+        .create_map("m", &Policy::paper())
+        .await
+        .unwrap();
     let pose = Pose2::new(3.0, -4.0, 0.2).unwrap();
     let raster = ones();
     let first = conn

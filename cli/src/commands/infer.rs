@@ -14,11 +14,12 @@ use serde::Serialize;
 use crate::error::{CliError, Result};
 use crate::formats::npy::{self, Dtype};
 use crate::progress::{stderr_is_terminal, Progress};
+use hrmap_client::cache::CacheConfig;
+use hrmap_client::cache::TileCache;
 use hrmap_client::onnx::{
     CameraFrame, ContractReport, Execution, ModelSpec, OnnxOptions, OnnxPerception,
 };
 use hrmap_client::MapConnection;
-use hrmap_client::{CacheConfig, TileCache};
 
 /// The predictions file: `{"frames": [{"pose": [x, y, yaw], "elements": [...]}]}`.
 #[derive(Debug, Clone, Serialize, PartialEq)]

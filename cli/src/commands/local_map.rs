@@ -4,8 +4,9 @@
 use hrmap_core::{Pose2, LOCAL_LEN};
 
 use crate::error::Result;
+use hrmap_client::cache::CacheConfig;
+use hrmap_client::cache::TileCache;
 use hrmap_client::MapConnection;
-use hrmap_client::{CacheConfig, TileCache};
 
 /// The local prior at every pose, concatenated; tiles are fetched through one cache, so a tile
 /// shared by consecutive poses travels once.

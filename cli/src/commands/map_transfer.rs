@@ -10,7 +10,12 @@
 
 use std::collections::BTreeMap;
 
-use hrmap_client::{Bytes, CreateMap, ImportChunk, MapConnection, MapInfo, TileSelector};
+use hrmap_client::connection::Bytes;
+use hrmap_client::connection::CreateMap;
+use hrmap_client::connection::ImportChunk;
+use hrmap_client::connection::MapInfo;
+use hrmap_client::connection::TileSelector;
+use hrmap_client::MapConnection;
 use hrmap_core::TileKey;
 
 use crate::error::CliError;
@@ -112,5 +117,5 @@ pub async fn import_map(
             .tiles
             .push((*key, *version, Bytes::from(data.clone())));
     }
-    Ok(conn.import_map(chunks).await?)
+    Ok(conn.admin().import_map(chunks).await?)
 }

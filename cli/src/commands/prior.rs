@@ -5,8 +5,9 @@
 use hrmap_core::{Pose2, Priors, QUERY_CELLS};
 
 use crate::error::Result;
+use hrmap_client::cache::CacheConfig;
+use hrmap_client::cache::TileCache;
 use hrmap_client::MapConnection;
-use hrmap_client::{CacheConfig, TileCache};
 
 /// The priors of every pose, concatenated in pose order.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

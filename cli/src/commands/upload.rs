@@ -8,8 +8,10 @@ use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
 use crate::error::{CliError, Result};
 use crate::formats::{npy, read_poses};
 use crate::progress::{stderr_is_terminal, Progress};
-use hrmap_client::{upload_with_retry, RetryPolicy};
-use hrmap_client::{MapConnection, Upload};
+use hrmap_client::upload::upload_with_retry;
+use hrmap_client::upload::RetryPolicy;
+use hrmap_client::upload::Upload;
+use hrmap_client::MapConnection;
 
 /// Options of an upload run.
 #[derive(Debug, Clone)]

@@ -69,7 +69,7 @@ impl Scenario {
             reason,
         };
         let batches = super::guard::guarded(|| {
-            ParquetRecordBatchReaderBuilder::try_new(hrmap_client::Bytes::from(bytes))?
+            ParquetRecordBatchReaderBuilder::try_new(hrmap_client::connection::Bytes::from(bytes))?
                 .build()?
                 .collect::<std::result::Result<Vec<_>, _>>()
                 .map_err(parquet::errors::ParquetError::from)

@@ -10,7 +10,10 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use hrmap_client::{ClientError, MapConnection, TileSelector, UploadAck, UploadRequest};
+use hrmap_client::connection::TileSelector;
+use hrmap_client::connection::UploadAck;
+use hrmap_client::connection::UploadRequest;
+use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{Policy, TileKey};
 use tokio::sync::Semaphore;
 use tokio::time::Instant;
@@ -249,7 +252,11 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             Err(ClientError::Status {
                 code: tonic::Code::NotFound,
                 ..
-            }) => match conn.create_map(&options.map, &Policy::recommended()).await {
+            }) => match conn
+                .admin()
+                .create_map(&options.map, &Policy::recommended())
+                .await
+            {
                 Ok(_)
                 | Err(ClientError::Status {
                     code: tonic::Code::AlreadyExists,
@@ -405,8 +412,10 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         let (shared, slots) = (shared.clone(), slots.clone());
         resends.spawn(async move {
             let _slot = slots.acquire_owned().await.ok()?;
-            let mut backoff =
-                hrmap_client::Backoff::new(Duration::from_millis(50), Duration::from_secs(1));
+            let mut backoff = hrmap_client::upload::Backoff::new(
+                Duration::from_millis(50),
+                Duration::from_secs(1),
+            );
             for _ in 0..6 {
                 if Instant::now() >= resend_until {
                     break;

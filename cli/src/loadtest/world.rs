@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use hrmap_client::Bytes;
+use hrmap_client::connection::Bytes;
 use hrmap_core::{
     clip_to_window, ElementClass, LocalRaster, MapFrameElement, Pose2, Rasterizer,
     DEFAULT_HALF_WIDTH_M,

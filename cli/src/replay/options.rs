@@ -6,7 +6,7 @@ use std::time::Duration;
 use super::change::Change;
 use super::noisy::NoiseOptions;
 use hrmap_client::onnx::OnnxOptions;
-use hrmap_client::UploadStrategy;
+use hrmap_client::upload::UploadStrategy;
 
 /// The Chamfer thresholds of the replay's AP, metres.
 pub const AP_THRESHOLDS_M: [f64; 3] = [0.5, 1.0, 1.5];

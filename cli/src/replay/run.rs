@@ -79,7 +79,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         Err(ClientError::Status {
             code: tonic::Code::NotFound,
             ..
-        }) => admin.create_map(&options.map, &options.policy).await?,
+        }) => {
+            admin
+                .admin()
+                .create_map(&options.map, &options.policy)
+                .await?
+        }
         Err(e) => return Err(e.into()),
     };
     let s_th = info.policy.params.s_th;
@@ -254,8 +259,8 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         wall_s,
         uploads_per_s: uploads as f64 / wall_s.max(1e-9),
         upload_strategy: match options.strategy {
-            hrmap_client::UploadStrategy::EveryFrame => "every-frame",
-            hrmap_client::UploadStrategy::Compact(_) => "compact",
+            hrmap_client::upload::UploadStrategy::EveryFrame => "every-frame",
+            hrmap_client::upload::UploadStrategy::Compact(_) => "compact",
         }
         .to_owned(),
         upload_bytes,

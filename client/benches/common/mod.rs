@@ -1,6 +1,8 @@
 //! Helpers the client's benchmarks share.
 
-use hrmap_client::{CacheConfig, TileCache, TilesReply};
+use hrmap_client::cache::CacheConfig;
+use hrmap_client::cache::TileCache;
+use hrmap_client::connection::TilesReply;
 use hrmap_core::{Policy, Pose2, TileMap};
 
 /// A tile cache holding map `"bench"` (with `policy`), warmed by refreshing at every pose

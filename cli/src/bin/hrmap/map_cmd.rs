@@ -14,7 +14,11 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             policy,
         } => {
             let p = policy.policy()?;
-            let info = connect(&server).await?.create_map(&name, &p).await?;
+            let info = connect(&server)
+                .await?
+                .admin()
+                .create_map(&name, &p)
+                .await?;
             println!(
                 "created map '{}' with policy {}",
                 info.name,

@@ -103,7 +103,7 @@ pub struct ReplayArgs {
     #[arg(long, default_value = "compact")]
     pub upload_strategy: String,
     /// compact: metres driven between uploads.
-    #[arg(long, default_value_t = hrmap_client::CompactConfig::default().every_m)]
+    #[arg(long, default_value_t = hrmap_client::upload::CompactConfig::default().every_m)]
     pub compact_every_m: f64,
     /// compact: also send the pixels whose operation agrees with the vehicle's cached tiles.
     #[arg(long)]
@@ -232,25 +232,25 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
                      --upload-strategy compact"
                 );
             }
-            hrmap_client::UploadStrategy::EveryFrame
+            hrmap_client::upload::UploadStrategy::EveryFrame
         }
         "compact" => {
             let fusion = match (compact_fusion.as_deref().unwrap_or("vote"), compact_settle) {
-                ("exact", None) => hrmap_client::Fusion::Exact,
+                ("exact", None) => hrmap_client::upload::Fusion::Exact,
                 ("exact", Some(_)) => bail!("--compact-settle goes with --compact-fusion vote"),
-                ("vote", settle) => hrmap_client::Fusion::Vote {
-                    settle: settle.unwrap_or(hrmap_client::DEFAULT_SETTLE),
+                ("vote", settle) => hrmap_client::upload::Fusion::Vote {
+                    settle: settle.unwrap_or(hrmap_client::upload::DEFAULT_SETTLE),
                 },
                 (other, _) => bail!("--compact-fusion {other}: exact or vote"),
             };
-            let c = hrmap_client::CompactConfig {
+            let c = hrmap_client::upload::CompactConfig {
                 every_m: compact_every_m,
                 skip_agreeing: !compact_keep_agreeing,
                 fusion,
-                ..hrmap_client::CompactConfig::default()
+                ..hrmap_client::upload::CompactConfig::default()
             };
             c.validate()?;
-            hrmap_client::UploadStrategy::Compact(c)
+            hrmap_client::upload::UploadStrategy::Compact(c)
         }
         other => bail!("--upload-strategy {other}: every-frame or compact"),
     };

@@ -4,7 +4,8 @@ use anyhow::{bail, Context};
 use hrmap_cli::commands::{self, UploadOptions};
 use hrmap_cli::formats::npy::{self, Dtype};
 use hrmap_cli::formats::read_poses;
-use hrmap_client::{MapConnection, RetryPolicy};
+use hrmap_client::upload::RetryPolicy;
+use hrmap_client::MapConnection;
 use hrmap_core::{CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS, QUERY_COLS, QUERY_ROWS};
 
 use crate::args::{Cli, Command, ModelCommand};
@@ -28,7 +29,7 @@ pub async fn connect(server: &str) -> anyhow::Result<MapConnection> {
 
 /// Runs one command.
 pub async fn run(cli: Cli) -> anyhow::Result<()> {
-    let mut options = hrmap_client::ConnectOptions::from_files(
+    let mut options = hrmap_client::connection::ConnectOptions::from_files(
         cli.ca_cert.as_deref(),
         cli.client_cert.as_deref(),
         cli.client_key.as_deref(),
