@@ -45,6 +45,8 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
             token,
             &[
                 "upload",
+                "--upload-strategy",
+                "every-frame",
                 "--server",
                 &s,
                 "--map",

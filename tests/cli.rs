@@ -67,6 +67,8 @@ fn cli_round_trip(writer: &ServerProcess, reader: &ServerProcess, dir: &std::pat
         assert!(out.contains(name), "{out}");
         hrmap_ok(&[
             "upload",
+            "--upload-strategy",
+            "every-frame",
             "--server",
             &url,
             "--map",
@@ -202,6 +204,88 @@ fn a_new_map_gets_the_recommended_policy_and_is_listed_by_its_preset() {
     assert!(index.contains("evidence (initial 128, S+ 17"), "{index}");
 }
 
+/// `hrmap upload` without a strategy sends what a vehicle's default strategy sends: the rows
+/// fused by vote into compact updates, one every 200 m of the poses' path (here 60 rows 5 m
+/// apart: two updates of up to 16 tiles each, or a few more), not one upload per row; a rerun
+/// with the same prefix is all duplicates, and a prior stands where every row saw the element.
+#[test]
+fn upload_defaults_to_compact_votes_and_a_rerun_is_idempotent() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("hrmap.db"), &[]);
+    let url = server.url();
+    hrmap_ok(&["map", "create", "--server", &url, "--name", "v"]);
+    let poses: Vec<Pose2> = (0..60)
+        .map(|n| Pose2::new(n as f64 * 5.0, 0.0, 0.0).unwrap())
+        .collect();
+    // Every row sees a divider along the road's centre line (ego row 0..200, column 50).
+    let mut values = vec![0u8; 3 * 200 * 100];
+    for r in 0..200 {
+        values[r * 100 + 50] = 1;
+    }
+    let line = hrmap_core::LocalRaster::from_values(values).unwrap();
+    let rasters = vec![line; poses.len()];
+    let (poses_csv, rasters_npy) = write_inputs(dir.path(), &poses, &rasters);
+    let args = [
+        "upload",
+        "--server",
+        &url,
+        "--map",
+        "v",
+        "--poses",
+        poses_csv.to_str().unwrap(),
+        "--rasters",
+        rasters_npy.to_str().unwrap(),
+        "--id-prefix",
+        "run-1",
+    ];
+    let first = hrmap_ok(&args);
+    let uploads: usize = first
+        .split(" in ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{first}"));
+    assert!(first.starts_with("uploaded 60 rasters"), "{first}");
+    assert!((2..=8).contains(&uploads), "{first}");
+    assert!(
+        first.contains(&format!("({uploads} applied, 0 duplicates)")),
+        "{first}"
+    );
+    let info = hrmap_ok(&["map", "get", "--server", &url, "--name", "v"]);
+    assert!(info.contains(&format!("uploads={uploads}\t")), "{info}");
+    let again = hrmap_ok(&args);
+    assert!(
+        again.contains(&format!("(0 applied, {uploads} duplicates)")),
+        "{again}"
+    );
+    // The divider under the road's centre line is a prior (evidence: above 128) after one vote.
+    let pose_csv = dir.path().join("one.csv");
+    std::fs::write(&pose_csv, "x,y,yaw\n100.0,0.0,0.0\n").unwrap();
+    let out = dir.path().join("prior.npy");
+    hrmap_ok(&[
+        "local-map",
+        "--server",
+        &url,
+        "--map",
+        "v",
+        "--poses",
+        pose_csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (shape, prior) = read_npy(&out);
+    assert_eq!(shape, [1, 3, 200, 100]);
+    let centre: usize = (0..200).map(|r| usize::from(prior[r * 100 + 50])).sum();
+    assert!(
+        centre > 150,
+        "{centre} of 200 centre-line pixels are a prior"
+    );
+    assert_eq!(
+        prior[2 * 200 * 100..].iter().filter(|&&v| v == 1).count(),
+        0
+    );
+}
+
 #[test]
 fn cli_rejects_bad_input_and_uploads_nothing() {
     let dir = tempfile::tempdir().unwrap();
@@ -246,6 +330,8 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     .unwrap();
     let out = hrmap(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",
@@ -269,6 +355,8 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     let (_, short_npy) = write_inputs(&short_dir, &poses[..poses.len() - 1], &rasters);
     let out = hrmap(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",
@@ -290,6 +378,8 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     // Unknown map.
     let out = hrmap(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",
@@ -307,6 +397,8 @@ fn cli_rejects_bad_input_and_uploads_nothing() {
     std::fs::write(&nan_csv, "x,y,yaw\n0,0,0\n1,NaN,0\n0,0,0\n0,0,0\n0,0,0\n").unwrap();
     let out = hrmap(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",

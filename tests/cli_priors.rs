@@ -139,6 +139,8 @@ fn prior_writes_both_priors_of_the_map_the_server_holds() {
     let (pc, rn) = (poses_csv.to_str().unwrap(), rasters_npy.to_str().unwrap());
     hrmap_ok(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",

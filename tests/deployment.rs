@@ -326,6 +326,8 @@ fn the_compose_files_nodes_serve_as_one_cluster() {
         Some(&vehicle),
         &[
             "upload",
+            "--upload-strategy",
+            "every-frame",
             "--server",
             &servers[1].url(),
             "--map",

@@ -100,6 +100,8 @@ fn infer_follows_the_map_and_inspect_checks_the_contract() {
     // The server's map changes: so do the predictions.
     hrmap_ok(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &url,
         "--map",

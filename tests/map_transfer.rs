@@ -41,6 +41,8 @@ fn upload(
     let (p, r) = write_inputs(&sub, poses, &rasters);
     hrmap_ok(&[
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         url,
         "--map",

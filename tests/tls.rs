@@ -209,6 +209,8 @@ fn tls_serves_with_the_right_ca_and_refuses_plaintext_and_other_cas() {
     let (poses, rasters) = inputs(pki.path());
     let mut upload = vec![
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--server",
         &https,
         "--map",
@@ -358,6 +360,8 @@ fn mtls_takes_role_and_vehicle_from_the_certificate_and_refuses_other_cas() {
             Some(who),
             &[
                 "upload",
+                "--upload-strategy",
+                "every-frame",
                 "--map",
                 "boston",
                 "--poses",
@@ -534,6 +538,8 @@ fn tls_and_tokens_hold_on_every_node_of_a_cluster() {
     let (poses, rasters) = inputs(pki.path());
     let upload = [
         "upload",
+        "--upload-strategy",
+        "every-frame",
         "--map",
         "m",
         "--poses",

@@ -41,6 +41,8 @@ fn upload(
         token,
         &[
             "upload",
+            "--upload-strategy",
+            "every-frame",
             "--server",
             url,
             "--map",

@@ -1,8 +1,8 @@
 //! The HRMap tools: what the `hrmap` command line runs on top of the vehicle library
 //! (`hrmap-client`). Nothing here is linked into a vehicle.
 //!
-//! - [`commands`]: each `hrmap` subcommand as a library function (the binary only parses
-//!   arguments), and the launcher of a local `hrmap-server`.
+//! - [`commands`]: each `hrmap` subcommand as a library function (the binary parses the
+//!   arguments and prints what they return), and the launcher of a local `hrmap-server`.
 //! - [`formats`]: `.npy` arrays, pose CSV files, vectorized elements as JSON.
 //! - [`datasets`]: readers of nuScenes and Argoverse 2 in their own file formats, and the
 //!   trajectories and ground-truth elements they yield.

@@ -30,7 +30,8 @@ pub struct CacheConfig {
 }
 
 impl Default for CacheConfig {
-    /// 64 MiB (333 tiles, about 6.6 km² of map) and 40 m ahead (2-4 s of driving).
+    /// 64 MiB (341 decoded tiles of 196,608 bytes, about 2.0 km² of map) and 40 m ahead (2-4 s
+    /// of driving).
     fn default() -> Self {
         Self {
             max_bytes: 64 << 20,

@@ -78,7 +78,7 @@ pub mod upload {
         CompactConfig, Compactor, Fusion, PendingCompact, UploadStrategy, DEFAULT_SETTLE,
     };
     pub use crate::connection::Upload;
-    pub use crate::retry::{upload_with_retry, Backoff, RetryPolicy};
+    pub use crate::retry::{send_with_retry, upload_with_retry, Backoff, RetryPolicy};
     pub use crate::uploader::{
         EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig, UploadStats,
     };

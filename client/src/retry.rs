@@ -55,7 +55,7 @@ impl Backoff {
 
 use crate::connection::{MapConnection, Upload};
 use crate::error::{ClientError, Result};
-use hrmap_proto::UploadAck;
+use hrmap_proto::{UploadAck, UploadRequest};
 
 /// How often and how patiently to retry.
 #[derive(Debug, Clone, Copy)]
@@ -86,17 +86,56 @@ pub async fn upload_with_retry(
     compress: bool,
     policy: RetryPolicy,
 ) -> Result<UploadAck> {
-    let mut backoff = Backoff::new(policy.initial_backoff, policy.max_backoff);
-    let mut attempt = 1;
+    let mut retries = Retries::new(policy);
     loop {
         match conn.upload(upload, compress).await {
             Ok(ack) => return Ok(ack),
-            Err(e) if e.is_transient() && attempt < policy.attempts.max(1) => {
-                tokio::time::sleep(backoff.next_delay_after(&e)).await;
-                attempt += 1;
-            }
-            Err(e) => return Err(e),
+            Err(e) => retries.wait_or_fail(e).await?,
         }
+    }
+}
+
+/// Sends an encoded upload request (a raster or a compact update) with retries on transient
+/// errors, the same request each time.
+pub async fn send_with_retry(
+    conn: &mut MapConnection,
+    request: &UploadRequest,
+    policy: RetryPolicy,
+) -> Result<UploadAck> {
+    let mut retries = Retries::new(policy);
+    loop {
+        match conn.send_upload(request.clone()).await {
+            Ok(ack) => return Ok(ack),
+            Err(e) => retries.wait_or_fail(e).await?,
+        }
+    }
+}
+
+/// The attempts of one request under a [`RetryPolicy`].
+struct Retries {
+    policy: RetryPolicy,
+    backoff: Backoff,
+    attempt: u32,
+}
+
+impl Retries {
+    fn new(policy: RetryPolicy) -> Self {
+        Self {
+            policy,
+            backoff: Backoff::new(policy.initial_backoff, policy.max_backoff),
+            attempt: 1,
+        }
+    }
+
+    /// Waits before the next attempt after `error`, or returns it when it is not transient or
+    /// the attempts are spent.
+    async fn wait_or_fail(&mut self, error: ClientError) -> Result<()> {
+        if !error.is_transient() || self.attempt >= self.policy.attempts.max(1) {
+            return Err(error);
+        }
+        tokio::time::sleep(self.backoff.next_delay_after(&error)).await;
+        self.attempt += 1;
+        Ok(())
     }
 }
 

@@ -1,6 +1,6 @@
 //! The API's messages as domain values, and their conversions to and from the wire. The
-//! server and the client speak these; only this module builds or reads `v1::` messages
-//! (besides the policy, pose, tile key and timestamp conversions in `convert`).
+//! server and the client speak these and convert with this module's `From`/`TryFrom` impls
+//! (the policy, pose, tile key and timestamp conversions are in `convert`).
 //!
 //! Conversions from the wire validate what the domain requires (a pose is finite and in
 //! range, a timestamp is from 1970 to 2100, a policy is consistent, every tile has its key)

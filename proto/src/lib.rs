@@ -1,7 +1,9 @@
 //! The HRMap v1 gRPC API: the generated tonic/prost types (`v1`), the API's messages as domain
 //! values (`MapInfo`, `UploadRequest`, `TilesRequest`, ...), and every conversion between the
-//! two, each with a precise error. The server and the client speak the domain values; neither
-//! builds `v1::` messages itself. Byte payloads are `Bytes` (no copies).
+//! two, each with a precise error. The server and the client speak the domain values and reach
+//! the wire through these conversions (`v1::Message::from(value)`, `Value::try_from(message)`);
+//! the `v1::` types they name are the generated service's requests and replies passed through.
+//! Byte payloads are `Bytes` (no copies).
 
 #![allow(missing_docs)]
 

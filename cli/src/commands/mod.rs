@@ -1,4 +1,5 @@
-//! The `hrmap` CLI's commands as library functions (the binary only parses arguments).
+//! The `hrmap` CLI's commands as library functions (the binary parses the arguments and
+//! prints what they return).
 
 mod eval;
 mod infer;

@@ -1,5 +1,6 @@
 //! `hrmap upload`: poses CSV + rasters `.npy` `[N, 3, 200, 100]` of 0/1, uploaded in file order,
-//! each acknowledged before the next.
+//! each acknowledged before the next: as the vehicles' default strategy does (compact updates
+//! fused by vote over every 200 m of the poses), or one raster per row.
 
 use std::path::Path;
 
@@ -8,10 +9,12 @@ use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
 use crate::error::{CliError, Result};
 use crate::formats::{npy, read_poses};
 use crate::progress::{stderr_is_terminal, Progress};
-use hrmap_client::upload::upload_with_retry;
-use hrmap_client::upload::RetryPolicy;
-use hrmap_client::upload::Upload;
+use hrmap_client::connection::UploadRequest;
+use hrmap_client::upload::{
+    send_with_retry, upload_with_retry, Compactor, RetryPolicy, Upload, UploadStrategy,
+};
 use hrmap_client::MapConnection;
+use hrmap_core::TileMap;
 
 /// Options of an upload run.
 #[derive(Debug, Clone)]
@@ -24,11 +27,15 @@ pub struct UploadOptions {
     pub compress: bool,
     /// Retries on transient failures.
     pub retry: RetryPolicy,
+    /// One upload per row, or compact updates (ids `{id_prefix}-c{k}`).
+    pub strategy: UploadStrategy,
 }
 
 /// What an upload run did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct UploadSummary {
+    /// Rows (rasters) read and sent.
+    pub rows: usize,
     /// Uploads applied.
     pub applied: usize,
     /// Uploads the server already had.
@@ -97,8 +104,14 @@ pub async fn upload_files(
             ),
         });
     }
-    conn.get_map(map).await?;
-    let mut summary = UploadSummary::default();
+    let info = conn.get_map(map).await?;
+    if let UploadStrategy::Compact(config) = options.strategy {
+        return upload_compact(conn, map, &poses, &rasters, options, info.policy, config).await;
+    }
+    let mut summary = UploadSummary {
+        rows: rasters.len(),
+        ..UploadSummary::default()
+    };
     // A bar on a terminal only: scripts reading stderr see no progress lines.
     let progress = Progress::new(
         "upload",
@@ -128,6 +141,56 @@ pub async fn upload_files(
         progress.inc();
     }
     progress.finish();
+    Ok(summary)
+}
+
+/// The rows fused into compact updates as a vehicle's compactor fuses its frames (one upload
+/// every `config.every_m` of the poses' path and at the end), compared with the map the
+/// updates already sent make from an empty one: the same files and prefix send the same
+/// updates again, so a rerun is idempotent.
+async fn upload_compact(
+    conn: &mut MapConnection,
+    map: &str,
+    poses: &[Pose2],
+    rasters: &[LocalRaster],
+    options: &UploadOptions,
+    policy: hrmap_core::Policy,
+    config: hrmap_client::upload::CompactConfig,
+) -> Result<UploadSummary> {
+    let mut compactor = Compactor::new(policy, config)?;
+    let mut sent = TileMap::new(policy);
+    let mut summary = UploadSummary {
+        rows: rasters.len(),
+        ..UploadSummary::default()
+    };
+    let mut k = 0usize;
+    for (n, (pose, raster)) in poses.iter().zip(rasters).enumerate() {
+        compactor.add_frame(pose, &raster.pixel_masks(), n as i64);
+        let last = n + 1 == poses.len();
+        if !(compactor.due() || last) {
+            continue;
+        }
+        for pending in compactor.take(&sent) {
+            sent.apply_compact(&pending.update, 0);
+            let request = UploadRequest {
+                map: map.to_owned(),
+                vehicle_id: options.vehicle_id.clone(),
+                upload_id: format!("{}-c{k}", options.id_prefix),
+                timestamp_ns: pending.timestamp_ns,
+                pose: pending.pose,
+                raster: pending.update.encode(config.zstd_level).into(),
+                zstd: true,
+                compact: true,
+            };
+            k += 1;
+            let ack = send_with_retry(conn, &request, options.retry).await?;
+            if ack.duplicate {
+                summary.duplicates += 1;
+            } else {
+                summary.applied += 1;
+            }
+        }
+    }
     Ok(summary)
 }
 

@@ -118,15 +118,11 @@ pub struct TokenRow {
 }
 
 impl TokenRow {
-    /// Whether `secret` is this token's, in constant time.
+    /// Whether `secret` is this token's, comparing the hashes in constant time (`subtle`).
     pub fn matches(&self, secret: &[u8]) -> bool {
+        use subtle::ConstantTimeEq;
         let got = hash(&self.salt, secret);
-        got.len() == self.secret_sha256.len()
-            && got
-                .iter()
-                .zip(&self.secret_sha256)
-                .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-                == 0
+        bool::from(got.as_slice().ct_eq(self.secret_sha256.as_slice()))
     }
 }
 

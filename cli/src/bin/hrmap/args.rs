@@ -159,7 +159,8 @@ pub enum Command {
         #[command(subcommand)]
         command: MapCommand,
     },
-    /// Upload rasters `[N,3,200,100]` (0/1) at poses (CSV `x,y,yaw`), in file order.
+    /// Upload rasters `[N,3,200,100]` (0/1) at poses (CSV `x,y,yaw`), in file order, as compact
+    /// updates (the default) or one per row.
     Upload {
         /// The server's gRPC URL.
         #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
@@ -177,9 +178,13 @@ pub enum Command {
         /// (default: unique per run).
         #[arg(long)]
         id_prefix: Option<String>,
-        /// Send rasters bit-packed without zstd.
+        /// Send rasters bit-packed without zstd (every-frame).
         #[arg(long)]
         no_zstd: bool,
+        /// compact (the vehicles' default: the rows fused by vote into one update every 200 m
+        /// of the poses' path) or every-frame (one upload per row).
+        #[arg(long, default_value = "compact", value_parser = ["compact", "every-frame"])]
+        upload_strategy: String,
     },
     /// Write the local prior at each pose: uint8 `[Q,3,200,100]`, 0/1 (`v > S_th`) or raw.
     LocalMap {

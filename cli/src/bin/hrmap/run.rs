@@ -46,6 +46,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             vehicle_id,
             id_prefix,
             no_zstd,
+            upload_strategy,
         } => {
             let id_prefix = id_prefix.unwrap_or_else(|| {
                 let now = std::time::SystemTime::now()
@@ -58,13 +59,24 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                 id_prefix,
                 compress: !no_zstd,
                 retry: RetryPolicy::default(),
+                strategy: match upload_strategy.as_str() {
+                    "every-frame" => hrmap_client::upload::UploadStrategy::EveryFrame,
+                    _ => {
+                        anyhow::ensure!(
+                            !no_zstd,
+                            "--no-zstd goes with --upload-strategy every-frame"
+                        );
+                        hrmap_client::upload::UploadStrategy::default()
+                    }
+                },
             };
             let mut conn = connect(&server).await?;
             let s = commands::upload_files(&mut conn, &map, &poses, &rasters, &options)
                 .await
                 .context("upload failed")?;
             println!(
-                "uploaded {} rasters to map '{map}' ({} applied, {} duplicates)",
+                "uploaded {} rasters to map '{map}' in {} uploads ({} applied, {} duplicates)",
+                s.rows,
                 s.applied + s.duplicates,
                 s.applied,
                 s.duplicates
