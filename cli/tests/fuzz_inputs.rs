@@ -11,9 +11,6 @@ use hrmap_cli::formats::npy::{encode, Dtype};
 use hrmap_cli::fuzzing::{TABLE_SEPARATOR, TARGETS};
 use serde_json::Value;
 
-#[path = "../../fuzz/tests/common/mutate.rs"]
-mod mutate;
-
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -248,7 +245,7 @@ fn every_input_decoder_survives_real_files_and_their_mutations() {
             target(seed);
             // Large files get fewer mutations: each decodes the whole file.
             let n = if seed.len() > 16 * 1024 { 150 } else { 2000 };
-            for m in mutate::mutations(seed, n) {
+            for m in hrmap_core::testing::mutations(seed, n) {
                 target(&m);
             }
         }

@@ -50,18 +50,6 @@ print(json.dumps(rings))
     serde_json::from_slice(&out.stdout).expect("rings as JSON")
 }
 
-/// Distance from `p` to the segment `a`-`b`.
-fn to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 == 0.0 {
-        0.0
-    } else {
-        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-    };
-    ((p[0] - a[0] - t * dx).powi(2) + (p[1] - a[1] - t * dy).powi(2)).sqrt()
-}
-
 /// The largest distance from a point of `from` (its vertices and points every 0.5 m along its
 /// edges) to the nearest edge of `to`.
 fn farthest(from: &[Vec<[f64; 2]>], to: &[Vec<[f64; 2]>]) -> f64 {
@@ -79,7 +67,7 @@ fn farthest(from: &[Vec<[f64; 2]>], to: &[Vec<[f64; 2]>]) -> f64 {
             let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
             let d = edges
                 .iter()
-                .map(|&(c, e)| to_segment(p, c, e))
+                .map(|&(c, e)| hrmap_core::testing::point_segment_distance(p, c, e))
                 .fold(f64::INFINITY, f64::min);
             worst = worst.max(d);
         }

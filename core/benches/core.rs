@@ -26,20 +26,6 @@ impl Rng {
     }
 }
 
-fn random_masks(rng: &mut Rng, density: f64) -> PixelMasks {
-    let mut raster = LocalRaster::zeros();
-    for k in 0..3 {
-        for r in 0..200 {
-            for c in 0..100 {
-                if rng.next_f64() < density {
-                    raster.set(k, r, c, 1);
-                }
-            }
-        }
-    }
-    raster.pixel_masks()
-}
-
 fn random_pose(rng: &mut Rng, side_m: f64) -> Pose2 {
     // A square around the origin, negative indices included.
     Pose2::new(
@@ -86,7 +72,10 @@ fn main() {
             .unwrap_or(3.0),
     );
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
-    let masks: Vec<PixelMasks> = (0..16).map(|_| random_masks(&mut rng, 0.1)).collect();
+    // A tenth of the pixels set.
+    let masks: Vec<PixelMasks> = (0..16)
+        .map(|seed| hrmap_core::testing::pseudo_random_raster(seed, 100).pixel_masks())
+        .collect();
     let side_m: f64 = std::env::var("BENCH_AREA_M")
         .ok()
         .and_then(|s| s.parse().ok())

@@ -42,6 +42,7 @@ mod region_raster;
 mod retrieve;
 #[cfg(target_arch = "x86_64")]
 mod simd;
+pub mod testing;
 mod tile;
 mod tilemap;
 mod update;

@@ -2,10 +2,10 @@
 //! format 2): the entropy coder under compact updates' palette indices.
 //!
 //! The coder is LZMA's (32-bit range, carry propagation through a cached byte, 5 flush bytes);
-//! the probabilities are 16-bit, estimated from per-context counts as `p0 = (16 n0 + 1) / (16 n
-//! + 2)` (an additive estimator with 1/16 of a count for each bit: a long run makes its bit
-//! nearly certain quickly), the counts halved (rounding up) when their sum reaches
-//! [`COUNT_LIMIT`]. Counts rather than LZMA's
+//! the probabilities are 16-bit, estimated from per-context counts as
+//! `p0 = (16 n0 + 1) / (16 n + 2)` (an additive estimator with 1/16 of a count for each bit:
+//! a long run makes its bit nearly certain quickly), the counts halved (rounding up) when
+//! their sum reaches [`COUNT_LIMIT`]. Counts rather than LZMA's
 //! shift-by-5 update matter here: a tile is mostly one long run of identities, which counts
 //! code in a few bits and a fixed-rate update codes at about 0.0007 bits per pixel. All of it
 //! is integer arithmetic, so the encoder and every decoder agree bit for bit.

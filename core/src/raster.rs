@@ -307,21 +307,10 @@ mod tests {
 
     #[test]
     fn masks_from_packed_equal_masks_from_raster() {
-        let mut x = 0x2545_F491_4F6C_DD1Du64;
-        for density in [1u64, 2, 7] {
-            let mut r = LocalRaster::zeros();
-            for k in 0..CHANNELS {
-                for row in 0..LOCAL_ROWS {
-                    for c in 0..LOCAL_COLS {
-                        x ^= x << 13;
-                        x ^= x >> 7;
-                        x ^= x << 17;
-                        r.set(k, row, c, u8::from(x.is_multiple_of(density)));
-                    }
-                }
-            }
+        for (seed, per_mille) in [(1u64, 1000u64), (2, 500), (3, 143)] {
+            let r = crate::testing::pseudo_random_raster(seed, per_mille);
             let masks = PixelMasks::from_packed(&r.to_packed()).unwrap();
-            assert_eq!(masks, r.pixel_masks(), "density 1/{density}");
+            assert_eq!(masks, r.pixel_masks(), "density {per_mille}/1000");
             for (row, c) in [(0, 0), (57, 99), (199, 96), (199, 99), (100, 3)] {
                 let want =
                     (0..CHANNELS).fold(PixelMasks::INSIDE, |m, k| m | (r.get(k, row, c) << k));

@@ -117,17 +117,6 @@ mod tests {
     use super::*;
     use crate::ElementClass;
 
-    fn dist_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len2 = dx * dx + dy * dy;
-        let t = if len2 == 0.0 {
-            0.0
-        } else {
-            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-        };
-        ((p[0] - a[0] - t * dx).powi(2) + (p[1] - a[1] - t * dy).powi(2)).sqrt()
-    }
-
     #[test]
     fn a_line_in_map_metres_covers_the_pixels_within_the_half_width() {
         // A diagonal divider from (100, 200) to (180, 260) m over a region spanning several
@@ -139,7 +128,7 @@ mod tests {
         for j in 0..h as i64 {
             for i in 0..w as i64 {
                 let c = [((i0 + i) as f64 + 0.5) * 0.3, ((j0 + j) as f64 + 0.5) * 0.3];
-                let d = dist_to_segment(c, [100.0, 200.0], [180.0, 260.0]);
+                let d = crate::testing::point_segment_distance(c, [100.0, 200.0], [180.0, 260.0]);
                 let got = out[(j * w as i64 + i) as usize];
                 if (d - 0.45).abs() > 1e-6 {
                     assert_eq!(got == 1, d <= 0.45, "pixel ({}, {}) at {d}", i0 + i, j0 + j);

@@ -74,22 +74,6 @@ fn poses() -> Vec<Pose2> {
     out
 }
 
-fn random_raster() -> LocalRaster {
-    let mut raster = LocalRaster::zeros();
-    let mut x = 0x2545_F491_4F6C_DD1Du64;
-    for k in 0..3 {
-        for r in 0..200 {
-            for c in 0..100 {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                raster.set(k, r, c, u8::from(x.is_multiple_of(3)));
-            }
-        }
-    }
-    raster
-}
-
 /// Poses from a xorshift stream: positions up to 1e7 m from the origin (some snapped to a pixel
 /// corner or centre), any yaw.
 fn random_poses(n: usize) -> Vec<Pose2> {
@@ -126,7 +110,8 @@ fn optimized_kernel_equals_naive_update_at_random_poses() {
 
 fn check_against_naive(poses: &[Pose2]) {
     assert!(!poses.is_empty());
-    let raster = random_raster();
+    // A third of the pixels set.
+    let raster = hrmap_core::testing::pseudo_random_raster(0x2545_F491_4F6C_DD1D, 333);
     let masks = raster.pixel_masks();
     for policy in [Policy::paper(), Policy::hrmapnet()] {
         let lut = policy.lut();

@@ -28,24 +28,6 @@ fn global_pixel_of(pose: &Pose2, r: usize, col: usize) -> (i64, i64) {
     ((gx / 0.3).floor() as i64, (gy / 0.3).floor() as i64)
 }
 
-fn raster_from_seed(seed: u64, density_per_mille: u64) -> LocalRaster {
-    let mut x = seed | 1;
-    let mut raster = LocalRaster::zeros();
-    for k in 0..3 {
-        for r in 0..LOCAL_ROWS {
-            for c in 0..LOCAL_COLS {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                if x % 1000 < density_per_mille {
-                    raster.set(k, r, c, 1);
-                }
-            }
-        }
-    }
-    raster
-}
-
 /// The rule of DESIGN.md for one pixel, literally.
 fn design_rule(kind: PolicyKind, p: &PolicyParams, v: u8, m: bool) -> u8 {
     let v = i32::from(v);
@@ -79,7 +61,7 @@ proptest! {
     /// local cell, the pixel the retrieval formula names.
     #[test]
     fn upload_then_retrieve_is_consistent(pose in arb_pose(), seed in any::<u64>()) {
-        let raster = raster_from_seed(seed, 100);
+        let raster = hrmap_core::testing::pseudo_random_raster(seed, 100);
         let mut map = TileMap::new(Policy::paper());
         map.apply_upload(&pose, &raster.pixel_masks(), 1);
         let local = map.local_values(&pose);
@@ -105,7 +87,7 @@ proptest! {
     fn aligned_round_trip_is_exact(a in -3000i64..3000, b in -3000i64..3000, quarter in 0u8..4, seed in any::<u64>()) {
         let yaw = f64::from(quarter) * std::f64::consts::FRAC_PI_2;
         let pose = Pose2::new(a as f64 * RES_M, b as f64 * RES_M, yaw).unwrap();
-        let raster = raster_from_seed(seed, 300);
+        let raster = hrmap_core::testing::pseudo_random_raster(seed, 300);
         let mut map = TileMap::new(Policy::paper());
         map.apply_upload(&pose, &raster.pixel_masks(), 1);
         let back = map.local_values(&pose).threshold(Policy::paper().params.s_th);

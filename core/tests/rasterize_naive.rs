@@ -7,17 +7,6 @@ use hrmap_core::{
 };
 use proptest::prelude::*;
 
-fn dist_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 == 0.0 {
-        0.0
-    } else {
-        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-    };
-    ((p[0] - a[0] - t * dx).powi(2) + (p[1] - a[1] - t * dy).powi(2)).sqrt()
-}
-
 fn inside(p: [f64; 2], pts: &[[f64; 2]]) -> bool {
     let mut odd = false;
     for i in 0..pts.len() {
@@ -37,10 +26,14 @@ fn dist_to_element(p: [f64; 2], e: &MapElement) -> f64 {
     let pts = &e.points_ego_m;
     let mut d = f64::INFINITY;
     for w in pts.windows(2) {
-        d = d.min(dist_to_segment(p, w[0], w[1]));
+        d = d.min(hrmap_core::testing::point_segment_distance(p, w[0], w[1]));
     }
     if e.class.is_closed() {
-        d = d.min(dist_to_segment(p, pts[pts.len() - 1], pts[0]));
+        d = d.min(hrmap_core::testing::point_segment_distance(
+            p,
+            pts[pts.len() - 1],
+            pts[0],
+        ));
         if pts.len() >= 3 && inside(p, pts) {
             d = 0.0;
         }

@@ -9,9 +9,7 @@ use hrmap_proto::{v1, CreateMap, RegionReply, RegionRequest, TilesReply, TilesRe
 use hrmap_proto::{MapInfo, UploadAck, UploadRequest};
 use prost::Message;
 
-#[path = "common/mutate.rs"]
-mod mutate;
-use mutate::mutations;
+use hrmap_core::testing::mutations;
 
 type Target = fn(&[u8]);
 

@@ -305,23 +305,7 @@ pub fn hrmap_ok(args: &[&str]) -> String {
 }
 
 /// A deterministic pseudo-random raster with about `per_mille` / 1000 of its pixels set.
-pub fn random_raster(seed: u64, per_mille: u64) -> LocalRaster {
-    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut raster = LocalRaster::zeros();
-    for k in 0..3 {
-        for r in 0..LOCAL_ROWS {
-            for c in 0..LOCAL_COLS {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                if x % 1000 < per_mille {
-                    raster.set(k, r, c, 1);
-                }
-            }
-        }
-    }
-    raster
-}
+pub use hrmap_core::testing::pseudo_random_raster as random_raster;
 
 /// Writes `poses.csv` (`x,y,yaw`) and `rasters.npy` (`[N,3,200,100]` uint8) into `dir`.
 pub fn write_inputs(dir: &Path, poses: &[Pose2], rasters: &[LocalRaster]) -> (PathBuf, PathBuf) {
