@@ -244,22 +244,11 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
 
 /// GET `path` with `authorization: Bearer token`.
 fn http_get_with(server: &ServerProcess, path: &str, token: &str) -> (u16, Vec<u8>) {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(server.http).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nConnection: close\r\n\r\n"
+    hrmap_e2e::http_get_with(
+        server.http,
+        path,
+        &[&format!("Authorization: Bearer {token}")],
     )
-    .unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).unwrap();
-    let text = String::from_utf8_lossy(&buf);
-    let status = text.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .map_or(Vec::new(), |p| buf[p + 4..].to_vec());
-    (status, body)
 }
 
 #[test]

@@ -3,8 +3,9 @@
 //! nothing; uploads are idempotent; tiles travel only when they changed; health and the HTTP
 //! endpoints answer; compaction and the recovery replay keep the map.
 
-#[macro_use]
 mod common;
+
+use hrmap_test_support::both_backends;
 
 use common::{assert_status, http_get, ones, request, start_db, wire_pose, TestDb};
 use hrmap_client::connection::TileSelector;

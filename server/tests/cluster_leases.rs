@@ -3,7 +3,6 @@
 //! new epoch, and its old lease no longer passes the fence; a transaction holding the fence
 //! keeps its bucket from being taken until it ends.
 
-#[macro_use]
 mod common;
 
 use std::time::Duration;

@@ -3,8 +3,9 @@
 //! after a restart's replay, with and without the vehicle's agreeing pixels left out), a retry
 //! a duplicate; malformed ones refused with INVALID_ARGUMENT, changing nothing.
 
-#[macro_use]
 mod common;
+
+use hrmap_test_support::both_backends;
 
 use common::{assert_status, raw_client, start_db, TestDb};
 use hrmap_client::upload::CompactConfig;

@@ -2,7 +2,6 @@
 //! refused with RESOURCE_EXHAUSTED and a `retry-after-ms` hint, nothing of it is stored, and
 //! every upload it accepted is applied.
 
-#[macro_use]
 mod common;
 
 use hrmap_client::upload::Upload;

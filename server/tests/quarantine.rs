@@ -2,7 +2,6 @@
 //! the log), served as unavailable, never written to; every other map is served as before.
 //! Rows are damaged with SQL on the real SQLite file between two runs of a real server.
 
-#[macro_use]
 mod common;
 
 use common::{assert_status, http_get, ones};

@@ -4,8 +4,9 @@
 //! evicted, equals an unbounded in-memory reference built from the same uploads in commit
 //! order; after a restart under the same bound (tiles loaded lazily) too.
 
-#[macro_use]
 mod common;
+
+use hrmap_test_support::both_backends;
 
 use common::{http_get, start_db, TestDb};
 use hrmap_client::connection::TileSelector;

@@ -3,8 +3,9 @@
 //! map bound, and a repeated upload id with other content (ALREADY_EXISTS, while the same
 //! content stays an idempotent duplicate). Each refusal names the field and changes nothing.
 
-#[macro_use]
 mod common;
+
+use hrmap_test_support::both_backends;
 
 use common::{assert_status, ones, request, start, start_db, wire_pose, TestDb};
 use hrmap_client::upload::Upload;

@@ -13,23 +13,10 @@ use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_ROWS};
 
 pub mod auth;
 mod browser;
-mod pgcluster;
 mod replay;
-pub mod testdb;
-mod tmpfs;
 pub use browser::Browser;
-pub use pgcluster::PgCluster;
+pub use hrmap_test_support::{both_backends, free_port, http, testdb, PgCluster, TestDb, Tmpfs};
 pub use replay::{replay, replay_defaults, replay_defaults_ok, replay_ok, test_data};
-pub use testdb::TestDb;
-pub use tmpfs::Tmpfs;
-
-/// A loopback port nothing listens on now (bound, then released).
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
 
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
 pub fn bin_path(name: &str) -> PathBuf {
@@ -210,61 +197,22 @@ impl Drop for ServerProcess {
     }
 }
 
-/// A minimal HTTP/1.1 GET (no client library needed): `(status, body)`.
+/// `GET http://ADDR/PATH`: `(status, body)` (panics when the server cannot be reached).
 pub fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
     http_get_with(addr, path, &[])
 }
 
 /// [`http_get`] with extra header lines (`"Cookie: a=b"`).
 pub fn http_get_with(addr: SocketAddr, path: &str, headers: &[&str]) -> (u16, Vec<u8>) {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr).expect("connect HTTP");
-    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    let extra: String = headers.iter().map(|h| format!("{h}\r\n")).collect();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{extra}Connection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).expect("read HTTP response");
-    parse_http_response(&buf)
-}
-
-/// The `(status, body)` of a whole HTTP/1.1 response (chunked or not).
-pub fn parse_http_response(buf: &[u8]) -> (u16, Vec<u8>) {
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("HTTP header end");
-    let head = String::from_utf8_lossy(&buf[..split]).to_string();
-    let status = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .expect("HTTP status");
-    let mut body = buf[split + 4..].to_vec();
-    if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        body = dechunk(&body);
-    }
-    (status, body)
-}
-
-fn dechunk(mut data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    while let Some(eol) = data.windows(2).position(|w| w == b"\r\n") {
-        let size =
-            usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
-        if size == 0 {
-            break;
-        }
-        out.extend_from_slice(&data[eol + 2..eol + 2 + size]);
-        data = &data[eol + 2 + size + 2..];
-    }
-    out
+    let headers: Vec<(&str, &str)> = headers
+        .iter()
+        .map(|h| {
+            let (name, value) = h.split_once(':').expect("a header line `Name: value`");
+            (name.trim(), value.trim())
+        })
+        .collect();
+    http::get(&format!("http://{addr}{path}"), &headers)
+        .unwrap_or_else(|e| panic!("GET http://{addr}{path}: {e}"))
 }
 
 /// Fails the calling test unless ONNX Runtime's library is set (`scripts/test` sets it): a test

@@ -10,10 +10,9 @@ use hrmap_client::ClientError;
 use hrmap_core::LocalRaster;
 use hrmap_proto::v1;
 
-#[macro_use]
-#[path = "../../../tests/support/testdb.rs"]
-pub mod testdb;
-pub use testdb::TestDb;
+// Not every test binary uses both.
+#[allow(unused_imports)]
+pub use hrmap_test_support::{testdb, TestDb};
 
 pub struct TestServer {
     pub url: String,
@@ -129,20 +128,14 @@ pub fn ones() -> LocalRaster {
     LocalRaster::from_values(vec![1; 60_000]).unwrap()
 }
 
-/// A plain HTTP/1.1 GET: `(status, body)`.
+/// `GET http://ADDR/PATH` on a blocking thread (the server runs on the test's runtime):
+/// `(status, body)`.
 pub async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
-        .await
-        .unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    let text = String::from_utf8_lossy(&buf).to_string();
-    let code = text.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|x| x.1.to_owned())
-        .unwrap_or_default();
-    (code, body)
+    let url = format!("http://{addr}{path}");
+    let (status, body) =
+        tokio::task::spawn_blocking(move || hrmap_test_support::http::get(&url, &[]))
+            .await
+            .unwrap()
+            .unwrap();
+    (status, String::from_utf8_lossy(&body).into_owned())
 }

@@ -1,12 +1,10 @@
 //! A fresh database for one test, on either backend: a SQLite file in a temp folder, or a
 //! PostgreSQL database created on the server `HRMAP_TEST_POSTGRES_URL` names and dropped when
-//! the test ends. [`both_backends!`] turns one test body into a test per backend; the
+//! the test ends. [`crate::both_backends!`] turns one test body into a test per backend; the
 //! PostgreSQL one is ignored (with the reason) when the crate was built without the variable.
 //!
 //! Databases left by a killed test process (their names carry its pid) are dropped by the next
-//! run. Shared by the end-to-end tests and the server's API tests (`#[path]`-included there).
-
-#![allow(dead_code)]
+//! run.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
