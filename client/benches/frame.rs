@@ -3,12 +3,16 @@
 //! points (the official implementation's 50 queries x 20 points), (3) encoding an upload
 //! (bit-packing + zstd), (4) all of a frame's own work: priors, rasterize, encode, queue.
 //!
-//! Run: `cargo bench -p hrmap-client --bench frame` (`BENCH_SECS` per case, default 3).
+//! Run: `cargo bench -p hrmap-client --bench frame` (on divan; its flags follow `--`).
 
 mod common;
 
 use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::sync::LazyLock;
+
+use divan::counter::ItemsCount;
+use divan::Bencher;
+use hrmap_client::cache::TileCache;
 
 use hrmap_client::upload::EncodedUpload;
 use hrmap_client::upload::UploadQueue;
@@ -29,31 +33,6 @@ impl Rng {
         self.0 ^= self.0 >> 27;
         (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
     }
-}
-
-/// Median and best of rounds of about 0.25 s (the best is the least disturbed by other load).
-fn measure(name: &str, min_time: Duration, mut f: impl FnMut(u64)) {
-    f(0);
-    let start = Instant::now();
-    let mut n = 0u64;
-    let mut rounds: Vec<f64> = Vec::new();
-    while start.elapsed() < min_time || rounds.len() < 3 {
-        let round = Instant::now();
-        let mut k = 0u64;
-        while round.elapsed() < Duration::from_millis(250) {
-            f(n);
-            n += 1;
-            k += 1;
-        }
-        rounds.push(round.elapsed().as_secs_f64() * 1e6 / k as f64);
-    }
-    rounds.sort_by(f64::total_cmp);
-    println!(
-        "{name}: median {:.1} µs/frame, best {:.1} µs, {} rounds",
-        rounds[rounds.len() / 2],
-        rounds[0],
-        rounds.len()
-    );
 }
 
 /// A drive along a gently curving road: pose `n` of `count`.
@@ -110,16 +89,10 @@ fn elements(rng: &mut Rng) -> Vec<MapElement> {
     out
 }
 
-fn main() {
-    let secs = std::env::var("BENCH_SECS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3.0);
-    let min_time = Duration::from_secs_f64(secs);
+/// The route's poses, and a cache warmed along it from a map built of 600 uploads of
+/// rasterized elements (the replies come from that map): built once, shared by the benches.
+static ROUTE: LazyLock<(Vec<Pose2>, TileCache)> = LazyLock::new(|| {
     let mut rng = Rng(0x5eed);
-
-    // A map built from 600 uploads of rasterized elements along the route, then a cache
-    // warmed by refreshing at every pose (the replies come from that map).
     let policy = Policy::paper();
     let mut map = TileMap::new(policy);
     let mut rasterizer = Rasterizer::new(DEFAULT_HALF_WIDTH_M).unwrap();
@@ -132,6 +105,17 @@ fn main() {
         map.apply_upload(pose, &raster.pixel_masks(), n as u64 + 1);
     }
     let cache = common::warm_cache(&map, policy, &poses);
+    (poses, cache)
+});
+
+/// 64 frames' predicted elements.
+fn frames() -> Vec<Vec<MapElement>> {
+    let mut rng = Rng(0xf4a3);
+    (0..64).map(|_| elements(&mut rng)).collect()
+}
+
+fn main() {
+    let (poses, cache) = &*ROUTE;
     let mut priors = Priors::new(QUERY_CELLS).unwrap();
     cache
         .priors_into("bench", &poses[300], &mut priors)
@@ -141,20 +125,43 @@ fn main() {
         cache.stats().tiles,
         priors.query.kept()
     );
+    divan::main();
+}
 
-    let frames: Vec<Vec<MapElement>> = (0..64).map(|_| elements(&mut rng)).collect();
-    measure("priors (warm cache)", min_time, |n| {
-        let pose = &poses[(n as usize * 7) % poses.len()];
-        cache.priors_into("bench", pose, &mut priors).unwrap();
+#[divan::bench]
+fn priors_warm_cache(bencher: Bencher) {
+    let (poses, cache) = &*ROUTE;
+    let mut priors = Priors::new(QUERY_CELLS).unwrap();
+    let mut n = 0usize;
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
+        cache
+            .priors_into("bench", &poses[(n * 7) % poses.len()], &mut priors)
+            .unwrap();
         black_box(&priors);
     });
-    measure("rasterize 50 elements x 20 points", min_time, |n| {
+}
+
+#[divan::bench]
+fn rasterize_50_elements_x_20_points(bencher: Bencher) {
+    let frames = frames();
+    let mut rasterizer = Rasterizer::new(DEFAULT_HALF_WIDTH_M).unwrap();
+    let mut raster = LocalRaster::zeros();
+    let mut n = 0usize;
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
         rasterizer
-            .rasterize_into(&frames[n as usize % frames.len()], &mut raster)
+            .rasterize_into(&frames[n % frames.len()], &mut raster)
             .unwrap();
         black_box(&raster);
     });
-    let rasters: Vec<LocalRaster> = frames
+}
+
+#[divan::bench]
+fn encode_upload_pack_and_zstd(bencher: Bencher) {
+    let (poses, _) = &*ROUTE;
+    let mut rasterizer = Rasterizer::new(DEFAULT_HALF_WIDTH_M).unwrap();
+    let rasters: Vec<LocalRaster> = frames()
         .iter()
         .map(|f| {
             let mut r = LocalRaster::zeros();
@@ -162,8 +169,10 @@ fn main() {
             r
         })
         .collect();
-    measure("encode upload (pack + zstd)", min_time, |n| {
-        let i = n as usize % rasters.len();
+    let mut n = 0usize;
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
+        let i = n % rasters.len();
         black_box(EncodedUpload::encode(
             "bench",
             "car",
@@ -172,12 +181,20 @@ fn main() {
             poses[i],
             &rasters[i],
             true,
-        ));
+        ))
     });
+}
 
-    // The whole frame's own work. The queue's sender never runs on this thread (nothing
-    // polls the runtime), so this measures the enqueue itself; the bounded queue drops the
-    // oldest as it fills.
+/// The whole frame's own work. The queue's sender never runs on this thread (nothing polls
+/// the runtime), so this measures the enqueue itself; the bounded queue drops the oldest as it
+/// fills.
+#[divan::bench]
+fn frame_overhead_priors_rasterize_encode_queue(bencher: Bencher) {
+    let (poses, cache) = &*ROUTE;
+    let frames = frames();
+    let mut priors = Priors::new(QUERY_CELLS).unwrap();
+    let mut rasterizer = Rasterizer::new(DEFAULT_HALF_WIDTH_M).unwrap();
+    let mut raster = LocalRaster::zeros();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -188,19 +205,16 @@ fn main() {
         UploadQueueConfig::default(),
     )
     .unwrap();
-    measure(
-        "frame overhead (priors + rasterize + encode + queue)",
-        min_time,
-        |n| {
-            let i = n as usize;
-            let pose = poses[(i * 7) % poses.len()];
-            cache.priors_into("bench", &pose, &mut priors).unwrap();
-            rasterizer
-                .rasterize_into(&frames[i % frames.len()], &mut raster)
-                .unwrap();
-            let id = format!("car-1-{n}");
-            let up = EncodedUpload::encode("bench", "car", &id, 0, pose, &raster, true);
-            black_box(queue.enqueue(up).unwrap());
-        },
-    );
+    let mut n = 0usize;
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
+        let pose = poses[(n * 7) % poses.len()];
+        cache.priors_into("bench", &pose, &mut priors).unwrap();
+        rasterizer
+            .rasterize_into(&frames[n % frames.len()], &mut raster)
+            .unwrap();
+        let id = format!("car-1-{n}");
+        let up = EncodedUpload::encode("bench", "car", &id, 0, pose, &raster, true);
+        black_box(queue.enqueue(up).unwrap());
+    });
 }
