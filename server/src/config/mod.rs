@@ -170,3 +170,26 @@ impl Config {
         Self::from_arg_matches(&matches).expect("the defaults convert")
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// DESIGN.md "Server settings": each setting's variable is `HRMAP_` and its flag's name in
+    /// capitals, `-` as `_`, and every setting has a default, a help and a variable.
+    #[test]
+    fn every_setting_has_its_variable_by_name_and_a_help() {
+        let command = super::Config::command();
+        let args: Vec<_> = command.get_arguments().collect();
+        assert!(args.len() >= 29, "{} settings", args.len());
+        for arg in args {
+            let long = arg.get_long().expect("a long flag");
+            let env = arg.get_env().expect("a variable").to_str().unwrap();
+            assert_eq!(
+                env,
+                format!("HRMAP_{}", long.to_uppercase().replace('-', "_"))
+            );
+            assert!(arg.get_help().is_some(), "--{long} has no help");
+        }
+    }
+}
