@@ -58,6 +58,20 @@ pub struct BoundAddrs {
     pub http: SocketAddr,
 }
 
+impl BoundAddrs {
+    /// The addresses `grpc` and `http` are bound to.
+    fn of(grpc: &TcpListener, http: &TcpListener) -> Result<Self> {
+        let addr = |l: &TcpListener| {
+            l.local_addr()
+                .map_err(|e| ServerError::Serve(e.to_string()))
+        };
+        Ok(Self {
+            grpc: addr(grpc)?,
+            http: addr(http)?,
+        })
+    }
+}
+
 /// Runs the service on the given listeners until `shutdown` resolves, then drains: the
 /// listeners close, requests in flight get up to `drain_timeout` to finish, every connection
 /// still open is closed, every committed upload is merged and a final checkpoint is written.
@@ -73,14 +87,7 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
     on_ready: impl FnOnce(BoundAddrs) + Send,
 ) -> Result<()> {
-    let addrs = BoundAddrs {
-        grpc: grpc_listener
-            .local_addr()
-            .map_err(|e| ServerError::Serve(e.to_string()))?,
-        http: http_listener
-            .local_addr()
-            .map_err(|e| ServerError::Serve(e.to_string()))?,
-    };
+    let addrs = BoundAddrs::of(&grpc_listener, &http_listener)?;
     let (checked, lock) = check_and_lock(&config, &[addrs.grpc, addrs.http]).await?;
     run_checked(
         checked,
@@ -108,14 +115,7 @@ pub async fn serve(
     };
     let grpc_listener = bind(config.grpc, "gRPC").await?;
     let http_listener = bind(config.http, "HTTP").await?;
-    let addrs = BoundAddrs {
-        grpc: grpc_listener
-            .local_addr()
-            .map_err(|e| ServerError::Serve(e.to_string()))?,
-        http: http_listener
-            .local_addr()
-            .map_err(|e| ServerError::Serve(e.to_string()))?,
-    };
+    let addrs = BoundAddrs::of(&grpc_listener, &http_listener)?;
     run_checked(
         checked,
         lock,
