@@ -308,7 +308,7 @@ fn a_public_address_without_auth_is_refused_and_bad_tokens_are_not_made() {
 /// car can drive since the vehicle's previous upload is FAILED_PRECONDITION, counted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn limits_refuse_a_vehicle_over_its_rate_and_an_implausible_jump() {
-    use hrmap_client::{ClientError, MapConnection};
+    use hrmap_client::ClientError;
     let db = TestDb::sqlite("limits");
     let server = ServerProcess::start_url(
         db.url(),
@@ -322,14 +322,8 @@ async fn limits_refuse_a_vehicle_over_its_rate_and_an_implausible_jump() {
             "70",
         ],
     );
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("m", &hrmap_core::Policy::paper())
-        .await
-        .unwrap();
+    let mut conn =
+        hrmap_e2e::connect_with_map(&server.url(), "m", &hrmap_core::Policy::paper()).await;
     let raster = random_raster(1, 50);
     for n in 0..3 {
         send(&mut conn, &raster, "a", n, n as f64 * 0.1, n as f64)

@@ -177,14 +177,7 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
 
     // A client that made a request and then went quiet is shut down after the idle timeout;
     // its next request reconnects transparently.
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "m", &Policy::paper()).await;
     tokio::time::sleep(Duration::from_millis(2500)).await;
     assert!(
         metric(
@@ -234,13 +227,6 @@ async fn connections_over_the_bound_are_refused() {
         assert!(Instant::now() < deadline, "closed sockets still counted");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    hrmap_e2e::connect_with_map(&server.url(), "m", &Policy::paper()).await;
     server.terminate();
 }

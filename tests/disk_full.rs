@@ -126,14 +126,7 @@ async fn the_commit_path_never_acknowledges_what_a_full_disk_did_not_store() {
     let db = fs.path().join("full.db");
     let args = ["--disk-reserve-mb", "0"];
     let server = ServerProcess::start(&db, &args);
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("full", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "full", &Policy::paper()).await;
     // Random rasters sent uncompressed (7,500 bytes each, they do not compress), all at one
     // place so the tiles stay few.
     let pose = |n: usize| Pose2::new(10.0 + (n % 7) as f64, -3.0, 0.1).unwrap();
@@ -193,14 +186,7 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     let args = ["--disk-reserve-mb", "1", "--checkpoint-interval-ms", "6000"];
     let server = ServerProcess::start(&db, &args);
     let started = Instant::now();
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("full", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "full", &Policy::paper()).await;
     // Each upload 100 m from the last: every one dirties tiles of its own.
     let pose = |n: usize| Pose2::new(100.0 * n as f64, 7.0, 0.3).unwrap();
     let mut sent = Vec::new();
@@ -278,14 +264,7 @@ async fn the_default_reserve_refuses_uploads_before_a_small_disk_is_full() {
     let fs = Tmpfs::mount(8);
     let db = fs.path().join("full.db");
     let server = ServerProcess::start(&db, &[]);
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("full", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "full", &Policy::paper()).await;
     let pose = |n: usize| Pose2::new(10.0 + (n % 7) as f64, -3.0, 0.1).unwrap();
     let mut sent = Vec::new();
     let mut refused_by_reserve = 0;

@@ -79,14 +79,7 @@ async fn drive_until_failure(url: String, start: Vec<usize>, deadline: Instant) 
 
 /// Creates the map the vehicles upload into (paper policy).
 async fn create_crash_map(url: &str) {
-    MapConnection::builder(url)
-        .connect()
-        .await
-        .unwrap()
-        .admin()
-        .create_map("crash", &Policy::paper())
-        .await
-        .unwrap();
+    hrmap_e2e::connect_with_map(url, "crash", &Policy::paper()).await;
 }
 
 fn reference(acked: &[usize]) -> TileMap {
@@ -179,14 +172,7 @@ async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice(db: Te
 async fn kill9_rounds(db: &TestDb, args: &[&str]) -> ServerProcess {
     let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", args);
     let server = start();
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("crash", &Policy::paper())
-        .await
-        .unwrap();
+    create_crash_map(&server.url()).await;
 
     let mut acked = vec![0usize; VEHICLES];
     let mut server = Some(server);
@@ -240,11 +226,7 @@ async fn restart_restores_the_exact_map(db: TestDb) {
     let start = || ServerProcess::start_url(db.url(), "127.0.0.1:0", &args);
     let server = start();
     let url = server.url();
-    let mut conn = MapConnection::builder(&url).connect().await.unwrap();
-    conn.admin()
-        .create_map("crash", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&url, "crash", &Policy::paper()).await;
     let acked = vec![12usize; VEHICLES];
     for (v, &count) in acked.iter().enumerate() {
         for n in 0..count {

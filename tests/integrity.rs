@@ -7,7 +7,6 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hrmap_client::upload::Upload;
-use hrmap_client::MapConnection;
 use hrmap_core::{Policy, Pose2};
 use hrmap_e2e::{bin_path, random_raster, ServerProcess};
 
@@ -16,14 +15,7 @@ async fn a_database_with_garbage_in_the_middle_is_refused_at_start() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("damaged.db");
     let server = ServerProcess::start(&db, &[]);
-    let mut conn = MapConnection::builder(&server.url())
-        .connect()
-        .await
-        .unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "m", &Policy::paper()).await;
     for n in 0..300 {
         let raster = random_raster(n, 400);
         let id = format!("u{n}");

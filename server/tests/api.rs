@@ -21,11 +21,7 @@ both_backends!(
 );
 async fn bad_input_gets_a_precise_status_and_changes_nothing(db: TestDb) {
     let server = start_db(&db, |_| {}).await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let before = conn.get_region("m", -200, -200, 400, 400).await.unwrap();
     let good = ones().to_packed();
     let pose = || wire_pose(1.0, -2.0, 0.4);
@@ -222,11 +218,7 @@ both_backends!(
 );
 async fn uploads_are_idempotent_and_tiles_travel_only_when_changed(db: TestDb) {
     let server = start_db(&db, |_| {}).await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let raster = ones();
     let pose = Pose2::new(0.05, -0.1, 0.6).unwrap();
     let up = |id: &'static str, pose: Pose2| Upload {
@@ -477,14 +469,8 @@ async fn an_embedded_server_runs_on_a_current_thread_runtime(test_db: TestDb) {
         let server = hrmap_server::spawn(hrmap_server::Config::new(db.clone()))
             .await
             .unwrap();
-        let mut conn = MapConnection::builder(&server.url())
-            .connect()
-            .await
-            .unwrap();
-        conn.admin()
-            .create_map("m", &Policy::paper())
-            .await
-            .unwrap();
+        let mut conn =
+            hrmap_test_support::connect_with_map(&server.url(), "m", &Policy::paper()).await;
         for n in 0..3 {
             let id = format!("u{n}");
             let up = Upload {
@@ -532,11 +518,7 @@ async fn a_call_past_its_deadline_is_deadline_exceeded() {
     let dir = tempfile::tempdir().unwrap();
     let db = format!("sqlite://{}", dir.path().join("deadline.db").display());
     let server = common::start_url(&db, |_| {}).await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     // The largest region (4096 x 4096 pixels) takes far more than a millisecond to assemble.
     let region = || v1::GetRegionRequest {
         map: "m".into(),

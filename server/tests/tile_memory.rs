@@ -109,11 +109,7 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
         c.checkpoint_interval_ms = 200;
     };
     let server = start_db(&db, bound).await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let mut reference = TileMap::new(Policy::paper());
     // Out along a road 4 km long and back along the same road, 20 m to the side: the way back
     // merges into tiles evicted on the way out.

@@ -101,11 +101,7 @@ async fn dot_and_dash_names_are_invalid() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn timestamps_before_1970_or_after_2100_are_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let good = ones().to_packed();
     for (n, ts) in [i64::MIN, -1, hrmap_proto::MAX_TIMESTAMP_NS + 1, i64::MAX]
         .into_iter()
@@ -131,11 +127,7 @@ async fn timestamps_before_1970_or_after_2100_are_invalid() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn yaw_outside_two_turns_is_invalid() {
     let server = start().await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let good = ones().to_packed();
     for (n, yaw) in [1e300, -1e300, 13.0, -13.0].into_iter().enumerate() {
         let req = request(
@@ -232,11 +224,7 @@ async fn a_repeated_upload_id_with_other_content_is_already_exists(db: TestDb) {
         c.checkpoint_interval_ms = 50;
     })
     .await;
-    let mut conn = MapConnection::builder(&server.url).connect().await.unwrap();
-    conn.admin()
-        .create_map("m", &Policy::paper())
-        .await
-        .unwrap();
+    let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;
     let pose = Pose2::new(3.0, -4.0, 0.2).unwrap();
     let raster = ones();
     let first = conn

@@ -15,7 +15,9 @@ pub mod auth;
 mod browser;
 mod replay;
 pub use browser::Browser;
-pub use hrmap_test_support::{both_backends, free_port, http, testdb, PgCluster, TestDb, Tmpfs};
+pub use hrmap_test_support::{
+    both_backends, connect_with_map, free_port, http, testdb, PgCluster, TestDb, Tmpfs,
+};
 pub use replay::{replay, replay_defaults, replay_defaults_ok, replay_ok, test_data};
 
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
