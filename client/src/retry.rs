@@ -55,7 +55,8 @@ impl Backoff {
 
 use crate::connection::{MapConnection, Upload};
 use crate::error::{ClientError, Result};
-use hrmap_proto::{UploadAck, UploadRequest};
+use crate::uploader::EncodedUpload;
+use hrmap_proto::UploadAck;
 
 /// How often and how patiently to retry.
 #[derive(Debug, Clone, Copy)]
@@ -95,16 +96,16 @@ pub async fn upload_with_retry(
     }
 }
 
-/// Sends an encoded upload request (a raster or a compact update) with retries on transient
-/// errors, the same request each time.
+/// Sends an encoded upload (a raster or a compact update) with retries on transient errors,
+/// the same request each time.
 pub async fn send_with_retry(
     conn: &mut MapConnection,
-    request: &UploadRequest,
+    upload: &EncodedUpload,
     policy: RetryPolicy,
 ) -> Result<UploadAck> {
     let mut retries = Retries::new(policy);
     loop {
-        match conn.send_upload(request.clone()).await {
+        match conn.send_upload(upload.request.clone()).await {
             Ok(ack) => return Ok(ack),
             Err(e) => retries.wait_or_fail(e).await?,
         }

@@ -27,7 +27,7 @@ use crate::retry::Backoff;
 /// An upload encoded for the wire (bit-packed, optionally zstd-compressed), ready to queue.
 #[derive(Debug, Clone)]
 pub struct EncodedUpload {
-    request: UploadRequest,
+    pub(crate) request: UploadRequest,
 }
 
 impl EncodedUpload {

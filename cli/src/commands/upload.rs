@@ -9,9 +9,9 @@ use hrmap_core::{LocalRaster, Pose2, LOCAL_COLS, LOCAL_LEN, LOCAL_ROWS};
 use crate::error::{CliError, Result};
 use crate::formats::{npy, read_poses};
 use crate::progress::{stderr_is_terminal, Progress};
-use hrmap_client::connection::UploadRequest;
 use hrmap_client::upload::{
-    send_with_retry, upload_with_retry, Compactor, RetryPolicy, Upload, UploadStrategy,
+    send_with_retry, upload_with_retry, Compactor, EncodedUpload, RetryPolicy, Upload,
+    UploadStrategy,
 };
 use hrmap_client::MapConnection;
 use hrmap_core::TileMap;
@@ -172,18 +172,17 @@ async fn upload_compact(
         }
         for pending in compactor.take(&sent) {
             sent.apply_compact(&pending.update, 0);
-            let request = UploadRequest {
-                map: map.to_owned(),
-                vehicle_id: options.vehicle_id.clone(),
-                upload_id: format!("{}-c{k}", options.id_prefix),
-                timestamp_ns: pending.timestamp_ns,
-                pose: pending.pose,
-                raster: pending.update.encode(config.zstd_level).into(),
-                zstd: true,
-                compact: true,
-            };
+            let encoded = EncodedUpload::encode_compact(
+                map,
+                &options.vehicle_id,
+                &format!("{}-c{k}", options.id_prefix),
+                pending.timestamp_ns,
+                pending.pose,
+                &pending.update,
+                config.zstd_level,
+            );
             k += 1;
-            let ack = send_with_retry(conn, &request, options.retry).await?;
+            let ack = send_with_retry(conn, &encoded, options.retry).await?;
             if ack.duplicate {
                 summary.duplicates += 1;
             } else {
