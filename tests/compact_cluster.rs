@@ -4,9 +4,7 @@
 //! bit (the core's reference applying every frame one by one), before and after a restart.
 
 use hrmap_client::connection::UploadRequest;
-use hrmap_client::upload::CompactConfig;
-use hrmap_client::upload::Compactor;
-use hrmap_client::upload::Upload;
+use hrmap_client::upload::{CompactConfig, Compactor, Upload};
 use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2, TileMap};
 use hrmap_e2e::{hrmap_ok, random_raster, ServerProcess, TestDb};

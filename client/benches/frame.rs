@@ -14,9 +14,7 @@ use divan::counter::ItemsCount;
 use divan::Bencher;
 use hrmap_client::cache::TileCache;
 
-use hrmap_client::upload::EncodedUpload;
-use hrmap_client::upload::UploadQueue;
-use hrmap_client::upload::UploadQueueConfig;
+use hrmap_client::upload::{EncodedUpload, UploadQueue, UploadQueueConfig};
 use hrmap_client::MapConnection;
 use hrmap_core::{
     ElementClass, LocalRaster, MapElement, Policy, Pose2, Priors, Rasterizer, TileMap,

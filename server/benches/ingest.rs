@@ -9,8 +9,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrmap_client::connection::Bytes;
-use hrmap_client::connection::UploadRequest;
+use hrmap_client::connection::{Bytes, UploadRequest};
 use hrmap_client::MapConnection;
 use hrmap_core::{LocalRaster, Policy, Pose2};
 use tokio::sync::Mutex;

@@ -8,8 +8,7 @@ mod common;
 use hrmap_test_support::both_backends;
 
 use common::{assert_status, raw_client, start_db, TestDb};
-use hrmap_client::upload::CompactConfig;
-use hrmap_client::upload::Compactor;
+use hrmap_client::upload::{CompactConfig, Compactor};
 use hrmap_client::MapConnection;
 use hrmap_core::{
     compress, identity_op, CompactTile, CompactUpdate, FusedOp, FusedTile, LocalRaster, Policy,

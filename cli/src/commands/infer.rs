@@ -14,8 +14,7 @@ use serde::Serialize;
 use crate::error::{CliError, Result};
 use crate::formats::npy::{self, Dtype};
 use crate::progress::{stderr_is_terminal, Progress};
-use hrmap_client::cache::CacheConfig;
-use hrmap_client::cache::TileCache;
+use hrmap_client::cache::{CacheConfig, TileCache};
 use hrmap_client::onnx::{
     CameraFrame, ContractReport, Execution, ModelSpec, OnnxOptions, OnnxPerception,
 };

@@ -4,8 +4,7 @@
 use hrmap_core::{Pose2, LOCAL_LEN};
 
 use crate::error::Result;
-use hrmap_client::cache::CacheConfig;
-use hrmap_client::cache::TileCache;
+use hrmap_client::cache::{CacheConfig, TileCache};
 use hrmap_client::MapConnection;
 
 /// The local prior at every pose, concatenated; tiles are fetched through one cache, so a tile

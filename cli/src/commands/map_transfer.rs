@@ -10,11 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use hrmap_client::connection::Bytes;
-use hrmap_client::connection::CreateMap;
-use hrmap_client::connection::ImportChunk;
-use hrmap_client::connection::MapInfo;
-use hrmap_client::connection::TileSelector;
+use hrmap_client::connection::{Bytes, CreateMap, ImportChunk, MapInfo, TileSelector};
 use hrmap_client::MapConnection;
 use hrmap_core::TileKey;
 

@@ -5,8 +5,7 @@
 use hrmap_core::{Pose2, Priors, QUERY_CELLS};
 
 use crate::error::Result;
-use hrmap_client::cache::CacheConfig;
-use hrmap_client::cache::TileCache;
+use hrmap_client::cache::{CacheConfig, TileCache};
 use hrmap_client::MapConnection;
 
 /// The priors of every pose, concatenated in pose order.

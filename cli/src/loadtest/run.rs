@@ -10,9 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use hrmap_client::connection::TileSelector;
-use hrmap_client::connection::UploadAck;
-use hrmap_client::connection::UploadRequest;
+use hrmap_client::connection::{TileSelector, UploadAck, UploadRequest};
 use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{Policy, TileKey};
 use tokio::sync::Semaphore;

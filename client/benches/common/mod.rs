@@ -1,7 +1,6 @@
 //! Helpers the client's benchmarks share.
 
-use hrmap_client::cache::CacheConfig;
-use hrmap_client::cache::TileCache;
+use hrmap_client::cache::{CacheConfig, TileCache};
 use hrmap_client::connection::TilesReply;
 use hrmap_core::{Policy, Pose2, TileMap};
 
