@@ -137,13 +137,15 @@ async fn serve() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Config(settings) => {
-            let config = hrmap_server::config::load(sub, settings.config.as_deref())?;
+            let config =
+                hrmap_server::config::load(settings.server, sub, settings.config.as_deref())?;
             config.check_static()?;
             print!("{}", config.to_toml());
             Ok(())
         }
         Command::Serve(settings) => {
-            let config = hrmap_server::config::load(sub, settings.config.as_deref())?;
+            let config =
+                hrmap_server::config::load(settings.server, sub, settings.config.as_deref())?;
             hrmap_server::serve(config, shutdown_signal(), |addrs| {
                 // One line on stdout for scripts and tests that bind port 0.
                 println!("hrmap-server ready grpc={} http={}", addrs.grpc, addrs.http);

@@ -15,15 +15,15 @@ fn invalid(message: String) -> ServerError {
     ServerError::Config(message)
 }
 
-/// The configuration given by `matches` (the flags and environment variables of a command
+/// `parsed` (what clap made of `matches`: the flags and environment variables of a command
 /// built from [`Config`]'s arguments, as the binary's `serve` and `config` are) over the TOML
 /// file `file`: each key of the file is a setting's flag name without its dashes
 /// (`max-batch = 512`), and is used only where neither the flag nor its variable was given.
 /// A missing or unreadable file, a key no setting has, or a value its setting does not take
 /// is refused, naming the file and the key.
-pub fn load(matches: &clap::ArgMatches, file: Option<&Path>) -> Result<Config> {
+pub fn load(parsed: Config, matches: &clap::ArgMatches, file: Option<&Path>) -> Result<Config> {
     let Some(file) = file else {
-        return Config::from_arg_matches(matches).map_err(|e| invalid(e.to_string()));
+        return Ok(parsed);
     };
     let text = std::fs::read_to_string(file)
         .map_err(|e| invalid(format!("configuration file {}: {e}", file.display())))?;
