@@ -32,6 +32,9 @@ pub enum CliError {
     /// An option or argument out of range.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// The camera renderer refused a setting or a scene.
+    #[error(transparent)]
+    Render(#[from] hrmap_render::RenderError),
     /// A report could not be encoded as JSON.
     #[error("cannot encode JSON: {0}")]
     Json(#[from] serde_json::Error),

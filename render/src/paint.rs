@@ -108,7 +108,7 @@ fn key(points_map_m: &[[f64; 2]]) -> [i64; 4] {
 
 /// The paint of the dividers a source describes, looked up by their points (so a changed
 /// world's unchanged dividers keep theirs).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct PaintBook {
     by_key: HashMap<[i64; 4], Paint>,
 }
@@ -125,6 +125,12 @@ impl PaintBook {
             .get(&key(points_map_m))
             .copied()
             .unwrap_or_else(|| Paint::guess(points_map_m))
+    }
+
+    /// Adds every divider another book records.
+    pub fn extend(&mut self, other: &PaintBook) {
+        self.by_key
+            .extend(other.by_key.iter().map(|(k, v)| (*k, *v)));
     }
 
     /// Dividers recorded.

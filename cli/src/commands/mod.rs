@@ -9,6 +9,8 @@ mod map_transfer;
 mod prior;
 mod rasterize;
 mod region;
+mod render;
+mod render_preview;
 mod upload;
 
 pub use eval::{eval_file, evaluate};
@@ -21,4 +23,7 @@ pub use map_transfer::{export_map, import_map, Exported, EXPORT_ROUNDS, IMPORT_M
 pub use prior::{priors, PriorArrays};
 pub use rasterize::rasterize_file;
 pub use region::region;
+pub use render::{
+    check as render_check, poses_every, render_dataset, RenderOptions, RenderSummary,
+};
 pub use upload::{read_rasters, upload_files, UploadOptions, UploadSummary};

@@ -11,6 +11,7 @@ use std::collections::HashSet;
 use std::path::Path;
 
 use hrmap_core::ElementClass;
+use hrmap_render::{Paint, PaintBook};
 use serde::Deserialize;
 
 use super::outline::{union_outline, Area};
@@ -54,8 +55,10 @@ struct MapJson {
 pub struct Av2Map {
     /// Dividers, ped crossings and boundaries.
     pub elements: Vec<MapFrameElement>,
-    /// Drivable area polygons (for tests and pictures).
+    /// Drivable area polygons (for tests, pictures and the camera renderer).
     pub drivable: Vec<Vec<[f64; 2]>>,
+    /// The dividers' paint, from their mark types (`DASHED_WHITE`, ...).
+    pub paint: PaintBook,
 }
 
 fn xy(points: &[Point3]) -> Vec<[f64; 2]> {
@@ -82,6 +85,7 @@ impl Av2Map {
         })?;
         let mut elements = Vec::new();
         let mut seen = HashSet::new();
+        let mut paint = PaintBook::default();
         for lane in map.lane_segments.values() {
             for (boundary, mark) in [
                 (&lane.left_lane_boundary, &lane.left_lane_mark_type),
@@ -89,6 +93,9 @@ impl Av2Map {
             ] {
                 let pts = xy(boundary);
                 if mark != "NONE" && pts.len() >= 2 && seen.insert(boundary_key(&pts)) {
+                    if let Some(p) = Paint::from_av2(mark) {
+                        paint.insert(&pts, p);
+                    }
                     elements.push(MapFrameElement {
                         class: ElementClass::Divider,
                         points_map_m: pts,
@@ -124,7 +131,11 @@ impl Av2Map {
                 points_map_m: points,
             });
         }
-        Ok(Self { elements, drivable })
+        Ok(Self {
+            elements,
+            drivable,
+            paint,
+        })
     }
 
     /// Reads the map archive JSON of a log folder (`DIR/map/log_map_archive_*.json`) or a file.

@@ -12,3 +12,4 @@ mod nuscenes_map;
 pub mod nuscenes_splits;
 pub mod outline;
 pub mod trajectory;
+pub mod world;

@@ -5,6 +5,7 @@
 //! Perception is the oracle, the oracle with noise and localization error (`NoiseOptions`;
 //! all zero is the oracle), or an ONNX model.
 
+pub mod camera;
 mod change;
 mod metrics;
 mod noisy;
@@ -31,6 +32,6 @@ pub use plot::{
     IOU_CHART_PX,
 };
 pub use regions::{measure, regions, Region};
-pub use report::{PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
+pub use report::{PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes, VehicleLoop};
 pub use run::replay;
 pub use source::{av2_source, nuscenes_source, ReplaySource};

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use super::camera::CameraOptions;
 use super::change::Change;
 use super::noisy::NoiseOptions;
 use hrmap_client::onnx::OnnxOptions;
@@ -33,6 +34,8 @@ pub struct ReplayOptions {
     pub model: Option<PathBuf>,
     /// The model's ONNX options.
     pub onnx: OnnxOptions,
+    /// The model's camera (None: black frames).
+    pub camera: Option<CameraOptions>,
     /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
     pub ap_every: usize,
     /// Measurements of the map while the fleet drives (besides the final one).
@@ -96,6 +99,7 @@ impl ReplayOptions {
             noise: NoiseOptions::default(),
             model: None,
             onnx: OnnxOptions::default(),
+            camera: None,
             ap_every: 5,
             checkpoints: 20,
             progress: false,

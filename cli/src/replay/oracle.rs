@@ -40,6 +40,11 @@ impl OraclePerception {
 }
 
 impl OraclePerception {
+    /// Every GT element, map frame.
+    pub fn elements(&self) -> &[MapFrameElement] {
+        &self.elements
+    }
+
     /// The elements that can reach the window of `pose`, in its ego frame (unclipped).
     pub fn elements_at(&self, pose: &Pose2) -> Vec<MapElement> {
         self.elements_at_indexed(pose)

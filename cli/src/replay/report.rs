@@ -83,6 +83,8 @@ pub struct ReplayReport {
     pub per_vehicle: Vec<VehicleBytes>,
     /// Chamfer AP of the per-frame predictions against the per-frame GT.
     pub chamfer_ap: Option<ReplayAp>,
+    /// With a model: the vehicle loop's speed (None for ground-truth perception).
+    pub vehicle_loop: Option<VehicleLoop>,
     /// A pass-by-pass replay's measurement after each pass (empty otherwise).
     pub passes: Vec<PassMeasure>,
     /// With a change: the passes after it until the changed area's IoU was back within 0.02
@@ -103,6 +105,24 @@ pub struct PassMeasure {
     pub miou: f64,
     /// With a change: the IoU over the changed area, all classes pooled.
     pub changed_iou: Option<f64>,
+    /// Chamfer AP of the frames scored during this pass (None: none scored).
+    pub chamfer_ap: Option<ReplayAp>,
+}
+
+/// A model's vehicle loop: frames per second and where the time went.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct VehicleLoop {
+    /// `render:PRESET`, or None for black frames.
+    pub camera: Option<String>,
+    /// Frames per second of one vehicle's whole loop (retrieval, render, inference,
+    /// rasterizing, uploads), over all vehicles.
+    pub frames_per_s: f64,
+    /// Mean time rendering a frame, milliseconds.
+    pub render_ms_per_frame: f64,
+    /// Mean time in inference, milliseconds.
+    pub inference_ms_per_frame: f64,
+    /// The rest of the loop, milliseconds.
+    pub other_ms_per_frame: f64,
 }
 
 /// A report and what the pictures need.

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use hrmap_core::{chamfer_ap, EvalFrame, Pose2, CHANNEL_NAMES};
 
+use super::camera::CameraWorld;
 use super::oracle::OraclePerception;
 use super::regions::{measure, regions};
 use super::source::ReplaySource;
@@ -27,7 +28,9 @@ use super::options::PassPlan;
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
 use super::perception::ReplayPerception;
 use super::regions::Region;
-use super::report::{checkpoint, PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes};
+use super::report::{
+    checkpoint, PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes, VehicleLoop,
+};
 use super::vehicle::{drive_vehicle, perception_for, Route, VehicleJob, VehicleRun};
 
 /// A changed area has recovered once its IoU is within this of its level before the change.
@@ -43,9 +46,18 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     options.noise.validate()?;
     // Every vehicle's perception first: a missing runtime or a broken model fails here,
     // before the map is created or anything uploaded.
+    if options.camera.is_some() && options.model.is_none() {
+        return Err(CliError::Config(
+            "--camera renders frames for a model: it goes with --perception model:FILE.onnx".into(),
+        ));
+    }
     let oracle = OraclePerception::new(source.elements.clone());
+    let world = CameraWorld {
+        drivable: source.drivable.clone(),
+        paint: source.paint.clone(),
+    };
     let perceptions = (0..options.vehicles)
-        .map(|v| perception_for(v, options, &oracle))
+        .map(|v| perception_for(v, options, &oracle, &world))
         .collect::<Result<Vec<_>>>()?;
     let trajectories: Vec<Arc<Vec<Pose2Timed>>> = source
         .trajectories
@@ -185,6 +197,9 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         uploads,
         eval,
         per_vehicle,
+        loop_s,
+        render_s,
+        inference_s,
     } = totals;
     let wall_s = start.elapsed().as_secs_f64();
     done.store(true, Ordering::SeqCst);
@@ -201,29 +216,20 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let regions: &[Region] = changed_regions.as_deref().unwrap_or(&regions);
     let (m, values) = measure(&mut admin, &options.map, regions, s_th, true).await?;
     timeline.push(checkpoint(&m, uploads, wall_s));
-    let chamfer_ap = if eval.is_empty() {
-        None
-    } else {
-        let r = chamfer_ap(&eval, CHANNEL_NAMES.len(), &AP_THRESHOLDS_M)?;
-        Some(ReplayAp {
-            ap: CHANNEL_NAMES
-                .iter()
-                .zip(&r.ap)
-                .map(|(name, row)| {
-                    (
-                        (*name).to_owned(),
-                        AP_THRESHOLDS_M
-                            .iter()
-                            .zip(row)
-                            .map(|(t, ap)| (format!("{t:.1}"), *ap))
-                            .collect(),
-                    )
-                })
-                .collect(),
-            map: r.mean_ap,
-            frames: eval.len(),
-        })
-    };
+    let chamfer_ap = replay_ap(&eval)?;
+    let vehicle_loop = options.model.as_ref().map(|_| {
+        let per_frame_ms = |s: f64| s * 1000.0 / frames.max(1) as f64;
+        VehicleLoop {
+            camera: options
+                .camera
+                .as_ref()
+                .map(|c| format!("render:{}", c.look.name)),
+            frames_per_s: frames as f64 / loop_s.max(1e-9),
+            render_ms_per_frame: per_frame_ms(render_s),
+            inference_ms_per_frame: per_frame_ms(inference_s),
+            other_ms_per_frame: per_frame_ms((loop_s - render_s - inference_s).max(0.0)),
+        }
+    });
     let named = |a: [f64; 3]| -> BTreeMap<String, f64> {
         CHANNEL_NAMES
             .iter()
@@ -268,6 +274,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         kb_per_km: VehicleBytes::kb_per_km(upload_bytes, km_driven),
         per_vehicle,
         chamfer_ap,
+        vehicle_loop,
         passes,
         recovery_passes,
         timeline,
@@ -298,6 +305,10 @@ struct FleetTotals {
     uploads: u64,
     eval: Vec<EvalFrame>,
     per_vehicle: Vec<VehicleBytes>,
+    /// Drive-loop, render and inference time, summed over vehicles.
+    loop_s: f64,
+    render_s: f64,
+    inference_s: f64,
 }
 
 impl FleetTotals {
@@ -305,6 +316,9 @@ impl FleetTotals {
         self.frames += other.frames;
         self.uploads += other.uploads;
         self.eval.extend(other.eval);
+        self.loop_s += other.loop_s;
+        self.render_s += other.render_s;
+        self.inference_s += other.inference_s;
         for b in other.per_vehicle {
             match self.per_vehicle.iter_mut().find(|a| a.vehicle == b.vehicle) {
                 Some(a) => {
@@ -323,6 +337,9 @@ impl FleetTotals {
         for r in runs {
             t.frames += r.frames;
             t.uploads += r.uploads;
+            t.loop_s += r.loop_time.as_secs_f64();
+            t.render_s += r.render_time.as_secs_f64();
+            t.inference_s += r.inference_time.as_secs_f64();
             t.per_vehicle.push(VehicleBytes {
                 vehicle: r.v,
                 upload_bytes: r.upload_bytes,
@@ -435,11 +452,12 @@ async fn drive_passes(
         };
         if stale && plan.change_after == Some(pass) {
             for p in &mut perceptions {
-                p.set_world(oracle);
+                p.set_world(oracle)?;
             }
         }
         let (back, t) = fleet.drive(perceptions, oracle, pass..pass + 1).await?;
         perceptions = back;
+        let pass_ap = replay_ap(&t.eval)?;
         totals.add(t);
         // The map against the world the vehicles now see, and over the changed area.
         let (mut all, mut area) = (IouCounts::default(), IouCounts::default());
@@ -462,6 +480,7 @@ async fn drive_passes(
             world: if stale { "changed" } else { "original" }.to_owned(),
             miou: m.miou,
             changed_iou: changed.as_ref().map(|_| pooled_iou(&area)),
+            chamfer_ap: pass_ap,
         });
     }
     // The regions with the changed world's GT (what the final measurement compares with).
@@ -498,4 +517,30 @@ fn pooled_iou(c: &IouCounts) -> f64 {
     } else {
         inter as f64 / union as f64
     }
+}
+
+/// Chamfer AP of scored frames (None without any).
+fn replay_ap(eval: &[EvalFrame]) -> Result<Option<ReplayAp>> {
+    if eval.is_empty() {
+        return Ok(None);
+    }
+    let r = chamfer_ap(eval, CHANNEL_NAMES.len(), &AP_THRESHOLDS_M)?;
+    Ok(Some(ReplayAp {
+        ap: CHANNEL_NAMES
+            .iter()
+            .zip(&r.ap)
+            .map(|(name, row)| {
+                (
+                    (*name).to_owned(),
+                    AP_THRESHOLDS_M
+                        .iter()
+                        .zip(row)
+                        .map(|(t, ap)| (format!("{t:.1}"), *ap))
+                        .collect(),
+                )
+            })
+            .collect(),
+        map: r.mean_ap,
+        frames: eval.len(),
+    }))
 }

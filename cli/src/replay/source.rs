@@ -13,6 +13,7 @@ use crate::datasets::nuscenes::{NuScenes, NuScenesMap};
 use crate::datasets::trajectory::Trajectory;
 use crate::error::{CliError, Result};
 use hrmap_core::MapFrameElement;
+use hrmap_render::PaintBook;
 
 /// Trajectories and the GT of their map, in one map frame.
 #[derive(Debug, Clone)]
@@ -23,6 +24,11 @@ pub struct ReplaySource {
     pub elements: Arc<Vec<MapFrameElement>>,
     /// The drives; vehicles are assigned to them in order.
     pub trajectories: Vec<Trajectory>,
+    /// Drivable-area polygons, map frame (empty where the source has none): the camera
+    /// renderer's road surface.
+    pub drivable: Arc<Vec<Vec<[f64; 2]>>>,
+    /// The dividers' paint where the source gives it (the renderer guesses the rest).
+    pub paint: Arc<PaintBook>,
 }
 
 const POSES_FILE: &str = "city_SE3_egovehicle.feather";
@@ -71,12 +77,16 @@ pub fn av2_source(root: &Path) -> Result<ReplaySource> {
         });
     }
     let mut elements = Vec::new();
+    let mut drivable = Vec::new();
+    let mut paint = PaintBook::default();
     let mut trajectories = Vec::new();
     let mut cities: Vec<String> = Vec::new();
     let (mut logs, mut scenarios) = (0, 0);
     for (dir, item) in &items {
         let map = Av2Map::read(dir)?;
         elements.extend(map.elements);
+        paint.extend(&map.paint);
+        drivable.extend(map.drivable);
         match item {
             Av2Item::Log => {
                 logs += 1;
@@ -127,6 +137,8 @@ pub fn av2_source(root: &Path) -> Result<ReplaySource> {
         ),
         elements: Arc::new(elements),
         trajectories,
+        drivable: Arc::new(drivable),
+        paint: Arc::new(paint),
     })
 }
 
@@ -180,5 +192,7 @@ pub fn nuscenes_source(
         ),
         elements: Arc::new(map.elements),
         trajectories,
+        drivable: Arc::new(Vec::new()),
+        paint: Arc::new(PaintBook::default()),
     })
 }

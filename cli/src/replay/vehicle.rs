@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use hrmap_core::{clip_to_window, EvalFrame, EvalGt, EvalPred, MapElement};
 
+use super::camera::{CameraWorld, VehicleCamera};
 use super::noisy::{seeded, LocalizationError, NoisyPerception};
 use super::options::ReplayOptions;
 use super::oracle::OraclePerception;
@@ -35,6 +36,12 @@ pub(super) struct VehicleRun {
     /// one leg to the next, and a leg's wrap to its start, are not driven).
     pub(super) driven_m: f64,
     pub(super) eval: Vec<EvalFrame>,
+    /// Time its drive loop took (retrieval, camera, inference, uploads).
+    pub(super) loop_time: Duration,
+    /// Of which rendering and inference.
+    pub(super) render_time: Duration,
+    /// Inference.
+    pub(super) inference_time: Duration,
     /// Its perception, to drive on with (the next pass of a pass-by-pass replay).
     pub(super) perception: ReplayPerception,
 }
@@ -49,6 +56,7 @@ pub(super) fn perception_for(
     v: usize,
     options: &ReplayOptions,
     oracle: &OraclePerception,
+    world: &CameraWorld,
 ) -> Result<ReplayPerception> {
     Ok(match &options.model {
         Some(path) => {
@@ -60,9 +68,24 @@ pub(super) fn perception_for(
             let spec = model.spec();
             let frame =
                 hrmap_client::onnx::CameraFrame::zeros(spec.num_cams, spec.image_h, spec.image_w);
+            let camera = match &options.camera {
+                Some(c) => {
+                    let rig = c.rig_for(spec.num_cams, spec.image_h, spec.image_w)?;
+                    Some(Box::new(VehicleCamera::new(
+                        oracle.elements(),
+                        world.clone(),
+                        c,
+                        rig,
+                        vehicle_seed(options, v),
+                    )?))
+                }
+                None => None,
+            };
             ReplayPerception::Model {
                 model: Box::new(model),
                 frame,
+                camera,
+                inference: Duration::ZERO,
             }
         }
         None => ReplayPerception::Noisy(Box::new(NoisyPerception::new(
@@ -114,6 +137,8 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed ^ traversals.start as u64);
     let (mut frames, mut driven_m, mut eval) = (0u64, 0.0, Vec::new());
     let mut localization = LocalizationError::new(options.noise);
+    let (render_before, inference_before) = vehicle.perception_mut().times();
+    let loop_start = std::time::Instant::now();
     for t in traversals {
         localization.start_pass(&mut rng);
         vehicle.perception_mut().start_pass(t as u64);
@@ -161,6 +186,8 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
             progress.inc();
         }
     }
+    let loop_time = loop_start.elapsed();
+    let (render_after, inference_after) = vehicle.perception_mut().times();
     let (stats, perception) = vehicle.finish(Duration::from_secs(60)).await;
     Ok(VehicleRun {
         v,
@@ -169,6 +196,9 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         upload_bytes: stats.bytes_acknowledged,
         driven_m,
         eval,
+        loop_time,
+        render_time: render_after - render_before,
+        inference_time: inference_after - inference_before,
         perception: perception.into_inner(),
     })
 }

@@ -250,6 +250,36 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Render a camera data set (docs/DESIGN.md "Rendered data sets"): DIR/images.npy,
+    /// ego2img.npy, poses.csv, gt.json, meta.json and preview.png.
+    Render {
+        /// av2, nuscenes (as for replay) or world (a street network generated from --seed).
+        #[arg(long)]
+        dataset: String,
+        /// The dataset's root (not for world).
+        #[arg(long)]
+        root: Option<PathBuf>,
+        /// Seed of the world's look, of every frame's conditions (and of a generated world).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// tiny, nuscenes or ring:N:HxW.
+        #[arg(long, default_value = "tiny")]
+        rig: String,
+        /// clean, urban or hard.
+        #[arg(long, default_value = "urban")]
+        preset: String,
+        /// Metres driven between two frames.
+        #[arg(long, default_value_t = 5.0)]
+        every_m: f64,
+        /// Most frames written.
+        #[arg(long)]
+        max_frames: Option<usize>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Print the poses of a dataset's trajectories as the CSV rows (`x,y,yaw`, map frame) that
     /// `local-map`, `prior` and `infer` take with `--poses`, header first.
     Trajectory {

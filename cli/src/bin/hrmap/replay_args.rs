@@ -10,10 +10,11 @@ use hrmap_cli::replay::{self, NoiseOptions, ReplayOptions};
 #[derive(clap::Args)]
 pub struct ReplayArgs {
     /// av2 (a sensor log folder, a folder of logs, a forecasting scenario folder or a
-    /// folder of scenarios) or nuscenes (a dataroot).
+    /// folder of scenarios), nuscenes (a dataroot) or world (generated from --seed; --root
+    /// is ignored).
     #[arg(long)]
     pub dataset: String,
-    #[arg(long)]
+    #[arg(long, default_value = ".")]
     pub root: PathBuf,
     /// The server's URL, or `local`: start hrmap-server (beside this executable) on
     /// loopback for this replay and stop it at the end.
@@ -31,6 +32,14 @@ pub struct ReplayArgs {
     /// oracle, noisy or model:FILE.onnx.
     #[arg(long, default_value = "oracle")]
     pub perception: String,
+    /// model: the camera, render:PRESET (clean, urban, hard): each frame rendered at the
+    /// vehicle's true pose (default: black frames).
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// model with --camera: the rig (tiny, nuscenes, ring:N:HxW; default: the one matching
+    /// the model).
+    #[arg(long)]
+    pub rig: Option<String>,
     /// nuscenes: the split (val, train, mini_val, mini_train; default: every scene).
     #[arg(long)]
     pub split: Option<String>,
@@ -144,6 +153,8 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         map,
         policy,
         perception,
+        camera,
+        rig,
         split,
         scenes,
         location,
@@ -273,6 +284,16 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         }
         _ => bail!("--perception {perception}: oracle, noisy or model:FILE.onnx"),
     }
+    options.camera = match camera {
+        Some(spec) => {
+            if options.model.is_none() {
+                bail!("--camera renders frames for a model: it goes with --perception model:FILE.onnx");
+            }
+            Some(replay::camera::CameraOptions::parse(&spec, rig, seed)?)
+        }
+        None if rig.is_some() => bail!("--rig goes with --camera"),
+        None => None,
+    };
     let source = match dataset.as_str() {
         "av2" => {
             if split.is_some() || scenes.is_some() || location.is_some() || version.is_some() {
@@ -287,7 +308,8 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
             scenes.as_deref(),
             location.as_deref(),
         )?,
-        other => bail!("--dataset {other}: av2 or nuscenes"),
+        "world" => hrmap_cli::datasets::world::world_source(seed)?,
+        other => bail!("--dataset {other}: av2, nuscenes or world"),
     };
     // Started only once the options and the selection are known to be good.
     let local = if server == "local" {

@@ -101,6 +101,47 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} local maps to {}", poses.len(), out.display());
         }
         Command::Replay(args) => replay_args::run(*args).await?,
+        Command::Render {
+            dataset,
+            root,
+            seed,
+            rig,
+            preset,
+            every_m,
+            max_frames,
+            quiet,
+            out,
+        } => {
+            let options = hrmap_cli::commands::RenderOptions {
+                rig,
+                preset,
+                seed,
+                every_m,
+                max_frames,
+                out: out.clone(),
+                progress: !quiet,
+            };
+            // Settings first: a bad one is refused before any source is read.
+            hrmap_cli::commands::render_check(&options)?;
+            let source = match (dataset.as_str(), &root) {
+                ("world", None) => hrmap_cli::datasets::world::world_source(seed)?,
+                ("world", Some(_)) => {
+                    anyhow::bail!("--dataset world is generated from --seed; it takes no --root")
+                }
+                (_, Some(root)) => dataset_source(&dataset, root)?,
+                (_, None) => anyhow::bail!("--dataset {dataset} needs --root"),
+            };
+            let s = hrmap_cli::commands::render_dataset(&source, &options)?;
+            println!(
+                "rendered {} frames of {} cameras at {}x{} ({:.1} frames/s); wrote {}",
+                s.frames,
+                s.shape.0,
+                s.shape.2,
+                s.shape.1,
+                s.render_fps,
+                out.display()
+            );
+        }
         Command::Trajectory {
             dataset,
             root,
