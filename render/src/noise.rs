@@ -93,7 +93,7 @@ pub fn fast_floor(x: f64) -> f64 {
 }
 
 /// Side of the noise table (its values repeat every this many lattice units).
-const TABLE: usize = 128;
+const TABLE: usize = 64;
 
 /// Value noise from a seeded table: [`value2`]'s look at a fraction of its cost (the
 /// renderer's textures and shade call it for every sample). Each `layer` reads the table at
@@ -115,7 +115,7 @@ impl NoiseTable {
     /// Noise in `[0, 1)` at `(x, y)` (lattice spacing 1) of layer `layer`.
     #[inline]
     pub fn at(&self, layer: u32, x: f64, y: f64) -> f64 {
-        let off = f64::from(layer) * 61.37;
+        let off = f64::from(layer) * 23.37;
         let (x, y) = (x + off, y + off * 1.618);
         let (fx, fy) = (fast_floor(x), fast_floor(y));
         let (tx, ty) = ((x - fx) as f32, (y - fy) as f32);

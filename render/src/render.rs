@@ -8,7 +8,7 @@
 use hrmap_core::Pose2;
 
 use crate::look::Look;
-use crate::noise::{hash2, unit, NoiseTable, Rng};
+use crate::noise::{hash2, mix64, NoiseTable, Rng};
 use crate::occluders::{place_occluders, EgoBox, Face, Occluder};
 use crate::rig::{Camera, Rig};
 use crate::scene::Scene;
@@ -213,18 +213,25 @@ impl FrameLight<'_> {
     /// The weight of the fog's colour at a range.
     #[inline]
     fn fog_amount(&self, range_m: f64) -> f32 {
-        (1.0 - (-range_m / self.visibility_m).exp()) as f32
+        let x = (range_m / self.visibility_m) as f32;
+        if x < 0.5 {
+            // 1 - e^-x by its series (error below 3e-3 here; haze at city ranges).
+            x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)))
+        } else {
+            1.0 - (-x).exp()
+        }
     }
 
-    fn sky(&self, d: [f64; 3]) -> [f32; 3] {
+    /// The sky along a ray of direction `d` and length `norm`.
+    fn sky(&self, d: [f64; 3], norm: f64) -> [f32; 3] {
         if self.c.fog_visibility_m.is_some() {
             return self.fog_rgb;
         }
         if self.c.night {
             return NIGHT_SKY;
         }
-        let elevation = (d[2] / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()).max(0.0);
-        lerp(SKY_HORIZON, SKY_ZENITH, (elevation.sqrt()) as f32)
+        let e = (d[2] / norm).clamp(0.0, 1.0) as f32;
+        lerp(SKY_HORIZON, SKY_ZENITH, e * (2.0 - e))
     }
 
     fn box_rgb(&self, b: &EgoBox, face: Face, hit: [f64; 3], boxes: &[EgoBox]) -> [f32; 3] {
@@ -302,7 +309,7 @@ pub fn render_threads(
     };
     // Ground beyond FAR_M: the horizon's haze.
     let far_rgb = lerp(
-        light.sky([1.0, 0.0, 0.0]),
+        light.sky([1.0, 0.0, 0.0], 1.0),
         light.fog_rgb,
         light.fog_amount(FAR_M),
     );
@@ -377,6 +384,8 @@ struct View<'a> {
     rects: Vec<[f64; 4]>,
     pose: &'a Pose2,
     cos_sin: (f64, f64),
+    /// `(1 / fx, 1 / fy)`.
+    inv_f: (f64, f64),
 }
 
 /// What a sample met.
@@ -435,6 +444,7 @@ impl<'a> View<'a> {
             rects,
             pose,
             cos_sin: pose.yaw_rad.sin_cos(),
+            inv_f: (1.0 / cam.fx, 1.0 / cam.fy),
         }
     }
 
@@ -455,7 +465,7 @@ impl<'a> View<'a> {
         let cam = self.cam;
         let [right, down, forward] = self.axes;
         let o = cam.position_ego_m;
-        let (xr, yd) = ((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy);
+        let (xr, yd) = ((u - cam.cx) * self.inv_f.0, (v - cam.cy) * self.inv_f.1);
         let d = [
             xr * right[0] + yd * down[0] + forward[0],
             xr * right[1] + yd * down[1] + forward[1],
@@ -490,7 +500,7 @@ impl<'a> View<'a> {
         }
         if !t_ground.is_finite() {
             return Sample {
-                rgb: light.sky(d),
+                rgb: light.sky(d, norm),
                 fogged: false,
                 range_m: FAR_M,
                 id: 0,
@@ -511,7 +521,7 @@ impl<'a> View<'a> {
             c * pe[0] - s * pe[1] + self.pose.x_m,
             s * pe[0] + c * pe[1] + self.pose.y_m,
         ];
-        let fp_m = range_m / cam.fx * (norm / -d[2]).sqrt() / fp_div;
+        let fp_m = range_m * self.inv_f.0 * (norm / -d[2]).sqrt() / fp_div;
         let (t, shaded) =
             tex.get_or_insert_with(|| (Texture::new(pm, fp_m * fp_div), light.shaded(pm)));
         let shaded = *shaded;
@@ -608,19 +618,29 @@ impl<'a> View<'a> {
                 }
             }
         }
-        let base = k * 3 * plane;
+        let gain = conditions
+            .white_balance
+            .map(|w| (w * conditions.exposure) as f32);
+        // Triangular noise of the given standard deviation: two 10-bit uniforms per channel
+        // from one hash per pixel.
+        let amplitude = (conditions.noise_sigma * 6f64.sqrt()) as f32;
+        let base = (k * plane) as u64;
         for (px, c) in rgb.iter().enumerate() {
+            let h = if amplitude > 0.0 {
+                mix64(
+                    conditions.noise_seed ^ (base + px as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+                )
+            } else {
+                0
+            };
             for ch in 0..3 {
-                let mut v = f64::from(c[ch]) * conditions.exposure * conditions.white_balance[ch];
-                if conditions.noise_sigma > 0.0 {
-                    let i = ((base + ch * plane + px) as u64) << 1;
-                    let (h, h2) = (
-                        hash2(conditions.noise_seed, i),
-                        hash2(conditions.noise_seed, i | 1),
-                    );
-                    v += (unit(h) + unit(h2) - 1.0) * conditions.noise_sigma * 6f64.sqrt();
+                let mut v = c[ch] * gain[ch];
+                if amplitude > 0.0 {
+                    let bits = h >> (ch * 20);
+                    let (a, b) = ((bits & 1023) as f32, ((bits >> 10) & 1023) as f32);
+                    v += ((a + b) / 1023.0 - 1.0) * amplitude;
                 }
-                out[ch * plane + px] = v.clamp(0.0, 1.0) as f32;
+                out[ch * plane + px] = v.clamp(0.0, 1.0);
             }
         }
     }

@@ -60,6 +60,8 @@ pub struct Segment {
 pub struct Crossing {
     /// Outline, map metres.
     pub polygon: Vec<[f64; 2]>,
+    /// Bounding box, map metres.
+    pub bbox: crate::grid::Bbox,
     /// Unit walking direction (the polygon's longest side).
     pub axis: [f64; 2],
     /// Where the stripe phase is 0.
@@ -331,6 +333,7 @@ impl Scene {
                     let rng = &mut b.rng;
                     let bar_m = rng.range(0.45, 0.6);
                     crossings.push(Crossing {
+                        bbox: bbox_of(pts, 0.0),
                         polygon: pts.clone(),
                         axis,
                         origin: pts[0],

@@ -171,7 +171,13 @@ impl Scene {
         }
         for &k in self.crossing_buckets.get(cell) {
             let c = &self.crossings[k as usize];
-            if !point_in_polygon(p, &c.polygon) {
+            let b = &c.bbox;
+            if p[0] < b[0]
+                || p[0] > b[2]
+                || p[1] < b[1]
+                || p[1] > b[3]
+                || !point_in_polygon(p, &c.polygon)
+            {
                 continue;
             }
             kind = 2 + k;

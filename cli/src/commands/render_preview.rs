@@ -1,6 +1,6 @@
 //! The picture of a few rendered frames with their ground truth drawn on them (projected
 //! with each camera's `ego2img`): dividers orange, crossings blue, boundaries red. One row
-//! per frame, the cameras side by side, each image enlarged to at least 256 pixels wide.
+//! per frame, the cameras side by side, each image enlarged to 256 pixels wide or shrunk to at most 400.
 
 use std::path::Path;
 
@@ -21,14 +21,10 @@ fn class_rgb(c: ElementClass) -> [u8; 3] {
 /// Writes `frames` (each with its ego-frame GT) as one PNG.
 pub fn write_preview(path: &Path, rig: &Rig, frames: &[(Frame, Vec<MapElement>)]) -> Result<()> {
     let (n_cam, h, w) = rig.shape();
-    let scale = (256 / w).max(1);
-    let max_w = 1600 / n_cam.max(1);
-    let scale = if w * scale > max_w {
-        (max_w / w).max(1)
-    } else {
-        scale
-    };
-    let (cw, ch) = (w * scale, h * scale);
+    // Small images enlarged to 256 pixels wide, large ones shrunk to at most 400.
+    let (up, down) = ((256 / w).max(1), w.div_ceil(400).max(1));
+    let (cw, ch) = (w * up / down, h * up / down);
+    let scale = up as f64 / down as f64;
     let (pw, ph) = (cw * n_cam + 4 * (n_cam - 1), (ch + 4) * frames.len().max(1));
     let mut px = vec![255u8; pw * ph * 3];
     for (row, (frame, gt)) in frames.iter().enumerate() {
@@ -37,7 +33,7 @@ pub fn write_preview(path: &Path, rig: &Rig, frames: &[(Frame, Vec<MapElement>)]
             let (x0, y0) = (k * (cw + 4), row * (ch + 4));
             for y in 0..ch {
                 for x in 0..cw {
-                    let (sx, sy) = (x / scale, y / scale);
+                    let (sx, sy) = ((x * down / up).min(w - 1), (y * down / up).min(h - 1));
                     let o = ((y0 + y) * pw + x0 + x) * 3;
                     for c in 0..3 {
                         let v = img[c * h * w + sy * w + sx];
@@ -67,7 +63,7 @@ pub fn write_preview(path: &Path, rig: &Rig, frames: &[(Frame, Vec<MapElement>)]
                         if !cam.contains(u, v) {
                             continue;
                         }
-                        let (x, y) = ((u * scale as f64) as usize, (v * scale as f64) as usize);
+                        let (x, y) = ((u * scale) as usize, (v * scale) as usize);
                         if x < cw && y < ch {
                             let o = ((y0 + y) * pw + x0 + x) * 3;
                             px[o..o + 3].copy_from_slice(&class_rgb(e.class));

@@ -6,6 +6,8 @@
 //! - boundaries: the outline (exterior and holes) of the union of `road_segment` and `lane`
 //!   polygons (`outline::union_outline`).
 
+use hrmap_render::paint::{LinePair, Paint, PaintColor, Pattern};
+use hrmap_render::PaintBook;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -86,6 +88,12 @@ pub struct NuScenesMap {
     pub location: String,
     /// Dividers, ped crossings and boundaries.
     pub elements: Vec<MapFrameElement>,
+    /// The road polygons' exteriors (road segments and lanes): the renderer's drivable area.
+    pub drivable: Vec<Vec<[f64; 2]>>,
+    /// The dividers' paint: road dividers (between the directions) a double solid yellow in
+    /// Boston and a solid white in Singapore (left-hand traffic, white centre lines), lane
+    /// dividers dashed white (the expansion's segment types are not read).
+    pub paint: PaintBook,
 }
 
 impl NuScenesMap {
@@ -156,9 +164,21 @@ impl NuScenesMap {
         };
 
         let mut elements = Vec::new();
-        for r in map.road_divider.iter().chain(&map.lane_divider) {
+        let mut paint = PaintBook::default();
+        let centre = if location.starts_with("singapore") {
+            Paint::single(PaintColor::White, Pattern::Solid)
+        } else {
+            Paint {
+                color: PaintColor::Yellow,
+                lines: LinePair::Double(Pattern::Solid, Pattern::Solid),
+            }
+        };
+        let lane_line = Paint::single(PaintColor::White, Pattern::Dashed);
+        let n_road = map.road_divider.len();
+        for (k, r) in map.road_divider.iter().chain(&map.lane_divider).enumerate() {
             let pts = line(&r.line_token)?;
             if pts.len() >= 2 {
+                paint.insert(&pts, if k < n_road { centre } else { lane_line });
                 elements.push(MapFrameElement {
                     class: ElementClass::Divider,
                     points_map_m: pts,
@@ -183,6 +203,7 @@ impl NuScenesMap {
             .into_iter()
             .filter(|a| a.exterior.len() >= 3)
             .collect();
+        let drivable = road.iter().map(|a| a.exterior.clone()).collect();
         let outline = super::guard::guarded(|| union_outline(&road))
             .map_err(|e| bad(format!("road polygons: {e}")))?;
         for points in outline {
@@ -194,6 +215,8 @@ impl NuScenesMap {
         Ok(Self {
             location: location.to_owned(),
             elements,
+            drivable,
+            paint,
         })
     }
 }

@@ -192,7 +192,7 @@ pub fn nuscenes_source(
         ),
         elements: Arc::new(map.elements),
         trajectories,
-        drivable: Arc::new(Vec::new()),
-        paint: Arc::new(PaintBook::default()),
+        drivable: Arc::new(map.drivable),
+        paint: Arc::new(map.paint),
     })
 }
