@@ -129,6 +129,8 @@ const SKY_HORIZON: [f32; 3] = [0.76, 0.80, 0.86];
 const NIGHT_SKY: [f32; 3] = [0.02, 0.025, 0.05];
 const FOG: [f32; 3] = [0.70, 0.72, 0.74];
 const HAZE_M: f64 = 800.0;
+/// Distance over which a pixel's centre reuses its neighbour's texture, metres.
+const REUSE_M: f64 = 0.04;
 /// Ground farther than this is drawn as horizon haze, metres.
 const FAR_M: f64 = 600.0;
 
@@ -522,6 +524,14 @@ impl<'a> View<'a> {
             s * pe[0] + c * pe[1] + self.pose.y_m,
         ];
         let fp_m = range_m * self.inv_f.0 * (norm / -d[2]).sqrt() / fp_div;
+        // The pixel's texture: computed at its first ground sample, or carried over from the
+        // pixel before where that one's centre lies within REUSE_M (the textures do not
+        // change over a few centimetres).
+        if let Some((t, _)) = tex {
+            if fp_div == 1.0 && (t.at[0] - pm[0]).abs().max((t.at[1] - pm[1]).abs()) > REUSE_M {
+                *tex = None;
+            }
+        }
         let (t, shaded) =
             tex.get_or_insert_with(|| (Texture::new(pm, fp_m * fp_div), light.shaded(pm)));
         let shaded = *shaded;
@@ -573,8 +583,8 @@ impl<'a> View<'a> {
         };
         for row in 0..height {
             self.row_boxes(row, width, &mut row_boxes);
+            let mut tex = None;
             for col in 0..width {
-                let mut tex = None;
                 let uv = (col as f64 + 0.5, row as f64 + 0.5);
                 let s = self.sample(scene, light, far_rgb, uv, &row_boxes, 1.0, &mut tex);
                 rgb[row * width + col] = finish(&s, light);
