@@ -259,6 +259,29 @@ impl Rig {
         )))
     }
 
+    /// The fraction of the 60 x 30 m window's 0.3 m cells (DESIGN.md "Grids and frames")
+    /// whose centre, on the ground, falls inside some camera's image: what the cameras can
+    /// see at most (before occlusion). The rest is left to the map prior.
+    pub fn window_coverage(&self) -> f64 {
+        let (rows, cols) = (hrmap_core::LOCAL_ROWS, hrmap_core::LOCAL_COLS);
+        let mut seen = 0usize;
+        for r in 0..rows {
+            for c in 0..cols {
+                let (x, y) = (
+                    hrmap_core::local_row_centre_x_m(r),
+                    hrmap_core::local_col_centre_y_m(c),
+                );
+                if self.cameras.iter().any(|cam| {
+                    cam.project([x, y, 0.0])
+                        .is_some_and(|[u, v, _]| cam.contains(u, v))
+                }) {
+                    seen += 1;
+                }
+            }
+        }
+        seen as f64 / (rows * cols) as f64
+    }
+
     /// Every camera's `ego2img`, `[N_cam, 4, 4]` row-major, as the model takes it.
     pub fn ego2img_f32(&self) -> Vec<f32> {
         self.cameras
@@ -315,5 +338,10 @@ mod tests {
             "{e}"
         );
         assert_eq!(Rig::for_model(6, 480, 800).name, "nuscenes");
+        // The tiny rig sees about five eighths of the window; six cameras nearly all of it.
+        let tiny = Rig::tiny().window_coverage();
+        let six = Rig::ring(6, 64, 128).window_coverage();
+        assert!((0.6..0.66).contains(&tiny), "{tiny}");
+        assert!(six > 0.95, "{six}");
     }
 }

@@ -75,6 +75,7 @@ struct Meta<'a> {
     every_m: f64,
     frames: usize,
     image_shape: [usize; 3],
+    window_coverage: f64,
     tool: String,
 }
 
@@ -225,6 +226,7 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
         every_m: options.every_m,
         frames: n,
         image_shape: [3, h, w],
+        window_coverage: renderer.rig.window_coverage(),
         tool: format!("hrmap {}", env!("CARGO_PKG_VERSION")),
     };
     write_text(
