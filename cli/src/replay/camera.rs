@@ -144,3 +144,77 @@ impl VehicleCamera {
         &self.renderer.rig.name
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hrmap_core::ElementClass;
+
+    #[test]
+    fn a_changed_world_is_what_the_camera_sees_next() {
+        let source = crate::datasets::world::world_source(5).unwrap();
+        let world = CameraWorld {
+            drivable: source.drivable.clone(),
+            paint: source.paint.clone(),
+        };
+        let options = CameraOptions::parse("render:clean", None, 1).unwrap();
+        let pose = source.trajectories[0].poses[40].pose;
+        let mut camera =
+            VehicleCamera::new(&source.elements, world, &options, Rig::tiny(), 9).unwrap();
+        let before = camera.frame(&pose).unwrap();
+        let without: Vec<MapFrameElement> = source
+            .elements
+            .iter()
+            .filter(|e| e.class != ElementClass::Divider)
+            .cloned()
+            .collect();
+        camera.set_world(&without).unwrap();
+        // Clean: no frame-to-frame variation, so only the world's change differs.
+        let mut again = VehicleCamera::new(
+            &source.elements,
+            camera.world.clone(),
+            &options,
+            Rig::tiny(),
+            9,
+        )
+        .unwrap();
+        again.frames = 1;
+        let unchanged = again.frame(&pose).unwrap();
+        let after = camera.frame(&pose).unwrap();
+        assert_eq!(before.images, unchanged.images, "clean frames repeat");
+        assert_ne!(before.images, after.images, "the removed dividers are gone");
+        assert!(camera.render_time > Duration::ZERO);
+    }
+
+    #[test]
+    fn camera_specs_parse() {
+        assert_eq!(
+            CameraOptions::parse("render", None, 1).unwrap().look.name,
+            "urban"
+        );
+        assert_eq!(
+            CameraOptions::parse("render:hard", None, 1)
+                .unwrap()
+                .look
+                .name,
+            "hard"
+        );
+        for bad in ["lidar", "render:rainy", "render:"] {
+            assert!(CameraOptions::parse(bad, None, 1).is_err(), "{bad}");
+        }
+        let o = CameraOptions::parse("render:urban", Some("nuscenes".into()), 1).unwrap();
+        let e = o.rig_for(2, 64, 128).unwrap_err().to_string();
+        assert!(
+            e.contains("rig 'nuscenes'") && e.contains("the model takes 2 cameras"),
+            "{e}"
+        );
+        assert_eq!(
+            CameraOptions::parse("render", None, 1)
+                .unwrap()
+                .rig_for(2, 64, 128)
+                .unwrap()
+                .name,
+            "tiny"
+        );
+    }
+}
