@@ -17,6 +17,7 @@ COPY proto/proto proto/proto
 COPY server/Cargo.toml server/
 COPY client/Cargo.toml client/
 COPY cli/Cargo.toml cli/
+COPY render/Cargo.toml render/
 COPY test-support/Cargo.toml test-support/
 COPY docker/stub-crates.sh docker/
 RUN sh docker/stub-crates.sh \

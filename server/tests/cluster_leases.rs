@@ -1,7 +1,8 @@
 //! Partition leases on a real PostgreSQL (a fresh database): two nodes share the buckets
 //! evenly, a node that stops renewing loses its buckets to the other once they expire, under a
 //! new epoch, and its old lease no longer passes the fence; a transaction holding the fence
-//! keeps its bucket from being taken until it ends.
+//! keeps its bucket from being taken until it ends, or until the database ends it for sitting
+//! idle.
 
 mod common;
 
@@ -91,6 +92,46 @@ async fn leases_are_shared_taken_over_after_expiry_and_fenced() {
     tx.commit().await.unwrap();
     let held_a = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
     assert!(held_a.iter().any(|l| l.bucket == first.bucket));
+    a.close().await;
+    b.close().await;
+}
+
+/// A node paused inside a transaction that passed the fence (SIGSTOP between its
+/// statements) does not hold its bucket for ever: the database ends the idle transaction
+/// after `NODE_IDLE_IN_TRANSACTION_TIMEOUT`, another node takes the bucket, and the paused
+/// node's commit fails.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn a_transaction_left_idle_releases_the_fence() {
+    use hrmap_server::store::NODE_IDLE_IN_TRANSACTION_TIMEOUT;
+    let db = TestDb::postgres("idle_fence");
+    let a = Store::open_as(db.url(), None, Some("a")).await.unwrap();
+    let b = Store::open_as(db.url(), None, Some("b")).await.unwrap();
+    let short = Duration::from_millis(300);
+    a.heartbeat("a", "x:1", "x:2").await.unwrap();
+    let held = a.lease_round("a", short, LEASE_BUCKETS).await.unwrap();
+    let first = held[0];
+    let mut tx = a.write_tx(Writer::Cluster).await.unwrap();
+    assert!(a.fence(&mut tx, "a", first).await.unwrap());
+    // Past the lease but not the idle timeout: the fence still holds the bucket.
+    tokio::time::sleep(short + Duration::from_millis(300)).await;
+    let taken = b.lease_round("b", short, LEASE_BUCKETS).await.unwrap();
+    assert!(!taken.iter().any(|l| l.bucket == first.bucket));
+    assert!(!taken.is_empty());
+    // Past the idle timeout: the database ended a's transaction; b takes the bucket.
+    tokio::time::sleep(NODE_IDLE_IN_TRANSACTION_TIMEOUT + Duration::from_secs(1)).await;
+    let taken = b.lease_round("b", short, LEASE_BUCKETS).await.unwrap();
+    assert!(
+        taken.iter().any(|l| l.bucket == first.bucket),
+        "the idle transaction still holds the bucket"
+    );
+    assert!(
+        tx.commit().await.is_err(),
+        "the ended transaction committed"
+    );
     a.close().await;
     b.close().await;
 }

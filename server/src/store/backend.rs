@@ -30,6 +30,11 @@ const SQLITE_BUSY_TIMEOUT: Duration = Duration::from_secs(30);
 /// before it fails with UNAVAILABLE.
 const POSTGRES_ACQUIRE_TIMEOUT: Duration = Duration::from_secs(3);
 
+/// How long a cluster node's PostgreSQL session may sit idle inside a transaction before the
+/// database ends it (`idle_in_transaction_session_timeout`): far above any pause between a
+/// healthy transaction's statements, well under the seconds a takeover may take.
+pub const NODE_IDLE_IN_TRANSACTION_TIMEOUT: Duration = Duration::from_secs(8);
+
 /// SQLite's primary result code for "database or disk is full".
 const SQLITE_FULL: i64 = 13;
 
@@ -189,7 +194,18 @@ pub async fn open(url: &str, backend: Backend, node_id: Option<&str>) -> Result<
                 .map_err(|e| open_err(format!("migration failed: {e}")))?;
             native.close().await;
             // Every connection named after this server (node_lock's guard looks for them).
-            let named = with_application_name(url, node_id);
+            let mut named = with_application_name(url, node_id);
+            if node_id.is_some() {
+                // A cluster node's transaction left open (the process paused or hung between
+                // statements) is ended by the database, so the lease rows it locked (the
+                // checkpoint's fence) are freed for the other nodes to take over; the node's
+                // own commit then fails and writes nothing.
+                let sep = if named.contains('?') { '&' } else { '?' };
+                named = format!(
+                    "{named}{sep}options[idle_in_transaction_session_timeout]={}",
+                    NODE_IDLE_IN_TRANSACTION_TIMEOUT.as_millis()
+                );
+            }
             AnyPoolOptions::new()
                 .max_connections(8)
                 .acquire_timeout(POSTGRES_ACQUIRE_TIMEOUT)

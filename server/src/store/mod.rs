@@ -30,7 +30,7 @@ use sqlx::Row;
 
 use crate::error::{Result, ServerError};
 
-pub use backend::Backend;
+pub use backend::{Backend, NODE_IDLE_IN_TRANSACTION_TIMEOUT};
 pub use cluster_log::{BucketRow, LogRow};
 pub use health::{DiskSpace, StoreHealth, Writer, DEFAULT_RESERVE_BYTES};
 pub use import::IMPORT_UPLOAD_ID;
