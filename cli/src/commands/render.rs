@@ -86,11 +86,12 @@ pub fn poses_every(source: &ReplaySource, every_m: f64) -> Vec<(usize, TimedPose
         let mut last: Option<Pose2> = None;
         let mut since = 0.0;
         for p in &traj.poses {
+            let first = last.is_none();
             if let Some(l) = last {
                 since += (p.pose.x_m - l.x_m).hypot(p.pose.y_m - l.y_m);
             }
             last = Some(p.pose);
-            if out.iter().all(|(k, _)| *k != t) || since >= every_m {
+            if first || since >= every_m {
                 out.push((t, *p));
                 since = 0.0;
             }
@@ -146,7 +147,15 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
     let oracle = OraclePerception::new(source.elements.clone());
     let (n_cam, h, w) = renderer.rig.shape();
     let progress = Progress::new("render", "frames", chosen.len() as u64, options.progress);
-    let mut images: Vec<u8> = Vec::with_capacity(chosen.len() * n_cam * 3 * h * w);
+    let out = &options.out;
+    std::fs::create_dir_all(out).map_err(|source| CliError::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
+    let n = chosen.len();
+    // The images go to disk frame by frame (a data set of thousands of frames does not fit
+    // in memory); meta.json, written last, marks the set complete.
+    let mut images = npy::U8Writer::create(&out.join("images.npy"), &[n, n_cam, 3, h, w])?;
     let mut ego2img: Vec<f32> = Vec::with_capacity(chosen.len() * n_cam * 16);
     let mut gt = Vec::with_capacity(chosen.len());
     let mut previews: Vec<(Frame, Vec<MapElement>)> = Vec::new();
@@ -154,7 +163,7 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
     let start = std::time::Instant::now();
     for (i, (_, p)) in chosen.iter().enumerate() {
         let frame = renderer.frame(&p.pose, i as u64);
-        images.extend(frame.images_u8());
+        images.push(&frame.images_u8())?;
         ego2img.extend_from_slice(&frame.ego2img);
         let elements = clip_to_window(&oracle.elements_at(&p.pose));
         if i % preview_every == 0 && previews.len() < 4 {
@@ -175,18 +184,7 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
     }
     let render_s = start.elapsed().as_secs_f64();
     progress.finish();
-    let out = &options.out;
-    std::fs::create_dir_all(out).map_err(|source| CliError::Io {
-        path: out.display().to_string(),
-        source,
-    })?;
-    let n = chosen.len();
-    npy::write(
-        &out.join("images.npy"),
-        &[n, n_cam, 3, h, w],
-        Dtype::U8,
-        &images,
-    )?;
+    images.finish()?;
     let e2i: Vec<u8> = ego2img.iter().flat_map(|v| v.to_le_bytes()).collect();
     npy::write(
         &out.join("ego2img.npy"),

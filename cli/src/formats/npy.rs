@@ -230,6 +230,69 @@ fn write_items<T: npyz::AutoSerialize>(
     writer.finish()
 }
 
+/// A uint8 `.npy` file written as its rows arrive (a rendered data set's images, too large to
+/// hold in memory): the shape is fixed at the start, `finish` checks it was filled.
+pub struct U8Writer {
+    path: std::path::PathBuf,
+    writer: npyz::NpyWriter<u8, std::io::BufWriter<std::fs::File>>,
+    left: usize,
+}
+
+impl U8Writer {
+    /// Creates `path` for an array of `shape`.
+    pub fn create(path: &Path, shape: &[usize]) -> Result<Self> {
+        use npyz::WriterBuilder;
+        let io = |source| CliError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(io)?;
+        let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+        let writer = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(&dims)
+            .writer(std::io::BufWriter::new(file))
+            .begin_nd()
+            .map_err(io)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            left: shape.iter().product(),
+        })
+    }
+
+    /// Appends elements.
+    pub fn push(&mut self, data: &[u8]) -> Result<()> {
+        if data.len() > self.left {
+            return Err(CliError::BadFile {
+                path: self.path.display().to_string(),
+                reason: format!("{} more bytes than the shape holds", data.len() - self.left),
+            });
+        }
+        self.left -= data.len();
+        self.writer
+            .extend(data.iter().copied())
+            .map_err(|source| CliError::Io {
+                path: self.path.display().to_string(),
+                source,
+            })
+    }
+
+    /// Finishes the file (every element written).
+    pub fn finish(self) -> Result<()> {
+        let path = self.path.display().to_string();
+        if self.left != 0 {
+            return Err(CliError::BadFile {
+                path,
+                reason: format!("{} bytes short of the shape", self.left),
+            });
+        }
+        self.writer
+            .finish()
+            .map_err(|source| CliError::Io { path, source })
+    }
+}
+
 /// Writes a `.npy` file.
 pub fn write(path: &Path, shape: &[usize], dtype: Dtype, data: &[u8]) -> Result<()> {
     let io = |source| CliError::Io {
@@ -244,6 +307,29 @@ pub fn write(path: &Path, shape: &[usize], dtype: Dtype, data: &[u8]) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_streamed_array_reads_back_equal_to_an_encoded_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.npy");
+        let data: Vec<u8> = (0..2 * 3 * 5).map(|v| v as u8).collect();
+        let mut w = U8Writer::create(&path, &[2, 3, 5]).unwrap();
+        w.push(&data[..7]).unwrap();
+        w.push(&data[7..]).unwrap();
+        assert!(w.push(&[1]).is_err());
+        w.finish().unwrap();
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            encode(&[2, 3, 5], Dtype::U8, &data)
+        );
+        let mut short = U8Writer::create(&dir.path().join("b.npy"), &[4]).unwrap();
+        short.push(&[1, 2]).unwrap();
+        assert!(short
+            .finish()
+            .unwrap_err()
+            .to_string()
+            .contains("2 bytes short"));
+    }
 
     #[test]
     fn a_header_length_past_the_file_is_refused_before_any_allocation() {
