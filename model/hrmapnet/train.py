@@ -86,13 +86,18 @@ def main(argv=None):
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--synthetic", action="store_true", help="overfit a synthetic batch")
     ap.add_argument("--nuscenes", metavar="DATAROOT", help="train on nuScenes at DATAROOT")
+    ap.add_argument("--rendered", metavar="DIR", nargs="+", help="train on rendered data sets (hrmap render)")
     ap.add_argument("--steps", type=int, default=300, help="steps on the synthetic batch")
-    ap.add_argument("--epochs", type=int, default=24, help="epochs on nuScenes")
+    ap.add_argument("--epochs", type=int, default=24, help="epochs on nuScenes or rendered data")
     ap.add_argument("--version", default="v1.0-trainval", help="nuScenes table folder")
     ap.add_argument("--scenes", help="a file of scene names, one per line (e.g. the train split)")
     ap.add_argument("--out", help="save the trained state dict here")
     args = ap.parse_args(argv)
-    if args.nuscenes:
+    if args.rendered:
+        from .data.train_nuscenes import train_rendered
+
+        model, _ = train_rendered(args.config, args.rendered, epochs=args.epochs)
+    elif args.nuscenes:
         from .data.train_nuscenes import train_nuscenes
 
         scenes = None

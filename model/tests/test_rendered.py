@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 from hrmapnet.data.rendered import RenderedDataset
 
@@ -69,3 +70,14 @@ def test_a_broken_set_is_refused_by_name(tmp_path):
         RenderedDataset([tmp_path / "two", tmp_path / "six"])
     with pytest.raises(ValueError, match="no rendered data set"):
         RenderedDataset([])
+
+
+def test_one_training_epoch_runs_on_rendered_frames_with_the_global_map(tmp_path):
+    from hrmapnet.data.train_nuscenes import train_rendered
+
+    write_set(tmp_path / "w", n=2, cams=2, h=32, w=64)
+    model, maps = train_rendered("tiny", [tmp_path / "w"], epochs=1, log_every=0, image_h=32, image_w=64)
+    assert set(maps) == {"test"}
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+    with pytest.raises(ValueError, match="config tiny takes"):
+        train_rendered("tiny", [tmp_path / "w"], epochs=1, log_every=0)

@@ -1,4 +1,4 @@
-"""Training on nuScenes with the global map of the paper: one ``GlobalMap`` per location, set
+"""Training on nuScenes or rendered data sets with the global map of the paper: one ``GlobalMap`` per location, set
 empty at the start of every epoch; each frame's priors are retrieved from it at the ego pose,
 and after the step the frame's predictions (score > 0.4, rasterized with the client's rule)
 are merged into it, so later frames in the epoch see the map built from earlier ones."""
@@ -48,6 +48,26 @@ def train_nuscenes(config, dataroot, epochs=24, scenes=None, version="v1.0-train
     Returns the model and the global maps (one per location) as the last epoch left them."""
     cfg = get_config(config, **overrides)
     data = NuScenesDataset(dataroot, version, scenes, (cfg.image_h, cfg.image_w))
+    return train_with_global_map(cfg, data, epochs, lr, log_every)
+
+
+def train_rendered(config, dirs, epochs=24, lr=6e-4, log_every=50, **overrides):
+    """The same recipe on rendered data sets (``hrmap render``); their cameras must be the
+    config's (``N_cam x H x W``)."""
+    from .rendered import RenderedDataset
+
+    cfg = get_config(config, **overrides)
+    data = RenderedDataset(dirs)
+    want = (cfg.num_cams, 3, cfg.image_h, cfg.image_w)
+    got = data.sets[0].shape
+    if got != want:
+        raise ValueError(f"the rendered frames are {got}; config {cfg.name} takes {want}")
+    return train_with_global_map(cfg, data, epochs, lr, log_every)
+
+
+def train_with_global_map(cfg, data, epochs, lr=6e-4, log_every=50):
+    """Trains a fresh model on ``data`` (frames as the readers give them) with one global
+    map per location, emptied at the start of every epoch."""
     model = HRMapNet(cfg)
     opt = make_optimizer(model, lr=lr)
     sched = make_schedule(opt, epochs * len(data))
