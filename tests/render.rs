@@ -2,7 +2,8 @@
 //! the committed Argoverse 2 log and from a generated world, its bad inputs refused before
 //! anything is written, the committed tiny model in ONNX Runtime seeing rendered frames
 //! (its predictions differ from those on black frames), and `hrmap replay --camera
-//! render:urban` reporting Chamfer AP per pass and the vehicle loop's speed.
+//! render:urban` reporting Chamfer AP per pass and the vehicle loop's speed; a rendered set
+//! read by `hrmap infer` as it is.
 //! The ONNX tests need `ORT_DYLIB_PATH` (`scripts/test` sets it).
 
 use std::path::{Path, PathBuf};
@@ -298,4 +299,38 @@ fn replay_with_a_rendered_camera_reports_ap_per_pass() {
     }
     let maps = hrmap_ok(&["map", "list", "--server", &url]);
     assert!(!maps.contains("refused"), "nothing was created: {maps}");
+
+    // A rendered data set goes to `hrmap infer` as it is: its poses.csv and its folder.
+    let set = dir.path().join("set");
+    hrmap_ok(&[
+        "render",
+        "--dataset",
+        "av2",
+        "--root",
+        &av2_log(),
+        "--every-m",
+        "20",
+        "--max-frames",
+        "3",
+        "--quiet",
+        "--out",
+        set.to_str().unwrap(),
+    ]);
+    let predictions = dir.path().join("predictions.json");
+    hrmap_ok(&[
+        "infer",
+        "--model",
+        &tiny_model(),
+        "--server",
+        &url,
+        "--map",
+        "cameras",
+        "--poses",
+        set.join("poses.csv").to_str().unwrap(),
+        "--images",
+        set.to_str().unwrap(),
+        "--out",
+        predictions.to_str().unwrap(),
+    ]);
+    assert_eq!(json(&predictions)["frames"].as_array().unwrap().len(), 3);
 }

@@ -1,4 +1,5 @@
-//! Pose files: CSV with the header `x,y,yaw` (metres, radians), one pose per row.
+//! Pose files: CSV with the header `x,y,yaw` (metres, radians; or `x_m,y_m,yaw_rad`, as a
+//! rendered data set's `poses.csv` names them), one pose per row.
 
 use std::path::Path;
 
@@ -24,14 +25,22 @@ pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose2>> {
     if cols.is_empty() {
         return Err(bad(1, "empty file; expected the header 'x,y,yaw'".into()));
     }
+    // `x_m,y_m,yaw_rad` too: the columns of a rendered data set's poses.csv.
     let find = |name: &str| {
-        cols.iter().position(|c| c == name).ok_or_else(|| {
-            let header = cols.iter().collect::<Vec<_>>().join(",");
-            bad(
-                1,
-                format!("header '{header}' has no column '{name}' (expected 'x,y,yaw')"),
-            )
-        })
+        let unit = match name {
+            "yaw" => "yaw_rad",
+            "x" => "x_m",
+            _ => "y_m",
+        };
+        cols.iter()
+            .position(|c| c == name || c == unit)
+            .ok_or_else(|| {
+                let header = cols.iter().collect::<Vec<_>>().join(",");
+                bad(
+                    1,
+                    format!("header '{header}' has no column '{name}' (expected 'x,y,yaw')"),
+                )
+            })
     };
     let (ix, iy, iyaw) = (find("x")?, find("y")?, find("yaw")?);
     // The 1-based line a record starts on, counted from its byte offset (csv's own line
@@ -78,6 +87,13 @@ pub fn read_poses(path: &Path) -> Result<Vec<Pose2>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rendered_data_sets_columns_are_read() {
+        let text = "timestamp_ns,x_m,y_m,yaw_rad\n100,1.5,-2,0.25\n";
+        let p = parse_poses(Path::new("poses.csv"), text).unwrap();
+        assert_eq!(p, vec![Pose2::new(1.5, -2.0, 0.25).unwrap()]);
+    }
 
     #[test]
     fn parses_and_validates() {
