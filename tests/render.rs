@@ -157,6 +157,26 @@ fn render_refuses_bad_input_and_writes_nothing() {
         assert!(stderr.contains(expected), "{all:?}: {stderr}");
         assert!(!out.exists(), "{all:?} wrote {}", out.display());
     }
+    // A folder that already holds a data set is not overwritten.
+    let done = dir.path().join("done");
+    let args = [
+        "render",
+        "--dataset",
+        "av2",
+        "--root",
+        log.as_str(),
+        "--max-frames",
+        "1",
+        "--quiet",
+        "--out",
+        done.to_str().unwrap(),
+    ];
+    hrmap_ok(&args);
+    let before = std::fs::read(done.join("images.npy")).unwrap();
+    let o = hrmap(&[&args[..], &["--seed", "9"]].concat());
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("already holds a data set"));
+    assert_eq!(std::fs::read(done.join("images.npy")).unwrap(), before);
 }
 
 #[test]
