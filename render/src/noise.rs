@@ -59,27 +59,6 @@ impl Rng {
     }
 }
 
-#[inline]
-fn lattice(seed: u64, i: i64, j: i64) -> f64 {
-    unit(hash2(seed ^ (i as u64).wrapping_mul(0x9e37_79b9), j as u64))
-}
-
-/// Value noise in `[0, 1)` at `(x, y)` (lattice spacing 1), smoothly interpolated.
-#[inline]
-pub fn value2(seed: u64, x: f64, y: f64) -> f64 {
-    let (fx, fy) = (x.floor(), y.floor());
-    let (i, j) = (fx as i64, fy as i64);
-    let (tx, ty) = (x - fx, y - fy);
-    let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
-    let a = lattice(seed, i, j);
-    let b = lattice(seed, i + 1, j);
-    let c = lattice(seed, i, j + 1);
-    let d = lattice(seed, i + 1, j + 1);
-    let top = a + (b - a) * sx;
-    let bottom = c + (d - c) * sx;
-    top + (bottom - top) * sy
-}
-
 /// `x.floor()` for |x| below 2^52 without a libm call (the baseline x86-64 target has no
 /// rounding instruction).
 #[inline]
@@ -95,9 +74,9 @@ pub fn fast_floor(x: f64) -> f64 {
 /// Side of the noise table (its values repeat every this many lattice units).
 const TABLE: usize = 64;
 
-/// Value noise from a seeded table: [`value2`]'s look at a fraction of its cost (the
-/// renderer's textures and shade call it for every sample). Each `layer` reads the table at
-/// its own offset, so layers are independent over any area smaller than the period.
+/// Value noise in `[0, 1)` from a seeded table of lattice values, smoothly interpolated (the
+/// renderer's textures and shade read it for every pixel, so a lookup is a few loads, not a
+/// hash per lattice corner). Each `layer` reads the table at its own offset.
 #[derive(Debug, Clone)]
 pub struct NoiseTable {
     values: Vec<f32>,
@@ -138,15 +117,6 @@ mod tests {
 
     #[test]
     fn noise_is_bounded_and_repeatable() {
-        let mut seen = Vec::new();
-        for k in 0..1000 {
-            let (x, y) = (k as f64 * 0.37 - 100.0, k as f64 * -0.91 + 7.0);
-            let v = value2(7, x, y);
-            assert!((0.0..1.0).contains(&v));
-            assert_eq!(v, value2(7, x, y));
-            seen.push(v);
-        }
-        assert!(seen.iter().any(|&v| v < 0.3) && seen.iter().any(|&v| v > 0.7));
         let t = NoiseTable::new(5);
         let v: Vec<f64> = (0..1000)
             .map(|k| t.at(2, k as f64 * 0.37, -(k as f64) * 0.11))

@@ -145,7 +145,6 @@ fn lerp(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
 
 struct FrameLight<'a> {
     c: &'a Conditions,
-    pose: &'a Pose2,
     noise: &'a NoiseTable,
     /// The sun's shadow direction in the ego frame.
     shadow_ego: [f64; 2],
@@ -249,13 +248,9 @@ impl FrameLight<'_> {
         };
         let k = match (face, self.c.sun) {
             (Face::Top, _) => 1.0,
-            (Face::Side(n), Some((dir, _))) => {
-                let towards = [-dir[0], -dir[1]];
-                let (s, c) = self.pose.yaw_rad.sin_cos();
-                let t = [
-                    c * towards[0] + s * towards[1],
-                    -s * towards[0] + c * towards[1],
-                ];
+            (Face::Side(n), Some(_)) => {
+                // Towards the sun, ego frame: against the shadows.
+                let t = [-self.shadow_ego[0], -self.shadow_ego[1]];
                 0.55 + 0.45 * (n[0] * t[0] + n[1] * t[1]).max(0.0)
             }
             (Face::Side(_), None) => 0.7,
@@ -299,7 +294,6 @@ pub fn render_threads(
     });
     let light = FrameLight {
         c: conditions,
-        pose,
         noise: &scene.noise,
         shadow_ego,
         fog_rgb: if conditions.night {

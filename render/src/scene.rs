@@ -61,7 +61,7 @@ pub struct Crossing {
     /// Outline, map metres.
     pub polygon: Vec<[f64; 2]>,
     /// Bounding box, map metres.
-    pub bbox: crate::grid::Bbox,
+    pub bbox: Bbox,
     /// Unit walking direction (the polygon's longest side).
     pub axis: [f64; 2],
     /// Where the stripe phase is 0.
@@ -457,17 +457,6 @@ impl Scene {
             w += if sp >= 0.0 { 1 } else { -1 };
         }
         w
-    }
-
-    /// The elements' extent, map metres: `[x_min, y_min, x_max, y_max]` (with a 30 m margin).
-    pub fn extent_m(&self) -> Bbox {
-        let g = &self.grid;
-        [
-            g.x0_m,
-            g.y0_m,
-            g.x0_m + g.nx as f64 * g.cell_m,
-            g.y0_m + g.ny as f64 * g.cell_m,
-        ]
     }
 }
 
