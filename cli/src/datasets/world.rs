@@ -152,6 +152,41 @@ fn band(line: &Line, from: usize, to: usize, half_m: f64) -> Vec<[f64; 2]> {
     poly
 }
 
+/// Where `line` crosses a road `box_half_m` wide each side of its station `centre_m`: the
+/// stations its own dividers and curbs stop for (the junction box and a crossing
+/// `crossing_m` wide on each approach, with 1 m and 0.5 m of space), and those two crossings,
+/// spanning the `road_half_m` each side of `line`.
+fn approaches(
+    line: &Line,
+    centre_m: f64,
+    box_half_m: f64,
+    crossing_m: f64,
+    road_half_m: f64,
+) -> ((f64, f64), [MapFrameElement; 2]) {
+    let reach = box_half_m + crossing_m + 1.5;
+    let crossing = |dir: f64| {
+        let (a, b) = (
+            centre_m + dir * (box_half_m + 1.0),
+            centre_m + dir * (box_half_m + 1.0 + crossing_m),
+        );
+        let (ia, ib) = ((a / STEP_M) as usize, (b / STEP_M) as usize);
+        let (lo, hi) = (ia.min(ib), ia.max(ib));
+        MapFrameElement::new(
+            ElementClass::PedCrossing,
+            vec![
+                line.at(lo, -road_half_m),
+                line.at(lo, road_half_m),
+                line.at(hi, road_half_m),
+                line.at(hi, -road_half_m),
+            ],
+        )
+    };
+    (
+        (centre_m - reach, centre_m + reach),
+        [crossing(-1.0), crossing(1.0)],
+    )
+}
+
 /// A generated world: its GT elements, drivable areas, paint and two drives.
 pub fn world_source(seed: u64) -> Result<ReplaySource> {
     let mut rng = Rng::new(seed ^ 0x0077_6f72_6c64);
@@ -170,27 +205,9 @@ pub fn world_source(seed: u64) -> Result<ReplaySource> {
         let s_j = j as f64 * STEP_M;
         let crossing_m = rng.range(3.0, 4.5);
         // The junction box plus the crossings on the main road's approaches.
-        cuts.push((
-            s_j - side_half - crossing_m - 1.5,
-            s_j + side_half + crossing_m + 1.5,
-        ));
-        for dir in [-1.0, 1.0] {
-            let (a, b) = (
-                s_j + dir * (side_half + 1.0),
-                s_j + dir * (side_half + 1.0 + crossing_m),
-            );
-            let (ia, ib) = ((a / STEP_M) as usize, (b / STEP_M) as usize);
-            let (lo, hi) = (ia.min(ib), ia.max(ib));
-            elements.push(MapFrameElement::new(
-                ElementClass::PedCrossing,
-                vec![
-                    main.at(lo, -half),
-                    main.at(lo, half),
-                    main.at(hi, half),
-                    main.at(hi, -half),
-                ],
-            ));
-        }
+        let (cut, crossings) = approaches(&main, s_j, side_half, crossing_m, half);
+        cuts.push(cut);
+        elements.extend(crossings);
         // The side street: straight across, 60 m each way of the main road.
         let c = main.points[j];
         let yaw = main.yaw[j] + PI / 2.0 + rng.range(-0.2, 0.2);
@@ -205,10 +222,7 @@ pub fn world_source(seed: u64) -> Result<ReplaySource> {
                 .collect(),
             yaw: vec![yaw; n + 1],
         };
-        let side_cut = (
-            reach - half - crossing_m - 1.5,
-            reach + half + crossing_m + 1.5,
-        );
+        let (side_cut, side_crossings) = approaches(&side, reach, half, crossing_m, side_half);
         road(
             &side,
             side_lanes,
@@ -217,22 +231,7 @@ pub fn world_source(seed: u64) -> Result<ReplaySource> {
             &mut elements,
             &mut book,
         );
-        for dir in [-1.0, 1.0] {
-            let (a, b) = (
-                reach + dir * (half + 1.0),
-                reach + dir * (half + 1.0 + crossing_m),
-            );
-            let (lo, hi) = (a.min(b) as usize, a.max(b) as usize);
-            elements.push(MapFrameElement::new(
-                ElementClass::PedCrossing,
-                vec![
-                    side.at(lo, -side_half),
-                    side.at(lo, side_half),
-                    side.at(hi, side_half),
-                    side.at(hi, -side_half),
-                ],
-            ));
-        }
+        elements.extend(side_crossings);
         drivable.push(band(&side, 0, n, side_half));
     }
     road(&main, lanes, lane_m, &cuts, &mut elements, &mut book);
