@@ -138,11 +138,6 @@ impl VehicleCamera {
         self.render_time += start.elapsed();
         Ok(frame)
     }
-
-    /// The rig's name.
-    pub fn rig_name(&self) -> &str {
-        &self.renderer.rig.name
-    }
 }
 
 #[cfg(test)]

@@ -85,6 +85,17 @@ impl PassPlan {
 }
 
 impl ReplayOptions {
+    /// Checks that a camera has a model to feed.
+    pub fn check_camera(&self) -> crate::error::Result<()> {
+        if self.camera.is_some() && self.model.is_none() {
+            return Err(crate::error::CliError::Config(
+                "--camera renders frames for a model: it goes with --perception model:FILE.onnx"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Defaults: the recommended policy (`evidence`), 1 vehicle, 1 traversal, 10 Hz, the
     /// oracle, AP on every 5th frame, 20 checkpoints, no progress bar, the vehicles' default
     /// uploads (compact, fused by vote).

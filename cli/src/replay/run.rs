@@ -46,11 +46,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     options.noise.validate()?;
     // Every vehicle's perception first: a missing runtime or a broken model fails here,
     // before the map is created or anything uploaded.
-    if options.camera.is_some() && options.model.is_none() {
-        return Err(CliError::Config(
-            "--camera renders frames for a model: it goes with --perception model:FILE.onnx".into(),
-        ));
-    }
+    options.check_camera()?;
     let oracle = OraclePerception::new(source.elements.clone());
     let world = CameraWorld {
         drivable: source.drivable.clone(),

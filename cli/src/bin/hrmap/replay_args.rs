@@ -285,15 +285,11 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         _ => bail!("--perception {perception}: oracle, noisy or model:FILE.onnx"),
     }
     options.camera = match camera {
-        Some(spec) => {
-            if options.model.is_none() {
-                bail!("--camera renders frames for a model: it goes with --perception model:FILE.onnx");
-            }
-            Some(replay::camera::CameraOptions::parse(&spec, rig, seed)?)
-        }
+        Some(spec) => Some(replay::camera::CameraOptions::parse(&spec, rig, seed)?),
         None if rig.is_some() => bail!("--rig goes with --camera"),
         None => None,
     };
+    options.check_camera()?;
     let source = match dataset.as_str() {
         "av2" => {
             if split.is_some() || scenes.is_some() || location.is_some() || version.is_some() {
