@@ -29,6 +29,33 @@ fn tiny_model() -> String {
         .to_string()
 }
 
+/// `hrmap render --dataset av2 --root LOG --quiet --out OUT EXTRA...` of the committed log.
+fn render_log(out: &Path, extra: &[&str]) -> std::process::Output {
+    let (log, out) = (av2_log(), out.display().to_string());
+    let mut args = vec![
+        "render",
+        "--dataset",
+        "av2",
+        "--root",
+        &log,
+        "--quiet",
+        "--out",
+        &out,
+    ];
+    args.extend_from_slice(extra);
+    hrmap(&args)
+}
+
+/// [`render_log`], which must succeed.
+fn render_log_ok(out: &Path, extra: &[&str]) {
+    let o = render_log(out, extra);
+    assert!(
+        o.status.success(),
+        "hrmap render {extra:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
@@ -88,20 +115,7 @@ fn render_writes_the_data_set_layout_from_a_log_and_a_generated_world() {
     }
     // The same command gives the same bytes.
     let again = dir.path().join("again");
-    hrmap_ok(&[
-        "render",
-        "--dataset",
-        "av2",
-        "--root",
-        &av2_log(),
-        "--every-m",
-        "10",
-        "--max-frames",
-        "6",
-        "--quiet",
-        "--out",
-        again.to_str().unwrap(),
-    ]);
+    render_log_ok(&again, &["--every-m", "10", "--max-frames", "6"]);
     assert_eq!(
         std::fs::read(again.join("images.npy")).unwrap(),
         std::fs::read(dir.path().join("av2/images.npy")).unwrap()
@@ -159,21 +173,9 @@ fn render_refuses_bad_input_and_writes_nothing() {
     }
     // A folder that already holds a data set is not overwritten.
     let done = dir.path().join("done");
-    let args = [
-        "render",
-        "--dataset",
-        "av2",
-        "--root",
-        log.as_str(),
-        "--max-frames",
-        "1",
-        "--quiet",
-        "--out",
-        done.to_str().unwrap(),
-    ];
-    hrmap_ok(&args);
+    render_log_ok(&done, &["--max-frames", "1"]);
     let before = std::fs::read(done.join("images.npy")).unwrap();
-    let o = hrmap(&[&args[..], &["--seed", "9"]].concat());
+    let o = render_log(&done, &["--max-frames", "1", "--seed", "9"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("already holds a data set"));
     assert_eq!(std::fs::read(done.join("images.npy")).unwrap(), before);
@@ -322,20 +324,7 @@ fn replay_with_a_rendered_camera_reports_ap_per_pass() {
 
     // A rendered data set goes to `hrmap infer` as it is: its poses.csv and its folder.
     let set = dir.path().join("set");
-    hrmap_ok(&[
-        "render",
-        "--dataset",
-        "av2",
-        "--root",
-        &av2_log(),
-        "--every-m",
-        "20",
-        "--max-frames",
-        "3",
-        "--quiet",
-        "--out",
-        set.to_str().unwrap(),
-    ]);
+    render_log_ok(&set, &["--every-m", "20", "--max-frames", "3"]);
     let predictions = dir.path().join("predictions.json");
     hrmap_ok(&[
         "infer",
