@@ -273,7 +273,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         &[
             (
                 &["--upload-strategy", "sometimes"][..],
-                "every-frame or compact",
+                "compact, every-frame or none",
             ),
             (
                 &["--upload-strategy", "compact", "--compact-every-m", "0"][..],

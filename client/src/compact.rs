@@ -118,6 +118,9 @@ pub enum UploadStrategy {
     EveryFrame,
     /// Fused compact uploads.
     Compact(CompactConfig),
+    /// Nothing uploaded: the vehicle only reads its priors (a fixed, pre-built map, as the
+    /// paper's evaluation with a pre-built map uses it, or a vehicle that may not write).
+    ReadOnly,
 }
 
 impl Default for UploadStrategy {

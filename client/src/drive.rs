@@ -171,7 +171,7 @@ impl<P: Perception> Vehicle<P> {
             format!("{}-{ns}", config.vehicle_id)
         });
         let compactor = match config.strategy {
-            UploadStrategy::EveryFrame => None,
+            UploadStrategy::EveryFrame | UploadStrategy::ReadOnly => None,
             UploadStrategy::Compact(c) => Some(Compactor::new(policy, c)?),
         };
         Ok(Self {
@@ -243,6 +243,9 @@ impl<P: Perception> Vehicle<P> {
 
         let t = Instant::now();
         let (upload_id, enqueued) = match self.compactor.as_mut() {
+            None if matches!(self.config.strategy, UploadStrategy::ReadOnly) => {
+                (String::new(), Enqueued::ReadOnly)
+            }
             None => {
                 let upload_id = format!("{}-{}", self.id_prefix, self.frame);
                 let encoded = EncodedUpload::encode(
@@ -315,7 +318,9 @@ impl<P: Perception> Vehicle<P> {
         };
         let level = match self.config.strategy {
             UploadStrategy::Compact(cfg) => cfg.zstd_level,
-            UploadStrategy::EveryFrame => unreachable!("a compactor exists only when compact"),
+            UploadStrategy::EveryFrame | UploadStrategy::ReadOnly => {
+                unreachable!("a compactor exists only when compact")
+            }
         };
         let (cache, map) = (&self.cache, self.config.map.as_str());
         let pending = c.take_versioned(&cache.view(map)?, &|key| cache.version(map, key));

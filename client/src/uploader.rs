@@ -157,6 +157,8 @@ pub enum Enqueued {
     DroppedOldest(String),
     /// Nothing queued: the frame was fused into the next compact upload.
     Fused,
+    /// Nothing queued: the vehicle is read-only ([`crate::upload::UploadStrategy::ReadOnly`]).
+    ReadOnly,
 }
 
 /// Counters of a queue.

@@ -2,7 +2,14 @@
 parity check of the file in ONNX Runtime against PyTorch.
 
     python -m hrmapnet.export --config tiny|nuscenes-r50 --out FILE.onnx [--seed 0]
-        [--weights STATE_DICT.pt] [--image-size H,W] [--no-check]
+        [--weights STATE_DICT.pt] [--image-size H,W] [--ablate aggregation-only|query-init-only]
+        [--no-check]
+
+``--ablate`` exports the same weights with one use of the map switched off at inference (the
+paper's ablations, measured without retraining): ``aggregation-only`` never lets a prior cell
+through to the query initialization (its gate stays closed: the no-prior path, bit for bit),
+``query-init-only`` feeds the map feature aggregation an empty local map. The file keeps the
+contract's inputs and shapes.
 """
 
 import argparse
@@ -16,6 +23,8 @@ from .config import get_config
 from .model import INPUT_NAMES, OUTPUT_NAMES, HRMapNet, example_inputs
 
 OPSET = 18
+# The parity check's largest accepted differences: scores (probabilities), points (metres).
+TOLERANCE = {"scores": 1e-4, "points": 1e-3}
 
 
 def build_model(config: str, seed: int = 0, weights=None, **overrides) -> HRMapNet:
@@ -25,6 +34,26 @@ def build_model(config: str, seed: int = 0, weights=None, **overrides) -> HRMapN
     if weights:
         model.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
     return model.eval()
+
+
+class Ablated(torch.nn.Module):
+    """``model`` with one use of the map switched off (see the module's docstring)."""
+
+    KINDS = ("aggregation-only", "query-init-only")
+
+    def __init__(self, model: HRMapNet, kind: str):
+        super().__init__()
+        if kind not in self.KINDS:
+            raise ValueError(f"--ablate {kind}: one of {', '.join(self.KINDS)}")
+        self.model, self.kind, self.cfg = model, kind, model.cfg
+
+    def forward(self, images, ego2img, local_map, prior_pos, prior_label, prior_mask):
+        # Data-dependent forms that are always false / zero, so the exporter keeps every input.
+        if self.kind == "aggregation-only":
+            prior_mask = prior_mask & (prior_pos < -2)
+        else:
+            local_map = torch.where(local_map > 2.0, local_map, torch.zeros_like(local_map))
+        return self.model(images, ego2img, local_map, prior_pos, prior_label, prior_mask)
 
 
 def export(model: HRMapNet, path: str) -> None:
@@ -71,6 +100,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--weights", help="a state dict saved by hrmapnet.train")
     ap.add_argument("--image-size", help="H,W instead of the config's")
+    ap.add_argument("--ablate", choices=Ablated.KINDS, help="switch one use of the map off")
     ap.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime parity check")
     args = ap.parse_args(argv)
     overrides = {}
@@ -78,14 +108,18 @@ def main(argv=None):
         h, w = (int(v) for v in args.image_size.split(","))
         overrides = {"image_h": h, "image_w": w}
     model = build_model(args.config, args.seed, args.weights, **overrides)
+    if args.ablate:
+        model = Ablated(model, args.ablate).eval()
     export(model, args.out)
     size = os.path.getsize(args.out)
     print(f"wrote {args.out} ({size / 1e6:.1f} MB, opset {OPSET})")
     if not args.no_check:
         diff = parity(model, args.out)
         print(f"ONNX Runtime vs PyTorch, max abs difference: {diff}")
-        if max(diff.values()) > 1e-4:
-            print("error: parity check failed (> 1e-4)", file=sys.stderr)
+        # Scores are probabilities; points are metres up to 30, where float32 rounding through
+        # a trained model's larger weights reaches about 1e-4 m.
+        if diff["scores"] > TOLERANCE["scores"] or diff["points"] > TOLERANCE["points"]:
+            print(f"error: parity check failed (tolerances {TOLERANCE})", file=sys.stderr)
             return 1
     return 0
 

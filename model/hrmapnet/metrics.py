@@ -63,3 +63,23 @@ def chamfer_ap(frames, num_classes: int = 3, thresholds=(0.5, 1.0, 1.5), num_sam
         result[thr] = aps
     mean = float(np.mean([ap for aps in result.values() for ap in aps]))
     return result, mean
+
+
+def closed(cls: int, points: np.ndarray) -> np.ndarray:
+    """A crossing's outline with its first point repeated at the end (the evaluation's
+    convention, as the replays score it); other classes unchanged."""
+    points = np.asarray(points, dtype=np.float64)
+    return np.vstack([points, points[:1]]) if cls == 1 and len(points) else points
+
+
+def frame_record(gt, scores, points, threshold: float = 0.4):
+    """One frame for ``chamfer_ap``: the GT ``[(class, points)]`` and the model's outputs
+    (``scores [Q, 3]``, ``points [Q, n, 2]`` ego metres), keeping the (query, class) pairs
+    scoring above ``threshold`` as the vehicle library does (the replays' rule)."""
+    scores = np.asarray(scores)
+    points = np.asarray(points, dtype=np.float64)
+    pred = [
+        (int(k), float(scores[q, k]), closed(int(k), points[q]))
+        for q, k in zip(*np.nonzero(scores > threshold))
+    ]
+    return {"gt": [(c, closed(c, p)) for c, p in gt], "pred": pred}

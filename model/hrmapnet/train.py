@@ -3,10 +3,14 @@ warmup from 1/3, cosine annealing to 1e-3 of the base), gradient clipping at 35,
 every decoder layer.
 
 ``python -m hrmapnet.train --synthetic --steps 300`` overfits a synthetic batch (the test's run);
-``--nuscenes DATAROOT`` trains on nuScenes through ``hrmapnet.data.nuscenes``.
+``--nuscenes DATAROOT`` trains on nuScenes through ``hrmapnet.data.nuscenes``, ``--rendered DIR
+...`` on ``hrmap render``'s data sets, both with the training-time global map in process or, with
+``--map-server URL|local``, held by an HRMap server (``hrmapnet.train_loop``; under ``torchrun
+--nproc-per-node N`` every worker reads and writes the same server-held maps).
 """
 
 import argparse
+import os
 import math
 import time
 
@@ -45,6 +49,9 @@ def targets_from_gt(gts, num_points: int):
     out = []
     for sample in gt_fixed_points(gts, num_points):
         classes = torch.tensor([c for c, _ in sample], dtype=torch.int64)
+        if not sample:  # a frame with nothing in its window: every query is a negative
+            out.append((classes, torch.zeros(0, num_points, 2)))
+            continue
         pts = torch.tensor(np.stack([p for _, p in sample]), dtype=torch.float32)
         out.append((classes, ego_to_norm(pts)))
     return out
@@ -92,11 +99,55 @@ def main(argv=None):
     ap.add_argument("--version", default="v1.0-trainval", help="nuScenes table folder")
     ap.add_argument("--scenes", help="a file of scene names, one per line (e.g. the train split)")
     ap.add_argument("--out", help="save the trained state dict here")
+    ap.add_argument("--map-server", metavar="URL|local", help="the training-time map on an HRMap server (local: one started here on a temporary SQLite file)")
+    ap.add_argument("--gt-map-prob", type=float, default=0.0, help="probability that a frame uploads its ground truth instead of its predictions (0: the paper's rule)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lr", type=float, default=6e-4)
+    ap.add_argument("--warmup-steps", type=int, default=500)
+    ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule ends there)")
+    ap.add_argument("--threads", type=int, help="torch threads per worker (default: the cores over the workers)")
+    ap.add_argument("--log-csv", metavar="CSV", help="rank 0's loss (and validation mAP) per logged step")
+    ap.add_argument("--log-every", type=int, default=50)
+    ap.add_argument("--val", metavar="DIR", nargs="+", help="rendered validation sets (never the held-out logs)")
+    ap.add_argument("--val-every", type=int, default=0, help="validation mAP every so many steps")
+    ap.add_argument("--val-frames", type=int, default=60, help="validation frames (evenly spaced)")
+    ap.add_argument("--checkpoint", help="save model, optimizer and schedule here")
+    ap.add_argument("--checkpoint-every", type=int, default=500)
+    ap.add_argument("--resume", action="store_true", help="continue from --checkpoint when it exists")
+    ap.add_argument("--image-size", help="H,W instead of the config's (tests)")
+    ap.add_argument("--trace", help="append every step's prior and upload (JSON lines; tests)")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.gt_map_prob <= 1.0:
+        ap.error(f"--gt-map-prob {args.gt_map_prob} is not a probability")
+    if args.threads or args.rendered or args.nuscenes:
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // world))
+    options = dict(
+        map_server=args.map_server,
+        gt_map_prob=args.gt_map_prob,
+        seed=args.seed,
+        log_csv=args.log_csv,
+        trace=args.trace,
+        checkpoint=args.checkpoint,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
+        warmup_steps=args.warmup_steps,
+        max_steps=args.max_steps,
+    )
+    overrides = {}
+    if args.image_size:
+        h, w = (int(v) for v in args.image_size.split(","))
+        overrides = {"image_h": h, "image_w": w}
     if args.rendered:
+        from .data.rendered import RenderedDataset
         from .data.train_nuscenes import train_rendered
 
-        model, _ = train_rendered(args.config, args.rendered, epochs=args.epochs)
+        if args.val:
+            val = RenderedDataset(args.val)
+            count = min(args.val_frames, len(val))
+            options["val_frames"] = [val[i * len(val) // count] for i in range(count)]
+            options["val_every"] = args.val_every
+        model, _ = train_rendered(args.config, args.rendered, epochs=args.epochs, lr=args.lr, log_every=args.log_every, overrides=overrides, **options)
     elif args.nuscenes:
         from .data.train_nuscenes import train_nuscenes
 
@@ -104,12 +155,12 @@ def main(argv=None):
         if args.scenes:
             with open(args.scenes) as f:
                 scenes = [line.strip() for line in f if line.strip()]
-        model, _ = train_nuscenes(args.config, args.nuscenes, epochs=args.epochs, scenes=scenes, version=args.version)
+        model, _ = train_nuscenes(args.config, args.nuscenes, epochs=args.epochs, scenes=scenes, version=args.version, lr=args.lr, log_every=args.log_every, overrides=overrides, **options)
     else:
         t = time.time()
         model, _, _, history = overfit_synthetic(args.config, args.steps, log_every=20)
         print(f"loss {history[0]:.4f} -> {history[-1]:.4f} in {time.time() - t:.0f} s")
-    if args.out:
+    if args.out and int(os.environ.get("RANK", "0")) == 0:
         torch.save(model.state_dict(), args.out)
 
 

@@ -11,7 +11,8 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from hrmapnet.data.nuscenes import CAMERAS, NuScenesDataset
-from hrmapnet.data.train_nuscenes import frame_inputs, predictions_raster, train_nuscenes
+from hrmapnet.data.train_nuscenes import train_nuscenes
+from hrmapnet.train_loop import frame_inputs, predictions_raster
 from hrmapnet.global_map import GlobalMap
 
 POSES = [(0.0, 0.0, 0.0), (5.0, 1.0, 0.1)]
@@ -187,12 +188,12 @@ def test_priors_come_from_the_global_map_and_predictions_feed_it(dataroot):
     raster = predictions_raster(scores, points)
     assert raster[0].any(axis=0).nonzero()[0].tolist() == [48, 49, 50, 51] and raster[1:].sum() == 0
     g.update(*frame["pose"], raster)
-    inputs = frame_inputs(frame, g, cfg)
+    inputs = frame_inputs(frame, g.local_map(*frame["pose"]), cfg)
     assert torch.equal(inputs[2][0], torch.from_numpy(raster.astype(np.float32)))
     assert int(inputs[5].sum()) == int(raster[:, ::2, ::2].any(axis=0).sum())
 
 
 def test_one_training_epoch_runs_with_the_global_map(dataroot):
-    model, maps = train_nuscenes("tiny", dataroot, epochs=1, version="v1.0-mini", log_every=0, image_h=32, image_w=64)
-    assert set(maps) == {"test-town"}
+    model, maps = train_nuscenes("tiny", dataroot, epochs=1, version="v1.0-mini", log_every=0, overrides={"image_h": 32, "image_w": 64})
+    assert set(maps.maps) == {"test-town"}
     assert all(torch.isfinite(p).all() for p in model.parameters())

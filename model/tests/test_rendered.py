@@ -76,8 +76,14 @@ def test_one_training_epoch_runs_on_rendered_frames_with_the_global_map(tmp_path
     from hrmapnet.data.train_nuscenes import train_rendered
 
     write_set(tmp_path / "w", n=2, cams=2, h=32, w=64)
-    model, maps = train_rendered("tiny", [tmp_path / "w"], epochs=1, log_every=0, image_h=32, image_w=64)
-    assert set(maps) == {"test"}
+    # The second frame's window holds nothing: every query is a negative.
+    with open(tmp_path / "w" / "gt.json") as f:
+        gt = json.load(f)
+    gt["frames"][1]["elements"] = []
+    with open(tmp_path / "w" / "gt.json", "w") as f:
+        json.dump(gt, f)
+    model, maps = train_rendered("tiny", [tmp_path / "w"], epochs=1, log_every=0, overrides={"image_h": 32, "image_w": 64})
+    assert set(maps.maps) == {"test"}
     assert all(torch.isfinite(p).all() for p in model.parameters())
     with pytest.raises(ValueError, match="config tiny takes"):
         train_rendered("tiny", [tmp_path / "w"], epochs=1, log_every=0)

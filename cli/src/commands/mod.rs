@@ -27,3 +27,9 @@ pub use render::{
     check as render_check, poses_every, render_dataset, RenderOptions, RenderSummary,
 };
 pub use upload::{read_rasters, upload_files, UploadOptions, UploadSummary};
+
+/// The committed trained weights (the tiny config trained on rendered data by
+/// `scripts/train-rendered`), relative to the repository root: the default of `hrmap infer
+/// --model` and of `hrmap replay --perception model`. `model/hrmapnet-tiny.onnx` (random
+/// weights) stays the I/O contract's reference.
+pub const TRAINED_MODEL: &str = "model/hrmapnet-tiny-rendered.onnx";

@@ -59,6 +59,8 @@ struct GtElement {
 #[derive(Serialize)]
 struct GtFrame {
     index: usize,
+    /// Index into `meta.json`'s `trajectories`: the drive the frame belongs to.
+    trajectory: usize,
     timestamp_ns: i64,
     elements: Vec<GtElement>,
 }
@@ -161,7 +163,7 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
     let mut previews: Vec<(Frame, Vec<MapElement>)> = Vec::new();
     let preview_every = chosen.len().div_ceil(4).max(1);
     let start = std::time::Instant::now();
-    for (i, (_, p)) in chosen.iter().enumerate() {
+    for (i, (trajectory, p)) in chosen.iter().enumerate() {
         let frame = renderer.frame(&p.pose, i as u64);
         images.push(&frame.images_u8())?;
         ego2img.extend_from_slice(&frame.ego2img);
@@ -171,6 +173,7 @@ pub fn render_dataset(source: &ReplaySource, options: &RenderOptions) -> Result<
         }
         gt.push(GtFrame {
             index: i,
+            trajectory: *trajectory,
             timestamp_ns: p.timestamp_ns,
             elements: elements
                 .into_iter()

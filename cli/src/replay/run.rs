@@ -262,6 +262,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         uploads_per_s: uploads as f64 / wall_s.max(1e-9),
         upload_strategy: match options.strategy {
             hrmap_client::upload::UploadStrategy::EveryFrame => "every-frame",
+            hrmap_client::upload::UploadStrategy::ReadOnly => "none",
             hrmap_client::upload::UploadStrategy::Compact(_) => "compact",
         }
         .to_owned(),

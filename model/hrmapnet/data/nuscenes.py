@@ -163,6 +163,17 @@ class NuScenesDataset(torch.utils.data.Dataset):
     def location(self, scene):
         return self.log[scene["log_token"]]["location"]
 
+    def frame_location(self, index):
+        """The location of frame ``index``, without reading its images."""
+        return self.location(self.frames[index][0])
+
+    def drives(self):
+        """The indices of each scene's key frames, in time order."""
+        out = {}
+        for i, (sc, _) in enumerate(self.frames):
+            out.setdefault(sc["token"], []).append(i)
+        return list(out.values())
+
     def map(self, location):
         if location not in self.maps:
             self.maps[location] = ExpansionMap(os.path.join(self.root, "maps", "expansion", f"{location}.json"))

@@ -41,6 +41,21 @@ class RenderedDataset(torch.utils.data.Dataset):
         s, i = self.index[index]
         return self.sets[s].frame(i)
 
+    def frame_location(self, index):
+        """The map frame of a frame (its set's ``meta.json`` ``source``), without reading it."""
+        return self.sets[self.index[index][0]].meta["source"]
+
+    def drives(self):
+        """The indices of each drive (a set's frames of one trajectory), in time order."""
+        out, start = [], 0
+        for part in self.sets:
+            by_drive = {}
+            for i, t in enumerate(part.trajectory):
+                by_drive.setdefault(t, []).append(start + i)
+            out += [by_drive[t] for t in sorted(by_drive)]
+            start += len(part)
+        return out
+
 
 class _RenderedSet:
     def __init__(self, d):
@@ -65,6 +80,8 @@ class _RenderedSet:
             frames = json.load(f)["frames"]
         if len(frames) != n:
             raise ValueError(f"{d}: gt.json has {len(frames)} frames for {n}")
+        # The drive of each frame (``trajectory``; one drive per set in files without it).
+        self.trajectory = [int(fr.get("trajectory", 0)) for fr in frames]
         self.gt = [
             [(CLASS_IDS[e["class"]], np.asarray(e["points_ego_m"], dtype=np.float64)) for e in fr["elements"]]
             for fr in frames

@@ -303,7 +303,9 @@ pub enum Command {
     },
     /// Run HRMapNet (ONNX) at each pose with the server's priors; write predictions.json.
     Infer {
-        #[arg(long)]
+        /// The ONNX model (default: the committed trained weights, from the working
+        /// directory).
+        #[arg(long, default_value = hrmap_cli::commands::TRAINED_MODEL)]
         model: PathBuf,
         /// The server's gRPC URL.
         #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]

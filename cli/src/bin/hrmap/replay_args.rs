@@ -29,11 +29,13 @@ pub struct ReplayArgs {
     /// The policy of the map when the replay creates it (an existing map keeps its own).
     #[command(flatten)]
     pub policy: crate::args::PolicyArgs,
-    /// oracle, noisy or model:FILE.onnx.
+    /// oracle, noisy, model (the committed trained weights,
+    /// model/hrmapnet-tiny-rendered.onnx, from the working directory) or model:FILE.onnx.
     #[arg(long, default_value = "oracle")]
     pub perception: String,
     /// model: the camera, render:PRESET (clean, urban, hard): each frame rendered at the
-    /// vehicle's true pose (default: black frames).
+    /// vehicle's true pose (default: render:urban with --perception model, else black
+    /// frames).
     #[arg(long)]
     pub camera: Option<String>,
     /// model with --camera: the rig (tiny, nuscenes, ring:N:HxW; default: the one matching
@@ -107,8 +109,9 @@ pub struct ReplayArgs {
     /// Score every n-th frame of each vehicle with Chamfer AP (0: none).
     #[arg(long, default_value_t = 5)]
     pub ap_every: usize,
-    /// compact (fused uploads, DESIGN.md "Compact uploads"; the vehicles' default) or
-    /// every-frame (one upload per frame).
+    /// compact (fused uploads, DESIGN.md "Compact uploads"; the vehicles' default),
+    /// every-frame (one upload per frame) or none (read-only: the vehicles use the map as it
+    /// is, a pre-built map, and upload nothing).
     #[arg(long, default_value = "compact")]
     pub upload_strategy: String,
     /// compact: metres driven between uploads.
@@ -245,6 +248,15 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
             }
             hrmap_client::upload::UploadStrategy::EveryFrame
         }
+        "none" => {
+            if compact_keep_agreeing || compact_fusion.is_some() || compact_settle.is_some() {
+                bail!(
+                    "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
+                     --upload-strategy compact"
+                );
+            }
+            hrmap_client::upload::UploadStrategy::ReadOnly
+        }
         "compact" => {
             let fusion = match (compact_fusion.as_deref().unwrap_or("vote"), compact_settle) {
                 ("exact", None) => hrmap_client::upload::Fusion::Exact,
@@ -263,7 +275,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
             c.validate()?;
             hrmap_client::upload::UploadStrategy::Compact(c)
         }
-        other => bail!("--upload-strategy {other}: every-frame or compact"),
+        other => bail!("--upload-strategy {other}: compact, every-frame or none"),
     };
     options.progress = !quiet;
     match perception.split_once(':') {
@@ -276,14 +288,22 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 ..localization
             }
         }
+        None if perception == "model" => {
+            options.noise = localization;
+            options.model = Some(PathBuf::from(commands::TRAINED_MODEL));
+            options.onnx.score_threshold = score_threshold;
+            options.onnx.execution = commands::execution(&device)?;
+        }
         Some(("model", file)) if !file.is_empty() => {
             options.noise = localization;
             options.model = Some(PathBuf::from(file));
             options.onnx.score_threshold = score_threshold;
             options.onnx.execution = commands::execution(&device)?;
         }
-        _ => bail!("--perception {perception}: oracle, noisy or model:FILE.onnx"),
+        _ => bail!("--perception {perception}: oracle, noisy, model or model:FILE.onnx"),
     }
+    // The trained weights see the urban camera unless told otherwise.
+    let camera = camera.or_else(|| (perception == "model").then(|| "render:urban".to_string()));
     options.camera = match camera {
         Some(spec) => Some(replay::camera::CameraOptions::parse(&spec, rig, seed)?),
         None if rig.is_some() => bail!("--rig goes with --camera"),
