@@ -53,7 +53,7 @@ fn read_only(url: &str, map: &str, out: &Path) -> serde_json::Value {
             "--passes",
             "1",
             "--ap-every",
-            "2",
+            "1",
         ],
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
