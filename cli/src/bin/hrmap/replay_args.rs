@@ -238,25 +238,17 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
+    let compact_flags =
+        compact_keep_agreeing || compact_fusion.is_some() || compact_settle.is_some();
+    if compact_flags && matches!(upload_strategy.as_str(), "every-frame" | "none") {
+        bail!(
+            "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
+             --upload-strategy compact"
+        );
+    }
     options.strategy = match upload_strategy.as_str() {
-        "every-frame" => {
-            if compact_keep_agreeing || compact_fusion.is_some() || compact_settle.is_some() {
-                bail!(
-                    "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
-                     --upload-strategy compact"
-                );
-            }
-            hrmap_client::upload::UploadStrategy::EveryFrame
-        }
-        "none" => {
-            if compact_keep_agreeing || compact_fusion.is_some() || compact_settle.is_some() {
-                bail!(
-                    "--compact-keep-agreeing, --compact-fusion and --compact-settle go with \
-                     --upload-strategy compact"
-                );
-            }
-            hrmap_client::upload::UploadStrategy::ReadOnly
-        }
+        "every-frame" => hrmap_client::upload::UploadStrategy::EveryFrame,
+        "none" => hrmap_client::upload::UploadStrategy::ReadOnly,
         "compact" => {
             let fusion = match (compact_fusion.as_deref().unwrap_or("vote"), compact_settle) {
                 ("exact", None) => hrmap_client::upload::Fusion::Exact,
