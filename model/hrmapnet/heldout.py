@@ -18,7 +18,7 @@ import numpy as np
 
 from .data.rendered import RenderedDataset
 from .metrics import chamfer_ap, closed, frame_record
-from .raster import query_prior, rasterize
+from .raster import gt_raster, query_prior
 
 CLASS_COLOURS = ("tab:orange", "tab:blue", "tab:red")
 
@@ -33,11 +33,6 @@ def _feeds(frame, prior):
         "prior_label": label[None],
         "prior_mask": mask[None],
     }
-
-
-def oracle_prior(frame):
-    """The oracle's local map at the frame: its ground truth rasterized."""
-    return rasterize([(c, p) for c, p in frame["gt"] if len(p) >= 2])
 
 
 class OnnxModel:
@@ -59,7 +54,7 @@ def evaluate(model_path: str, data: RenderedDataset):
     """``{"frames", "empty", "oracle"}``: Chamfer mAP without and with the oracle's map."""
     model = OnnxModel(model_path)
     result = {"frames": len(data)}
-    for name, prior_of in (("empty", lambda f: np.zeros((3, 200, 100), np.uint8)), ("oracle", oracle_prior)):
+    for name, prior_of in (("empty", lambda f: np.zeros((3, 200, 100), np.uint8)), ("oracle", lambda f: gt_raster(f["gt"]))):
         records = []
         for i in range(len(data)):
             frame = data[i]
@@ -80,7 +75,7 @@ def figure(model_path: str, data: RenderedDataset, index: int, out_png: str, tit
     model = OnnxModel(model_path)
     frame = data[index]
     images = frame["images"].numpy()
-    prior = oracle_prior(frame)
+    prior = gt_raster(frame["gt"])
     panels = [("ground truth", [(c, 1.0, p) for c, p in frame["gt"]], None)]
     for name, p in (("prediction, empty map", np.zeros_like(prior)), ("prediction, oracle's map", prior)):
         scores, points = model(frame, p)

@@ -114,18 +114,22 @@ class MapServer:
             cache[(t.key.tx, t.key.ty)] = (t.version, data.reshape(3, TILE, TILE))
         return {(v.key.tx, v.key.ty): v.version for v in resp.versions}
 
-    def local_values(self, name: str, x: float, y: float, yaw: float) -> np.ndarray:
-        """The map's raw values ``[3, 200, 100]`` at the pose, from the tiles now stored."""
+    def _view(self, name: str, x: float, y: float, yaw: float) -> GlobalMap:
+        """The map's tiles around the pose, as stored now, in a ``GlobalMap`` of its policy."""
         pb = self.pb
         versions = self._sync_tiles(name, {"pose": pb.Pose(x_m=x, y_m=y, yaw_rad=yaw)})
         view = GlobalMap(**self.policy(name))
         cache = self.tiles[name]
         view.tiles = {k: cache[k][1] for k, v in versions.items() if v > 0 and k in cache}
-        return view.local_values(x, y, yaw)
+        return view
+
+    def local_values(self, name: str, x: float, y: float, yaw: float) -> np.ndarray:
+        """The map's raw values ``[3, 200, 100]`` at the pose, from the tiles now stored."""
+        return self._view(name, x, y, yaw).local_values(x, y, yaw)
 
     def local_map(self, name: str, x: float, y: float, yaw: float) -> np.ndarray:
         """The prior (``values > s_th``) as float32 0/1 ``[3, 200, 100]``."""
-        return (self.local_values(name, x, y, yaw) > self.policy(name)["s_th"]).astype(np.float32)
+        return self._view(name, x, y, yaw).local_map(x, y, yaw)
 
     def upload(self, name, vehicle_id, upload_id, timestamp_ns, x, y, yaw, raster) -> int:
         """Uploads a local raster; returns its commit sequence number once acknowledged."""

@@ -56,6 +56,13 @@ def rasterize(elements, half_width: float = 0.45) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def gt_raster(gt) -> np.ndarray:
+    """A frame's ground truth ``[(class_id, points)]`` as a local raster (``rasterize``; elements
+    with fewer than 2 points left out): what a map built from the ground truth gives in the
+    window."""
+    return rasterize([(c, p) for c, p in gt if len(p) >= 2])
+
+
 def query_prior(local: np.ndarray, capacity: int = 5000):
     """``(prior_pos int64 [K], prior_label float32 [K, 3], prior_mask bool [K])`` of a 0/1 local
     map: rows and columns 0, 2, 4, ...; valid cells in row-major order, -1 / 0 / False padded."""

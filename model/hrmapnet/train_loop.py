@@ -18,7 +18,6 @@ map.
 import base64
 import csv
 import json
-import math
 import os
 import random
 import re
@@ -33,7 +32,7 @@ from .global_map import GlobalMap
 from .losses import total_loss
 from .map_server import PAPER_POLICY, LocalServer, MapServer, pack_raster
 from .model import HRMapNet
-from .raster import query_prior, rasterize
+from .raster import gt_raster, query_prior, rasterize
 from .train import make_optimizer, make_schedule, targets_from_gt
 
 SCORE_THRESHOLD = 0.4
@@ -47,11 +46,6 @@ def predictions_raster(scores, points):
     for q, k in zip(*np.nonzero(s > SCORE_THRESHOLD)):
         elements.append((int(k), p[q]))
     return rasterize(elements)
-
-
-def gt_raster(gt):
-    """A frame's ground truth ``[(class_id, points)]`` as a local raster (the client's rule)."""
-    return rasterize([(c, p) for c, p in gt if len(p) >= 2])
 
 
 def frame_inputs(frame, local_map, cfg, device="cpu"):
@@ -82,6 +76,9 @@ class InProcessMaps:
 
     def begin_epoch(self, epoch, locations):
         self.maps = {loc: GlobalMap(**PAPER_POLICY) for loc in locations}
+
+    def name(self, location):
+        return location
 
     def local_map(self, location, x, y, yaw):
         return self.maps[location].local_map(x, y, yaw)
@@ -220,7 +217,6 @@ def train_with_map(
     group = Dist()
     rank, world, device = group.rank, group.world, group.device
     torch.manual_seed(seed)
-    random.seed(seed)
     model = HRMapNet(cfg).to(device)
     step_model = _Layers(model)
     if world > 1:
@@ -241,7 +237,6 @@ def train_with_map(
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["schedule"])
         start = int(state["step"])
-        random.setstate(state["python_rng"])
         if rank == 0:
             print(f"resumed from {checkpoint} at step {start}", flush=True)
 
@@ -260,7 +255,11 @@ def train_with_map(
         prefix = group.broadcast(f"train{os.getpid()}x{int(time.time())}")
         maps = ServerMaps(server, prefix, rank)
     locations = sorted({data.frame_location(i) if hasattr(data, "frame_location") else data[i]["location"] for i in order})
+    # One draw a step decides a frame's upload; a resumed run replays the draws it skips.
     rng = random.Random(seed * 1000 + rank)
+    if gt_map_prob > 0:
+        for _ in range(start):
+            rng.random()
     logf = None
     if rank == 0 and log_csv:
         new = not (resume and os.path.exists(log_csv))
@@ -310,7 +309,7 @@ def train_with_map(
                         "rank": rank,
                         "epoch": epoch,
                         "location": loc,
-                        "map": maps.name(loc) if hasattr(maps, "name") else loc,
+                        "map": maps.name(loc),
                         "pose": [x, y, yaw],
                         "prior": base64.b64encode(pack_raster(prior.astype(np.uint8))).decode(),
                         "upload": base64.b64encode(pack_raster(raster)).decode(),
@@ -322,15 +321,14 @@ def train_with_map(
                 group.barrier()
                 step += 1
                 if rank == 0:
-                    row = None
-                    if logf and (log_every and step % log_every == 0 or step == total_steps):
-                        row = [step, epoch, float(loss.detach()), parts["cls"], parts["pts"], parts["dir"], round(time.time() - t0, 1), "", ""]
-                    if val_frames and val_every and (step % val_every == 0 or step == total_steps):
+                    logged = bool(log_every) and step % log_every == 0 or step == total_steps
+                    validated = bool(val_frames) and bool(val_every) and (step % val_every == 0 or step == total_steps)
+                    row = [step, epoch, float(loss.detach()), parts["cls"], parts["pts"], parts["dir"], round(time.time() - t0, 1), "", ""]
+                    if validated:
                         empty, oracle = evaluate(model, val_frames, cfg, device)
-                        row = row or [step, epoch, float(loss.detach()), parts["cls"], parts["pts"], parts["dir"], round(time.time() - t0, 1), "", ""]
                         row[7], row[8] = round(empty, 4), round(oracle, 4)
                         print(f"step {step}: val mAP empty {empty:.3f} oracle {oracle:.3f}", flush=True)
-                    if row:
+                    if logf and (logged or validated):
                         writer.writerow(row)
                         logf.flush()
                     if log_every and step % log_every == 0:
@@ -343,7 +341,6 @@ def train_with_map(
                                 "optimizer": opt.state_dict(),
                                 "schedule": sched.state_dict(),
                                 "step": step,
-                                "python_rng": random.getstate(),
                                 "config": cfg.name,
                             },
                             tmp,

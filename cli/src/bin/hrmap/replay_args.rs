@@ -270,9 +270,15 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         other => bail!("--upload-strategy {other}: compact, every-frame or none"),
     };
     options.progress = !quiet;
-    match perception.split_once(':') {
-        None if perception == "oracle" => options.noise = localization,
-        None if perception == "noisy" => {
+    // `model` alone is the committed trained weights.
+    let model_file = match perception.split_once(':') {
+        None if perception == "model" => Some(commands::TRAINED_MODEL),
+        Some(("model", file)) if !file.is_empty() => Some(file),
+        _ => None,
+    };
+    match (perception.as_str(), model_file) {
+        ("oracle", _) => options.noise = localization,
+        ("noisy", _) => {
             options.noise = NoiseOptions {
                 point_sigma_m: point_sigma,
                 miss_rate,
@@ -280,13 +286,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 ..localization
             }
         }
-        None if perception == "model" => {
-            options.noise = localization;
-            options.model = Some(PathBuf::from(commands::TRAINED_MODEL));
-            options.onnx.score_threshold = score_threshold;
-            options.onnx.execution = commands::execution(&device)?;
-        }
-        Some(("model", file)) if !file.is_empty() => {
+        (_, Some(file)) => {
             options.noise = localization;
             options.model = Some(PathBuf::from(file));
             options.onnx.score_threshold = score_threshold;
