@@ -97,6 +97,21 @@ async fn metric(http: std::net::SocketAddr, name: &str) -> u64 {
         .unwrap()
 }
 
+/// Tiles in memory once the merger's eviction after the last acknowledged batch has run: the
+/// merger answers a batch's uploads before it evicts (the bound holds between batches), so a
+/// read right after an acknowledgement may see the batch's tiles before they are evicted. Polls
+/// for up to 10 s while the count is above `bound`, then returns it.
+async fn settled_in_memory(http: std::net::SocketAddr, bound: u64) -> u64 {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let n = metric(http, "hrmap_tiles_in_memory").await;
+        if n <= bound || std::time::Instant::now() > deadline {
+            return n;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
 both_backends!(
     evicted_tiles_read_and_merge_exactly_and_survive_a_restart,
     flavor = "multi_thread",
@@ -120,9 +135,10 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
         .map(|n| Pose2::new(4000.0 - n as f64 * 20.0, 25.0, 3.1).unwrap())
         .collect();
     upload_all(&mut conn, &mut reference, &out, 0).await;
-    assert!(metric(server.http, "hrmap_tiles_in_memory").await <= 16);
+    let in_memory = settled_in_memory(server.http, 16).await;
+    assert!(in_memory <= 16, "{in_memory} tiles in memory");
     upload_all(&mut conn, &mut reference, &back, 1000).await;
-    let in_memory = metric(server.http, "hrmap_tiles_in_memory").await;
+    let in_memory = settled_in_memory(server.http, 16).await;
     assert!((1..=16).contains(&in_memory), "{in_memory} tiles in memory");
     assert_eq!(
         metric(server.http, "hrmap_tiles").await,
