@@ -241,3 +241,117 @@ fn open_loop_latency_shows_a_paused_server() {
     assert_eq!(u64_at(&r, &["uploads", "lost"]), 0);
     server.terminate();
 }
+
+#[test]
+fn compact_vehicles_drive_at_their_speed_and_the_server_cpu_is_charged_per_vehicle_km() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("a.db"), &[]);
+    let out_dir = dir.path().join("out");
+    let metrics = format!("http://{}", server.http);
+    let out = loadtest(&[
+        "--server",
+        &server.url(),
+        "--map",
+        "lt",
+        "--vehicles",
+        "8",
+        "--upload-strategy",
+        "compact",
+        "--compact-fusion",
+        "vote",
+        "--speed-mps",
+        "100",
+        "--duration-s",
+        "6",
+        "--warmup-s",
+        "1",
+        "--metrics",
+        &metrics,
+        "--verify",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = report(&out_dir);
+    assert_eq!(r["upload_strategy"], "compact");
+    assert_eq!(r["compact_fusion"], "vote");
+    assert_eq!(f64_at(&r, &["speed_mps"]), 100.0);
+    // 8 vehicles at 100 m/s for the 5 s measured: 4 km, give or take the schedule's ends.
+    let km = f64_at(&r, &["vehicle_km"]);
+    assert!((3.8..=4.01).contains(&km), "{km} vehicle-km");
+    // An upload every 200 m: about 30 over the 6 s, each acknowledged and applied.
+    let sent = u64_at(&r, &["uploads", "sent"]);
+    assert!((16..=60).contains(&sent), "{sent} compact uploads");
+    let settled = u64_at(&r, &["uploads", "acked"]) + u64_at(&r, &["uploads", "resent_acked"]);
+    assert_eq!(settled, sent, "every upload acknowledged");
+    assert_eq!(u64_at(&r, &["server_uploads_applied"]), sent);
+    assert!(u64_at(&r, &["verify", "checked"]) > 0);
+    assert_eq!(u64_at(&r, &["verify", "failed"]), 0);
+    assert_eq!(r["passed"], true);
+    // The payloads are the library's format 3 updates: far smaller than 200 frames' rasters.
+    let payload = f64_at(&r, &["payload_bytes_mean"]);
+    assert!(
+        payload > 100.0 && payload < 200_000.0,
+        "{payload} bytes per upload"
+    );
+    let cpu_s = f64_at(&r, &["server_cpu_s"]);
+    assert!(cpu_s > 0.0, "{cpu_s} s of server CPU");
+    let per_km = f64_at(&r, &["server_cpu_ms_per_vehicle_km"]);
+    assert!((per_km - cpu_s * 1000.0 / km).abs() < 1e-6 * per_km.max(1.0));
+    let per_core = f64_at(&r, &["vehicles_per_server_core"]);
+    assert!((per_core - 1e6 / (per_km * 100.0)).abs() < 1e-6 * per_core);
+    // The metric the CPU figure comes from.
+    let (_, body) = server.http_get("/metrics");
+    assert!(String::from_utf8_lossy(&body).contains("process_cpu_seconds_total "));
+    server.terminate();
+}
+
+#[test]
+fn bad_strategies_speeds_and_metrics_are_refused_before_anything_is_sent() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("a.db"), &[]);
+    let url = server.url();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["--upload-strategy", "sometimes"],
+            "--upload-strategy sometimes",
+        ),
+        (&["--upload-strategy", "compact"], "need --speed-mps"),
+        (
+            &[
+                "--upload-strategy",
+                "compact",
+                "--speed-mps",
+                "10",
+                "--compact-fusion",
+                "loud",
+            ],
+            "--compact-fusion loud",
+        ),
+        (
+            &["--compact-fusion", "vote"],
+            "goes with --upload-strategy compact",
+        ),
+        (&["--speed-mps", "0"], "--speed-mps 0"),
+        (&["--speed-mps", "-3"], "--speed-mps -3"),
+        (&["--speed-mps", "NaN"], "--speed-mps NaN"),
+        (&["--speed-mps", "1000"], "--speed-mps 1000"),
+        (&["--speed-mps", "10", "--mode", "closed"], "--mode open"),
+        (&["--metrics", "127.0.0.1:80"], "expected http://HOST:PORT"),
+    ];
+    for (extra, needle) in cases {
+        let mut args = vec!["--server", &url, "--map", "bad", "--duration-s", "2"];
+        args.extend_from_slice(extra);
+        let out = loadtest(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{extra:?} was accepted");
+        assert!(stderr.contains(needle), "{extra:?}: {stderr}");
+    }
+    assert_eq!(accepted(&server), 0, "nothing was uploaded");
+    server.terminate();
+}

@@ -1,11 +1,13 @@
 //! The `compact` upload strategy (DESIGN.md "Compact uploads"): the vehicle fuses its frames
 //! into one operation per pixel and channel of the tiles they reach ([`FusedTile`], exact),
 //! and every [`CompactConfig::every_m`] metres driven (or [`CompactConfig::max_frames`]
-//! frames) sends what it fused as compact updates (format 2, range-coded, with a footprint of
-//! the stretch's poses). Before it sends, each pixel whose operation leaves the value the
-//! vehicle holds for it unchanged (its cached tile, or the initial value, with its own updates
-//! sent since that tile's version applied) is set to the identity: on a map that already
-//! agrees with what the vehicle saw, almost nothing is left to send.
+//! frames) sends what it fused as compact updates in format 3: only the pixels whose
+//! operation is not the identity, in runs, so the server's work is what the update changes
+//! (the updates also carry a footprint of the stretch's poses, which format 2 codes with).
+//! Before it sends, each pixel whose operation leaves the value the vehicle holds for it
+//! unchanged (its cached tile, or the initial value, with its own updates sent since that
+//! tile's version applied) is set to the identity: on a map that already agrees with what the
+//! vehicle saw, almost nothing is left to send.
 
 use std::collections::BTreeMap;
 
@@ -157,7 +159,8 @@ pub struct Compactor {
     last: Option<(Pose2, i64)>,
     /// Per tile sent since its held version: that version and the values expected there.
     sent: BTreeMap<TileKey, (u64, Tile)>,
-    /// Poses of some of the frames (format 2's footprint): the first, then one every
+    /// Poses of some of the frames (the footprint format 2 codes with, carried in each
+    /// update; format 3, what is sent, does not use it): the first, then one every
     /// [`FOOTPRINT_EVERY_M`] or [`FOOTPRINT_EVERY_MRAD`] of turn, and the last at `take`.
     footprint: Vec<FootprintPose>,
 }

@@ -79,10 +79,15 @@ fn main() {
     );
     let update = drive_update();
     println!(
-        "compact update of a 37 m drive: {} tiles, format 2 {} B, format 1 {} B (zstd 19)",
+        "compact update of a 37 m drive: {} tiles, {} listed pixels; format 3 {} B, format 2 {} B, \
+         format 1 {} B (zstd 19); cost {} units in format 3, {} in formats 1 and 2",
         update.tiles.len(),
+        update.tiles.iter().map(|t| t.listed()).sum::<usize>(),
+        update.encode(19).len(),
         hrmap_core::compress(&update.to_coded_body(), 19).len(),
-        update.encode_plain(19).len()
+        update.encode_plain(19).len(),
+        CompactUpdate::cost(&update.encode(19)).unwrap().units,
+        CompactUpdate::cost(&update.encode_plain(19)).unwrap().units
     );
     divan::main();
 }
@@ -144,6 +149,41 @@ fn compact_code_the_format_2_body(bencher: Bencher) {
 fn compact_decode_the_format_2_payload(bencher: Bencher) {
     let coded = hrmap_core::compress(&drive_update().to_coded_body(), 19);
     bencher.bench_local(|| black_box(CompactUpdate::decode(&coded).unwrap()));
+}
+
+#[divan::bench(sample_count = 10)]
+fn compact_decode_the_format_3_payload(bencher: Bencher) {
+    let listed = drive_update().encode(19);
+    bencher.bench_local(|| black_box(CompactUpdate::decode(&listed).unwrap()));
+}
+
+/// The worst case of format 3 for the server: 16 tiles whose every pixel is listed (cost
+/// about 2.75 million units), decoded; its time over its cost is what a cost unit takes.
+#[divan::bench(sample_count = 3)]
+fn compact_decode_format_3_every_pixel_listed(bencher: Bencher) {
+    let mut rng = Rng(0x0bad_cafe);
+    let tiles = (0..16)
+        .map(|n| hrmap_core::CompactTile {
+            key: TileKey::new(n, 0),
+            palette: (0..8)
+                .map(|a| hrmap_core::FusedOp::new(a, 0, 255).unwrap())
+                .collect(),
+            index: (0..hrmap_core::TILE_BYTES)
+                .map(|_| 1 + (rng.next_f64() * 7.0) as u8)
+                .collect(),
+        })
+        .collect();
+    let payload = CompactUpdate {
+        tiles,
+        footprint: Vec::new(),
+    }
+    .encode(3);
+    println!(
+        "every pixel listed: {} B, cost {} units",
+        payload.len(),
+        CompactUpdate::cost(&payload).unwrap().units
+    );
+    bencher.bench_local(|| black_box(CompactUpdate::decode(&payload).unwrap()));
 }
 
 /// The exact fusion of a 37 m drive at 10 Hz past two dividers and two boundaries, each

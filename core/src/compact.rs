@@ -16,9 +16,16 @@ use crate::{
 
 /// The format byte of a body whose indices are plain bytes.
 pub const COMPACT_FORMAT: u8 = 1;
-/// The format byte of a body whose indices are range-coded (what [`CompactUpdate::encode`]
-/// writes, unless format 1 compresses smaller).
+/// The format byte of a body whose indices are all range-coded
+/// ([`CompactUpdate::encode_coded`]).
 pub const COMPACT_FORMAT_CODED: u8 = 2;
+/// The format byte of a body that codes only its listed pixels (those whose index is not 0),
+/// each tile's count of them in its header: what [`CompactUpdate::encode`] writes, and what
+/// costs the server in proportion to what the update changes.
+pub const COMPACT_FORMAT_LISTED: u8 = 3;
+/// The decode cost of one tile of a compact update beyond its runs and pixels, in
+/// [cost units](CompactUpdate::cost) (zeroing its indices and scanning them when it applies).
+pub const TILE_COST: u64 = 128;
 /// Most tiles in one compact update (a vehicle sends more as several uploads).
 pub const MAX_COMPACT_TILES: usize = 16;
 /// Most operations in one tile's palette.
@@ -30,6 +37,17 @@ const OP_BYTES: usize = 4;
 /// The largest body a compact update can have (the decompression bound).
 pub const MAX_COMPACT_BODY: usize =
     2 + MAX_COMPACT_TILES * (TILE_HEADER + MAX_PALETTE * OP_BYTES + TILE_BYTES);
+/// Bytes of format 3's per-tile counts of runs and of listed pixels (u32 each), after the
+/// palette.
+const LISTED_BYTES: usize = 8;
+/// Listed pixels of format 3 per cost unit (writing and applying a pixel of a run costs about
+/// that fraction of decoding a run).
+pub const LISTED_PER_UNIT: u64 = 64;
+/// Most bytes the range coder can spend on one run of format 3 (at most 84 binary decisions,
+/// each at most 16 bits, with room to spare).
+const MAX_RUN_BYTES: usize = 192;
+/// Bytes the range coder adds to any stream (its first byte and flush).
+const STREAM_FLUSH_BYTES: usize = 5;
 
 /// The operation that leaves every value of `policy`'s range unchanged: `(0, v_min, v_max)`.
 pub fn identity_op(policy: &Policy) -> FusedOp {
@@ -169,11 +187,30 @@ impl std::fmt::Debug for CompactTile {
 }
 
 impl CompactTile {
-    /// Applies the tile's operations to `tile` in place.
+    /// Applies the tile's operations to `tile` in place. Runs of index 0 whose first
+    /// operation leaves their values as they are (a clamp they are already within: the
+    /// identity on the map's range) are skipped, so a tile with few listed pixels costs a
+    /// scan, not a lookup per pixel.
     pub fn apply(&self, tile: &mut Tile) {
-        for (v, &n) in tile.as_mut_bytes().iter_mut().zip(self.index.iter()) {
-            *v = self.palette[usize::from(n)].apply(*v);
+        const RUN: usize = 64;
+        let first = self.palette[0];
+        let values = tile.as_mut_bytes();
+        for (v, n) in values.chunks_mut(RUN).zip(self.index.chunks(RUN)) {
+            if first.add == 0
+                && n.iter().all(|&n| n == 0)
+                && v.iter().all(|&v| (first.lo..=first.hi).contains(&v))
+            {
+                continue;
+            }
+            for (v, &n) in v.iter_mut().zip(n) {
+                *v = self.palette[usize::from(n)].apply(*v);
+            }
         }
+    }
+
+    /// Its listed pixels: those whose index is not 0.
+    pub fn listed(&self) -> usize {
+        self.index.iter().filter(|&&n| n != 0).count()
     }
 
     /// Writes the tile's header: `tx`, `ty`, the palette's length and entries.
@@ -258,6 +295,41 @@ impl CompactTile {
     }
 }
 
+/// What a compact payload costs to decode and apply ([`CompactUpdate::cost`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CompactCost {
+    /// Tiles it lists (each [`TILE_COST`] of the units).
+    pub tiles: usize,
+    /// Cost units in all.
+    pub units: u64,
+}
+
+/// Cost units beyond its tiles' fixed cost any compact upload may have, whatever its size
+/// (DESIGN.md "What a compact update may cost").
+pub const COST_FLOOR: u64 = 512;
+/// Cost units beyond its tiles' fixed cost a compact upload may have per byte of its payload
+/// (as sent, compressed), beyond the floor: what keeps a server's work per byte received
+/// small.
+pub const COST_PER_BYTE: u64 = 16;
+
+impl CompactCost {
+    /// The units beyond the tiles' fixed cost: what its runs and pixels cost.
+    pub fn beyond_tiles(&self) -> u64 {
+        self.units - self.tiles as u64 * TILE_COST
+    }
+
+    /// The most units beyond its tiles' a payload of `payload_len` bytes may have.
+    pub fn bound(payload_len: usize) -> u64 {
+        COST_FLOOR.saturating_add(COST_PER_BYTE.saturating_mul(payload_len as u64))
+    }
+
+    /// Whether a payload of `payload_len` bytes with this cost is within the per-request
+    /// bound ([`Self::bound`]).
+    pub fn within_bound(&self, payload_len: usize) -> bool {
+        self.beyond_tiles() <= Self::bound(payload_len)
+    }
+}
+
 /// A compact upload's content: tiles applied in the order listed (a key may repeat).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct CompactUpdate {
@@ -320,6 +392,21 @@ impl CompactUpdate {
         out
     }
 
+    /// The format 3 body, before compression: every tile's header with its count of listed
+    /// pixels, then the listed pixels of all tiles range-coded ([`crate::compact_code`]).
+    pub fn to_listed_body(&self) -> Vec<u8> {
+        let indices: Vec<&[u8]> = self.tiles.iter().map(|t| &t.index[..]).collect();
+        let (stream, counts) = compact_code::encode_listed(&indices);
+        let mut out = vec![COMPACT_FORMAT_LISTED, self.tiles.len() as u8];
+        for (t, (runs, listed)) in self.tiles.iter().zip(counts) {
+            t.write_header(&mut out);
+            out.extend_from_slice(&runs.to_le_bytes());
+            out.extend_from_slice(&listed.to_le_bytes());
+        }
+        out.extend_from_slice(&stream);
+        out
+    }
+
     /// The format 2 body, before compression: every tile's header, the footprint, then the
     /// indices of all tiles range-coded ([`crate::compact_code`]).
     pub fn to_coded_body(&self) -> Vec<u8> {
@@ -363,11 +450,18 @@ impl CompactUpdate {
             .sum::<usize>()
     }
 
-    /// The payload, zstd-compressed at `level`: the smallest of the format 2 body with the
-    /// footprint, without it (when the footprint costs more than it saves, as on a map that
-    /// already agrees almost everywhere), and the format 1 body (when zstd's matches beat the
-    /// context model, as on long runs of exactly repeated operations).
+    /// The payload vehicles send: the format 3 body, zstd-compressed at `level`. Its decode
+    /// costs the server in proportion to the pixels it lists ([`Self::cost`]).
     pub fn encode(&self, level: i32) -> Vec<u8> {
+        codec::compress(&self.to_listed_body(), level)
+    }
+
+    /// A format 1 or 2 payload, zstd-compressed at `level`: the smallest of the format 2 body
+    /// with the footprint, without it (when the footprint costs more than it saves, as on a map
+    /// that already agrees almost everywhere), and the format 1 body (when zstd's matches beat
+    /// the context model, as on long runs of exactly repeated operations). Each costs the
+    /// server a full tile per tile listed.
+    pub fn encode_coded(&self, level: i32) -> Vec<u8> {
         let mut best = codec::compress(&self.to_coded_body(), level);
         let mut keep = |candidate: Vec<u8>| {
             if candidate.len() < best.len() {
@@ -393,8 +487,97 @@ impl CompactUpdate {
     /// Decodes a payload (decompression bounded by [`MAX_COMPACT_BODY`]); see
     /// [`Self::from_body`] for what is checked.
     pub fn decode(payload: &[u8]) -> Result<Self, CoreError> {
-        let body = codec::decompress_bounded(payload, MAX_COMPACT_BODY, "zstd compact update")?;
-        Self::from_body(&body)
+        Ok(Self::decode_with_content(payload)?.0)
+    }
+
+    /// [`Self::decode`], with the content the update's idempotency is judged by: for formats
+    /// 1 and 2 its format 1 body ([`Self::to_body`], whatever the format sent), for format 3
+    /// its body as sent (decompressed), which costs in proportion to its size.
+    pub fn decode_with_content(payload: &[u8]) -> Result<(Self, Vec<u8>), CoreError> {
+        let (_, limit) = Self::peek(payload)?;
+        let body = codec::decompress_bounded(payload, limit, "zstd compact update")?;
+        let update = Self::from_body(&body)?;
+        let content = if body.first() == Some(&COMPACT_FORMAT_LISTED) {
+            body
+        } else {
+            update.to_body()
+        };
+        Ok((update, content))
+    }
+
+    /// What decoding and applying `payload` costs, in units of about one coded pixel or run,
+    /// read from the headers alone (at most about 17 KB decompressed, whatever the payload
+    /// holds): per listed tile [`TILE_COST`] plus, in format 3, its runs and its listed pixels
+    /// over [`LISTED_PER_UNIT`] (rounded up), in formats 1 and 2 every pixel of the tile
+    /// ([`TILE_BYTES`]). A payload whose headers do not parse is refused here as
+    /// [`Self::decode`] would refuse it.
+    pub fn cost(payload: &[u8]) -> Result<CompactCost, CoreError> {
+        Ok(Self::peek(payload)?.0)
+    }
+
+    /// The cost ([`Self::cost`]) and the largest body the headers allow: in format 3 the
+    /// headers plus [`MAX_LISTED_BYTES`] per listed pixel (the range coder's worst case), so
+    /// decompression costs in proportion too; otherwise [`MAX_COMPACT_BODY`].
+    fn peek(payload: &[u8]) -> Result<(CompactCost, usize), CoreError> {
+        use std::io::Read;
+        let bad = |what: String| CoreError::InvalidCompact(what);
+        let zstd_error = |e: std::io::Error| CoreError::Zstd {
+            what: "zstd compact update",
+            limit: MAX_COMPACT_BODY,
+            reason: e.to_string(),
+        };
+        let mut body = zstd::stream::read::Decoder::with_buffer(payload).map_err(zstd_error)?;
+        let mut read = |n: usize, what: &dyn Fn() -> String| -> Result<Vec<u8>, CoreError> {
+            let mut buf = vec![0u8; n];
+            body.read_exact(&mut buf).map_err(|e| match e.kind() {
+                std::io::ErrorKind::UnexpectedEof => bad(what()),
+                _ => zstd_error(e),
+            })?;
+            Ok(buf)
+        };
+        let head = read(2, &|| "empty body".into())?;
+        let (format, count) = (head[0], usize::from(head[1]));
+        if !(COMPACT_FORMAT..=COMPACT_FORMAT_LISTED).contains(&format) {
+            return Err(bad(format!(
+                "format {format}; this server reads formats {COMPACT_FORMAT} to                  {COMPACT_FORMAT_LISTED}"
+            )));
+        }
+        if count == 0 || count > MAX_COMPACT_TILES {
+            return Err(bad(format!(
+                "{count} tiles; a compact update holds 1 to {MAX_COMPACT_TILES}"
+            )));
+        }
+        if format != COMPACT_FORMAT_LISTED {
+            let units = count as u64 * (TILE_COST + TILE_BYTES as u64);
+            return Ok((
+                CompactCost {
+                    tiles: count,
+                    units,
+                },
+                MAX_COMPACT_BODY,
+            ));
+        }
+        let (mut cost, mut limit) = (0u64, 2usize + STREAM_FLUSH_BYTES);
+        for n in 0..count {
+            let short = || format!("tile {n} is cut short");
+            let h = read(TILE_HEADER, &short)?;
+            let p = usize::from(u16::from_le_bytes([h[8], h[9]]));
+            if p == 0 || p > MAX_PALETTE {
+                return Err(bad(format!(
+                    "tile {n}: palette of {p} operations; 1 to {MAX_PALETTE} allowed"
+                )));
+            }
+            read(p * OP_BYTES, &short)?;
+            let (runs, listed) = counts_of(&read(LISTED_BYTES, &short)?);
+            check_listed(n, runs, listed, p)?;
+            cost += TILE_COST + u64::from(runs) + u64::from(listed).div_ceil(LISTED_PER_UNIT);
+            limit += TILE_HEADER + p * OP_BYTES + LISTED_BYTES + MAX_RUN_BYTES * runs as usize;
+        }
+        let cost = CompactCost {
+            tiles: count,
+            units: cost,
+        };
+        Ok((cost, limit.min(MAX_COMPACT_BODY)))
     }
 
     /// Parses a body of either format: the format byte, 1 to [`MAX_COMPACT_TILES`] tiles,
@@ -405,10 +588,10 @@ impl CompactUpdate {
         let bad = |what: String| CoreError::InvalidCompact(what);
         let mut r = Reader { body, at: 0 };
         let format = r.take(1).ok_or_else(|| bad("empty body".into()))?[0];
-        if format != COMPACT_FORMAT && format != COMPACT_FORMAT_CODED {
+        if !(COMPACT_FORMAT..=COMPACT_FORMAT_LISTED).contains(&format) {
             return Err(bad(format!(
-                "format {format}; this server reads formats {COMPACT_FORMAT} and \
-                 {COMPACT_FORMAT_CODED}"
+                "format {format}; this server reads formats {COMPACT_FORMAT} to \
+                 {COMPACT_FORMAT_LISTED}"
             )));
         }
         let count = usize::from(r.take(1).ok_or_else(|| bad("no tile count".into()))?[0]);
@@ -418,6 +601,34 @@ impl CompactUpdate {
             )));
         }
         let mut tiles = Vec::with_capacity(count);
+        if format == COMPACT_FORMAT_LISTED {
+            let mut headers = Vec::with_capacity(count);
+            let mut counts = Vec::with_capacity(count);
+            for n in 0..count {
+                let (key, palette) = read_header(&mut r, n)?;
+                let c = r
+                    .take(LISTED_BYTES)
+                    .ok_or_else(|| bad(format!("tile {n} is cut short")))?;
+                let (runs, listed) = counts_of(c);
+                check_listed(n, runs, listed, palette.len())?;
+                counts.push((runs, listed));
+                headers.push((key, palette));
+            }
+            let lens: Vec<usize> = headers.iter().map(|(_, p)| p.len()).collect();
+            let indices = compact_code::decode_listed(&body[r.at..], &lens, &counts)
+                .map_err(|e| decode_error(e, &lens))?;
+            for ((key, palette), index) in headers.into_iter().zip(indices) {
+                tiles.push(CompactTile {
+                    key,
+                    palette,
+                    index,
+                });
+            }
+            return Ok(Self {
+                tiles,
+                footprint: Vec::new(),
+            });
+        }
         if format == COMPACT_FORMAT {
             for n in 0..count {
                 let (key, palette) = read_header(&mut r, n)?;
@@ -457,21 +668,8 @@ impl CompactUpdate {
             };
             let keys: Vec<TileKey> = headers.iter().map(|(k, _)| *k).collect();
             let seen = update.seen_masks_of(&keys);
-            let indices = compact_code::decode(stream, &lens, &seen).map_err(|e| match e {
-                compact_code::DecodeError::OutsidePalette {
-                    tile,
-                    position,
-                    index,
-                } => bad(format!(
-                    "tile {tile}: index {index} at position {position} is outside its palette \
-                     of {}",
-                    lens[tile]
-                )),
-                compact_code::DecodeError::Length { needed, len } => bad(format!(
-                    "the coded indices end after {needed} bytes, the body after {len} (cut \
-                     short, or bytes after the last tile)"
-                )),
-            })?;
+            let indices =
+                compact_code::decode(stream, &lens, &seen).map_err(|e| decode_error(e, &lens))?;
             for ((key, palette), index) in headers.into_iter().zip(indices) {
                 update.tiles.push(CompactTile {
                     key,
@@ -486,6 +684,60 @@ impl CompactUpdate {
             footprint: Vec::new(),
         })
     }
+}
+
+/// The refusal of a stream that does not decode (`lens`: the tiles' palette lengths).
+fn decode_error(e: compact_code::DecodeError, lens: &[usize]) -> CoreError {
+    CoreError::InvalidCompact(match e {
+        compact_code::DecodeError::OutsidePalette {
+            tile,
+            position,
+            index,
+        } => format!(
+            "tile {tile}: index {index} at position {position} is outside its palette of {}",
+            lens[tile]
+        ),
+        compact_code::DecodeError::Length { needed, len } => format!(
+            "the coded indices end after {needed} bytes, the body after {len} (cut short, or \
+             bytes after the last tile)"
+        ),
+        compact_code::DecodeError::OutsideTile { tile } => {
+            format!("tile {tile}: its listed pixels run past the tile's {TILE_BYTES} positions")
+        }
+        compact_code::DecodeError::Listed { tile } => {
+            format!("tile {tile}: its runs do not add up to its count of listed pixels")
+        }
+        compact_code::DecodeError::NotMaximal { tile, position } => format!(
+            "tile {tile}: the run at position {position} goes on from the one before with the \
+             same index (runs are maximal)"
+        ),
+    })
+}
+
+/// Format 3's counts of a tile's runs and listed pixels (two little-endian u32).
+fn counts_of(c: &[u8]) -> (u32, u32) {
+    (
+        u32::from_le_bytes([c[0], c[1], c[2], c[3]]),
+        u32::from_le_bytes([c[4], c[5], c[6], c[7]]),
+    )
+}
+
+/// Checks format 3's counts of tile `n` (palette of `p`): at most a tile's positions listed,
+/// in at least one and at most as many runs as pixels (none when none is listed), and none
+/// when the palette holds only the unlisted pixels' operation.
+fn check_listed(n: usize, runs: u32, listed: u32, p: usize) -> Result<(), CoreError> {
+    if listed as usize > TILE_BYTES
+        || runs > listed
+        || (runs == 0) != (listed == 0)
+        || (p == 1 && listed > 0)
+    {
+        return Err(CoreError::InvalidCompact(format!(
+            "tile {n}: {listed} listed pixels in {runs} runs with a palette of {p}; at most \
+             {TILE_BYTES} pixels, in 1 to as many runs (none when none), and none with a \
+             palette of 1"
+        )));
+    }
+    Ok(())
 }
 
 /// Reads tile `n`'s header: its key and palette.
@@ -635,7 +887,7 @@ mod tests {
         assert_eq!(CompactUpdate::from_body(&body).unwrap(), good);
         let mut cases: Vec<(Vec<u8>, &str)> = vec![
             (vec![], "empty"),
-            ([&[3u8][..], &body[1..]].concat(), "format 3"),
+            ([&[4u8][..], &body[1..]].concat(), "format 4"),
             ([&[1u8, 0][..]].concat(), "0 tiles"),
             ([&[1u8, 17][..], &body[2..]].concat(), "17 tiles"),
             (body[..body.len() - 1].to_vec(), "cut short"),
@@ -720,7 +972,7 @@ mod tests {
         let coded = update.to_coded_body();
         assert_eq!(coded[0], COMPACT_FORMAT_CODED);
         assert_eq!(CompactUpdate::from_body(&coded).unwrap(), update);
-        let (coded_z, plain_z) = (update.encode(19), update.encode_plain(19));
+        let (coded_z, plain_z) = (update.encode_coded(19), update.encode_plain(19));
         assert_eq!(CompactUpdate::decode(&coded_z).unwrap(), update);
         assert_eq!(CompactUpdate::decode(&plain_z).unwrap(), update);
         assert!(
@@ -755,5 +1007,127 @@ mod tests {
             let e = CompactUpdate::from_body(&b).unwrap_err().to_string();
             assert!(e.contains(want), "{want}: {e}");
         }
+    }
+
+    #[test]
+    fn listed_bodies_round_trip_and_cost_what_they_list() {
+        let update = coded_sample();
+        let body = update.to_listed_body();
+        assert_eq!(body[0], COMPACT_FORMAT_LISTED);
+        assert_eq!(CompactUpdate::from_body(&body).unwrap(), update);
+        let payload = update.encode(19);
+        let (decoded, content) = CompactUpdate::decode_with_content(&payload).unwrap();
+        assert_eq!(decoded, update);
+        assert_eq!(content, body, "format 3's idempotency content is its body");
+        let listed: u64 = update.tiles.iter().map(|t| t.listed() as u64).sum();
+        assert!(listed > 10_000, "{listed}");
+        let runs: u64 = (0..2)
+            .map(|t| {
+                let at = 2
+                    + t * (TILE_HEADER + 7 * OP_BYTES + LISTED_BYTES)
+                    + TILE_HEADER
+                    + 7 * OP_BYTES;
+                let (runs, tile_listed) = counts_of(&body[at..at + LISTED_BYTES]);
+                assert_eq!(tile_listed as usize, update.tiles[t].listed());
+                u64::from(runs) + u64::from(tile_listed).div_ceil(LISTED_PER_UNIT)
+            })
+            .sum();
+        assert!(
+            runs < listed / 2,
+            "runs and pixels {runs} of {listed} pixels"
+        );
+        let cost = CompactUpdate::cost(&payload).unwrap();
+        assert_eq!((cost.tiles, cost.units), (2, 2 * TILE_COST + runs));
+        assert_eq!(cost.beyond_tiles(), runs);
+        // Formats 1 and 2 cost every pixel of every tile, and keep their content.
+        for old in [update.encode_coded(19), update.encode_plain(19)] {
+            assert_eq!(
+                CompactUpdate::cost(&old).unwrap().units,
+                2 * (TILE_COST + TILE_BYTES as u64)
+            );
+            assert_eq!(
+                CompactUpdate::decode_with_content(&old).unwrap().1,
+                update.to_body()
+            );
+        }
+        // An update that lists nothing costs its tiles only.
+        let p = Policy::paper();
+        let empty = CompactUpdate {
+            tiles: vec![CompactTile {
+                key: TileKey::new(1, 1),
+                palette: vec![identity_op(&p)],
+                index: vec![0u8; TILE_BYTES].into_boxed_slice(),
+            }],
+            footprint: Vec::new(),
+        };
+        assert_eq!(
+            CompactUpdate::cost(&empty.encode(3)).unwrap().units,
+            TILE_COST
+        );
+        assert_eq!(CompactUpdate::decode(&empty.encode(3)).unwrap(), empty);
+    }
+
+    #[test]
+    fn tampered_listed_bodies_are_refused_and_cost_nothing_more() {
+        let update = coded_sample();
+        let body = update.to_listed_body();
+        let count_at = 2 + TILE_HEADER + 7 * OP_BYTES;
+        let header_end = 2 + 2 * (TILE_HEADER + 7 * OP_BYTES + LISTED_BYTES);
+        let with_count = |n: u32| {
+            let mut b = body.clone();
+            b[count_at + 4..count_at + 8].copy_from_slice(&n.to_le_bytes());
+            b
+        };
+        let with_runs = |n: u32| {
+            let mut b = body.clone();
+            b[count_at..count_at + 4].copy_from_slice(&n.to_le_bytes());
+            b
+        };
+        let cases: Vec<(Vec<u8>, &str)> = vec![
+            (body[..body.len() - 1].to_vec(), ""),
+            (body[..header_end].to_vec(), ""),
+            (
+                [&body[..], &[0u8][..]].concat(),
+                "bytes after the last tile",
+            ),
+            (body[..header_end - 3].to_vec(), "cut short"),
+            (with_count(TILE_BYTES as u32 + 1), "listed pixels"),
+            (with_count(0), "listed pixels"),
+            (with_count(5), "listed pixels"),
+            (with_count(counts_of(&body[count_at..]).1 - 1), "add up"),
+            (with_runs(0), "runs"),
+            (with_runs(counts_of(&body[count_at..]).0 + 1), ""),
+        ];
+        for (b, want) in cases {
+            let e = CompactUpdate::from_body(&b).unwrap_err().to_string();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        // The cost comes from the headers: a count past a tile is refused there; a header cut
+        // short too, before any coded pixel is read.
+        let e = CompactUpdate::cost(&codec::compress(&with_count(u32::MAX), 3)).unwrap_err();
+        assert!(e.to_string().contains("listed pixels"), "{e}");
+        let e = CompactUpdate::cost(&codec::compress(&body[..header_end - 3], 3)).unwrap_err();
+        assert!(e.to_string().contains("cut short"), "{e}");
+        assert!(CompactUpdate::cost(b"not zstd").is_err());
+        // Decompression stops where the listed pixels' coding must have ended.
+        let p = Policy::paper();
+        let mut f = FusedTile::new(&p);
+        for n in 0..100 {
+            f.ops_mut()[n * 997] = FusedOp::new(30, 0, 255).unwrap();
+        }
+        let few = CompactUpdate {
+            tiles: CompactTile::from_fused(TileKey::new(0, 0), &f, identity_op(&p)),
+            footprint: Vec::new(),
+        };
+        let body = few.to_listed_body();
+        assert_eq!(CompactUpdate::from_body(&body).unwrap(), few);
+        let padded = [&body[..], &vec![0u8; MAX_RUN_BYTES * 100 + 64][..]].concat();
+        assert!(padded.len() < MAX_COMPACT_BODY);
+        let e = CompactUpdate::decode(&codec::compress(&padded, 3)).unwrap_err();
+        assert!(e.to_string().contains("larger than"), "{e}");
+        // A palette of 1 lists nothing.
+        let mut one = body.clone();
+        one[10..12].copy_from_slice(&1u16.to_le_bytes());
+        assert!(CompactUpdate::from_body(&one).is_err());
     }
 }

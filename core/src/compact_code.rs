@@ -97,11 +97,25 @@ fn code_index<B: BitCoder>(
     model: &mut Model,
     index: &[u8],
     seen: &[u8],
-    (k, i, j): (usize, usize, usize),
+    at: (usize, usize, usize),
     s: u8,
 ) -> usize {
+    code_index_from(coder, model, index, seen, at, s, 0)
+}
+
+/// [`code_index`] from decision `first` on (`s` at least `first`).
+#[inline]
+fn code_index_from<B: BitCoder>(
+    coder: &mut B,
+    model: &mut Model,
+    index: &[u8],
+    seen: &[u8],
+    (k, i, j): (usize, usize, usize),
+    s: u8,
+    first: usize,
+) -> usize {
     let c = contexts(index, seen, k, i, j);
-    for (d, c) in c.into_iter().enumerate() {
+    for (d, c) in c.into_iter().enumerate().skip(first) {
         if !coder.bit(&mut model.tree[d][c], usize::from(s) != d) {
             return d;
         }
@@ -166,6 +180,12 @@ pub(crate) enum DecodeError {
     },
     /// The indices need `needed` bytes; the stream has `len`.
     Length { needed: usize, len: usize },
+    /// Format 3: tile `tile`'s listed positions run past its end.
+    OutsideTile { tile: usize },
+    /// Format 3: tile `tile`'s runs do not add up to its count of listed pixels.
+    Listed { tile: usize },
+    /// Format 3: tile `tile`'s run at `position` goes on from the one before with its index.
+    NotMaximal { tile: usize, position: usize },
 }
 
 /// Decodes `palettes.len()` tiles of indices from `stream` (`seen`: their footprint masks),
@@ -195,6 +215,208 @@ pub(crate) fn decode(
                     index[n] = s as u8;
                 }
             }
+        }
+        out.push(index);
+    }
+    if dec.consumed() != stream.len() {
+        return Err(DecodeError::Length {
+            needed: dec.consumed(),
+            len: stream.len(),
+        });
+    }
+    Ok(out)
+}
+
+/// Largest bit length of a gap or run length plus one in format 3 (a tile has
+/// [`crate::TILE_BYTES`] < 2^18 positions).
+const GAP_BITS: usize = 18;
+
+/// The adaptive state of format 3: format 2's index models (less the first decision, every
+/// listed pixel being at least 1), and the Exp-Golomb models of the gaps and of the runs.
+struct ListedModel {
+    index: Model,
+    gap: ExpGolomb,
+    run: ExpGolomb,
+}
+
+/// An adaptive Exp-Golomb code of a count: its bit length in unary (per context and bit),
+/// then its bits below the leading one (per length and bit).
+struct ExpGolomb {
+    length: Vec<BitModel>,
+    mantissa: Vec<BitModel>,
+}
+
+/// Contexts of an [`ExpGolomb`] code's length.
+const LENGTH_CONTEXTS: usize = 2 * (GAP_BITS + 1);
+
+impl ExpGolomb {
+    fn new() -> Self {
+        Self {
+            length: vec![BitModel::default(); LENGTH_CONTEXTS * (GAP_BITS + 1)],
+            mantissa: vec![BitModel::default(); (GAP_BITS + 1) * GAP_BITS],
+        }
+    }
+
+    /// Codes or reads `g` (at most `2^GAP_BITS - 2`) under length context `ctx` (below
+    /// [`LENGTH_CONTEXTS`]); returns it and its bit length.
+    #[inline]
+    fn code<B: BitCoder>(&mut self, coder: &mut B, ctx: usize, g: usize) -> (usize, usize) {
+        let v = g + 1;
+        let len = (usize::BITS - 1 - v.leading_zeros()) as usize;
+        let mut e = 0usize;
+        while e < GAP_BITS {
+            if !coder.bit(&mut self.length[ctx * (GAP_BITS + 1) + e], e < len) {
+                break;
+            }
+            e += 1;
+        }
+        let mut out = 1usize;
+        for b in (0..e).rev() {
+            let bit = coder.bit(&mut self.mantissa[e * GAP_BITS + b], v >> b & 1 == 1);
+            out = out << 1 | usize::from(bit);
+        }
+        (out - 1, e)
+    }
+}
+
+impl ListedModel {
+    fn new() -> Self {
+        Self {
+            index: Model::new(),
+            gap: ExpGolomb::new(),
+            run: ExpGolomb::new(),
+        }
+    }
+}
+
+/// The previous lengths and the position after the last run of one tile's coding.
+#[derive(Default)]
+struct Cursor {
+    next: usize,
+    gap_len: usize,
+    run_len: usize,
+}
+
+/// Codes or reads one run of listed pixels: the gap from `cursor.next` (its length's context
+/// is the previous gap's length and whether the pixel north of the run's start is listed), its
+/// index (at least 1, format 2's coding without its first decision, at the run's start), then
+/// its length less one (context: the previous run's length). Returns `(start, index, run)`.
+#[inline]
+fn code_run<B: BitCoder>(
+    coder: &mut B,
+    model: &mut ListedModel,
+    index: &[u8],
+    cursor: &mut Cursor,
+    (g, s, r): (usize, u8, usize),
+) -> (usize, usize, usize) {
+    let next = cursor.next;
+    let north = next % TILE_PLANE >= SIDE && next < index.len() && index[next - SIDE] != 0;
+    let (g, gap_len) = model.gap.code(
+        coder,
+        usize::from(north) * (GAP_BITS + 1) + cursor.gap_len,
+        g,
+    );
+    let start = next + g;
+    let s = if start < index.len() {
+        let (k, j, i) = (start / TILE_PLANE, start % TILE_PLANE / SIDE, start % SIDE);
+        code_index_from(
+            coder,
+            &mut model.index,
+            index,
+            &NO_FOOTPRINT,
+            (k, i, j),
+            s,
+            1,
+        )
+    } else {
+        0
+    };
+    let (r, run_len) = model.run.code(coder, cursor.run_len, r.saturating_sub(1));
+    cursor.gap_len = gap_len;
+    cursor.run_len = run_len;
+    (start, s, r + 1)
+}
+
+/// The footprint mask format 3 codes under: none (its first decision is never coded).
+static NO_FOOTPRINT: [u8; TILE_PLANE] = [0; TILE_PLANE];
+
+/// Codes format 3's listed pixels: for each tile in order, its runs of equal indices other
+/// than 0 (in the tile layout's order), each as the gap from the one before, its index and its
+/// length. Returns the coded stream and each tile's counts of runs and of listed pixels.
+pub(crate) fn encode_listed(tiles: &[&[u8]]) -> (Vec<u8>, Vec<(u32, u32)>) {
+    let mut model = ListedModel::new();
+    let mut enc = Encoder::new();
+    let mut counts = Vec::with_capacity(tiles.len());
+    for index in tiles {
+        let mut cursor = Cursor::default();
+        let (mut runs, mut listed) = (0u32, 0u32);
+        let mut n = 0usize;
+        while n < index.len() {
+            let s = index[n];
+            if s == 0 {
+                n += 1;
+                continue;
+            }
+            let r = index[n..].iter().take_while(|&&x| x == s).count();
+            let g = n - cursor.next;
+            code_run(&mut enc, &mut model, index, &mut cursor, (g, s, r));
+            cursor.next = n + r;
+            runs += 1;
+            listed += r as u32;
+            n += r;
+        }
+        counts.push((runs, listed));
+    }
+    (enc.finish(), counts)
+}
+
+/// Decodes format 3's listed pixels of `palettes.len()` tiles from `stream` (`counts`: each
+/// tile's runs and listed pixels, bounded by the caller), which must end where their coding
+/// ends; every other index is 0. The work is one run's decoding per run, a byte written per
+/// listed pixel, and one zeroed tile of indices per tile.
+pub(crate) fn decode_listed(
+    stream: &[u8],
+    palettes: &[usize],
+    counts: &[(u32, u32)],
+) -> Result<Vec<Box<[u8]>>, DecodeError> {
+    let mut model = ListedModel::new();
+    let mut dec = Decoder::new(stream);
+    let mut out = Vec::with_capacity(palettes.len());
+    for (t, (&p, &(runs, listed))) in palettes.iter().zip(counts).enumerate() {
+        let mut index = vec![0u8; crate::TILE_BYTES].into_boxed_slice();
+        let mut cursor = Cursor::default();
+        let (mut filled, mut last) = (0usize, 0usize);
+        for _ in 0..runs {
+            let at = cursor.next;
+            let (start, s, r) = code_run(&mut dec, &mut model, &index, &mut cursor, (0, 0, 0));
+            // Runs are maximal: one that goes on where the last ended has another index.
+            if filled > 0 && start == at && s == last {
+                return Err(DecodeError::NotMaximal {
+                    tile: t,
+                    position: start,
+                });
+            }
+            last = s;
+            let end = start.checked_add(r).filter(|&e| e <= index.len());
+            let Some(end) = end else {
+                return Err(DecodeError::OutsideTile { tile: t });
+            };
+            if s >= p {
+                return Err(DecodeError::OutsidePalette {
+                    tile: t,
+                    position: start,
+                    index: s,
+                });
+            }
+            filled += r;
+            if filled > listed as usize {
+                return Err(DecodeError::Listed { tile: t });
+            }
+            index[start..end].fill(s as u8);
+            cursor.next = end;
+        }
+        if filled != listed as usize {
+            return Err(DecodeError::Listed { tile: t });
         }
         out.push(index);
     }

@@ -38,10 +38,10 @@ pub fn compact_update(data: &[u8]) {
     if let Ok(update) = decoded {
         let body = update.to_body();
         if flag & 1 == 0 {
-            let written = if bytes[0] == hrmap_core::COMPACT_FORMAT {
-                body.clone()
-            } else {
-                update.to_coded_body()
+            let written = match bytes[0] {
+                hrmap_core::COMPACT_FORMAT => body.clone(),
+                hrmap_core::COMPACT_FORMAT_LISTED => update.to_listed_body(),
+                _ => update.to_coded_body(),
             };
             assert_eq!(written, bytes, "body -> update -> body");
         }
@@ -50,6 +50,9 @@ pub fn compact_update(data: &[u8]) {
         let coded = update.to_coded_body();
         let again = hrmap_core::CompactUpdate::from_body(&coded).expect("a coded body parses");
         assert_eq!(again, update);
+        let listed = update.to_listed_body();
+        let again = hrmap_core::CompactUpdate::from_body(&listed).expect("a listed body parses");
+        assert_eq!(again.tiles, update.tiles);
         let keys = update.keys();
         assert!(!keys.is_empty(), "a compact update lists a tile");
         let mut tile = Tile::filled(100);

@@ -152,7 +152,9 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
             vec![
                 tagged(0, update.to_body()),
                 tagged(0, update.to_coded_body()),
+                tagged(0, update.to_listed_body()),
                 tagged(1, update.encode(3)),
+                tagged(1, update.encode_coded(3)),
             ]
         }
         other => panic!("no target {other}"),

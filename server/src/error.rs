@@ -139,6 +139,21 @@ pub enum ServerError {
         /// The wait.
         retry_after_ms: u64,
     },
+    /// The vehicle's budget of compact-update work holds less than this upload costs.
+    #[error(
+        "vehicle '{vehicle}' has spent its compact-update budget ({rate} cost units a second); \
+         this update costs {cost} cost units; retry in {retry_after_ms} ms"
+    )]
+    CompactBudget {
+        /// The vehicle.
+        vehicle: String,
+        /// The update's cost.
+        cost: u64,
+        /// The budget's rate.
+        rate: f64,
+        /// The wait.
+        retry_after_ms: u64,
+    },
     /// The upload's pose is implausibly far from the vehicle's previous one.
     #[error("implausible upload: {0}")]
     Implausible(String),
@@ -189,7 +204,8 @@ impl ServerError {
             Self::DiskReserve(_)
             | Self::TooManyMaps { .. }
             | Self::Overloaded { .. }
-            | Self::VehicleRateLimited { .. } => tonic::Code::ResourceExhausted,
+            | Self::VehicleRateLimited { .. }
+            | Self::CompactBudget { .. } => tonic::Code::ResourceExhausted,
             Self::Implausible(_) => tonic::Code::FailedPrecondition,
         }
     }
@@ -230,7 +246,8 @@ impl From<ServerError> for tonic::Status {
     fn from(e: ServerError) -> Self {
         let mut status = tonic::Status::new(e.code(), e.to_string());
         if let ServerError::Overloaded { retry_after_ms, .. }
-        | ServerError::VehicleRateLimited { retry_after_ms, .. } = e
+        | ServerError::VehicleRateLimited { retry_after_ms, .. }
+        | ServerError::CompactBudget { retry_after_ms, .. } = e
         {
             status
                 .metadata_mut()

@@ -52,8 +52,11 @@ pub struct MapServiceImpl {
     pub cluster: bool,
     /// Who may call what (`--auth`).
     pub auth: Arc<Authenticator>,
-    /// Per-vehicle rate and plausibility (`--vehicle-rate`, `--max-speed-mps`).
+    /// Per-vehicle rate, plausibility and compact-update budget (`--vehicle-rate`,
+    /// `--max-speed-mps`, `--vehicle-compact-rate`).
     pub limits: crate::limits::VehicleLimits,
+    /// Where compact updates are decoded (`--compact-decode-workers`).
+    pub compact_pool: crate::compact_admission::DecodePool,
 }
 
 /// What a request brings to authenticate with: its `authorization` metadata (when ASCII)
@@ -195,9 +198,9 @@ impl MapServiceImpl {
             return Err(e);
         }
         let (update, content_sha256, buckets) = if req.compact {
-            let update = decode_compact(&req.raster, req.zstd, &map.policy)?;
-            let buckets = crate::cluster::partition::tiles_mask(map.id, update.keys());
-            (None, raster_sha256(&update.to_body()), buckets)
+            let (keys, content_sha256) = self.decode_compact(&req, &map).await?;
+            let buckets = crate::cluster::partition::tiles_mask(map.id, keys);
+            (None, content_sha256, buckets)
         } else {
             let bits = decode_raster_payload(&req.raster, req.zstd)?;
             let update = Update::Window {
@@ -238,21 +241,34 @@ impl MapServiceImpl {
     }
 }
 
-/// A compact upload's payload decoded and checked against the map's policy (DESIGN.md
-/// "Compact uploads").
-fn decode_compact(
-    payload: &[u8],
-    zstd: bool,
-    policy: &hrmap_core::Policy,
-) -> Result<hrmap_core::CompactUpdate> {
-    if !zstd {
-        return Err(ServerError::InvalidArgument(
-            "raster: a compact update is always zstd-compressed; set zstd".into(),
-        ));
+impl MapServiceImpl {
+    /// A compact upload's payload bounded, charged, decoded on the pool and checked against
+    /// the map's policy (DESIGN.md "Compact uploads"): the tiles it lists, and the SHA-256 of
+    /// the content its idempotency is judged by. The decoded update is not kept (the merger
+    /// decodes it again), so a queued upload holds only its payload.
+    async fn decode_compact(
+        &self,
+        req: &UploadRequest,
+        map: &MapState,
+    ) -> Result<(Vec<TileKey>, [u8; 32])> {
+        if !req.zstd {
+            return Err(ServerError::InvalidArgument(
+                "raster: a compact update is always zstd-compressed; set zstd".into(),
+            ));
+        }
+        let cost = hrmap_core::CompactUpdate::cost(&req.raster)?;
+        crate::compact_admission::check_request_cost(cost, req.raster.len())?;
+        self.limits
+            .charge_compact(map.id, &req.vehicle_id, cost.units)?;
+        let (payload, policy) = (req.raster.clone(), map.policy);
+        self.compact_pool
+            .run(move || {
+                let (update, content) = hrmap_core::CompactUpdate::decode_with_content(&payload)?;
+                update.check_policy(&policy)?;
+                Ok((update.keys(), raster_sha256(&content)))
+            })
+            .await?
     }
-    let update = hrmap_core::CompactUpdate::decode(payload)?;
-    update.check_policy(policy)?;
-    Ok(update)
 }
 
 /// The tiles a GetTiles request names.

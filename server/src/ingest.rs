@@ -415,6 +415,24 @@ async fn ack_loop(
     while waits.join_next().await.is_some() {}
 }
 
+/// Decodes the content of the newly committed jobs that hold only their payload (compact
+/// updates); the seq and error of one that does not decode.
+#[allow(clippy::type_complexity)]
+fn decode_new(
+    mut batch: Vec<Job>,
+    committed: Vec<Committed>,
+) -> std::result::Result<(Vec<Job>, Vec<Committed>), (u64, hrmap_core::CoreError)> {
+    for (job, c) in batch.iter_mut().zip(&committed) {
+        if let (Committed::New(seq), None) = (*c, &job.update) {
+            let row = &job.row;
+            let update = Update::decode(row.pose, &row.raster, row.raster_zstd, row.compact)
+                .map_err(|e| (seq, e))?;
+            job.update = Some(update);
+        }
+    }
+    Ok((batch, committed))
+}
+
 async fn merge_loop(
     store: Store,
     registry: Arc<Registry>,
@@ -426,32 +444,31 @@ async fn merge_loop(
 ) {
     while let Some((batch, committed)) = rx.recv().await {
         let started = Instant::now();
+        // The compact updates of the batch are decoded again (queued, they held only their
+        // payload), on the blocking pool: their cost was bounded when they were received.
+        let decoded = tokio::task::spawn_blocking(move || decode_new(batch, committed)).await;
+        let (batch, committed) = match decoded {
+            Ok(Ok(done)) => done,
+            // Checked when it was received: only a restart (replay) can tell more.
+            Ok(Err((seq, e))) => {
+                fatal.raise(format!("upload {seq} no longer decodes: {e}"));
+                return;
+            }
+            Err(e) => {
+                fatal.raise(format!("decoding a batch failed: {e}"));
+                return;
+            }
+        };
         let mut replies = Vec::with_capacity(batch.len());
         let mut items = Vec::with_capacity(batch.len());
         for (job, c) in batch.into_iter().zip(&committed) {
             replies.push((job.reply, job.received, job.answered));
-            if let Committed::New(seq) = *c {
-                let update = match job.update {
-                    Some(u) => Ok(u),
-                    None => Update::decode(
-                        job.row.pose,
-                        &job.row.raster,
-                        job.row.raster_zstd,
-                        job.row.compact,
-                    ),
-                };
-                match update {
-                    Ok(update) => items.push(MergeItem {
-                        map: job.map,
-                        update,
-                        seq,
-                    }),
-                    // Checked when it was received: only a restart (replay) can tell more.
-                    Err(e) => {
-                        fatal.raise(format!("upload {seq} no longer decodes: {e}"));
-                        return;
-                    }
-                }
+            if let (Committed::New(seq), Some(update)) = (*c, job.update) {
+                items.push(MergeItem {
+                    map: job.map,
+                    update,
+                    seq,
+                });
             }
         }
         // Tiles only in the store: under a tile bound, and an imported map's until used.

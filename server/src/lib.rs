@@ -11,6 +11,7 @@ pub mod auth;
 mod catalog;
 mod checkpoint;
 pub mod cluster;
+pub mod compact_admission;
 pub mod config;
 mod deadline;
 pub mod error;
@@ -257,6 +258,7 @@ async fn run_checked(
         cluster: config.cluster.is_some(),
         auth: authenticator.clone(),
         limits: limits::VehicleLimits::new(config.limits),
+        compact_pool: compact_admission::DecodePool::new(config.compact_decode_workers),
     };
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter

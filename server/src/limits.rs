@@ -2,8 +2,12 @@
 //! second, `--vehicle-burst` at once; past it `RESOURCE_EXHAUSTED` with `retry-after-ms`),
 //! and a plausibility check of motion (`--max-speed-mps`): an upload whose pose is further
 //! from the same vehicle's latest one (by timestamp) than the speed allows over the elapsed
-//! time, plus [`POSE_SLACK_M`], is `FAILED_PRECONDITION`. Both are off unless configured. The
-//! state is per process (a cluster node checks the uploads it receives).
+//! time, plus [`POSE_SLACK_M`], is `FAILED_PRECONDITION`. Both are off unless configured.
+//! A second token bucket per vehicle holds its budget of compact-update work
+//! (`--vehicle-compact-rate` cost units a second, `--vehicle-compact-burst` at once; on by
+//! default): each compact upload is charged its cost ([`hrmap_core::CompactUpdate::cost`])
+//! before it is decoded, and refused with `RESOURCE_EXHAUSTED` and `retry-after-ms` when the
+//! bucket holds less. The state is per process (a cluster node checks the uploads it receives).
 
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -26,6 +30,8 @@ pub struct LimitConfig {
     pub rate: Option<(f64, f64)>,
     /// Fastest plausible speed, m/s.
     pub max_speed_mps: Option<f64>,
+    /// Compact-update cost units per second per vehicle, and the burst.
+    pub compact: Option<(f64, f64)>,
 }
 
 #[derive(Debug)]
@@ -35,11 +41,18 @@ struct Vehicle {
     last: Option<(i64, f64, f64)>,
 }
 
+#[derive(Debug)]
+struct Budget {
+    units: f64,
+    refilled: Instant,
+}
+
 /// The limits and their state.
 #[derive(Debug, Default)]
 pub struct VehicleLimits {
     config: LimitConfig,
     vehicles: Mutex<HashMap<(i64, String), Vehicle>>,
+    budgets: Mutex<HashMap<(i64, String), Budget>>,
 }
 
 impl VehicleLimits {
@@ -48,7 +61,41 @@ impl VehicleLimits {
         Self {
             config,
             vehicles: Mutex::new(HashMap::new()),
+            budgets: Mutex::new(HashMap::new()),
         }
+    }
+
+    /// Charges `cost` units of compact-update work to `vehicle` on map `map_id`, or says how
+    /// long to wait (nothing is charged then).
+    pub fn charge_compact(&self, map_id: i64, vehicle: &str, cost: u64) -> Result<()> {
+        let Some((rate, burst)) = self.config.compact else {
+            return Ok(());
+        };
+        let now = Instant::now();
+        let mut budgets = self.budgets.lock().unwrap_or_else(|e| e.into_inner());
+        if budgets.len() >= MAX_VEHICLES {
+            budgets.clear();
+        }
+        let b = budgets
+            .entry((map_id, vehicle.to_owned()))
+            .or_insert(Budget {
+                units: burst,
+                refilled: now,
+            });
+        b.units = (b.units + rate * now.duration_since(b.refilled).as_secs_f64()).min(burst);
+        b.refilled = now;
+        let cost = cost as f64;
+        if b.units < cost {
+            let wait_s = (cost.min(burst) - b.units) / rate;
+            return Err(ServerError::CompactBudget {
+                vehicle: vehicle.to_owned(),
+                cost: cost as u64,
+                rate,
+                retry_after_ms: (wait_s * 1000.0).ceil().max(1.0) as u64,
+            });
+        }
+        b.units -= cost;
+        Ok(())
     }
 
     /// Admits one upload of `vehicle` to map `map_id` at `pose`, timestamp `timestamp_ns`, or
@@ -110,7 +157,7 @@ mod tests {
     fn a_burst_passes_then_the_rate_holds() {
         let l = VehicleLimits::new(LimitConfig {
             rate: Some((10.0, 3.0)),
-            max_speed_mps: None,
+            ..LimitConfig::default()
         });
         let p = Pose2::new(0.0, 0.0, 0.0).unwrap();
         for n in 0..3 {
@@ -127,8 +174,8 @@ mod tests {
     #[test]
     fn a_jump_faster_than_a_car_is_refused() {
         let l = VehicleLimits::new(LimitConfig {
-            rate: None,
             max_speed_mps: Some(70.0),
+            ..LimitConfig::default()
         });
         let at = |x: f64| Pose2::new(x, 0.0, 0.0).unwrap();
         l.admit(1, "a", 0, &at(0.0)).unwrap();
@@ -139,5 +186,25 @@ mod tests {
         assert!(e.to_string().contains("moved 200.0 m"), "{e}");
         // The refused pose was not recorded: the next plausible one passes.
         l.admit(1, "a", 2_000_000_000, &at(120.0)).unwrap();
+    }
+
+    #[test]
+    fn compact_work_is_charged_against_a_budget() {
+        let l = VehicleLimits::new(LimitConfig {
+            compact: Some((1000.0, 5000.0)),
+            ..LimitConfig::default()
+        });
+        l.charge_compact(1, "a", 4000).unwrap();
+        let e = l.charge_compact(1, "a", 4000).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.to_string().contains("4000 cost units"), "{e}");
+        // Nothing was charged for the refusal: 1,000 left plus the refill covers 1,000 now.
+        l.charge_compact(1, "a", 1000).unwrap();
+        // Another vehicle, and the same vehicle on another map, have their own budgets.
+        l.charge_compact(1, "b", 5000).unwrap();
+        l.charge_compact(2, "a", 5000).unwrap();
+        // No budget configured: anything passes.
+        let off = VehicleLimits::new(LimitConfig::default());
+        off.charge_compact(1, "a", u64::MAX).unwrap();
     }
 }

@@ -304,6 +304,19 @@ fn gauge(
     g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)
 }
 
+/// User plus system CPU time of this process, seconds, from `/proc/self/stat` (Linux; in
+/// clock ticks of `USER_HZ`, 100 a second on every Linux architecture's user ABI); `None`
+/// elsewhere.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name (field 2) is in parentheses and may hold anything: count from after it.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut fields = rest.split_whitespace().skip(11);
+    let utime: u64 = fields.next()?.parse().ok()?;
+    let stime: u64 = fields.next()?.parse().ok()?;
+    Some((utime + stime) as f64 / 100.0)
+}
+
 impl Collector for ScrapeValues {
     fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
         let (maps, store) = self
@@ -370,6 +383,16 @@ impl Collector for ScrapeValues {
             "Maps whose stored rows did not decode at start (served as unavailable).",
             store.quarantined_maps as u64,
         )?;
+        if let Some(cpu_s) = process_cpu_seconds() {
+            let cpu = ConstCounter::new(cpu_s);
+            cpu.encode(encoder.encode_descriptor(
+                "process_cpu_seconds",
+                "User and system CPU time of the server process, seconds (what a load test \
+                 divides by the work it sent).",
+                None,
+                cpu.metric_type(),
+            )?)?;
+        }
         let listeners = [("grpc", &self.grpc), ("http", &self.http)];
         let mut open = encoder.encode_descriptor(
             "hrmap_connections",
@@ -407,6 +430,18 @@ impl Collector for ScrapeValues {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_process_cpu_time_grows_with_work() {
+        let before = process_cpu_seconds().expect("/proc/self/stat");
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(300) {
+            x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(7));
+        }
+        let after = process_cpu_seconds().unwrap();
+        assert!(after - before >= 0.1, "{before} -> {after}");
+    }
 
     #[test]
     fn the_exposition_keeps_the_metric_names() {

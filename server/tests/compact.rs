@@ -188,70 +188,73 @@ async fn malformed_compact_uploads_are_refused_and_change_nothing(db: TestDb) {
     let before = region(&mut conn, "m").await;
     let uploads_before = conn.get_map("m").await.unwrap().uploads;
 
-    let body = good.to_body();
+    // Format 3 (what vehicles send): every check of its body over the wire.
+    let body = good.to_listed_body();
     let with_body = |b: &[u8]| compress(b, 3);
+    let count_at = 2 + 10 + 4 * good.tiles[0].palette.len();
+    let with_count = |n: u32| {
+        let mut b = body.clone();
+        b[count_at..count_at + 4].copy_from_slice(&n.to_le_bytes());
+        with_body(&b)
+    };
     let mut cases: Vec<(&str, Vec<u8>, bool, &str)> = vec![
         ("not zstd", body.clone(), false, "always zstd"),
         ("garbage", b"definitely not zstd".to_vec(), true, "zstd"),
         (
-            "format 3",
-            with_body(&[&[3u8][..], &body[1..]].concat()),
+            "format 4",
+            with_body(&[&[4u8][..], &body[1..]].concat()),
             true,
-            "format 3",
+            "format 4",
         ),
         (
             "17 tiles",
-            with_body(&[&[1u8, 17][..], &body[2..]].concat()),
+            with_body(&[&[3u8, 17][..], &body[2..]].concat()),
             true,
             "17 tiles",
         ),
-        (
-            "cut short",
-            with_body(&body[..body.len() - 5]),
-            true,
-            "cut short",
-        ),
+        // The range coder reads zeros past the end: what it decodes then is refused.
+        ("cut short", with_body(&body[..body.len() - 5]), true, ""),
         (
             "trailing",
             with_body(&[&body[..], &[0u8; 3][..]].concat()),
             true,
-            "after the last tile",
+            "bytes after the last tile",
         ),
         (
+            "header cut short",
+            with_body(&body[..count_at + 2]),
+            true,
+            "cut short",
+        ),
+        (
+            "count past the tile",
+            with_count(u32::MAX),
+            true,
+            "listed pixels",
+        ),
+        ("count too small", with_count(3), true, ""),
+        // A valid header, then far more bytes than its listed pixels could take.
+        (
             "bomb",
-            compress(&vec![0u8; hrmap_core::MAX_COMPACT_BODY + 4096], 19),
+            with_body(&[&body[..], &vec![0u8; hrmap_core::MAX_COMPACT_BODY][..]].concat()),
             true,
             "larger than",
         ),
+        // Formats 1 and 2 cost every pixel of every tile they list, far more than their few
+        // bytes warrant: refused before they are decoded.
+        ("format 1", good.encode_plain(3), true, "cost units"),
+        ("format 2", good.encode_coded(3), true, "cost units"),
+        (
+            "format 2 bomb",
+            compress(&vec![2u8; hrmap_core::MAX_COMPACT_BODY + 4096], 19),
+            true,
+            "cost units",
+        ),
     ];
-    // Format 2 (range-coded indices): bytes after the stream, the stream cut short.
-    let coded = good.to_coded_body();
-    cases.push((
-        "coded trailing",
-        with_body(&[&coded[..], &[0u8; 2][..]].concat()),
-        true,
-        "bytes after the last tile",
-    ));
-    cases.push((
-        "coded cut short",
-        with_body(&coded[..coded.len() - 4]),
-        true,
-        "",
-    ));
-    // A footprint of 300 poses (the count sits after the tile headers).
-    let at = 2 + good
-        .tiles
-        .iter()
-        .map(|t| 10 + 4 * t.palette.len())
-        .sum::<usize>();
-    let mut many = coded.clone();
-    many[at..at + 2].copy_from_slice(&300u16.to_le_bytes());
-    cases.push(("footprint", with_body(&many), true, "300 poses"));
-    // An index beyond the palette (the last pixel of the last plane).
-    let mut bad_index = body.clone();
-    let last = bad_index.len() - 1;
-    bad_index[last] = 255;
-    cases.push(("index", with_body(&bad_index), true, "outside its palette"));
+    // An index beyond the palette.
+    let mut bad_palette = body.clone();
+    bad_palette[10..12].copy_from_slice(&1u16.to_le_bytes());
+    cases.push(("palette of 1", with_body(&bad_palette), true, ""));
     // An operation outside hrmapnet's [2, 240]: a valid operation, the wrong map.
     let mut out_of_range = good.clone();
     out_of_range.tiles[0].palette[0] = FusedOp::new(0, 0, 255).unwrap();

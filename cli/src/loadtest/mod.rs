@@ -3,14 +3,19 @@
 //! real-sized), open loop by default (a fixed total rate, latency from the scheduled send, so
 //! an overloaded or paused server shows its queueing delay) or closed loop; HDR histograms
 //! after a warm-up, a JSON report, a latency plot, and a loss check against the server's
-//! count of applied uploads.
+//! count of applied uploads. With `--upload-strategy compact` the vehicles drive at their
+//! speed and send what the vehicle library's compactor fuses (the payloads vehicles send);
+//! with `--metrics` the servers' CPU time gives the cost per vehicle-km.
 
+pub mod adversary;
+pub mod cpu;
+mod drive;
 mod options;
 mod report;
 mod run;
 mod world;
 
-pub use options::{LoadtestOptions, Mode};
+pub use options::{LoadStrategy, LoadtestOptions, Mode, MAX_SPEED_MPS};
 pub use report::{
     write_latency_plot, LatencySummary, LoadReport, UploadCounts, VerifyCounts, LATENCY_PLOT_PX,
 };

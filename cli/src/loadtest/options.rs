@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use hrmap_client::upload::Fusion;
+
 use crate::error::{CliError, Result};
 
 /// How uploads are paced.
@@ -22,6 +24,26 @@ impl Mode {
         match self {
             Self::Open => "open",
             Self::Closed => "closed",
+        }
+    }
+}
+
+/// How the simulated vehicles upload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadStrategy {
+    /// One upload per frame (each frame's rasterized window).
+    EveryFrame,
+    /// The vehicle library's compact uploads ([`hrmap_client::upload::Compactor`]), fused as
+    /// given, sent every 200 m driven.
+    Compact(Fusion),
+}
+
+impl LoadStrategy {
+    /// `every-frame` or `compact`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::EveryFrame => "every-frame",
+            Self::Compact(_) => "compact",
         }
     }
 }
@@ -66,7 +88,25 @@ pub struct LoadtestOptions {
     pub progress: bool,
     /// Seed of the routes and of the fractional reads.
     pub seed: u64,
+    /// How vehicles upload.
+    pub strategy: LoadStrategy,
+    /// The vehicles' speed, m/s: each drives a frame every metre (10 Hz at 10 m/s), and the
+    /// rate follows from it (`rate_per_s` is not used). `None`: every-frame uploads at
+    /// `rate_per_s` (compact uploads need a speed).
+    pub speed_mps: Option<f64>,
+    /// The servers' HTTP addresses (`http://HOST:PORT`), whose `/metrics` give their CPU time
+    /// (`process_cpu_seconds_total`) over the measured interval.
+    pub metrics: Vec<String>,
+    /// Adversaries sending the costliest accepted compact update as fast as they can
+    /// ([`super::adversary`]), to a map of their own (`MAP-adversary`).
+    pub adversaries: usize,
 }
+
+/// Most adversaries a run starts.
+pub const MAX_ADVERSARIES: usize = 64;
+
+/// Fastest speed a simulated vehicle drives, m/s.
+pub const MAX_SPEED_MPS: f64 = 100.0;
 
 /// Most routes a run generates (rasterizing them takes about 40 ms each at start).
 pub const MAX_ROUTES: usize = 4096;
@@ -90,6 +130,10 @@ impl Default for LoadtestOptions {
             max_in_flight: 20_000,
             progress: false,
             seed: 1,
+            strategy: LoadStrategy::EveryFrame,
+            speed_mps: None,
+            metrics: Vec::new(),
+            adversaries: 0,
         }
     }
 }
@@ -137,6 +181,37 @@ impl LoadtestOptions {
         }
         if self.connections_per_server == 0 || self.max_in_flight == 0 {
             return bad("connections and in-flight bounds must be at least 1".into());
+        }
+        if let Some(v) = self.speed_mps {
+            if !(v.is_finite() && v > 0.0 && v <= MAX_SPEED_MPS) {
+                return bad(format!("--speed-mps {v} is outside (0, {MAX_SPEED_MPS}]"));
+            }
+        }
+        if matches!(self.strategy, LoadStrategy::Compact(_)) {
+            if self.speed_mps.is_none() {
+                return bad(
+                    "compact uploads need --speed-mps (they are sent every 200 m driven)".into(),
+                );
+            }
+            if self.mode != Mode::Open {
+                return bad("compact uploads are paced by the vehicles' speed: --mode open".into());
+            }
+        }
+        if self.speed_mps.is_some() && self.mode != Mode::Open {
+            return bad("--speed-mps paces the vehicles: --mode open".into());
+        }
+        if let Some(url) = self
+            .metrics
+            .iter()
+            .find(|u| crate::loadtest::cpu::address(u).is_none())
+        {
+            return bad(format!("--metrics {url}: expected http://HOST:PORT"));
+        }
+        if self.adversaries > MAX_ADVERSARIES {
+            return bad(format!(
+                "--adversaries {} is more than {MAX_ADVERSARIES}",
+                self.adversaries
+            ));
         }
         if self.max_in_flight > 1_000_000 {
             return bad(format!(

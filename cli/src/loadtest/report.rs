@@ -85,6 +85,22 @@ pub struct VerifyCounts {
 pub struct LoadReport {
     /// `open` or `closed`.
     pub mode: String,
+    /// `every-frame` or `compact`.
+    pub upload_strategy: String,
+    /// Compact uploads' fusion (`exact` or `vote`).
+    pub compact_fusion: Option<String>,
+    /// The vehicles' speed, m/s (a frame each metre).
+    pub speed_mps: f64,
+    /// Kilometres the vehicles drove in the measured interval (after the warm-up).
+    pub vehicle_km: f64,
+    /// The servers' CPU time over the measured interval, seconds (with `--metrics`).
+    pub server_cpu_s: Option<f64>,
+    /// `server_cpu_s` per vehicle-km, milliseconds.
+    pub server_cpu_ms_per_vehicle_km: Option<f64>,
+    /// Vehicles at `speed_mps` whose uploads one server core absorbs at that cost.
+    pub vehicles_per_server_core: Option<f64>,
+    /// What the `--adversaries` sent and what became of it.
+    pub adversary: Option<super::adversary::AdversaryCounts>,
     /// The servers loaded.
     pub servers: Vec<String>,
     /// The map.

@@ -11,12 +11,16 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use hrmap_client::connection::{TileSelector, UploadAck, UploadRequest};
+use hrmap_client::upload::Fusion;
 use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{Policy, TileKey};
 use tokio::sync::Semaphore;
 use tokio::time::Instant;
 
-use super::options::{LoadtestOptions, Mode};
+use super::adversary;
+use super::cpu;
+use super::drive;
+use super::options::{LoadStrategy, LoadtestOptions, Mode};
 use super::report::{LatencySummary, LoadReport, UploadCounts, VerifyCounts};
 use super::world::{routes, Route, StreetGrid};
 use crate::error::{CliError, Result};
@@ -24,6 +28,10 @@ use crate::progress::Progress;
 
 /// Poses per route; vehicles share routes (`vehicle mod routes`) from different offsets.
 const ROUTE_FRAMES: usize = 200;
+/// Poses per route of compact uploads (1 km: five uploads a lap).
+const COMPACT_ROUTE_FRAMES: usize = 1000;
+/// Metres a vehicle drives between frames (the routes' spacing).
+pub(super) const STEP_M: f64 = 1.0;
 /// Longest wait for one answer.
 const ATTEMPT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the uploads not acknowledged during the run are sent again, at most.
@@ -64,16 +72,30 @@ fn classify(
 /// Acknowledged uploads seen so far, and a uniform sample of them: `(vehicle, k, seq)`.
 type Reservoir = (u64, Vec<(usize, u64, u64)>);
 
+/// Nanoseconds since the Unix epoch, now.
+pub(super) fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
 /// Shared by every send of a run.
-struct Shared {
-    options: LoadtestOptions,
-    run_id: String,
-    routes: Vec<Arc<Route>>,
+pub(super) struct Shared {
+    pub(super) options: LoadtestOptions,
+    pub(super) run_id: String,
+    pub(super) routes: Vec<Arc<Route>>,
     /// Connections, `connections_per_server` per server, vehicles assigned round robin.
     conns: Vec<MapConnection>,
-    start: Instant,
-    measured_from: Instant,
-    end: Instant,
+    pub(super) start: Instant,
+    pub(super) measured_from: Instant,
+    pub(super) end: Instant,
+    /// The map's policy (what the compactor fuses by).
+    pub(super) policy: Policy,
+    /// Compact uploads: each vehicle's requests, upload `k` at index `k` (sent again as they
+    /// were).
+    pub(super) compact: Vec<Mutex<Vec<UploadRequest>>>,
+    /// Frames driven in the measured interval (a metre each).
+    pub(super) frames_measured: AtomicU64,
     sent: AtomicU64,
     acked: AtomicU64,
     duplicates: AtomicU64,
@@ -95,19 +117,20 @@ struct Shared {
 }
 
 impl Shared {
-    fn request(&self, v: usize, k: u64) -> UploadRequest {
+    pub(super) fn request(&self, v: usize, k: u64) -> UploadRequest {
+        if let LoadStrategy::Compact(_) = self.options.strategy {
+            let sent = self.compact[v].lock().unwrap_or_else(|e| e.into_inner());
+            return sent[k as usize].clone();
+        }
         let route = &self.routes[v % self.routes.len()];
         // Vehicles sharing a route start spread along it.
         let offset = (v / self.routes.len()) * 37;
         let at = (offset + k as usize) % route.poses.len();
-        let now_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as i64);
         UploadRequest {
             map: self.options.map.clone(),
             vehicle_id: format!("loadtest-v{v}"),
             upload_id: format!("{}-v{v}-{k}", self.run_id),
-            timestamp_ns: now_ns,
+            timestamp_ns: now_ns(),
             pose: route.poses[at],
             raster: route.payloads[at].clone(),
             zstd: true,
@@ -115,7 +138,7 @@ impl Shared {
         }
     }
 
-    fn conn(&self, v: usize) -> MapConnection {
+    pub(super) fn conn(&self, v: usize) -> MapConnection {
         self.conns[v % self.conns.len()].clone()
     }
 
@@ -127,7 +150,7 @@ impl Shared {
     }
 
     /// Sends upload `k` of vehicle `v`, scheduled at `scheduled`; then its reads.
-    async fn send(&self, v: usize, k: u64, scheduled: Instant) {
+    pub(super) async fn send(&self, v: usize, k: u64, scheduled: Instant) {
         let request = self.request(v, k);
         let pose = request.pose;
         self.sent.fetch_add(1, Ordering::Relaxed);
@@ -275,12 +298,21 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     }
     let uploads_before = info.uploads;
     let grid = StreetGrid::new(options.area_m, 100.0)?;
+    let frames = match options.strategy {
+        LoadStrategy::EveryFrame => ROUTE_FRAMES,
+        LoadStrategy::Compact(_) => COMPACT_ROUTE_FRAMES,
+    };
     let routes = routes(
         &grid,
         options.vehicles.min(options.routes),
-        ROUTE_FRAMES,
+        frames,
         options.seed,
     )?;
+    // Every-frame uploads at a speed: one a metre per vehicle.
+    let rate_per_s = match options.speed_mps {
+        Some(speed) => options.vehicles as f64 * speed / STEP_M,
+        None => options.rate_per_s,
+    };
     let run_id = format!(
         "lt{}-{}",
         std::time::SystemTime::now()
@@ -291,7 +323,13 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     // Give every task its start time before the clock starts.
     let start = Instant::now() + Duration::from_millis(50);
     let shared = Arc::new(Shared {
-        options: options.clone(),
+        options: LoadtestOptions {
+            rate_per_s,
+            ..options.clone()
+        },
+        policy: info.policy,
+        compact: (0..options.vehicles).map(|_| Mutex::default()).collect(),
+        frames_measured: AtomicU64::new(0),
         run_id,
         routes,
         conns,
@@ -343,11 +381,36 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             }
         })
     };
+    // The servers' CPU time over the measured interval, from their /metrics.
+    let cpu = {
+        let shared = shared.clone();
+        tokio::spawn(async move {
+            if shared.options.metrics.is_empty() {
+                return Ok(None);
+            }
+            tokio::time::sleep_until(shared.measured_from).await;
+            let before = cpu::total(&shared.options.metrics).await?;
+            tokio::time::sleep_until(shared.end).await;
+            let after = cpu::total(&shared.options.metrics).await?;
+            Ok::<_, CliError>(Some(after - before))
+        })
+    };
+    let adversaries = if options.adversaries > 0 {
+        let map = format!("{}-adversary", options.map);
+        let started =
+            adversary::start(&shared.conns, &map, &info.policy, options.adversaries, end).await?;
+        Some(started)
+    } else {
+        None
+    };
     let in_flight = Arc::new(Semaphore::new(options.max_in_flight));
     let mut vehicles = Vec::with_capacity(options.vehicles);
     for v in 0..options.vehicles {
         let (shared, in_flight) = (shared.clone(), in_flight.clone());
         vehicles.push(tokio::spawn(async move {
+            if let LoadStrategy::Compact(fusion) = shared.options.strategy {
+                return drive::drive(shared, v, fusion, in_flight).await;
+            }
             match shared.options.mode {
                 Mode::Open => {
                     let n = shared.options.vehicles as f64;
@@ -360,6 +423,9 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                             break;
                         }
                         tokio::time::sleep_until(at).await;
+                        if at >= shared.measured_from {
+                            shared.frames_measured.fetch_add(1, Ordering::Relaxed);
+                        }
                         let Ok(permit) = in_flight.clone().acquire_owned().await else {
                             break;
                         };
@@ -377,18 +443,23 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                     tokio::time::sleep_until(shared.start).await;
                     let mut k = 0u64;
                     while Instant::now() < end {
-                        shared.send(v, k, Instant::now()).await;
+                        let now = Instant::now();
+                        if now >= shared.measured_from {
+                            shared.frames_measured.fetch_add(1, Ordering::Relaxed);
+                        }
+                        shared.send(v, k, now).await;
                         k += 1;
                     }
                 }
             }
+            Ok(())
         }));
     }
     for v in vehicles {
         v.await.map_err(|source| CliError::Task {
             task: "a simulated vehicle",
             source,
-        })?;
+        })??;
     }
     // Every send still in flight holds a permit: taking them all waits for the last answer.
     let _all_answered = in_flight
@@ -397,6 +468,17 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .map_err(|_| CliError::Config("the in-flight bound was closed".into()))?;
     let wall = start.elapsed();
     let _ = monitor.await;
+    let server_cpu_s = cpu.await.map_err(|source| CliError::Task {
+        task: "the servers' CPU reading",
+        source,
+    })??;
+    let adversary = match adversaries {
+        Some((counts, mut tasks, cost, len)) => {
+            while tasks.join_next().await.is_some() {}
+            Some(counts.counts(options.adversaries, cost, len))
+        }
+        None => None,
+    };
     progress.finish();
 
     // Everything not acknowledged is sent again (same id) until it is, load over: up to six
@@ -478,12 +560,26 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .map(|h| h.clone())
         .unwrap_or_else(|_| histogram());
     let measured_s = (options.duration - options.warmup).as_secs_f64();
+    let vehicle_km = shared.frames_measured.load(Ordering::Relaxed) as f64 * STEP_M / 1000.0;
+    let cost = Cost::of(server_cpu_s, vehicle_km, options.vehicles, rate_per_s);
     let report = LoadReport {
         mode: options.mode.as_str().into(),
+        upload_strategy: options.strategy.as_str().into(),
+        compact_fusion: match options.strategy {
+            LoadStrategy::Compact(Fusion::Exact) => Some("exact".into()),
+            LoadStrategy::Compact(Fusion::Vote { .. }) => Some("vote".into()),
+            LoadStrategy::EveryFrame => None,
+        },
+        speed_mps: cost.speed_mps,
+        vehicle_km,
+        server_cpu_s,
+        server_cpu_ms_per_vehicle_km: cost.ms_per_vehicle_km,
+        vehicles_per_server_core: cost.vehicles_per_core,
+        adversary,
         servers: options.servers.clone(),
         map: options.map.clone(),
         vehicles: options.vehicles,
-        offered_rate_per_s: options.rate_per_s,
+        offered_rate_per_s: rate_per_s,
         duration_s: options.duration.as_secs_f64(),
         warmup_s: options.warmup.as_secs_f64(),
         wall_s: wall.as_secs_f64(),
@@ -510,4 +606,31 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         passed: lost == 0 && unexplained == 0 && verify.failed == 0,
     };
     Ok(LoadOutcome { report, latency })
+}
+
+/// What the run cost the servers per vehicle-km, and what one core takes at that speed.
+struct Cost {
+    speed_mps: f64,
+    ms_per_vehicle_km: Option<f64>,
+    vehicles_per_core: Option<f64>,
+}
+
+impl Cost {
+    /// From the servers' CPU seconds over the measured interval, the vehicle-km driven in it,
+    /// and the vehicles' speed (`rate_per_s` frames a second over `vehicles`, a metre each).
+    fn of(cpu_s: Option<f64>, vehicle_km: f64, vehicles: usize, rate_per_s: f64) -> Self {
+        let speed_mps = rate_per_s * STEP_M / vehicles as f64;
+        let ms_per_vehicle_km = cpu_s
+            .filter(|_| vehicle_km > 0.0)
+            .map(|s| s * 1000.0 / vehicle_km);
+        // One core gives 1 s of CPU a second; a vehicle costs ms_per_km * speed / 1000 km/s.
+        let vehicles_per_core = ms_per_vehicle_km
+            .filter(|&ms| ms > 0.0)
+            .map(|ms| 1000.0 / (ms * speed_mps / 1000.0));
+        Self {
+            speed_mps,
+            ms_per_vehicle_km,
+            vehicles_per_core,
+        }
+    }
 }

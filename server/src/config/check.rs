@@ -25,6 +25,7 @@ pub(crate) struct Checked {
     pub max_queued_uploads: usize,
     pub max_inflight_uploads: usize,
     pub merge_workers: usize,
+    pub compact_decode_workers: usize,
     pub compact_upload_log: bool,
     pub disk_reserve_bytes: Option<u64>,
     pub max_maps: usize,
@@ -161,6 +162,24 @@ impl Config {
             }
             limits.max_speed_mps = Some(v);
         }
+        let (rate, burst) = (self.vehicle_compact_rate, self.vehicle_compact_burst);
+        if !(rate >= 0.0 && rate.is_finite() && burst.is_finite()) {
+            return Err(invalid(format!(
+                "--vehicle-compact-rate must be 0 (no budget) or positive, and \
+                 --vehicle-compact-burst finite (got {rate}, {burst})"
+            )));
+        }
+        if rate > 0.0 {
+            let least = hrmap_core::MAX_COMPACT_TILES as f64
+                * (hrmap_core::TILE_COST + hrmap_core::TILE_BYTES as u64) as f64;
+            if burst < least {
+                return Err(invalid(format!(
+                    "--vehicle-compact-burst must be at least {least} (the costliest compact \
+                     update), got {burst}"
+                )));
+            }
+            limits.compact = Some((rate, burst));
+        }
         Ok(Checked {
             db_url: self.db_url.clone(),
             // 0 is taken as 1 ms, and the bounds below as at least 1, as they always were.
@@ -170,6 +189,7 @@ impl Config {
             max_queued_uploads: self.max_queued_uploads.max(1),
             max_inflight_uploads: self.max_inflight_uploads.max(1),
             merge_workers: self.merge_workers,
+            compact_decode_workers: self.compact_decode_workers,
             compact_upload_log: self.compact_upload_log,
             disk_reserve_bytes: self.disk_reserve_mb.map(|mb| mb.saturating_mul(1 << 20)),
             max_maps: self.max_maps,

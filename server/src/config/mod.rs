@@ -140,6 +140,24 @@ pub struct Config {
     /// latest one than this speed over the elapsed time, plus 5 m [default: no check].
     #[arg(long, env = "HRMAP_MAX_SPEED_MPS")]
     pub max_speed_mps: Option<f64>,
+    /// Compact-update work each vehicle may spend per second, in cost units (about one coded
+    /// pixel each; DESIGN.md "Compact uploads"), a token bucket per map and vehicle id; beyond
+    /// it RESOURCE_EXHAUSTED with retry-after-ms. 0: no budget.
+    #[arg(long, env = "HRMAP_VEHICLE_COMPACT_RATE", default_value_t = 200_000.0)]
+    pub vehicle_compact_rate: f64,
+    /// Cost units a vehicle may spend at once before --vehicle-compact-rate applies (the
+    /// bucket's size, at least the costliest compact update, 16 whole tiles: 3,147,776).
+    #[arg(
+        long,
+        env = "HRMAP_VEHICLE_COMPACT_BURST",
+        default_value_t = 3_200_000.0
+    )]
+    pub vehicle_compact_burst: f64,
+    /// Threads that decode compact updates, off the async runtime (the costly uploads wait
+    /// for them among themselves; past 8 waiting per thread, RESOURCE_EXHAUSTED). 0: half the
+    /// cores, at least 1.
+    #[arg(long, env = "HRMAP_COMPACT_DECODE_WORKERS", default_value_t = 0)]
+    pub compact_decode_workers: usize,
     /// Serve both listeners over TLS with this certificate chain (PEM, leaf first).
     #[arg(long, env = "HRMAP_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::bail;
-use hrmap_cli::loadtest::{self, LoadtestOptions, Mode};
+use hrmap_cli::loadtest::{self, LoadStrategy, LoadtestOptions, Mode};
+use hrmap_client::upload::Fusion;
 
 /// `hrmap loadtest`'s arguments.
 #[derive(clap::Args)]
@@ -57,6 +58,25 @@ pub struct LoadtestArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// every-frame (one upload per frame, the default) or compact (the vehicle library's
+    /// compact uploads, every 200 m driven; needs --speed-mps).
+    #[arg(long, default_value = "every-frame")]
+    pub upload_strategy: String,
+    /// compact: vote (the vehicles' default) or exact.
+    #[arg(long)]
+    pub compact_fusion: Option<String>,
+    /// The vehicles' speed, m/s (a frame each metre); instead of --rate, which it sets to
+    /// vehicles x speed frames a second.
+    #[arg(long, allow_negative_numbers = true)]
+    pub speed_mps: Option<f64>,
+    /// The servers' HTTP addresses, comma-separated (http://HOST:PORT): their /metrics give
+    /// the servers' CPU time, reported per vehicle-km.
+    #[arg(long, value_delimiter = ',')]
+    pub metrics: Vec<String>,
+    /// Also start N adversaries, each sending the costliest compact update the server accepts
+    /// for its size as fast as it can, a new vehicle id each time, to the map MAP-adversary.
+    #[arg(long, default_value_t = 0)]
+    pub adversaries: usize,
 }
 
 fn seconds(flag: &str, s: f64) -> anyhow::Result<Duration> {
@@ -72,6 +92,19 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         "open" => Mode::Open,
         "closed" => Mode::Closed,
         other => bail!("--mode {other}: expected open or closed"),
+    };
+    let strategy = match (
+        args.upload_strategy.as_str(),
+        args.compact_fusion.as_deref(),
+    ) {
+        ("every-frame", None) => LoadStrategy::EveryFrame,
+        ("every-frame", Some(_)) => bail!("--compact-fusion goes with --upload-strategy compact"),
+        ("compact", None | Some("vote")) => LoadStrategy::Compact(Fusion::Vote {
+            settle: hrmap_client::upload::DEFAULT_SETTLE,
+        }),
+        ("compact", Some("exact")) => LoadStrategy::Compact(Fusion::Exact),
+        ("compact", Some(other)) => bail!("--compact-fusion {other}: exact or vote"),
+        (other, _) => bail!("--upload-strategy {other}: every-frame or compact"),
     };
     let options = LoadtestOptions {
         servers: args.server,
@@ -89,6 +122,10 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         connections_per_server: args.connections,
         progress: !args.quiet,
         seed: args.seed,
+        strategy,
+        speed_mps: args.speed_mps,
+        metrics: args.metrics,
+        adversaries: args.adversaries,
         ..LoadtestOptions::default()
     };
     let outcome = loadtest::loadtest(&options).await?;
@@ -120,6 +157,29 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
     );
     if let Some(v) = &r.verify {
         println!("verify: {} ids re-sent, {} not intact", v.checked, v.failed);
+    }
+    if let Some(a) = &r.adversary {
+        println!(
+            "adversaries: {} sent ({} B each, cost {} units), {} accepted, {} refused as too \
+             costly, {} refused for load, {} failed",
+            a.sent,
+            a.update_payload_bytes,
+            a.update_cost_units,
+            a.accepted,
+            a.refused_invalid,
+            a.refused_exhausted,
+            a.failed
+        );
+    }
+    if let (Some(cpu_s), Some(ms)) = (r.server_cpu_s, r.server_cpu_ms_per_vehicle_km) {
+        println!(
+            "{} uploads: server CPU {cpu_s:.2} s over {:.2} vehicle-km, {ms:.2} ms per \
+             vehicle-km; one server core takes {:.0} vehicles at {:.1} m/s",
+            r.upload_strategy,
+            r.vehicle_km,
+            r.vehicles_per_server_core.unwrap_or(f64::INFINITY),
+            r.speed_mps
+        );
     }
     if u.unresolved > 0 && outcome.passed() {
         bail!(

@@ -1,0 +1,127 @@
+//! What a compact upload may cost the server (DESIGN.md "Compact uploads", "What a compact
+//! update may cost"): its cost, read from its headers before any decoding
+//! ([`hrmap_core::CompactUpdate::cost`]), is bounded per request in proportion to its size on
+//! the wire ([`check_request_cost`]: `INVALID_ARGUMENT` past it) and charged to the vehicle's
+//! budget (`crate::limits`); the decode then runs on a bounded pool of threads off the async
+//! runtime ([`DecodePool`]), so costly uploads wait among themselves and never hold the
+//! runtime's workers from other calls.
+
+use hrmap_core::{CompactCost, COST_FLOOR, COST_PER_BYTE};
+use tokio::sync::Semaphore;
+
+use crate::error::{Result, ServerError};
+
+/// Uploads that may wait for each decoding thread; one more is refused at once.
+pub const WAITING_PER_WORKER: usize = 8;
+
+/// The most cost units beyond its tiles' a compact payload of `payload_len` bytes may have.
+pub fn max_request_cost(payload_len: usize) -> u64 {
+    CompactCost::bound(payload_len)
+}
+
+/// Refuses a compact upload whose cost its size does not warrant.
+pub fn check_request_cost(cost: CompactCost, payload_len: usize) -> Result<()> {
+    let beyond = cost.beyond_tiles();
+    if !cost.within_bound(payload_len) {
+        return Err(ServerError::InvalidArgument(format!(
+            "raster: this compact update costs {} cost units to decode ({beyond} beyond its {} \
+             tiles), more than its {payload_len} bytes allow ({COST_FLOOR} plus {COST_PER_BYTE} \
+             per byte); send format 3, which costs what it lists, or fewer tiles per update",
+            cost.units, cost.tiles
+        )));
+    }
+    Ok(())
+}
+
+/// The threads compact updates are decoded on: at most `workers` at once, and at most
+/// [`WAITING_PER_WORKER`] per thread waiting for them.
+pub struct DecodePool {
+    running: Semaphore,
+    waiting: Semaphore,
+    max_waiting: usize,
+}
+
+impl DecodePool {
+    /// A pool of `workers` threads (0: half the cores, at least 1).
+    pub fn new(workers: usize) -> Self {
+        let workers = if workers == 0 {
+            (std::thread::available_parallelism().map_or(1, |n| n.get()) / 2).max(1)
+        } else {
+            workers
+        };
+        let max_waiting = workers * (WAITING_PER_WORKER + 1);
+        Self {
+            running: Semaphore::new(workers),
+            waiting: Semaphore::new(max_waiting),
+            max_waiting,
+        }
+    }
+
+    /// Runs `work` on the pool, or refuses at once (`RESOURCE_EXHAUSTED` with a retry hint)
+    /// when as many uploads as the pool takes are already waiting or running.
+    pub async fn run<T: Send + 'static>(
+        &self,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T> {
+        let _place = self
+            .waiting
+            .try_acquire()
+            .map_err(|_| ServerError::Overloaded {
+                what: "waiting for a compact decode",
+                limit: self.max_waiting,
+                retry_after_ms: crate::ingest::OVERLOAD_RETRY_AFTER_MS,
+            })?;
+        let _turn = self
+            .running
+            .acquire()
+            .await
+            .map_err(|_| ServerError::Serve("the compact decode pool is closed".into()))?;
+        tokio::task::spawn_blocking(work)
+            .await
+            .map_err(|e| ServerError::Serve(format!("a compact decode failed: {e}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_request_bound_grows_with_the_payload() {
+        assert_eq!(max_request_cost(0), COST_FLOOR);
+        assert_eq!(max_request_cost(1000), 16_512);
+        let cost = |units| CompactCost { tiles: 2, units };
+        let tiles = 2 * hrmap_core::TILE_COST;
+        check_request_cost(cost(tiles + 16_512), 1000).unwrap();
+        let e = check_request_cost(cost(tiles + 16_513), 1000).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e}");
+        assert!(e.to_string().contains("16513 beyond its 2 tiles"), "{e}");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_pool_runs_at_most_its_workers_and_refuses_past_its_queue() {
+        let pool = std::sync::Arc::new(DecodePool::new(1));
+        let (release, wait) = std::sync::mpsc::channel::<()>();
+        let wait = std::sync::Arc::new(std::sync::Mutex::new(wait));
+        let mut held = Vec::new();
+        for _ in 0..=WAITING_PER_WORKER {
+            let (pool, wait) = (pool.clone(), wait.clone());
+            held.push(tokio::spawn(async move {
+                pool.run(move || wait.lock().unwrap().recv().unwrap())
+                    .await
+                    .unwrap()
+            }));
+        }
+        // Give the tasks their places, then one more is refused.
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        let e = pool.run(|| ()).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        for _ in 0..held.len() {
+            release.send(()).unwrap();
+        }
+        for h in held {
+            h.await.unwrap();
+        }
+        pool.run(|| ()).await.unwrap();
+    }
+}
