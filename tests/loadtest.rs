@@ -281,9 +281,9 @@ fn compact_vehicles_drive_at_their_speed_and_the_server_cpu_is_charged_per_vehic
     assert_eq!(r["upload_strategy"], "compact");
     assert_eq!(r["compact_fusion"], "vote");
     assert_eq!(f64_at(&r, &["speed_mps"]), 100.0);
-    // 8 vehicles at 100 m/s for the 5 s measured: 4 km, give or take the schedule's ends.
+    // 8 vehicles at 100 m/s for 6 s: 4.8 km, give or take the schedule's ends.
     let km = f64_at(&r, &["vehicle_km"]);
-    assert!((3.8..=4.01).contains(&km), "{km} vehicle-km");
+    assert!((4.6..=4.81).contains(&km), "{km} vehicle-km");
     // An upload every 200 m: about 30 over the 6 s, each acknowledged and applied.
     let sent = u64_at(&r, &["uploads", "sent"]);
     assert!((16..=60).contains(&sent), "{sent} compact uploads");

@@ -371,11 +371,7 @@ mod tests {
 
     /// Pixels and channels an update changes (index 0 is the identity, as from_fused lists it).
     fn pixels_sent(update: &CompactUpdate) -> usize {
-        update
-            .tiles
-            .iter()
-            .map(|t| t.index.iter().filter(|&&n| n != 0).count())
-            .sum()
+        update.tiles.iter().map(|t| t.listed()).sum()
     }
 
     /// A vehicle driving along its heading past a static divider 3 m to its left.

@@ -168,9 +168,11 @@ fn compact_decode_format_3_every_pixel_listed(bencher: Bencher) {
             palette: (0..8)
                 .map(|a| hrmap_core::FusedOp::new(a, 0, 255).unwrap())
                 .collect(),
-            index: (0..hrmap_core::TILE_BYTES)
-                .map(|_| 1 + (rng.next_f64() * 7.0) as u8)
-                .collect(),
+            index: hrmap_core::TileIndex::Dense(
+                (0..hrmap_core::TILE_BYTES)
+                    .map(|_| 1 + (rng.next_f64() * 7.0) as u8)
+                    .collect(),
+            ),
         })
         .collect();
     let payload = CompactUpdate {

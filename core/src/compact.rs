@@ -9,6 +9,7 @@
 use crate::compact_code;
 use crate::footprint::{self, FootprintPose};
 use crate::merge::TileWindow;
+use crate::tile_index::TileIndex;
 use crate::{
     codec, CoreError, FusedOp, PixelMasks, Policy, Pose2, Tile, TileKey, CHANNELS, TILE_BYTES,
     TILE_PLANE,
@@ -173,8 +174,8 @@ pub struct CompactTile {
     pub key: TileKey,
     /// 1 to [`MAX_PALETTE`] operations.
     pub palette: Vec<FusedOp>,
-    /// [`TILE_BYTES`] palette indices, [`Tile::index`] order.
-    pub index: Box<[u8]>,
+    /// A palette index per pixel and channel, [`Tile::index`] order.
+    pub index: TileIndex,
 }
 
 impl std::fmt::Debug for CompactTile {
@@ -187,30 +188,59 @@ impl std::fmt::Debug for CompactTile {
 }
 
 impl CompactTile {
-    /// Applies the tile's operations to `tile` in place. Runs of index 0 whose first
-    /// operation leaves their values as they are (a clamp they are already within: the
-    /// identity on the map's range) are skipped, so a tile with few listed pixels costs a
-    /// scan, not a lookup per pixel.
+    /// Applies the tile's operations to `tile` in place. When the operation of index 0
+    /// leaves the tile's values as they are (a clamp they are already within, as the identity
+    /// on the map's range is), only the listed pixels are visited: with runs, the work is what
+    /// they list plus one scan of the values for their range (none for `(0, 0, 255)`).
     pub fn apply(&self, tile: &mut Tile) {
-        const RUN: usize = 64;
         let first = self.palette[0];
         let values = tile.as_mut_bytes();
-        for (v, n) in values.chunks_mut(RUN).zip(self.index.chunks(RUN)) {
-            if first.add == 0
-                && n.iter().all(|&n| n == 0)
-                && v.iter().all(|&v| (first.lo..=first.hi).contains(&v))
-            {
-                continue;
+        let first_is_identity = first.add == 0
+            && (first.lo == 0 && first.hi == 255 || {
+                let (min, max) = values
+                    .iter()
+                    .fold((u8::MAX, u8::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+                first.lo <= min && max <= first.hi
+            });
+        match &self.index {
+            TileIndex::Runs(runs) => {
+                let mut next = 0usize;
+                for r in runs {
+                    let (start, end) = (r.start as usize, (r.start + r.len) as usize);
+                    if !first_is_identity {
+                        for v in &mut values[next..start] {
+                            *v = first.apply(*v);
+                        }
+                    }
+                    let op = self.palette[usize::from(r.index)];
+                    for v in &mut values[start..end] {
+                        *v = op.apply(*v);
+                    }
+                    next = end;
+                }
+                if !first_is_identity {
+                    for v in &mut values[next..] {
+                        *v = first.apply(*v);
+                    }
+                }
             }
-            for (v, &n) in v.iter_mut().zip(n) {
-                *v = self.palette[usize::from(n)].apply(*v);
+            TileIndex::Dense(index) => {
+                const CHUNK: usize = 64;
+                for (v, n) in values.chunks_mut(CHUNK).zip(index.chunks(CHUNK)) {
+                    if first_is_identity && n.iter().fold(0u8, |a, &b| a | b) == 0 {
+                        continue;
+                    }
+                    for (v, &n) in v.iter_mut().zip(n) {
+                        *v = self.palette[usize::from(n)].apply(*v);
+                    }
+                }
             }
         }
     }
 
     /// Its listed pixels: those whose index is not 0.
     pub fn listed(&self) -> usize {
-        self.index.iter().filter(|&&n| n != 0).count()
+        self.index.listed()
     }
 
     /// Writes the tile's header: `tx`, `ty`, the palette's length and entries.
@@ -227,7 +257,7 @@ impl CompactTile {
 
     /// The operation of channel `k` at in-tile column `il`, row `jl`.
     pub fn op(&self, k: usize, il: usize, jl: usize) -> FusedOp {
-        self.palette[usize::from(self.index[Tile::index(k, il, jl)])]
+        self.palette[usize::from(self.index.get(Tile::index(k, il, jl)))]
     }
 
     /// `fused` as compact tiles of at most [`MAX_PALETTE`] operations each (several when it
@@ -252,7 +282,7 @@ impl CompactTile {
                         out.push(CompactTile {
                             key,
                             palette: vec![identity],
-                            index: vec![0u8; TILE_BYTES].into_boxed_slice(),
+                            index: TileIndex::Dense(vec![0u8; TILE_BYTES].into_boxed_slice()),
                         });
                     }
                     let layer = out.len() - 1;
@@ -263,7 +293,9 @@ impl CompactTile {
                     p
                 }
             };
-            out[layer].index[n] = slot;
+            if let TileIndex::Dense(index) = &mut out[layer].index {
+                index[n] = slot;
+            }
         }
         for t in &mut out {
             t.sort_palette();
@@ -275,11 +307,14 @@ impl CompactTile {
     /// it) by use, most used first (ties in listed order), and renumbers the indices: the same
     /// function per pixel, and what format 2's context model codes best.
     fn sort_palette(&mut self) {
+        let TileIndex::Dense(index) = &mut self.index else {
+            return;
+        };
         if self.palette.len() < 3 {
             return;
         }
         let mut uses = vec![0usize; self.palette.len()];
-        for &n in self.index.iter() {
+        for &n in index.iter() {
             uses[usize::from(n)] += 1;
         }
         let mut order: Vec<usize> = (0..self.palette.len()).collect();
@@ -289,7 +324,7 @@ impl CompactTile {
             renumber[old] = new as u8;
         }
         self.palette = order.iter().map(|&e| self.palette[e]).collect();
-        for n in self.index.iter_mut() {
+        for n in index.iter_mut() {
             *n = renumber[usize::from(*n)];
         }
     }
@@ -387,7 +422,7 @@ impl CompactUpdate {
         out.push(self.tiles.len() as u8);
         for t in &self.tiles {
             t.write_header(&mut out);
-            out.extend_from_slice(&t.index);
+            out.extend_from_slice(&t.index.to_dense());
         }
         out
     }
@@ -395,7 +430,9 @@ impl CompactUpdate {
     /// The format 3 body, before compression: every tile's header with its count of listed
     /// pixels, then the listed pixels of all tiles range-coded ([`crate::compact_code`]).
     pub fn to_listed_body(&self) -> Vec<u8> {
-        let indices: Vec<&[u8]> = self.tiles.iter().map(|t| &t.index[..]).collect();
+        let dense: Vec<std::borrow::Cow<'_, [u8]>> =
+            self.tiles.iter().map(|t| t.index.to_dense()).collect();
+        let indices: Vec<&[u8]> = dense.iter().map(|d| &d[..]).collect();
         let (stream, counts) = compact_code::encode_listed(&indices);
         let mut out = vec![COMPACT_FORMAT_LISTED, self.tiles.len() as u8];
         for (t, (runs, listed)) in self.tiles.iter().zip(counts) {
@@ -415,7 +452,9 @@ impl CompactUpdate {
             t.write_header(&mut out);
         }
         footprint::write(&self.footprint, &mut out);
-        let indices: Vec<&[u8]> = self.tiles.iter().map(|t| &t.index[..]).collect();
+        let dense: Vec<std::borrow::Cow<'_, [u8]>> =
+            self.tiles.iter().map(|t| t.index.to_dense()).collect();
+        let indices: Vec<&[u8]> = dense.iter().map(|d| &d[..]).collect();
         out.extend_from_slice(&compact_code::encode(&indices, &self.seen_masks()));
         out
     }
@@ -617,11 +656,11 @@ impl CompactUpdate {
             let lens: Vec<usize> = headers.iter().map(|(_, p)| p.len()).collect();
             let indices = compact_code::decode_listed(&body[r.at..], &lens, &counts)
                 .map_err(|e| decode_error(e, &lens))?;
-            for ((key, palette), index) in headers.into_iter().zip(indices) {
+            for ((key, palette), runs) in headers.into_iter().zip(indices) {
                 tiles.push(CompactTile {
                     key,
                     palette,
-                    index,
+                    index: TileIndex::Runs(runs),
                 });
             }
             return Ok(Self {
@@ -645,7 +684,7 @@ impl CompactUpdate {
                 tiles.push(CompactTile {
                     key,
                     palette,
-                    index: index.to_vec().into_boxed_slice(),
+                    index: TileIndex::Dense(index.to_vec().into_boxed_slice()),
                 });
             }
             if r.at != body.len() {
@@ -674,7 +713,7 @@ impl CompactUpdate {
                 update.tiles.push(CompactTile {
                     key,
                     palette,
-                    index,
+                    index: TileIndex::Dense(index),
                 });
             }
             return Ok(update);
@@ -1056,7 +1095,7 @@ mod tests {
             tiles: vec![CompactTile {
                 key: TileKey::new(1, 1),
                 palette: vec![identity_op(&p)],
-                index: vec![0u8; TILE_BYTES].into_boxed_slice(),
+                index: TileIndex::zeros(),
             }],
             footprint: Vec::new(),
         };

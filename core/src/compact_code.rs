@@ -20,6 +20,7 @@
 //! bytes.
 
 use crate::rangecode::{BitCoder, BitModel, Decoder, Encoder};
+use crate::tile_index::IndexRun;
 use crate::{CHANNELS, TILE_PLANE, TILE_PX};
 
 const SIDE: usize = TILE_PX as usize;
@@ -370,25 +371,55 @@ pub(crate) fn encode_listed(tiles: &[&[u8]]) -> (Vec<u8>, Vec<(u32, u32)>) {
     (enc.finish(), counts)
 }
 
+thread_local! {
+    /// The indices decoded so far of the tile being decoded (the contexts read them), all 0
+    /// between decodes: each tile's runs are cleared after it, so no tile is zeroed whole.
+    static SCRATCH: std::cell::RefCell<Vec<u8>> =
+        std::cell::RefCell::new(vec![0u8; crate::TILE_BYTES]);
+}
+
 /// Decodes format 3's listed pixels of `palettes.len()` tiles from `stream` (`counts`: each
 /// tile's runs and listed pixels, bounded by the caller), which must end where their coding
-/// ends; every other index is 0. The work is one run's decoding per run, a byte written per
-/// listed pixel, and one zeroed tile of indices per tile.
+/// ends; every other index is 0. The work is one run's decoding per run and a byte written
+/// and cleared per listed pixel.
 pub(crate) fn decode_listed(
     stream: &[u8],
     palettes: &[usize],
     counts: &[(u32, u32)],
-) -> Result<Vec<Box<[u8]>>, DecodeError> {
+) -> Result<Vec<Vec<IndexRun>>, DecodeError> {
+    SCRATCH.with(|scratch| {
+        let mut scratch = scratch.borrow_mut();
+        let mut out: Vec<Vec<IndexRun>> = Vec::with_capacity(palettes.len());
+        let decoded = decode_listed_into(stream, palettes, counts, &mut scratch, &mut out);
+        // Clear what the tiles wrote (also after an error), for the next decode.
+        for r in out.iter().flatten() {
+            scratch[r.start as usize..(r.start + r.len) as usize].fill(0);
+        }
+        decoded.map(|()| out)
+    })
+}
+
+fn decode_listed_into(
+    stream: &[u8],
+    palettes: &[usize],
+    counts: &[(u32, u32)],
+    index: &mut [u8],
+    out: &mut Vec<Vec<IndexRun>>,
+) -> Result<(), DecodeError> {
     let mut model = ListedModel::new();
     let mut dec = Decoder::new(stream);
-    let mut out = Vec::with_capacity(palettes.len());
     for (t, (&p, &(runs, listed))) in palettes.iter().zip(counts).enumerate() {
-        let mut index = vec![0u8; crate::TILE_BYTES].into_boxed_slice();
+        if let Some(previous) = out.last() {
+            for r in previous {
+                index[r.start as usize..(r.start + r.len) as usize].fill(0);
+            }
+        }
+        out.push(Vec::with_capacity(runs as usize));
         let mut cursor = Cursor::default();
         let (mut filled, mut last) = (0usize, 0usize);
         for _ in 0..runs {
             let at = cursor.next;
-            let (start, s, r) = code_run(&mut dec, &mut model, &index, &mut cursor, (0, 0, 0));
+            let (start, s, r) = code_run(&mut dec, &mut model, index, &mut cursor, (0, 0, 0));
             // Runs are maximal: one that goes on where the last ended has another index.
             if filled > 0 && start == at && s == last {
                 return Err(DecodeError::NotMaximal {
@@ -413,12 +444,18 @@ pub(crate) fn decode_listed(
                 return Err(DecodeError::Listed { tile: t });
             }
             index[start..end].fill(s as u8);
+            if let Some(runs) = out.last_mut() {
+                runs.push(IndexRun {
+                    start: start as u32,
+                    len: r as u32,
+                    index: s as u8,
+                });
+            }
             cursor.next = end;
         }
         if filled != listed as usize {
             return Err(DecodeError::Listed { tile: t });
         }
-        out.push(index);
     }
     if dec.consumed() != stream.len() {
         return Err(DecodeError::Length {
@@ -426,5 +463,5 @@ pub(crate) fn decode_listed(
             len: stream.len(),
         });
     }
-    Ok(out)
+    Ok(())
 }

@@ -44,6 +44,7 @@ mod retrieve;
 mod simd;
 pub mod testing;
 mod tile;
+mod tile_index;
 mod tilemap;
 mod update;
 
@@ -78,6 +79,7 @@ pub use region::{read_region, region_tiles, MAX_REGION_PIXELS};
 pub use region_raster::rasterize_region;
 pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
 pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
+pub use tile_index::{IndexRun, TileIndex};
 pub use tilemap::TileMap;
 pub use update::Update;
 

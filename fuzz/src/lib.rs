@@ -25,7 +25,7 @@ pub fn upload_raster(data: &[u8]) {
 
 /// A compact upload's content as the server receives it: the first byte says whether the
 /// rest is the zstd payload (odd) or the body itself (even). Whatever decodes re-encodes to the
-/// same body, and applies to a tile.
+/// same body (format 3: to a body of the same update), and applies to a tile.
 pub fn compact_update(data: &[u8]) {
     let Some((&flag, bytes)) = data.split_first() else {
         return;
@@ -38,12 +38,20 @@ pub fn compact_update(data: &[u8]) {
     if let Ok(update) = decoded {
         let body = update.to_body();
         if flag & 1 == 0 {
-            let written = match bytes[0] {
-                hrmap_core::COMPACT_FORMAT => body.clone(),
-                hrmap_core::COMPACT_FORMAT_LISTED => update.to_listed_body(),
-                _ => update.to_coded_body(),
-            };
-            assert_eq!(written, bytes, "body -> update -> body");
+            // A format 3 stream's last bytes have slack (several values decode the same runs),
+            // so its body is compared as the update it decodes to.
+            if bytes[0] == hrmap_core::COMPACT_FORMAT_LISTED {
+                let written = update.to_listed_body();
+                let again = hrmap_core::CompactUpdate::from_body(&written).expect("it parses");
+                assert_eq!(again, update, "body -> update -> body -> update");
+            } else {
+                let written = if bytes[0] == hrmap_core::COMPACT_FORMAT {
+                    body.clone()
+                } else {
+                    update.to_coded_body()
+                };
+                assert_eq!(written, bytes, "body -> update -> body");
+            }
         }
         let again = hrmap_core::CompactUpdate::from_body(&body).expect("a body it wrote parses");
         assert_eq!(again.tiles, update.tiles);

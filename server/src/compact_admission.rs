@@ -12,7 +12,7 @@ use tokio::sync::Semaphore;
 use crate::error::{Result, ServerError};
 
 /// Uploads that may wait for each decoding thread; one more is refused at once.
-pub const WAITING_PER_WORKER: usize = 8;
+pub const WAITING_PER_WORKER: usize = 64;
 
 /// The most cost units beyond its tiles' a compact payload of `payload_len` bytes may have.
 pub fn max_request_cost(payload_len: usize) -> u64 {

@@ -10,8 +10,8 @@ use std::sync::Arc;
 use hrmap_client::connection::UploadRequest;
 use hrmap_client::{ClientError, MapConnection};
 use hrmap_core::{
-    identity_op, CompactCost, CompactTile, CompactUpdate, FusedOp, Policy, Pose2, TileKey,
-    MAX_COMPACT_TILES, TILE_BYTES,
+    identity_op, CompactCost, CompactTile, CompactUpdate, FusedOp, Policy, Pose2, TileIndex,
+    TileKey, MAX_COMPACT_TILES, TILE_BYTES,
 };
 use serde::Serialize;
 use tokio::time::Instant;
@@ -60,7 +60,7 @@ pub fn worst_case_update(policy: &Policy) -> (Vec<u8>, CompactCost) {
                 CompactTile {
                     key: TileKey::new(t as i32, 0),
                     palette: vec![identity, hit],
-                    index,
+                    index: TileIndex::Dense(index),
                 }
             })
             .collect();

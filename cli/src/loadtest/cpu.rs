@@ -1,6 +1,6 @@
 //! The servers' CPU time during a load test: `process_cpu_seconds_total` from each server's
-//! `/metrics` (plain HTTP on loopback or a private network), read at the start and the end of
-//! the measured interval.
+//! `/metrics` (plain HTTP on loopback or a private network), read before the first upload and
+//! after the last answer.
 
 use std::time::Duration;
 

@@ -65,14 +65,14 @@ pub(super) async fn drive(
             break;
         }
         tokio::time::sleep_until(at).await;
+        let lag_us = Instant::now().saturating_duration_since(at).as_micros() as u64;
+        shared.max_lag_us.fetch_max(lag_us, Ordering::Relaxed);
         let i = (offset + f as usize) % route.poses.len();
         let pose = route.poses[i];
         let masks = PixelMasks::from_packed(&decode_raster_payload(&route.payloads[i], true)?)?;
         compactor.add_frame(&pose, &masks, now_ns());
         reached.extend(footprint_tiles(&pose));
-        if at >= shared.measured_from {
-            shared.frames_measured.fetch_add(1, Ordering::Relaxed);
-        }
+        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
         if !compactor.due() {
             continue;
         }

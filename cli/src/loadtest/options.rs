@@ -95,7 +95,7 @@ pub struct LoadtestOptions {
     /// `rate_per_s` (compact uploads need a speed).
     pub speed_mps: Option<f64>,
     /// The servers' HTTP addresses (`http://HOST:PORT`), whose `/metrics` give their CPU time
-    /// (`process_cpu_seconds_total`) over the measured interval.
+    /// (`process_cpu_seconds_total`) over the run.
     pub metrics: Vec<String>,
     /// Adversaries sending the costliest accepted compact update as fast as they can
     /// ([`super::adversary`]), to a map of their own (`MAP-adversary`).

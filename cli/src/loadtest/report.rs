@@ -91,14 +91,18 @@ pub struct LoadReport {
     pub compact_fusion: Option<String>,
     /// The vehicles' speed, m/s (a frame each metre).
     pub speed_mps: f64,
-    /// Kilometres the vehicles drove in the measured interval (after the warm-up).
+    /// Kilometres the vehicles drove over the run (a metre a frame).
     pub vehicle_km: f64,
-    /// The servers' CPU time over the measured interval, seconds (with `--metrics`).
+    /// The servers' CPU time from before the first upload to the last answer of the run,
+    /// seconds (with `--metrics`).
     pub server_cpu_s: Option<f64>,
     /// `server_cpu_s` per vehicle-km, milliseconds.
     pub server_cpu_ms_per_vehicle_km: Option<f64>,
     /// Vehicles at `speed_mps` whose uploads one server core absorbs at that cost.
     pub vehicles_per_server_core: Option<f64>,
+    /// The latest a compact vehicle handled a frame after its time, milliseconds: a load
+    /// generator that could not keep up (its latencies then include its own delay).
+    pub max_schedule_lag_ms: f64,
     /// What the `--adversaries` sent and what became of it.
     pub adversary: Option<super::adversary::AdversaryCounts>,
     /// The servers loaded.

@@ -94,8 +94,11 @@ pub(super) struct Shared {
     /// Compact uploads: each vehicle's requests, upload `k` at index `k` (sent again as they
     /// were).
     pub(super) compact: Vec<Mutex<Vec<UploadRequest>>>,
-    /// Frames driven in the measured interval (a metre each).
-    pub(super) frames_measured: AtomicU64,
+    /// Frames driven (a metre each).
+    pub(super) frames_driven: AtomicU64,
+    /// The latest a frame of a driving vehicle was handled after its time, microseconds (a
+    /// load generator that cannot keep up).
+    pub(super) max_lag_us: AtomicU64,
     sent: AtomicU64,
     acked: AtomicU64,
     duplicates: AtomicU64,
@@ -329,7 +332,8 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         },
         policy: info.policy,
         compact: (0..options.vehicles).map(|_| Mutex::default()).collect(),
-        frames_measured: AtomicU64::new(0),
+        frames_driven: AtomicU64::new(0),
+        max_lag_us: AtomicU64::new(0),
         run_id,
         routes,
         conns,
@@ -381,19 +385,12 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             }
         })
     };
-    // The servers' CPU time over the measured interval, from their /metrics.
-    let cpu = {
-        let shared = shared.clone();
-        tokio::spawn(async move {
-            if shared.options.metrics.is_empty() {
-                return Ok(None);
-            }
-            tokio::time::sleep_until(shared.measured_from).await;
-            let before = cpu::total(&shared.options.metrics).await?;
-            tokio::time::sleep_until(shared.end).await;
-            let after = cpu::total(&shared.options.metrics).await?;
-            Ok::<_, CliError>(Some(after - before))
-        })
+    // The servers' CPU time from before the first upload to the last answer, from their
+    // /metrics (the whole run: a vehicle behind its schedule still counts).
+    let cpu_before = if options.metrics.is_empty() {
+        None
+    } else {
+        Some(cpu::total(&options.metrics).await?)
     };
     let adversaries = if options.adversaries > 0 {
         let map = format!("{}-adversary", options.map);
@@ -423,9 +420,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                             break;
                         }
                         tokio::time::sleep_until(at).await;
-                        if at >= shared.measured_from {
-                            shared.frames_measured.fetch_add(1, Ordering::Relaxed);
-                        }
+                        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
                         let Ok(permit) = in_flight.clone().acquire_owned().await else {
                             break;
                         };
@@ -443,11 +438,8 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                     tokio::time::sleep_until(shared.start).await;
                     let mut k = 0u64;
                     while Instant::now() < end {
-                        let now = Instant::now();
-                        if now >= shared.measured_from {
-                            shared.frames_measured.fetch_add(1, Ordering::Relaxed);
-                        }
-                        shared.send(v, k, now).await;
+                        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
+                        shared.send(v, k, Instant::now()).await;
                         k += 1;
                     }
                 }
@@ -467,11 +459,11 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .await
         .map_err(|_| CliError::Config("the in-flight bound was closed".into()))?;
     let wall = start.elapsed();
+    let server_cpu_s = match cpu_before {
+        Some(before) => Some(cpu::total(&options.metrics).await? - before),
+        None => None,
+    };
     let _ = monitor.await;
-    let server_cpu_s = cpu.await.map_err(|source| CliError::Task {
-        task: "the servers' CPU reading",
-        source,
-    })??;
     let adversary = match adversaries {
         Some((counts, mut tasks, cost, len)) => {
             while tasks.join_next().await.is_some() {}
@@ -560,7 +552,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .map(|h| h.clone())
         .unwrap_or_else(|_| histogram());
     let measured_s = (options.duration - options.warmup).as_secs_f64();
-    let vehicle_km = shared.frames_measured.load(Ordering::Relaxed) as f64 * STEP_M / 1000.0;
+    let vehicle_km = shared.frames_driven.load(Ordering::Relaxed) as f64 * STEP_M / 1000.0;
     let cost = Cost::of(server_cpu_s, vehicle_km, options.vehicles, rate_per_s);
     let report = LoadReport {
         mode: options.mode.as_str().into(),
@@ -575,6 +567,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         server_cpu_s,
         server_cpu_ms_per_vehicle_km: cost.ms_per_vehicle_km,
         vehicles_per_server_core: cost.vehicles_per_core,
+        max_schedule_lag_ms: shared.max_lag_us.load(Ordering::Relaxed) as f64 / 1e3,
         adversary,
         servers: options.servers.clone(),
         map: options.map.clone(),

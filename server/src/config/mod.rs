@@ -154,7 +154,7 @@ pub struct Config {
     )]
     pub vehicle_compact_burst: f64,
     /// Threads that decode compact updates, off the async runtime (the costly uploads wait
-    /// for them among themselves; past 8 waiting per thread, RESOURCE_EXHAUSTED). 0: half the
+    /// for them among themselves; past 64 waiting per thread, RESOURCE_EXHAUSTED). 0: half the
     /// cores, at least 1.
     #[arg(long, env = "HRMAP_COMPACT_DECODE_WORKERS", default_value_t = 0)]
     pub compact_decode_workers: usize,
