@@ -341,11 +341,11 @@ pub struct CompactCost {
 
 /// Cost units beyond its tiles' fixed cost any compact upload may have, whatever its size
 /// (DESIGN.md "What a compact update may cost").
-pub const COST_FLOOR: u64 = 512;
+pub const COST_FLOOR: u64 = 4096;
 /// Cost units beyond its tiles' fixed cost a compact upload may have per byte of its payload
 /// (as sent, compressed), beyond the floor: what keeps a server's work per byte received
 /// small.
-pub const COST_PER_BYTE: u64 = 16;
+pub const COST_PER_BYTE: u64 = 64;
 
 impl CompactCost {
     /// The units beyond the tiles' fixed cost: what its runs and pixels cost.

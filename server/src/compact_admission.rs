@@ -13,6 +13,21 @@ use crate::error::{Result, ServerError};
 
 /// Uploads that may wait for each decoding thread; one more is refused at once.
 pub const WAITING_PER_WORKER: usize = 64;
+/// A compact update decoded into at most this many runs (12 bytes each) waits for its merge
+/// decoded; a larger one is decoded again when it merges.
+pub const KEEP_DECODED_RUNS: usize = 16_384;
+
+/// Whether `update` is kept decoded until it merges ([`KEEP_DECODED_RUNS`]).
+pub fn keep_decoded(update: &hrmap_core::CompactUpdate) -> bool {
+    let mut runs = 0usize;
+    for t in &update.tiles {
+        match &t.index {
+            hrmap_core::TileIndex::Runs(r) => runs += r.len(),
+            hrmap_core::TileIndex::Dense(_) => return false,
+        }
+    }
+    runs <= KEEP_DECODED_RUNS
+}
 
 /// The most cost units beyond its tiles' a compact payload of `payload_len` bytes may have.
 pub fn max_request_cost(payload_len: usize) -> u64 {
@@ -89,13 +104,13 @@ mod tests {
     #[test]
     fn the_request_bound_grows_with_the_payload() {
         assert_eq!(max_request_cost(0), COST_FLOOR);
-        assert_eq!(max_request_cost(1000), 16_512);
+        assert_eq!(max_request_cost(1000), 68_096);
         let cost = |units| CompactCost { tiles: 2, units };
         let tiles = 2 * hrmap_core::TILE_COST;
-        check_request_cost(cost(tiles + 16_512), 1000).unwrap();
-        let e = check_request_cost(cost(tiles + 16_513), 1000).unwrap_err();
+        check_request_cost(cost(tiles + 68_096), 1000).unwrap();
+        let e = check_request_cost(cost(tiles + 68_097), 1000).unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e}");
-        assert!(e.to_string().contains("16513 beyond its 2 tiles"), "{e}");
+        assert!(e.to_string().contains("68097 beyond its 2 tiles"), "{e}");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -198,9 +198,9 @@ impl MapServiceImpl {
             return Err(e);
         }
         let (update, content_sha256, buckets) = if req.compact {
-            let (keys, content_sha256) = self.decode_compact(&req, &map).await?;
+            let (keys, content_sha256, kept) = self.decode_compact(&req, &map).await?;
             let buckets = crate::cluster::partition::tiles_mask(map.id, keys);
-            (None, content_sha256, buckets)
+            (kept.map(Update::Compact), content_sha256, buckets)
         } else {
             let bits = decode_raster_payload(&req.raster, req.zstd)?;
             let update = Update::Window {
@@ -243,14 +243,15 @@ impl MapServiceImpl {
 
 impl MapServiceImpl {
     /// A compact upload's payload bounded, charged, decoded on the pool and checked against
-    /// the map's policy (DESIGN.md "Compact uploads"): the tiles it lists, and the SHA-256 of
-    /// the content its idempotency is judged by. The decoded update is not kept (the merger
-    /// decodes it again), so a queued upload holds only its payload.
+    /// the map's policy (DESIGN.md "Compact uploads"): the tiles it lists, the SHA-256 of the
+    /// content its idempotency is judged by, and the decoded update when it is small enough to
+    /// wait for its merge decoded (`compact_admission::keep_decoded`; else the merger decodes
+    /// it again, so a queued upload holds little more than its payload).
     async fn decode_compact(
         &self,
         req: &UploadRequest,
         map: &MapState,
-    ) -> Result<(Vec<TileKey>, [u8; 32])> {
+    ) -> Result<(Vec<TileKey>, [u8; 32], Option<hrmap_core::CompactUpdate>)> {
         if !req.zstd {
             return Err(ServerError::InvalidArgument(
                 "raster: a compact update is always zstd-compressed; set zstd".into(),
@@ -265,7 +266,9 @@ impl MapServiceImpl {
             .run(move || {
                 let (update, content) = hrmap_core::CompactUpdate::decode_with_content(&payload)?;
                 update.check_policy(&policy)?;
-                Ok((update.keys(), raster_sha256(&content)))
+                let keys = update.keys();
+                let kept = crate::compact_admission::keep_decoded(&update).then_some(update);
+                Ok((keys, raster_sha256(&content), kept))
             })
             .await?
     }

@@ -31,8 +31,10 @@ use crate::store::{Committed, NewUpload, Store};
 struct Job {
     map: Arc<MapState>,
     row: NewUpload,
-    /// The decoded content of a window upload; a compact one is decoded again from `row` when
-    /// it merges, so that queued uploads hold only their compressed payload.
+    /// The decoded content of a window upload, or of a compact one that decoded into at most
+    /// [`crate::compact_admission::KEEP_DECODED_RUNS`] runs; a larger compact one is decoded
+    /// again from `row` when it merges, so that queued uploads hold little more than their
+    /// payload.
     update: Option<Update>,
     reply: oneshot::Sender<Result<Committed>>,
     received: Instant,

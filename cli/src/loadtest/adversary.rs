@@ -72,25 +72,20 @@ pub fn worst_case_update(policy: &Policy) -> (Vec<u8>, CompactCost) {
         let cost = CompactUpdate::cost(&payload).expect("a payload just encoded");
         (payload, cost)
     };
-    // Grow the runs to what the bound allows for the payload they make (the payload grows
-    // far slower than the runs, so this settles in a few rounds).
-    let mut runs = CompactCost::bound(0) as usize;
-    let mut best = build(1);
-    for _ in 0..16 {
-        let candidate = build(runs);
-        if !candidate.1.within_bound(candidate.0.len()) {
-            break;
+    // The most runs within the bound for the payload they make (the payload grows far slower
+    // than the runs): a binary search, the bound being monotone enough here for its result
+    // to be checked below.
+    let (mut lo, mut hi) = (1usize, MAX_COMPACT_TILES * TILE_BYTES / 2);
+    while lo < hi {
+        let mid = (lo + hi).div_ceil(2);
+        let (payload, cost) = build(mid);
+        if cost.within_bound(payload.len()) {
+            lo = mid;
+        } else {
+            hi = mid - 1;
         }
-        best = candidate;
-        let allowed = CompactCost::bound(best.0.len()) as usize;
-        // Each run of one pixel costs 1 + 1/64 unit.
-        let next = allowed * 64 / 65;
-        if next <= runs {
-            break;
-        }
-        runs = next;
     }
-    best
+    build(lo)
 }
 
 /// The shared counters of a run's adversaries.
