@@ -246,8 +246,10 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
             b_compact > 0.0 && b_compact * 2.5 < b_every,
             "{perception}: every frame {b_every} B, compact {b_compact} B"
         );
-        // Votes on the evidence policy: a better map for a fortieth of every frame's bytes
-        // (docs/results.md measures 17.8 and 18.8 KB/km against 963 and 1,012).
+        // Votes on the evidence policy: a better map for a twenty-fifth of every frame's bytes
+        // (format 3, which costs the server what an update lists, measured 32 KB/km against
+        // 977 with oracle perception; format 2 gave 17.8 and 18.8 KB/km against 963 and 1,012:
+        // docs/results.md "Compact uploads: server cost per vehicle-km").
         let vote = run(
             &format!("v{perception}"),
             perception,
@@ -262,7 +264,7 @@ fn compact_uploads_build_the_same_map_for_fewer_bytes() {
         );
         let (m_vote, kb_vote) = (f(&vote, "miou"), f(&vote, "kb_per_km"));
         assert!(
-            m_vote > m_every && kb_vote > 0.0 && kb_vote * 40.0 < f(&every, "kb_per_km"),
+            m_vote > m_every && kb_vote > 0.0 && kb_vote * 25.0 < f(&every, "kb_per_km"),
             "{perception}: vote {kb_vote} KB/km at {m_vote}, every frame {every}"
         );
     }

@@ -238,6 +238,14 @@ struct ListedModel {
     index: Model,
     gap: ExpGolomb,
     run: ExpGolomb,
+    /// Whether a run starts where the run above predicts, per the previous run's answer.
+    start_hit: [BitModel; 2],
+    /// Else whether it starts within 2 of it; then the side and whether by 2.
+    start_near: [BitModel; 3],
+    /// Whether a run ends a row after the run above ends, per the previous run's answer.
+    len_hit: [BitModel; 2],
+    /// Else whether it ends within 2 of that; then the side and whether by 2.
+    len_near: [BitModel; 3],
 }
 
 /// An adaptive Exp-Golomb code of a count: its bit length in unary (per context and bit),
@@ -286,16 +294,44 @@ impl ListedModel {
             index: Model::new(),
             gap: ExpGolomb::new(),
             run: ExpGolomb::new(),
+            start_hit: [BitModel::default(); 2],
+            start_near: [BitModel::default(); 3],
+            len_hit: [BitModel::default(); 2],
+            len_near: [BitModel::default(); 3],
         }
     }
 }
 
-/// The previous lengths and the position after the last run of one tile's coding.
+/// One tile's coding so far: the position after its last run, the previous gap's and run
+/// length's bit lengths, its runs `(start, length)`, the first of them that could lie above
+/// what comes next, and the previous run's answers to the predictions.
 #[derive(Default)]
 struct Cursor {
     next: usize,
     gap_len: usize,
     run_len: usize,
+    runs: Vec<(usize, usize)>,
+    above: usize,
+    start_hit: bool,
+    len_hit: bool,
+}
+
+impl Cursor {
+    /// The run above what comes next: the first run of the tile so far that ends more than a
+    /// row before `next` does not; with the start it predicts (its start a row on, or `next`
+    /// when that is before) and the end it predicts (its end a row on).
+    fn above(&mut self) -> Option<(usize, usize)> {
+        while self
+            .runs
+            .get(self.above)
+            .is_some_and(|&(start, len)| start + len + SIDE <= self.next)
+        {
+            self.above += 1;
+        }
+        self.runs
+            .get(self.above)
+            .map(|&(start, len)| ((start + SIDE).max(self.next), start + len + SIDE))
+    }
 }
 
 /// Codes or reads one run of listed pixels: the gap from `cursor.next` (its length's context
@@ -311,13 +347,45 @@ fn code_run<B: BitCoder>(
     (g, s, r): (usize, u8, usize),
 ) -> (usize, usize, usize) {
     let next = cursor.next;
-    let north = next % TILE_PLANE >= SIDE && next < index.len() && index[next - SIDE] != 0;
-    let (g, gap_len) = model.gap.code(
-        coder,
-        usize::from(north) * (GAP_BITS + 1) + cursor.gap_len,
-        g,
-    );
-    let start = next + g;
+    let above = cursor.above();
+    let want = next + g;
+    let mut start = None;
+    if let Some((c, _)) = above {
+        let hit = coder.bit(
+            &mut model.start_hit[usize::from(cursor.start_hit)],
+            want == c,
+        );
+        cursor.start_hit = hit;
+        if hit {
+            start = Some(c);
+        } else {
+            let d = want as isize - c as isize;
+            if coder.bit(&mut model.start_near[0], (1..=2).contains(&d.abs())) {
+                let before = coder.bit(&mut model.start_near[1], d < 0);
+                let two = coder.bit(&mut model.start_near[2], d.abs() == 2);
+                let by = 1 + usize::from(two);
+                // Before `next` is refused by the caller (usize::MAX: past the tile).
+                start = Some(if before {
+                    c.checked_sub(by).unwrap_or(usize::MAX)
+                } else {
+                    c + by
+                });
+            }
+        }
+    }
+    let start = match start {
+        Some(start) => start,
+        None => {
+            let north = next % TILE_PLANE >= SIDE && next < index.len() && index[next - SIDE] != 0;
+            let (g, gap_len) = model.gap.code(
+                coder,
+                usize::from(north) * (GAP_BITS + 1) + cursor.gap_len,
+                g,
+            );
+            cursor.gap_len = gap_len;
+            next + g
+        }
+    };
     let s = if start < index.len() {
         let (k, j, i) = (start / TILE_PLANE, start % TILE_PLANE / SIDE, start % SIDE);
         code_index_from(
@@ -332,10 +400,42 @@ fn code_run<B: BitCoder>(
     } else {
         0
     };
-    let (r, run_len) = model.run.code(coder, cursor.run_len, r.saturating_sub(1));
-    cursor.gap_len = gap_len;
-    cursor.run_len = run_len;
-    (start, s, r + 1)
+    let mut len = None;
+    if let Some(predicted) = above
+        .and_then(|(_, end)| end.checked_sub(start))
+        .filter(|&l| l > 0)
+    {
+        let hit = coder.bit(
+            &mut model.len_hit[usize::from(cursor.len_hit)],
+            r == predicted,
+        );
+        cursor.len_hit = hit;
+        if hit {
+            len = Some(predicted);
+        } else {
+            let d = r as isize - predicted as isize;
+            if coder.bit(&mut model.len_near[0], (1..=2).contains(&d.abs())) {
+                let shorter = coder.bit(&mut model.len_near[1], d < 0);
+                let two = coder.bit(&mut model.len_near[2], d.abs() == 2);
+                let by = 1 + usize::from(two);
+                // A length of 0 is refused by the caller.
+                len = Some(if shorter {
+                    predicted.saturating_sub(by)
+                } else {
+                    predicted + by
+                });
+            }
+        }
+    }
+    let len = match len {
+        Some(len) => len,
+        None => {
+            let (r, run_len) = model.run.code(coder, cursor.run_len, r.saturating_sub(1));
+            cursor.run_len = run_len;
+            r + 1
+        }
+    };
+    (start, s, len)
 }
 
 /// The footprint mask format 3 codes under: none (its first decision is never coded).
@@ -361,6 +461,7 @@ pub(crate) fn encode_listed(tiles: &[&[u8]]) -> (Vec<u8>, Vec<(u32, u32)>) {
             let r = index[n..].iter().take_while(|&&x| x == s).count();
             let g = n - cursor.next;
             code_run(&mut enc, &mut model, index, &mut cursor, (g, s, r));
+            cursor.runs.push((n, r));
             cursor.next = n + r;
             runs += 1;
             listed += r as u32;
@@ -421,6 +522,11 @@ fn decode_listed_into(
             let at = cursor.next;
             let (start, s, r) = code_run(&mut dec, &mut model, index, &mut cursor, (0, 0, 0));
             // Runs are maximal: one that goes on where the last ended has another index.
+            // A run starts at or after the end of the one before (a prediction may point
+            // before it).
+            if start < at {
+                return Err(DecodeError::OutsideTile { tile: t });
+            }
             if filled > 0 && start == at && s == last {
                 return Err(DecodeError::NotMaximal {
                     tile: t,
@@ -428,7 +534,7 @@ fn decode_listed_into(
                 });
             }
             last = s;
-            let end = start.checked_add(r).filter(|&e| e <= index.len());
+            let end = start.checked_add(r).filter(|&e| r > 0 && e <= index.len());
             let Some(end) = end else {
                 return Err(DecodeError::OutsideTile { tile: t });
             };
@@ -451,6 +557,7 @@ fn decode_listed_into(
                     index: s as u8,
                 });
             }
+            cursor.runs.push((start, r));
             cursor.next = end;
         }
         if filled != listed as usize {
