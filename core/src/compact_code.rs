@@ -18,6 +18,10 @@
 //!
 //! Strokes, crossings and the area's edge then cost a few bits per row instead of zstd's few
 //! bytes.
+//!
+//! Format 3 codes only the listed pixels (index not 0), as maximal runs, each predicted from
+//! the run above it ([`code_run`]), its index with the same models less the first decision:
+//! the decoder's work is per run, not per pixel.
 
 use crate::rangecode::{BitCoder, BitModel, Decoder, Encoder};
 use crate::tile_index::IndexRun;
@@ -334,10 +338,13 @@ impl Cursor {
     }
 }
 
-/// Codes or reads one run of listed pixels: the gap from `cursor.next` (its length's context
-/// is the previous gap's length and whether the pixel north of the run's start is listed), its
-/// index (at least 1, format 2's coding without its first decision, at the run's start), then
-/// its length less one (context: the previous run's length). Returns `(start, index, run)`.
+/// Codes or reads one run of listed pixels (DESIGN.md "Compact uploads", format 3): its start
+/// as the run above predicts it, within 2 of that, or as the gap from `cursor.next` (its
+/// length's context the last gap's length and whether the pixel north of `next` is listed);
+/// its index (at least 1, format 2's coding without its first decision, at the run's start);
+/// its end as the run above predicts it, within 2 of that, or its length less one (context:
+/// the last coded length's). Returns `(start, index, length)`; a decoded start may lie before
+/// `next` or a length be 0, which the caller refuses.
 #[inline]
 fn code_run<B: BitCoder>(
     coder: &mut B,
@@ -442,8 +449,7 @@ fn code_run<B: BitCoder>(
 static NO_FOOTPRINT: [u8; TILE_PLANE] = [0; TILE_PLANE];
 
 /// Codes format 3's listed pixels: for each tile in order, its runs of equal indices other
-/// than 0 (in the tile layout's order), each as the gap from the one before, its index and its
-/// length. Returns the coded stream and each tile's counts of runs and of listed pixels.
+/// than 0 (in the tile layout's order), each as its start, index and length ([`code_run`]). Returns the coded stream and each tile's counts of runs and of listed pixels.
 pub(crate) fn encode_listed(tiles: &[&[u8]]) -> (Vec<u8>, Vec<(u32, u32)>) {
     let mut model = ListedModel::new();
     let mut enc = Encoder::new();
