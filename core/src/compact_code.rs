@@ -242,14 +242,49 @@ struct ListedModel {
     index: Model,
     gap: ExpGolomb,
     run: ExpGolomb,
-    /// Whether a run starts where the run above predicts, per the previous run's answer.
-    start_hit: [BitModel; 2],
-    /// Else whether it starts within 2 of it; then the side and whether by 2.
-    start_near: [BitModel; 3],
-    /// Whether a run ends a row after the run above ends, per the previous run's answer.
-    len_hit: [BitModel; 2],
-    /// Else whether it ends within 2 of that; then the side and whether by 2.
-    len_near: [BitModel; 3],
+    /// A run's start as the run above predicts it.
+    start: Prediction,
+    /// A run's end as the run above predicts it (coded as its length).
+    len: Prediction,
+}
+
+/// A value coded against a prediction: whether it is the prediction (per the tile's last
+/// answer), else whether within 2 of it, then whether below it and whether by 2.
+#[derive(Default)]
+struct Prediction {
+    hit: [BitModel; 2],
+    near: [BitModel; 3],
+}
+
+impl Prediction {
+    /// Codes or reads `value` against `predicted` (`last_hit`: the tile's last answer, updated);
+    /// `None` when it is neither (the caller codes it in full). A value below 0 reads as
+    /// `usize::MAX`, which the caller refuses.
+    #[inline]
+    fn code<B: BitCoder>(
+        &mut self,
+        coder: &mut B,
+        last_hit: &mut bool,
+        value: usize,
+        predicted: usize,
+    ) -> Option<usize> {
+        let hit = coder.bit(&mut self.hit[usize::from(*last_hit)], value == predicted);
+        *last_hit = hit;
+        if hit {
+            return Some(predicted);
+        }
+        let d = value as isize - predicted as isize;
+        if !coder.bit(&mut self.near[0], (1..=2).contains(&d.abs())) {
+            return None;
+        }
+        let below = coder.bit(&mut self.near[1], d < 0);
+        let by = 1 + usize::from(coder.bit(&mut self.near[2], d.abs() == 2));
+        Some(if below {
+            predicted.checked_sub(by).unwrap_or(usize::MAX)
+        } else {
+            predicted + by
+        })
+    }
 }
 
 /// An adaptive Exp-Golomb code of a count: its bit length in unary (per context and bit),
@@ -298,10 +333,8 @@ impl ListedModel {
             index: Model::new(),
             gap: ExpGolomb::new(),
             run: ExpGolomb::new(),
-            start_hit: [BitModel::default(); 2],
-            start_near: [BitModel::default(); 3],
-            len_hit: [BitModel::default(); 2],
-            len_near: [BitModel::default(); 3],
+            start: Prediction::default(),
+            len: Prediction::default(),
         }
     }
 }
@@ -344,7 +377,7 @@ impl Cursor {
 /// its index (at least 1, format 2's coding without its first decision, at the run's start);
 /// its end as the run above predicts it, within 2 of that, or its length less one (context:
 /// the last coded length's). Returns `(start, index, length)`; a decoded start may lie before
-/// `next` or a length be 0, which the caller refuses.
+/// `next` and a start or length be `usize::MAX`, which the caller refuses.
 #[inline]
 fn code_run<B: BitCoder>(
     coder: &mut B,
@@ -356,30 +389,7 @@ fn code_run<B: BitCoder>(
     let next = cursor.next;
     let above = cursor.above();
     let want = next + g;
-    let mut start = None;
-    if let Some((c, _)) = above {
-        let hit = coder.bit(
-            &mut model.start_hit[usize::from(cursor.start_hit)],
-            want == c,
-        );
-        cursor.start_hit = hit;
-        if hit {
-            start = Some(c);
-        } else {
-            let d = want as isize - c as isize;
-            if coder.bit(&mut model.start_near[0], (1..=2).contains(&d.abs())) {
-                let before = coder.bit(&mut model.start_near[1], d < 0);
-                let two = coder.bit(&mut model.start_near[2], d.abs() == 2);
-                let by = 1 + usize::from(two);
-                // Before `next` is refused by the caller (usize::MAX: past the tile).
-                start = Some(if before {
-                    c.checked_sub(by).unwrap_or(usize::MAX)
-                } else {
-                    c + by
-                });
-            }
-        }
-    }
+    let start = above.and_then(|(c, _)| model.start.code(coder, &mut cursor.start_hit, want, c));
     let start = match start {
         Some(start) => start,
         None => {
@@ -407,33 +417,10 @@ fn code_run<B: BitCoder>(
     } else {
         0
     };
-    let mut len = None;
-    if let Some(predicted) = above
+    let len = above
         .and_then(|(_, end)| end.checked_sub(start))
         .filter(|&l| l > 0)
-    {
-        let hit = coder.bit(
-            &mut model.len_hit[usize::from(cursor.len_hit)],
-            r == predicted,
-        );
-        cursor.len_hit = hit;
-        if hit {
-            len = Some(predicted);
-        } else {
-            let d = r as isize - predicted as isize;
-            if coder.bit(&mut model.len_near[0], (1..=2).contains(&d.abs())) {
-                let shorter = coder.bit(&mut model.len_near[1], d < 0);
-                let two = coder.bit(&mut model.len_near[2], d.abs() == 2);
-                let by = 1 + usize::from(two);
-                // A length of 0 is refused by the caller.
-                len = Some(if shorter {
-                    predicted.saturating_sub(by)
-                } else {
-                    predicted + by
-                });
-            }
-        }
-    }
+        .and_then(|predicted| model.len.code(coder, &mut cursor.len_hit, r, predicted));
     let len = match len {
         Some(len) => len,
         None => {
@@ -449,7 +436,8 @@ fn code_run<B: BitCoder>(
 static NO_FOOTPRINT: [u8; TILE_PLANE] = [0; TILE_PLANE];
 
 /// Codes format 3's listed pixels: for each tile in order, its runs of equal indices other
-/// than 0 (in the tile layout's order), each as its start, index and length ([`code_run`]). Returns the coded stream and each tile's counts of runs and of listed pixels.
+/// than 0 (in the tile layout's order), each as its start, index and length ([`code_run`]).
+/// Returns the coded stream and each tile's counts of runs and of listed pixels.
 pub(crate) fn encode_listed(tiles: &[&[u8]]) -> (Vec<u8>, Vec<(u32, u32)>) {
     let mut model = ListedModel::new();
     let mut enc = Encoder::new();

@@ -417,6 +417,14 @@ async fn ack_loop(
     while waits.join_next().await.is_some() {}
 }
 
+/// Whether a newly committed job holds only its payload.
+fn needs_decoding(batch: &[Job], committed: &[Committed]) -> bool {
+    batch
+        .iter()
+        .zip(committed)
+        .any(|(job, c)| matches!(c, Committed::New(_)) && job.update.is_none())
+}
+
 /// Decodes the content of the newly committed jobs that hold only their payload (compact
 /// updates); the seq and error of one that does not decode.
 #[allow(clippy::type_complexity)]
@@ -446,9 +454,14 @@ async fn merge_loop(
 ) {
     while let Some((batch, committed)) = rx.recv().await {
         let started = Instant::now();
-        // The compact updates of the batch are decoded again (queued, they held only their
-        // payload), on the blocking pool: their cost was bounded when they were received.
-        let decoded = tokio::task::spawn_blocking(move || decode_new(batch, committed)).await;
+        // The compact updates of the batch that were not kept decoded are decoded again, on
+        // the blocking pool (their cost was bounded when they were received); a batch without
+        // any skips the pool.
+        let decoded = if needs_decoding(&batch, &committed) {
+            tokio::task::spawn_blocking(move || decode_new(batch, committed)).await
+        } else {
+            Ok(Ok((batch, committed)))
+        };
         let (batch, committed) = match decoded {
             Ok(Ok(done)) => done,
             // Checked when it was received: only a restart (replay) can tell more.

@@ -34,17 +34,31 @@ pub struct LimitConfig {
     pub compact: Option<(f64, f64)>,
 }
 
+/// A token bucket: what it holds, as of when it was last refilled.
 #[derive(Debug)]
-struct Vehicle {
+struct Bucket {
     tokens: f64,
     refilled: Instant,
-    last: Option<(i64, f64, f64)>,
+}
+
+impl Bucket {
+    /// Refills at `rate` a second since the last refill, up to `burst`.
+    fn refill(&mut self, rate: f64, burst: f64, now: Instant) {
+        self.tokens =
+            (self.tokens + rate * now.duration_since(self.refilled).as_secs_f64()).min(burst);
+        self.refilled = now;
+    }
+
+    /// Milliseconds (at least 1) until it holds `need` at `rate`.
+    fn wait_ms(&self, need: f64, rate: f64) -> u64 {
+        ((need - self.tokens) / rate * 1000.0).ceil().max(1.0) as u64
+    }
 }
 
 #[derive(Debug)]
-struct Budget {
-    units: f64,
-    refilled: Instant,
+struct Vehicle {
+    uploads: Bucket,
+    last: Option<(i64, f64, f64)>,
 }
 
 /// The limits and their state.
@@ -52,7 +66,7 @@ struct Budget {
 pub struct VehicleLimits {
     config: LimitConfig,
     vehicles: Mutex<HashMap<(i64, String), Vehicle>>,
-    budgets: Mutex<HashMap<(i64, String), Budget>>,
+    budgets: Mutex<HashMap<(i64, String), Bucket>>,
 }
 
 impl VehicleLimits {
@@ -78,23 +92,21 @@ impl VehicleLimits {
         }
         let b = budgets
             .entry((map_id, vehicle.to_owned()))
-            .or_insert(Budget {
-                units: burst,
+            .or_insert(Bucket {
+                tokens: burst,
                 refilled: now,
             });
-        b.units = (b.units + rate * now.duration_since(b.refilled).as_secs_f64()).min(burst);
-        b.refilled = now;
-        let cost = cost as f64;
-        if b.units < cost {
-            let wait_s = (cost.min(burst) - b.units) / rate;
+        b.refill(rate, burst, now);
+        let units = cost as f64;
+        if b.tokens < units {
             return Err(ServerError::CompactBudget {
                 vehicle: vehicle.to_owned(),
-                cost: cost as u64,
+                cost,
                 rate,
-                retry_after_ms: (wait_s * 1000.0).ceil().max(1.0) as u64,
+                retry_after_ms: b.wait_ms(units.min(burst), rate),
             });
         }
-        b.units -= cost;
+        b.tokens -= units;
         Ok(())
     }
 
@@ -113,19 +125,19 @@ impl VehicleLimits {
         let v = vehicles
             .entry((map_id, vehicle.to_owned()))
             .or_insert(Vehicle {
-                tokens: burst,
-                refilled: now,
+                uploads: Bucket {
+                    tokens: burst,
+                    refilled: now,
+                },
                 last: None,
             });
         if let Some((rate, burst)) = self.config.rate {
-            v.tokens = (v.tokens + rate * now.duration_since(v.refilled).as_secs_f64()).min(burst);
-            v.refilled = now;
-            if v.tokens < 1.0 {
-                let wait_s = (1.0 - v.tokens) / rate;
+            v.uploads.refill(rate, burst, now);
+            if v.uploads.tokens < 1.0 {
                 return Err(ServerError::VehicleRateLimited {
                     vehicle: vehicle.to_owned(),
                     rate,
-                    retry_after_ms: (wait_s * 1000.0).ceil().max(1.0) as u64,
+                    retry_after_ms: v.uploads.wait_ms(1.0, rate),
                 });
             }
         }
@@ -140,7 +152,7 @@ impl VehicleLimits {
             }
         }
         if self.config.rate.is_some() {
-            v.tokens -= 1.0;
+            v.uploads.tokens -= 1.0;
         }
         if v.last.is_none_or(|(t0, _, _)| timestamp_ns >= t0) {
             v.last = Some((timestamp_ns, pose.x_m, pose.y_m));

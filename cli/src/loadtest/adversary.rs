@@ -178,15 +178,7 @@ pub async fn start(
     CompactCost,
     usize,
 )> {
-    let mut admin = conns[0].clone();
-    match admin.admin().create_map(map, policy).await {
-        Ok(_)
-        | Err(ClientError::Status {
-            code: tonic::Code::AlreadyExists,
-            ..
-        }) => {}
-        Err(e) => return Err(e.into()),
-    }
+    super::run::create_map_if_missing(&mut conns[0].clone(), map, policy).await?;
     let (payload, cost) = worst_case_update(policy);
     let len = payload.len();
     let shared = Arc::new(Adversaries::default());

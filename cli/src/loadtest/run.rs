@@ -258,6 +258,30 @@ impl LoadOutcome {
     }
 }
 
+/// Creates map `name` with `policy` on `conn`'s server unless it is there (another creating it
+/// meanwhile is fine).
+pub(super) async fn create_map_if_missing(
+    conn: &mut MapConnection,
+    name: &str,
+    policy: &Policy,
+) -> Result<()> {
+    match conn.get_map(name).await {
+        Ok(_) => Ok(()),
+        Err(ClientError::Status {
+            code: tonic::Code::NotFound,
+            ..
+        }) => match conn.admin().create_map(name, policy).await {
+            Ok(_)
+            | Err(ClientError::Status {
+                code: tonic::Code::AlreadyExists,
+                ..
+            }) => Ok(()),
+            Err(e) => Err(e.into()),
+        },
+        Err(e) => Err(e.into()),
+    }
+}
+
 /// Runs the load test (see the module docs).
 pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     options.validate()?;
@@ -271,25 +295,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
     // seen by all and the others find it).
     for server in 0..options.servers.len() {
         let mut conn = conns[server * options.connections_per_server].clone();
-        match conn.get_map(&options.map).await {
-            Ok(_) => {}
-            Err(ClientError::Status {
-                code: tonic::Code::NotFound,
-                ..
-            }) => match conn
-                .admin()
-                .create_map(&options.map, &Policy::recommended())
-                .await
-            {
-                Ok(_)
-                | Err(ClientError::Status {
-                    code: tonic::Code::AlreadyExists,
-                    ..
-                }) => {}
-                Err(e) => return Err(e.into()),
-            },
-            Err(e) => return Err(e.into()),
-        }
+        create_map_if_missing(&mut conn, &options.map, &Policy::recommended()).await?;
     }
     let mut admin = conns[0].clone();
     let info = admin.get_map(&options.map).await?;
