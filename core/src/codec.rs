@@ -23,8 +23,13 @@ pub fn compress(data: &[u8], level: i32) -> Vec<u8> {
         }
         let (_, c) = cell.as_mut().expect("compressor just set");
         // Compressing an in-memory buffer cannot fail short of allocation failure.
-        c.compress(data)
-            .expect("zstd compression of an in-memory buffer")
+        let mut out = c
+            .compress(data)
+            .expect("zstd compression of an in-memory buffer");
+        // The buffer was sized for the worst case (the input and then some): a compressed
+        // tile kept beside its planes would otherwise hold 192 KiB for its few hundred bytes.
+        out.shrink_to_fit();
+        out
     })
 }
 

@@ -28,6 +28,14 @@ pub enum TileIndex {
 }
 
 impl TileIndex {
+    /// Bytes it holds on the heap.
+    pub fn heap_bytes(&self) -> usize {
+        match self {
+            Self::Dense(d) => d.len(),
+            Self::Runs(r) => r.capacity() * std::mem::size_of::<IndexRun>(),
+        }
+    }
+
     /// Every index 0.
     pub fn zeros() -> Self {
         Self::Runs(Vec::new())

@@ -45,6 +45,24 @@ impl Update {
         })
     }
 
+    /// Bytes its decoded content holds (what a queue keeping it decoded holds per upload).
+    pub fn decoded_bytes(&self) -> usize {
+        match self {
+            Self::Window { .. } => crate::PixelMasks::LEN,
+            Self::Compact(c) => {
+                c.tiles
+                    .iter()
+                    .map(|t| {
+                        std::mem::size_of_val(t)
+                            + t.palette.capacity() * std::mem::size_of::<crate::FusedOp>()
+                            + t.index.heap_bytes()
+                    })
+                    .sum::<usize>()
+                    + c.footprint.capacity() * std::mem::size_of::<crate::FootprintPose>()
+            }
+        }
+    }
+
     /// The tiles it may update (for a window a superset: [`footprint_tiles`]).
     pub fn tiles(&self) -> Vec<TileKey> {
         match self {

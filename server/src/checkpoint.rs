@@ -97,19 +97,23 @@ async fn checkpoint_map(
     advance: bool,
     compact: bool,
 ) -> Result<usize> {
-    let cells: Vec<_> = map
-        .cells(keys)
-        .into_iter()
-        .filter(|(_, c)| c.is_dirty())
-        .collect();
     let mut written = 0;
-    for (n, chunk) in cells.chunks(TILES_PER_TRANSACTION).enumerate() {
-        let chunk_cells = chunk.to_vec();
+    for (n, chunk) in keys.chunks(TILES_PER_TRANSACTION).enumerate() {
+        // Looked up chunk by chunk: a tile evicted meanwhile was written by its eviction, and
+        // is not kept in memory by this checkpoint.
+        let chunk_cells: Vec<_> = map
+            .peek_cells(chunk.iter().copied())
+            .into_iter()
+            .filter(|(_, c)| c.is_dirty())
+            .collect();
+        if chunk_cells.is_empty() {
+            continue;
+        }
         let encoded = tokio::task::spawn_blocking(move || encode_cells(chunk_cells))
             .await
             .expect("tile encoding panicked");
         if let Err(e) = write_encoded(store, map.id, &encoded).await {
-            map.restore_dirty(cells[n * TILES_PER_TRANSACTION..].iter().map(|(k, _)| *k));
+            map.restore_dirty(keys[n * TILES_PER_TRANSACTION..].iter().copied());
             return Err(e);
         }
         written += encoded.len();

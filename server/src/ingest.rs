@@ -10,7 +10,7 @@
 //! log's; on SQLite, or when the database does not answer within [`RESOLVE_TIMEOUT`], the
 //! server stops and a restart replays the log.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -36,6 +36,8 @@ struct Job {
     /// again from `row` when it merges, so that queued uploads hold little more than their
     /// payload.
     update: Option<Update>,
+    /// `update`'s share of the queues' decoded budget, given back when the job is dropped.
+    _decoded: Option<DecodedShare>,
     reply: oneshot::Sender<Result<Committed>>,
     received: Instant,
     /// Already answered (a commit of unknown outcome, resolved as stored): merged, not
@@ -52,6 +54,21 @@ enum Msg {
 #[derive(Clone)]
 pub struct Ingest {
     tx: mpsc::Sender<Msg>,
+    /// Bytes of decoded content the queued jobs hold.
+    decoded: Arc<AtomicUsize>,
+    max_decoded: usize,
+}
+
+/// A queued job's decoded bytes, counted in [`Ingest`]'s budget while it lives.
+struct DecodedShare {
+    held: Arc<AtomicUsize>,
+    bytes: usize,
+}
+
+impl Drop for DecodedShare {
+    fn drop(&mut self) {
+        self.held.fetch_sub(self.bytes, Ordering::AcqRel);
+    }
 }
 
 /// Tuning of the pipeline.
@@ -64,8 +81,11 @@ pub struct IngestConfig {
     pub max_queued: usize,
     /// Threads merging one batch.
     pub merge_workers: usize,
-    /// Most decoded tiles kept in memory between batches (None: no bound).
-    pub max_tiles: Option<usize>,
+    /// Most decoded tiles in memory.
+    pub max_tiles: usize,
+    /// Most bytes of decoded content the queued uploads keep; beyond, an upload waits with
+    /// its payload alone and is decoded again when it merges.
+    pub max_decoded_bytes: usize,
     /// A cluster node: the owners of the partitions merge, this node acknowledges once they
     /// have (see [`Ingest::start`]'s `cluster`).
     pub cluster: bool,
@@ -134,7 +154,14 @@ impl Ingest {
                 fatal.raise(format!("the merge task died: {e}"));
             }
         });
-        (Self { tx }, handle)
+        (
+            Self {
+                tx,
+                decoded: Arc::new(AtomicUsize::new(0)),
+                max_decoded: config.max_decoded_bytes,
+            },
+            handle,
+        )
     }
 
     /// Commits and merges one upload (its decoded content `update` given for a window, None
@@ -147,10 +174,12 @@ impl Ingest {
         update: Option<Update>,
     ) -> Result<Committed> {
         let (reply, rx) = oneshot::channel();
+        let (update, decoded) = self.keep_decoded(update);
         let job = Job {
             map,
             row,
             update,
+            _decoded: decoded,
             reply,
             received: Instant::now(),
             answered: false,
@@ -168,6 +197,24 @@ impl Ingest {
                 mpsc::error::TrySendError::Closed(_) => ServerError::ShuttingDown,
             })?;
         rx.await.map_err(|_| ServerError::ShuttingDown)?
+    }
+
+    /// `update`, kept with its share of the decoded budget while the budget has room; else
+    /// none (the job is decoded again from its payload when it merges).
+    fn keep_decoded(&self, update: Option<Update>) -> (Option<Update>, Option<DecodedShare>) {
+        let Some(update) = update else {
+            return (None, None);
+        };
+        let bytes = update.decoded_bytes();
+        let before = self.decoded.fetch_add(bytes, Ordering::AcqRel);
+        let share = DecodedShare {
+            held: self.decoded.clone(),
+            bytes,
+        };
+        if before + bytes > self.max_decoded {
+            return (None, None);
+        }
+        (Some(update), Some(share))
     }
 
     /// Stops after everything submitted so far is committed and merged.
@@ -334,7 +381,7 @@ async fn resolve(
 
 /// Runs `f` until it succeeds or `within` has passed (then its last error), every
 /// [`RETRY_INTERVAL`].
-async fn retry_for<T, F, Fut>(within: Duration, mut f: F) -> Result<T>
+pub(crate) async fn retry_for<T, F, Fut>(within: Duration, mut f: F) -> Result<T>
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
@@ -486,28 +533,32 @@ async fn merge_loop(
                 });
             }
         }
-        // Tiles only in the store: under a tile bound, and an imported map's until used.
-        if config.max_tiles.is_some() || items.iter().any(|i| i.map.has_cold()) {
-            // The batch is committed: wait for the database to load its tiles (it may be
-            // restarting). Past the wait, only a restart (replay) merges the batch; its uploads
-            // are not acknowledged.
-            let loaded = retry_for(RESOLVE_TIMEOUT, || {
-                residency::load_for_merge(&store, &items)
-            })
-            .await;
-            if let Err(e) = loaded {
-                fatal.raise(format!("loading tiles for a merge failed: {e}"));
+        // Under the tile bound, in chunks that each first load the tiles it needs from the
+        // store. The batch is committed: a load waits for the database (it may be
+        // restarting); past the wait, or if a merge fails, only a restart (replay) merges the
+        // batch, and its uploads are not acknowledged.
+        let bound = residency::Bound {
+            max_tiles: config.max_tiles,
+            dirty: residency::Dirty::Write,
+        };
+        let workers = config.merge_workers;
+        let merged = residency::merge_bounded(
+            &store,
+            &registry.all(),
+            items,
+            bound,
+            RESOLVE_TIMEOUT,
+            move |chunk: &mut [MergeItem]| merge_batch(chunk, workers),
+        )
+        .await;
+        match merged {
+            Ok(n) => {
+                metrics.tiles_evicted.inc_by(n as u64);
+            }
+            Err(e) => {
+                fatal.raise(format!("merging a batch failed: {e}"));
                 return;
             }
-        }
-        let merged =
-            tokio::task::spawn_blocking(move || merge_batch(&mut items, config.merge_workers))
-                .await;
-        if let Err(e) = merged {
-            // The batch is committed but its merge is unknown: only a restart (replay) makes
-            // the map in memory the map on disk again. Its uploads are not acknowledged.
-            fatal.raise(format!("a merge failed: {e}"));
-            return;
         }
         metrics.merge_batch.observe(started.elapsed().as_secs_f64());
         if let Some(max) = max_new_seq(&committed) {
@@ -527,14 +578,19 @@ async fn merge_loop(
                 .observe(received.elapsed().as_secs_f64());
             let _ = reply.send(Ok(c));
         }
-        if let Some(max_tiles) = config.max_tiles {
-            match residency::evict(&store, &registry.all(), max_tiles).await {
-                Ok(n) => {
-                    metrics.tiles_evicted.inc_by(n as u64);
-                }
-                // The tiles stay in memory; the next batch tries again.
-                Err(e) => tracing::warn!(error = %e, "tile eviction failed"),
+        match residency::evict(
+            &store,
+            &registry.all(),
+            config.max_tiles,
+            residency::Dirty::Write,
+        )
+        .await
+        {
+            Ok(n) => {
+                metrics.tiles_evicted.inc_by(n as u64);
             }
+            // The tiles stay in memory; the next batch tries again.
+            Err(e) => tracing::warn!(error = %e, "tile eviction failed"),
         }
     }
 }

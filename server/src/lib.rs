@@ -18,6 +18,7 @@ pub mod error;
 mod fatal;
 mod grpc;
 pub mod healthcheck;
+pub mod host_memory;
 mod http;
 mod import;
 mod ingest;
@@ -163,7 +164,12 @@ async fn run_checked(
     // Before anything is opened: a bad certificate file stops the start with its name.
     let acceptors = config.tls.as_ref().map(tls::acceptors).transpose()?;
     let store = store::Store::open_as(&config.db_url, config.disk_reserve_bytes, node_id).await?;
-    let max_tiles = config.tile_memory_mb.map(residency::max_tiles);
+    let max_tiles = residency::max_tiles(config.tile_memory_mb);
+    tracing::info!(
+        tile_memory_mb = config.tile_memory_mb,
+        max_tiles,
+        "tile memory bound"
+    );
     let registry = Arc::new(match &config.cluster {
         // Maps only: a node loads the tiles of the partitions it takes.
         Some(_) => {
@@ -194,6 +200,7 @@ async fn run_checked(
             max_queued: config.max_queued_uploads,
             merge_workers: workers,
             max_tiles,
+            max_decoded_bytes: residency::max_decoded_bytes(config.tile_memory_mb),
             cluster: acks.is_some(),
         },
         fatal.clone(),
@@ -223,6 +230,7 @@ async fn run_checked(
                 cursor: Arc::new(AtomicU64::new(0)),
                 lease_rows,
                 acks,
+                max_tiles,
             };
             let applier = tokio::spawn(applier.run(held_rx, cluster_stop_rx.clone()));
             tokio::spawn(async move {

@@ -94,7 +94,29 @@ enum TokenCommand {
     },
 }
 
+/// Fixes glibc's mmap threshold at 128 KiB (unless `MALLOC_MMAP_THRESHOLD_` sets it): by default
+/// glibc raises the threshold to the largest block freed (a compression context of about 1 MiB
+/// is enough), after which tile planes (192 KiB) come from its per-thread arenas and stay
+/// resident once freed. Fixed, every plane is its own mapping, returned when the tile is
+/// dropped: a server bounded to 256 MiB of tiles held 339 MiB instead of 1,037 MiB
+/// (docs/operations.md, "Bounded memory").
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+#[allow(unsafe_code)]
+fn fix_mmap_threshold() {
+    if std::env::var_os("MALLOC_MMAP_THRESHOLD_").is_none() {
+        // SAFETY: mallopt sets one of the allocator's parameters under its own lock; it takes
+        // no pointers.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 128 << 10);
+        }
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn fix_mmap_threshold() {}
+
 fn main() -> std::process::ExitCode {
+    fix_mmap_threshold();
     let result = tokio::runtime::Runtime::new()
         .context("starting the async runtime")
         .and_then(|rt| {

@@ -1,53 +1,52 @@
-//! Start-up: load every map's checkpointed tiles (under a tile bound, only their keys: the
-//! tiles load when needed) and replay the uploads committed after its checkpoint, so the map
-//! in memory is exactly the one the commit order defines. A map whose
-//! stored rows do not decode is quarantined (reported and served as unavailable); the other
-//! maps are served.
+//! Start-up: check that every map's checkpointed tiles decode, read their keys (the tiles load
+//! when needed, under the tile bound) and replay the uploads committed after its checkpoint, so the map in memory is
+//! exactly the one the commit order defines. A map whose stored rows do not decode is
+//! quarantined (reported and served as unavailable); the other maps are served.
 
 use std::sync::Arc;
+use std::time::Duration;
 
-use hrmap_core::Tile;
+use hrmap_core::{Tile, TileKey};
 
 use crate::error::{Result, ServerError};
 use crate::merge::{merge_batch, MergeItem};
 use crate::residency;
-use crate::state::{MapState, Registry, TileCell, TileTable};
+use crate::state::{MapState, Registry, TileTable};
 use crate::store::{MapRow, Store};
 
 /// Uploads replayed per merge batch.
 const REPLAY_BATCH: usize = 1024;
 
-/// Loads one map; returns it and how many uploads were replayed. Under a tile bound
-/// (`max_tiles`) its tiles stay in the store until a replayed upload or a request needs them.
-pub async fn load_map(
+/// Loads one map; returns it and how many uploads were replayed. Its tiles stay in the store
+/// until a replayed upload or a request needs them, and the replay merges under `max_tiles`
+/// with the maps already loaded (`loaded`).
+async fn load_map(
     store: &Store,
     row: &MapRow,
     workers: usize,
-    max_tiles: Option<usize>,
+    max_tiles: usize,
+    loaded: &[Arc<MapState>],
 ) -> Result<(Arc<MapState>, usize)> {
-    let mut tiles = TileTable::new();
-    if max_tiles.is_none() {
-        for (key, version, zstd) in store.load_tiles(row.id).await? {
-            let tile = Tile::decode_zstd(&zstd)
-                .map_err(|e| ServerError::Corrupt(format!("map '{}' tile {key}: {e}", row.name)))?;
-            tiles.insert(key, Arc::new(TileCell::stored(tile, version, zstd)));
-        }
-    }
     let map = Arc::new(MapState::new(
         row.id,
         row.name.clone(),
         row.policy,
-        tiles,
+        TileTable::new(),
         0,
         0,
     ));
-    if max_tiles.is_some() {
-        map.set_cold(store.tile_keys(row.id).await?);
-    }
+    check_tiles(store, row, workers).await?;
+    map.set_cold(store.tile_keys(row.id).await?);
+    let mut maps = loaded.to_vec();
+    maps.push(map.clone());
+    let bound = residency::Bound {
+        max_tiles,
+        dirty: residency::Dirty::Write,
+    };
     let pending = store.uploads_after(row.id, row.checkpoint_seq).await?;
     let replayed = pending.len();
     for chunk in pending.chunks(REPLAY_BATCH) {
-        let mut items = chunk
+        let items = chunk
             .iter()
             .map(|u| {
                 Ok(MergeItem {
@@ -57,16 +56,16 @@ pub async fn load_map(
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        if max_tiles.is_some() {
-            residency::load_for_merge(store, &items).await?;
-        }
         // On the blocking pool: start-up works on any runtime (a current-thread one too).
-        tokio::task::spawn_blocking(move || merge_batch(&mut items, workers))
-            .await
-            .map_err(|e| ServerError::Serve(format!("replay merge failed: {e}")))?;
-        if let Some(max) = max_tiles {
-            residency::evict(store, std::slice::from_ref(&map), max).await?;
-        }
+        residency::merge_bounded(
+            store,
+            &maps,
+            items,
+            bound,
+            Duration::ZERO,
+            move |chunk: &mut [MergeItem]| merge_batch(chunk, workers),
+        )
+        .await?;
     }
     let counts = store.map_counts(row.id).await?;
     map.set_counts(counts.uploads, counts.last_seq);
@@ -75,9 +74,49 @@ pub async fn load_map(
     Ok((map, replayed))
 }
 
+/// Stored tiles decoded at a time to check them.
+const CHECK_CHUNK: usize = 256;
+
+/// Decodes every stored tile of a map once, keeping none, so that a tile that does not decode
+/// quarantines its map at start instead of failing a merge later (tiles are loaded when
+/// needed, under the tile bound). On `workers` threads.
+async fn check_tiles(store: &Store, row: &MapRow, workers: usize) -> Result<()> {
+    store
+        .check_tiles(row.id, CHECK_CHUNK, |tiles| {
+            let name = row.name.clone();
+            async move {
+                tokio::task::spawn_blocking(move || decode_all(&name, &tiles, workers))
+                    .await
+                    .map_err(|e| ServerError::Serve(format!("checking tiles failed: {e}")))?
+            }
+        })
+        .await
+}
+
+fn decode_all(map: &str, tiles: &[(TileKey, Vec<u8>)], workers: usize) -> Result<()> {
+    let per = tiles.len().div_ceil(workers.max(1)).max(1);
+    std::thread::scope(|scope| {
+        let parts: Vec<_> = tiles
+            .chunks(per)
+            .map(|part| {
+                scope.spawn(move || {
+                    part.iter().try_for_each(|(key, zstd)| {
+                        Tile::decode_zstd(zstd).map(drop).map_err(|e| {
+                            ServerError::Corrupt(format!("map '{map}' tile {key}: {e}"))
+                        })
+                    })
+                })
+            })
+            .collect();
+        parts
+            .into_iter()
+            .try_for_each(|p| p.join().expect("a tile check panicked"))
+    })
+}
+
 /// Loads every map into a registry; maps whose rows do not decode are quarantined. Database
 /// errors (not decoding errors) fail the start.
-pub async fn load_all(store: &Store, workers: usize, max_tiles: Option<usize>) -> Result<Registry> {
+pub async fn load_all(store: &Store, workers: usize, max_tiles: usize) -> Result<Registry> {
     let registry = Registry::default();
     for row in store.list_maps().await? {
         let row = match row {
@@ -87,7 +126,7 @@ pub async fn load_all(store: &Store, workers: usize, max_tiles: Option<usize>) -
                 continue;
             }
         };
-        match load_map(store, &row, workers, max_tiles).await {
+        match load_map(store, &row, workers, max_tiles, &registry.all()).await {
             Ok((map, replayed)) => {
                 tracing::info!(
                     map = %row.name,
@@ -97,9 +136,6 @@ pub async fn load_all(store: &Store, workers: usize, max_tiles: Option<usize>) -
                     "map loaded"
                 );
                 registry.insert(map);
-                if let Some(max) = max_tiles {
-                    residency::evict(store, &registry.all(), max).await?;
-                }
             }
             Err(ServerError::Corrupt(reason)) => quarantine(&registry, row.name, reason),
             Err(ServerError::Core(e)) => quarantine(&registry, row.name, e.to_string()),

@@ -351,6 +351,17 @@ impl MapState {
             .collect()
     }
 
+    /// The cells of `keys` that are in memory, not marked used (a checkpoint's look).
+    pub fn peek_cells(
+        &self,
+        keys: impl IntoIterator<Item = TileKey>,
+    ) -> Vec<(TileKey, Arc<TileCell>)> {
+        let table = self.table();
+        keys.into_iter()
+            .filter_map(|k| table.get(&k).map(|c| (k, c.clone())))
+            .collect()
+    }
+
     /// Uploads applied.
     pub fn uploads(&self) -> u64 {
         self.uploads.load(Ordering::Relaxed)

@@ -31,6 +31,7 @@ use super::ClusterConfig;
 use crate::error::{Result, ServerError};
 use crate::merge::{merge_batch_where, MergeItem};
 use crate::metrics::Metrics;
+use crate::residency::{self, Bound, Dirty};
 use crate::state::{MapState, Registry, TileCell};
 use crate::store::{Lease, LogRow, Store};
 
@@ -61,6 +62,8 @@ pub struct Applier {
     /// The node's acknowledgements: told what this applier applied, and waking it after each
     /// local commit.
     pub acks: Arc<super::acks::Acks>,
+    /// Most tiles in memory (`--tile-memory-mb`).
+    pub max_tiles: usize,
 }
 
 struct State {
@@ -339,7 +342,7 @@ impl Applier {
             };
             replayed += rows.len();
             let full = rows.len() == TAIL_LIMIT;
-            self.apply(st, rows, &set).await?;
+            self.apply(st, rows, &set, false).await?;
             if !full {
                 break;
             }
@@ -388,7 +391,7 @@ impl Applier {
                 } else {
                     head
                 };
-                self.apply(st, rows, &set).await?;
+                self.apply(st, rows, &set, true).await?;
                 st.cursor = next;
             }
         }
@@ -414,8 +417,16 @@ impl Applier {
         Ok(())
     }
 
-    /// Merges `rows` into the tiles of `buckets`.
-    async fn apply(&self, st: &mut State, rows: Vec<LogRow>, buckets: &HashSet<u32>) -> Result<()> {
+    /// Merges `rows` into the tiles of `buckets`, under the tile bound: clean tiles are
+    /// evicted to make room, and with `may_checkpoint` (the buckets are held: not while they
+    /// are being taken) changed ones after a checkpoint written at once.
+    async fn apply(
+        &self,
+        st: &mut State,
+        rows: Vec<LogRow>,
+        buckets: &HashSet<u32>,
+        may_checkpoint: bool,
+    ) -> Result<()> {
         if rows.is_empty() {
             return Ok(());
         }
@@ -436,7 +447,7 @@ impl Applier {
             }
         }
         let n = pending.len() as u64;
-        let mut items = tokio::task::spawn_blocking(move || {
+        let items = tokio::task::spawn_blocking(move || {
             pending
                 .into_iter()
                 .map(|(map, row)| {
@@ -450,22 +461,55 @@ impl Applier {
         })
         .await
         .map_err(|e| ServerError::Serve(format!("decoding log rows failed: {e}")))??;
-        crate::residency::load_for_merge(&self.store, &items).await?;
-        let buckets = buckets.clone();
-        let workers = self.workers;
         let started = Instant::now();
-        tokio::task::spawn_blocking(move || {
-            merge_batch_where(&mut items, workers, &|map_id, key| {
-                buckets.contains(&bucket_of(map_id, key))
+        let bound = Bound {
+            max_tiles: self.max_tiles,
+            dirty: Dirty::Keep,
+        };
+        for mut chunk in residency::chunks(items, bound.chunk_tiles()) {
+            let (keys, arriving) = residency::chunk_tiles(&chunk);
+            let maps: Vec<Arc<MapState>> = st.maps.values().cloned().collect();
+            if residency::needs_room(&maps, arriving, bound) {
+                let mut evicted =
+                    residency::make_room(&self.store, &maps, &keys, arriving, bound).await;
+                // Changed tiles are written only by a fenced checkpoint: one now, then the
+                // tiles it stored can go.
+                if may_checkpoint && residency::needs_room(&maps, arriving, bound) {
+                    self.checkpoint_now(st).await;
+                    evicted +=
+                        residency::make_room(&self.store, &maps, &keys, arriving, bound).await;
+                }
+                self.metrics.tiles_evicted.inc_by(evicted as u64);
+            }
+            residency::load_for_merge(&self.store, &chunk).await?;
+            let buckets = buckets.clone();
+            let workers = self.workers;
+            tokio::task::spawn_blocking(move || {
+                merge_batch_where(&mut chunk, workers, &|map_id, key| {
+                    buckets.contains(&bucket_of(map_id, key))
+                })
             })
-        })
-        .await
-        .map_err(|e| ServerError::Serve(format!("a merge failed: {e}")))?;
+            .await
+            .map_err(|e| ServerError::Serve(format!("a merge failed: {e}")))?;
+        }
         self.metrics
             .merge_batch
             .observe(started.elapsed().as_secs_f64());
         self.metrics.cluster.uploads_applied.inc_by(n);
         Ok(())
+    }
+
+    /// Writes a checkpoint now (after the one in flight, if any), for room under the tile
+    /// bound; a failure is logged (the tiles stay, over the bound until a later checkpoint).
+    async fn checkpoint_now(&self, st: &mut State) {
+        if let Some(w) = st.writing.take() {
+            let done = w.await;
+            self.checkpoint_done(st, done);
+        }
+        if let Some(job) = self.checkpoint_job(st) {
+            let done = job.write().await;
+            self.checkpoint_done(st, Ok(done));
+        }
     }
 
     /// Collects a checkpoint of the buckets held: their changed tiles and, as the watermark,
@@ -478,12 +522,20 @@ impl Applier {
             if keys.is_empty() {
                 continue;
             }
+            let mut not_held = Vec::new();
             for (key, cell) in map.cells(keys.iter().copied()) {
                 let b = bucket_of(map.id, key);
-                if st.owned.contains_key(&b) && cell.is_dirty() {
+                if !cell.is_dirty() {
+                    continue;
+                }
+                if st.owned.contains_key(&b) {
                     cells.push((b, map.id, key, cell));
+                } else {
+                    // A bucket being taken: written once it is held.
+                    not_held.push(key);
                 }
             }
+            map.restore_dirty(not_held);
             taken.push((map, keys));
         }
         if cells.is_empty() && st.checkpointed_at == st.cursor {

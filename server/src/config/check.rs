@@ -31,7 +31,8 @@ pub(crate) struct Checked {
     pub max_maps: usize,
     pub drain_timeout: Duration,
     pub connections: ConnLimits,
-    pub tile_memory_mb: Option<u64>,
+    /// `--tile-memory-mb`, or its default for this host.
+    pub tile_memory_mb: u64,
     pub cluster: Option<ClusterConfig>,
     pub auth: AuthMode,
     pub limits: LimitConfig,
@@ -90,11 +91,9 @@ impl Config {
                         self.heartbeat_ms, self.lease_ms
                     )));
                 }
-                if self.tile_memory_mb.is_some() || self.compact_upload_log {
+                if self.compact_upload_log {
                     return Err(invalid(
-                        "a cluster node does not take --tile-memory-mb or --compact-upload-log \
-                         yet (each node holds only the tiles of its partitions)"
-                            .into(),
+                        "a cluster node does not take --compact-upload-log yet".into(),
                     ));
                 }
                 let mut c = ClusterConfig::new(id.clone(), advertise.clone());
@@ -201,7 +200,9 @@ impl Config {
                 http2_keepalive: HTTP2_KEEPALIVE,
                 max_streams_per_connection: self.max_streams_per_connection,
             },
-            tile_memory_mb: self.tile_memory_mb,
+            tile_memory_mb: self
+                .tile_memory_mb
+                .unwrap_or_else(crate::host_memory::default_tile_memory_mb),
             cluster,
             auth,
             limits,

@@ -90,7 +90,8 @@ pub struct Config {
     pub max_maps: usize,
     /// Most MiB of decoded tiles held in memory (192 KiB a tile; at least 16 tiles): least
     /// recently used tiles beyond it are written if changed, dropped, and loaded again when
-    /// needed [default: no bound].
+    /// needed; a cluster node bounds the tiles of the buckets it holds [default: a quarter of
+    /// the host's memory, or of the cgroup's limit where lower; at least 64].
     #[arg(long, env = "HRMAP_TILE_MEMORY_MB")]
     pub tile_memory_mb: Option<u64>,
     /// Seconds a new connection has to bring its first complete request.

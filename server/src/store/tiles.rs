@@ -39,6 +39,32 @@ impl Store {
             .collect()
     }
 
+    /// Calls `check` on a map's stored tiles, `(key, zstd planes)`, `chunk` at a time, streamed
+    /// (at most one chunk in memory); stops at its first error.
+    pub async fn check_tiles<F, Fut>(&self, map_id: i64, chunk: usize, mut check: F) -> Result<()>
+    where
+        F: FnMut(Vec<(TileKey, Vec<u8>)>) -> Fut,
+        Fut: std::future::Future<Output = Result<()>>,
+    {
+        use tokio_stream::StreamExt as _;
+        let mut rows = sqlx::query("SELECT tx, ty, data FROM tiles WHERE map_id = $1")
+            .bind(map_id)
+            .fetch(&self.pool);
+        let mut batch = Vec::with_capacity(chunk);
+        while let Some(row) = rows.next().await {
+            let row = row?;
+            let key = TileKey::new(tile_coord(&row, 0, "tx")?, tile_coord(&row, 1, "ty")?);
+            batch.push((key, row.try_get::<Vec<u8>, _>(2)?));
+            if batch.len() == chunk {
+                check(std::mem::take(&mut batch)).await?;
+            }
+        }
+        if !batch.is_empty() {
+            check(batch).await?;
+        }
+        Ok(())
+    }
+
     /// The keys of a map's stored tiles (without their planes).
     pub async fn tile_keys(&self, map_id: i64) -> Result<Vec<TileKey>> {
         let rows = sqlx::query("SELECT tx, ty FROM tiles WHERE map_id = $1")
