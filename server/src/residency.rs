@@ -1,9 +1,10 @@
-//! Bounded tile memory (`--tile-memory-mb`): between merge batches at most a number of decoded
-//! tiles stay in memory; beyond it the least recently used are evicted (written to the store
-//! first when changed since they were last stored) and loaded again when a merge needs them.
-//! A read of an evicted tile decodes it from the store without keeping it, so reads never grow
-//! the memory. Merges and reads of evicted tiles are exact: a stored tile holds every upload
-//! merged into it up to its version, and replay skips uploads at or below a tile's version.
+//! Bounded tile memory (`--tile-memory-mb`, on by default): merges run in chunks, and before
+//! each the least recently used tiles are evicted (written to the store first when changed
+//! since they were last stored, or, on a cluster node, only once a checkpoint stored them) so
+//! that the chunk's tiles fit; evicted tiles are loaded again when a merge needs them. A read
+//! of an evicted tile decodes it from the store without keeping it, so reads never grow the
+//! memory. Merges and reads of evicted tiles are exact: a stored tile holds every upload merged
+//! into it up to its version, and replay skips uploads at or below a tile's version.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
