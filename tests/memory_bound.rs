@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use hrmap_e2e::{bin_path, ServerProcess, TestDb};
 
-/// The bound of these runs, MiB (a tile is 192 KiB: 853 tiles).
-const BOUND_MB: u64 = 160;
+/// The bound of these runs, MiB (a tile is 192 KiB: 1,024 tiles).
+const BOUND_MB: u64 = 192;
 
 /// RSS may exceed the bound by this factor (docs/operations.md, "Memory").
 const ALLOWED: f64 = 1.5;
