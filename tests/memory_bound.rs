@@ -120,6 +120,10 @@ fn rss_stays_within_the_bound_under_scattered_load_and_after_a_restart() {
 }
 
 #[test]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "needs PostgreSQL: set HRMAP_TEST_POSTGRES_URL when building the tests"
+)]
 fn a_cluster_node_bounds_the_tiles_of_its_buckets() {
     let db = TestDb::postgres("memory-bound-node");
     let bound = BOUND_MB.to_string();
