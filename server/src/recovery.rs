@@ -1,7 +1,8 @@
-//! Start-up: check that every map's checkpointed tiles decode, read their keys (the tiles load
-//! when needed, under the tile bound) and replay the uploads committed after its checkpoint, so the map in memory is
-//! exactly the one the commit order defines. A map whose stored rows do not decode is
-//! quarantined (reported and served as unavailable); the other maps are served.
+//! Start-up: check that every map's checkpointed tiles decode, keep their keys (the tiles load
+//! when needed, under the tile bound) and replay the uploads committed after its checkpoint,
+//! so the map in memory is exactly the one the commit order defines. A map whose stored rows
+//! do not decode is quarantined (reported and served as unavailable); the other maps are
+//! served.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -35,8 +36,7 @@ async fn load_map(
         0,
         0,
     ));
-    check_tiles(store, row, workers).await?;
-    map.set_cold(store.tile_keys(row.id).await?);
+    map.set_cold(check_tiles(store, row, workers).await?);
     let mut maps = loaded.to_vec();
     maps.push(map.clone());
     let bound = residency::Bound {
@@ -79,10 +79,12 @@ const CHECK_CHUNK: usize = 256;
 
 /// Decodes every stored tile of a map once, keeping none, so that a tile that does not decode
 /// quarantines its map at start instead of failing a merge later (tiles are loaded when
-/// needed, under the tile bound). On `workers` threads.
-async fn check_tiles(store: &Store, row: &MapRow, workers: usize) -> Result<()> {
+/// needed, under the tile bound). On `workers` threads; returns the tiles' keys.
+async fn check_tiles(store: &Store, row: &MapRow, workers: usize) -> Result<Vec<TileKey>> {
+    let mut keys = Vec::new();
     store
         .check_tiles(row.id, CHECK_CHUNK, |tiles| {
+            keys.extend(tiles.iter().map(|(key, _)| *key));
             let name = row.name.clone();
             async move {
                 tokio::task::spawn_blocking(move || decode_all(&name, &tiles, workers))
@@ -90,7 +92,8 @@ async fn check_tiles(store: &Store, row: &MapRow, workers: usize) -> Result<()> 
                     .map_err(|e| ServerError::Serve(format!("checking tiles failed: {e}")))?
             }
         })
-        .await
+        .await?;
+    Ok(keys)
 }
 
 fn decode_all(map: &str, tiles: &[(TileKey, Vec<u8>)], workers: usize) -> Result<()> {

@@ -236,17 +236,8 @@ impl Applier {
         if let Err(e) = self.tail(&mut st).await {
             tracing::warn!(error = %e, "cluster applier: last tail failed");
         }
-        if let Some(w) = st.writing.take() {
-            let done = w.await;
-            self.checkpoint_done(&mut st, done);
-        }
-        if let Some(job) = self.checkpoint_job(&mut st) {
-            let done = job.write().await;
-            let ok = done.is_ok();
-            self.checkpoint_done(&mut st, Ok(done));
-            if ok {
-                tracing::info!("final cluster checkpoint written");
-            }
+        if self.checkpoint_now(&mut st).await {
+            tracing::info!("final cluster checkpoint written");
         }
         let _rows = self.lease_rows.lock().await;
         if let Err(e) = self.store.reset_node(&self.config.node_id).await {
@@ -499,17 +490,21 @@ impl Applier {
         Ok(())
     }
 
-    /// Writes a checkpoint now (after the one in flight, if any), for room under the tile
-    /// bound; a failure is logged (the tiles stay, over the bound until a later checkpoint).
-    async fn checkpoint_now(&self, st: &mut State) {
+    /// Writes a checkpoint now, after the one in flight if any (for room under the tile bound,
+    /// and the last one when the node stops); whether one was written without error. A failure
+    /// is logged: the tiles stay, over the bound until a later checkpoint.
+    async fn checkpoint_now(&self, st: &mut State) -> bool {
         if let Some(w) = st.writing.take() {
             let done = w.await;
             self.checkpoint_done(st, done);
         }
-        if let Some(job) = self.checkpoint_job(st) {
-            let done = job.write().await;
-            self.checkpoint_done(st, Ok(done));
-        }
+        let Some(job) = self.checkpoint_job(st) else {
+            return false;
+        };
+        let done = job.write().await;
+        let ok = done.is_ok();
+        self.checkpoint_done(st, Ok(done));
+        ok
     }
 
     /// Collects a checkpoint of the buckets held: their changed tiles and, as the watermark,

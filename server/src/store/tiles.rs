@@ -21,24 +21,6 @@ fn tile_version(row: &AnyRow, i: usize) -> Result<u64> {
 }
 
 impl Store {
-    /// The stored tiles of a map: `(key, version, zstd planes)`.
-    pub async fn load_tiles(&self, map_id: i64) -> Result<Vec<(TileKey, u64, Vec<u8>)>> {
-        let rows = sqlx::query("SELECT tx, ty, version, data FROM tiles WHERE map_id = $1")
-            .bind(map_id)
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter()
-            .map(|row| {
-                let coord = |i: usize, name: &str| tile_coord(row, i, name);
-                Ok((
-                    TileKey::new(coord(0, "tx")?, coord(1, "ty")?),
-                    tile_version(row, 2)?,
-                    row.try_get::<Vec<u8>, _>(3)?,
-                ))
-            })
-            .collect()
-    }
-
     /// Calls `check` on a map's stored tiles, `(key, zstd planes)`, `chunk` at a time, streamed
     /// (at most one chunk in memory); stops at its first error.
     pub async fn check_tiles<F, Fut>(&self, map_id: i64, chunk: usize, mut check: F) -> Result<()>
