@@ -310,8 +310,10 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
 }
 
 /// The database killed under the server: a PostgreSQL of the test's own is SIGKILLed twice
-/// while 16 vehicles upload. Uploads in flight fail with UNAVAILABLE and are never
-/// acknowledged, `/readyz` turns 503 while the database is gone and 200 once it is back, the
+/// while 16 vehicles upload. Uploads that meet the outage either fail with UNAVAILABLE and are
+/// not acknowledged, or wait for the database (the merger waits to load evicted tiles, holding
+/// back the commits behind it) and are acknowledged once it is back; `/readyz` turns 503 while
+/// the database is gone and 200 once it is back, the
 /// server reconnects by itself (the same process throughout), the vehicles' retries (same
 /// ids) settle every upload, and afterwards every acknowledged upload is present exactly once:
 /// in the server's map, and after a kill -9 of the server, in the map it replays. Under a tile
@@ -325,17 +327,27 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
     create_crash_map(&url).await;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let unavailable = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    // Acknowledged uploads whose call lasted longer than the server waits for a connection
+    // (3 s): they waited out an outage.
+    let waited = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let mut vehicles = Vec::new();
     for v in 0..VEHICLES {
-        let (url, stop, unavailable) = (url.clone(), stop.clone(), unavailable.clone());
+        let (url, stop) = (url.clone(), stop.clone());
+        let (unavailable, waited) = (unavailable.clone(), waited.clone());
         vehicles.push(tokio::spawn(async move {
             let mut conn = MapConnection::builder(&url).connect().await.unwrap();
             // At most 100 uploads: the vehicle stays on its stretch (assert_map_equals).
             let mut n = 0;
             while n < 100 && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let sent = Instant::now();
                 match upload(&mut conn, v, n).await {
                     // A retry of an upload whose commit was in doubt may be a duplicate.
-                    Ok(_) => n += 1,
+                    Ok(_) => {
+                        if sent.elapsed() > Duration::from_secs(3) {
+                            waited.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        n += 1;
+                    }
                     Err(hrmap_client::ClientError::Status {
                         code: tonic::Code::Unavailable,
                         ..
@@ -387,11 +399,13 @@ async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
         acked.push(v.await.unwrap());
     }
     let refused = unavailable.load(std::sync::atomic::Ordering::Relaxed);
+    let waited = waited.load(std::sync::atomic::Ordering::Relaxed);
     eprintln!(
-        "{} uploads acknowledged, {refused} answered UNAVAILABLE",
+        "{} uploads acknowledged ({waited} after waiting out an outage), {refused} answered \
+         UNAVAILABLE",
         acked.iter().sum::<usize>()
     );
-    assert!(refused > 0, "no upload met the outage");
+    assert!(refused + waited > 0, "no upload met the outage");
     assert!(acked.iter().all(|&n| n > 0), "{acked:?}");
     assert_map_equals(&url, &reference(&acked), acked.iter().sum()).await;
     // Every acknowledged id is stored once: a repeat is a duplicate.
