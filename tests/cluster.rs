@@ -424,19 +424,6 @@ async fn burst(
     out
 }
 
-/// The value of the metric `name` in `/metrics` of `node`.
-fn metric(node: &ServerProcess, name: &str) -> f64 {
-    let (status, body) = node.http_get("/metrics");
-    assert_eq!(status, 200);
-    let body = String::from_utf8(body).unwrap();
-    body.lines()
-        .find_map(|l| l.strip_prefix(&format!("{name} ")))
-        .unwrap_or_else(|| panic!("{name} in /metrics"))
-        .trim()
-        .parse()
-        .unwrap()
-}
-
 /// The stored tiles' versions.
 async fn tile_versions(db: &str) -> HashMap<(i64, i64), i64> {
     let mut conn = sqlx::PgConnection::connect(db).await.unwrap();
@@ -499,7 +486,7 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     // Back: it finds its leases gone, forgets those tiles and writes none of them.
     tokio::time::sleep(Duration::from_secs(3)).await;
     let n3 = nodes[2].process();
-    let dropped = metric(n3, "hrmap_cluster_buckets_dropped_total");
+    let dropped = n3.metric("hrmap_cluster_buckets_dropped_total");
     assert!(
         dropped >= n3_buckets as f64,
         "n3 gave up {dropped} buckets, held {n3_buckets}"
@@ -523,7 +510,9 @@ async fn a_node_paused_past_its_lease_writes_nothing_it_lost() {
     }
     eprintln!(
         "fenced checkpoint writes on n3: {}",
-        metric(nodes[2].process(), "hrmap_cluster_fenced_writes_total")
+        nodes[2]
+            .process()
+            .metric("hrmap_cluster_fenced_writes_total")
     );
     for node in &mut nodes {
         node.process.take().unwrap().terminate();

@@ -43,14 +43,6 @@ fn closed_within(s: &mut TcpStream, within: Duration) -> bool {
     }
 }
 
-fn metric(server: &ServerProcess, line_prefix: &str) -> u64 {
-    let (_, body) = server.http_get("/metrics");
-    String::from_utf8_lossy(&body)
-        .lines()
-        .find_map(|l| l.strip_prefix(line_prefix)?.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no metric {line_prefix}"))
-}
-
 async fn upload(conn: &mut MapConnection, id: &str, n: usize) -> hrmap_client::Result<bool> {
     let raster = random_raster(n as u64, 60);
     let up = Upload {
@@ -169,10 +161,9 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
         );
     }
     assert!(
-        metric(
-            &server,
+        server.metric(
             "hrmap_connections_closed_total{listener=\"grpc\",reason=\"handshake_timeout\"}"
-        ) >= 2000
+        ) >= 2000.0
     );
 
     // A client that made a request and then went quiet is shut down after the idle timeout;
@@ -180,10 +171,7 @@ async fn handshake_and_idle_timeouts_close_what_brings_no_request() {
     let mut conn = hrmap_e2e::connect_with_map(&server.url(), "m", &Policy::paper()).await;
     tokio::time::sleep(Duration::from_millis(2500)).await;
     assert!(
-        metric(
-            &server,
-            "hrmap_connections_closed_total{listener=\"grpc\",reason=\"idle\"}"
-        ) >= 1
+        server.metric("hrmap_connections_closed_total{listener=\"grpc\",reason=\"idle\"}") >= 1.0
     );
     let mut tries = 0;
     let info = loop {
@@ -214,16 +202,14 @@ async fn connections_over_the_bound_are_refused() {
         "the fifth connection was kept"
     );
     assert!(
-        metric(
-            &server,
-            "hrmap_connections_closed_total{listener=\"grpc\",reason=\"refused\"}"
-        ) >= 1
+        server.metric("hrmap_connections_closed_total{listener=\"grpc\",reason=\"refused\"}")
+            >= 1.0
     );
-    assert_eq!(metric(&server, "hrmap_connections{listener=\"grpc\"}"), 4);
+    assert_eq!(server.metric("hrmap_connections{listener=\"grpc\"}"), 4.0);
     // Once they are gone, clients get in again.
     drop(held);
     let deadline = Instant::now() + Duration::from_secs(5);
-    while metric(&server, "hrmap_connections{listener=\"grpc\"}") > 0 {
+    while server.metric("hrmap_connections{listener=\"grpc\"}") > 0.0 {
         assert!(Instant::now() < deadline, "closed sockets still counted");
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -224,15 +224,10 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     // The checkpoint fails on the full disk and says so.
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
-        let (_, m) = server.http_get("/metrics");
-        let m = String::from_utf8_lossy(&m).to_string();
-        if m.lines().any(|l| l == "hrmap_store_failing 1") {
+        if server.metric("hrmap_store_failing") == 1.0 {
             break;
         }
-        assert!(
-            Instant::now() < deadline,
-            "the checkpoint never failed: {m}"
-        );
+        assert!(Instant::now() < deadline, "the checkpoint never failed");
         std::thread::sleep(Duration::from_millis(100));
     }
     let body = wait_readyz(&server, 503, Duration::from_secs(1));

@@ -152,25 +152,17 @@ async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice(db: Te
     // the bound (or after 10 s).
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     let (tiles, in_memory) = loop {
-        let (status, body) = server.http_get("/metrics");
-        assert_eq!(status, 200);
-        let body = String::from_utf8(body).unwrap();
-        let value = |name: &str| -> u64 {
-            body.lines()
-                .find_map(|l| l.strip_prefix(&format!("{name}{{map=\"crash\"}} ")))
-                .unwrap_or_else(|| panic!("{name} in {body}"))
-                .trim()
-                .parse()
-                .unwrap()
-        };
-        let (tiles, in_memory) = (value("hrmap_tiles"), value("hrmap_tiles_in_memory"));
-        if in_memory <= 16 || std::time::Instant::now() > deadline {
+        let (tiles, in_memory) = (
+            server.metric("hrmap_tiles{map=\"crash\"}"),
+            server.metric("hrmap_tiles_in_memory{map=\"crash\"}"),
+        );
+        if in_memory <= 16.0 || std::time::Instant::now() > deadline {
             break (tiles, in_memory);
         }
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     };
     assert!(
-        tiles > 16 && in_memory <= 16,
+        tiles > 16.0 && in_memory <= 16.0,
         "{tiles} tiles, {in_memory} in memory"
     );
     server.terminate();

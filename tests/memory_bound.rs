@@ -27,20 +27,6 @@ fn rss_mib(pid: u32) -> (f64, f64) {
     (kib("VmHWM:") / 1024.0, kib("VmRSS:") / 1024.0)
 }
 
-/// A gauge of the server's metrics, summed over its labels.
-fn gauge(server: &ServerProcess, name: &str) -> f64 {
-    let (status, body) = server.http_get("/metrics");
-    assert_eq!(status, 200);
-    let text = String::from_utf8_lossy(&body).into_owned();
-    let values: Vec<f64> = text
-        .lines()
-        .filter(|l| l.starts_with(&format!("{name}{{")) || l.starts_with(&format!("{name} ")))
-        .filter_map(|l| l.split_whitespace().last()?.parse().ok())
-        .collect();
-    assert!(!values.is_empty(), "no {name} in the metrics");
-    values.iter().sum()
-}
-
 /// Scattered uploads for `secs` seconds: 2,000 vehicles on 1,024 routes over 20 km x 20 km.
 fn scattered_load(server: &ServerProcess, secs: u32) {
     let out = tempfile::tempdir().unwrap();
@@ -77,8 +63,8 @@ fn scattered_load(server: &ServerProcess, secs: u32) {
 /// tiles, and peak RSS is within [`ALLOWED`] of it.
 fn check_bound(server: &ServerProcess, what: &str) {
     let max_tiles = (BOUND_MB << 20) / (192 << 10);
-    let tiles = gauge(server, "hrmap_tiles");
-    let resident = gauge(server, "hrmap_tiles_in_memory");
+    let tiles = server.metric("hrmap_tiles");
+    let resident = server.metric("hrmap_tiles_in_memory");
     let (peak, now) = rss_mib(server.pid());
     eprintln!(
         "{what}: {tiles} tiles, {resident} in memory (bound {max_tiles}); RSS {now:.0} MiB, \

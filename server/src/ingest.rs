@@ -548,6 +548,7 @@ async fn merge_loop(
             items,
             bound,
             RESOLVE_TIMEOUT,
+            &mut residency::EvictionWrites,
             move |chunk: &mut [MergeItem]| merge_batch(chunk, workers),
         )
         .await;

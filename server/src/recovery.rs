@@ -63,6 +63,7 @@ async fn load_map(
             items,
             bound,
             Duration::ZERO,
+            &mut residency::EvictionWrites,
             move |chunk: &mut [MergeItem]| merge_batch(chunk, workers),
         )
         .await?;

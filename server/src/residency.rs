@@ -281,18 +281,37 @@ pub async fn make_room(
     }
 }
 
+/// What [`merge_bounded`] does when evicting leaves too little room.
+pub trait ShortOfRoom: Send {
+    /// Stores changed tiles so that they may be evicted; whether it tried (room is then made
+    /// again).
+    fn store_changed(&mut self) -> impl std::future::Future<Output = bool> + Send;
+}
+
+/// Nothing more to do: changed tiles are written by eviction itself ([`Dirty::Write`]).
+pub struct EvictionWrites;
+
+impl ShortOfRoom for EvictionWrites {
+    async fn store_changed(&mut self) -> bool {
+        false
+    }
+}
+
 /// Merges `items` (their maps among `maps`) under `bound`, in commit order: in [`chunks`], each
 /// after room is made for the tiles it brings into memory ([`make_room`]) and its stored tiles
 /// are loaded, so that a batch of scattered uploads never holds more than the bound (a single
-/// upload reaching more tiles than half the bound is one chunk, over it). `merge` merges one
-/// chunk (on the blocking pool). Loading tiles is retried for `load_wait` (the database may be
-/// restarting). Returns how many tiles were evicted.
+/// upload reaching more tiles than half the bound is one chunk, over it). When eviction alone
+/// leaves too little room (under [`Dirty::Keep`]), `room` may store changed tiles (a cluster
+/// node's fenced checkpoint); room is then made again. `merge` merges one chunk (on the
+/// blocking pool). Loading tiles is retried for `load_wait` (the database may be restarting).
+/// Returns how many tiles were evicted.
 pub async fn merge_bounded(
     store: &Store,
     maps: &[Arc<MapState>],
     items: Vec<MergeItem>,
     bound: Bound,
     load_wait: Duration,
+    room: &mut impl ShortOfRoom,
     merge: impl Fn(&mut [MergeItem]) + Send + Sync + Clone + 'static,
 ) -> Result<usize> {
     let mut evicted = 0;
@@ -300,6 +319,9 @@ pub async fn merge_bounded(
         let (keys, arriving) = chunk_tiles(&chunk);
         if needs_room(maps, arriving, bound) {
             evicted += make_room(store, maps, &keys, arriving, bound).await;
+            if needs_room(maps, arriving, bound) && room.store_changed().await {
+                evicted += make_room(store, maps, &keys, arriving, bound).await;
+            }
         }
         crate::ingest::retry_for(load_wait, || load_for_merge(store, &chunk)).await?;
         let merge = merge.clone();

@@ -190,6 +190,26 @@ impl ServerProcess {
     pub fn http_get(&self, path: &str) -> (u16, Vec<u8>) {
         http_get(self.http, path)
     }
+
+    /// A value of the server's `/metrics`: `series` with its labels
+    /// (`hrmap_connections{listener="grpc"}`) is that series; a bare metric name is the sum of
+    /// its series over their labels. Panics when no series matches.
+    pub fn metric(&self, series: &str) -> f64 {
+        let (status, body) = self.http_get("/metrics");
+        assert_eq!(status, 200, "/metrics");
+        let text = String::from_utf8_lossy(&body).into_owned();
+        let values: Vec<f64> = text
+            .lines()
+            .filter_map(|line| {
+                let (name, value) = line.rsplit_once(' ')?;
+                let bare = name.split('{').next()?;
+                (name == series || (!series.contains('{') && bare == series))
+                    .then(|| value.parse().ok())?
+            })
+            .collect();
+        assert!(!values.is_empty(), "no {series} in /metrics");
+        values.iter().sum()
+    }
 }
 
 impl Drop for ServerProcess {

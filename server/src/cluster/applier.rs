@@ -457,32 +457,28 @@ impl Applier {
             max_tiles: self.max_tiles,
             dirty: Dirty::Keep,
         };
-        for mut chunk in residency::chunks(items, bound.chunk_tiles()) {
-            let (keys, arriving) = residency::chunk_tiles(&chunk);
-            let maps: Vec<Arc<MapState>> = st.maps.values().cloned().collect();
-            if residency::needs_room(&maps, arriving, bound) {
-                let mut evicted =
-                    residency::make_room(&self.store, &maps, &keys, arriving, bound).await;
-                // Changed tiles are written only by a fenced checkpoint: one now, then the
-                // tiles it stored can go.
-                if may_checkpoint && residency::needs_room(&maps, arriving, bound) {
-                    self.checkpoint_now(st).await;
-                    evicted +=
-                        residency::make_room(&self.store, &maps, &keys, arriving, bound).await;
-                }
-                self.metrics.tiles_evicted.inc_by(evicted as u64);
-            }
-            residency::load_for_merge(&self.store, &chunk).await?;
-            let buckets = buckets.clone();
-            let workers = self.workers;
-            tokio::task::spawn_blocking(move || {
-                merge_batch_where(&mut chunk, workers, &|map_id, key| {
+        let maps: Vec<Arc<MapState>> = st.maps.values().cloned().collect();
+        let workers = self.workers;
+        let buckets = Arc::new(buckets.clone());
+        let evicted = residency::merge_bounded(
+            &self.store,
+            &maps,
+            items,
+            bound,
+            Duration::ZERO,
+            &mut CheckpointForRoom {
+                applier: self,
+                st,
+                may_checkpoint,
+            },
+            move |chunk: &mut [MergeItem]| {
+                merge_batch_where(chunk, workers, &|map_id, key| {
                     buckets.contains(&bucket_of(map_id, key))
                 })
-            })
-            .await
-            .map_err(|e| ServerError::Serve(format!("a merge failed: {e}")))?;
-        }
+            },
+        )
+        .await?;
+        self.metrics.tiles_evicted.inc_by(evicted as u64);
         self.metrics
             .merge_batch
             .observe(started.elapsed().as_secs_f64());
@@ -574,5 +570,26 @@ impl Applier {
                 .inc_by(done.fenced.len() as u64);
             self.give_up(st, &done.fenced);
         }
+    }
+}
+
+/// Room under the tile bound on a cluster node: changed tiles are written only by a fenced
+/// checkpoint, so one is written at once (with `may_checkpoint`: the buckets are held), and
+/// then the tiles it stored can go.
+struct CheckpointForRoom<'a> {
+    applier: &'a Applier,
+    st: &'a mut State,
+    may_checkpoint: bool,
+}
+
+impl residency::ShortOfRoom for CheckpointForRoom<'_> {
+    async fn store_changed(&mut self) -> bool {
+        if !self.may_checkpoint {
+            return false;
+        }
+        // Even one that writes nothing new waits for the checkpoint in flight, whose tiles
+        // can then go; a failed one leaves its tiles over the bound (logged).
+        self.applier.checkpoint_now(self.st).await;
+        true
     }
 }
