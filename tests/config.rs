@@ -269,3 +269,20 @@ fn config_prints_the_effective_settings_with_the_password_redacted() {
         );
     }
 }
+
+#[test]
+fn config_prints_the_tile_bound_an_unset_tile_memory_mb_takes_here() {
+    let out = server(&["config"], &[]);
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let derived: u64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("# tile-memory-mb is unset: "))
+        .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no derived tile bound in {stdout}"));
+    assert!(derived >= 64, "{derived}");
+    let set = effective(&["--tile-memory-mb", "100"], &[], "tile-memory-mb");
+    assert_eq!(set, "100");
+    let out = server(&["config", "--tile-memory-mb", "100"], &[]);
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("is unset"));
+}

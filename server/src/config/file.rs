@@ -152,9 +152,18 @@ pub(super) fn serialize_url<S: serde::Serializer>(
 
 impl Config {
     /// The configuration as a `--config` file would write it (every setting that has a value;
-    /// the database password redacted).
+    /// the database password redacted), and, as a comment, the tile bound this host gives an
+    /// unset `tile-memory-mb`.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("every setting serializes")
+        let mut text = toml::to_string(self).expect("every setting serializes");
+        if self.tile_memory_mb.is_none() {
+            text.push_str(&format!(
+                "# tile-memory-mb is unset: {} on this host (a quarter of its memory, or of the \
+                 cgroup's limit where lower; at least 64)\n",
+                crate::host_memory::default_tile_memory_mb()
+            ));
+        }
+        text
     }
 }
 
