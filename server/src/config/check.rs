@@ -200,15 +200,20 @@ impl Config {
                 http2_keepalive: HTTP2_KEEPALIVE,
                 max_streams_per_connection: self.max_streams_per_connection,
             },
-            tile_memory_mb: self
-                .tile_memory_mb
-                .unwrap_or_else(crate::host_memory::default_tile_memory_mb),
+            tile_memory_mb: self.tile_memory_mb_or_default(),
             cluster,
             auth,
             limits,
             tls,
             request_timeout,
         })
+    }
+
+    /// `--tile-memory-mb`, or, unset, the bound this host derives
+    /// ([`crate::host_memory::default_tile_memory_mb`]).
+    pub fn tile_memory_mb_or_default(&self) -> u64 {
+        self.tile_memory_mb
+            .unwrap_or_else(crate::host_memory::default_tile_memory_mb)
     }
 
     /// Every check [`crate::serve`] makes before it opens anything, on the configured

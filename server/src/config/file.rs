@@ -160,7 +160,7 @@ impl Config {
             text.push_str(&format!(
                 "# tile-memory-mb is unset: {} on this host (a quarter of its memory, or of the \
                  cgroup's limit where lower; at least 64)\n",
-                crate::host_memory::default_tile_memory_mb()
+                self.tile_memory_mb_or_default()
             ));
         }
         text
