@@ -196,6 +196,16 @@ fn bad_settings_are_refused_at_start_naming_the_key_or_file_and_create_nothing()
         ),
         (vec!["--max-batch", "x"], vec![], vec!["--max-batch"]),
         (
+            vec!["--compact-rate", "-5"],
+            vec![],
+            vec!["--compact-rate must be 0"],
+        ),
+        (
+            vec![],
+            vec![("HRMAP_COMPACT_RATE", "inf")],
+            vec!["--compact-rate must be 0"],
+        ),
+        (
             vec![],
             vec![("HRMAP_MAX_BATCH", "x")],
             vec!["--max-batch", "'x'"],
@@ -283,6 +293,17 @@ fn config_prints_the_tile_bound_an_unset_tile_memory_mb_takes_here() {
     assert!(derived >= 64, "{derived}");
     let set = effective(&["--tile-memory-mb", "100"], &[], "tile-memory-mb");
     assert_eq!(set, "100");
-    let out = server(&["config", "--tile-memory-mb", "100"], &[]);
+    // The server-wide compact budget likewise: 2,000,000 units a second per core.
+    let rate: f64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("# compact-rate is unset: "))
+        .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no derived compact rate in {stdout}"));
+    let cores = std::thread::available_parallelism().unwrap().get() as f64;
+    assert_eq!(rate, 2e6 * cores);
+    let out = server(
+        &["config", "--tile-memory-mb", "100", "--compact-rate", "0"],
+        &[],
+    );
     assert!(!String::from_utf8_lossy(&out.stdout).contains("is unset"));
 }

@@ -261,6 +261,8 @@ fn compact_vehicles_drive_at_their_speed_and_the_server_cpu_is_charged_per_vehic
         "vote",
         "--speed-mps",
         "100",
+        "--compact-every-m",
+        "100",
         "--duration-s",
         "6",
         "--warmup-s",
@@ -281,12 +283,14 @@ fn compact_vehicles_drive_at_their_speed_and_the_server_cpu_is_charged_per_vehic
     assert_eq!(r["upload_strategy"], "compact");
     assert_eq!(r["compact_fusion"], "vote");
     assert_eq!(f64_at(&r, &["speed_mps"]), 100.0);
-    // 8 vehicles at 100 m/s for 6 s: 4.8 km, give or take the schedule's ends.
+    // 8 vehicles at 100 m/s for the 5 s after the warm-up: 4.0 km, give or take the
+    // schedule's ends (the CPU too is the servers' after the warm-up).
     let km = f64_at(&r, &["vehicle_km"]);
-    assert!((4.6..=4.81).contains(&km), "{km} vehicle-km");
-    // An upload every 200 m: about 30 over the 6 s, each acknowledged and applied.
+    assert!((3.8..=4.01).contains(&km), "{km} vehicle-km");
+    // An upload every 100 m (200 m by default) over the 600 m each drives: about 48 (24 at
+    // the default), each acknowledged and applied.
     let sent = u64_at(&r, &["uploads", "sent"]);
-    assert!((16..=60).contains(&sent), "{sent} compact uploads");
+    assert!((36..=60).contains(&sent), "{sent} compact uploads");
     let settled = u64_at(&r, &["uploads", "acked"]) + u64_at(&r, &["uploads", "resent_acked"]);
     assert_eq!(settled, sent, "every upload acknowledged");
     assert_eq!(u64_at(&r, &["server_uploads_applied"]), sent);
@@ -343,6 +347,21 @@ fn bad_strategies_speeds_and_metrics_are_refused_before_anything_is_sent() {
         (&["--speed-mps", "1000"], "--speed-mps 1000"),
         (&["--speed-mps", "10", "--mode", "closed"], "--mode open"),
         (&["--metrics", "127.0.0.1:80"], "expected http://HOST:PORT"),
+        (
+            &["--compact-every-m", "500"],
+            "--compact-every-m goes with --upload-strategy compact",
+        ),
+        (
+            &[
+                "--upload-strategy",
+                "compact",
+                "--speed-mps",
+                "10",
+                "--compact-every-m",
+                "0",
+            ],
+            "--compact-every-m 0 is outside",
+        ),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["--server", &url, "--map", "bad", "--duration-s", "2"];

@@ -40,8 +40,17 @@ struct Model {
 
 impl Model {
     fn new() -> Self {
+        Self::from_decision(0)
+    }
+
+    /// The models of the decisions from `first` on (the others are never coded: format 3's
+    /// first decision, `s != 0`, is known), each `CHANNELS * CONTEXTS` long, zeroed per update.
+    fn from_decision(first: usize) -> Self {
         Self {
-            tree: std::array::from_fn(|_| vec![BitModel::default(); CHANNELS * CONTEXTS]),
+            tree: std::array::from_fn(|d| {
+                let len = if d < first { 0 } else { CHANNELS * CONTEXTS };
+                vec![BitModel::default(); len]
+            }),
             repeat: [[BitModel::default(); 4]; CHANNELS],
             literal: vec![[BitModel::default(); 256]; CHANNELS],
         }
@@ -330,7 +339,7 @@ impl ExpGolomb {
 impl ListedModel {
     fn new() -> Self {
         Self {
-            index: Model::new(),
+            index: Model::from_decision(1),
             gap: ExpGolomb::new(),
             run: ExpGolomb::new(),
             start: Prediction::default(),

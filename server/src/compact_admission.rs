@@ -2,12 +2,11 @@
 //! update may cost"): its cost, read from its headers before any decoding
 //! ([`hrmap_core::CompactUpdate::cost`]), is bounded per request in proportion to its size on
 //! the wire ([`check_request_cost`]: `INVALID_ARGUMENT` past it) and charged to the vehicle's
-//! budget (`crate::limits`); the decode then runs on a bounded pool of threads off the async
-//! runtime ([`DecodePool`]), so costly uploads wait among themselves and never hold the
-//! runtime's workers from other calls.
+//! budget (`crate::limits`); the decode then runs on a bounded pool of threads of its own, off
+//! the async runtime and at a lower priority ([`DecodePool`]), so costly uploads wait among
+//! themselves and never hold the runtime's workers, or the cores, from other calls.
 
 use hrmap_core::{CompactCost, COST_FLOOR, COST_PER_BYTE};
-use tokio::sync::Semaphore;
 
 use crate::error::{Result, ServerError};
 
@@ -48,11 +47,20 @@ pub fn check_request_cost(cost: CompactCost, payload_len: usize) -> Result<()> {
     Ok(())
 }
 
-/// The threads compact updates are decoded on: at most `workers` at once, and at most
-/// [`WAITING_PER_WORKER`] per thread waiting for them.
+/// The scheduling priority (nice value) of the decoding threads: under contention the async
+/// runtime, the merger and the database writer, which answer every other call, run first,
+/// so costly updates wait among themselves (they are charged before, and bounded per
+/// request). A decode that has a core to itself runs at full speed.
+pub const DECODE_NICE: i32 = 10;
+
+type Job = Box<dyn FnOnce() + Send>;
+
+/// The threads compact updates are decoded on: `workers` threads of their own (named
+/// `hrmap-decode`, at [`DECODE_NICE`]), and at most [`WAITING_PER_WORKER`] uploads per thread
+/// waiting for them. The threads end when the pool is dropped.
 pub struct DecodePool {
-    running: Semaphore,
-    waiting: Semaphore,
+    jobs: std::sync::mpsc::Sender<Job>,
+    waiting: tokio::sync::Semaphore,
     max_waiting: usize,
 }
 
@@ -64,10 +72,28 @@ impl DecodePool {
         } else {
             workers
         };
+        let (jobs, queue) = std::sync::mpsc::channel::<Job>();
+        let queue = std::sync::Arc::new(std::sync::Mutex::new(queue));
+        for _ in 0..workers {
+            let queue = queue.clone();
+            std::thread::Builder::new()
+                .name("hrmap-decode".into())
+                .spawn(move || {
+                    lower_priority();
+                    loop {
+                        let job = queue.lock().unwrap_or_else(|e| e.into_inner()).recv();
+                        match job {
+                            Ok(job) => job(),
+                            Err(_) => break,
+                        }
+                    }
+                })
+                .expect("a decode thread starts");
+        }
         let max_waiting = workers * (WAITING_PER_WORKER + 1);
         Self {
-            running: Semaphore::new(workers),
-            waiting: Semaphore::new(max_waiting),
+            jobs,
+            waiting: tokio::sync::Semaphore::new(max_waiting),
             max_waiting,
         }
     }
@@ -78,6 +104,7 @@ impl DecodePool {
         &self,
         work: impl FnOnce() -> T + Send + 'static,
     ) -> Result<T> {
+        // A place among the uploads waiting or decoding, held until the answer.
         let _place = self
             .waiting
             .try_acquire()
@@ -86,14 +113,37 @@ impl DecodePool {
                 limit: self.max_waiting,
                 retry_after_ms: crate::ingest::OVERLOAD_RETRY_AFTER_MS,
             })?;
-        let _turn = self
-            .running
-            .acquire()
-            .await
-            .map_err(|_| ServerError::Serve("the compact decode pool is closed".into()))?;
-        tokio::task::spawn_blocking(work)
-            .await
-            .map_err(|e| ServerError::Serve(format!("a compact decode failed: {e}")))
+        let (done, result) = tokio::sync::oneshot::channel();
+        let job: Job = Box::new(move || {
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+            let _ = done.send(outcome);
+        });
+        if self.jobs.send(job).is_err() {
+            return Err(ServerError::Serve(
+                "the compact decode pool is closed".into(),
+            ));
+        }
+        match result.await {
+            Ok(Ok(value)) => Ok(value),
+            Ok(Err(_)) => Err(ServerError::Serve("a compact decode panicked".into())),
+            Err(_) => Err(ServerError::Serve(
+                "the compact decode pool is closed".into(),
+            )),
+        }
+    }
+}
+
+/// Sets the calling thread's nice value to [`DECODE_NICE`] (Linux: per thread). Raising it
+/// needs no privilege; where it fails the thread decodes at the normal priority.
+#[allow(unsafe_code)]
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority and gettid take and return plain integers; no memory is shared.
+    unsafe {
+        let tid = libc::gettid();
+        if libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, DECODE_NICE) != 0 {
+            tracing::debug!("the decode threads keep the normal priority");
+        }
     }
 }
 

@@ -154,6 +154,20 @@ pub enum ServerError {
         /// The wait.
         retry_after_ms: u64,
     },
+    /// The server's budget of compact-update work (all vehicles together) holds less than
+    /// this upload costs.
+    #[error(
+        "the server has spent its compact-update budget ({rate} cost units a second, all \
+         vehicles together); this update costs {cost} cost units; retry in {retry_after_ms} ms"
+    )]
+    ServerCompactBudget {
+        /// The update's cost.
+        cost: u64,
+        /// The budget's rate.
+        rate: f64,
+        /// The wait.
+        retry_after_ms: u64,
+    },
     /// The upload's pose is implausibly far from the vehicle's previous one.
     #[error("implausible upload: {0}")]
     Implausible(String),
@@ -205,7 +219,8 @@ impl ServerError {
             | Self::TooManyMaps { .. }
             | Self::Overloaded { .. }
             | Self::VehicleRateLimited { .. }
-            | Self::CompactBudget { .. } => tonic::Code::ResourceExhausted,
+            | Self::CompactBudget { .. }
+            | Self::ServerCompactBudget { .. } => tonic::Code::ResourceExhausted,
             Self::Implausible(_) => tonic::Code::FailedPrecondition,
         }
     }
@@ -247,7 +262,8 @@ impl From<ServerError> for tonic::Status {
         let mut status = tonic::Status::new(e.code(), e.to_string());
         if let ServerError::Overloaded { retry_after_ms, .. }
         | ServerError::VehicleRateLimited { retry_after_ms, .. }
-        | ServerError::CompactBudget { retry_after_ms, .. } = e
+        | ServerError::CompactBudget { retry_after_ms, .. }
+        | ServerError::ServerCompactBudget { retry_after_ms, .. } = e
         {
             status
                 .metadata_mut()

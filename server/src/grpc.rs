@@ -259,8 +259,16 @@ impl MapServiceImpl {
         }
         let cost = hrmap_core::CompactUpdate::cost(&req.raster)?;
         crate::compact_admission::check_request_cost(cost, req.raster.len())?;
-        self.limits
-            .charge_compact(map.id, &req.vehicle_id, cost.units)?;
+        if let Err(e) = self
+            .limits
+            .charge_compact(map.id, &req.vehicle_id, cost.units)
+        {
+            // Answered after a delay: a caller that sends again as soon as it is refused
+            // would otherwise make the refusals themselves the load.
+            tokio::time::sleep(crate::limits::refusal_delay(&e)).await;
+            return Err(e);
+        }
+        self.metrics.compact_cost_units.inc_by(cost.units);
         let (payload, policy) = (req.raster.clone(), map.policy);
         self.compact_pool
             .run(move || {

@@ -7,7 +7,11 @@
 //! (`--vehicle-compact-rate` cost units a second, `--vehicle-compact-burst` at once; on by
 //! default): each compact upload is charged its cost ([`hrmap_core::CompactUpdate::cost`])
 //! before it is decoded, and refused with `RESOURCE_EXHAUSTED` and `retry-after-ms` when the
-//! bucket holds less. The state is per process (a cluster node checks the uploads it receives).
+//! bucket holds less. One more bucket, for the whole server (`--compact-rate`), bounds the
+//! compact-update work of all vehicles together: callers that take a new vehicle id for each
+//! upload (an open server) find a fresh budget each time, but not a fresh server-wide one.
+//! An upload is charged to both or to neither. The state is per process (a cluster node checks
+//! the uploads it receives).
 
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -19,6 +23,31 @@ use crate::error::{Result, ServerError};
 
 /// Distance a pose may jump beyond what the speed allows (localization corrections), metres.
 pub const POSE_SLACK_M: f64 = 5.0;
+
+/// The server-wide compact budget's default rate per core (`--compact-rate` unset), cost units
+/// a second. Measured here (docs/results.md): vehicles' compact uploads on a first pass cost
+/// about 106,000 units and 18 ms of server CPU a kilometre (6 million units a core-second,
+/// everything included), so honest compact uploads may take about a third of each core;
+/// adversaries sending the costliest accepted updates under fresh vehicle ids as fast as
+/// they can took, held to it, about 0.3 of each core of a 2-core server.
+pub const COMPACT_RATE_PER_CORE: f64 = 2_000_000.0;
+
+/// The shortest and longest delay before a refusal for a spent compact budget is answered.
+pub const REFUSAL_DELAY_MS: (u64, u64) = (10, 250);
+
+/// How long to hold the answer to a compact upload refused for a spent budget: its
+/// `retry-after-ms` within [`REFUSAL_DELAY_MS`]. Refusals cost no decoding, but a caller that
+/// sends again the moment it is refused (an attacker; a client that ignores the hint) would
+/// make them a load of their own (about 130 µs of server CPU each here); held, they cost a
+/// timer and the caller's stream (bounded by `--max-streams-per-connection`).
+pub fn refusal_delay(e: &ServerError) -> std::time::Duration {
+    let ms = match e {
+        ServerError::CompactBudget { retry_after_ms, .. }
+        | ServerError::ServerCompactBudget { retry_after_ms, .. } => *retry_after_ms,
+        _ => 0,
+    };
+    std::time::Duration::from_millis(ms.clamp(REFUSAL_DELAY_MS.0, REFUSAL_DELAY_MS.1))
+}
 
 /// Vehicles tracked before the table is cleared (a bound on memory).
 const MAX_VEHICLES: usize = 1_000_000;
@@ -32,6 +61,8 @@ pub struct LimitConfig {
     pub max_speed_mps: Option<f64>,
     /// Compact-update cost units per second per vehicle, and the burst.
     pub compact: Option<(f64, f64)>,
+    /// Compact-update cost units per second for the whole server, and the burst.
+    pub server_compact: Option<(f64, f64)>,
 }
 
 /// A token bucket: what it holds, as of when it was last refilled.
@@ -67,6 +98,7 @@ pub struct VehicleLimits {
     config: LimitConfig,
     vehicles: Mutex<HashMap<(i64, String), Vehicle>>,
     budgets: Mutex<HashMap<(i64, String), Bucket>>,
+    server_budget: Mutex<Option<Bucket>>,
 }
 
 impl VehicleLimits {
@@ -76,37 +108,57 @@ impl VehicleLimits {
             config,
             vehicles: Mutex::new(HashMap::new()),
             budgets: Mutex::new(HashMap::new()),
+            server_budget: Mutex::new(None),
         }
     }
 
-    /// Charges `cost` units of compact-update work to `vehicle` on map `map_id`, or says how
-    /// long to wait (nothing is charged then).
+    /// Charges `cost` units of compact-update work to `vehicle` on map `map_id` and to the
+    /// server's budget, or says how long to wait (charging neither).
     pub fn charge_compact(&self, map_id: i64, vehicle: &str, cost: u64) -> Result<()> {
-        let Some((rate, burst)) = self.config.compact else {
-            return Ok(());
-        };
         let now = Instant::now();
+        let units = cost as f64;
         let mut budgets = self.budgets.lock().unwrap_or_else(|e| e.into_inner());
-        if budgets.len() >= MAX_VEHICLES {
-            budgets.clear();
+        let mut vehicle_bucket = None;
+        if let Some((rate, burst)) = self.config.compact {
+            if budgets.len() >= MAX_VEHICLES {
+                budgets.clear();
+            }
+            let b = budgets
+                .entry((map_id, vehicle.to_owned()))
+                .or_insert(Bucket {
+                    tokens: burst,
+                    refilled: now,
+                });
+            b.refill(rate, burst, now);
+            if b.tokens < units {
+                return Err(ServerError::CompactBudget {
+                    vehicle: vehicle.to_owned(),
+                    cost,
+                    rate,
+                    retry_after_ms: b.wait_ms(units.min(burst), rate),
+                });
+            }
+            vehicle_bucket = Some(b);
         }
-        let b = budgets
-            .entry((map_id, vehicle.to_owned()))
-            .or_insert(Bucket {
+        if let Some((rate, burst)) = self.config.server_compact {
+            let mut server = self.server_budget.lock().unwrap_or_else(|e| e.into_inner());
+            let b = server.get_or_insert(Bucket {
                 tokens: burst,
                 refilled: now,
             });
-        b.refill(rate, burst, now);
-        let units = cost as f64;
-        if b.tokens < units {
-            return Err(ServerError::CompactBudget {
-                vehicle: vehicle.to_owned(),
-                cost,
-                rate,
-                retry_after_ms: b.wait_ms(units.min(burst), rate),
-            });
+            b.refill(rate, burst, now);
+            if b.tokens < units {
+                return Err(ServerError::ServerCompactBudget {
+                    cost,
+                    rate,
+                    retry_after_ms: b.wait_ms(units.min(burst), rate),
+                });
+            }
+            b.tokens -= units;
         }
-        b.tokens -= units;
+        if let Some(b) = vehicle_bucket {
+            b.tokens -= units;
+        }
         Ok(())
     }
 
@@ -218,5 +270,44 @@ mod tests {
         // No budget configured: anything passes.
         let off = VehicleLimits::new(LimitConfig::default());
         off.charge_compact(1, "a", u64::MAX).unwrap();
+    }
+
+    #[test]
+    fn the_server_wide_budget_bounds_callers_under_new_ids_and_charges_both_or_neither() {
+        let l = VehicleLimits::new(LimitConfig {
+            compact: Some((1000.0, 5000.0)),
+            server_compact: Some((1000.0, 12_000.0)),
+            ..LimitConfig::default()
+        });
+        // Each new vehicle id has a full budget of its own, but they share the server's.
+        l.charge_compact(1, "n1", 5000).unwrap();
+        l.charge_compact(1, "n2", 5000).unwrap();
+        let e = l.charge_compact(1, "n3", 5000).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.to_string().contains("all vehicles together"), "{e}");
+        let status = tonic::Status::from(e);
+        assert!(
+            status
+                .metadata()
+                .get(hrmap_proto::RETRY_AFTER_MS_KEY)
+                .is_some(),
+            "{status:?}"
+        );
+        // The refusal charged n3 nothing: its whole budget is there once the server's is.
+        l.charge_compact(1, "n3", 2000).unwrap();
+        let e = l.charge_compact(1, "n3", 3000).unwrap_err();
+        assert!(e.to_string().contains("all vehicles together"), "{e}");
+        // A vehicle over its own budget is refused for that, charging the server nothing.
+        let e = l.charge_compact(1, "n1", 100).unwrap_err();
+        assert!(e.to_string().contains("vehicle 'n1'"), "{e}");
+        // Either refusal is answered after its wait, within 10 to 250 ms.
+        let delay = refusal_delay(&e);
+        assert!((10..=250).contains(&delay.as_millis()), "{delay:?}");
+        let long = ServerError::ServerCompactBudget {
+            cost: 1,
+            rate: 1.0,
+            retry_after_ms: 60_000,
+        };
+        assert_eq!(refusal_delay(&long).as_millis(), 250);
     }
 }

@@ -9,6 +9,11 @@ use hrmap_core::{MergeLut, Tile, TileKey, Update};
 
 use crate::state::{MapState, TileData};
 
+/// Tile applications (an upload merged into one tile) per merge thread: a batch with fewer
+/// merges on the calling thread alone. Starting a scoped thread costs tens of microseconds
+/// of CPU (its stack mapped, its wake-up and join), about what a few applications cost.
+pub const APPLICATIONS_PER_WORKER: usize = 32;
+
 /// A committed upload to merge.
 pub struct MergeItem {
     /// Its map.
@@ -21,7 +26,9 @@ pub struct MergeItem {
 
 /// Merges `items` (sorted here into commit order) into their tiles, in place. An upload is skipped
 /// for a tile whose version is already at or past its `seq` (it is in that tile already: this
-/// makes replay after a checkpoint exact). Uses up to `workers` threads.
+/// makes replay after a checkpoint exact). Uses up to `workers` threads, one per
+/// [`APPLICATIONS_PER_WORKER`] tile applications of the batch: a thread costs more to start
+/// than a small batch (one compact update, a few every-frame uploads) costs to merge.
 pub fn merge_batch(items: &mut [MergeItem], workers: usize) {
     merge_batch_where(items, workers, &|_, _| true);
     count(items);
@@ -59,7 +66,11 @@ pub fn merge_batch_where(
         };
         merge_tile(items, *key, members);
     };
-    let workers = workers.clamp(1, groups.len());
+    let applications: usize = groups.iter().map(|(_, members)| members.len()).sum();
+    let workers = workers
+        .min(groups.len())
+        .min(applications / APPLICATIONS_PER_WORKER)
+        .max(1);
     if workers == 1 {
         work();
     } else {

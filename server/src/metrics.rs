@@ -59,6 +59,9 @@ pub struct Metrics {
     pub commit_batch_size: Histogram,
     /// Tiles written by checkpoints.
     pub tiles_checkpointed: Counter,
+    /// Cost units of the compact updates charged to the budgets (DESIGN.md "What a compact
+    /// update may cost").
+    pub compact_cost_units: Counter,
     /// Tiles dropped from memory under the tile bound.
     pub tiles_evicted: Counter,
     /// Uploads refused by the plausibility check (`--max-speed-mps`).
@@ -152,6 +155,7 @@ impl Default for Metrics {
             commit: histogram(&LATENCY_S),
             commit_batch_size: histogram(&BATCH),
             tiles_checkpointed: Counter::default(),
+            compact_cost_units: Counter::default(),
             tiles_evicted: Counter::default(),
             implausible: Counter::default(),
             cluster: ClusterMetrics {
@@ -180,6 +184,11 @@ impl Default for Metrics {
             "hrmap_tiles_checkpointed",
             "Tiles written to the database by checkpoints.",
             m.tiles_checkpointed.clone(),
+        );
+        r.register(
+            "hrmap_compact_cost_units",
+            "Cost units of the compact updates charged to the vehicles' and the server's budgets.",
+            m.compact_cost_units.clone(),
         );
         r.register(
             "hrmap_tiles_evicted",

@@ -165,13 +165,14 @@ impl Adversaries {
 }
 
 /// Starts `callers` adversaries on `map` (created with `policy` when missing) over `conns`
-/// (round robin), sending until `end`.
+/// (round robin), sending from `from` (the end of the warm-up, so that what they send and
+/// the servers' CPU cover the same interval) until `end`.
 pub async fn start(
     conns: &[MapConnection],
     map: &str,
     policy: &Policy,
     callers: usize,
-    end: Instant,
+    (from, end): (Instant, Instant),
 ) -> Result<(
     Arc<Adversaries>,
     tokio::task::JoinSet<()>,
@@ -186,7 +187,10 @@ pub async fn start(
     for caller in 0..callers {
         let (shared, conn) = (shared.clone(), conns[caller % conns.len()].clone());
         let (map, payload) = (map.to_owned(), payload.clone());
-        tasks.spawn(async move { shared.run(conn, map, caller, payload, end).await });
+        tasks.spawn(async move {
+            tokio::time::sleep_until(from).await;
+            shared.run(conn, map, caller, payload, end).await
+        });
     }
     Ok((shared, tasks, cost, len))
 }

@@ -1,6 +1,6 @@
 //! A simulated vehicle of `--upload-strategy compact`: it drives its route at its speed, a
 //! frame every metre, fuses each frame with the vehicle library's compactor, and every 200 m
-//! driven refreshes the tiles the stretch reached (as its cache holds them for its priors)
+//! (`--compact-every-m`) driven refreshes the tiles the stretch reached (as its cache holds them for its priors)
 //! and sends what the compactor leaves, encoded by the library (the payloads vehicles send).
 
 use std::collections::{BTreeSet, HashMap};
@@ -49,9 +49,11 @@ pub(super) async fn drive(
         .ok_or_else(|| CliError::Config("compact uploads need --speed-mps".into()))?;
     let interval = Duration::from_secs_f64(STEP_M / speed);
     let phase = interval.mul_f64(v as f64 / shared.options.vehicles as f64);
+    let defaults = CompactConfig::default();
     let config = CompactConfig {
         fusion,
-        ..CompactConfig::default()
+        every_m: shared.options.compact_every_m.unwrap_or(defaults.every_m),
+        ..defaults
     };
     let mut compactor = Compactor::new(shared.policy, config)?;
     let mut held = Held::default();
@@ -72,7 +74,7 @@ pub(super) async fn drive(
         let masks = PixelMasks::from_packed(&decode_raster_payload(&route.payloads[i], true)?)?;
         compactor.add_frame(&pose, &masks, now_ns());
         reached.extend(footprint_tiles(&pose));
-        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
+        shared.drove(at);
         if !compactor.due() {
             continue;
         }

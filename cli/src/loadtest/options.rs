@@ -90,6 +90,9 @@ pub struct LoadtestOptions {
     pub seed: u64,
     /// How vehicles upload.
     pub strategy: LoadStrategy,
+    /// Compact uploads: metres driven between uploads (the vehicle library's
+    /// `CompactConfig::every_m`; `None`: its default, 200).
+    pub compact_every_m: Option<f64>,
     /// The vehicles' speed, m/s: each drives a frame every metre (10 Hz at 10 m/s), and the
     /// rate follows from it (`rate_per_s` is not used). `None`: every-frame uploads at
     /// `rate_per_s` (compact uploads need a speed).
@@ -131,6 +134,7 @@ impl Default for LoadtestOptions {
             progress: false,
             seed: 1,
             strategy: LoadStrategy::EveryFrame,
+            compact_every_m: None,
             speed_mps: None,
             metrics: Vec::new(),
             adversaries: 0,
@@ -195,6 +199,14 @@ impl LoadtestOptions {
             }
             if self.mode != Mode::Open {
                 return bad("compact uploads are paced by the vehicles' speed: --mode open".into());
+            }
+        }
+        if let Some(m) = self.compact_every_m {
+            if !matches!(self.strategy, LoadStrategy::Compact(_)) {
+                return bad("--compact-every-m goes with --upload-strategy compact".into());
+            }
+            if !(m.is_finite() && (1.0..=10_000.0).contains(&m)) {
+                return bad(format!("--compact-every-m {m} is outside [1, 10000] m"));
             }
         }
         if self.speed_mps.is_some() && self.mode != Mode::Open {

@@ -91,10 +91,11 @@ pub struct LoadReport {
     pub compact_fusion: Option<String>,
     /// The vehicles' speed, m/s (a frame each metre).
     pub speed_mps: f64,
-    /// Kilometres the vehicles drove over the run (a metre a frame).
+    /// Kilometres the vehicles drove in the measured interval, after the warm-up (a metre a
+    /// frame).
     pub vehicle_km: f64,
-    /// The servers' CPU time from before the first upload to the last answer of the run,
-    /// seconds (with `--metrics`).
+    /// The servers' CPU time from the end of the warm-up (before the first upload when there
+    /// is none) to the last answer of the run, seconds (with `--metrics`).
     pub server_cpu_s: Option<f64>,
     /// `server_cpu_s` per vehicle-km, milliseconds.
     pub server_cpu_ms_per_vehicle_km: Option<f64>,

@@ -94,8 +94,8 @@ pub(super) struct Shared {
     /// Compact uploads: each vehicle's requests, upload `k` at index `k` (sent again as they
     /// were).
     pub(super) compact: Vec<Mutex<Vec<UploadRequest>>>,
-    /// Frames driven (a metre each).
-    pub(super) frames_driven: AtomicU64,
+    /// Frames driven in the measured interval (a metre each; after the warm-up).
+    frames_measured: AtomicU64,
     /// The latest a frame of a driving vehicle was handled after its time, microseconds (a
     /// load generator that cannot keep up).
     pub(super) max_lag_us: AtomicU64,
@@ -120,6 +120,13 @@ pub(super) struct Shared {
 }
 
 impl Shared {
+    /// Counts a frame driven at `at` when it is in the measured interval.
+    pub(super) fn drove(&self, at: Instant) {
+        if at >= self.measured_from {
+            self.frames_measured.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
     pub(super) fn request(&self, v: usize, k: u64) -> UploadRequest {
         if let LoadStrategy::Compact(_) = self.options.strategy {
             let sent = self.compact[v].lock().unwrap_or_else(|e| e.into_inner());
@@ -338,7 +345,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         },
         policy: info.policy,
         compact: (0..options.vehicles).map(|_| Mutex::default()).collect(),
-        frames_driven: AtomicU64::new(0),
+        frames_measured: AtomicU64::new(0),
         max_lag_us: AtomicU64::new(0),
         run_id,
         routes,
@@ -391,17 +398,32 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
             }
         })
     };
-    // The servers' CPU time from before the first upload to the last answer, from their
-    // /metrics (the whole run: a vehicle behind its schedule still counts).
+    // The servers' CPU time over the measured interval, from the end of the warm-up (before
+    // the first upload when there is none) to the last answer, from their /metrics: a vehicle
+    // behind its schedule still counts.
     let cpu_before = if options.metrics.is_empty() {
         None
+    } else if options.warmup.is_zero() {
+        Some(tokio::spawn(std::future::ready(
+            cpu::total(&options.metrics).await,
+        )))
     } else {
-        Some(cpu::total(&options.metrics).await?)
+        let (urls, at) = (options.metrics.clone(), shared.measured_from);
+        Some(tokio::spawn(async move {
+            tokio::time::sleep_until(at).await;
+            cpu::total(&urls).await
+        }))
     };
     let adversaries = if options.adversaries > 0 {
         let map = format!("{}-adversary", options.map);
-        let started =
-            adversary::start(&shared.conns, &map, &info.policy, options.adversaries, end).await?;
+        let started = adversary::start(
+            &shared.conns,
+            &map,
+            &info.policy,
+            options.adversaries,
+            (shared.measured_from, end),
+        )
+        .await?;
         Some(started)
     } else {
         None
@@ -426,7 +448,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                             break;
                         }
                         tokio::time::sleep_until(at).await;
-                        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
+                        shared.drove(at);
                         let Ok(permit) = in_flight.clone().acquire_owned().await else {
                             break;
                         };
@@ -444,7 +466,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
                     tokio::time::sleep_until(shared.start).await;
                     let mut k = 0u64;
                     while Instant::now() < end {
-                        shared.frames_driven.fetch_add(1, Ordering::Relaxed);
+                        shared.drove(Instant::now());
                         shared.send(v, k, Instant::now()).await;
                         k += 1;
                     }
@@ -466,7 +488,13 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .map_err(|_| CliError::Config("the in-flight bound was closed".into()))?;
     let wall = start.elapsed();
     let server_cpu_s = match cpu_before {
-        Some(before) => Some(cpu::total(&options.metrics).await? - before),
+        Some(before) => {
+            let before = before.await.map_err(|source| CliError::Task {
+                task: "the servers' CPU at the end of the warm-up",
+                source,
+            })??;
+            Some(cpu::total(&options.metrics).await? - before)
+        }
         None => None,
     };
     let _ = monitor.await;
@@ -558,7 +586,7 @@ pub async fn loadtest(options: &LoadtestOptions) -> Result<LoadOutcome> {
         .map(|h| h.clone())
         .unwrap_or_else(|_| histogram());
     let measured_s = (options.duration - options.warmup).as_secs_f64();
-    let vehicle_km = shared.frames_driven.load(Ordering::Relaxed) as f64 * STEP_M / 1000.0;
+    let vehicle_km = shared.frames_measured.load(Ordering::Relaxed) as f64 * STEP_M / 1000.0;
     let cost = Cost::of(server_cpu_s, vehicle_km, options.vehicles, rate_per_s);
     let report = LoadReport {
         mode: options.mode.as_str().into(),

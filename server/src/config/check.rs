@@ -179,6 +179,17 @@ impl Config {
             }
             limits.compact = Some((rate, burst));
         }
+        let server_rate = self.compact_rate_or_default();
+        if !(server_rate >= 0.0 && server_rate.is_finite()) {
+            return Err(invalid(format!(
+                "--compact-rate must be 0 (no server-wide budget) or positive, got {server_rate}"
+            )));
+        }
+        if server_rate > 0.0 {
+            let least = hrmap_core::MAX_COMPACT_TILES as f64
+                * (hrmap_core::TILE_COST + hrmap_core::TILE_BYTES as u64) as f64;
+            limits.server_compact = Some((server_rate, burst.max(least)));
+        }
         Ok(Checked {
             db_url: self.db_url.clone(),
             // 0 is taken as 1 ms, and the bounds below as at least 1, as they always were.
@@ -206,6 +217,15 @@ impl Config {
             limits,
             tls,
             request_timeout,
+        })
+    }
+
+    /// `--compact-rate`, or, unset, [`crate::limits::COMPACT_RATE_PER_CORE`] per core of
+    /// this host.
+    pub fn compact_rate_or_default(&self) -> f64 {
+        self.compact_rate.unwrap_or_else(|| {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            crate::limits::COMPACT_RATE_PER_CORE * cores as f64
         })
     }
 

@@ -152,8 +152,8 @@ pub(super) fn serialize_url<S: serde::Serializer>(
 
 impl Config {
     /// The configuration as a `--config` file would write it (every setting that has a value;
-    /// the database password redacted), and, as a comment, the tile bound this host gives an
-    /// unset `tile-memory-mb`.
+    /// the database password redacted), and, as comments, what this host gives an unset
+    /// `tile-memory-mb` and `compact-rate`.
     pub fn to_toml(&self) -> String {
         let mut text = toml::to_string(self).expect("every setting serializes");
         if self.tile_memory_mb.is_none() {
@@ -161,6 +161,12 @@ impl Config {
                 "# tile-memory-mb is unset: {} on this host (a quarter of its memory, or of the \
                  cgroup's limit where lower; at least 64)\n",
                 self.tile_memory_mb_or_default()
+            ));
+        }
+        if self.compact_rate.is_none() {
+            text.push_str(&format!(
+                "# compact-rate is unset: {} on this host (2,000,000 a second per core)\n",
+                self.compact_rate_or_default()
             ));
         }
         text

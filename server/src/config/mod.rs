@@ -154,6 +154,12 @@ pub struct Config {
         default_value_t = 3_200_000.0
     )]
     pub vehicle_compact_burst: f64,
+    /// Compact-update work the whole server accepts per second, in cost units, all vehicles
+    /// together: a token bucket holding --vehicle-compact-burst; beyond it RESOURCE_EXHAUSTED
+    /// with retry-after-ms. It bounds what callers under many vehicle ids, each within its own
+    /// budget, take together. 0: none [default: 2,000,000 a second per core].
+    #[arg(long, env = "HRMAP_COMPACT_RATE", allow_negative_numbers = true)]
+    pub compact_rate: Option<f64>,
     /// Threads that decode compact updates, off the async runtime (the costly uploads wait
     /// for them among themselves; past 64 waiting per thread, RESOURCE_EXHAUSTED). 0: half the
     /// cores, at least 1.

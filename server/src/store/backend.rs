@@ -164,6 +164,9 @@ pub async fn open(url: &str, backend: Backend, node_id: Option<&str>) -> Result<
             );
             AnyPoolOptions::new()
                 .max_connections(4)
+                // A file has no connection to lose: the round trip to the connection's worker
+                // thread that tests it at every acquire only costs CPU (two thread wake-ups).
+                .test_before_acquire(false)
                 .after_connect(move |conn, _| {
                     let pragmas = pragmas.clone();
                     Box::pin(async move {

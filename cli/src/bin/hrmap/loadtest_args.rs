@@ -59,12 +59,15 @@ pub struct LoadtestArgs {
     #[arg(long)]
     pub quiet: bool,
     /// every-frame (one upload per frame, the default) or compact (the vehicle library's
-    /// compact uploads, every 200 m driven; needs --speed-mps).
+    /// compact uploads, every 200 m driven or --compact-every-m; needs --speed-mps).
     #[arg(long, default_value = "every-frame")]
     pub upload_strategy: String,
     /// compact: vote (the vehicles' default) or exact.
     #[arg(long)]
     pub compact_fusion: Option<String>,
+    /// compact: metres driven between uploads [default: the vehicle library's, 200].
+    #[arg(long, allow_negative_numbers = true)]
+    pub compact_every_m: Option<f64>,
     /// The vehicles' speed, m/s (a frame each metre); instead of --rate, which it sets to
     /// vehicles x speed frames a second.
     #[arg(long, allow_negative_numbers = true)]
@@ -123,6 +126,7 @@ pub async fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         progress: !args.quiet,
         seed: args.seed,
         strategy,
+        compact_every_m: args.compact_every_m,
         speed_mps: args.speed_mps,
         metrics: args.metrics,
         adversaries: args.adversaries,
