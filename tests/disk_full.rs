@@ -183,7 +183,14 @@ async fn the_checkpoint_path_fails_visibly_and_loses_nothing() {
     let db = fs.path().join("full.db");
     // Uploads stop at the reserve; checkpoints (every 6 s: the 120 uploads below must fit
     // before the first, on a debug build beside other tests) still write and hit the full disk.
-    let args = ["--disk-reserve-mb", "1", "--checkpoint-interval-ms", "6000"];
+    let args = [
+        "--disk-reserve-mb",
+        "1",
+        "--checkpoint-interval-ms",
+        "6000",
+        "--checkpoint-uploads",
+        "1",
+    ];
     let server = ServerProcess::start(&db, &args);
     let started = Instant::now();
     let mut conn = hrmap_e2e::connect_with_map(&server.url(), "full", &Policy::paper()).await;

@@ -121,7 +121,13 @@ async fn kill9_under_concurrent_uploads_loses_nothing_and_applies_nothing_twice(
     // Frequent checkpoints, each compacting the upload log, so kills land around both.
     kill9_rounds(
         &db,
-        &["--checkpoint-interval-ms", "150", "--compact-upload-log"],
+        &[
+            "--checkpoint-interval-ms",
+            "150",
+            "--checkpoint-uploads",
+            "1",
+            "--compact-upload-log",
+        ],
     )
     .await
     .terminate();
@@ -142,6 +148,8 @@ async fn kill9_with_evicted_tiles_loses_nothing_and_applies_nothing_twice(db: Te
         &[
             "--checkpoint-interval-ms",
             "150",
+            "--checkpoint-uploads",
+            "1",
             "--compact-upload-log",
             "--tile-memory-mb",
             "1",
@@ -313,7 +321,14 @@ async fn sigterm_under_concurrent_uploads_drains_and_loses_nothing(db: TestDb) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_killed_under_load_loses_nothing_and_the_server_reconnects() {
     let mut pg = PgCluster::start();
-    let args = ["--checkpoint-interval-ms", "150", "--tile-memory-mb", "1"];
+    let args = [
+        "--checkpoint-interval-ms",
+        "150",
+        "--checkpoint-uploads",
+        "1",
+        "--tile-memory-mb",
+        "1",
+    ];
     let server = ServerProcess::start_url(&pg.url(), "127.0.0.1:0", &args);
     let url = server.url();
     create_crash_map(&url).await;

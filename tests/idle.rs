@@ -32,7 +32,15 @@ fn usage(pid: u32) -> (f64, u64) {
 async fn an_idle_server_with_10000_maps_is_idle() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("many.db");
-    let server = ServerProcess::start(&db, &["--checkpoint-interval-ms", "200"]);
+    let server = ServerProcess::start(
+        &db,
+        &[
+            "--checkpoint-interval-ms",
+            "200",
+            "--checkpoint-uploads",
+            "1",
+        ],
+    );
     let url = server.url();
     let mut creators = Vec::new();
     for c in 0..8 {
@@ -87,5 +95,65 @@ async fn an_idle_server_with_10000_maps_is_idle() {
         cpu_share * 100.0
     );
     assert_eq!(written, 0, "bytes written while idle");
+    server.terminate();
+}
+
+/// A single server's checkpoint waits for `--checkpoint-uploads` uploads (or
+/// `--checkpoint-max-interval-ms`): fewer uploads are not checkpointed however many intervals
+/// pass, the one that reaches the count is, within an interval or two.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn checkpoints_wait_for_enough_uploads() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("spaced.db");
+    let args = [
+        "--checkpoint-interval-ms",
+        "100",
+        "--checkpoint-uploads",
+        "20",
+        "--checkpoint-max-interval-ms",
+        "600000",
+    ];
+    let server = ServerProcess::start(&db, &args);
+    let mut conn = hrmap_e2e::connect_with_map(&server.url(), "spaced", &Policy::paper()).await;
+    // Past the first check (which writes a checkpoint whatever the count).
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let send = |n: usize| {
+        let raster = random_raster(n as u64, 100);
+        let id = format!("u{n}");
+        (raster, id)
+    };
+    for n in 0..19 {
+        let (raster, id) = send(n);
+        let up = Upload {
+            map: "spaced",
+            vehicle_id: "veh",
+            upload_id: &id,
+            timestamp_ns: 1,
+            pose: Pose2::new(40.0 * n as f64, 0.0, 0.0).unwrap(),
+            raster: &raster,
+        };
+        conn.upload(&up, true).await.unwrap();
+    }
+    // Ten intervals with 19 uploads merged: nothing written.
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    assert_eq!(server.metric("hrmap_tiles_checkpointed_total"), 0.0);
+    let (raster, id) = send(19);
+    let up = Upload {
+        map: "spaced",
+        vehicle_id: "veh",
+        upload_id: &id,
+        timestamp_ns: 1,
+        pose: Pose2::new(760.0, 0.0, 0.0).unwrap(),
+        raster: &raster,
+    };
+    conn.upload(&up, true).await.unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while server.metric("hrmap_tiles_checkpointed_total") == 0.0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the 20th upload brought no checkpoint in 5 s"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
     server.terminate();
 }

@@ -3,7 +3,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use hrmap_core::TileKey;
 use hrmap_proto::Bytes;
@@ -130,18 +130,34 @@ async fn checkpoint_map(
     Ok(written)
 }
 
-/// How often checkpoints run and whether they compact the upload log.
+/// When checkpoints run and whether they compact the upload log.
 #[derive(Debug, Clone, Copy)]
 pub struct CheckpointConfig {
-    /// Time between checkpoints.
+    /// Time between checks whether a checkpoint is due.
     pub interval: Duration,
+    /// A checkpoint is due once this many uploads merged since the last one (at least 1)...
+    pub uploads: u64,
+    /// ... or once this long passed since the last one.
+    pub max_interval: Duration,
     /// Each checkpoint also empties the rasters of the uploads it covers.
     pub compact: bool,
 }
 
-/// Runs checkpoints every `interval` until `stop` flips, then writes a final one. Once `fatal`
-/// is raised no checkpoint is written: the map in memory may lack a batch that is on disk, and
-/// a checkpoint past it would make the next start skip that batch.
+impl CheckpointConfig {
+    /// Whether a checkpoint is due `elapsed` after the last one, `merged` uploads later (one
+    /// with nothing to write visits nothing).
+    fn due(&self, merged: u64, elapsed: Duration) -> bool {
+        merged >= self.uploads.max(1) || elapsed >= self.max_interval
+    }
+}
+
+/// Every `interval`, writes a checkpoint when one is due ([`CheckpointConfig::due`]: the
+/// uploads a restart would replay are bounded in number and in age), until `stop` flips, then
+/// writes a final one. A checkpoint rewrites every tile changed since the last, so on a map
+/// that a fleet changes everywhere a little at a time, checkpoints spaced by uploads instead of
+/// by time compress and store each tile once for many uploads. Once `fatal` is raised no
+/// checkpoint is written: the map in memory may lack a batch that is on disk, and a checkpoint
+/// past it would make the next start skip that batch.
 pub async fn checkpoint_loop(
     store: Store,
     registry: Arc<Registry>,
@@ -151,6 +167,8 @@ pub async fn checkpoint_loop(
     fatal: Fatal,
     mut stop: watch::Receiver<bool>,
 ) {
+    // The first checkpoint comes at the first interval: it covers what recovery replayed.
+    let mut last: Option<(Instant, u64)> = None;
     loop {
         tokio::select! {
             _ = tokio::time::sleep(config.interval) => {}
@@ -159,10 +177,14 @@ pub async fn checkpoint_loop(
         if fatal.is_raised() {
             return;
         }
-        if let Err(e) =
-            checkpoint_all(&store, &registry, &merged_seq, &metrics, config.compact).await
-        {
-            tracing::warn!(error = %e, "checkpoint failed; will retry");
+        let seq = merged_seq.load(Ordering::Acquire);
+        if last.is_some_and(|(at, s)| !config.due(seq.saturating_sub(s), at.elapsed())) {
+            continue;
+        }
+        match checkpoint_all(&store, &registry, &merged_seq, &metrics, config.compact).await {
+            // Everything up to `seq` (read before) is in what it wrote.
+            Ok(_) => last = Some((Instant::now(), seq)),
+            Err(e) => tracing::warn!(error = %e, "checkpoint failed; will retry"),
         }
     }
     if fatal.is_raised() {
@@ -173,5 +195,32 @@ pub async fn checkpoint_loop(
         Err(e) => {
             tracing::error!(error = %e, "final checkpoint failed; the upload log still has every upload")
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_checkpoint_is_due_after_enough_uploads_or_time() {
+        let config = CheckpointConfig {
+            interval: Duration::from_secs(1),
+            uploads: 100,
+            max_interval: Duration::from_secs(60),
+            compact: false,
+        };
+        assert!(!config.due(0, Duration::from_secs(1)));
+        assert!(!config.due(99, Duration::from_secs(59)));
+        assert!(config.due(100, Duration::from_secs(1)));
+        assert!(config.due(1, Duration::from_secs(60)));
+        assert!(config.due(0, Duration::from_secs(61)));
+        // 0 uploads is taken as 1: every interval that merged any.
+        let every = CheckpointConfig {
+            uploads: 0,
+            ..config
+        };
+        assert!(!every.due(0, Duration::from_secs(1)));
+        assert!(every.due(1, Duration::ZERO));
     }
 }

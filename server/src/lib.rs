@@ -245,6 +245,8 @@ async fn run_checked(
             metrics.clone(),
             checkpoint::CheckpointConfig {
                 interval: config.checkpoint_interval,
+                uploads: config.checkpoint_uploads,
+                max_interval: config.checkpoint_max_interval,
                 compact: config.compact_upload_log,
             },
             fatal.clone(),

@@ -30,6 +30,10 @@ async fn an_embedded_server_with_a_bad_configuration_is_refused_naming_the_setti
         (Box::new(|c| c.max_maps = 0), "--max-maps"),
         (Box::new(|c| c.max_connections = 0), "--max-connections"),
         (
+            Box::new(|c| c.checkpoint_uploads = 0),
+            "--checkpoint-uploads must be at least 1",
+        ),
+        (
             Box::new(|c| c.max_streams_per_connection = 0),
             "--max-streams-per-connection",
         ),

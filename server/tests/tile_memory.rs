@@ -122,6 +122,7 @@ async fn evicted_tiles_read_and_merge_exactly_and_survive_a_restart(db: TestDb) 
     let bound = |c: &mut hrmap_server::Config| {
         c.tile_memory_mb = Some(1);
         c.checkpoint_interval_ms = 200;
+        c.checkpoint_uploads = 1;
     };
     let server = start_db(&db, bound).await;
     let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;

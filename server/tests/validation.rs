@@ -222,6 +222,7 @@ async fn a_repeated_upload_id_with_other_content_is_already_exists(db: TestDb) {
     let server = start_db(&db, |c| {
         c.compact_upload_log = true;
         c.checkpoint_interval_ms = 50;
+        c.checkpoint_uploads = 1;
     })
     .await;
     let mut conn = hrmap_test_support::connect_with_map(&server.url, "m", &Policy::paper()).await;

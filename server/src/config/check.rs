@@ -20,6 +20,8 @@ const HTTP2_KEEPALIVE: Duration = Duration::from_secs(20);
 pub(crate) struct Checked {
     pub db_url: String,
     pub checkpoint_interval: Duration,
+    pub checkpoint_uploads: u64,
+    pub checkpoint_max_interval: Duration,
     pub max_message_bytes: usize,
     pub max_batch: usize,
     pub max_queued_uploads: usize,
@@ -82,6 +84,7 @@ impl Config {
         )?;
         at_least_one("max-maps", self.max_maps as u64)?;
         at_least_one("max-connections", self.max_connections as u64)?;
+        at_least_one("checkpoint-uploads", self.checkpoint_uploads)?;
         let cluster = match (&self.node_id, &self.advertise) {
             (Some(id), Some(advertise)) => {
                 crate::cluster::validate_node_id(id)?;
@@ -194,6 +197,13 @@ impl Config {
             db_url: self.db_url.clone(),
             // 0 is taken as 1 ms, and the bounds below as at least 1, as they always were.
             checkpoint_interval: Duration::from_millis(self.checkpoint_interval_ms.max(1)),
+            checkpoint_uploads: self.checkpoint_uploads,
+            // Checked once per interval: a shorter bound is the interval.
+            checkpoint_max_interval: Duration::from_millis(
+                self.checkpoint_max_interval_ms
+                    .max(self.checkpoint_interval_ms)
+                    .max(1),
+            ),
             max_message_bytes: self.max_message_bytes,
             max_batch: self.max_batch.max(1),
             max_queued_uploads: self.max_queued_uploads.max(1),

@@ -53,9 +53,22 @@ pub struct Config {
     /// HTTP listen address (health, metrics, viewer, tile pictures).
     #[arg(long, env = "HRMAP_HTTP", default_value = "127.0.0.1:8080")]
     pub http: SocketAddr,
-    /// Milliseconds between checkpoints of changed tiles.
+    /// Milliseconds between checks whether a checkpoint of changed tiles is due (on a cluster
+    /// node, between checkpoints).
     #[arg(long, env = "HRMAP_CHECKPOINT_INTERVAL_MS", default_value_t = 1000)]
     pub checkpoint_interval_ms: u64,
+    /// A single server's checkpoint is due once this many uploads merged since the last one
+    /// (they are what a restart replays; 1: at every interval that merged any).
+    #[arg(long, env = "HRMAP_CHECKPOINT_UPLOADS", default_value_t = 10_000)]
+    pub checkpoint_uploads: u64,
+    /// ... or once this many milliseconds passed since the last one (at least
+    /// `--checkpoint-interval-ms`), whichever comes first.
+    #[arg(
+        long,
+        env = "HRMAP_CHECKPOINT_MAX_INTERVAL_MS",
+        default_value_t = 60_000
+    )]
+    pub checkpoint_max_interval_ms: u64,
     /// Largest gRPC request accepted, bytes.
     #[arg(long, env = "HRMAP_MAX_MESSAGE_BYTES", default_value_t = 1 << 20)]
     pub max_message_bytes: usize,
