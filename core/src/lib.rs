@@ -47,6 +47,7 @@ mod tile;
 mod tile_index;
 mod tilemap;
 mod update;
+mod vectorize;
 
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
@@ -82,6 +83,7 @@ pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
 pub use tile_index::{IndexRun, TileIndex};
 pub use tilemap::TileMap;
 pub use update::Update;
+pub use vectorize::{vectorize_region, VectorElement, VectorizeParams};
 
 /// Result type of this crate.
 pub type Result<T, E = CoreError> = std::result::Result<T, E>;

@@ -1,0 +1,679 @@
+//! Vectors from a map region: per class, the elements a raster map holds, in map metres, as
+//! map consumers (planners, map QA, the MapTR evaluation) use them. Pure and deterministic: the
+//! same region and parameters give the same elements in the same order.
+//!
+//! A pixel belongs to an element when its value is above the threshold (a map's prior
+//! threshold `S_th`). Then, per class:
+//! - **dividers and boundaries** (polylines): the pixels are thinned to a one-pixel skeleton
+//!   (Zhang and Suen's two sub-iterations), the skeleton is cut at its end and branch pixels
+//!   into paths (8-connected; adjacent branch pixels are one node, and a node that joins exactly
+//!   two paths, such as a skeleton's staircase, joins them into one), and each path is
+//!   simplified (Douglas and Peucker, at [`VectorizeParams::tolerance_m`]). A path with no end
+//!   (a ring) comes back closed: its last point repeats its first.
+//! - **ped crossings** (polygons): each 8-connected component's convex hull of its pixel
+//!   centres (crossings are convex quadrilaterals on the roads this serves), counter-clockwise,
+//!   the first point not repeated.
+//!
+//! Elements shorter than [`VectorizeParams::min_length_m`] (polylines) or smaller than
+//! [`VectorizeParams::min_area_m2`] (crossings) are left out. An element's confidence is the
+//! mean value of its pixels over 255. Coordinates are pixel centres: global pixel `(i, j)` is
+//! at `((i + 0.5) * 0.3, (j + 0.5) * 0.3)` m.
+
+use crate::{CoreError, ElementClass, CHANNELS, RES_M};
+
+/// How a region is vectorized.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VectorizeParams {
+    /// A pixel is part of an element when its value is above this.
+    pub threshold: u8,
+    /// Douglas-Peucker tolerance of polylines, metres.
+    pub tolerance_m: f64,
+    /// Shortest polyline kept, metres.
+    pub min_length_m: f64,
+    /// Smallest crossing kept (its hull's area), square metres.
+    pub min_area_m2: f64,
+}
+
+impl VectorizeParams {
+    /// The defaults for a map whose prior threshold is `threshold`: a tolerance of one pixel
+    /// (0.3 m: a skeleton's steps along a slanted line stray up to about that far), polylines of
+    /// at least 1 m, crossings of at least 1 m².
+    pub fn with_threshold(threshold: u8) -> Self {
+        Self {
+            threshold,
+            tolerance_m: RES_M,
+            min_length_m: 1.0,
+            min_area_m2: 1.0,
+        }
+    }
+
+    fn check(&self) -> Result<(), CoreError> {
+        let ok = |v: f64| v.is_finite() && v >= 0.0;
+        if ok(self.tolerance_m) && ok(self.min_length_m) && ok(self.min_area_m2) {
+            Ok(())
+        } else {
+            Err(CoreError::InvalidRegion(format!(
+                "vectorize: tolerance, minimum length and minimum area must be finite and \
+                 >= 0, got {self:?}"
+            )))
+        }
+    }
+}
+
+/// One element of a vectorized map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VectorElement {
+    /// Class (raster channel).
+    pub class: ElementClass,
+    /// Points in map metres: a polyline, or a crossing's polygon (the last point joins the
+    /// first).
+    pub points_map_m: Vec<[f64; 2]>,
+    /// Mean value of its pixels over 255.
+    pub confidence: f64,
+}
+
+/// The elements of a region in [`crate::read_region`]'s layout (`[3, height, width]`, element
+/// `[k, j - j0, i - i0]`), by class in channel order, each class's in the order of their first
+/// pixel (row by row).
+pub fn vectorize_region(
+    region: &[u8],
+    i0: i64,
+    j0: i64,
+    width: u32,
+    height: u32,
+    params: &VectorizeParams,
+) -> Result<Vec<VectorElement>, CoreError> {
+    params.check()?;
+    let (w, h) = (width as usize, height as usize);
+    let plane_len = w.checked_mul(h).ok_or_else(|| {
+        CoreError::InvalidRegion(format!("vectorize: a {width} x {height} region"))
+    })?;
+    if region.len() != CHANNELS * plane_len {
+        return Err(CoreError::WrongSize {
+            what: "region",
+            expected: CHANNELS * plane_len,
+            got: region.len(),
+        });
+    }
+    let grid = Grid { w, h, i0, j0 };
+    let mut out = Vec::new();
+    for class in ElementClass::ALL {
+        let k = class.channel();
+        let plane = &region[k * plane_len..(k + 1) * plane_len];
+        let mask = Mask::above(plane, &grid, params.threshold);
+        if class == ElementClass::PedCrossing {
+            crossings(&mask, plane, &grid, params, &mut out);
+        } else {
+            polylines(class, mask, plane, &grid, params, &mut out);
+        }
+    }
+    Ok(out)
+}
+
+/// A region's size and place in the global pixel grid.
+struct Grid {
+    w: usize,
+    h: usize,
+    i0: i64,
+    j0: i64,
+}
+
+impl Grid {
+    /// Map metres of region pixel `(x, y)`'s centre.
+    fn centre(&self, x: usize, y: usize) -> [f64; 2] {
+        [
+            ((self.i0 + x as i64) as f64 + 0.5) * RES_M,
+            ((self.j0 + y as i64) as f64 + 0.5) * RES_M,
+        ]
+    }
+}
+
+/// A binary image with a one-pixel border of zeros, so that every pixel of the region has its
+/// eight neighbours in the buffer.
+struct Mask {
+    stride: usize,
+    bits: Vec<bool>,
+}
+
+/// Offsets of the eight neighbours, clockwise from north: N, NE, E, SE, S, SW, W, NW (rows grow
+/// southwards in the buffer).
+fn ring(stride: usize) -> [isize; 8] {
+    let s = stride as isize;
+    [-s, -s + 1, 1, s + 1, s, s - 1, -1, -s - 1]
+}
+
+impl Mask {
+    fn above(plane: &[u8], grid: &Grid, threshold: u8) -> Self {
+        let stride = grid.w + 2;
+        let mut bits = vec![false; stride * (grid.h + 2)];
+        for y in 0..grid.h {
+            for x in 0..grid.w {
+                bits[(y + 1) * stride + x + 1] = plane[y * grid.w + x] > threshold;
+            }
+        }
+        Self { stride, bits }
+    }
+
+    /// Region pixel `(x, y)` of buffer index `p`.
+    fn xy(&self, p: usize) -> (usize, usize) {
+        (p % self.stride - 1, p / self.stride - 1)
+    }
+
+    fn neighbours(&self, p: usize) -> [bool; 8] {
+        ring(self.stride).map(|d| self.bits[p.wrapping_add_signed(d)])
+    }
+
+    fn set_pixels(&self) -> Vec<usize> {
+        (0..self.bits.len()).filter(|&p| self.bits[p]).collect()
+    }
+
+    /// Zhang-Suen thinning to a one-pixel skeleton (8-connected).
+    fn thin(&mut self) {
+        let mut live = self.set_pixels();
+        loop {
+            let mut changed = false;
+            for step in 0..2 {
+                let remove: Vec<usize> = live
+                    .iter()
+                    .copied()
+                    .filter(|&p| self.removable(p, step))
+                    .collect();
+                changed |= !remove.is_empty();
+                for p in remove {
+                    self.bits[p] = false;
+                }
+                live.retain(|&p| self.bits[p]);
+            }
+            if !changed {
+                break;
+            }
+        }
+        self.drop_redundant();
+    }
+
+    /// Removes, one at a time in buffer order, each skeleton pixel whose neighbours stay
+    /// connected without it (the corner of a staircase step, which would otherwise make its
+    /// two neighbours and itself a triangle of branch pixels); ends are kept.
+    fn drop_redundant(&mut self) {
+        for p in self.set_pixels() {
+            let n = self.neighbours(p);
+            if n.iter().filter(|&&b| b).count() >= 2 && neighbour_groups(n) == 1 {
+                self.bits[p] = false;
+            }
+        }
+    }
+
+    fn removable(&self, p: usize, step: usize) -> bool {
+        let n = self.neighbours(p);
+        let count = n.iter().filter(|&&b| b).count();
+        if !(2..=6).contains(&count) {
+            return false;
+        }
+        let rises = (0..8).filter(|&i| !n[i] && n[(i + 1) % 8]).count();
+        if rises != 1 {
+            return false;
+        }
+        let [north, _, east, _, south, _, west, _] = n;
+        if step == 0 {
+            !(east && south && (north || west))
+        } else {
+            !(north && west && (east || south))
+        }
+    }
+}
+
+/// How many 8-connected groups the set pixels of a neighbourhood ([`ring`]'s order) form
+/// among themselves: consecutive positions touch, and so do the two either side of a corner
+/// position (N and E, E and S, S and W, W and N).
+fn neighbour_groups(n: [bool; 8]) -> usize {
+    let mut group = [usize::MAX; 8];
+    let mut groups = 0;
+    for start in 0..8 {
+        if !n[start] || group[start] != usize::MAX {
+            continue;
+        }
+        let mut stack = vec![start];
+        group[start] = groups;
+        while let Some(i) = stack.pop() {
+            let mut touching = vec![(i + 1) % 8, (i + 7) % 8];
+            if i % 2 == 0 {
+                touching.extend([(i + 2) % 8, (i + 6) % 8]);
+            }
+            for t in touching {
+                if n[t] && group[t] == usize::MAX {
+                    group[t] = groups;
+                    stack.push(t);
+                }
+            }
+        }
+        groups += 1;
+    }
+    groups
+}
+
+/// The polylines of a line class's pixels.
+fn polylines(
+    class: ElementClass,
+    mut mask: Mask,
+    plane: &[u8],
+    grid: &Grid,
+    params: &VectorizeParams,
+    out: &mut Vec<VectorElement>,
+) {
+    mask.thin();
+    for (path, closed) in skeleton_paths(&mask) {
+        let points: Vec<[f64; 2]> = path
+            .iter()
+            .map(|&p| {
+                let (x, y) = mask.xy(p);
+                grid.centre(x, y)
+            })
+            .collect();
+        if length(&points) < params.min_length_m {
+            continue;
+        }
+        let confidence = mean_value(path.iter().map(|&p| mask.xy(p)), plane, grid);
+        // A ring's first and last points are the same pixel: both kept by the simplification.
+        let points = simplify(&points, params.tolerance_m);
+        debug_assert!(!closed || points.first() == points.last());
+        out.push(VectorElement {
+            class,
+            points_map_m: points,
+            confidence,
+        });
+    }
+}
+
+/// The skeleton's paths (buffer indices) and whether each is a ring: from node to node, joined
+/// through the nodes that join exactly two, in the order of their first pixel.
+fn skeleton_paths(mask: &Mask) -> Vec<(Vec<usize>, bool)> {
+    let ring = ring(mask.stride);
+    let pixels = mask.set_pixels();
+    let degree = |p: usize| {
+        ring.iter()
+            .filter(|&&d| mask.bits[p.wrapping_add_signed(d)])
+            .count()
+    };
+    // Nodes: pixels that do not continue a path (ends, branches); adjacent ones are one node.
+    let mut node_of = vec![usize::MAX; mask.bits.len()];
+    let mut nodes = 0;
+    for &p in &pixels {
+        if degree(p) == 2 || node_of[p] != usize::MAX {
+            continue;
+        }
+        let mut stack = vec![p];
+        node_of[p] = nodes;
+        while let Some(q) = stack.pop() {
+            for &d in &ring {
+                let r = q.wrapping_add_signed(d);
+                if mask.bits[r] && degree(r) != 2 && node_of[r] == usize::MAX {
+                    node_of[r] = nodes;
+                    stack.push(r);
+                }
+            }
+        }
+        nodes += 1;
+    }
+    // Edges: walks from a node pixel through path pixels to a node pixel (or back).
+    let mut visited = vec![false; mask.bits.len()];
+    let mut edges: Vec<(usize, usize, Vec<usize>)> = Vec::new();
+    for &p in &pixels {
+        if node_of[p] == usize::MAX {
+            continue;
+        }
+        for &d in &ring {
+            let q = p.wrapping_add_signed(d);
+            if !mask.bits[q] || node_of[q] != usize::MAX || visited[q] {
+                continue;
+            }
+            let mut path = vec![p, q];
+            visited[q] = true;
+            let (mut prev, mut at) = (p, q);
+            let end = loop {
+                let next = ring.iter().map(|&d| at.wrapping_add_signed(d)).find(|&r| {
+                    r != prev && mask.bits[r] && (node_of[r] != usize::MAX || !visited[r])
+                });
+                let Some(next) = next else {
+                    break None;
+                };
+                path.push(next);
+                if node_of[next] != usize::MAX {
+                    break Some(node_of[next]);
+                }
+                visited[next] = true;
+                (prev, at) = (at, next);
+            };
+            edges.push((node_of[p], end.unwrap_or(node_of[p]), path));
+        }
+    }
+    // Nodes with no path (isolated pixels, clusters alone) are single points: too short.
+    let mut ends = vec![0usize; nodes];
+    for (a, b, _) in &edges {
+        ends[*a] += 1;
+        ends[*b] += 1;
+    }
+    let mut incident: Vec<Vec<usize>> = vec![Vec::new(); nodes];
+    for (n, (a, b, _)) in edges.iter().enumerate() {
+        incident[*a].push(n);
+        if b != a {
+            incident[*b].push(n);
+        }
+    }
+    let mut used = vec![false; edges.len()];
+    let mut out = Vec::new();
+    // Chains start at nodes that are not pass-throughs, then what is left are rings.
+    let starts = (0..edges.len())
+        .filter(|&n| ends[edges[n].0] != 2 || ends[edges[n].1] != 2)
+        .chain(0..edges.len());
+    for first in starts.collect::<Vec<_>>() {
+        if used[first] {
+            continue;
+        }
+        used[first] = true;
+        let (a, b, path) = &edges[first];
+        let (mut chain, start, mut at) = if ends[*a] == 2 && ends[*b] != 2 {
+            (path.iter().rev().copied().collect::<Vec<_>>(), *b, *a)
+        } else {
+            (path.clone(), *a, *b)
+        };
+        while ends[at] == 2 {
+            let Some(&next) = incident[at].iter().find(|&&e| !used[e]) else {
+                break;
+            };
+            used[next] = true;
+            let (na, _, npath) = &edges[next];
+            let mut step: Vec<usize> = if *na == at {
+                npath.clone()
+            } else {
+                npath.iter().rev().copied().collect()
+            };
+            // The node's pixels between the two paths: join them straight.
+            if chain.last() == step.first() {
+                step.remove(0);
+            }
+            chain.extend(step);
+            at = if *na == at { edges[next].1 } else { *na };
+        }
+        let ring = at == start && ends[start] == 2;
+        if ring && chain.first() != chain.last() {
+            chain.push(chain[0]);
+        }
+        out.push((chain, ring));
+    }
+    // Rings of path pixels alone (no node on them).
+    for &p in &pixels {
+        if node_of[p] != usize::MAX || visited[p] {
+            continue;
+        }
+        let mut path = vec![p];
+        visited[p] = true;
+        let mut at = p;
+        while let Some(next) = ring
+            .iter()
+            .map(|&d| at.wrapping_add_signed(d))
+            .find(|&r| mask.bits[r] && !visited[r])
+        {
+            visited[next] = true;
+            path.push(next);
+            at = next;
+        }
+        path.push(p);
+        out.push((path, true));
+    }
+    out.sort_by_key(|(path, _)| path.iter().copied().min());
+    out
+}
+
+/// The crossings: each component's convex hull.
+fn crossings(
+    mask: &Mask,
+    plane: &[u8],
+    grid: &Grid,
+    params: &VectorizeParams,
+    out: &mut Vec<VectorElement>,
+) {
+    let ring = ring(mask.stride);
+    let mut seen = vec![false; mask.bits.len()];
+    for start in mask.set_pixels() {
+        if seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        let mut stack = vec![start];
+        let mut component = Vec::new();
+        while let Some(p) = stack.pop() {
+            component.push(mask.xy(p));
+            for &d in &ring {
+                let q = p.wrapping_add_signed(d);
+                if mask.bits[q] && !seen[q] {
+                    seen[q] = true;
+                    stack.push(q);
+                }
+            }
+        }
+        let centres: Vec<[f64; 2]> = component.iter().map(|&(x, y)| grid.centre(x, y)).collect();
+        let hull = convex_hull(centres);
+        if area(&hull) < params.min_area_m2 {
+            continue;
+        }
+        out.push(VectorElement {
+            class: ElementClass::PedCrossing,
+            points_map_m: hull,
+            confidence: mean_value(component.into_iter(), plane, grid),
+        });
+    }
+}
+
+fn mean_value(pixels: impl Iterator<Item = (usize, usize)>, plane: &[u8], grid: &Grid) -> f64 {
+    let (mut sum, mut n) = (0u64, 0u64);
+    for (x, y) in pixels {
+        sum += u64::from(plane[y * grid.w + x]);
+        n += 1;
+    }
+    if n == 0 {
+        0.0
+    } else {
+        sum as f64 / n as f64 / 255.0
+    }
+}
+
+fn length(points: &[[f64; 2]]) -> f64 {
+    points
+        .windows(2)
+        .map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]))
+        .sum()
+}
+
+/// Douglas-Peucker: the fewest of `points` (the ends kept) within `tolerance` of the line.
+fn simplify(points: &[[f64; 2]], tolerance: f64) -> Vec<[f64; 2]> {
+    if points.len() < 3 {
+        return points.to_vec();
+    }
+    let mut keep = vec![false; points.len()];
+    keep[0] = true;
+    keep[points.len() - 1] = true;
+    let mut stack = vec![(0, points.len() - 1)];
+    while let Some((a, b)) = stack.pop() {
+        let (far, distance) = (a + 1..b)
+            .map(|n| (n, segment_distance(points[n], points[a], points[b])))
+            .fold((a, 0.0f64), |best, c| if c.1 > best.1 { c } else { best });
+        if distance > tolerance {
+            keep[far] = true;
+            stack.push((a, far));
+            stack.push((far, b));
+        }
+    }
+    points
+        .iter()
+        .zip(keep)
+        .filter_map(|(p, k)| k.then_some(*p))
+        .collect()
+}
+
+fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+}
+
+/// Andrew's monotone chain, counter-clockwise, without collinear points.
+fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    points.dedup();
+    if points.len() < 3 {
+        return points;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    // The lower chain left to right, then the upper chain right to left; each drops its last
+    // point, the first of the other.
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(points.len() + 1);
+    for chain in [points.clone(), points.into_iter().rev().collect()] {
+        let start = hull.len();
+        for p in chain {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Area of a simple polygon (shoelace).
+fn area(polygon: &[[f64; 2]]) -> f64 {
+    let n = polygon.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let twice: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (polygon[i], polygon[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum();
+    twice.abs() / 2.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{rasterize_region, MapFrameElement};
+
+    /// Vectorizes `elements` rasterized (value 255) over a region at the origin.
+    fn round_trip(elements: &[MapFrameElement], w: u32, h: u32) -> Vec<VectorElement> {
+        let bits = rasterize_region(elements, 0, 0, w, h, 0.3).unwrap();
+        let region: Vec<u8> = bits.iter().map(|&b| if b > 0 { 255 } else { 0 }).collect();
+        vectorize_region(&region, 0, 0, w, h, &VectorizeParams::with_threshold(128)).unwrap()
+    }
+
+    fn of(class: ElementClass, out: &[VectorElement]) -> Vec<&VectorElement> {
+        out.iter().filter(|e| e.class == class).collect()
+    }
+
+    fn near(a: [f64; 2], b: [f64; 2], tol: f64) -> bool {
+        (a[0] - b[0]).hypot(a[1] - b[1]) <= tol
+    }
+
+    #[test]
+    fn a_straight_divider_comes_back_as_one_two_point_line() {
+        let line = MapFrameElement::new(ElementClass::Divider, vec![[3.0, 10.0], [40.0, 12.0]]);
+        let out = round_trip(&[line], 160, 80);
+        let lines = of(ElementClass::Divider, &out);
+        assert_eq!(lines.len(), 1, "{out:?}");
+        let pts = &lines[0].points_map_m;
+        assert_eq!(pts.len(), 2, "{pts:?}");
+        let (a, b) = (pts[0], pts[1]);
+        let ends_ok = (near(a, [3.0, 10.0], 0.6) && near(b, [40.0, 12.0], 0.6))
+            || (near(b, [3.0, 10.0], 0.6) && near(a, [40.0, 12.0], 0.6));
+        assert!(ends_ok, "{pts:?}");
+        assert!((lines[0].confidence - 1.0).abs() < 1e-9);
+        assert!(of(ElementClass::PedCrossing, &out).is_empty());
+    }
+
+    #[test]
+    fn a_bent_boundary_keeps_its_corner_and_a_ring_is_closed() {
+        let bent = MapFrameElement::new(
+            ElementClass::Boundary,
+            vec![[5.0, 5.0], [25.0, 5.0], [25.0, 20.0]],
+        );
+        let ring = MapFrameElement::new(
+            ElementClass::Divider,
+            vec![
+                [30.0, 5.0],
+                [40.0, 5.0],
+                [40.0, 15.0],
+                [30.0, 15.0],
+                [30.0, 5.0],
+            ],
+        );
+        let out = round_trip(&[bent, ring], 160, 80);
+        let bounds = of(ElementClass::Boundary, &out);
+        assert_eq!(bounds.len(), 1, "{out:?}");
+        let pts = &bounds[0].points_map_m;
+        assert!(pts.iter().any(|&p| near(p, [25.0, 5.0], 0.8)), "{pts:?}");
+        assert!(pts.len() <= 5, "{pts:?}");
+        let rings = of(ElementClass::Divider, &out);
+        assert_eq!(rings.len(), 1, "{out:?}");
+        let r = &rings[0].points_map_m;
+        assert_eq!(r.first(), r.last(), "{r:?}");
+        assert!(length(r) > 36.0 && length(r) < 42.0, "{}", length(r));
+    }
+
+    #[test]
+    fn a_crossing_comes_back_as_its_rectangle() {
+        let crossing = MapFrameElement::new(
+            ElementClass::PedCrossing,
+            vec![[10.0, 10.0], [14.0, 10.0], [14.0, 20.0], [10.0, 20.0]],
+        );
+        let out = round_trip(&[crossing], 100, 100);
+        let polys = of(ElementClass::PedCrossing, &out);
+        assert_eq!(polys.len(), 1, "{out:?}");
+        let hull = &polys[0].points_map_m;
+        for corner in [[10.0, 10.0], [14.0, 10.0], [14.0, 20.0], [10.0, 20.0]] {
+            assert!(
+                hull.iter().any(|&p| near(p, corner, 0.8)),
+                "{corner:?} in {hull:?}"
+            );
+        }
+        let a = area(hull);
+        assert!(a > 36.0 && a < 52.0, "{a}");
+    }
+
+    #[test]
+    fn specks_are_left_out_and_the_output_is_deterministic() {
+        let (w, h) = (50u32, 40u32);
+        let mut region = vec![0u8; 3 * (w * h) as usize];
+        region[5 * w as usize + 5] = 200; // one divider pixel
+        region[(w * h) as usize + 10 * w as usize + 10] = 200; // one crossing pixel
+        let params = VectorizeParams::with_threshold(128);
+        assert!(vectorize_region(&region, 7, -3, w, h, &params)
+            .unwrap()
+            .is_empty());
+        let line = MapFrameElement::new(ElementClass::Boundary, vec![[1.0, 1.0], [13.0, 9.0]]);
+        let a = round_trip(std::slice::from_ref(&line), 60, 40);
+        let b = round_trip(&[line], 60, 40);
+        assert!(!a.is_empty());
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn bad_input_is_refused() {
+        let params = VectorizeParams::with_threshold(128);
+        assert!(vectorize_region(&[0u8; 10], 0, 0, 2, 2, &params).is_err());
+        let bad = VectorizeParams {
+            tolerance_m: f64::NAN,
+            ..params
+        };
+        assert!(vectorize_region(&[0u8; 12], 0, 0, 2, 2, &bad).is_err());
+    }
+}
