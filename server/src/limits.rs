@@ -80,9 +80,24 @@ impl Bucket {
         self.refilled = now;
     }
 
+    /// A bucket holding `burst` as of `now`.
+    fn full(burst: f64, now: Instant) -> Self {
+        Self {
+            tokens: burst,
+            refilled: now,
+        }
+    }
+
     /// Milliseconds (at least 1) until it holds `need` at `rate`.
     fn wait_ms(&self, need: f64, rate: f64) -> u64 {
         ((need - self.tokens) / rate * 1000.0).ceil().max(1.0) as u64
+    }
+
+    /// Refills it, then, when it holds less than `units`, the milliseconds until it holds them
+    /// (or its whole `burst`, when `units` is more); nothing is taken.
+    fn shortfall_ms(&mut self, units: f64, rate: f64, burst: f64, now: Instant) -> Option<u64> {
+        self.refill(rate, burst, now);
+        (self.tokens < units).then(|| self.wait_ms(units.min(burst), rate))
     }
 }
 
@@ -125,33 +140,25 @@ impl VehicleLimits {
             }
             let b = budgets
                 .entry((map_id, vehicle.to_owned()))
-                .or_insert(Bucket {
-                    tokens: burst,
-                    refilled: now,
-                });
-            b.refill(rate, burst, now);
-            if b.tokens < units {
+                .or_insert(Bucket::full(burst, now));
+            if let Some(retry_after_ms) = b.shortfall_ms(units, rate, burst, now) {
                 return Err(ServerError::CompactBudget {
                     vehicle: vehicle.to_owned(),
                     cost,
                     rate,
-                    retry_after_ms: b.wait_ms(units.min(burst), rate),
+                    retry_after_ms,
                 });
             }
             vehicle_bucket = Some(b);
         }
         if let Some((rate, burst)) = self.config.server_compact {
             let mut server = self.server_budget.lock().unwrap_or_else(|e| e.into_inner());
-            let b = server.get_or_insert(Bucket {
-                tokens: burst,
-                refilled: now,
-            });
-            b.refill(rate, burst, now);
-            if b.tokens < units {
+            let b = server.get_or_insert(Bucket::full(burst, now));
+            if let Some(retry_after_ms) = b.shortfall_ms(units, rate, burst, now) {
                 return Err(ServerError::ServerCompactBudget {
                     cost,
                     rate,
-                    retry_after_ms: b.wait_ms(units.min(burst), rate),
+                    retry_after_ms,
                 });
             }
             b.tokens -= units;
@@ -177,10 +184,7 @@ impl VehicleLimits {
         let v = vehicles
             .entry((map_id, vehicle.to_owned()))
             .or_insert(Vehicle {
-                uploads: Bucket {
-                    tokens: burst,
-                    refilled: now,
-                },
+                uploads: Bucket::full(burst, now),
                 last: None,
             });
         if let Some((rate, burst)) = self.config.rate {
