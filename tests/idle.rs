@@ -117,13 +117,10 @@ async fn checkpoints_wait_for_enough_uploads() {
     let mut conn = hrmap_e2e::connect_with_map(&server.url(), "spaced", &Policy::paper()).await;
     // Past the first check (which writes a checkpoint whatever the count).
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let send = |n: usize| {
+    // Upload n, 40 m from the last: each dirties tiles of its own.
+    let mut upload = async |n: usize| {
         let raster = random_raster(n as u64, 100);
         let id = format!("u{n}");
-        (raster, id)
-    };
-    for n in 0..19 {
-        let (raster, id) = send(n);
         let up = Upload {
             map: "spaced",
             vehicle_id: "veh",
@@ -133,20 +130,14 @@ async fn checkpoints_wait_for_enough_uploads() {
             raster: &raster,
         };
         conn.upload(&up, true).await.unwrap();
+    };
+    for n in 0..19 {
+        upload(n).await;
     }
     // Ten intervals with 19 uploads merged: nothing written.
     tokio::time::sleep(Duration::from_millis(1000)).await;
     assert_eq!(server.metric("hrmap_tiles_checkpointed_total"), 0.0);
-    let (raster, id) = send(19);
-    let up = Upload {
-        map: "spaced",
-        vehicle_id: "veh",
-        upload_id: &id,
-        timestamp_ns: 1,
-        pose: Pose2::new(760.0, 0.0, 0.0).unwrap(),
-        raster: &raster,
-    };
-    conn.upload(&up, true).await.unwrap();
+    upload(19).await;
     let deadline = std::time::Instant::now() + Duration::from_secs(5);
     while server.metric("hrmap_tiles_checkpointed_total") == 0.0 {
         assert!(
