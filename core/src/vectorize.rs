@@ -19,6 +19,7 @@
 //! mean value of its pixels over 255. Coordinates are pixel centres: global pixel `(i, j)` is
 //! at `((i + 0.5) * 0.3, (j + 0.5) * 0.3)` m.
 
+use crate::testing::point_segment_distance;
 use crate::{CoreError, ElementClass, CHANNELS, RES_M};
 
 /// How a region is vectorized.
@@ -495,7 +496,7 @@ fn simplify(points: &[[f64; 2]], tolerance: f64) -> Vec<[f64; 2]> {
     let mut stack = vec![(0, points.len() - 1)];
     while let Some((a, b)) = stack.pop() {
         let (far, distance) = (a + 1..b)
-            .map(|n| (n, segment_distance(points[n], points[a], points[b])))
+            .map(|n| (n, point_segment_distance(points[n], points[a], points[b])))
             .fold((a, 0.0f64), |best, c| if c.1 > best.1 { c } else { best });
         if distance > tolerance {
             keep[far] = true;
@@ -508,17 +509,6 @@ fn simplify(points: &[[f64; 2]], tolerance: f64) -> Vec<[f64; 2]> {
         .zip(keep)
         .filter_map(|(p, k)| k.then_some(*p))
         .collect()
-}
-
-fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 {
-        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
 /// Andrew's monotone chain, counter-clockwise, without collinear points.
