@@ -13,6 +13,9 @@ pub enum CliError {
     /// Core validation failed (pose, raster, codec).
     #[error(transparent)]
     Core(#[from] CoreError),
+    /// An anchor, a projection or a GIS format failed.
+    #[error(transparent)]
+    Gis(#[from] hrmap_gis::GisError),
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -32,11 +32,21 @@ fn clip_segment(a: [f64; 2], b: [f64; 2]) -> Option<(f64, f64)> {
     (t0 <= t1).then_some((t0, t1))
 }
 
+/// The point at `t` along `a -> b`; exactly `a` at 0 and `b` at 1 (`a + (b - a)` can differ
+/// from `b` in the last bit, which would cut a line at a vertex inside the window).
 fn lerp(a: [f64; 2], b: [f64; 2], t: f64) -> [f64; 2] {
-    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t]
+    if t <= 0.0 {
+        a
+    } else if t >= 1.0 {
+        b
+    } else {
+        [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t]
+    }
 }
 
-/// The pieces of a polyline inside the window, each with at least two distinct points.
+/// The pieces of a polyline inside the window, each with at least two distinct points. A
+/// closed polyline (its last point its first) is cut only where it leaves the window: a piece
+/// through its first point is one piece.
 pub fn clip_polyline(points: &[[f64; 2]]) -> Vec<Vec<[f64; 2]>> {
     let mut pieces: Vec<Vec<[f64; 2]>> = Vec::new();
     let mut current: Vec<[f64; 2]> = Vec::new();
@@ -68,6 +78,17 @@ pub fn clip_polyline(points: &[[f64; 2]]) -> Vec<Vec<[f64; 2]>> {
     }
     if current.len() >= 2 {
         pieces.push(current);
+    }
+    // A closed polyline (a ring) has no end: its last piece runs on into its first across
+    // the seam where it starts.
+    let closed = points.len() > 2 && points.first() == points.last();
+    if closed && pieces.len() >= 2 {
+        let (first, last) = (&pieces[0], &pieces[pieces.len() - 1]);
+        if first[0] == points[0] && last[last.len() - 1] == points[0] {
+            let first = pieces.remove(0);
+            let last = pieces.last_mut().expect("two pieces");
+            last.extend_from_slice(&first[1..]);
+        }
     }
     pieces
 }
@@ -137,6 +158,38 @@ pub fn clip_to_window(elements: &[MapElement]) -> Vec<MapElement> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ring_is_not_cut_at_its_seam() {
+        // Starts and ends at (0, 0), inside; leaves the window at x = 30.
+        let ring = [[0.0, 0.0], [40.0, 0.0], [40.0, 5.0], [0.0, 5.0], [0.0, 0.0]];
+        let pieces = clip_polyline(&ring);
+        assert_eq!(
+            pieces,
+            vec![vec![[30.0, 5.0], [0.0, 5.0], [0.0, 0.0], [30.0, 0.0]]]
+        );
+        // Wholly inside, a ring stays closed.
+        let small = [[0.0, 0.0], [4.0, 0.0], [4.0, 5.0], [0.0, 0.0]];
+        assert_eq!(clip_polyline(&small), vec![small.to_vec()]);
+    }
+
+    #[test]
+    fn a_line_inside_the_window_stays_one_piece_whatever_its_vertices() {
+        // 19.5 + (-3.9 - 19.5) * 1.0 is -3.8999999999999986 in f64: the vertex at x = -3.9
+        // must not cut the line.
+        let line = [
+            [-30.0, 5.2],
+            [19.5, 5.2],
+            [-3.9, 5.0],
+            [20.7, 4.7],
+            [29.9, 4.6],
+        ];
+        assert_eq!(clip_polyline(&line), vec![line.to_vec()]);
+        let far = [[-40.0, 1.0], [19.5, 1.3], [-3.9, 1.1], [40.0, 1.0]];
+        let pieces = clip_polyline(&far);
+        assert_eq!(pieces.len(), 1, "{pieces:?}");
+        assert_eq!(pieces[0][1..3], far[1..3]);
+    }
 
     #[test]
     fn a_line_through_the_window_is_cut_at_its_edges() {

@@ -27,6 +27,7 @@ mod eval;
 mod footprint;
 mod fused;
 mod grid;
+mod line_merge;
 mod merge;
 #[cfg(target_arch = "x86_64")]
 mod merge_avx2;
@@ -47,7 +48,9 @@ mod tile;
 mod tile_index;
 mod tilemap;
 mod update;
+mod vector_window;
 mod vectorize;
+mod vectorize_outline;
 
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
@@ -69,6 +72,7 @@ pub use grid::{
     local_col_centre_y_m, local_row_centre_x_m, PixelIndex, TileKey, CHANNELS, CHANNEL_NAMES,
     LOCAL_COLS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, LOCAL_ROWS, RES_M, TILE_PX,
 };
+pub use line_merge::{merge_polylines, MERGE_TOLERANCE_M};
 pub use merge::{footprint_tiles, merge_into_tile, merge_into_tile_baseline};
 pub use policy::{ByteOp, MergeLut, Policy, PolicyKind, PolicyParams};
 pub use pose::{Pose2, MAX_ABS_COORD_M, MAX_ABS_YAW_RAD};
@@ -83,6 +87,7 @@ pub use tile::{Tile, TILE_BYTES, TILE_PLANE};
 pub use tile_index::{IndexRun, TileIndex};
 pub use tilemap::TileMap;
 pub use update::Update;
+pub use vector_window::VectorIndex;
 pub use vectorize::{vectorize_region, VectorElement, VectorizeParams};
 
 /// Result type of this crate.

@@ -10,9 +10,10 @@
 //!   two paths, such as a skeleton's staircase, joins them into one), and each path is
 //!   simplified (Douglas and Peucker, at [`VectorizeParams::tolerance_m`]). A path with no end
 //!   (a ring) comes back closed: its last point repeats its first.
-//! - **ped crossings** (polygons): each 8-connected component's convex hull of its pixel
-//!   centres (crossings are convex quadrilaterals on the roads this serves), counter-clockwise,
-//!   the first point not repeated.
+//! - **ped crossings** (polygons): each 8-connected component's outline
+//!   ([`crate::vectorize_outline`]: overlapping crossings are one, as the ground truth unites
+//!   them), its pixel centres simplified as a ring (Douglas and Peucker), counter-clockwise,
+//!   then moved inwards by [`VectorizeParams::crossing_inset_m`]; the first point not repeated.
 //!
 //! Elements shorter than [`VectorizeParams::min_length_m`] (polylines) or smaller than
 //! [`VectorizeParams::min_area_m2`] (crossings) are left out. An element's confidence is the
@@ -20,6 +21,7 @@
 //! at `((i + 0.5) * 0.3, (j + 0.5) * 0.3)` m.
 
 use crate::testing::point_segment_distance;
+use crate::vectorize_outline::crossing_outlines;
 use crate::{CoreError, ElementClass, CHANNELS, RES_M};
 
 /// How a region is vectorized.
@@ -33,24 +35,48 @@ pub struct VectorizeParams {
     pub min_length_m: f64,
     /// Smallest crossing kept (its hull's area), square metres.
     pub min_area_m2: f64,
+    /// Crossings whose pixels meet at a neck up to about twice this wide are told apart
+    /// (pixels farther than this from the mask's edge seed one crossing each:
+    /// [`crate::vectorize_outline`]), metres.
+    pub crossing_neck_m: f64,
+    /// Crossings are moved inwards by this, metres: a map's crossing is its polygon filled and
+    /// its outline stroked ([`crate::DEFAULT_HALF_WIDTH_M`], 0.45 m), so the hull of its pixel
+    /// centres lies up to that far outside the polygon.
+    pub crossing_inset_m: f64,
+    /// Skeleton spurs shorter than this (from a free end to a branch) are dropped, metres.
+    pub spur_m: f64,
 }
 
 impl VectorizeParams {
     /// The defaults for a map whose prior threshold is `threshold`: a tolerance of one pixel
     /// (0.3 m: a skeleton's steps along a slanted line stray up to about that far), polylines of
-    /// at least 1 m, crossings of at least 1 m².
+    /// at least 1 m, crossings of at least 1 m², skeleton spurs and bridges under 1.5 m
+    /// dropped, crossings that touch at necks up to about 1.2 m wide told apart, crossings moved
+    /// 0.3 m inwards.
     pub fn with_threshold(threshold: u8) -> Self {
         Self {
             threshold,
             tolerance_m: RES_M,
             min_length_m: 1.0,
             min_area_m2: 1.0,
+            crossing_neck_m: 1.2,
+            crossing_inset_m: 0.3,
+            spur_m: 1.5,
         }
     }
 
     fn check(&self) -> Result<(), CoreError> {
         let ok = |v: f64| v.is_finite() && v >= 0.0;
-        if ok(self.tolerance_m) && ok(self.min_length_m) && ok(self.min_area_m2) {
+        if ok(self.tolerance_m)
+            && ok(self.min_length_m)
+            && ok(self.min_area_m2)
+            && ok(self.spur_m)
+            && ok(self.crossing_inset_m)
+            && ok(self.crossing_neck_m)
+            && self.crossing_neck_m <= 100.0
+            && self.crossing_inset_m <= 100.0
+            && self.spur_m <= 100.0
+        {
             Ok(())
         } else {
             Err(CoreError::InvalidRegion(format!(
@@ -138,7 +164,7 @@ struct Mask {
 
 /// Offsets of the eight neighbours, clockwise from north: N, NE, E, SE, S, SW, W, NW (rows grow
 /// southwards in the buffer).
-fn ring(stride: usize) -> [isize; 8] {
+pub(crate) fn ring(stride: usize) -> [isize; 8] {
     let s = stride as isize;
     [-s, -s + 1, 1, s + 1, s, s - 1, -1, -s - 1]
 }
@@ -262,7 +288,8 @@ fn polylines(
     out: &mut Vec<VectorElement>,
 ) {
     mask.thin();
-    for (path, closed) in skeleton_paths(&mask) {
+    let spur_px = (params.spur_m / RES_M).round() as usize;
+    for (path, closed) in skeleton_paths(&mask, spur_px) {
         let points: Vec<[f64; 2]> = path
             .iter()
             .map(|&p| {
@@ -286,8 +313,12 @@ fn polylines(
 }
 
 /// The skeleton's paths (buffer indices) and whether each is a ring: from node to node, joined
-/// through the nodes that join exactly two, in the order of their first pixel.
-fn skeleton_paths(mask: &Mask) -> Vec<(Vec<usize>, bool)> {
+/// through the nodes that join exactly two and through branches where two paths run straight
+/// on ([`continuations`]), in the order of their first pixel. Spurs (a path
+/// of under `spur_px` pixels from a free end to a branch) are dropped first, shortest first,
+/// then bridges (under `spur_px` pixels between two branches), so that a branch they made joins
+/// the two paths left through it.
+fn skeleton_paths(mask: &Mask, spur_px: usize) -> Vec<(Vec<usize>, bool)> {
     let ring = ring(mask.stride);
     let pixels = mask.set_pixels();
     let degree = |p: usize| {
@@ -353,49 +384,72 @@ fn skeleton_paths(mask: &Mask) -> Vec<(Vec<usize>, bool)> {
         ends[*a] += 1;
         ends[*b] += 1;
     }
-    let mut incident: Vec<Vec<usize>> = vec![Vec::new(); nodes];
-    for (n, (a, b, _)) in edges.iter().enumerate() {
-        incident[*a].push(n);
-        if b != a {
-            incident[*b].push(n);
+    let mut used = vec![false; edges.len()];
+    let mut by_length: Vec<usize> = (0..edges.len()).collect();
+    by_length.sort_by_key(|&n| (edges[n].2.len(), n));
+    for n in by_length {
+        let (a, b, path) = &edges[n];
+        let spur = (ends[*a] == 1 && ends[*b] >= 3) || (ends[*b] == 1 && ends[*a] >= 3);
+        if a != b && spur && path.len() < spur_px {
+            used[n] = true;
+            ends[*a] -= 1;
+            ends[*b] -= 1;
         }
     }
-    let mut used = vec![false; edges.len()];
+    // Then bridges: short paths between two branches (where two lines run close enough to
+    // touch in the raster), so that each line runs on through its branch.
+    let mut by_length: Vec<usize> = (0..edges.len()).filter(|&n| !used[n]).collect();
+    by_length.sort_by_key(|&n| (edges[n].2.len(), n));
+    for n in by_length {
+        let (a, b, path) = &edges[n];
+        if a != b && ends[*a] >= 3 && ends[*b] >= 3 && path.len() < spur_px {
+            used[n] = true;
+            ends[*a] -= 1;
+            ends[*b] -= 1;
+        }
+    }
+    let partner = continuations(&edges, &used, nodes, mask);
     let mut out = Vec::new();
-    // Chains start at nodes that are not pass-throughs, then what is left are rings.
+    // Chains start at an end that nothing continues, then what is left are rings.
+    let free = |n: usize, end: usize| !partner.contains_key(&(n, end));
     let starts = (0..edges.len())
-        .filter(|&n| ends[edges[n].0] != 2 || ends[edges[n].1] != 2)
+        .filter(|&n| free(n, 0) || free(n, 1))
         .chain(0..edges.len());
     for first in starts.collect::<Vec<_>>() {
         if used[first] {
             continue;
         }
         used[first] = true;
-        let (a, b, path) = &edges[first];
-        let (mut chain, start, mut at) = if ends[*a] == 2 && ends[*b] != 2 {
-            (path.iter().rev().copied().collect::<Vec<_>>(), *b, *a)
-        } else {
-            (path.clone(), *a, *b)
-        };
-        while ends[at] == 2 {
-            let Some(&next) = incident[at].iter().find(|&&e| !used[e]) else {
-                break;
-            };
-            used[next] = true;
-            let (na, _, npath) = &edges[next];
-            let mut step: Vec<usize> = if *na == at {
-                npath.clone()
+        // Enter `first` at a free end (end 0: its `a` side, where its path starts).
+        let first_in = usize::from(!free(first, 0) && free(first, 1));
+        let oriented = |n: usize, enter: usize| -> Vec<usize> {
+            let path = &edges[n].2;
+            if enter == 0 {
+                path.clone()
             } else {
-                npath.iter().rev().copied().collect()
-            };
+                path.iter().rev().copied().collect()
+            }
+        };
+        let mut chain = oriented(first, first_in);
+        let (mut at, mut enter) = (first, first_in);
+        let mut ring = false;
+        while let Some(&(next, next_in)) = partner.get(&(at, 1 - enter)) {
+            if (next, next_in) == (first, first_in) {
+                ring = true;
+                break;
+            }
+            if used[next] {
+                break;
+            }
+            used[next] = true;
+            let mut step = oriented(next, next_in);
             // The node's pixels between the two paths: join them straight.
             if chain.last() == step.first() {
                 step.remove(0);
             }
             chain.extend(step);
-            at = if *na == at { edges[next].1 } else { *na };
+            (at, enter) = (next, next_in);
         }
-        let ring = at == start && ends[start] == 2;
         if ring && chain.first() != chain.last() {
             chain.push(chain[0]);
         }
@@ -425,6 +479,73 @@ fn skeleton_paths(mask: &Mask) -> Vec<(Vec<usize>, bool)> {
     out
 }
 
+/// Pixels along a path over which its direction at a node is measured.
+const DIRECTION_PX: usize = 10;
+/// Two paths through a branch continue one another when their directions away from it are
+/// within this of opposite (cosine of 35 degrees).
+const STRAIGHT_COS: f64 = 0.82;
+
+/// Which path end runs on into which through each node, keyed by `(edge, end)` (end 0 is where
+/// the edge's path starts, 1 where it ends): at a node of two ends, the two; at a branch, the
+/// most nearly straight pairs first while within [`STRAIGHT_COS`] of straight, the rest
+/// ending there. Dropped edges (`used`) take no part.
+fn continuations(
+    edges: &[(usize, usize, Vec<usize>)],
+    used: &[bool],
+    nodes: usize,
+    mask: &Mask,
+) -> std::collections::HashMap<(usize, usize), (usize, usize)> {
+    let mut at_node: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nodes];
+    for (n, (a, b, _)) in edges.iter().enumerate() {
+        if !used[n] {
+            at_node[*a].push((n, 0));
+            at_node[*b].push((n, 1));
+        }
+    }
+    let direction = |(n, end): (usize, usize)| -> [f64; 2] {
+        let path = &edges[n].2;
+        let k = DIRECTION_PX.min(path.len() - 1);
+        let (from, to) = if end == 0 {
+            (path[0], path[k])
+        } else {
+            (path[path.len() - 1], path[path.len() - 1 - k])
+        };
+        let ((x0, y0), (x1, y1)) = (mask.xy(from), mask.xy(to));
+        let (dx, dy) = (x1 as f64 - x0 as f64, y1 as f64 - y0 as f64);
+        let len = dx.hypot(dy).max(1e-12);
+        [dx / len, dy / len]
+    };
+    let mut partner = std::collections::HashMap::new();
+    for here in at_node {
+        if here.len() == 2 {
+            partner.insert(here[0], here[1]);
+            partner.insert(here[1], here[0]);
+            continue;
+        }
+        let dirs: Vec<[f64; 2]> = here.iter().map(|&e| direction(e)).collect();
+        let mut pairs = Vec::new();
+        for i in 0..here.len() {
+            for j in i + 1..here.len() {
+                let cos = dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1];
+                if cos < -STRAIGHT_COS {
+                    pairs.push((cos, i, j));
+                }
+            }
+        }
+        pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut taken = vec![false; here.len()];
+        for (_, i, j) in pairs {
+            if !taken[i] && !taken[j] {
+                taken[i] = true;
+                taken[j] = true;
+                partner.insert(here[i], here[j]);
+                partner.insert(here[j], here[i]);
+            }
+        }
+    }
+    partner
+}
+
 /// The crossings: each component's convex hull.
 fn crossings(
     mask: &Mask,
@@ -433,35 +554,59 @@ fn crossings(
     params: &VectorizeParams,
     out: &mut Vec<VectorElement>,
 ) {
-    let ring = ring(mask.stride);
-    let mut seen = vec![false; mask.bits.len()];
-    for start in mask.set_pixels() {
-        if seen[start] {
-            continue;
+    let core_px = (params.crossing_neck_m / RES_M).round() as u32;
+    for (pixels, outline) in crossing_outlines(&mask.bits, mask.stride, core_px) {
+        let mut ring: Vec<[f64; 2]> = outline
+            .iter()
+            .map(|&p| {
+                let (x, y) = mask.xy(p);
+                grid.centre(x, y)
+            })
+            .collect();
+        ring.push(ring[0]);
+        let mut polygon = simplify(&ring, params.tolerance_m);
+        polygon.pop();
+        // Counter-clockwise in the map frame (the buffer's rows run along +y).
+        if signed_area(&polygon) < 0.0 {
+            polygon.reverse();
         }
-        seen[start] = true;
-        let mut stack = vec![start];
-        let mut component = Vec::new();
-        while let Some(p) = stack.pop() {
-            component.push(mask.xy(p));
-            for &d in &ring {
-                let q = p.wrapping_add_signed(d);
-                if mask.bits[q] && !seen[q] {
-                    seen[q] = true;
-                    stack.push(q);
-                }
-            }
-        }
-        let centres: Vec<[f64; 2]> = component.iter().map(|&(x, y)| grid.centre(x, y)).collect();
-        let hull = convex_hull(centres);
-        if area(&hull) < params.min_area_m2 {
+        let polygon = inset(&polygon, params.crossing_inset_m);
+        if area(&polygon) < params.min_area_m2 {
             continue;
         }
         out.push(VectorElement {
             class: ElementClass::PedCrossing,
-            points_map_m: hull,
-            confidence: mean_value(component.into_iter(), plane, grid),
+            points_map_m: polygon,
+            confidence: mean_value(pixels.iter().map(|&p| mask.xy(p)), plane, grid),
         });
+    }
+}
+
+/// A counter-clockwise polygon moved inwards by `d_m` (each vertex along its corner's bisector,
+/// so that every edge moves by `d_m`; the factor is capped at very sharp corners); a polygon
+/// that would turn inside out comes back empty.
+fn inset(poly: &[[f64; 2]], d_m: f64) -> Vec<[f64; 2]> {
+    let n = poly.len();
+    if n < 3 || d_m == 0.0 {
+        return poly.to_vec();
+    }
+    let left_normal = |a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy).max(1e-12);
+        [-dy / len, dx / len]
+    };
+    let out: Vec<[f64; 2]> = (0..n)
+        .map(|i| {
+            let (prev, p, next) = (poly[(i + n - 1) % n], poly[i], poly[(i + 1) % n]);
+            let (n1, n2) = (left_normal(prev, p), left_normal(p, next));
+            let k = d_m / (1.0 + n1[0] * n2[0] + n1[1] * n2[1]).max(0.25);
+            [p[0] + (n1[0] + n2[0]) * k, p[1] + (n1[1] + n2[1]) * k]
+        })
+        .collect();
+    if signed_area(&out) > 0.0 && signed_area(&out) < signed_area(poly) {
+        out
+    } else {
+        Vec::new()
     }
 }
 
@@ -511,36 +656,12 @@ fn simplify(points: &[[f64; 2]], tolerance: f64) -> Vec<[f64; 2]> {
         .collect()
 }
 
-/// Andrew's monotone chain, counter-clockwise, without collinear points.
-fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    points.dedup();
-    if points.len() < 3 {
-        return points;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    // The lower chain left to right, then the upper chain right to left; each drops its last
-    // point, the first of the other.
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(points.len() + 1);
-    for chain in [points.clone(), points.into_iter().rev().collect()] {
-        let start = hull.len();
-        for p in chain {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        hull.pop();
-    }
-    hull
+fn area(polygon: &[[f64; 2]]) -> f64 {
+    signed_area(polygon).abs()
 }
 
-/// Area of a simple polygon (shoelace).
-fn area(polygon: &[[f64; 2]]) -> f64 {
+/// Positive for a counter-clockwise polygon.
+fn signed_area(polygon: &[[f64; 2]]) -> f64 {
     let n = polygon.len();
     if n < 3 {
         return 0.0;
@@ -551,7 +672,7 @@ fn area(polygon: &[[f64; 2]]) -> f64 {
             a[0] * b[1] - b[0] * a[1]
         })
         .sum();
-    twice.abs() / 2.0
+    twice / 2.0
 }
 
 #[cfg(test)]
@@ -561,7 +682,8 @@ mod tests {
 
     /// Vectorizes `elements` rasterized (value 255) over a region at the origin.
     fn round_trip(elements: &[MapFrameElement], w: u32, h: u32) -> Vec<VectorElement> {
-        let bits = rasterize_region(elements, 0, 0, w, h, 0.3).unwrap();
+        // As maps are made: the client's stroke.
+        let bits = rasterize_region(elements, 0, 0, w, h, crate::DEFAULT_HALF_WIDTH_M).unwrap();
         let region: Vec<u8> = bits.iter().map(|&b| if b > 0 { 255 } else { 0 }).collect();
         vectorize_region(&region, 0, 0, w, h, &VectorizeParams::with_threshold(128)).unwrap()
     }
@@ -631,12 +753,12 @@ mod tests {
         let hull = &polys[0].points_map_m;
         for corner in [[10.0, 10.0], [14.0, 10.0], [14.0, 20.0], [10.0, 20.0]] {
             assert!(
-                hull.iter().any(|&p| near(p, corner, 0.8)),
+                hull.iter().any(|&p| near(p, corner, 0.5)),
                 "{corner:?} in {hull:?}"
             );
         }
         let a = area(hull);
-        assert!(a > 36.0 && a < 52.0, "{a}");
+        assert!(a > 36.0 && a < 44.0, "{a}");
     }
 
     #[test]

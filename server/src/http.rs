@@ -97,6 +97,10 @@ pub fn router(state: HttpState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/maps/{name}/tiles/{tx}/{file}", get(tile_picture))
+        .route(
+            "/maps/{name}/vectors.geojson",
+            get(crate::vectors_http::vectors_geojson_handler),
+        )
         .route("/cluster", get(cluster))
         .merge(crate::viewer::routes())
         .with_state(state)

@@ -34,6 +34,7 @@ mod spawn;
 mod state;
 pub mod store;
 pub mod tls;
+mod vectors_http;
 mod viewer;
 
 use std::future::Future;

@@ -2,6 +2,7 @@
 //! prints what they return).
 
 mod eval;
+mod export_vectors;
 mod infer;
 mod local_map;
 mod local_server;
@@ -14,6 +15,7 @@ mod render_preview;
 mod upload;
 
 pub use eval::{eval_file, evaluate};
+pub use export_vectors::{export_vectors, BboxM, PixelBox, VectorExport, MAX_EXPORT_PIXELS};
 pub use infer::{
     execution, infer, inspect, FramePredictions, InferOptions, PredictedElement, Predictions,
 };

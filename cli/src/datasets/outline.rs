@@ -62,6 +62,31 @@ pub fn union_outline(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
         .collect()
 }
 
+/// The exterior ring of each polygon of the union of `areas` (counter-clockwise, its first
+/// point not repeated): overlapping crossings as one, as MapTR's ground truth unites them.
+pub fn union_exteriors(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
+    let polygons: Vec<Polygon<f64>> = areas
+        .iter()
+        .filter(|a| a.exterior.len() >= 3)
+        .map(Area::to_geo)
+        .collect();
+    if polygons.is_empty() {
+        return Vec::new();
+    }
+    unary_union(&polygons)
+        .0
+        .iter()
+        .map(|p| p.exterior())
+        .filter(|ring| ring.0.len() >= 4)
+        .map(|ring| {
+            ring.0[..ring.0.len() - 1]
+                .iter()
+                .map(|c| [c.x, c.y])
+                .collect()
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -81,6 +106,21 @@ mod tests {
             [x0 + side, y0 + side],
             [x0, y0 + side],
         ]
+    }
+
+    #[test]
+    fn overlapping_areas_have_one_exterior_and_apart_ones_their_own() {
+        let rings = union_exteriors(&[
+            Area::new(square(0.0, 0.0, 10.0)),
+            Area::new(square(5.0, 5.0, 10.0)),
+            Area::new(square(50.0, 0.0, 2.0)),
+        ]);
+        assert_eq!(rings.len(), 2, "{rings:?}");
+        let lengths: Vec<usize> = rings.iter().map(Vec::len).collect();
+        assert!(lengths.contains(&8) && lengths.contains(&4), "{lengths:?}");
+        for r in &rings {
+            assert_ne!(r.first(), r.last(), "not repeated");
+        }
     }
 
     #[test]

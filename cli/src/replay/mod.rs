@@ -7,6 +7,7 @@
 
 pub mod camera;
 mod change;
+mod ground_truth;
 mod metrics;
 mod noisy;
 mod official;
@@ -18,6 +19,7 @@ mod regions;
 mod report;
 mod run;
 mod source;
+mod vector_ap;
 mod vehicle;
 
 pub use change::Change;

@@ -83,6 +83,10 @@ pub struct ReplayReport {
     pub per_vehicle: Vec<VehicleBytes>,
     /// Chamfer AP of the per-frame predictions against the per-frame GT.
     pub chamfer_ap: Option<ReplayAp>,
+    /// Chamfer AP of the final map's vectors (`hrmap_core::vectorize_region`) in the scored
+    /// frames' windows against their GT (None without scored frames, or after a change: each
+    /// pass reports its own).
+    pub vector_ap: Option<ReplayAp>,
     /// With a model: the vehicle loop's speed (None for ground-truth perception).
     pub vehicle_loop: Option<VehicleLoop>,
     /// A pass-by-pass replay's measurement after each pass (empty otherwise).
@@ -107,6 +111,9 @@ pub struct PassMeasure {
     pub changed_iou: Option<f64>,
     /// Chamfer AP of the frames scored during this pass (None: none scored).
     pub chamfer_ap: Option<ReplayAp>,
+    /// Chamfer AP of the map's vectors after this pass in the windows of the frames scored
+    /// during it (None: none scored).
+    pub vector_ap: Option<ReplayAp>,
 }
 
 /// A model's vehicle loop: frames per second and where the time went.

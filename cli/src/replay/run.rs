@@ -31,6 +31,7 @@ use super::regions::Region;
 use super::report::{
     checkpoint, PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes, VehicleLoop,
 };
+use super::vector_ap::{vector_ap, vectorize_regions};
 use super::vehicle::{drive_vehicle, perception_for, Route, VehicleJob, VehicleRun};
 
 /// A changed area has recovered once its IoU is within this of its level before the change.
@@ -192,6 +193,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         frames,
         uploads,
         eval,
+        eval_poses,
         per_vehicle,
         loop_s,
         render_s,
@@ -213,6 +215,16 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let (m, values) = measure(&mut admin, &options.map, regions, s_th, true).await?;
     timeline.push(checkpoint(&m, uploads, wall_s));
     let chamfer_ap = replay_ap(&eval)?;
+    // The final map's vectors, against every scored frame (a changed world's frames differ
+    // by pass: each pass reports its own).
+    let vector_ap = match (&changed_regions, eval.is_empty()) {
+        (None, false) => vector_ap(
+            vectorize_regions(regions, &values, s_th)?,
+            &eval,
+            &eval_poses,
+        )?,
+        _ => None,
+    };
     let vehicle_loop = options.model.as_ref().map(|_| {
         let per_frame_ms = |s: f64| s * 1000.0 / frames.max(1) as f64;
         VehicleLoop {
@@ -271,6 +283,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         kb_per_km: VehicleBytes::kb_per_km(upload_bytes, km_driven),
         per_vehicle,
         chamfer_ap,
+        vector_ap,
         vehicle_loop,
         passes,
         recovery_passes,
@@ -301,6 +314,8 @@ struct FleetTotals {
     frames: u64,
     uploads: u64,
     eval: Vec<EvalFrame>,
+    /// The true pose of each scored frame (`eval`'s order).
+    eval_poses: Vec<Pose2>,
     per_vehicle: Vec<VehicleBytes>,
     /// Drive-loop, render and inference time, summed over vehicles.
     loop_s: f64,
@@ -313,6 +328,7 @@ impl FleetTotals {
         self.frames += other.frames;
         self.uploads += other.uploads;
         self.eval.extend(other.eval);
+        self.eval_poses.extend(other.eval_poses);
         self.loop_s += other.loop_s;
         self.render_s += other.render_s;
         self.inference_s += other.inference_s;
@@ -392,6 +408,7 @@ impl Fleet<'_> {
         let mut perceptions = Vec::with_capacity(runs.len());
         for r in runs {
             totals.eval.extend(r.eval);
+            totals.eval_poses.extend(r.eval_poses);
             perceptions.push(r.perception);
         }
         Ok((perceptions, totals))
@@ -455,9 +472,9 @@ async fn drive_passes(
         let (back, t) = fleet.drive(perceptions, oracle, pass..pass + 1).await?;
         perceptions = back;
         let pass_ap = replay_ap(&t.eval)?;
-        totals.add(t);
         // The map against the world the vehicles now see, and over the changed area.
         let (mut all, mut area) = (IouCounts::default(), IouCounts::default());
+        let mut kept = Vec::new();
         for (n, r) in regions.iter().enumerate() {
             let values =
                 crate::commands::region(conn, &fleet.options.map, r.i0, r.j0, r.width, r.height)
@@ -470,14 +487,28 @@ async fn drive_passes(
             if let Some((_, _, areas)) = &changed {
                 area.add(&values, s_th, gt, &areas[n]);
             }
+            if !t.eval.is_empty() {
+                kept.push(values);
+            }
         }
         let m = all.finish();
+        let pass_vector_ap = if t.eval.is_empty() {
+            None
+        } else {
+            vector_ap(
+                vectorize_regions(regions, &kept, s_th)?,
+                &t.eval,
+                &t.eval_poses,
+            )?
+        };
+        totals.add(t);
         out.push(PassMeasure {
             pass: pass + 1,
             world: if stale { "changed" } else { "original" }.to_owned(),
             miou: m.miou,
             changed_iou: changed.as_ref().map(|_| pooled_iou(&area)),
             chamfer_ap: pass_ap,
+            vector_ap: pass_vector_ap,
         });
     }
     // The regions with the changed world's GT (what the final measurement compares with).
@@ -517,7 +548,7 @@ fn pooled_iou(c: &IouCounts) -> f64 {
 }
 
 /// Chamfer AP of scored frames (None without any).
-fn replay_ap(eval: &[EvalFrame]) -> Result<Option<ReplayAp>> {
+pub(super) fn replay_ap(eval: &[EvalFrame]) -> Result<Option<ReplayAp>> {
     if eval.is_empty() {
         return Ok(None);
     }

@@ -20,7 +20,8 @@ use hrmap_render::PaintBook;
 pub struct ReplaySource {
     /// What was read (for reports).
     pub description: String,
-    /// GT elements, map frame.
+    /// GT elements, map frame, as replays score them (line pieces that continue one another
+    /// merged, overlapping crossings united: [`super::ground_truth`]).
     pub elements: Arc<Vec<MapFrameElement>>,
     /// The drives; vehicles are assigned to them in order.
     pub trajectories: Vec<Trajectory>,
@@ -135,7 +136,7 @@ pub fn av2_source(root: &Path) -> Result<ReplaySource> {
             "Argoverse 2: {logs} sensor log(s), {scenarios} scenario(s), {} trajectories",
             trajectories.len()
         ),
-        elements: Arc::new(elements),
+        elements: Arc::new(super::ground_truth::scored_ground_truth(&elements)),
         trajectories,
         drivable: Arc::new(drivable),
         paint: Arc::new(paint),
@@ -190,7 +191,7 @@ pub fn nuscenes_source(
             locations[0],
             trajectories.len()
         ),
-        elements: Arc::new(map.elements),
+        elements: Arc::new(super::ground_truth::scored_ground_truth(&map.elements)),
         trajectories,
         drivable: Arc::new(map.drivable),
         paint: Arc::new(map.paint),

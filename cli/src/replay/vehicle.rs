@@ -17,7 +17,7 @@ use crate::progress::Progress;
 use hrmap_client::onnx::OnnxPerception;
 use hrmap_client::{DriveConfig, Vehicle};
 
-fn eval_points(e: &MapElement) -> Vec<[f64; 2]> {
+pub(super) fn eval_points(e: &MapElement) -> Vec<[f64; 2]> {
     let mut p = e.points_ego_m.clone();
     if e.class.is_closed() {
         p.push(p[0]);
@@ -36,6 +36,8 @@ pub(super) struct VehicleRun {
     /// one leg to the next, and a leg's wrap to its start, are not driven).
     pub(super) driven_m: f64,
     pub(super) eval: Vec<EvalFrame>,
+    /// The true pose of each scored frame (`eval`'s order).
+    pub(super) eval_poses: Vec<hrmap_core::Pose2>,
     /// Time its drive loop took (retrieval, camera, inference, uploads).
     pub(super) loop_time: Duration,
     /// Of which rendering and inference.
@@ -136,6 +138,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut vehicle = Vehicle::with_policy(conn, policy, Scored::new(perception), config)?;
     let mut rng = seeded(vehicle_seed(&options, v) ^ 0x5eed ^ traversals.start as u64);
     let (mut frames, mut driven_m, mut eval) = (0u64, 0.0, Vec::new());
+    let mut eval_poses = Vec::new();
     let mut localization = LocalizationError::new(options.noise);
     let (render_before, inference_before) = vehicle.perception_mut().times();
     let loop_start = std::time::Instant::now();
@@ -171,6 +174,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
                         });
                     }
                 }
+                eval_poses.push(p.pose);
                 eval.push(EvalFrame {
                     gt: gt
                         .iter()
@@ -196,6 +200,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         upload_bytes: stats.bytes_acknowledged,
         driven_m,
         eval,
+        eval_poses,
         loop_time,
         render_time: render_after - render_before,
         inference_time: inference_after - inference_before,

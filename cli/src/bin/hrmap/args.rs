@@ -91,6 +91,13 @@ impl PolicyArgs {
     }
 }
 
+/// Formats of `hrmap map export-vectors`.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum VectorFormat {
+    /// GeoJSON (RFC 7946).
+    Geojson,
+}
+
 #[derive(Subcommand)]
 pub enum MapCommand {
     /// Create a map with a merge policy (parameters default to DESIGN.md's).
@@ -125,6 +132,28 @@ pub enum MapCommand {
         server: String,
         #[arg(long)]
         map: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Vectorize a map (a box, or every tile it has) and write the elements as GeoJSON
+    /// (RFC 7946: WGS84 with an anchor, the map frame's metres otherwise; docs/DESIGN.md
+    /// "Vectors from the raster" and "Georeference").
+    ExportVectors {
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
+        #[arg(long, allow_hyphen_values = true)]
+        bbox: Option<hrmap_cli::commands::BboxM>,
+        /// Where the map lies on the Earth: `preset:NAME` (nuscenes/boston-seaport, av2/PIT,
+        /// ...), `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`.
+        #[arg(long)]
+        anchor: Option<hrmap_gis::Anchor>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "geojson")]
+        format: VectorFormat,
         #[arg(long)]
         out: PathBuf,
     },

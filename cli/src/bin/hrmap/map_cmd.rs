@@ -1,4 +1,5 @@
-//! `hrmap map create|list|get|export|import`: managing maps, printing them, moving them.
+//! `hrmap map create|list|get|export|export-vectors|import`: managing maps, printing them,
+//! moving them, exporting their vectors.
 
 use hrmap_core::Policy;
 
@@ -66,6 +67,36 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             println!(
                 "exported map '{map}': {} tiles, {bytes} bytes to {}",
                 exported.file.tiles.len(),
+                out.display()
+            );
+        }
+        MapCommand::ExportVectors {
+            server,
+            map,
+            bbox,
+            anchor,
+            format: crate::args::VectorFormat::Geojson,
+            out,
+        } => {
+            let mut conn = connect(&server).await?;
+            let export = hrmap_cli::commands::export_vectors(
+                &mut conn,
+                &map,
+                bbox.as_ref(),
+                anchor.as_ref(),
+            )
+            .await?;
+            let text = serde_json::to_string(&export.geojson)?;
+            std::fs::write(&out, text + "\n")
+                .map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            let r = export.region;
+            println!(
+                "exported {} vector elements of map '{map}' ({} x {} pixels from ({}, {})) to {}",
+                export.elements.len(),
+                r.width,
+                r.height,
+                r.i0,
+                r.j0,
                 out.display()
             );
         }

@@ -1,0 +1,520 @@
+//! The vector map end to end against a real server process: `hrmap replay`'s per-pass
+//! `vector_ap` (the oracle round trip on the committed AV2 data, a noisy fleet over passes),
+//! and `hrmap map export-vectors` read by Debian's GDAL (`ogrinfo`), with a nuScenes
+//! ground-truth vertex placed on the Earth by the nuScenes origin and an independent PROJ
+//! (`gdaltransform`), and its bad inputs.
+
+use std::path::Path;
+use std::process::Command;
+
+use hrmap_e2e::{hrmap, hrmap_ok, replay_ok, test_data as data, ServerProcess};
+use serde_json::Value;
+
+const SCENARIO: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
+/// The nuScenes devkit's map origin of boston-seaport (`export_poses.py`), written out here
+/// rather than taken from the presets under test.
+const BOSTON_ORIGIN: (f64, f64) = (42.336849169438615, -71.05785369873047);
+
+fn vector_map_ap(pass: &Value) -> f64 {
+    pass["vector_ap"]["mAP"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no vector_ap: {pass}"))
+}
+
+#[test]
+fn the_oracle_round_trip_vectorizes_back_to_the_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
+    for (map, root, vehicles) in [
+        ("austin", data(SCENARIO), "6"),
+        ("pittsburgh", data("av2/sensor"), "2"),
+    ] {
+        let out = dir.path().join(map);
+        let r = replay_ok(
+            &server.url(),
+            map,
+            &out,
+            "av2",
+            &root,
+            &[
+                "--vehicles",
+                vehicles,
+                "--perception",
+                "oracle",
+                "--passes",
+                "1",
+            ],
+        );
+        let pass = &r["passes"][0];
+        let ap = vector_map_ap(pass);
+        assert!(ap >= 0.85, "{map}: vector mAP {ap}: {pass}");
+        assert!(pass["vector_ap"]["frames"].as_u64().unwrap() > 20, "{pass}");
+        // Without a change, the report's own vector_ap is the final map's: the same here.
+        assert_eq!(r["vector_ap"]["mAP"], pass["vector_ap"]["mAP"], "{r}");
+        for class in ["divider", "ped_crossing", "boundary"] {
+            let a = pass["vector_ap"]["ap"][class]["1.0"].as_f64().unwrap();
+            assert!(a > 0.7, "{map} {class}: {a}");
+        }
+    }
+}
+
+#[test]
+fn a_noisy_fleets_vector_map_gets_better_over_passes_and_beats_its_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
+    let out = dir.path().join("noisy");
+    let r = replay_ok(
+        &server.url(),
+        "noisy",
+        &out,
+        "av2",
+        &data(SCENARIO),
+        &[
+            "--vehicles",
+            "6",
+            "--perception",
+            "noisy",
+            "--noise-model",
+            "correlated",
+            "--loc-bias-m",
+            "0.2",
+            "--loc-bias-rad",
+            "0.005",
+            "--loc-walk-m",
+            "0.01",
+            "--point-sigma",
+            "0.3",
+            "--miss-rate",
+            "0.2",
+            "--false-positives",
+            "1",
+            "--policy",
+            "evidence",
+            "--upload-strategy",
+            "compact",
+            "--compact-fusion",
+            "vote",
+            "--passes",
+            "4",
+        ],
+    );
+    let passes = r["passes"].as_array().unwrap();
+    assert_eq!(passes.len(), 4, "{r}");
+    let (first, last) = (vector_map_ap(&passes[0]), vector_map_ap(&passes[3]));
+    let frames = r["chamfer_ap"]["mAP"].as_f64().unwrap();
+    assert!(last > first, "pass 1 {first}, pass 4 {last}");
+    // docs/results.md: +0.25 after 8 passes at this noise (scripts/vector-map).
+    assert!(
+        last > frames + 0.1,
+        "the map {last} against its frames {frames}"
+    );
+}
+
+/// Runs a GDAL tool (Debian's gdal-bin, installed by scripts/gis-env); fails when missing.
+fn gdal(tool: &str, args: &[&str], stdin: Option<&str>) -> String {
+    use std::io::Write;
+    let mut child = Command::new(tool)
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| {
+            panic!("{tool} does not run ({e}): install GDAL with scripts/gis-env (gdal-bin)")
+        });
+    if let Some(text) = stdin {
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(text.as_bytes())
+            .unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{tool} {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Metres between two WGS84 positions a few metres apart (local equirectangular).
+fn metres(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    let r = 6_371_008.8_f64.to_radians();
+    [
+        (b[0] - a[0]) * r * a[1].to_radians().cos(),
+        (b[1] - a[1]) * r,
+    ]
+}
+
+/// Metres from `p` to the nearest segment of `line` (WGS84 positions).
+fn distance_to_line_m(p: [f64; 2], line: &[[f64; 2]]) -> f64 {
+    line.windows(2)
+        .map(|w| {
+            let (a, b) = (metres(p, w[0]), metres(p, w[1]));
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let t = (-(a[0] * d[0] + a[1] * d[1]) / (d[0] * d[0] + d[1] * d[1]).max(1e-12))
+                .clamp(0.0, 1.0);
+            (a[0] + t * d[0]).hypot(a[1] + t * d[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Where PROJ (through gdaltransform) puts nuScenes boston-seaport map points, under the
+/// devkit's convention (azimuthal equidistant on a sphere of radius 6,378,137 m) or, to show
+/// the check tells them apart, on the WGS84 ellipsoid.
+fn proj_lon_lat(points: &[[f64; 2]], sphere: bool) -> Vec<[f64; 2]> {
+    let figure = if sphere { "+R=6378137" } else { "+datum=WGS84" };
+    let s_srs = format!(
+        "+proj=aeqd +lat_0={} +lon_0={} {figure} +units=m +no_defs",
+        BOSTON_ORIGIN.0, BOSTON_ORIGIN.1
+    );
+    let input: String = points
+        .iter()
+        .map(|p| format!("{} {}\n", p[0], p[1]))
+        .collect();
+    let out = gdal(
+        "gdaltransform",
+        &["-s_srs", &s_srs, "-t_srs", "EPSG:4326", "-output_xy"],
+        Some(&input),
+    );
+    out.lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1]]
+        })
+        .collect()
+}
+
+/// The nuScenes fixture's map expansion.
+fn nuscenes_map() -> Value {
+    let path = Path::new(&data("nuscenes")).join("maps/expansion/boston-seaport.json");
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The area centroid of a polygon (any units; the first point not repeated).
+fn centroid(ring: &[[f64; 2]]) -> [f64; 2] {
+    let o = ring[0];
+    let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for i in 0..ring.len() {
+        let (p, q) = (ring[i], ring[(i + 1) % ring.len()]);
+        let (px, py, qx, qy) = (p[0] - o[0], p[1] - o[1], q[0] - o[0], q[1] - o[1]);
+        let cross = px * qy - qx * py;
+        a += cross;
+        cx += (px + qx) * cross;
+        cy += (py + qy) * cross;
+    }
+    [o[0] + cx / (3.0 * a), o[1] + cy / (3.0 * a)]
+}
+
+/// The centroid of every ped crossing of the nuScenes fixture's map (map metres).
+fn nuscenes_crossing_centroids() -> Vec<[f64; 2]> {
+    let map = nuscenes_map();
+    let node = |token: &Value| -> [f64; 2] {
+        let n = map["node"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["token"] == *token)
+            .unwrap();
+        [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
+    };
+    let out: Vec<[f64; 2]> = map["ped_crossing"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let polygon = map["polygon"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|p| p["token"] == c["polygon_token"])
+                .unwrap();
+            let ring: Vec<[f64; 2]> = polygon["exterior_node_tokens"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(node)
+                .collect();
+            centroid(&ring)
+        })
+        .collect();
+    assert!(!out.is_empty());
+    out
+}
+
+/// The middle node of every lane divider of the nuScenes fixture's map (map metres).
+fn nuscenes_divider_vertices() -> Vec<[f64; 2]> {
+    let map = nuscenes_map();
+    let node = |token: &Value| -> [f64; 2] {
+        let n = map["node"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["token"] == *token)
+            .unwrap();
+        [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
+    };
+    let out: Vec<[f64; 2]> = map["lane_divider"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            let line = map["line"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|l| l["token"] == d["line_token"])
+                .unwrap();
+            let nodes = line["node_tokens"].as_array().unwrap();
+            node(&nodes[nodes.len() / 2])
+        })
+        .collect();
+    assert!(!out.is_empty());
+    out
+}
+
+#[test]
+fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
+    let url = server.url();
+    replay_ok(
+        &url,
+        "boston",
+        &dir.path().join("replay"),
+        "nuscenes",
+        &data("nuscenes"),
+        &[
+            "--vehicles",
+            "8",
+            "--perception",
+            "oracle",
+            "--ap-every",
+            "0",
+        ],
+    );
+    // On the Earth: WGS84 through the nuScenes preset.
+    let wgs84 = dir.path().join("boston.geojson");
+    let printed = hrmap_ok(&[
+        "map",
+        "export-vectors",
+        "--server",
+        &url,
+        "--map",
+        "boston",
+        "--anchor",
+        "preset:nuscenes/boston-seaport",
+        "--out",
+        wgs84.to_str().unwrap(),
+    ]);
+    let geojson: Value = serde_json::from_str(&std::fs::read_to_string(&wgs84).unwrap()).unwrap();
+    let features = geojson["features"].as_array().unwrap();
+    assert!(!features.is_empty(), "{printed}");
+    assert!(
+        printed.contains(&format!("exported {} vector elements", features.len())),
+        "{printed}"
+    );
+    for f in features {
+        let p = &f["properties"];
+        assert!(["divider", "ped_crossing", "boundary"].contains(&p["class"].as_str().unwrap()));
+        let c = p["confidence"].as_f64().unwrap();
+        assert!(c > 0.0 && c <= 1.0, "{p}");
+        assert_eq!(p["map"], "boston");
+        assert!(p["map_version"].as_u64().unwrap() > 0, "{p}");
+    }
+    let info = gdal(
+        "ogrinfo",
+        &["-ro", "-so", "-al", wgs84.to_str().unwrap()],
+        None,
+    );
+    assert!(info.contains("using driver `GeoJSON' successful"), "{info}");
+    assert!(
+        info.contains(&format!("Feature Count: {}", features.len())),
+        "{info}"
+    );
+    assert!(info.contains("WGS 84"), "{info}");
+    for field in [
+        "class: String",
+        "confidence: Real",
+        "map: String",
+        "map_version: Integer",
+    ] {
+        assert!(info.contains(field), "{field}: {info}");
+    }
+    // Extent: Boston Seaport, 1-3 km from the origin.
+    let lines: Vec<Vec<[f64; 2]>> = features
+        .iter()
+        .filter(|f| f["properties"]["class"] == "divider")
+        .map(|f| {
+            f["geometry"]["coordinates"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+                .collect()
+        })
+        .collect();
+    assert!(!lines.is_empty());
+    let nearest = |p: [f64; 2]| {
+        lines
+            .iter()
+            .map(|l| distance_to_line_m(p, l))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let vertices = nuscenes_divider_vertices();
+    let on_sphere = proj_lon_lat(&vertices, true);
+    let best = on_sphere
+        .iter()
+        .map(|&p| nearest(p))
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        best < 0.5,
+        "a GT divider vertex is {best} m from the exported dividers"
+    );
+    // Crossings pin the place in both directions: each GT crossing's centroid, placed by PROJ
+    // from the devkit's origin and sphere, within 0.5 m of an exported crossing's centroid.
+    let exported: Vec<[f64; 2]> = features
+        .iter()
+        .filter(|f| f["properties"]["class"] == "ped_crossing")
+        .map(|f| {
+            let ring: Vec<[f64; 2]> = f["geometry"]["coordinates"][0]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+                .collect();
+            centroid(&ring[..ring.len() - 1])
+        })
+        .collect();
+    let nearest_crossing = |p: [f64; 2]| {
+        exported
+            .iter()
+            .map(|&q| {
+                let d = metres(p, q);
+                d[0].hypot(d[1])
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let gt = nuscenes_crossing_centroids();
+    let matched: Vec<f64> = proj_lon_lat(&gt, true)
+        .into_iter()
+        .map(nearest_crossing)
+        .filter(|&d| d < 5.0)
+        .collect();
+    assert!(
+        matched.len() >= 6,
+        "{} of {} crossings found: {matched:?}",
+        matched.len(),
+        gt.len()
+    );
+    let worst = matched.iter().copied().fold(0.0, f64::max);
+    assert!(
+        worst < 0.5,
+        "a GT crossing is {worst} m from its exported one: {matched:?}"
+    );
+    // The ellipsoid would put every one of them metres away: the check tells them apart.
+    let wrong = proj_lon_lat(&gt, false)
+        .into_iter()
+        .map(nearest_crossing)
+        .fold(f64::INFINITY, f64::min);
+    assert!(wrong > 1.0, "{wrong}");
+    eprintln!(
+        "{} crossings, the farthest {worst:.3} m from where PROJ puts it; on the ellipsoid the \
+         nearest {wrong:.3} m; a divider vertex {best:.3} m",
+        matched.len()
+    );
+
+    // In the map frame, with its local CRS noted for GDAL.
+    let local = dir.path().join("local.geojson");
+    hrmap_ok(&[
+        "map",
+        "export-vectors",
+        "--server",
+        &url,
+        "--map",
+        "boston",
+        "--bbox",
+        "1000,800,1600,1300",
+        "--out",
+        local.to_str().unwrap(),
+    ]);
+    let info = gdal(
+        "ogrinfo",
+        &["-ro", "-so", "-al", local.to_str().unwrap()],
+        None,
+    );
+    assert!(info.contains("HRMap map frame"), "{info}");
+    let text: Value = serde_json::from_str(&std::fs::read_to_string(&local).unwrap()).unwrap();
+    assert_eq!(text["hrmap"]["crs"], "map-frame-m");
+    let exported = text["features"].as_array().unwrap().len();
+    assert!(exported > 0);
+
+    // Served over HTTP: the same box, the same elements.
+    let (status, body) = server.http_get("/maps/boston/vectors.geojson?bbox=1000,800,1600,1300");
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let served: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(served["features"], text["features"]);
+    assert_eq!(served["crs"], text["crs"]);
+    for (path, status) in [
+        ("/maps/boston/vectors.geojson", 400),
+        ("/maps/boston/vectors.geojson?bbox=10,0,0,10", 400),
+        ("/maps/boston/vectors.geojson?bbox=0,0,NaN,10", 400),
+        ("/maps/boston/vectors.geojson?bbox=0,0,1000,1000", 400),
+        ("/maps/nowhere/vectors.geojson?bbox=0,0,10,10", 404),
+    ] {
+        let (got, body) = server.http_get(path);
+        assert_eq!(got, status, "{path}: {}", String::from_utf8_lossy(&body));
+    }
+}
+
+#[test]
+fn export_vectors_refuses_bad_input_with_a_clear_error_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
+    let url = server.url();
+    hrmap_ok(&["map", "create", "--server", &url, "--name", "empty"]);
+    let out = dir.path().join("x.geojson");
+    let cases: [(&[&str], &str); 8] = [
+        (&["--bbox", "10,0,0,10"], "inverted"),
+        (&["--bbox", "0,0,NaN,10"], "finite"),
+        (&["--bbox", "0,0,1e300,10"], "finite"),
+        (&["--bbox", "0,0,10"], "MIN_X,MIN_Y,MAX_X,MAX_Y"),
+        (&["--bbox", "0,0,20000,20000"], "more than"),
+        (&["--anchor", "epsg:9999:0:0"], "unknown EPSG code 9999"),
+        (&["--anchor", "epsg:4326:0:0"], "not a projected CRS"),
+        (&[], "no tiles yet"),
+    ];
+    for (extra, want) in cases {
+        let mut args = vec![
+            "map",
+            "export-vectors",
+            "--server",
+            &url,
+            "--map",
+            "empty",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let r = hrmap(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && err.contains(want),
+            "{extra:?}: {err}"
+        );
+        assert!(!out.exists(), "{extra:?} wrote {}", out.display());
+    }
+    let r = hrmap(&[
+        "map",
+        "export-vectors",
+        "--server",
+        &url,
+        "--map",
+        "nowhere",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("nowhere"));
+}
