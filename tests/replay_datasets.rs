@@ -48,6 +48,7 @@ fn the_forecasting_scenario_fleet_builds_the_map() {
     assert_eq!(last["miou"].as_f64().unwrap(), miou);
     assert!(timeline[0]["miou"].as_f64().unwrap() < miou);
     assert!(is_png(&out.join("iou.png")) && is_png(&out.join("map.png")));
+    assert!(is_png(&out.join("vectors.png")));
 
     // The paper rule's stickiness is what keeps the oracle below 0.9 (docs/results.md): with a
     // symmetric rule (S- = S+) the same fleet's map scores above it.

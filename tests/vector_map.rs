@@ -244,6 +244,15 @@ fn nuscenes_crossing_centroids() -> Vec<[f64; 2]> {
     out
 }
 
+/// The points inside `[min_x, min_y, max_x, max_y]`.
+fn gt_in_box(points: &[[f64; 2]], b: [f64; 4]) -> Vec<[f64; 2]> {
+    points
+        .iter()
+        .copied()
+        .filter(|p| p[0] > b[0] && p[0] < b[2] && p[1] > b[1] && p[1] < b[3])
+        .collect()
+}
+
 /// The middle node of every lane divider of the nuScenes fixture's map (map metres).
 fn nuscenes_divider_vertices() -> Vec<[f64; 2]> {
     let map = nuscenes_map();
@@ -397,7 +406,8 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
             })
             .fold(f64::INFINITY, f64::min)
     };
-    let gt = nuscenes_crossing_centroids();
+    let gt_crossings = nuscenes_crossing_centroids();
+    let gt = gt_crossings.clone();
     let matched: Vec<f64> = proj_lon_lat(&gt, true)
         .into_iter()
         .map(nearest_crossing)
@@ -450,6 +460,115 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
     assert_eq!(text["hrmap"]["crs"], "map-frame-m");
     let exported = text["features"].as_array().unwrap().len();
     assert!(exported > 0);
+
+    // The raster as a Cloud Optimized GeoTIFF on the nuScenes anchor, read by gdalinfo.
+    let tif = dir.path().join("boston.tif");
+    hrmap_ok(&[
+        "map",
+        "export-raster",
+        "--server",
+        &url,
+        "--map",
+        "boston",
+        "--bbox",
+        "1000,800,1600,1300",
+        "--anchor",
+        "preset:nuscenes/boston-seaport",
+        "--out",
+        tif.to_str().unwrap(),
+    ]);
+    let info: Value =
+        serde_json::from_str(&gdal("gdalinfo", &["-json", tif.to_str().unwrap()], None)).unwrap();
+    assert_eq!(info["driverShortName"], "GTiff", "{info}");
+    // floor(1000 / 0.3) = 3333 .. ceil(1600 / 0.3) = 5334 columns; 2666 .. 4334 rows.
+    assert_eq!(info["size"], serde_json::json!([2001, 1668]), "{info}");
+    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
+    assert!(wkt.contains("Azimuthal"), "{wkt}");
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+    assert!(
+        close(gt[0], 3333.0 * 0.3) && close(gt[3], 4334.0 * 0.3),
+        "{gt:?}"
+    );
+    assert!(
+        close(gt[1], 0.3) && close(gt[5], -0.3) && gt[2] == 0.0 && gt[4] == 0.0,
+        "{gt:?}"
+    );
+    let bands = info["bands"].as_array().unwrap();
+    let names: Vec<&str> = bands
+        .iter()
+        .map(|b| b["description"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["divider", "ped_crossing", "boundary"], "{info}");
+    for b in bands {
+        assert_eq!(b["type"], "Byte");
+        assert_eq!(b["block"], serde_json::json!([256, 256]), "{b}");
+        assert!(b["overviews"].as_array().unwrap().len() >= 3, "{b}");
+    }
+    let structure = &info["metadata"]["IMAGE_STRUCTURE"];
+    assert_eq!(structure["COMPRESSION"], "DEFLATE", "{info}");
+    assert_eq!(structure["LAYOUT"], "COG", "{info}");
+    // GDAL's own PROJ reads a crossing's pixels at the GT crossing's WGS84 position.
+    let crossings_ll = proj_lon_lat(
+        &gt_in_box(&gt_crossings, [1000.0, 800.0, 1600.0, 1300.0]),
+        true,
+    );
+    assert!(!crossings_ll.is_empty());
+    for ll in &crossings_ll {
+        let (lon, lat) = (ll[0].to_string(), ll[1].to_string());
+        let v = gdal(
+            "gdallocationinfo",
+            &[
+                "-valonly",
+                "-b",
+                "2",
+                "-wgs84",
+                tif.to_str().unwrap(),
+                &lon,
+                &lat,
+            ],
+            None,
+        );
+        let v: u32 = v.trim().parse().unwrap();
+        assert!(v > 128, "ped_crossing value {v} at {ll:?}");
+    }
+    // An EPSG anchor, rotated: GDAL reads the CRS and the rotated geotransform.
+    let utm = dir.path().join("utm.tif");
+    hrmap_ok(&[
+        "map",
+        "export-raster",
+        "--server",
+        &url,
+        "--map",
+        "boston",
+        "--bbox",
+        "1000,800,1200,1000",
+        "--anchor",
+        "epsg:32619:330000:4689000:0.5",
+        "--out",
+        utm.to_str().unwrap(),
+    ]);
+    let info: Value =
+        serde_json::from_str(&gdal("gdalinfo", &["-json", utm.to_str().unwrap()], None)).unwrap();
+    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
+    assert!(wkt.contains("UTM zone 19N"), "{wkt}");
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (c, s) = (0.5f64.cos(), 0.5f64.sin());
+    assert!(
+        close(gt[1], 0.3 * c) && close(gt[2], 0.3 * s) && close(gt[4], 0.3 * s),
+        "{gt:?}"
+    );
+    assert!(close(gt[5], -0.3 * c), "{gt:?}");
 
     // Served over HTTP: the same box, the same elements.
     let (status, body) = server.http_get("/maps/boston/vectors.geojson?bbox=1000,800,1600,1300");
@@ -505,6 +624,31 @@ fn export_vectors_refuses_bad_input_with_a_clear_error_and_writes_nothing() {
             "{extra:?}: {err}"
         );
         assert!(!out.exists(), "{extra:?} wrote {}", out.display());
+    }
+    for extra in [&[][..], &["--anchor", "ltp:95:0"][..]] {
+        let mut args = vec![
+            "map",
+            "export-raster",
+            "--server",
+            &url,
+            "--map",
+            "empty",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let r = hrmap(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        let want = if extra.is_empty() {
+            "no tiles yet"
+        } else {
+            "latitude"
+        };
+        assert!(
+            !r.status.success() && err.contains(want),
+            "{extra:?}: {err}"
+        );
+        assert!(!out.exists());
     }
     let r = hrmap(&[
         "map",

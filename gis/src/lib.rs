@@ -2,7 +2,8 @@
 //! metres, the frame of `docs/DESIGN.md`) on the Earth, the known origins of the datasets'
 //! cities are [`PRESETS`], and a [`Projector`] takes map points to a projected CRS and to WGS84
 //! longitude and latitude with proj4rs (a Rust port of PROJ.4 carrying the EPSG definitions).
-//! Formats: the vector map as GeoJSON ([`vectors_geojson`]).
+//! Formats: the vector map as GeoJSON ([`vectors_geojson`]), the raster as a Cloud Optimized
+//! GeoTIFF ([`region_cog`]).
 //!
 //! ```
 //! use hrmap_gis::{Anchor, Projector};
@@ -17,6 +18,7 @@ mod anchor;
 mod bbox;
 mod error;
 mod geojson;
+mod geotiff;
 mod presets;
 mod projector;
 
@@ -24,6 +26,7 @@ pub use anchor::{Anchor, AnchorCrs, Earth, SPHERE_RADIUS_M};
 pub use bbox::BboxM;
 pub use error::GisError;
 pub use geojson::{vectors_geojson, VectorsMeta, LOCAL_CRS_WKT};
+pub use geotiff::{region_cog, COG_TILE};
 pub use presets::{Preset, PRESETS};
 pub use projector::Projector;
 

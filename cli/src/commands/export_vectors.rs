@@ -1,7 +1,8 @@
-//! `hrmap map export-vectors`: a map's region (a box in the map frame, or every tile the map
-//! has) vectorized in one piece ([`hrmap_core::vectorize_region`] at the map's threshold, so
-//! elements run on across tile borders) and written as GeoJSON ([`hrmap_gis::vectors_geojson`]),
-//! in WGS84 when an anchor is given.
+//! `hrmap map export-vectors` and `export-raster`: a map's region (a box in the map frame, or
+//! every tile the map has), vectorized in one piece ([`hrmap_core::vectorize_region`] at the
+//! map's threshold, so elements run on across tile borders) and written as GeoJSON
+//! ([`hrmap_gis::vectors_geojson`]), in WGS84 when an anchor is given; or as a Cloud Optimized
+//! GeoTIFF of its values ([`hrmap_gis::region_cog`]) in the anchor's CRS.
 
 use hrmap_core::{vectorize_region, VectorElement, VectorizeParams, RES_M, TILE_PX};
 pub use hrmap_gis::BboxM;
@@ -75,15 +76,23 @@ pub struct VectorExport {
     pub geojson: serde_json::Value,
 }
 
-/// The region of `map` in `bbox` (default: every tile it has) vectorized, as GeoJSON through
-/// `anchor` when given. An empty map is an error, as is a region too large.
-pub async fn export_vectors(
+/// A map's region read for an export: where, its values, and the map.
+pub struct ExportRegion {
+    /// The pixels.
+    pub region: PixelBox,
+    /// Their values, `[3, height, width]` (`read_region`'s layout).
+    pub values: Vec<u8>,
+    /// The map when read.
+    pub info: hrmap_client::connection::MapInfo,
+}
+
+/// The pixels of `map` in `bbox` (default: every tile it has). An empty map is an error, as is
+/// a region over [`MAX_EXPORT_PIXELS`].
+pub async fn export_region(
     conn: &mut MapConnection,
     map: &str,
     bbox: Option<&BboxM>,
-    anchor: Option<&Anchor>,
-) -> Result<VectorExport> {
-    let projector = anchor.map(Projector::new).transpose()?;
+) -> Result<ExportRegion> {
     let info = conn.get_map(map).await?;
     let region = match bbox {
         Some(b) => PixelBox::of_bbox(b)?,
@@ -105,6 +114,27 @@ pub async fn export_vectors(
     let values =
         crate::commands::region(conn, map, region.i0, region.j0, region.width, region.height)
             .await?;
+    Ok(ExportRegion {
+        region,
+        values,
+        info,
+    })
+}
+
+/// The region of `map` in `bbox` (default: every tile it has) vectorized, as GeoJSON through
+/// `anchor` when given. An empty map is an error, as is a region too large.
+pub async fn export_vectors(
+    conn: &mut MapConnection,
+    map: &str,
+    bbox: Option<&BboxM>,
+    anchor: Option<&Anchor>,
+) -> Result<VectorExport> {
+    let projector = anchor.map(Projector::new).transpose()?;
+    let ExportRegion {
+        region,
+        values,
+        info,
+    } = export_region(conn, map, bbox).await?;
     let elements = vectorize_region(
         &values,
         region.i0,
@@ -124,6 +154,23 @@ pub async fn export_vectors(
         region,
         geojson,
     })
+}
+
+/// A region of `map` (in `bbox`, default every tile it has) as a Cloud Optimized GeoTIFF's
+/// bytes ([`hrmap_gis::region_cog`]), georeferenced through `anchor` when given.
+pub async fn export_raster(
+    conn: &mut MapConnection,
+    map: &str,
+    bbox: Option<&BboxM>,
+    anchor: Option<&Anchor>,
+) -> Result<(PixelBox, Vec<u8>)> {
+    if let Some(a) = anchor {
+        a.validate()?;
+    }
+    let r = export_region(conn, map, bbox).await?;
+    let p = r.region;
+    let tiff = hrmap_gis::region_cog(&r.values, p.i0, p.j0, p.width, p.height, anchor)?;
+    Ok((p, tiff))
 }
 
 #[cfg(test)]

@@ -15,7 +15,10 @@ mod render_preview;
 mod upload;
 
 pub use eval::{eval_file, evaluate};
-pub use export_vectors::{export_vectors, BboxM, PixelBox, VectorExport, MAX_EXPORT_PIXELS};
+pub use export_vectors::{
+    export_raster, export_region, export_vectors, BboxM, ExportRegion, PixelBox, VectorExport,
+    MAX_EXPORT_PIXELS,
+};
 pub use infer::{
     execution, infer, inspect, FramePredictions, InferOptions, PredictedElement, Predictions,
 };

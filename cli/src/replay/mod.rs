@@ -20,6 +20,7 @@ mod report;
 mod run;
 mod source;
 mod vector_ap;
+mod vector_plot;
 mod vehicle;
 
 pub use change::Change;

@@ -26,12 +26,12 @@ pub struct Checkpoint {
 }
 
 /// Class colours: divider, ped_crossing, boundary.
-const CLASS_COLORS: [[u8; 3]; CHANNELS] = [[220, 40, 40], [40, 70, 220], [30, 160, 60]];
-const CLASS_LABELS: [&str; CHANNELS] = ["divider", "ped_crossing", "boundary"];
+pub(super) const CLASS_COLORS: [[u8; 3]; CHANNELS] = [[220, 40, 40], [40, 70, 220], [30, 160, 60]];
+pub(super) const CLASS_LABELS: [&str; CHANNELS] = ["divider", "ped_crossing", "boundary"];
 const UNCOVERED: [u8; 3] = [128, 128, 128];
-const FONT: &str = "sans-serif";
+pub(super) const FONT: &str = "sans-serif";
 
-fn rgb(c: [u8; 3]) -> RGBColor {
+pub(super) fn rgb(c: [u8; 3]) -> RGBColor {
     RGBColor(c[0], c[1], c[2])
 }
 
@@ -44,7 +44,7 @@ pub fn register_font() {
     });
 }
 
-fn drawing_error<E: std::error::Error + Send + Sync>(path: &Path, e: E) -> CliError {
+pub(super) fn drawing_error<E: std::error::Error + Send + Sync>(path: &Path, e: E) -> CliError {
     CliError::BadFile {
         path: path.display().to_string(),
         reason: format!("cannot draw the picture: {e}"),

@@ -140,10 +140,13 @@ pub struct ReplayOutcome {
     pub picture: Option<(Region, Vec<u8>)>,
     /// The map's threshold.
     pub s_th: u8,
+    /// The ground truth the vector picture draws (None after a change: the world changed).
+    pub gt: Option<std::sync::Arc<Vec<hrmap_core::MapFrameElement>>>,
 }
 
 impl ReplayOutcome {
-    /// Writes `report.json`, `iou.png` (IoU over uploads) and `map.png` (map beside GT) into
+    /// Writes `report.json`, `iou.png` (IoU over uploads), `map.png` (map beside GT) and
+    /// `vectors.png` (the largest region's vectors over its raster and the GT) into
     /// `dir` (created).
     pub fn write(&self, dir: &Path) -> Result<()> {
         let io = |path: &Path| {
@@ -166,6 +169,22 @@ impl ReplayOutcome {
                 origin_px: (region.i0, region.j0),
             };
             write_map_vs_gt(&dir.join("map.png"), &picture)?;
+            let vectors = hrmap_core::vectorize_region(
+                values,
+                region.i0,
+                region.j0,
+                region.width,
+                region.height,
+                &hrmap_core::VectorizeParams::with_threshold(self.s_th),
+            )?;
+            let picture = super::vector_plot::VectorPicture {
+                region,
+                values,
+                s_th: self.s_th,
+                vectors: &vectors,
+                gt: self.gt.as_deref().map(Vec::as_slice),
+            };
+            super::vector_plot::write_vector_picture(&dir.join("vectors.png"), &picture)?;
         }
         Ok(())
     }

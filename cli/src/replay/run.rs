@@ -211,6 +211,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     }
 
     // After a change, the map is measured against the world the vehicles saw last.
+    let gt = changed_regions.is_none().then(|| source.elements.clone());
     let regions: &[Region] = changed_regions.as_deref().unwrap_or(&regions);
     let (m, values) = measure(&mut admin, &options.map, regions, s_th, true).await?;
     timeline.push(checkpoint(&m, uploads, wall_s));
@@ -296,6 +297,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         report,
         picture,
         s_th,
+        gt,
     })
 }
 

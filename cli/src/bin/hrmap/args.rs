@@ -98,6 +98,13 @@ pub enum VectorFormat {
     Geojson,
 }
 
+/// Formats of `hrmap map export-raster`.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum RasterFormat {
+    /// A Cloud Optimized GeoTIFF.
+    Geotiff,
+}
+
 #[derive(Subcommand)]
 pub enum MapCommand {
     /// Create a map with a merge policy (parameters default to DESIGN.md's).
@@ -154,6 +161,27 @@ pub enum MapCommand {
         /// Output format.
         #[arg(long, value_enum, default_value = "geojson")]
         format: VectorFormat,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write a map's values (a box, or every tile it has) as a Cloud Optimized GeoTIFF: one
+    /// 8-bit band per class, 256 x 256 Deflate tiles, overviews, in the anchor's CRS (the map
+    /// frame's metres without one; docs/DESIGN.md "Georeference").
+    ExportRaster {
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
+        server: String,
+        #[arg(long)]
+        map: String,
+        /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
+        #[arg(long, allow_hyphen_values = true)]
+        bbox: Option<hrmap_cli::commands::BboxM>,
+        /// Where the map lies on the Earth (as for export-vectors).
+        #[arg(long)]
+        anchor: Option<hrmap_gis::Anchor>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "geotiff")]
+        format: RasterFormat,
         #[arg(long)]
         out: PathBuf,
     },

@@ -1,5 +1,5 @@
-//! `hrmap map create|list|get|export|export-vectors|import`: managing maps, printing them,
-//! moving them, exporting their vectors.
+//! `hrmap map create|list|get|export|export-vectors|export-raster|import`: managing maps,
+//! printing them, moving them, exporting their vectors and rasters.
 
 use hrmap_core::Policy;
 
@@ -97,6 +97,29 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
                 r.height,
                 r.i0,
                 r.j0,
+                out.display()
+            );
+        }
+        MapCommand::ExportRaster {
+            server,
+            map,
+            bbox,
+            anchor,
+            format: crate::args::RasterFormat::Geotiff,
+            out,
+        } => {
+            let mut conn = connect(&server).await?;
+            let (r, tiff) =
+                hrmap_cli::commands::export_raster(&mut conn, &map, bbox.as_ref(), anchor.as_ref())
+                    .await?;
+            std::fs::write(&out, &tiff).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+            println!(
+                "exported map '{map}' as a GeoTIFF: {} x {} pixels from ({}, {}), {} bytes to {}",
+                r.width,
+                r.height,
+                r.i0,
+                r.j0,
+                tiff.len(),
                 out.display()
             );
         }
