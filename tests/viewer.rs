@@ -117,6 +117,12 @@ fn the_viewer_draws_the_map_and_a_new_upload_without_a_reload() {
     let empty = browser.ok("absent 0/1/1");
     assert!(empty["src"].is_null(), "{empty}");
     browser.ok("poses 3");
+    // The map's vectors over the pictures: the divider block thinned to lines.
+    let vectors = browser.ok("vectors 1");
+    assert!(
+        vectors["note"].as_str().unwrap().starts_with("vectors: "),
+        "{vectors}"
+    );
 
     // A new upload, boundary (green) at the same place: it appears without a reload.
     upload(None, &url, "viewed", dir.path(), &poses(1), &[filled(2)]);

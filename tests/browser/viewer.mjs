@@ -9,6 +9,8 @@
 //                             loaded with lit pixels in CHANNEL (r, g or b); answer its counts
 //   absent KEY                answer whether the picture KEY has no source (no data there)
 //   poses N                   wait until at least N upload poses are drawn
+//   vectors N                 wait until at least N vector elements are drawn; answer their
+//                             count and the panel's note
 //   status                    the page's status line and whether it reloaded since `open`
 //   settle                    wait until every picture with a source has loaded
 //   screenshot PATH           a PNG of the page
@@ -105,6 +107,14 @@ const commands = {
       return c >= n ? c : null;
     }, Number(n));
     return { poses: count };
+  },
+  async vectors(n) {
+    const count = await waitFor(n + " vectors", (n) => {
+      const c = document.querySelectorAll("path.hrmap-vector").length;
+      return c >= n ? c : null;
+    }, Number(n));
+    const note = await page.evaluate(() => document.getElementById("hrmap-vectors").textContent);
+    return { vectors: count, note };
   },
   async status() {
     return await page.evaluate(() => ({

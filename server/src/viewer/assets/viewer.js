@@ -5,7 +5,9 @@
 // 2^L x 2^L tiles; zooms above 0 enlarge the level-0 pictures. Every second the page asks
 // /maps/{map}/live.json for the tiles whose version changed and for the latest uploads, then
 // reloads the pictures of the changed tiles (their URL carries the version) and redraws the
-// upload poses.
+// upload poses. Over the pictures, the map's vectors (/maps/{map}/vectors.geojson of the view,
+// when it is at most VECTOR_VIEW_M across) in the class colours, per class as the toggles say;
+// the first view fits the map's tiles (zoom in quarter steps).
 (function () {
   "use strict";
   const RES_M = 0.3;
@@ -27,7 +29,7 @@
     crs: crs,
     minZoom: -MAX_LEVEL,
     maxZoom: 3,
-    zoomSnap: 1,
+    zoomSnap: 0.25,
     attributionControl: false,
   });
 
@@ -128,6 +130,54 @@
     }
   }
 
+  // Vectors of the view: fetched again when the view moves, the map changes or a toggle does.
+  const VECTOR_VIEW_M = 600;
+  let showVectors = true;
+  const vectorLayer = L.layerGroup().addTo(map);
+  let vectorFetch = 0;
+  async function drawVectors() {
+    const seq = ++vectorFetch;
+    const note = document.getElementById("hrmap-vectors");
+    if (!showVectors) {
+      vectorLayer.clearLayers();
+      note.textContent = "";
+      return;
+    }
+    const b = map.getBounds();
+    const box = [b.getWest(), b.getSouth(), b.getEast(), b.getNorth()];
+    if (box[2] - box[0] > VECTOR_VIEW_M || box[3] - box[1] > VECTOR_VIEW_M) {
+      vectorLayer.clearLayers();
+      note.textContent = "vectors: zoom in to " + VECTOR_VIEW_M + " m";
+      note.dataset.count = "";
+      return;
+    }
+    try {
+      const bbox = box.map(function (v) { return v.toFixed(1); }).join(",");
+      const r = await fetch(base + "/vectors.geojson?bbox=" + bbox, { credentials: "same-origin", cache: "no-store" });
+      if (!r.ok) throw new Error(r.status + " " + (await r.text()).trim());
+      const g = await r.json();
+      if (seq !== vectorFetch) return;
+      vectorLayer.clearLayers();
+      const shownClasses = g.features.filter(function (f) {
+        return classes & (1 << CLASS_NAMES.indexOf(f.properties.class));
+      });
+      L.geoJSON({ type: "FeatureCollection", features: shownClasses }, {
+        coordsToLatLng: function (c) { return L.latLng(c[1], c[0]); },
+        style: function (f) {
+          return {
+            color: CLASS_COLOURS[CLASS_NAMES.indexOf(f.properties.class)], weight: 2, opacity: 0.95,
+            fill: false, interactive: false, className: "hrmap-vector",
+          };
+        },
+      }).addTo(vectorLayer);
+      note.textContent = "vectors: " + shownClasses.length + " in view";
+      note.dataset.count = String(shownClasses.length);
+    } catch (e) {
+      note.textContent = "vectors failed: " + e.message;
+    }
+  }
+  map.on("moveend", drawVectors);
+
   // Controls: scale bar, cursor position, class toggles, status.
   L.control.scale({ imperial: false, metric: true, maxWidth: 200 }).addTo(map);
 
@@ -147,11 +197,23 @@
         box.addEventListener("change", function () {
           classes = box.checked ? classes | (1 << k) : classes & ~(1 << k);
           refreshAll();
+          drawVectors();
         });
         const swatch = L.DomUtil.create("span", "hrmap-swatch", label);
         swatch.style.background = CLASS_COLOURS[k];
         label.appendChild(document.createTextNode(cls));
       });
+      const vectorToggle = L.DomUtil.create("label", "", toggles);
+      const vbox = L.DomUtil.create("input", "", vectorToggle);
+      vbox.type = "checkbox";
+      vbox.checked = true;
+      vbox.name = "vectors";
+      vbox.addEventListener("change", function () {
+        showVectors = vbox.checked;
+        drawVectors();
+      });
+      vectorToggle.appendChild(document.createTextNode("vectors"));
+      L.DomUtil.create("div", "hrmap-vectors", div).id = "hrmap-vectors";
       L.DomUtil.create("div", "hrmap-cursor", div).id = "hrmap-cursor";
       L.DomUtil.create("div", "hrmap-status", div).id = "hrmap-status";
       return div;
@@ -202,6 +264,7 @@
         first = false;
       } else if (changed) {
         refreshAll();
+        drawVectors();
       }
       drawPoses(live.uploads);
       polls++;
