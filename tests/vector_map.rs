@@ -576,6 +576,45 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
     let served: Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(served["features"], text["features"]);
     assert_eq!(served["crs"], text["crs"]);
+    // Over gRPC, versioned: the same elements, then nothing while the region is unchanged,
+    // then the elements again once an upload changed it.
+    let region = (3333, 2666, 2001, 1668);
+    let rt = hrmap_e2e::runtime();
+    let mut conn = rt
+        .block_on(hrmap_client::MapConnection::builder(&url).connect())
+        .unwrap();
+    let (version, elements) = rt.block_on(conn.get_vectors("boston", region, 0)).unwrap();
+    let elements = elements.expect("a first call gets the elements");
+    assert!(version > 0);
+    assert_eq!(elements.len(), exported);
+    let (again, none) = rt
+        .block_on(conn.get_vectors("boston", region, version))
+        .unwrap();
+    assert_eq!((again, none), (version, None));
+    let e = rt
+        .block_on(conn.get_vectors("boston", (0, 0, 4096, 4096), 0))
+        .unwrap_err();
+    assert!(e.to_string().contains("more than"), "{e}");
+    replay_ok(
+        &url,
+        "boston",
+        &dir.path().join("again"),
+        "nuscenes",
+        &data("nuscenes"),
+        &[
+            "--vehicles",
+            "8",
+            "--perception",
+            "oracle",
+            "--ap-every",
+            "0",
+        ],
+    );
+    let (newer, elements) = rt
+        .block_on(conn.get_vectors("boston", region, version))
+        .unwrap();
+    assert!(newer > version && elements.is_some(), "{newer} {version}");
+
     for (path, status) in [
         ("/maps/boston/vectors.geojson", 400),
         ("/maps/boston/vectors.geojson?bbox=10,0,0,10", 400),

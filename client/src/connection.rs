@@ -8,7 +8,9 @@ mod builder;
 
 use std::time::Duration;
 
-use hrmap_core::{decompress_exact, LocalRaster, Pose2, TileKey, CHANNELS};
+use hrmap_core::{
+    decompress_exact, ElementClass, LocalRaster, Pose2, TileKey, VectorElement, CHANNELS,
+};
 use hrmap_proto::v1::map_service_client::MapServiceClient;
 use hrmap_proto::v1::{self, GetMapRequest, ListMapsRequest};
 use hrmap_proto::{RegionReply, RegionRequest, TileVersions, TilesRequest};
@@ -227,6 +229,51 @@ impl MapConnection {
         }
         let len = CHANNELS * width as usize * height as usize;
         Ok(decompress_exact(&r.data_zstd, len, "zstd region")?)
+    }
+
+    /// The vector elements of a region of global pixels (at most 2048 x 2048) and the region's
+    /// version (its tiles' largest); `None` for the elements when `known_version` (a version
+    /// from an earlier call, 0 for none) is still the region's.
+    pub async fn get_vectors(
+        &mut self,
+        map: &str,
+        (i0, j0, width, height): (i64, i64, u32, u32),
+        known_version: u64,
+    ) -> Result<(u64, Option<Vec<VectorElement>>)> {
+        let req = self.request(v1::GetVectorsRequest {
+            map: map.to_owned(),
+            i0,
+            j0,
+            width,
+            height,
+            known_version,
+        });
+        let r = self.inner.get_vectors(req).await?.into_inner();
+        if r.unchanged {
+            return Ok((r.region_version, None));
+        }
+        let elements = r
+            .elements
+            .into_iter()
+            .map(|e| {
+                let class = ElementClass::ALL
+                    .into_iter()
+                    .find(|c| c.channel() as u32 == e.class_id)
+                    .ok_or_else(|| ClientError::Protocol(format!("vector class {}", e.class_id)))?;
+                if e.points_map_m.len() % 2 != 0 || e.points_map_m.is_empty() {
+                    return Err(ClientError::Protocol(format!(
+                        "a vector element of {} coordinates",
+                        e.points_map_m.len()
+                    )));
+                }
+                Ok(VectorElement {
+                    class,
+                    points_map_m: e.points_map_m.chunks(2).map(|p| [p[0], p[1]]).collect(),
+                    confidence: e.confidence,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((r.region_version, Some(elements)))
     }
 
     /// Every tile of map `name` holding a written value, with its version.

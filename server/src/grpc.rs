@@ -488,6 +488,39 @@ impl MapService for MapServiceImpl {
         }
     }
 
+    async fn get_vectors(
+        &self,
+        request: Request<v1::GetVectorsRequest>,
+    ) -> std::result::Result<Response<v1::GetVectorsResponse>, Status> {
+        let auth = credentials(&request);
+        let reply = async {
+            let req = request.into_inner();
+            self.auth.authorize(&auth, Need::Read(&req.map)).await?;
+            let pixels = u64::from(req.width) * u64::from(req.height);
+            if pixels > crate::vectors_http::MAX_VECTOR_PIXELS {
+                return Err(ServerError::InvalidArgument(format!(
+                    "a {} x {} region is more than the {} pixels one request vectorizes",
+                    req.width,
+                    req.height,
+                    crate::vectors_http::MAX_VECTOR_PIXELS
+                )));
+            }
+            let map = self.map(&req.map).await?;
+            let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
+            let cells = if self.cluster {
+                crate::cluster::reads::read_cells(&self.store, &map, &keys).await?
+            } else {
+                residency::read_cells(&self.store, &map, &keys).await?
+            };
+            blocking(move || crate::vectors_http::region_vectors(&map, &req, &cells)).await
+        }
+        .await;
+        match reply {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => self.fail(e),
+        }
+    }
+
     async fn list_tiles(
         &self,
         request: Request<v1::ListTilesRequest>,

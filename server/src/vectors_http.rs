@@ -1,3 +1,5 @@
+//! The map's vector elements over gRPC (`GetVectors`: a region of global pixels, versioned by
+//! its tiles' largest version, [`region_vectors`]) and over HTTP:
 //! `GET /maps/{map}/vectors.geojson?bbox=MIN_X,MIN_Y,MAX_X,MAX_Y`: the map's vector elements
 //! in a box of its frame (metres), vectorized in one piece (`hrmap_core::vectorize_region` at
 //! the map's `S_th`) and written as GeoJSON in the map frame with its local CRS noted
@@ -94,4 +96,43 @@ async fn vectors(s: &HttpState, name: &str, q: VectorsQuery) -> crate::error::Re
     })
     .await
     .map_err(|e| ServerError::Serve(format!("vectorizing failed: {e}")))?
+}
+
+/// `GetVectors`'s reply: the region's version (its tiles' largest), and its elements unless the
+/// caller's `known_version` is still it.
+pub(crate) fn region_vectors(
+    map: &crate::state::MapState,
+    req: &hrmap_proto::v1::GetVectorsRequest,
+    cells: &[(hrmap_core::TileKey, std::sync::Arc<crate::state::TileCell>)],
+) -> crate::error::Result<hrmap_proto::v1::GetVectorsResponse> {
+    let region_version = cells.iter().map(|(_, c)| c.version()).max().unwrap_or(0);
+    if req.known_version != 0 && req.known_version == region_version {
+        return Ok(hrmap_proto::v1::GetVectorsResponse {
+            region_version,
+            unchanged: true,
+            elements: Vec::new(),
+        });
+    }
+    let values = read_region(
+        &Snapshot::new(cells),
+        req.i0,
+        req.j0,
+        req.width,
+        req.height,
+        map.policy.params.initial,
+    )?;
+    let params = VectorizeParams::with_threshold(map.policy.params.s_th);
+    let elements = vectorize_region(&values, req.i0, req.j0, req.width, req.height, &params)?
+        .into_iter()
+        .map(|e| hrmap_proto::v1::VectorElement {
+            class_id: e.class.channel() as u32,
+            points_map_m: e.points_map_m.iter().flatten().copied().collect(),
+            confidence: e.confidence,
+        })
+        .collect();
+    Ok(hrmap_proto::v1::GetVectorsResponse {
+        region_version,
+        unchanged: false,
+        elements,
+    })
 }
