@@ -701,3 +701,136 @@ fn export_vectors_refuses_bad_input_with_a_clear_error_and_writes_nothing() {
     ]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("nowhere"));
 }
+
+#[test]
+fn a_maps_anchor_is_kept_refused_twice_unless_forced_and_used_by_its_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("a.db");
+    let server = ServerProcess::start(&db, &[]);
+    let url = server.url();
+    let created = hrmap_ok(&[
+        "map",
+        "create",
+        "--server",
+        &url,
+        "--name",
+        "pit",
+        "--anchor",
+        "preset:av2/PIT",
+    ]);
+    assert!(created.contains("anchor epsg:32617:583710.00"), "{created}");
+    let get = || hrmap_ok(&["map", "get", "--server", &url, "--name", "pit"]);
+    assert!(get().contains("anchor=epsg:32617:"), "{}", get());
+    // A second anchor is refused and changes nothing; an admin's --force replaces it.
+    let set = |anchor: &str, force: bool| {
+        let mut args = vec![
+            "map",
+            "set-anchor",
+            "--server",
+            &url,
+            "--name",
+            "pit",
+            "--anchor",
+            anchor,
+        ];
+        if force {
+            args.push("--force");
+        }
+        hrmap(&args)
+    };
+    let refused = set("preset:av2/ATX", false);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && err.contains("already has the anchor"),
+        "{err}"
+    );
+    assert!(get().contains("anchor=epsg:32617:"), "{}", get());
+    assert!(set("preset:av2/ATX", true).status.success());
+    assert!(get().contains("anchor=epsg:32614:"), "{}", get());
+    assert!(set("preset:av2/PIT", true).status.success());
+    // The server checks a spec itself, and a map must exist.
+    let rt = hrmap_e2e::runtime();
+    let mut conn = rt
+        .block_on(hrmap_client::MapConnection::builder(&url).connect())
+        .unwrap();
+    for (map, spec, want) in [
+        ("pit", "epsg:9999:0:0", "unknown EPSG code 9999"),
+        ("pit", "ltp:91:0", "latitude"),
+        ("nowhere", "preset:av2/PIT", "nowhere"),
+    ] {
+        let e = rt
+            .block_on(conn.set_map_anchor(map, spec, true))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(want), "{spec}: {e}");
+    }
+    assert!(get().contains("anchor=epsg:32617:"), "{}", get());
+
+    // The map's own anchor places its exports when none is given.
+    replay_ok(
+        &url,
+        "pit",
+        &dir.path().join("replay"),
+        "av2",
+        &data("av2/sensor/7fab2350-7eaf-3b7e-a39d-6937a4c1bede"),
+        &["--perception", "oracle", "--ap-every", "0"],
+    );
+    let out = dir.path().join("pit.geojson");
+    hrmap_ok(&[
+        "map",
+        "export-vectors",
+        "--server",
+        &url,
+        "--map",
+        "pit",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let g: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(g["hrmap"]["crs"], "EPSG:4326");
+    let p = &g["features"][0]["geometry"]["coordinates"][0];
+    let (lon, lat) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+    // Pittsburgh.
+    assert!(
+        (lon + 80.0).abs() < 0.1 && (lat - 40.45).abs() < 0.1,
+        "{lon} {lat}"
+    );
+
+    // Kept across a restart.
+    server.terminate();
+    let server = ServerProcess::start(&db, &[]);
+    let after = hrmap_ok(&["map", "get", "--server", &server.url(), "--name", "pit"]);
+    assert!(after.contains("anchor=epsg:32617:"), "{after}");
+}
+
+#[test]
+fn anchors_are_stored_on_postgresql_too() {
+    let db = hrmap_e2e::TestDb::postgres("map_anchors");
+    let server = ServerProcess::start_url(db.url(), "127.0.0.1:0", &[]);
+    let url = server.url();
+    hrmap_ok(&["map", "create", "--server", &url, "--name", "boston"]);
+    let set = |anchor: &str, force: bool| {
+        let mut args = vec![
+            "map",
+            "set-anchor",
+            "--server",
+            &url,
+            "--name",
+            "boston",
+            "--anchor",
+            anchor,
+        ];
+        if force {
+            args.push("--force");
+        }
+        hrmap(&args)
+    };
+    assert!(set("preset:nuscenes/boston-seaport", false)
+        .status
+        .success());
+    let refused = set("ltp:42.3:-71.0", false);
+    assert!(!refused.status.success());
+    assert!(set("ltp:42.3:-71.0", true).status.success());
+    let get = hrmap_ok(&["map", "get", "--server", &url, "--name", "boston"]);
+    assert!(get.contains("anchor=ltp:42.3:-71:0"), "{get}");
+}

@@ -231,6 +231,26 @@ impl MapConnection {
         Ok(decompress_exact(&r.data_zstd, len, "zstd region")?)
     }
 
+    /// Map `map`'s anchor spec (docs/DESIGN.md "Georeference"), if it has one.
+    pub async fn get_map_anchor(&mut self, map: &str) -> Result<Option<String>> {
+        let req = self.request(v1::MapAnchorRequest {
+            map: map.to_owned(),
+        });
+        let a = self.inner.get_map_anchor(req).await?.into_inner().anchor;
+        Ok((!a.is_empty()).then_some(a))
+    }
+
+    /// Sets map `map`'s anchor (admin; a map that has one keeps it unless `force`); returns
+    /// the canonical spec stored.
+    pub async fn set_map_anchor(&mut self, map: &str, anchor: &str, force: bool) -> Result<String> {
+        let req = self.request(v1::SetMapAnchorRequest {
+            map: map.to_owned(),
+            anchor: anchor.to_owned(),
+            force,
+        });
+        Ok(self.inner.set_map_anchor(req).await?.into_inner().anchor)
+    }
+
     /// The vector elements of a region of global pixels (at most 2048 x 2048) and the region's
     /// version (its tiles' largest); `None` for the elements when `known_version` (a version
     /// from an earlier call, 0 for none) is still the region's.

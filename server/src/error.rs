@@ -26,6 +26,14 @@ pub enum ServerError {
     /// A map of that name exists.
     #[error("map '{0}' already exists")]
     MapExists(String),
+    /// A map that has an anchor, asked to take another without `force`.
+    #[error("map '{map}' already has the anchor {anchor}; an admin may replace it with force")]
+    AnchorExists {
+        /// The map.
+        map: String,
+        /// Its anchor.
+        anchor: String,
+    },
     /// The database failed; nothing was acknowledged. (Not a `source`: the message already
     /// carries the cause, and chains would print it twice.)
     #[error("storage error: {0}")]
@@ -221,7 +229,7 @@ impl ServerError {
             | Self::VehicleRateLimited { .. }
             | Self::CompactBudget { .. }
             | Self::ServerCompactBudget { .. } => tonic::Code::ResourceExhausted,
-            Self::Implausible(_) => tonic::Code::FailedPrecondition,
+            Self::Implausible(_) | Self::AnchorExists { .. } => tonic::Code::FailedPrecondition,
         }
     }
 }

@@ -488,6 +488,56 @@ impl MapService for MapServiceImpl {
         }
     }
 
+    async fn get_map_anchor(
+        &self,
+        request: Request<v1::MapAnchorRequest>,
+    ) -> std::result::Result<Response<v1::MapAnchor>, Status> {
+        let auth = credentials(&request);
+        let reply = async {
+            let name = request.into_inner().map;
+            self.auth.authorize(&auth, Need::Read(&name)).await?;
+            let map = self.map(&name).await?;
+            let anchor = self.store.map_anchor(map.id).await?.unwrap_or_default();
+            Ok::<_, ServerError>(v1::MapAnchor { map: name, anchor })
+        }
+        .await;
+        match reply {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => self.fail(e),
+        }
+    }
+
+    async fn set_map_anchor(
+        &self,
+        request: Request<v1::SetMapAnchorRequest>,
+    ) -> std::result::Result<Response<v1::MapAnchor>, Status> {
+        let auth = credentials(&request);
+        let reply = async {
+            let req = request.into_inner();
+            self.auth.authorize(&auth, Need::CreateMap).await?;
+            let anchor: hrmap_gis::Anchor = req
+                .anchor
+                .parse()
+                .map_err(|e: hrmap_gis::GisError| ServerError::InvalidArgument(e.to_string()))?;
+            let map = self.map(&req.map).await?;
+            let spec = anchor.to_string();
+            let old = self
+                .store
+                .set_map_anchor(&map.name, map.id, &spec, req.force)
+                .await?;
+            tracing::info!(map = %map.name, anchor = %spec, replaced = ?old, "map anchor set");
+            Ok::<_, ServerError>(v1::MapAnchor {
+                map: req.map,
+                anchor: spec,
+            })
+        }
+        .await;
+        match reply {
+            Ok(r) => Ok(Response::new(r)),
+            Err(e) => self.fail(e),
+        }
+    }
+
     async fn get_vectors(
         &self,
         request: Request<v1::GetVectorsRequest>,

@@ -121,15 +121,32 @@ pub async fn export_region(
     })
 }
 
+/// `anchor`, else the map's own (None when it has none).
+async fn anchor_or_maps(
+    conn: &mut MapConnection,
+    map: &str,
+    anchor: Option<&Anchor>,
+) -> Result<Option<Anchor>> {
+    match anchor {
+        Some(a) => Ok(Some(*a)),
+        None => match conn.get_map_anchor(map).await? {
+            Some(spec) => Ok(Some(spec.parse()?)),
+            None => Ok(None),
+        },
+    }
+}
+
 /// The region of `map` in `bbox` (default: every tile it has) vectorized, as GeoJSON through
-/// `anchor` when given. An empty map is an error, as is a region too large.
+/// `anchor`, else the map's own anchor, when there is one. An empty map is an error, as is a
+/// region too large.
 pub async fn export_vectors(
     conn: &mut MapConnection,
     map: &str,
     bbox: Option<&BboxM>,
     anchor: Option<&Anchor>,
 ) -> Result<VectorExport> {
-    let projector = anchor.map(Projector::new).transpose()?;
+    let anchor = anchor_or_maps(conn, map, anchor).await?;
+    let projector = anchor.as_ref().map(Projector::new).transpose()?;
     let ExportRegion {
         region,
         values,
@@ -157,16 +174,19 @@ pub async fn export_vectors(
 }
 
 /// A region of `map` (in `bbox`, default every tile it has) as a Cloud Optimized GeoTIFF's
-/// bytes ([`hrmap_gis::region_cog`]), georeferenced through `anchor` when given.
+/// bytes ([`hrmap_gis::region_cog`]), georeferenced through `anchor`, else the map's own, when
+/// there is one.
 pub async fn export_raster(
     conn: &mut MapConnection,
     map: &str,
     bbox: Option<&BboxM>,
     anchor: Option<&Anchor>,
 ) -> Result<(PixelBox, Vec<u8>)> {
-    if let Some(a) = anchor {
+    let anchor = anchor_or_maps(conn, map, anchor).await?;
+    if let Some(a) = &anchor {
         a.validate()?;
     }
+    let anchor = anchor.as_ref();
     let r = export_region(conn, map, bbox).await?;
     let p = r.region;
     let tiff = hrmap_gis::region_cog(&r.values, p.i0, p.j0, p.width, p.height, anchor)?;

@@ -7,6 +7,7 @@
 //! connection that failed is closed, never reused. [`StoreHealth`] records whether the last
 //! write committed; [`DiskSpace`] watches the SQLite file's file system against the reserve.
 
+mod anchors;
 mod backend;
 mod cluster_log;
 mod health;

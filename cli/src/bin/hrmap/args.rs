@@ -116,6 +116,25 @@ pub enum MapCommand {
         name: String,
         #[command(flatten)]
         policy: PolicyArgs,
+        /// Where the map's frame lies on the Earth (set after the map is created; see
+        /// `map set-anchor`).
+        #[arg(long)]
+        anchor: Option<hrmap_gis::Anchor>,
+    },
+    /// Set a map's anchor (admin): where its frame lies on the Earth (docs/DESIGN.md
+    /// "Georeference"). A map that has one keeps it unless --force.
+    SetAnchor {
+        /// The server's gRPC URL.
+        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
+        server: String,
+        #[arg(long)]
+        name: String,
+        /// `preset:NAME`, `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`.
+        #[arg(long)]
+        anchor: hrmap_gis::Anchor,
+        /// Replace the anchor the map has.
+        #[arg(long)]
+        force: bool,
     },
     /// List maps.
     List {
@@ -155,7 +174,8 @@ pub enum MapCommand {
         #[arg(long, allow_hyphen_values = true)]
         bbox: Option<hrmap_cli::commands::BboxM>,
         /// Where the map lies on the Earth: `preset:NAME` (nuscenes/boston-seaport, av2/PIT,
-        /// ...), `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`.
+        /// ...), `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`
+        /// (default: the map's own anchor, if it has one).
         #[arg(long)]
         anchor: Option<hrmap_gis::Anchor>,
         /// Output format.
@@ -176,7 +196,7 @@ pub enum MapCommand {
         /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
         #[arg(long, allow_hyphen_values = true)]
         bbox: Option<hrmap_cli::commands::BboxM>,
-        /// Where the map lies on the Earth (as for export-vectors).
+        /// Where the map lies on the Earth (as for export-vectors; default: the map's own).
         #[arg(long)]
         anchor: Option<hrmap_gis::Anchor>,
         /// Output format.

@@ -13,18 +13,32 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             server,
             name,
             policy,
+            anchor,
         } => {
             let p = policy.policy()?;
-            let info = connect(&server)
-                .await?
-                .admin()
-                .create_map(&name, &p)
-                .await?;
+            let mut conn = connect(&server).await?;
+            let info = conn.admin().create_map(&name, &p).await?;
             println!(
                 "created map '{}' with policy {}",
                 info.name,
                 describe(&info.policy)
             );
+            if let Some(a) = anchor {
+                let spec = conn.set_map_anchor(&name, &a.to_string(), false).await?;
+                println!("anchor {spec}");
+            }
+        }
+        MapCommand::SetAnchor {
+            server,
+            name,
+            anchor,
+            force,
+        } => {
+            let spec = connect(&server)
+                .await?
+                .set_map_anchor(&name, &anchor.to_string(), force)
+                .await?;
+            println!("map '{name}' anchor {spec}");
         }
         MapCommand::List { server } => {
             for m in connect(&server).await?.list_maps().await? {
@@ -42,9 +56,12 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             }
         }
         MapCommand::Get { server, name } => {
-            let m = connect(&server).await?.get_map(&name).await?;
+            let mut conn = connect(&server).await?;
+            let m = conn.get_map(&name).await?;
+            let anchor = conn.get_map_anchor(&name).await?;
+            let anchor = anchor.map(|a| format!("\tanchor={a}")).unwrap_or_default();
             println!(
-                "{}\t{}\tuploads={}\ttiles={}\tlast_seq={}",
+                "{}\t{}\tuploads={}\ttiles={}\tlast_seq={}{anchor}",
                 m.name,
                 describe(&m.policy),
                 m.uploads,
