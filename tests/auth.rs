@@ -70,6 +70,22 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
             ],
         )
     };
+    let set_anchor = |token: Option<&str>, map: &str| {
+        hrmap_as(
+            token,
+            &[
+                "map",
+                "set-anchor",
+                "--server",
+                &s,
+                "--name",
+                map,
+                "--anchor",
+                "preset:av2/PIT",
+                "--force",
+            ],
+        )
+    };
     let region = |token: Option<&str>, map: &str| {
         let out = dir.path().join(format!("{map}-region.npy"));
         hrmap_as(
@@ -112,6 +128,7 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
     // admin: creates maps, reads; does not upload.
     assert_ok(&create(Some(&admin), "boston"), "admin creates");
     assert_ok(&create(Some(&admin), "paris"), "admin creates");
+    assert_ok(&set_anchor(Some(&admin), "boston"), "admin anchors");
     assert_refused(
         &upload(Some(&admin), "boston", "car-1"),
         "PERMISSION_DENIED",
@@ -137,6 +154,11 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
         &create(Some(&car1), "rome"),
         "PERMISSION_DENIED",
         "vehicle creates",
+    );
+    assert_refused(
+        &set_anchor(Some(&car1), "boston"),
+        "PERMISSION_DENIED",
+        "vehicle anchors",
     );
     assert_ok(&region(Some(&car1), "boston"), "car-1 reads boston");
     assert_refused(
@@ -197,6 +219,11 @@ fn tokens_allow_each_role_its_calls_and_nothing_else() {
         &create(Some(&reader), "rome"),
         "PERMISSION_DENIED",
         "reader creates",
+    );
+    assert_refused(
+        &set_anchor(Some(&reader), "boston"),
+        "PERMISSION_DENIED",
+        "reader anchors",
     );
 
     // HTTP: health open; metrics and pictures need a token.
