@@ -193,6 +193,17 @@ fn nuscenes_map() -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// The position of node `token` of a nuScenes map expansion.
+fn node_position(map: &Value, token: &Value) -> [f64; 2] {
+    let n = map["node"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["token"] == *token)
+        .unwrap();
+    [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
+}
+
 /// The area centroid of a polygon (any units; the first point not repeated).
 fn centroid(ring: &[[f64; 2]]) -> [f64; 2] {
     let o = ring[0];
@@ -211,15 +222,7 @@ fn centroid(ring: &[[f64; 2]]) -> [f64; 2] {
 /// The centroid of every ped crossing of the nuScenes fixture's map (map metres).
 fn nuscenes_crossing_centroids() -> Vec<[f64; 2]> {
     let map = nuscenes_map();
-    let node = |token: &Value| -> [f64; 2] {
-        let n = map["node"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|n| n["token"] == *token)
-            .unwrap();
-        [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
-    };
+    let node = |token: &Value| node_position(&map, token);
     let out: Vec<[f64; 2]> = map["ped_crossing"]
         .as_array()
         .unwrap()
@@ -256,15 +259,7 @@ fn gt_in_box(points: &[[f64; 2]], b: [f64; 4]) -> Vec<[f64; 2]> {
 /// The middle node of every lane divider of the nuScenes fixture's map (map metres).
 fn nuscenes_divider_vertices() -> Vec<[f64; 2]> {
     let map = nuscenes_map();
-    let node = |token: &Value| -> [f64; 2] {
-        let n = map["node"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|n| n["token"] == *token)
-            .unwrap();
-        [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
-    };
+    let node = |token: &Value| node_position(&map, token);
     let out: Vec<[f64; 2]> = map["lane_divider"]
         .as_array()
         .unwrap()

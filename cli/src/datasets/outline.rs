@@ -40,10 +40,8 @@ impl Area {
     }
 }
 
-/// The outline of the union of `areas`: every ring of the union (exteriors counter-clockwise,
-/// then that polygon's holes clockwise) as a closed polyline, its first point repeated last.
-/// Rings with fewer than three points are left out.
-pub fn union_outline(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
+/// The polygons of the union of `areas` (those of under three points left out).
+fn union(areas: &[Area]) -> Vec<Polygon<f64>> {
     let polygons: Vec<Polygon<f64>> = areas
         .iter()
         .filter(|a| a.exterior.len() >= 3)
@@ -52,9 +50,14 @@ pub fn union_outline(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
     if polygons.is_empty() {
         return Vec::new();
     }
-    let union = unary_union(&polygons);
-    union
-        .0
+    unary_union(&polygons).0
+}
+
+/// The outline of the union of `areas`: every ring of the union (exteriors counter-clockwise,
+/// then that polygon's holes clockwise) as a closed polyline, its first point repeated last.
+/// Rings with fewer than three points are left out.
+pub fn union_outline(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
+    union(areas)
         .iter()
         .flat_map(|p| std::iter::once(p.exterior()).chain(p.interiors()))
         .filter(|ring| ring.0.len() >= 4)
@@ -65,16 +68,7 @@ pub fn union_outline(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
 /// The exterior ring of each polygon of the union of `areas` (counter-clockwise, its first
 /// point not repeated): overlapping crossings as one, as MapTR's ground truth unites them.
 pub fn union_exteriors(areas: &[Area]) -> Vec<Vec<[f64; 2]>> {
-    let polygons: Vec<Polygon<f64>> = areas
-        .iter()
-        .filter(|a| a.exterior.len() >= 3)
-        .map(Area::to_geo)
-        .collect();
-    if polygons.is_empty() {
-        return Vec::new();
-    }
-    unary_union(&polygons)
-        .0
+    union(areas)
         .iter()
         .map(|p| p.exterior())
         .filter(|ring| ring.0.len() >= 4)

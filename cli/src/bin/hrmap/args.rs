@@ -91,6 +91,26 @@ impl PolicyArgs {
     }
 }
 
+/// What `hrmap map export-vectors` and `export-raster` export, and where to.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// The server's gRPC URL.
+    #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
+    pub server: String,
+    #[arg(long)]
+    pub map: String,
+    /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
+    #[arg(long, allow_hyphen_values = true)]
+    pub bbox: Option<hrmap_cli::commands::BboxM>,
+    /// Where the map lies on the Earth: `preset:NAME` (nuscenes/boston-seaport, av2/PIT,
+    /// ...), `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`
+    /// (default: the map's own anchor, if it has one).
+    #[arg(long)]
+    pub anchor: Option<hrmap_gis::Anchor>,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
 /// Formats of `hrmap map export-vectors`.
 #[derive(Clone, Copy, ValueEnum)]
 pub enum VectorFormat {
@@ -165,45 +185,21 @@ pub enum MapCommand {
     /// (RFC 7946: WGS84 with an anchor, the map frame's metres otherwise; docs/DESIGN.md
     /// "Vectors from the raster" and "Georeference").
     ExportVectors {
-        /// The server's gRPC URL.
-        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
-        server: String,
-        #[arg(long)]
-        map: String,
-        /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
-        #[arg(long, allow_hyphen_values = true)]
-        bbox: Option<hrmap_cli::commands::BboxM>,
-        /// Where the map lies on the Earth: `preset:NAME` (nuscenes/boston-seaport, av2/PIT,
-        /// ...), `epsg:CODE:E:N[:ROT_RAD]`, `ltp:LAT:LON[:ROT_RAD]` or `ltp-sphere:...`
-        /// (default: the map's own anchor, if it has one).
-        #[arg(long)]
-        anchor: Option<hrmap_gis::Anchor>,
+        #[command(flatten)]
+        export: ExportArgs,
         /// Output format.
         #[arg(long, value_enum, default_value = "geojson")]
         format: VectorFormat,
-        #[arg(long)]
-        out: PathBuf,
     },
     /// Write a map's values (a box, or every tile it has) as a Cloud Optimized GeoTIFF: one
     /// 8-bit band per class, 256 x 256 Deflate tiles, overviews, in the anchor's CRS (the map
     /// frame's metres without one; docs/DESIGN.md "Georeference").
     ExportRaster {
-        /// The server's gRPC URL.
-        #[arg(long, env = "HRMAP_SERVER", default_value = crate::args::DEFAULT_SERVER)]
-        server: String,
-        #[arg(long)]
-        map: String,
-        /// `MIN_X,MIN_Y,MAX_X,MAX_Y`, map metres (default: every tile of the map).
-        #[arg(long, allow_hyphen_values = true)]
-        bbox: Option<hrmap_cli::commands::BboxM>,
-        /// Where the map lies on the Earth (as for export-vectors; default: the map's own).
-        #[arg(long)]
-        anchor: Option<hrmap_gis::Anchor>,
+        #[command(flatten)]
+        export: ExportArgs,
         /// Output format.
         #[arg(long, value_enum, default_value = "geotiff")]
         format: RasterFormat,
-        #[arg(long)]
-        out: PathBuf,
     },
     /// Create a map on a server from a map file (`map export`, or the model's
     /// `hrmapnet.convert_official`), all or nothing.

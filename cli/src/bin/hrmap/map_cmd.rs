@@ -3,7 +3,7 @@
 
 use hrmap_core::Policy;
 
-use crate::args::MapCommand;
+use crate::args::{ExportArgs, MapCommand};
 use crate::run::connect;
 
 /// Runs one `hrmap map` subcommand.
@@ -88,12 +88,15 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             );
         }
         MapCommand::ExportVectors {
-            server,
-            map,
-            bbox,
-            anchor,
+            export:
+                ExportArgs {
+                    server,
+                    map,
+                    bbox,
+                    anchor,
+                    out,
+                },
             format: crate::args::VectorFormat::Geojson,
-            out,
         } => {
             let mut conn = connect(&server).await?;
             let export = hrmap_cli::commands::export_vectors(
@@ -118,12 +121,15 @@ pub async fn run(command: MapCommand) -> anyhow::Result<()> {
             );
         }
         MapCommand::ExportRaster {
-            server,
-            map,
-            bbox,
-            anchor,
+            export:
+                ExportArgs {
+                    server,
+                    map,
+                    bbox,
+                    anchor,
+                    out,
+                },
             format: crate::args::RasterFormat::Geotiff,
-            out,
         } => {
             let mut conn = connect(&server).await?;
             let (r, tiff) =
