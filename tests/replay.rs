@@ -1,7 +1,9 @@
 //! `hrmap replay` on the real Argoverse 2 sensor log (tests/data) against a real server
 //! process, oracle perception: the map the vehicles build is measured against the ground truth.
 
-use hrmap_e2e::{hrmap_ok, replay, replay_defaults_ok, replay_ok, test_data, ServerProcess};
+use hrmap_e2e::{
+    hrmap_ok, replay, replay_defaults_ok, replay_ok, test_data, ServerProcess, CORRELATED_NOISE,
+};
 
 /// Noisy perception with no perception noise: only the localization error (if any) remains.
 const NO_PERCEPTION_NOISE: [&str; 8] = [
@@ -467,23 +469,10 @@ fn the_evidence_policy_gains_from_every_pass_under_correlated_errors() {
     let server = ServerProcess::start(&dir.path().join("crowd.db"), &[]);
     let url = server.url();
     let noisy = [
-        "--perception",
-        "noisy",
-        "--noise-model",
-        "correlated",
-        "--loc-bias-m",
-        "0.2",
-        "--loc-bias-rad",
-        "0.005",
-        "--loc-walk-m",
-        "0.01",
-        "--vehicles",
-        "6",
-        "--ap-every",
-        "0",
-        "--passes",
-        "4",
-    ];
+        &CORRELATED_NOISE[..],
+        &["--vehicles", "6", "--ap-every", "0", "--passes", "4"],
+    ]
+    .concat();
     let mious = |map: &str, extra: &[&str]| -> Vec<f64> {
         let r = replay_ok(
             &url,

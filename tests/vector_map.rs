@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use hrmap_e2e::{hrmap, hrmap_ok, replay_ok, test_data as data, ServerProcess};
+use hrmap_e2e::{hrmap, hrmap_ok, replay_ok, test_data as data, ServerProcess, CORRELATED_NOISE};
 use serde_json::Value;
 
 const SCENARIO: &str = "av2/forecasting/0a1e6f0a-1817-4a98-b02e-db8c9327d151";
@@ -70,33 +70,27 @@ fn a_noisy_fleets_vector_map_gets_better_over_passes_and_beats_its_frames() {
         "av2",
         &data(SCENARIO),
         &[
-            "--vehicles",
-            "6",
-            "--perception",
-            "noisy",
-            "--noise-model",
-            "correlated",
-            "--loc-bias-m",
-            "0.2",
-            "--loc-bias-rad",
-            "0.005",
-            "--loc-walk-m",
-            "0.01",
-            "--point-sigma",
-            "0.3",
-            "--miss-rate",
-            "0.2",
-            "--false-positives",
-            "1",
-            "--policy",
-            "evidence",
-            "--upload-strategy",
-            "compact",
-            "--compact-fusion",
-            "vote",
-            "--passes",
-            "4",
-        ],
+            &CORRELATED_NOISE[..],
+            &[
+                "--vehicles",
+                "6",
+                "--point-sigma",
+                "0.3",
+                "--miss-rate",
+                "0.2",
+                "--false-positives",
+                "1",
+                "--policy",
+                "evidence",
+                "--upload-strategy",
+                "compact",
+                "--compact-fusion",
+                "vote",
+                "--passes",
+                "4",
+            ],
+        ]
+        .concat(),
     );
     let passes = r["passes"].as_array().unwrap();
     assert_eq!(passes.len(), 4, "{r}");
@@ -193,14 +187,19 @@ fn nuscenes_map() -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// The position of node `token` of a nuScenes map expansion.
-fn node_position(map: &Value, token: &Value) -> [f64; 2] {
-    let n = map["node"]
+/// The record `token` of table `table` of a nuScenes map expansion.
+fn by_token<'a>(map: &'a Value, table: &str, token: &Value) -> &'a Value {
+    map[table]
         .as_array()
         .unwrap()
         .iter()
-        .find(|n| n["token"] == *token)
-        .unwrap();
+        .find(|r| r["token"] == *token)
+        .unwrap_or_else(|| panic!("no {table} {token}"))
+}
+
+/// The position of node `token` of a nuScenes map expansion.
+fn node_position(map: &Value, token: &Value) -> [f64; 2] {
+    let n = by_token(map, "node", token);
     [n["x"].as_f64().unwrap(), n["y"].as_f64().unwrap()]
 }
 
@@ -228,12 +227,7 @@ fn nuscenes_crossing_centroids() -> Vec<[f64; 2]> {
         .unwrap()
         .iter()
         .map(|c| {
-            let polygon = map["polygon"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|p| p["token"] == c["polygon_token"])
-                .unwrap();
+            let polygon = by_token(&map, "polygon", &c["polygon_token"]);
             let ring: Vec<[f64; 2]> = polygon["exterior_node_tokens"]
                 .as_array()
                 .unwrap()
@@ -265,12 +259,7 @@ fn nuscenes_divider_vertices() -> Vec<[f64; 2]> {
         .unwrap()
         .iter()
         .map(|d| {
-            let line = map["line"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|l| l["token"] == d["line_token"])
-                .unwrap();
+            let line = by_token(&map, "line", &d["line_token"]);
             let nodes = line["node_tokens"].as_array().unwrap();
             node(&nodes[nodes.len() / 2])
         })

@@ -51,6 +51,7 @@ mod update;
 mod vector_window;
 mod vectorize;
 mod vectorize_outline;
+mod window_index;
 
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
@@ -89,6 +90,7 @@ pub use tilemap::TileMap;
 pub use update::Update;
 pub use vector_window::VectorIndex;
 pub use vectorize::{vectorize_region, VectorElement, VectorizeParams};
+pub use window_index::{WindowIndex, WINDOW_REACH_M};
 
 /// Result type of this crate.
 pub type Result<T, E = CoreError> = std::result::Result<T, E>;

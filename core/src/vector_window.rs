@@ -2,61 +2,20 @@
 //! the vector map, as the evaluation compares it with that frame's ground truth (the MapTR
 //! protocol scores elements clipped to the 60 m x 30 m window, [`crate::clip_to_window`]).
 
-use crate::{clip_to_window, MapElement, Pose2, VectorElement};
+use crate::{clip_to_window, MapElement, Pose2, VectorElement, WindowIndex};
 
-/// How far beyond a pose its window reaches, metres (the window's circumradius is 33.6 m).
-const WINDOW_REACH_M: f64 = 33.6;
-/// Side of the index's cells, metres.
-const CELL_M: f64 = 50.0;
-
-/// Vector elements indexed by the cells their bounding boxes touch, for window queries.
+/// Vector elements indexed for window queries ([`WindowIndex`]).
 #[derive(Debug, Clone, Default)]
 pub struct VectorIndex {
     elements: Vec<VectorElement>,
-    /// Per element: `[min_x, max_x, min_y, max_y]`, map metres.
-    bboxes: Vec<[f64; 4]>,
-    cells: std::collections::HashMap<(i64, i64), Vec<u32>>,
-}
-
-fn cell(v_m: f64) -> i64 {
-    (v_m / CELL_M).floor() as i64
+    index: WindowIndex,
 }
 
 impl VectorIndex {
-    /// Indexes `elements` (map metres, finite).
+    /// Indexes `elements` (map metres).
     pub fn new(elements: Vec<VectorElement>) -> Self {
-        let mut index = Self {
-            bboxes: Vec::with_capacity(elements.len()),
-            ..Self::default()
-        };
-        for (n, e) in elements.iter().enumerate() {
-            let b = e.points_map_m.iter().fold(
-                [
-                    f64::INFINITY,
-                    f64::NEG_INFINITY,
-                    f64::INFINITY,
-                    f64::NEG_INFINITY,
-                ],
-                |b, p| {
-                    [
-                        b[0].min(p[0]),
-                        b[1].max(p[0]),
-                        b[2].min(p[1]),
-                        b[3].max(p[1]),
-                    ]
-                },
-            );
-            if b[0] <= b[1] && b[2] <= b[3] {
-                for i in cell(b[0])..=cell(b[1]) {
-                    for j in cell(b[2])..=cell(b[3]) {
-                        index.cells.entry((i, j)).or_default().push(n as u32);
-                    }
-                }
-            }
-            index.bboxes.push(b);
-        }
-        index.elements = elements;
-        index
+        let index = WindowIndex::new(elements.iter().map(|e| e.points_map_m.as_slice()));
+        Self { elements, index }
     }
 
     /// The elements indexed.
@@ -68,27 +27,9 @@ impl VectorIndex {
     /// window (an element the window cuts may give several pieces), each with its element's
     /// confidence; in the index's element order.
     pub fn in_window(&self, pose: &Pose2) -> Vec<(MapElement, f64)> {
-        let r = WINDOW_REACH_M;
-        let mut near: Vec<u32> = Vec::new();
-        for i in cell(pose.x_m - r)..=cell(pose.x_m + r) {
-            for j in cell(pose.y_m - r)..=cell(pose.y_m + r) {
-                if let Some(list) = self.cells.get(&(i, j)) {
-                    near.extend_from_slice(list);
-                }
-            }
-        }
-        near.sort_unstable();
-        near.dedup();
         let mut out = Vec::new();
-        for n in near {
-            let (b, e) = (&self.bboxes[n as usize], &self.elements[n as usize]);
-            if b[1] < pose.x_m - r
-                || b[0] > pose.x_m + r
-                || b[3] < pose.y_m - r
-                || b[2] > pose.y_m + r
-            {
-                continue;
-            }
+        for n in self.index.near(pose) {
+            let e = &self.elements[n];
             let ego = MapElement::new(e.class, pose.points_map_to_ego(&e.points_map_m));
             for piece in clip_to_window(std::slice::from_ref(&ego)) {
                 out.push((piece, e.confidence));

@@ -57,9 +57,9 @@ impl std::str::FromStr for BboxM {
 }
 
 impl BboxM {
-    /// The global pixels it reaches, `(i0, j0, width, height)`, at 0.3 m; None past
-    /// `max_pixels` (with the box's size in pixels).
-    pub fn pixels(&self, max_pixels: u64) -> std::result::Result<(i64, i64, u32, u32), (i64, i64)> {
+    /// The global pixels it reaches at 0.3 m, `(i0, j0, width, height)`: the columns and rows
+    /// whose cells it meets (at least one each; callers bound the count).
+    pub fn pixels(&self) -> (i64, i64, i64, i64) {
         let res = hrmap_core::RES_M;
         let (i0, j0) = (
             (self.min_x / res).floor() as i64,
@@ -69,11 +69,7 @@ impl BboxM {
             (self.max_x / res).ceil() as i64,
             (self.max_y / res).ceil() as i64,
         );
-        let (w, h) = (i1 - i0, j1 - j0);
-        if (w as u128) * (h as u128) > u128::from(max_pixels) {
-            return Err((w, h));
-        }
-        Ok((i0, j0, w as u32, h as u32))
+        (i0, j0, i1 - i0, j1 - j0)
     }
 }
 
@@ -98,10 +94,10 @@ mod tests {
     }
 
     #[test]
-    fn a_box_covers_the_pixels_it_reaches_and_is_bounded() {
+    fn a_box_covers_the_pixels_it_reaches() {
         let b: BboxM = "-0.1,0.0,0.6,0.3".parse().unwrap();
-        assert_eq!(b.pixels(100), Ok((-1, 0, 3, 1)));
+        assert_eq!(b.pixels(), (-1, 0, 3, 1));
         let huge: BboxM = "0,0,10000,10000".parse().unwrap();
-        assert!(huge.pixels(1_000_000).is_err());
+        assert_eq!(huge.pixels(), (0, 0, 33334, 33334));
     }
 }

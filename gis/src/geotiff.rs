@@ -101,6 +101,7 @@ fn tiles(w: u32, h: u32, img: &[u8]) -> Vec<Vec<u8>> {
 }
 
 /// A TIFF field's value.
+#[derive(Clone)]
 enum Value {
     Short(Vec<u16>),
     Long(Vec<u32>),
@@ -287,17 +288,7 @@ fn assemble(levels: &[(u32, u32, Vec<Vec<u8>>)], geo: &Geo) -> Vec<u8> {
             (339, Value::Short(vec![1; CHANNELS])),
         ];
         if n == 0 {
-            f.extend(geo.fields.iter().map(|(tag, v)| {
-                (
-                    *tag,
-                    match v {
-                        Value::Short(x) => Value::Short(x.clone()),
-                        Value::Long(x) => Value::Long(x.clone()),
-                        Value::Double(x) => Value::Double(x.clone()),
-                        Value::Ascii(x) => Value::Ascii(x.clone()),
-                    },
-                )
-            }));
+            f.extend(geo.fields.iter().cloned());
             f.push((42112, Value::Ascii(gdal_metadata.clone())));
         }
         f.sort_by_key(|(tag, _)| *tag);

@@ -1,6 +1,6 @@
 //! What a server knows about its maps, the same way for the gRPC API, the viewer and map
-//! export, on a single server and on a cluster node: a map by name, its info, the list, and
-//! every tile's current version.
+//! export, on a single server and on a cluster node: a map by name, its info, the list,
+//! every tile's current version, and the cells of tiles.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -23,6 +23,22 @@ pub async fn find(
         crate::cluster::maps::get(store, registry, name).await
     } else {
         registry.get(name)
+    }
+}
+
+/// The cells of tiles `keys` of `map`, as reads see them: on a single server its resident
+/// tiles (loading the evicted ones), on a cluster node the stored planes with the log's
+/// uploads since.
+pub async fn read_cells(
+    store: &Store,
+    map: &Arc<MapState>,
+    keys: &[TileKey],
+    cluster: bool,
+) -> Result<Vec<(TileKey, Arc<crate::state::TileCell>)>> {
+    if cluster {
+        crate::cluster::reads::read_cells(store, map, keys).await
+    } else {
+        crate::residency::read_cells(store, map, keys).await
     }
 }
 

@@ -474,11 +474,7 @@ impl MapService for MapServiceImpl {
             self.auth.authorize(&auth, Need::Read(&req.map)).await?;
             let map = self.map(&req.map).await?;
             let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
-            let cells = if self.cluster {
-                crate::cluster::reads::read_cells(&self.store, &map, &keys).await?
-            } else {
-                residency::read_cells(&self.store, &map, &keys).await?
-            };
+            let cells = catalog::read_cells(&self.store, &map, &keys, self.cluster).await?;
             blocking(move || get_region(&map, req, cells)).await
         }
         .await;
@@ -557,11 +553,7 @@ impl MapService for MapServiceImpl {
             }
             let map = self.map(&req.map).await?;
             let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
-            let cells = if self.cluster {
-                crate::cluster::reads::read_cells(&self.store, &map, &keys).await?
-            } else {
-                residency::read_cells(&self.store, &map, &keys).await?
-            };
+            let cells = catalog::read_cells(&self.store, &map, &keys, self.cluster).await?;
             blocking(move || crate::vectors_http::region_vectors(&map, &req, &cells)).await
         }
         .await;

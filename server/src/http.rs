@@ -216,10 +216,7 @@ async fn tile_picture(
         Err(e) => return e.into_response(),
     };
     let key = TileKey::new(tx, ty);
-    let cells = match &s.cluster {
-        Some(_) => crate::cluster::reads::read_cells(&s.store, &map, &[key]).await,
-        None => crate::residency::read_cells(&s.store, &map, &[key]).await,
-    };
+    let cells = crate::catalog::read_cells(&s.store, &map, &[key], s.cluster.is_some()).await;
     let cells = match cells {
         Ok(cells) => cells,
         Err(e) => return e.into_response(),

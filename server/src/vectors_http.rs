@@ -55,30 +55,20 @@ async fn vectors(s: &HttpState, name: &str, q: VectorsQuery) -> crate::error::Re
         .ok_or_else(|| bad("bbox=MIN_X,MIN_Y,MAX_X,MAX_Y (map metres) is required".into()))?
         .parse()
         .map_err(|e: hrmap_gis::GisError| bad(e.to_string()))?;
-    let (i0, j0, w, h) = bbox.pixels(MAX_VECTOR_PIXELS).map_err(|(w, h)| {
-        bad(format!(
+    let (i0, j0, w, h) = bbox.pixels();
+    if (w as u128) * (h as u128) > u128::from(MAX_VECTOR_PIXELS) {
+        return Err(bad(format!(
             "the box is {w} x {h} pixels, more than the {MAX_VECTOR_PIXELS} one request \
              vectorizes: ask for smaller boxes"
-        ))
-    })?;
+        )));
+    }
+    let (w, h) = (w as u32, h as u32);
     let map = find_map(s, name).await?;
     let info = crate::catalog::info(&s.store, &map, s.cluster.is_some()).await?;
     let keys = region_tiles(i0, j0, w, h)?;
-    let cells = match &s.cluster {
-        Some(_) => crate::cluster::reads::read_cells(&s.store, &map, &keys).await?,
-        None => crate::residency::read_cells(&s.store, &map, &keys).await?,
-    };
+    let cells = crate::catalog::read_cells(&s.store, &map, &keys, s.cluster.is_some()).await?;
     tokio::task::spawn_blocking(move || {
-        let values = read_region(
-            &Snapshot::new(&cells),
-            i0,
-            j0,
-            w,
-            h,
-            map.policy.params.initial,
-        )?;
-        let params = VectorizeParams::with_threshold(map.policy.params.s_th);
-        let elements = vectorize_region(&values, i0, j0, w, h, &params)?;
+        let elements = vectorize_cells(&map, &cells, (i0, j0, w, h))?;
         let res = hrmap_core::RES_M;
         let meta = VectorsMeta {
             map: map.name.clone(),
@@ -98,6 +88,25 @@ async fn vectors(s: &HttpState, name: &str, q: VectorsQuery) -> crate::error::Re
     .map_err(|e| ServerError::Serve(format!("vectorizing failed: {e}")))?
 }
 
+/// The vector elements of region `(i0, j0, width, height)` of `map`, whose tiles `cells` hold
+/// (read in one snapshot), at the map's threshold.
+fn vectorize_cells(
+    map: &crate::state::MapState,
+    cells: &[(hrmap_core::TileKey, std::sync::Arc<crate::state::TileCell>)],
+    (i0, j0, w, h): (i64, i64, u32, u32),
+) -> crate::error::Result<Vec<hrmap_core::VectorElement>> {
+    let values = read_region(
+        &Snapshot::new(cells),
+        i0,
+        j0,
+        w,
+        h,
+        map.policy.params.initial,
+    )?;
+    let params = VectorizeParams::with_threshold(map.policy.params.s_th);
+    Ok(vectorize_region(&values, i0, j0, w, h, &params)?)
+}
+
 /// `GetVectors`'s reply: the region's version (its tiles' largest), and its elements unless the
 /// caller's `known_version` is still it.
 pub(crate) fn region_vectors(
@@ -113,16 +122,7 @@ pub(crate) fn region_vectors(
             elements: Vec::new(),
         });
     }
-    let values = read_region(
-        &Snapshot::new(cells),
-        req.i0,
-        req.j0,
-        req.width,
-        req.height,
-        map.policy.params.initial,
-    )?;
-    let params = VectorizeParams::with_threshold(map.policy.params.s_th);
-    let elements = vectorize_region(&values, req.i0, req.j0, req.width, req.height, &params)?
+    let elements = vectorize_cells(map, cells, (req.i0, req.j0, req.width, req.height))?
         .into_iter()
         .map(|e| hrmap_proto::v1::VectorElement {
             class_id: e.class.channel() as u32,

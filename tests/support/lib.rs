@@ -18,7 +18,9 @@ pub use browser::Browser;
 pub use hrmap_test_support::{
     both_backends, connect_with_map, free_port, http, testdb, PgCluster, TestDb, Tmpfs,
 };
-pub use replay::{replay, replay_defaults, replay_defaults_ok, replay_ok, test_data};
+pub use replay::{
+    replay, replay_defaults, replay_defaults_ok, replay_ok, test_data, CORRELATED_NOISE,
+};
 
 /// Path of a binary of this workspace, built by `cargo test --workspace`.
 pub fn bin_path(name: &str) -> PathBuf {

@@ -7,6 +7,22 @@ use serde_json::Value;
 
 use crate::hrmap;
 
+/// Noisy perception with correlated errors as `scripts/crowd-gain` runs it: misses for a
+/// whole pass, lasting false positives, a per-pass localization bias of 0.2 m and 0.005 rad
+/// and a 0.01 m walk.
+pub const CORRELATED_NOISE: [&str; 10] = [
+    "--perception",
+    "noisy",
+    "--noise-model",
+    "correlated",
+    "--loc-bias-m",
+    "0.2",
+    "--loc-bias-rad",
+    "0.005",
+    "--loc-walk-m",
+    "0.01",
+];
+
 /// The path of `tests/data/REL`.
 pub fn test_data(rel: &str) -> String {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

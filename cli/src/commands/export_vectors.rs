@@ -31,10 +31,8 @@ pub struct PixelBox {
 impl PixelBox {
     /// The pixels a box reaches, refused past [`MAX_EXPORT_PIXELS`].
     pub fn of_bbox(b: &BboxM) -> Result<Self> {
-        match b.pixels(MAX_EXPORT_PIXELS) {
-            Ok((i0, j0, w, h)) => Self::bounded(i0, j0, i64::from(w), i64::from(h)),
-            Err((w, h)) => Self::bounded(0, 0, w, h),
-        }
+        let (i0, j0, w, h) = b.pixels();
+        Self::bounded(i0, j0, w, h)
     }
 
     fn bounded(i0: i64, j0: i64, w: i64, h: i64) -> Result<Self> {

@@ -142,6 +142,8 @@ pub struct ReplayOutcome {
     pub s_th: u8,
     /// The ground truth the vector picture draws (None after a change: the world changed).
     pub gt: Option<std::sync::Arc<Vec<hrmap_core::MapFrameElement>>>,
+    /// The final map's vectors, every measured region (the picture draws those of its region).
+    pub vectors: Vec<hrmap_core::VectorElement>,
 }
 
 impl ReplayOutcome {
@@ -169,19 +171,11 @@ impl ReplayOutcome {
                 origin_px: (region.i0, region.j0),
             };
             write_map_vs_gt(&dir.join("map.png"), &picture)?;
-            let vectors = hrmap_core::vectorize_region(
-                values,
-                region.i0,
-                region.j0,
-                region.width,
-                region.height,
-                &hrmap_core::VectorizeParams::with_threshold(self.s_th),
-            )?;
             let picture = super::vector_plot::VectorPicture {
                 region,
                 values,
                 s_th: self.s_th,
-                vectors: &vectors,
+                vectors: &self.vectors,
                 gt: self.gt.as_deref().map(Vec::as_slice),
             };
             super::vector_plot::write_vector_picture(&dir.join("vectors.png"), &picture)?;

@@ -216,14 +216,11 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let (m, values) = measure(&mut admin, &options.map, regions, s_th, true).await?;
     timeline.push(checkpoint(&m, uploads, wall_s));
     let chamfer_ap = replay_ap(&eval)?;
-    // The final map's vectors, against every scored frame (a changed world's frames differ
-    // by pass: each pass reports its own).
+    // The final map's vectors, once: drawn in vectors.png, and scored against every scored
+    // frame (a changed world's frames differ by pass: each pass reports its own).
+    let vectors = vectorize_regions(regions, &values, s_th)?;
     let vector_ap = match (&changed_regions, eval.is_empty()) {
-        (None, false) => vector_ap(
-            vectorize_regions(regions, &values, s_th)?,
-            &eval,
-            &eval_poses,
-        )?,
+        (None, false) => vector_ap(vectors.clone(), &eval, &eval_poses)?,
         _ => None,
     };
     let vehicle_loop = options.model.as_ref().map(|_| {
@@ -298,6 +295,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         picture,
         s_th,
         gt,
+        vectors,
     })
 }
 

@@ -23,7 +23,7 @@ pub struct VectorPicture<'a> {
     pub values: &'a [u8],
     /// The map's threshold.
     pub s_th: u8,
-    /// The region's vectors, map metres.
+    /// Vectors, map metres (those outside the region fall off the picture).
     pub vectors: &'a [VectorElement],
     /// Ground truth, map metres (None: not drawn).
     pub gt: Option<&'a [MapFrameElement]>,
@@ -83,7 +83,16 @@ pub fn write_vector_picture(path: &Path, p: &VectorPicture<'_>) -> Result<()> {
                 root.draw(&PathElement::new(pts, grey)).map_err(err)?;
             }
         }
-        for e in p.vectors {
+        // Only the region's own vectors (a replay's regions are vectorized apart, so each
+        // element lies in one of them).
+        let (x0, y0) = (p.region.i0 as f64 * RES_M, p.region.j0 as f64 * RES_M);
+        let (x1, y1) = (x0 + w as f64 * RES_M, y0 + h as f64 * RES_M);
+        let inside = |q: &[f64; 2]| q[0] >= x0 && q[0] <= x1 && q[1] >= y0 && q[1] <= y1;
+        for e in p
+            .vectors
+            .iter()
+            .filter(|e| e.points_map_m.iter().any(inside))
+        {
             let colour = rgb(CLASS_COLORS[e.class.channel()]);
             let mut pts: Vec<(i32, i32)> = e.points_map_m.iter().map(to_px).collect();
             for &q in &pts {

@@ -288,11 +288,7 @@ async fn level_picture(
         let mut picture = LevelPicture::new(level, params.initial);
         for chunk in under.chunks(LEVEL_READ_CHUNK) {
             let keys: Vec<TileKey> = chunk.iter().map(|(k, _, _)| *k).collect();
-            let cells = if cluster {
-                crate::cluster::reads::read_cells(&s.store, &map, &keys).await?
-            } else {
-                crate::residency::read_cells(&s.store, &map, &keys).await?
-            };
+            let cells = crate::catalog::read_cells(&s.store, &map, &keys, cluster).await?;
             let offsets: BTreeMap<TileKey, (u32, u32)> =
                 chunk.iter().map(|(k, bx, by)| (*k, (*bx, *by))).collect();
             picture = tokio::task::spawn_blocking(move || {
