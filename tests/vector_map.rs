@@ -25,16 +25,17 @@ fn vector_map_ap(pass: &Value) -> f64 {
 fn the_oracle_round_trip_vectorizes_back_to_the_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
-    for (map, root, vehicles) in [
-        ("austin", data(SCENARIO), "6"),
-        ("pittsburgh", data("av2/sensor"), "2"),
+    for (map, dataset, root, vehicles) in [
+        ("austin", "av2", data(SCENARIO), "6"),
+        ("pittsburgh", "av2", data("av2/sensor"), "2"),
+        ("boston", "nuscenes", data("nuscenes"), "8"),
     ] {
         let out = dir.path().join(map);
         let r = replay_ok(
             &server.url(),
             map,
             &out,
-            "av2",
+            dataset,
             &root,
             &[
                 "--vehicles",
@@ -567,18 +568,49 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
     let mut conn = rt
         .block_on(hrmap_client::MapConnection::builder(&url).connect())
         .unwrap();
-    let (version, elements) = rt.block_on(conn.get_vectors("boston", region, 0)).unwrap();
-    let elements = elements.expect("a first call gets the elements");
+    let first = rt.block_on(conn.get_vectors("boston", region, 0)).unwrap();
+    let version = first.region_version;
+    let elements = first.elements.expect("a first call gets the elements");
     assert!(version > 0);
+    assert_eq!(first.region, region);
     assert_eq!(elements.len(), exported);
-    let (again, none) = rt
+    let again = rt
         .block_on(conn.get_vectors("boston", region, version))
         .unwrap();
-    assert_eq!((again, none), (version, None));
+    assert_eq!((again.region_version, again.elements), (version, None));
     let e = rt
         .block_on(conn.get_vectors("boston", (0, 0, 4096, 4096), 0))
         .unwrap_err();
     assert!(e.to_string().contains("more than"), "{e}");
+    // Around a pose: the whole tiles the square reaches, the same elements as that region
+    // asked for directly, versioned the same way.
+    let around = rt
+        .block_on(conn.get_vectors_around("boston", (1300.0, 1050.0), 60.0, 0))
+        .unwrap();
+    let (ai0, aj0, aw, ah) = around.region;
+    assert!(ai0 % 256 == 0 && aj0 % 256 == 0 && aw % 256 == 0 && ah % 256 == 0);
+    assert!(ai0 as f64 * 0.3 <= 1240.0 && (ai0 + i64::from(aw)) as f64 * 0.3 >= 1360.0);
+    assert!(aj0 as f64 * 0.3 <= 990.0 && (aj0 + i64::from(ah)) as f64 * 0.3 >= 1110.0);
+    let around_elements = around.elements.clone().expect("elements");
+    assert!(!around_elements.is_empty());
+    let direct = rt
+        .block_on(conn.get_vectors("boston", around.region, 0))
+        .unwrap();
+    assert_eq!(direct.elements, Some(around_elements));
+    let unchanged = rt
+        .block_on(conn.get_vectors_around("boston", (1300.0, 1050.0), 60.0, around.region_version))
+        .unwrap();
+    assert_eq!(unchanged.elements, None);
+    for (x, y, r, want) in [
+        (f64::NAN, 0.0, 10.0, "finite"),
+        (0.0, 0.0, 0.0, "positive"),
+        (0.0, 0.0, 400.0, "more than"),
+    ] {
+        let e = rt
+            .block_on(conn.get_vectors_around("boston", (x, y), r, 0))
+            .unwrap_err();
+        assert!(e.to_string().contains(want), "({x}, {y}, {r}): {e}");
+    }
     replay_ok(
         &url,
         "boston",
@@ -594,10 +626,14 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
             "0",
         ],
     );
-    let (newer, elements) = rt
+    let newer = rt
         .block_on(conn.get_vectors("boston", region, version))
         .unwrap();
-    assert!(newer > version && elements.is_some(), "{newer} {version}");
+    assert!(
+        newer.region_version > version && newer.elements.is_some(),
+        "{} {version}",
+        newer.region_version
+    );
 
     for (path, status) in [
         ("/maps/boston/vectors.geojson", 400),

@@ -251,26 +251,57 @@ impl MapConnection {
         Ok(self.inner.set_map_anchor(req).await?.into_inner().anchor)
     }
 
-    /// The vector elements of a region of global pixels (at most 2048 x 2048) and the region's
-    /// version (its tiles' largest); `None` for the elements when `known_version` (a version
-    /// from an earlier call, 0 for none) is still the region's.
+    /// The vector elements of a region of global pixels `(i0, j0, width, height)` (at most 2048
+    /// x 2048) and the region's version (its tiles' largest); no elements when `known_version`
+    /// (the version of an earlier reply for this same region, 0 for none) is still the region's.
     pub async fn get_vectors(
         &mut self,
         map: &str,
         (i0, j0, width, height): (i64, i64, u32, u32),
         known_version: u64,
-    ) -> Result<(u64, Option<Vec<VectorElement>>)> {
-        let req = self.request(v1::GetVectorsRequest {
+    ) -> Result<RegionVectors> {
+        self.vectors(v1::GetVectorsRequest {
             map: map.to_owned(),
             i0,
             j0,
             width,
             height,
             known_version,
-        });
+            around: None,
+        })
+        .await
+    }
+
+    /// The vector elements of the whole tiles that the square of half side `radius_m` around
+    /// map point `(x_m, y_m)` reaches (`hrmap_core::tiles_around`; at most 230.4 m always
+    /// fits), as [`MapConnection::get_vectors`] gives a region's: pass the reply's
+    /// `region_version` back as `known_version` while the reply's `region` is unchanged.
+    pub async fn get_vectors_around(
+        &mut self,
+        map: &str,
+        (x_m, y_m): (f64, f64),
+        radius_m: f64,
+        known_version: u64,
+    ) -> Result<RegionVectors> {
+        self.vectors(v1::GetVectorsRequest {
+            map: map.to_owned(),
+            known_version,
+            around: Some(v1::AroundPose { x_m, y_m, radius_m }),
+            ..Default::default()
+        })
+        .await
+    }
+
+    async fn vectors(&mut self, req: v1::GetVectorsRequest) -> Result<RegionVectors> {
+        let req = self.request(req);
         let r = self.inner.get_vectors(req).await?.into_inner();
+        let region = (r.i0, r.j0, r.width, r.height);
         if r.unchanged {
-            return Ok((r.region_version, None));
+            return Ok(RegionVectors {
+                region,
+                region_version: r.region_version,
+                elements: None,
+            });
         }
         let elements = r
             .elements
@@ -293,7 +324,11 @@ impl MapConnection {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok((r.region_version, Some(elements)))
+        Ok(RegionVectors {
+            region,
+            region_version: r.region_version,
+            elements: Some(elements),
+        })
     }
 
     /// Every tile of map `name` holding a written value, with its version.
@@ -304,4 +339,16 @@ impl MapConnection {
         let reply = self.inner.list_tiles(req).await?;
         Ok(TileVersions::try_from(reply.into_inner())?.0)
     }
+}
+
+/// A `GetVectors` reply: the region vectorized, its version, and its elements (`None` when the
+/// caller's `known_version` was still the region's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionVectors {
+    /// `(i0, j0, width, height)` in global pixels.
+    pub region: (i64, i64, u32, u32),
+    /// The largest version of the region's tiles (0: none written).
+    pub region_version: u64,
+    /// The region's elements, or `None` when unchanged.
+    pub elements: Option<Vec<VectorElement>>,
 }

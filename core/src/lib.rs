@@ -81,7 +81,7 @@ pub use prior::Priors;
 pub use query::{QueryPrior, PAD_CELL, QUERY_CELLS, QUERY_COLS, QUERY_RES_M, QUERY_ROWS};
 pub use raster::{LocalRaster, LocalValues, PixelMasks, LOCAL_LEN, PACKED_LEN};
 pub use rasterize::{rasterize, Rasterizer, DEFAULT_HALF_WIDTH_M, MAX_HALF_WIDTH_M};
-pub use region::{read_region, region_tiles, MAX_REGION_PIXELS};
+pub use region::{read_region, region_tiles, tiles_around, MAX_REGION_PIXELS};
 pub use region_raster::rasterize_region;
 pub use retrieve::{covering_tiles, retrieve_local, retrieve_local_into, TileSource};
 pub use tile::{Tile, TILE_BYTES, TILE_PLANE};

@@ -542,19 +542,15 @@ impl MapService for MapServiceImpl {
         let reply = async {
             let req = request.into_inner();
             self.auth.authorize(&auth, Need::Read(&req.map)).await?;
-            let pixels = u64::from(req.width) * u64::from(req.height);
-            if pixels > crate::vectors_http::MAX_VECTOR_PIXELS {
-                return Err(ServerError::InvalidArgument(format!(
-                    "a {} x {} region is more than the {} pixels one request vectorizes",
-                    req.width,
-                    req.height,
-                    crate::vectors_http::MAX_VECTOR_PIXELS
-                )));
-            }
+            let region = crate::vectors_http::requested_region(&req)?;
             let map = self.map(&req.map).await?;
-            let keys = region_tiles(req.i0, req.j0, req.width, req.height)?;
+            let (i0, j0, width, height) = region;
+            let keys = region_tiles(i0, j0, width, height)?;
             let cells = catalog::read_cells(&self.store, &map, &keys, self.cluster).await?;
-            blocking(move || crate::vectors_http::region_vectors(&map, &req, &cells)).await
+            blocking(move || {
+                crate::vectors_http::region_vectors(&map, region, req.known_version, &cells)
+            })
+            .await
         }
         .await;
         match reply {

@@ -1,5 +1,5 @@
-//! The map's vector elements over gRPC (`GetVectors`: a region of global pixels, versioned by
-//! its tiles' largest version, [`region_vectors`]) and over HTTP:
+//! The map's vector elements over gRPC (`GetVectors`: a region of global pixels or the tiles
+//! around a pose, versioned by its tiles' largest version, [`region_vectors`]) and over HTTP:
 //! `GET /maps/{map}/vectors.geojson?bbox=MIN_X,MIN_Y,MAX_X,MAX_Y`: the map's vector elements
 //! in a box of its frame (metres), vectorized in one piece (`hrmap_core::vectorize_region` at
 //! the map's `S_th`) and written as GeoJSON in the map frame with its local CRS noted
@@ -107,22 +107,55 @@ fn vectorize_cells(
     Ok(vectorize_region(&values, i0, j0, w, h, &params)?)
 }
 
-/// `GetVectors`'s reply: the region's version (its tiles' largest), and its elements unless the
-/// caller's `known_version` is still it.
+/// The region a `GetVectors` request asks for: its own, or the whole tiles around its pose
+/// (`hrmap_core::tiles_around`); at most [`MAX_VECTOR_PIXELS`].
+pub(crate) fn requested_region(
+    req: &hrmap_proto::v1::GetVectorsRequest,
+) -> crate::error::Result<(i64, i64, u32, u32)> {
+    let bad = ServerError::InvalidArgument;
+    let region = match &req.around {
+        Some(_) if (req.i0, req.j0, req.width, req.height) != (0, 0, 0, 0) => {
+            return Err(bad(
+                "a region and a pose: ask for one (i0, j0, width, height or around)".into(),
+            ))
+        }
+        Some(p) => {
+            hrmap_core::tiles_around(p.x_m, p.y_m, p.radius_m).map_err(|e| bad(e.to_string()))?
+        }
+        None => (req.i0, req.j0, req.width, req.height),
+    };
+    let (_, _, w, h) = region;
+    if u64::from(w) * u64::from(h) > MAX_VECTOR_PIXELS {
+        return Err(bad(format!(
+            "a {w} x {h} region is more than the {MAX_VECTOR_PIXELS} pixels one request \
+             vectorizes"
+        )));
+    }
+    Ok(region)
+}
+
+/// `GetVectors`'s reply for `region`: the region's version (its tiles' largest), and its
+/// elements unless the caller's `known_version` is still it.
 pub(crate) fn region_vectors(
     map: &crate::state::MapState,
-    req: &hrmap_proto::v1::GetVectorsRequest,
+    region: (i64, i64, u32, u32),
+    known_version: u64,
     cells: &[(hrmap_core::TileKey, std::sync::Arc<crate::state::TileCell>)],
 ) -> crate::error::Result<hrmap_proto::v1::GetVectorsResponse> {
     let region_version = cells.iter().map(|(_, c)| c.version()).max().unwrap_or(0);
-    if req.known_version != 0 && req.known_version == region_version {
+    let (i0, j0, width, height) = region;
+    if known_version != 0 && known_version == region_version {
         return Ok(hrmap_proto::v1::GetVectorsResponse {
             region_version,
             unchanged: true,
             elements: Vec::new(),
+            i0,
+            j0,
+            width,
+            height,
         });
     }
-    let elements = vectorize_cells(map, cells, (req.i0, req.j0, req.width, req.height))?
+    let elements = vectorize_cells(map, cells, region)?
         .into_iter()
         .map(|e| hrmap_proto::v1::VectorElement {
             class_id: e.class.channel() as u32,
@@ -134,5 +167,65 @@ pub(crate) fn region_vectors(
         region_version,
         unchanged: false,
         elements,
+        i0,
+        j0,
+        width,
+        height,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hrmap_proto::v1::{AroundPose, GetVectorsRequest};
+
+    #[test]
+    fn a_request_names_a_region_or_a_pose_within_the_bound() {
+        let region = GetVectorsRequest {
+            i0: -5,
+            j0: 7,
+            width: 100,
+            height: 2048,
+            ..Default::default()
+        };
+        assert_eq!(requested_region(&region).unwrap(), (-5, 7, 100, 2048));
+        let around = GetVectorsRequest {
+            around: Some(AroundPose {
+                x_m: 38.4,
+                y_m: -38.4,
+                radius_m: 100.0,
+            }),
+            ..Default::default()
+        };
+        assert_eq!(requested_region(&around).unwrap(), (-256, -512, 768, 768));
+        let both = GetVectorsRequest {
+            width: 10,
+            height: 10,
+            ..around.clone()
+        };
+        let e = requested_region(&both).unwrap_err().to_string();
+        assert!(e.contains("ask for one"), "{e}");
+        let large = GetVectorsRequest {
+            width: 2049,
+            height: 2048,
+            ..Default::default()
+        };
+        assert!(requested_region(&large)
+            .unwrap_err()
+            .to_string()
+            .contains("more than"));
+        // 300 m around the origin fits in 8 x 8 tiles; moved half a tile, it reaches 9.
+        let far = GetVectorsRequest {
+            around: Some(AroundPose {
+                x_m: 38.4,
+                y_m: 0.0,
+                radius_m: 300.0,
+            }),
+            ..Default::default()
+        };
+        assert!(requested_region(&far)
+            .unwrap_err()
+            .to_string()
+            .contains("more than"));
+    }
 }
