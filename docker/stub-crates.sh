@@ -4,7 +4,7 @@
 # from the manifests and Cargo.lock alone; the real sources replace them in the next layer.
 set -eu
 for lib in core/src/lib.rs proto/src/lib.rs server/src/lib.rs client/src/lib.rs \
-    cli/src/lib.rs render/src/lib.rs gis/src/lib.rs tests/support/lib.rs test-support/src/lib.rs; do
+    cli/src/lib.rs render/src/lib.rs gis/src/lib.rs capi/src/lib.rs tests/support/lib.rs test-support/src/lib.rs; do
     mkdir -p "$(dirname "$lib")"
     [ -f "$lib" ] || : >"$lib"
 done

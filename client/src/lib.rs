@@ -60,7 +60,7 @@ mod retry;
 mod tls;
 mod uploader;
 
-pub use connection::{MapConnection, RegionVectors};
+pub use connection::MapConnection;
 pub use drive::{DriveConfig, Vehicle};
 pub use error::{ClientError, Result};
 pub use perception::{Perception, PerceptionError};
