@@ -13,7 +13,7 @@ for main in server/src/main.rs cli/src/bin/hrmap/main.rs build.rs; do
     [ -f "$main" ] || echo 'fn main() {}' >"$main"
 done
 for bench in core/benches/core.rs server/benches/ingest.rs client/benches/frame.rs \
-    client/benches/onnx.rs render/benches/render.rs; do
+    client/benches/onnx.rs render/benches/render.rs capi/benches/local_map.rs; do
     mkdir -p "$(dirname "$bench")"
     [ -f "$bench" ] || echo 'fn main() {}' >"$bench"
 done

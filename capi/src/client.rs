@@ -36,14 +36,17 @@ const REFRESH_TIMEOUT: Duration = Duration::from_millis(50);
 /// share between threads (calls serialize on the cache and on the queue).
 #[allow(non_camel_case_types)]
 pub struct hrmap_client {
+    /// Runs the upload queue's sender in the background (one worker thread).
     runtime: tokio::runtime::Runtime,
     reads: Mutex<Reads>,
     uploads: UploadQueue,
 }
 
-/// What reading the map needs: the connection the refreshes use, the cache and the priors'
-/// buffers.
+/// What reading the map needs: a runtime on the calling thread (a read drives its own round
+/// trip, with no hop to another thread: that hop cost a fifth of a cache-hit read), its
+/// connection, the cache and the priors' buffers.
 struct Reads {
+    runtime: tokio::runtime::Runtime,
     conn: MapConnection,
     cache: TileCache,
     priors: Priors,
@@ -87,12 +90,19 @@ pub unsafe extern "C" fn hrmap_connect(
 }
 
 fn connect(url: &str, token: Option<&str>, ca: Option<&str>) -> Result<hrmap_client, Failure> {
+    let no_runtime = |e: std::io::Error| {
+        Failure::new(HRMAP_ERR_INTERNAL, format!("cannot start a runtime: {e}"))
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
-        .thread_name("hrmap-c")
+        .thread_name("hrmap-c-uploads")
         .enable_all()
         .build()
-        .map_err(|e| Failure::new(HRMAP_ERR_INTERNAL, format!("cannot start a runtime: {e}")))?;
+        .map_err(no_runtime)?;
+    let reads_runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(no_runtime)?;
     let builder = || {
         let mut b = MapConnection::builder(url);
         if let Some(t) = token {
@@ -104,23 +114,25 @@ fn connect(url: &str, token: Option<&str>, ca: Option<&str>) -> Result<hrmap_cli
         b
     };
     // A lazy connection fails only on what the caller passed (a malformed URL, a CA
-    // certificate that does not parse); the eager one then says whether the server answers.
-    {
+    // certificate that does not parse): the uploads' one, made on first use. The reads' one is
+    // eager: it says whether the server answers.
+    let upload_conn = {
         let _entered = runtime.enter();
         builder()
             .lazy()
-            .map_err(|e| Failure::invalid(e.to_string()))?;
-    }
-    let conn = runtime.block_on(builder().connect())?;
+            .map_err(|e| Failure::invalid(e.to_string()))?
+    };
+    let conn = reads_runtime.block_on(builder().connect())?;
     let uploads = {
         let _entered = runtime.enter();
-        UploadQueue::spawn(conn.clone(), UploadQueueConfig::default())?
+        UploadQueue::spawn(upload_conn, UploadQueueConfig::default())?
     };
     let cache = TileCache::new(CacheConfig::default())?;
     let priors = Priors::new(QUERY_CELLS).map_err(::hrmap_client::ClientError::from)?;
     Ok(hrmap_client {
         runtime,
         reads: Mutex::new(Reads {
+            runtime: reads_runtime,
             conn,
             cache,
             priors,
@@ -199,7 +211,7 @@ pub unsafe extern "C" fn hrmap_local_map(
         }
         let pose = Pose2::new(x_m, y_m, yaw_rad).map_err(|e| Failure::invalid(e.to_string()))?;
         let mut reads = client.reads.lock().unwrap_or_else(|p| p.into_inner());
-        let code = client.refresh(&mut reads, map, &pose)?;
+        let code = hrmap_client::refresh(&mut reads, map, &pose)?;
         let Reads { cache, priors, .. } = &mut *reads;
         cache.priors_into(map, &pose, priors)?;
         // SAFETY: each buffer is valid for writing its length by the contract, and not NULL
@@ -230,19 +242,20 @@ impl hrmap_client {
     /// Makes `map` known to the cache (its policy read from the server) and refreshes the
     /// tiles around `pose`: [`HRMAP_OK`], or [`HRMAP_STALE`] when the refresh failed or timed
     /// out (the reason kept as the thread's message).
-    fn refresh(&self, reads: &mut Reads, map: &str, pose: &Pose2) -> Result<i32, Failure> {
+    fn refresh(reads: &mut Reads, map: &str, pose: &Pose2) -> Result<i32, Failure> {
         let Reads {
+            runtime,
             conn,
             cache,
             refresh_timeout,
             ..
         } = reads;
         if cache.policy(map).is_err() {
-            let info = self.runtime.block_on(conn.get_map(map))?;
+            let info = runtime.block_on(conn.get_map(map))?;
             cache.add_map(map, info.policy);
         }
         let timeout = *refresh_timeout;
-        let refresh = self.runtime.block_on(async {
+        let refresh = runtime.block_on(async {
             tokio::time::timeout(timeout, cache.refresh(conn, map, pose)).await
         });
         match refresh {

@@ -1,0 +1,212 @@
+//! `hrmap_local_map` on a cache hit against the Rust calls it wraps, on one thread, against a
+//! real server in-process on loopback (its own runtime and threads): the map holds a drive of
+//! 20 uploaded frames and every call asks for the priors at one pose on it, so each refresh is a
+//! round trip that brings no tile (the cache is warm) and the priors are recomputed.
+//! - `rust_priors`: `TileCache::refresh` then `priors_into` (what `Vehicle::step` does);
+//! - `rust_priors_as_floats`: the same, then the four buffers filled as the C call fills them
+//!   (what the ONNX perception does before a run);
+//! - `c_local_map`: `hrmap_local_map` through the C ABI (the same work, the lock, the copy).
+//!
+//! Run: `cargo bench -p hrmap-capi --bench local_map` (on divan; its flags follow `--`).
+
+#![allow(unsafe_code)] // calls the C ABI
+
+use std::ffi::CString;
+use std::sync::LazyLock;
+
+use ::hrmap_client::cache::{CacheConfig, TileCache};
+use ::hrmap_client::MapConnection;
+use divan::Bencher;
+use hrmap_c::client::{
+    hrmap_client, hrmap_client_free, hrmap_connect, hrmap_local_map, HRMAP_LOCAL_MAP_LEN,
+    HRMAP_PRIOR_CELLS,
+};
+use hrmap_core::{LocalRaster, Policy, Pose2, Priors, CHANNELS, QUERY_CELLS};
+
+const MAP: &str = "bench";
+
+fn pose() -> Pose2 {
+    Pose2::new(110.0, 40.0, 0.05).unwrap()
+}
+
+/// The server's URL: started once, on a thread of its own, with a map holding a short drive.
+static SERVER: LazyLock<String> = LazyLock::new(|| {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async move {
+            let dir = tempfile::tempdir().unwrap();
+            let db = format!("sqlite://{}", dir.path().join("bench.db").display());
+            let server = hrmap_server::spawn(hrmap_server::Config::new(db))
+                .await
+                .unwrap();
+            let mut conn = MapConnection::builder(&server.url())
+                .connect()
+                .await
+                .unwrap();
+            conn.admin()
+                .create_map(MAP, &Policy::paper())
+                .await
+                .unwrap();
+            let mut raster = LocalRaster::zeros();
+            for r in 0..200 {
+                raster.set(0, r, 44, 1);
+                raster.set(2, r, 70, 1);
+            }
+            for k in 0..20 {
+                let pose = Pose2::new(100.0 + f64::from(k), 40.0, 0.0).unwrap();
+                let upload = ::hrmap_client::connection::Upload {
+                    map: MAP,
+                    vehicle_id: "bench",
+                    upload_id: &format!("bench-{k}"),
+                    timestamp_ns: i64::from(k),
+                    pose,
+                    raster: &raster,
+                };
+                conn.upload(&upload, true).await.unwrap();
+            }
+            tx.send(server.url()).unwrap();
+            std::future::pending::<()>().await;
+            drop(dir);
+        });
+    });
+    rx.recv().unwrap()
+});
+
+struct RustReader {
+    rt: tokio::runtime::Runtime,
+    conn: MapConnection,
+    cache: TileCache,
+    priors: Priors,
+}
+
+impl RustReader {
+    fn new() -> Self {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let mut conn = rt
+            .block_on(MapConnection::builder(&SERVER).connect())
+            .unwrap();
+        let info = rt.block_on(conn.get_map(MAP)).unwrap();
+        let mut cache = TileCache::new(CacheConfig::default()).unwrap();
+        cache.add_map(MAP, info.policy);
+        let mut me = Self {
+            rt,
+            conn,
+            cache,
+            priors: Priors::new(QUERY_CELLS).unwrap(),
+        };
+        me.read();
+        assert!(me.priors.query.kept() > 0, "the drive is in the priors");
+        me
+    }
+
+    fn read(&mut self) {
+        let pose = pose();
+        self.rt
+            .block_on(self.cache.refresh(&mut self.conn, MAP, &pose))
+            .unwrap();
+        self.cache
+            .priors_into(MAP, &pose, &mut self.priors)
+            .unwrap();
+    }
+}
+
+/// The caller's buffers of `hrmap_local_map`.
+struct Buffers {
+    local_map: Vec<f32>,
+    prior_pos: Vec<i64>,
+    prior_label: Vec<f32>,
+    prior_mask: Vec<u8>,
+}
+
+impl Buffers {
+    fn new() -> Self {
+        Self {
+            local_map: vec![0.0; HRMAP_LOCAL_MAP_LEN],
+            prior_pos: vec![0; HRMAP_PRIOR_CELLS],
+            prior_label: vec![0.0; HRMAP_PRIOR_CELLS * CHANNELS],
+            prior_mask: vec![0; HRMAP_PRIOR_CELLS],
+        }
+    }
+
+    fn fill(&mut self, p: &Priors) {
+        for (d, &s) in self.local_map.iter_mut().zip(p.local.as_slice()) {
+            *d = f32::from(s);
+        }
+        self.prior_pos.copy_from_slice(p.query.cells());
+        for (d, &s) in self.prior_label.iter_mut().zip(p.query.labels()) {
+            *d = f32::from(s);
+        }
+        for (d, &s) in self.prior_mask.iter_mut().zip(p.query.mask()) {
+            *d = u8::from(s);
+        }
+    }
+}
+
+#[divan::bench(sample_count = 200)]
+fn rust_priors(b: Bencher) {
+    let mut r = RustReader::new();
+    b.bench_local(|| r.read());
+}
+
+#[divan::bench(sample_count = 200)]
+fn rust_priors_as_floats(b: Bencher) {
+    let mut r = RustReader::new();
+    let mut out = Buffers::new();
+    b.bench_local(|| {
+        r.read();
+        out.fill(&r.priors);
+    });
+}
+
+#[divan::bench(sample_count = 200)]
+fn c_local_map(b: Bencher) {
+    let url = CString::new(SERVER.as_str()).unwrap();
+    let map = CString::new(MAP).unwrap();
+    let mut client: *mut hrmap_client = std::ptr::null_mut();
+    // SAFETY: valid strings and a pointer to write the client to.
+    let rc = unsafe {
+        hrmap_connect(
+            url.as_ptr(),
+            std::ptr::null(),
+            std::ptr::null(),
+            &mut client,
+        )
+    };
+    assert_eq!(rc, 0);
+    let mut out = Buffers::new();
+    let call = |out: &mut Buffers| {
+        let p = pose();
+        // SAFETY: a live client and buffers of the lengths the call writes.
+        unsafe {
+            hrmap_local_map(
+                client,
+                map.as_ptr(),
+                p.x_m,
+                p.y_m,
+                p.yaw_rad,
+                out.local_map.as_mut_ptr(),
+                out.prior_pos.as_mut_ptr(),
+                out.prior_label.as_mut_ptr(),
+                out.prior_mask.as_mut_ptr(),
+            )
+        }
+    };
+    assert_eq!(call(&mut out), 0);
+    assert!(out.prior_mask.contains(&1), "the drive is in the priors");
+    b.bench_local(|| call(&mut out));
+    // SAFETY: made by hrmap_connect above, used by no one else.
+    unsafe { hrmap_client_free(client) };
+}
+
+fn main() {
+    LazyLock::force(&SERVER);
+    divan::main();
+}
