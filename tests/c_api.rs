@@ -87,11 +87,12 @@ fn read_as<T: Copy, const N: usize>(path: &Path, from: impl Fn([u8; N]) -> T) ->
 fn the_c_abi_reads_the_priors_the_rust_client_reads_and_reports_every_error() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("c.db"), &[]);
-    create_maps(&server.url(), &["c-map", "c-threads"]);
+    create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
     let exe = compile(dir.path());
     let out = Command::new(&exe)
         .args([&server.url(), "c-map", "c-threads"])
         .arg(dir.path())
+        .arg("c-compact")
         .output()
         .unwrap();
     assert!(
@@ -140,7 +141,7 @@ fn the_c_abi_under_valgrind_has_no_invalid_access_and_no_leak() {
     );
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("c.db"), &[]);
-    create_maps(&server.url(), &["c-map", "c-threads"]);
+    create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
     let exe = compile(dir.path());
     let out = Command::new("valgrind")
         .args([
@@ -153,6 +154,7 @@ fn the_c_abi_under_valgrind_has_no_invalid_access_and_no_leak() {
         .arg(&exe)
         .args([&server.url(), "c-map", "c-threads"])
         .arg(dir.path())
+        .arg("c-compact")
         .output()
         .unwrap();
     assert!(

@@ -59,10 +59,46 @@
 // Any other failure (see the message).
 #define HRMAP_ERR_INTERNAL -9
 
+// One upload per `hrmap_upload_raster` call, under its id (the default).
+#define HRMAP_UPLOAD_EVERY_FRAME 0
+
+// Frames fused into compact uploads by vote, every `compact_every_m` driven (the Rust
+// library's default, the best measured map with the `evidence` policy).
+#define HRMAP_UPLOAD_COMPACT_VOTE 1
+
+// Frames fused into compact uploads exactly (as if each was uploaded).
+#define HRMAP_UPLOAD_COMPACT_EXACT 2
+
+// Nothing uploaded: `hrmap_upload_raster` checks its arguments and queues nothing.
+#define HRMAP_UPLOAD_READ_ONLY 3
+
 // A connection to one HRMap server with its tile cache and upload queue. Opaque to C: made
 // by `hrmap_connect`, used through the functions below, freed by `hrmap_client_free`. Safe to
 // share between threads (calls serialize on the cache and on the queue).
 typedef struct hrmap_client hrmap_client;
+
+// Options of `hrmap_connect_with`; fill with `hrmap_options_init`, then set what differs.
+// Every string may be NULL (none) and is read during the call only.
+typedef struct hrmap_options {
+  // Bearer token (servers with `--auth token`).
+  const char *token;
+  // PEM of the CA certificate that signed the server's (`https://` URLs).
+  const char *ca_cert_pem;
+  // PEM certificate chain this vehicle presents (servers with `--auth mtls`); with
+  // `client_key_pem`, both or neither.
+  const char *client_cert_pem;
+  // PEM private key of `client_cert_pem`.
+  const char *client_key_pem;
+  // One of the `HRMAP_UPLOAD_*` strategies.
+  int upload_strategy;
+  // Distance driven between compact uploads, metres, in [1, 10000] (compact strategies).
+  double compact_every_m;
+  // How long `hrmap_local_map` waits for its refresh, ms (>= 1).
+  uint32_t refresh_timeout_ms;
+  // Nonzero: connect on first use (the client is made even while the server is down;
+  // reads return `HRMAP_ERR_CONNECT` and uploads wait in the queue until it answers).
+  int lazy;
+} hrmap_options;
 
 // Counters of a client's upload queue (written by `hrmap_upload_stats`).
 typedef struct hrmap_stats {
@@ -100,6 +136,18 @@ int hrmap_connect(const char *url,
                   const char *token,
                   const char *ca_cert_pem,
                   struct hrmap_client **out);
+
+// `hrmap_connect` with options (`hrmap_options_init` fills the defaults): a TLS client
+// certificate, the upload strategy, the refresh deadline, connecting on first use. `options`
+// may be NULL (the defaults). On success `*out` holds a client that is the caller's until
+// `hrmap_client_free`; on failure `*out` is set to NULL.
+//
+// # Safety
+// `url` is NULL or a NUL-terminated string; `options` NULL or pointing to options whose
+// strings are NULL or NUL-terminated; `out` NULL or writable.
+int hrmap_connect_with(const char *url,
+                       const struct hrmap_options *options,
+                       struct hrmap_client **out);
 
 // Frees a client made by `hrmap_connect`: uploads not yet acknowledged are given up (call
 // `hrmap_flush` first to wait for them). NULL is a no-op.
@@ -148,9 +196,13 @@ int hrmap_set_refresh_timeout(struct hrmap_client *client, uint32_t timeout_ms);
 // `raster` is `HRMAP_RASTER_LEN` bytes of 0 or 1, `[3, 200, 100]` in the local layout
 // (channel; row `r` at ego x = 30 - (r + 0.5) * 0.3 m, front first; column `c` at ego y =
 // 15 - (c + 0.5) * 0.3 m, left first: docs/DESIGN.md), as the
-// ego at `(x_m, y_m, yaw_rad)` saw it at `timestamp_ns`. `upload_id` names the upload: a
-// retry with the same id is applied once. A value other than 0 or 1 is refused with
-// `HRMAP_ERR_INVALID_ARGUMENT` and nothing is queued.
+// ego at `(x_m, y_m, yaw_rad)` saw it at `timestamp_ns`. A value other than 0 or 1 is refused
+// with `HRMAP_ERR_INVALID_ARGUMENT` and nothing is queued. Under the client's strategy
+// (`hrmap_options::upload_strategy`): every frame is one upload named `upload_id` (a retry
+// with the same id is applied once); compact strategies fuse the frames of each map and
+// vehicle and queue a compact upload every `compact_every_m` driven, named
+// `{vehicle_id}-{client start ns}-c{n}` (`upload_id` is then unused; the first frame of a
+// map the client has not read yet reads its policy, one round trip); read-only queues nothing.
 //
 // # Safety
 // `client` is a live client; the strings NUL-terminated; `raster` NULL or valid for reading
@@ -165,8 +217,9 @@ int hrmap_upload_raster(struct hrmap_client *client,
                         double yaw_rad,
                         const uint8_t *raster);
 
-// Waits until every upload queued so far is acknowledged by the server (`HRMAP_OK`) or
-// `timeout_ms` passed (`HRMAP_ERR_TIMEOUT`, with the queue's last error when it has one).
+// Queues what compact strategies have fused so far, then waits until every upload queued is
+// acknowledged by the server (`HRMAP_OK`) or `timeout_ms` passed (`HRMAP_ERR_TIMEOUT`, with
+// the queue's last error when it has one).
 //
 // # Safety
 // `client` is a live client.
@@ -187,6 +240,13 @@ const char *hrmap_version(void);
 
 // The ABI version this library implements ([`HRMAP_ABI_VERSION`]).
 int hrmap_abi_version(void);
+
+// Fills `*options` with the defaults: no token or certificates, every-frame uploads, compact
+// uploads (when chosen) every 200 m, a 50 ms refresh deadline, connecting now.
+//
+// # Safety
+// `options` is NULL or writable.
+int hrmap_options_init(struct hrmap_options *options);
 
 #ifdef __cplusplus
 }  // extern "C"

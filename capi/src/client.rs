@@ -6,12 +6,16 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use ::hrmap_client::cache::{CacheConfig, TileCache};
-use ::hrmap_client::upload::{EncodedUpload, Enqueued, UploadQueue, UploadQueueConfig};
+use ::hrmap_client::upload::{UploadQueue, UploadQueueConfig};
 use ::hrmap_client::MapConnection;
-use hrmap_core::{LocalRaster, Pose2, Priors, CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS};
+use hrmap_core::{
+    LocalRaster, Policy, Pose2, Priors, CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS,
+};
 
 use crate::codes::*;
 use crate::ffi::{guard, optional_str, required_str, warn, Failure};
+use crate::options::{hrmap_options, Options};
+use crate::uploads::Uploads;
 
 /// Floats of `hrmap_local_map`'s `local_map` buffer: `[3, 200, 100]`.
 pub const HRMAP_LOCAL_MAP_LEN: usize = 60_000;
@@ -26,11 +30,6 @@ const _: () = assert!(
         && HRMAP_PRIOR_CELLS == QUERY_CELLS
 );
 
-/// How long a refresh of the tiles around a pose may take before `hrmap_local_map` answers
-/// from the cache ([`HRMAP_STALE`]) unless `hrmap_set_refresh_timeout` changed it: the Rust
-/// drive loop's default (`DriveConfig::refresh_timeout`).
-const REFRESH_TIMEOUT: Duration = Duration::from_millis(50);
-
 /// A connection to one HRMap server with its tile cache and upload queue. Opaque to C: made
 /// by `hrmap_connect`, used through the functions below, freed by `hrmap_client_free`. Safe to
 /// share between threads (calls serialize on the cache and on the queue).
@@ -39,18 +38,30 @@ pub struct hrmap_client {
     /// Runs the upload queue's sender in the background (one worker thread).
     runtime: tokio::runtime::Runtime,
     reads: Mutex<Reads>,
-    uploads: UploadQueue,
+    uploads: Uploads,
 }
 
 /// What reading the map needs: a runtime on the calling thread (a read drives its own round
 /// trip, with no hop to another thread: that hop cost a fifth of a cache-hit read), its
 /// connection, the cache and the priors' buffers.
-struct Reads {
+pub(crate) struct Reads {
     runtime: tokio::runtime::Runtime,
     conn: MapConnection,
-    cache: TileCache,
+    pub(crate) cache: TileCache,
     priors: Priors,
     refresh_timeout: Duration,
+}
+
+impl Reads {
+    /// The policy of `map`, read from the server (one round trip) the first time.
+    pub(crate) fn policy(&mut self, map: &str) -> Result<Policy, Failure> {
+        if let Ok(p) = self.cache.policy(map) {
+            return Ok(p);
+        }
+        let info = self.runtime.block_on(self.conn.get_map(map))?;
+        self.cache.add_map(map, info.policy);
+        Ok(info.policy)
+    }
 }
 
 /// Connects to the server at `url` (`http://` or `https://`), now: fails with
@@ -82,14 +93,50 @@ pub unsafe extern "C" fn hrmap_connect(
                 optional_str(ca_cert_pem, "ca_cert_pem")?,
             )
         };
-        let client = connect(url, token, ca)?;
+        let client = connect(url, Options::basic(token, ca))?;
         // SAFETY: as above.
         unsafe { *out = Box::into_raw(Box::new(client)) };
         Ok(HRMAP_OK)
     })
 }
 
-fn connect(url: &str, token: Option<&str>, ca: Option<&str>) -> Result<hrmap_client, Failure> {
+/// `hrmap_connect` with options (`hrmap_options_init` fills the defaults): a TLS client
+/// certificate, the upload strategy, the refresh deadline, connecting on first use. `options`
+/// may be NULL (the defaults). On success `*out` holds a client that is the caller's until
+/// `hrmap_client_free`; on failure `*out` is set to NULL.
+///
+/// # Safety
+/// `url` is NULL or a NUL-terminated string; `options` NULL or pointing to options whose
+/// strings are NULL or NUL-terminated; `out` NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn hrmap_connect_with(
+    url: *const c_char,
+    options: *const hrmap_options,
+    out: *mut *mut hrmap_client,
+) -> c_int {
+    guard(|| {
+        if out.is_null() {
+            return Err(Failure::null("out"));
+        }
+        // SAFETY: not NULL, and writable by the contract.
+        unsafe { *out = std::ptr::null_mut() };
+        // SAFETY: the contract above.
+        let url = unsafe { required_str(url, "url") }?;
+        // SAFETY: NULL or valid options, by the contract.
+        let options = match unsafe { options.as_ref() } {
+            // SAFETY: their strings by the contract.
+            Some(o) => unsafe { Options::read(o) }?,
+            None => Options::basic(None, None),
+        };
+        let client = connect(url, options)?;
+        // SAFETY: as above.
+        unsafe { *out = Box::into_raw(Box::new(client)) };
+        Ok(HRMAP_OK)
+    })
+}
+
+fn connect(url: &str, options: Options) -> Result<hrmap_client, Failure> {
+    crate::ffi::ignore_sigpipe();
     let no_runtime = |e: std::io::Error| {
         Failure::new(HRMAP_ERR_INTERNAL, format!("cannot start a runtime: {e}"))
     };
@@ -105,25 +152,33 @@ fn connect(url: &str, token: Option<&str>, ca: Option<&str>) -> Result<hrmap_cli
         .map_err(no_runtime)?;
     let builder = || {
         let mut b = MapConnection::builder(url);
-        if let Some(t) = token {
-            b = b.token(t);
+        if let Some(t) = &options.token {
+            b = b.token(t.clone());
         }
-        if let Some(pem) = ca {
+        if let Some(pem) = &options.ca_cert_pem {
             b = b.ca_cert_pem(pem.as_bytes().to_vec());
+        }
+        if let Some((cert, key)) = &options.identity_pem {
+            b = b.client_identity_pem(cert.as_bytes().to_vec(), key.as_bytes().to_vec());
         }
         b
     };
-    // A lazy connection fails only on what the caller passed (a malformed URL, a CA
-    // certificate that does not parse): the uploads' one, made on first use. The reads' one is
-    // eager: it says whether the server answers.
-    let upload_conn = {
-        let _entered = runtime.enter();
+    // A lazy connection fails only on what the caller passed (a malformed URL, certificates
+    // that do not parse): the uploads' one, made on first use. The reads' one is eager unless
+    // asked otherwise: it says whether the server answers.
+    let lazy = |rt: &tokio::runtime::Runtime| {
+        let _entered = rt.enter();
         builder()
             .lazy()
-            .map_err(|e| Failure::invalid(e.to_string()))?
+            .map_err(|e| Failure::invalid(e.to_string()))
     };
-    let conn = reads_runtime.block_on(builder().connect())?;
-    let uploads = {
+    let upload_conn = lazy(&runtime)?;
+    let conn = if options.lazy {
+        lazy(&reads_runtime)?
+    } else {
+        reads_runtime.block_on(builder().connect())?
+    };
+    let queue = {
         let _entered = runtime.enter();
         UploadQueue::spawn(upload_conn, UploadQueueConfig::default())?
     };
@@ -136,9 +191,9 @@ fn connect(url: &str, token: Option<&str>, ca: Option<&str>) -> Result<hrmap_cli
             conn,
             cache,
             priors,
-            refresh_timeout: REFRESH_TIMEOUT,
+            refresh_timeout: options.refresh_timeout,
         }),
-        uploads,
+        uploads: Uploads::new(queue, options.strategy),
     })
 }
 
@@ -243,6 +298,7 @@ impl hrmap_client {
     /// tiles around `pose`: [`HRMAP_OK`], or [`HRMAP_STALE`] when the refresh failed or timed
     /// out (the reason kept as the thread's message).
     fn refresh(reads: &mut Reads, map: &str, pose: &Pose2) -> Result<i32, Failure> {
+        reads.policy(map)?;
         let Reads {
             runtime,
             conn,
@@ -250,10 +306,6 @@ impl hrmap_client {
             refresh_timeout,
             ..
         } = reads;
-        if cache.policy(map).is_err() {
-            let info = runtime.block_on(conn.get_map(map))?;
-            cache.add_map(map, info.policy);
-        }
         let timeout = *refresh_timeout;
         let refresh = runtime.block_on(async {
             tokio::time::timeout(timeout, cache.refresh(conn, map, pose)).await
@@ -303,9 +355,13 @@ pub unsafe extern "C" fn hrmap_set_refresh_timeout(
 /// `raster` is `HRMAP_RASTER_LEN` bytes of 0 or 1, `[3, 200, 100]` in the local layout
 /// (channel; row `r` at ego x = 30 - (r + 0.5) * 0.3 m, front first; column `c` at ego y =
 /// 15 - (c + 0.5) * 0.3 m, left first: docs/DESIGN.md), as the
-/// ego at `(x_m, y_m, yaw_rad)` saw it at `timestamp_ns`. `upload_id` names the upload: a
-/// retry with the same id is applied once. A value other than 0 or 1 is refused with
-/// `HRMAP_ERR_INVALID_ARGUMENT` and nothing is queued.
+/// ego at `(x_m, y_m, yaw_rad)` saw it at `timestamp_ns`. A value other than 0 or 1 is refused
+/// with `HRMAP_ERR_INVALID_ARGUMENT` and nothing is queued. Under the client's strategy
+/// (`hrmap_options::upload_strategy`): every frame is one upload named `upload_id` (a retry
+/// with the same id is applied once); compact strategies fuse the frames of each map and
+/// vehicle and queue a compact upload every `compact_every_m` driven, named
+/// `{vehicle_id}-{client start ns}-c{n}` (`upload_id` is then unused; the first frame of a
+/// map the client has not read yet reads its policy, one round trip); read-only queues nothing.
 ///
 /// # Safety
 /// `client` is a live client; the strings NUL-terminated; `raster` NULL or valid for reading
@@ -341,27 +397,21 @@ pub unsafe extern "C" fn hrmap_upload_raster(
         let raster = LocalRaster::from_values(values.to_vec())
             .map_err(|e| Failure::invalid(format!("raster: {e}")))?;
         let pose = Pose2::new(x_m, y_m, yaw_rad).map_err(|e| Failure::invalid(e.to_string()))?;
-        let upload = EncodedUpload::encode(
+        client.uploads.frame(
+            &client.reads,
             map,
             vehicle_id,
             upload_id,
             timestamp_ns,
             pose,
             &raster,
-            true,
-        );
-        match client.uploads.enqueue(upload)? {
-            Enqueued::DroppedOldest(id) => {
-                warn(&format!("the upload queue was full: dropped upload {id}"));
-                Ok(HRMAP_OK)
-            }
-            _ => Ok(HRMAP_OK),
-        }
+        )
     })
 }
 
-/// Waits until every upload queued so far is acknowledged by the server (`HRMAP_OK`) or
-/// `timeout_ms` passed (`HRMAP_ERR_TIMEOUT`, with the queue's last error when it has one).
+/// Queues what compact strategies have fused so far, then waits until every upload queued is
+/// acknowledged by the server (`HRMAP_OK`) or `timeout_ms` passed (`HRMAP_ERR_TIMEOUT`, with
+/// the queue's last error when it has one).
 ///
 /// # Safety
 /// `client` is a live client.
@@ -371,11 +421,13 @@ pub unsafe extern "C" fn hrmap_flush(client: *mut hrmap_client, timeout_ms: u32)
         // SAFETY: a live client or NULL, by the contract.
         let client = unsafe { client.as_ref() }.ok_or_else(|| Failure::null("client"))?;
         let timeout = Duration::from_millis(u64::from(timeout_ms));
-        if client.runtime.block_on(client.uploads.flush(timeout)) {
+        client.uploads.send_all_fused(&client.reads)?;
+        if client.runtime.block_on(client.uploads.queue.flush(timeout)) {
             return Ok(HRMAP_OK);
         }
         let why = client
             .uploads
+            .queue
             .last_error()
             .map(|e| format!(": the last attempt failed: {e}"))
             .unwrap_or_default();
@@ -424,7 +476,7 @@ pub unsafe extern "C" fn hrmap_upload_stats(
         if out.is_null() {
             return Err(Failure::null("out"));
         }
-        let s = client.uploads.stats();
+        let s = client.uploads.queue.stats();
         let stats = hrmap_stats {
             accepted: s.accepted,
             applied: s.applied,

@@ -145,3 +145,22 @@ pub extern "C" fn hrmap_version() -> *const c_char {
 pub extern "C" fn hrmap_abi_version() -> std::ffi::c_int {
     HRMAP_ABI_VERSION
 }
+
+/// Makes writing to a socket its peer closed an error rather than the end of the host process:
+/// SIGPIPE is ignored when its disposition is still the default (as gRPC's C core does); a host
+/// that handles SIGPIPE itself keeps its handler. Called by every connect.
+pub(crate) fn ignore_sigpipe() {
+    // SAFETY: sigaction with a NULL new action only reads the current one into `old`; the
+    // second call installs SIG_IGN, a valid disposition, with an empty mask.
+    unsafe {
+        let mut old: libc::sigaction = std::mem::zeroed();
+        if libc::sigaction(libc::SIGPIPE, std::ptr::null(), &mut old) == 0
+            && old.sa_sigaction == libc::SIG_DFL
+        {
+            let mut ignore: libc::sigaction = std::mem::zeroed();
+            ignore.sa_sigaction = libc::SIG_IGN;
+            libc::sigemptyset(&mut ignore.sa_mask);
+            libc::sigaction(libc::SIGPIPE, &ignore, std::ptr::null_mut());
+        }
+    }
+}

@@ -20,6 +20,8 @@
 pub mod client;
 mod codes;
 mod ffi;
+pub mod options;
+mod uploads;
 
 pub use codes::*;
 pub use ffi::{hrmap_last_error, hrmap_version};

@@ -1,7 +1,8 @@
 /* The C ABI against a real hrmap-server (tests/c_api.rs builds and runs this):
- *   hrmap_test URL MAP THREADS_MAP OUT_DIR
+ *   hrmap_test URL MAP THREADS_MAP OUT_DIR COMPACT_MAP
  * every error path first, then uploads, a flush, the priors at a pose written to OUT_DIR for
- * the Rust side to compare, and 8 threads sharing one client (on THREADS_MAP). Exits 0 when every check held;
+ * the Rust side to compare, 8 threads sharing one client (on THREADS_MAP), and the options of
+ * hrmap_connect_with: compact uploads (on COMPACT_MAP), read-only, lazy, bad options. Exits 0 when every check held;
  * prints the first failed check otherwise. */
 #include <pthread.h>
 #include <stdio.h>
@@ -71,8 +72,94 @@ static void *worker(void *arg) {
     return NULL;
 }
 
+/* hrmap_connect_with: bad options refused, a compact client fusing a 120 m drive into a few
+ * uploads, a read-only client queueing nothing, a lazy client made while no server answers. */
+static void options_checks(const char *url, const char *compact_map) {
+    hrmap_options o;
+    hrmap_client *c = NULL;
+    CHECK(hrmap_options_init(NULL) == HRMAP_ERR_NULL, "NULL options");
+    CHECK(hrmap_options_init(&o) == HRMAP_OK, "init");
+    CHECK(o.upload_strategy == HRMAP_UPLOAD_EVERY_FRAME && o.refresh_timeout_ms == 50 &&
+              o.compact_every_m == 200.0 && o.lazy == 0 && o.token == NULL,
+          "defaults");
+    o.upload_strategy = 7;
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_ERR_INVALID_ARGUMENT && c == NULL, "strategy 7");
+    CHECK(strstr(hrmap_last_error(), "upload_strategy") != NULL, "names the field");
+    hrmap_options_init(&o);
+    o.upload_strategy = HRMAP_UPLOAD_COMPACT_VOTE;
+    o.compact_every_m = 0.5;
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_ERR_INVALID_ARGUMENT, "every 0.5 m");
+    hrmap_options_init(&o);
+    o.client_cert_pem = "-----BEGIN CERTIFICATE-----";
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_ERR_INVALID_ARGUMENT, "a cert without key");
+    hrmap_options_init(&o);
+    o.refresh_timeout_ms = 0;
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_ERR_INVALID_ARGUMENT, "a 0 ms deadline");
+    CHECK(hrmap_connect_with(url, NULL, NULL) == HRMAP_ERR_NULL, "NULL out");
+
+    uint8_t *raster = malloc(HRMAP_RASTER_LEN);
+    struct priors *p = calloc(1, sizeof *p);
+    frame_raster(raster);
+    hrmap_stats stats;
+
+    /* Compact, fused by vote, every 20 m: 120 frames a metre apart become a few uploads. */
+    hrmap_options_init(&o);
+    o.upload_strategy = HRMAP_UPLOAD_COMPACT_VOTE;
+    o.compact_every_m = 20.0;
+    o.refresh_timeout_ms = 10000;
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_OK, "compact client");
+    for (int k = 0; k < 120; k++) {
+        int rc = hrmap_upload_raster(c, compact_map, "c-compact", "unused", 1000000LL * k,
+                                     300.0 + k, 50.0, 0.0, raster);
+        CHECK(rc == HRMAP_OK, "compact frame %d: %d", k, rc);
+    }
+    CHECK(hrmap_flush(c, 20000) == HRMAP_OK, "compact flush");
+    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK, "stats");
+    /* A slow attempt retried counts as a duplicate (applied once); none is refused or lost. */
+    CHECK(stats.accepted >= 5 && stats.accepted <= 12 &&
+              stats.applied + stats.duplicates == stats.accepted && stats.rejected == 0 &&
+              stats.pending == 0,
+          "compact: %llu applied, %llu duplicates, %llu rejected of %llu accepted",
+          (unsigned long long)stats.applied, (unsigned long long)stats.duplicates,
+          (unsigned long long)stats.rejected, (unsigned long long)stats.accepted);
+    CHECK(hrmap_local_map(c, compact_map, 360.0, 50.0, 0.0, p->local_map, p->prior_pos,
+                          p->prior_label, p->prior_mask) == HRMAP_OK, "compact priors");
+    double ones = 0;
+    for (int i = 0; i < HRMAP_LOCAL_MAP_LEN; i++) ones += p->local_map[i];
+    CHECK(ones > 100, "the compact drive is in the map: %f", ones);
+    hrmap_client_free(c);
+
+    /* Read-only: nothing queued. */
+    hrmap_options_init(&o);
+    o.upload_strategy = HRMAP_UPLOAD_READ_ONLY;
+    CHECK(hrmap_connect_with(url, &o, &c) == HRMAP_OK, "read-only client");
+    CHECK(hrmap_upload_raster(c, compact_map, "c-ro", "ro-1", 1, 0, 0, 0, raster) == HRMAP_OK, "ro");
+    raster[5] = 3;
+    CHECK(hrmap_upload_raster(c, compact_map, "c-ro", "ro-2", 1, 0, 0, 0, raster) ==
+              HRMAP_ERR_INVALID_ARGUMENT, "read-only still checks the raster");
+    raster[5] = 0;
+    CHECK(hrmap_flush(c, 1000) == HRMAP_OK, "ro flush");
+    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK && stats.accepted == 0, "nothing queued");
+    hrmap_client_free(c);
+
+    /* Lazy, with no server: made at once; reads fail with HRMAP_ERR_CONNECT, uploads queue. */
+    hrmap_options_init(&o);
+    o.lazy = 1;
+    CHECK(hrmap_connect_with("http://127.0.0.1:1", &o, &c) == HRMAP_OK, "lazy client");
+    int rc = hrmap_local_map(c, compact_map, 0, 0, 0, p->local_map, p->prior_pos, p->prior_label,
+                             p->prior_mask);
+    CHECK(rc == HRMAP_ERR_CONNECT, "lazy read without a server: %d", rc);
+    CHECK(hrmap_upload_raster(c, compact_map, "c-lazy", "lazy-1", 1, 0, 0, 0, raster) == HRMAP_OK,
+          "lazy upload queued");
+    CHECK(hrmap_flush(c, 200) == HRMAP_ERR_TIMEOUT, "nothing acknowledged without a server");
+    hrmap_client_free(c);
+
+    free(p);
+    free(raster);
+}
+
 int main(int argc, char **argv) {
-    CHECK(argc == 5, "usage: hrmap_test URL MAP THREADS_MAP OUT_DIR");
+    CHECK(argc == 6, "usage: hrmap_test URL MAP THREADS_MAP OUT_DIR COMPACT_MAP");
     const char *url = argv[1], *out_dir = argv[4];
     MAP = argv[2];
     THREADS_MAP = argv[3];
@@ -167,6 +254,8 @@ int main(int argc, char **argv) {
     free(p);
     hrmap_client_free(c);
     hrmap_client_free(NULL);
+
+    options_checks(url, argv[5]);
     printf("ok\n");
     return 0;
 }
