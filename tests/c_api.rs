@@ -9,7 +9,10 @@ use std::process::Command;
 
 use hrmap_client::cache::{CacheConfig, TileCache};
 use hrmap_core::{Pose2, Priors, QUERY_CELLS};
-use hrmap_e2e::{bin_path, ServerProcess};
+use hrmap_e2e::auth::{assert_ok, hrmap_as};
+use hrmap_e2e::{bin_path, ServerProcess, TestDb};
+
+mod pki;
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -17,13 +20,18 @@ fn repo() -> PathBuf {
 
 /// Compiles the C test against `capi/include/hrmap.h` and the workspace's `libhrmap_c.so`.
 fn compile(dir: &Path) -> PathBuf {
+    compile_c(dir, "hrmap_test")
+}
+
+/// Compiles `capi/tests/c/{name}.c` into `dir/name`.
+fn compile_c(dir: &Path, name: &str) -> PathBuf {
     let lib = bin_path("libhrmap_c.so");
     let lib_dir = lib.parent().unwrap();
-    let exe = dir.join("hrmap_test");
+    let exe = dir.join(name);
     let out = Command::new("cc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-g", "-o"])
         .arg(&exe)
-        .arg(repo().join("capi/tests/c/hrmap_test.c"))
+        .arg(repo().join(format!("capi/tests/c/{name}.c")))
         .arg("-I")
         .arg(repo().join("capi/include"))
         .arg("-L")
@@ -264,4 +272,59 @@ fn the_cpp_example_builds_with_cmake_against_the_installed_library_and_reads_the
         .sum();
     let want = format!("kept {kept} ones {ones} fnv {}\n", priors_fnv(&priors));
     assert_eq!(printed, want);
+}
+
+#[test]
+fn the_c_abi_presents_a_vehicle_certificate_to_a_server_with_mtls() {
+    let pki = pki::Pki::new();
+    let d = pki.path();
+    let admin = pki::write_pair(d, "admin", pki.ca.issue("ops", Some("admin"), false));
+    let car = pki::write_pair(d, "car1", pki.ca.issue("car-1", None, false));
+    let db = TestDb::sqlite("c-mtls");
+    let server = ServerProcess::start_url(
+        db.url(),
+        "127.0.0.1:0",
+        &[
+            "--auth",
+            "mtls",
+            "--tls-cert",
+            &pki.server.0,
+            "--tls-key",
+            &pki.server.1,
+            "--client-ca",
+            &pki.ca_pem,
+        ],
+    );
+    let https = format!("https://{}", server.grpc);
+    let created = hrmap_as(
+        None,
+        &[
+            "map",
+            "create",
+            "--name",
+            "c-mtls",
+            "--policy",
+            "paper",
+            "--server",
+            &https,
+            "--ca-cert",
+            &pki.ca_pem,
+            "--client-cert",
+            &admin.0,
+            "--client-key",
+            &admin.1,
+        ],
+    );
+    assert_ok(&created, "the admin creates the map");
+    let exe = compile_c(d, "hrmap_mtls");
+    let out = Command::new(&exe)
+        .args([&https, "c-mtls", &pki.ca_pem, &car.0, &car.1])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "the C mTLS test failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

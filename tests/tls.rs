@@ -6,79 +6,16 @@
 //! vehicle id from the certificate, a certificate from another CA gets no access, and bad
 //! certificate files stop the start with their names.
 
-use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use hrmap_core::Pose2;
 use hrmap_e2e::auth::{assert_ok, assert_refused, hrmap_as, new_token};
 use hrmap_e2e::{bin_path, random_raster, write_inputs, ServerProcess, TestDb};
-use rcgen::{
-    BasicConstraints, Certificate, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa,
-    KeyPair, KeyUsagePurpose, SanType,
-};
 
-/// A certificate authority made for the test.
-struct Ca {
-    cert: Certificate,
-    key: KeyPair,
-}
-
-impl Ca {
-    fn new(name: &str) -> Self {
-        let key = KeyPair::generate().unwrap();
-        let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.distinguished_name.push(DnType::CommonName, name);
-        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        let cert = params.self_signed(&key).unwrap();
-        Self { cert, key }
-    }
-
-    /// A leaf certificate and key (PEM) for `cn` (and `ou`), for 127.0.0.1 as a server or as a
-    /// client.
-    fn issue(&self, cn: &str, ou: Option<&str>, server: bool) -> (String, String) {
-        let key = KeyPair::generate().unwrap();
-        let mut params = CertificateParams::new(vec!["localhost".to_owned()]).unwrap();
-        params
-            .subject_alt_names
-            .push(SanType::IpAddress(IpAddr::V4(Ipv4Addr::LOCALHOST)));
-        params.distinguished_name.push(DnType::CommonName, cn);
-        if let Some(ou) = ou {
-            params
-                .distinguished_name
-                .push(DnType::OrganizationalUnitName, ou);
-        }
-        params.extended_key_usages = vec![if server {
-            ExtendedKeyUsagePurpose::ServerAuth
-        } else {
-            ExtendedKeyUsagePurpose::ClientAuth
-        }];
-        let cert = params.signed_by(&key, &self.cert, &self.key).unwrap();
-        (cert.pem(), key.serialize_pem())
-    }
-}
-
-/// Writes `name.crt` and `name.key` into `dir`.
-fn write_pair(dir: &Path, name: &str, (cert, key): (String, String)) -> (String, String) {
-    let (c, k) = (
-        dir.join(format!("{name}.crt")),
-        dir.join(format!("{name}.key")),
-    );
-    std::fs::write(&c, cert).unwrap();
-    std::fs::write(&k, key).unwrap();
-    (path_str(&c), path_str(&k))
-}
-
-fn path_str(p: &Path) -> String {
-    p.to_str().unwrap().to_owned()
-}
-
-fn write_ca(dir: &Path, name: &str, ca: &Ca) -> String {
-    let p = dir.join(format!("{name}.pem"));
-    std::fs::write(&p, ca.cert.pem()).unwrap();
-    path_str(&p)
-}
+mod pki;
+use pki::{path_str, write_ca, write_pair, Ca, Pki};
 
 /// An HTTPS GET on `addr` trusting `ca_pem`, presenting `client` (cert, key PEM) when given,
 /// with an optional bearer token: `(status, body)`, or the connection's error.
@@ -92,37 +29,6 @@ fn https_get(
     let auth = token.map(|t| format!("Bearer {t}"));
     let headers: Vec<(&str, &str)> = auth.iter().map(|a| ("Authorization", a.as_str())).collect();
     hrmap_e2e::http::get_tls(&format!("https://{addr}{path}"), ca_pem, client, &headers)
-}
-
-/// Certificates of one test: a CA, a server certificate it signed, in `dir`.
-struct Pki {
-    dir: tempfile::TempDir,
-    ca: Ca,
-    ca_pem: String,
-    server: (String, String),
-}
-
-impl Pki {
-    fn new() -> Self {
-        let dir = tempfile::tempdir().unwrap();
-        let ca = Ca::new("HRMap test CA");
-        let ca_pem = write_ca(dir.path(), "ca", &ca);
-        let server = write_pair(dir.path(), "server", ca.issue("hrmap-server", None, true));
-        Self {
-            dir,
-            ca,
-            ca_pem,
-            server,
-        }
-    }
-
-    fn path(&self) -> &Path {
-        self.dir.path()
-    }
-
-    fn ca_text(&self) -> String {
-        std::fs::read_to_string(&self.ca_pem).unwrap()
-    }
 }
 
 /// Four uploads' inputs in `dir`: (poses.csv, rasters.npy).
