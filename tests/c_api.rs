@@ -48,13 +48,17 @@ fn compile_c(dir: &Path, name: &str) -> PathBuf {
     exe
 }
 
+async fn connect(url: &str) -> hrmap_client::MapConnection {
+    hrmap_client::MapConnection::builder(url)
+        .connect()
+        .await
+        .unwrap()
+}
+
 fn create_maps(url: &str, names: &[&str]) {
     let rt = hrmap_e2e::runtime();
     rt.block_on(async {
-        let mut conn = hrmap_client::MapConnection::builder(url)
-            .connect()
-            .await
-            .unwrap();
+        let mut conn = connect(url).await;
         for name in names {
             conn.admin()
                 .create_map_default(name, hrmap_core::PolicyKind::Paper)
@@ -68,10 +72,7 @@ fn create_maps(url: &str, names: &[&str]) {
 fn rust_priors(url: &str, map: &str, pose: Pose2) -> Priors {
     let rt = hrmap_e2e::runtime();
     rt.block_on(async {
-        let mut conn = hrmap_client::MapConnection::builder(url)
-            .connect()
-            .await
-            .unwrap();
+        let mut conn = connect(url).await;
         let info = conn.get_map(map).await.unwrap();
         let mut cache = TileCache::new(CacheConfig::default()).unwrap();
         cache.add_map(map, info.policy);
@@ -94,21 +95,7 @@ fn read_as<T: Copy, const N: usize>(path: &Path, from: impl Fn([u8; N]) -> T) ->
 #[test]
 fn the_c_abi_reads_the_priors_the_rust_client_reads_and_reports_every_error() {
     let dir = tempfile::tempdir().unwrap();
-    let server = ServerProcess::start(&dir.path().join("c.db"), &[]);
-    create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
-    let exe = compile(dir.path());
-    let out = Command::new(&exe)
-        .args([&server.url(), "c-map", "c-threads"])
-        .arg(dir.path())
-        .arg("c-compact")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "the C test failed:\n{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let server = run_c_test(dir.path(), &[]);
 
     let priors = rust_priors(
         &server.url(),
@@ -148,30 +135,48 @@ fn the_c_abi_under_valgrind_has_no_invalid_access_and_no_leak() {
         "valgrind is missing (Debian's valgrind package): this test needs it"
     );
     let dir = tempfile::tempdir().unwrap();
-    let server = ServerProcess::start(&dir.path().join("c.db"), &[]);
-    create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
-    let exe = compile(dir.path());
-    let out = Command::new("valgrind")
-        .args([
+    run_c_test(
+        dir.path(),
+        &[
+            "valgrind",
             "--quiet",
             "--error-exitcode=3",
             "--leak-check=full",
             "--errors-for-leak-kinds=definite",
             "--show-leak-kinds=definite",
-        ])
-        .arg(&exe)
+        ],
+    );
+}
+
+/// Starts a server with the C test's three maps, compiles `hrmap_test.c` and runs it (after
+/// `wrapper`, a command and its arguments, when given) with its priors written to `dir`;
+/// asserts it succeeded and returns the server.
+fn run_c_test(dir: &Path, wrapper: &[&str]) -> ServerProcess {
+    let server = ServerProcess::start(&dir.join("c.db"), &[]);
+    create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
+    let exe = compile(dir);
+    let mut cmd = match wrapper.split_first() {
+        Some((tool, args)) => {
+            let mut c = Command::new(tool);
+            c.args(args).arg(&exe);
+            c
+        }
+        None => Command::new(&exe),
+    };
+    let out = cmd
         .args([&server.url(), "c-map", "c-threads"])
-        .arg(dir.path())
+        .arg(dir)
         .arg("c-compact")
         .output()
         .unwrap();
     assert!(
         out.status.success(),
-        "under valgrind ({}):\n{}{}",
+        "the C test {wrapper:?} failed ({}):\n{}{}",
         out.status,
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+    server
 }
 
 /// FNV-1a 64 of each of the priors' buffers as the C++ example hashes them (local_map,
@@ -281,20 +286,7 @@ fn the_c_abi_presents_a_vehicle_certificate_to_a_server_with_mtls() {
     let admin = pki::write_pair(d, "admin", pki.ca.issue("ops", Some("admin"), false));
     let car = pki::write_pair(d, "car1", pki.ca.issue("car-1", None, false));
     let db = TestDb::sqlite("c-mtls");
-    let server = ServerProcess::start_url(
-        db.url(),
-        "127.0.0.1:0",
-        &[
-            "--auth",
-            "mtls",
-            "--tls-cert",
-            &pki.server.0,
-            "--tls-key",
-            &pki.server.1,
-            "--client-ca",
-            &pki.ca_pem,
-        ],
-    );
+    let server = pki.mtls_server(db.url());
     let https = format!("https://{}", server.grpc);
     let created = hrmap_as(
         None,

@@ -182,20 +182,7 @@ fn mtls_takes_role_and_vehicle_from_the_certificate_and_refuses_other_cas() {
     let rogue_ca = Ca::new("HRMap test CA");
     let rogue = write_pair(d, "rogue", rogue_ca.issue("car-1", None, false));
     let db = TestDb::sqlite("mtls");
-    let server = ServerProcess::start_url(
-        db.url(),
-        "127.0.0.1:0",
-        &[
-            "--auth",
-            "mtls",
-            "--tls-cert",
-            &pki.server.0,
-            "--tls-key",
-            &pki.server.1,
-            "--client-ca",
-            &pki.ca_pem,
-        ],
-    );
+    let server = pki.mtls_server(db.url());
     let https = format!("https://{}", server.grpc);
     let as_cert = |who: Option<&(String, String)>, args: &[&str]| {
         let mut all: Vec<&str> = args.to_vec();

@@ -79,13 +79,8 @@ pub unsafe extern "C" fn hrmap_connect(
     ca_cert_pem: *const c_char,
     out: *mut *mut hrmap_client,
 ) -> c_int {
-    guard(|| {
-        if out.is_null() {
-            return Err(Failure::null("out"));
-        }
-        // SAFETY: not NULL, and writable by the contract.
-        unsafe { *out = std::ptr::null_mut() };
-        // SAFETY: the contract above.
+    let make = || {
+        // SAFETY: the strings by the contract above.
         let (url, token, ca) = unsafe {
             (
                 required_str(url, "url")?,
@@ -93,7 +88,27 @@ pub unsafe extern "C" fn hrmap_connect(
                 optional_str(ca_cert_pem, "ca_cert_pem")?,
             )
         };
-        let client = connect(url, Options::basic(token, ca))?;
+        connect(url, Options::basic(token, ca))
+    };
+    // SAFETY: `out` by the contract above.
+    unsafe { connect_into(out, make) }
+}
+
+/// Runs `make` and hands its client to the caller through `out` (NULL there on failure).
+///
+/// # Safety
+/// `out` is NULL or writable storage for one pointer.
+unsafe fn connect_into(
+    out: *mut *mut hrmap_client,
+    make: impl FnOnce() -> Result<hrmap_client, Failure>,
+) -> c_int {
+    guard(|| {
+        if out.is_null() {
+            return Err(Failure::null("out"));
+        }
+        // SAFETY: not NULL, and writable by the contract.
+        unsafe { *out = std::ptr::null_mut() };
+        let client = make()?;
         // SAFETY: as above.
         unsafe { *out = Box::into_raw(Box::new(client)) };
         Ok(HRMAP_OK)
@@ -114,25 +129,19 @@ pub unsafe extern "C" fn hrmap_connect_with(
     options: *const hrmap_options,
     out: *mut *mut hrmap_client,
 ) -> c_int {
-    guard(|| {
-        if out.is_null() {
-            return Err(Failure::null("out"));
-        }
-        // SAFETY: not NULL, and writable by the contract.
-        unsafe { *out = std::ptr::null_mut() };
-        // SAFETY: the contract above.
+    let make = || {
+        // SAFETY: the string by the contract above.
         let url = unsafe { required_str(url, "url") }?;
-        // SAFETY: NULL or valid options, by the contract.
+        // SAFETY: NULL or valid options whose strings are valid, by the contract.
         let options = match unsafe { options.as_ref() } {
-            // SAFETY: their strings by the contract.
+            // SAFETY: as above.
             Some(o) => unsafe { Options::read(o) }?,
             None => Options::basic(None, None),
         };
-        let client = connect(url, options)?;
-        // SAFETY: as above.
-        unsafe { *out = Box::into_raw(Box::new(client)) };
-        Ok(HRMAP_OK)
-    })
+        connect(url, options)
+    };
+    // SAFETY: `out` by the contract above.
+    unsafe { connect_into(out, make) }
 }
 
 fn connect(url: &str, options: Options) -> Result<hrmap_client, Failure> {

@@ -99,6 +99,24 @@ impl Pki {
         }
     }
 
+    /// A server started on `db` with TLS and `--auth mtls` trusting this CA's clients.
+    pub fn mtls_server(&self, db: &str) -> hrmap_e2e::ServerProcess {
+        hrmap_e2e::ServerProcess::start_url(
+            db,
+            "127.0.0.1:0",
+            &[
+                "--auth",
+                "mtls",
+                "--tls-cert",
+                &self.server.0,
+                "--tls-key",
+                &self.server.1,
+                "--client-ca",
+                &self.ca_pem,
+            ],
+        )
+    }
+
     pub fn path(&self) -> &Path {
         self.dir.path()
     }

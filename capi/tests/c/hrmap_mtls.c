@@ -7,17 +7,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "hrmap.h"
+#include "check.h"
 
-#define CHECK(cond, ...)                                                         \
-    do {                                                                         \
-        if (!(cond)) {                                                           \
-            fprintf(stderr, "%s:%d: check failed: %s: ", __FILE__, __LINE__, #cond); \
-            fprintf(stderr, __VA_ARGS__);                                        \
-            fprintf(stderr, " (last error: %s)\n", hrmap_last_error());          \
-            exit(1);                                                             \
-        }                                                                        \
-    } while (0)
 
 /* The whole file as a NUL-terminated string (the caller frees it). */
 static char *slurp(const char *path) {

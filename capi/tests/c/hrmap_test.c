@@ -9,17 +9,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "hrmap.h"
+#include "check.h"
 
-#define CHECK(cond, ...)                                                         \
-    do {                                                                         \
-        if (!(cond)) {                                                           \
-            fprintf(stderr, "%s:%d: check failed: %s: ", __FILE__, __LINE__, #cond); \
-            fprintf(stderr, __VA_ARGS__);                                        \
-            fprintf(stderr, " (last error: %s)\n", hrmap_last_error());          \
-            exit(1);                                                             \
-        }                                                                        \
-    } while (0)
 
 static const char *MAP, *THREADS_MAP;
 static hrmap_client *CLIENT;
