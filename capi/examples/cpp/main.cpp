@@ -34,7 +34,10 @@ int main(int argc, char **argv) {
             client.upload_raster(map, "cpp-vehicle", "cpp-" + std::to_string(k), 1000000LL * k,
                                  200.0 + k, 80.0, 0.0, raster);
         client.flush(20000);
-        if (client.upload_stats().applied != 30) throw hrmap::Error(HRMAP_ERR_INTERNAL, "not applied");
+        // Each applied once (a slow attempt retried counts as a duplicate).
+        hrmap_stats s = client.upload_stats();
+        if (s.applied + s.duplicates != 30 || s.rejected != 0)
+            throw hrmap::Error(HRMAP_ERR_INTERNAL, "not every upload applied");
 
         hrmap::Priors priors;
         std::string stale;

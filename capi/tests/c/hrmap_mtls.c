@@ -60,8 +60,9 @@ int main(int argc, char **argv) {
     }
     CHECK(hrmap_flush(c, 20000) == HRMAP_OK, "flush");
     hrmap_stats stats;
-    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK && stats.applied == 10, "applied %llu",
-          (unsigned long long)stats.applied);
+    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK &&
+              stats.applied + stats.duplicates == 10 && stats.rejected == 0,
+          "applied %llu", (unsigned long long)stats.applied);
     CHECK(hrmap_local_map(c, map, 55.0, 20.0, 0.0, local_map, prior_pos, prior_label,
                           prior_mask) == HRMAP_OK, "priors");
     double ones = 0;

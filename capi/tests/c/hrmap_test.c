@@ -216,8 +216,10 @@ int main(int argc, char **argv) {
     }
     CHECK(hrmap_flush(c, 20000) == HRMAP_OK, "flush");
     CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK, "stats");
-    CHECK(stats.applied == 40 && stats.pending == 0, "applied %llu pending %llu",
-          (unsigned long long)stats.applied, (unsigned long long)stats.pending);
+    /* Each applied once: a slow attempt retried is a duplicate, never a second application. */
+    CHECK(stats.applied + stats.duplicates == 40 && stats.rejected == 0 && stats.pending == 0,
+          "applied %llu duplicates %llu pending %llu", (unsigned long long)stats.applied,
+          (unsigned long long)stats.duplicates, (unsigned long long)stats.pending);
 
     /* The priors at a pose on the drive, for the Rust side to compare value for value. */
     rc = hrmap_local_map(c, MAP, 100.0, 50.5, 0.1, p->local_map, p->prior_pos, p->prior_label,
@@ -238,8 +240,10 @@ int main(int argc, char **argv) {
         CHECK(pthread_create(&threads[t], NULL, worker, (void *)(intptr_t)t) == 0, "thread %d", t);
     for (int t = 0; t < 8; t++) pthread_join(threads[t], NULL);
     CHECK(hrmap_flush(c, 20000) == HRMAP_OK, "flush after the threads");
-    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK && stats.applied == 40 + 8 * 5,
-          "applied %llu", (unsigned long long)stats.applied);
+    CHECK(hrmap_upload_stats(c, &stats) == HRMAP_OK &&
+              stats.applied + stats.duplicates == 40 + 8 * 5 && stats.rejected == 0,
+          "applied %llu duplicates %llu", (unsigned long long)stats.applied,
+          (unsigned long long)stats.duplicates);
 
     free(raster);
     free(p);
