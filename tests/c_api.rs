@@ -1,8 +1,9 @@
 //! The C ABI (`capi/`, `libhrmap_c`) from C against a real server: `capi/tests/c/hrmap_test.c`
 //! compiled by the system C compiler against the committed header and the built library, run
 //! against `hrmap-server` on loopback (every error path, uploads, flush, 8 threads on one
-//! client), its priors compared value for value with the Rust client's at the same pose; and
-//! the same program under valgrind, with no invalid access and no definite leak.
+//! client), its priors compared value for value with the Rust client's at the same pose; the
+//! same program under valgrind and under AddressSanitizer, with no invalid access and no leak;
+//! the C++ example built by CMake; a client certificate against `--auth mtls`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -18,18 +19,16 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// Compiles the C test against `capi/include/hrmap.h` and the workspace's `libhrmap_c.so`.
-fn compile(dir: &Path) -> PathBuf {
-    compile_c(dir, "hrmap_test")
-}
-
-/// Compiles `capi/tests/c/{name}.c` into `dir/name`.
-fn compile_c(dir: &Path, name: &str) -> PathBuf {
+/// Compiles `capi/tests/c/{name}.c` into `dir/name` against `capi/include/hrmap.h` and the
+/// workspace's `libhrmap_c.so`, with `cflags` added.
+fn compile_c(dir: &Path, name: &str, cflags: &[&str]) -> PathBuf {
     let lib = bin_path("libhrmap_c.so");
     let lib_dir = lib.parent().unwrap();
     let exe = dir.join(name);
     let out = Command::new("cc")
-        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-g", "-o"])
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-g"])
+        .args(cflags)
+        .arg("-o")
         .arg(&exe)
         .arg(repo().join(format!("capi/tests/c/{name}.c")))
         .arg("-I")
@@ -95,7 +94,7 @@ fn read_as<T: Copy, const N: usize>(path: &Path, from: impl Fn([u8; N]) -> T) ->
 #[test]
 fn the_c_abi_reads_the_priors_the_rust_client_reads_and_reports_every_error() {
     let dir = tempfile::tempdir().unwrap();
-    let server = run_c_test(dir.path(), &[]);
+    let server = run_c_test(dir.path(), &[], &[]);
 
     let priors = rust_priors(
         &server.url(),
@@ -145,16 +144,32 @@ fn the_c_abi_under_valgrind_has_no_invalid_access_and_no_leak() {
             "--errors-for-leak-kinds=definite",
             "--show-leak-kinds=definite",
         ],
+        &[],
     );
 }
 
-/// Starts a server with the C test's three maps, compiles `hrmap_test.c` and runs it (after
-/// `wrapper`, a command and its arguments, when given) with its priors written to `dir`;
-/// asserts it succeeded and returns the server.
-fn run_c_test(dir: &Path, wrapper: &[&str]) -> ServerProcess {
+#[test]
+fn the_c_abi_under_address_sanitizer_has_no_invalid_access_and_no_leak() {
+    // gcc's AddressSanitizer and LeakSanitizer (libasan, with Debian's gcc) on the C side; the
+    // library's own memory is checked by valgrind above.
+    let dir = tempfile::tempdir().unwrap();
+    run_c_test(
+        dir.path(),
+        &[
+            "env",
+            "ASAN_OPTIONS=detect_leaks=1:abort_on_error=0:exitcode=3",
+        ],
+        &["-fsanitize=address", "-fno-omit-frame-pointer"],
+    );
+}
+
+/// Starts a server with the C test's three maps, compiles `hrmap_test.c` (with `cflags`) and
+/// runs it (after `wrapper`, a command and its arguments, when given) with its priors written
+/// to `dir`; asserts it succeeded and returns the server.
+fn run_c_test(dir: &Path, wrapper: &[&str], cflags: &[&str]) -> ServerProcess {
     let server = ServerProcess::start(&dir.join("c.db"), &[]);
     create_maps(&server.url(), &["c-map", "c-threads", "c-compact"]);
-    let exe = compile(dir);
+    let exe = compile_c(dir, "hrmap_test", cflags);
     let mut cmd = match wrapper.split_first() {
         Some((tool, args)) => {
             let mut c = Command::new(tool);
@@ -308,7 +323,7 @@ fn the_c_abi_presents_a_vehicle_certificate_to_a_server_with_mtls() {
         ],
     );
     assert_ok(&created, "the admin creates the map");
-    let exe = compile_c(d, "hrmap_mtls");
+    let exe = compile_c(d, "hrmap_mtls", &[]);
     let out = Command::new(&exe)
         .args([&https, "c-mtls", &pki.ca_pem, &car.0, &car.1])
         .output()
