@@ -274,21 +274,25 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(&dir.path().join("v.db"), &[]);
     let url = server.url();
-    replay_ok(
-        &url,
-        "boston",
-        &dir.path().join("replay"),
-        "nuscenes",
-        &data("nuscenes"),
-        &[
-            "--vehicles",
-            "8",
-            "--perception",
-            "oracle",
-            "--ap-every",
-            "0",
-        ],
-    );
+    // The nuScenes fixture's 8 scenes, oracle perception, into map "boston" (twice below).
+    let replay_boston = |out: &str| {
+        replay_ok(
+            &url,
+            "boston",
+            &dir.path().join(out),
+            "nuscenes",
+            &data("nuscenes"),
+            &[
+                "--vehicles",
+                "8",
+                "--perception",
+                "oracle",
+                "--ap-every",
+                "0",
+            ],
+        )
+    };
+    replay_boston("replay");
     // On the Earth: WGS84 through the nuScenes preset.
     let wgs84 = dir.path().join("boston.geojson");
     let printed = hrmap_ok(&[
@@ -611,21 +615,7 @@ fn exported_vectors_open_in_gdal_and_lie_where_the_nuscenes_origin_puts_them() {
             .unwrap_err();
         assert!(e.to_string().contains(want), "({x}, {y}, {r}): {e}");
     }
-    replay_ok(
-        &url,
-        "boston",
-        &dir.path().join("again"),
-        "nuscenes",
-        &data("nuscenes"),
-        &[
-            "--vehicles",
-            "8",
-            "--perception",
-            "oracle",
-            "--ap-every",
-            "0",
-        ],
-    );
+    replay_boston("again");
     let newer = rt
         .block_on(conn.get_vectors("boston", region, version))
         .unwrap();
@@ -654,71 +644,58 @@ fn export_vectors_refuses_bad_input_with_a_clear_error_and_writes_nothing() {
     let url = server.url();
     hrmap_ok(&["map", "create", "--server", &url, "--name", "empty"]);
     let out = dir.path().join("x.geojson");
-    let cases: [(&[&str], &str); 8] = [
-        (&["--bbox", "10,0,0,10"], "inverted"),
-        (&["--bbox", "0,0,NaN,10"], "finite"),
-        (&["--bbox", "0,0,1e300,10"], "finite"),
-        (&["--bbox", "0,0,10"], "MIN_X,MIN_Y,MAX_X,MAX_Y"),
-        (&["--bbox", "0,0,20000,20000"], "more than"),
-        (&["--anchor", "epsg:9999:0:0"], "unknown EPSG code 9999"),
-        (&["--anchor", "epsg:4326:0:0"], "not a projected CRS"),
-        (&[], "no tiles yet"),
-    ];
-    for (extra, want) in cases {
+    let export = |command: &str, map: &str, extra: &[&str]| {
         let mut args = vec![
             "map",
+            command,
+            "--server",
+            &url,
+            "--map",
+            map,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        hrmap(&args)
+    };
+    let cases: [(&str, &[&str], &str); 10] = [
+        ("export-vectors", &["--bbox", "10,0,0,10"], "inverted"),
+        ("export-vectors", &["--bbox", "0,0,NaN,10"], "finite"),
+        ("export-vectors", &["--bbox", "0,0,1e300,10"], "finite"),
+        (
             "export-vectors",
-            "--server",
-            &url,
-            "--map",
-            "empty",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        let r = hrmap(&args);
+            &["--bbox", "0,0,10"],
+            "MIN_X,MIN_Y,MAX_X,MAX_Y",
+        ),
+        (
+            "export-vectors",
+            &["--bbox", "0,0,20000,20000"],
+            "more than",
+        ),
+        (
+            "export-vectors",
+            &["--anchor", "epsg:9999:0:0"],
+            "unknown EPSG code 9999",
+        ),
+        (
+            "export-vectors",
+            &["--anchor", "epsg:4326:0:0"],
+            "not a projected CRS",
+        ),
+        ("export-vectors", &[], "no tiles yet"),
+        ("export-raster", &[], "no tiles yet"),
+        ("export-raster", &["--anchor", "ltp:95:0"], "latitude"),
+    ];
+    for (command, extra, want) in cases {
+        let r = export(command, "empty", extra);
         let err = String::from_utf8_lossy(&r.stderr);
         assert!(
             !r.status.success() && err.contains(want),
-            "{extra:?}: {err}"
+            "{command} {extra:?}: {err}"
         );
-        assert!(!out.exists(), "{extra:?} wrote {}", out.display());
+        assert!(!out.exists(), "{command} {extra:?} wrote {}", out.display());
     }
-    for extra in [&[][..], &["--anchor", "ltp:95:0"][..]] {
-        let mut args = vec![
-            "map",
-            "export-raster",
-            "--server",
-            &url,
-            "--map",
-            "empty",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        let r = hrmap(&args);
-        let err = String::from_utf8_lossy(&r.stderr);
-        let want = if extra.is_empty() {
-            "no tiles yet"
-        } else {
-            "latitude"
-        };
-        assert!(
-            !r.status.success() && err.contains(want),
-            "{extra:?}: {err}"
-        );
-        assert!(!out.exists());
-    }
-    let r = hrmap(&[
-        "map",
-        "export-vectors",
-        "--server",
-        &url,
-        "--map",
-        "nowhere",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let r = export("export-vectors", "nowhere", &[]);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("nowhere"));
 }
 

@@ -18,8 +18,8 @@ use ::hrmap_client::cache::{CacheConfig, TileCache};
 use ::hrmap_client::MapConnection;
 use divan::Bencher;
 use hrmap_c::client::{
-    hrmap_client, hrmap_client_free, hrmap_connect, hrmap_local_map, HRMAP_LOCAL_MAP_LEN,
-    HRMAP_PRIOR_CELLS,
+    hrmap_client, hrmap_client_free, hrmap_connect, hrmap_local_map, write_priors,
+    HRMAP_LOCAL_MAP_LEN, HRMAP_PRIOR_CELLS,
 };
 use hrmap_core::{LocalRaster, Policy, Pose2, Priors, CHANNELS, QUERY_CELLS};
 
@@ -136,17 +136,15 @@ impl Buffers {
         }
     }
 
+    /// The copy the C call makes.
     fn fill(&mut self, p: &Priors) {
-        for (d, &s) in self.local_map.iter_mut().zip(p.local.as_slice()) {
-            *d = f32::from(s);
-        }
-        self.prior_pos.copy_from_slice(p.query.cells());
-        for (d, &s) in self.prior_label.iter_mut().zip(p.query.labels()) {
-            *d = f32::from(s);
-        }
-        for (d, &s) in self.prior_mask.iter_mut().zip(p.query.mask()) {
-            *d = u8::from(s);
-        }
+        write_priors(
+            p,
+            &mut self.local_map,
+            &mut self.prior_pos,
+            &mut self.prior_label,
+            &mut self.prior_mask,
+        );
     }
 }
 

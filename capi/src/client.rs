@@ -62,6 +62,39 @@ impl Reads {
         self.cache.add_map(map, info.policy);
         Ok(info.policy)
     }
+
+    /// Makes `map` known to the cache (its policy read from the server) and refreshes the
+    /// tiles around `pose`: [`HRMAP_OK`], or [`HRMAP_STALE`] when the refresh failed or timed
+    /// out (the reason kept as the thread's message).
+    fn refresh(&mut self, map: &str, pose: &Pose2) -> Result<i32, Failure> {
+        self.policy(map)?;
+        let Reads {
+            runtime,
+            conn,
+            cache,
+            refresh_timeout,
+            ..
+        } = self;
+        let timeout = *refresh_timeout;
+        let refresh = runtime.block_on(async {
+            tokio::time::timeout(timeout, cache.refresh(conn, map, pose)).await
+        });
+        match refresh {
+            Ok(Ok(_)) => Ok(HRMAP_OK),
+            Ok(Err(e)) => {
+                warn(&format!(
+                    "priors from the cached tiles: the refresh failed: {e}"
+                ));
+                Ok(HRMAP_STALE)
+            }
+            Err(_) => {
+                warn(&format!(
+                    "priors from the cached tiles: no refresh within {timeout:?}"
+                ));
+                Ok(HRMAP_STALE)
+            }
+        }
+    }
 }
 
 /// Connects to the server at `url` (`http://` or `https://`), now: fails with
@@ -275,7 +308,7 @@ pub unsafe extern "C" fn hrmap_local_map(
         }
         let pose = Pose2::new(x_m, y_m, yaw_rad).map_err(|e| Failure::invalid(e.to_string()))?;
         let mut reads = client.reads.lock().unwrap_or_else(|p| p.into_inner());
-        let code = hrmap_client::refresh(&mut reads, map, &pose)?;
+        let code = reads.refresh(map, &pose)?;
         let Reads { cache, priors, .. } = &mut *reads;
         cache.priors_into(map, &pose, priors)?;
         // SAFETY: each buffer is valid for writing its length by the contract, and not NULL
@@ -288,52 +321,30 @@ pub unsafe extern "C" fn hrmap_local_map(
                 std::slice::from_raw_parts_mut(prior_mask, HRMAP_PRIOR_CELLS),
             )
         };
-        for (d, &s) in local.iter_mut().zip(priors.local.as_slice()) {
-            *d = f32::from(s);
-        }
-        pos.copy_from_slice(priors.query.cells());
-        for (d, &s) in label.iter_mut().zip(priors.query.labels()) {
-            *d = f32::from(s);
-        }
-        for (d, &s) in mask.iter_mut().zip(priors.query.mask()) {
-            *d = u8::from(s);
-        }
+        write_priors(priors, local, pos, label, mask);
         Ok(code)
     })
 }
 
-impl hrmap_client {
-    /// Makes `map` known to the cache (its policy read from the server) and refreshes the
-    /// tiles around `pose`: [`HRMAP_OK`], or [`HRMAP_STALE`] when the refresh failed or timed
-    /// out (the reason kept as the thread's message).
-    fn refresh(reads: &mut Reads, map: &str, pose: &Pose2) -> Result<i32, Failure> {
-        reads.policy(map)?;
-        let Reads {
-            runtime,
-            conn,
-            cache,
-            refresh_timeout,
-            ..
-        } = reads;
-        let timeout = *refresh_timeout;
-        let refresh = runtime.block_on(async {
-            tokio::time::timeout(timeout, cache.refresh(conn, map, pose)).await
-        });
-        match refresh {
-            Ok(Ok(_)) => Ok(HRMAP_OK),
-            Ok(Err(e)) => {
-                warn(&format!(
-                    "priors from the cached tiles: the refresh failed: {e}"
-                ));
-                Ok(HRMAP_STALE)
-            }
-            Err(_) => {
-                warn(&format!(
-                    "priors from the cached tiles: no refresh within {timeout:?}"
-                ));
-                Ok(HRMAP_STALE)
-            }
-        }
+/// Writes `priors` into the four buffers of `hrmap_local_map`, in its layout: the local map
+/// and the labels as 0.0/1.0, the cells as they are, the mask as 0/1 (public so that the
+/// benchmark's Rust side does the same copy).
+pub fn write_priors(
+    priors: &Priors,
+    local_map: &mut [f32],
+    prior_pos: &mut [i64],
+    prior_label: &mut [f32],
+    prior_mask: &mut [u8],
+) {
+    for (d, &s) in local_map.iter_mut().zip(priors.local.as_slice()) {
+        *d = f32::from(s);
+    }
+    prior_pos.copy_from_slice(priors.query.cells());
+    for (d, &s) in prior_label.iter_mut().zip(priors.query.labels()) {
+        *d = f32::from(s);
+    }
+    for (d, &s) in prior_mask.iter_mut().zip(priors.query.mask()) {
+        *d = u8::from(s);
     }
 }
 
@@ -350,11 +361,9 @@ pub unsafe extern "C" fn hrmap_set_refresh_timeout(
     guard(|| {
         // SAFETY: a live client or NULL, by the contract.
         let client = unsafe { client.as_ref() }.ok_or_else(|| Failure::null("client"))?;
-        if timeout_ms == 0 {
-            return Err(Failure::invalid("a refresh timeout of 0 ms"));
-        }
+        let timeout = crate::options::refresh_timeout(timeout_ms)?;
         let mut reads = client.reads.lock().unwrap_or_else(|p| p.into_inner());
-        reads.refresh_timeout = Duration::from_millis(u64::from(timeout_ms));
+        reads.refresh_timeout = timeout;
         Ok(HRMAP_OK)
     })
 }

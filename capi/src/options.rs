@@ -145,16 +145,23 @@ impl Options {
                 )))
             }
         };
-        if o.refresh_timeout_ms == 0 {
-            return Err(Failure::invalid("a refresh timeout of 0 ms"));
-        }
+        let refresh_timeout = refresh_timeout(o.refresh_timeout_ms)?;
         Ok(Self {
             token: token.map(str::to_owned),
             ca_cert_pem: ca.map(str::to_owned),
             identity_pem,
             strategy,
-            refresh_timeout: Duration::from_millis(u64::from(o.refresh_timeout_ms)),
+            refresh_timeout,
             lazy: o.lazy != 0,
         })
     }
+}
+
+/// A refresh deadline of `ms` milliseconds, at least 1 (`hrmap_options::refresh_timeout_ms`,
+/// `hrmap_set_refresh_timeout`).
+pub(crate) fn refresh_timeout(ms: u32) -> Result<Duration, Failure> {
+    if ms == 0 {
+        return Err(Failure::invalid("a refresh timeout of 0 ms"));
+    }
+    Ok(Duration::from_millis(u64::from(ms)))
 }

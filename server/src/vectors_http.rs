@@ -56,13 +56,7 @@ async fn vectors(s: &HttpState, name: &str, q: VectorsQuery) -> crate::error::Re
         .parse()
         .map_err(|e: hrmap_gis::GisError| bad(e.to_string()))?;
     let (i0, j0, w, h) = bbox.pixels();
-    if (w as u128) * (h as u128) > u128::from(MAX_VECTOR_PIXELS) {
-        return Err(bad(format!(
-            "the box is {w} x {h} pixels, more than the {MAX_VECTOR_PIXELS} one request \
-             vectorizes: ask for smaller boxes"
-        )));
-    }
-    let (w, h) = (w as u32, h as u32);
+    let (w, h) = within_bound("the box", w, h)?;
     let map = find_map(s, name).await?;
     let info = crate::catalog::info(&s.store, &map, s.cluster.is_some()).await?;
     let keys = region_tiles(i0, j0, w, h)?;
@@ -125,13 +119,21 @@ pub(crate) fn requested_region(
         None => (req.i0, req.j0, req.width, req.height),
     };
     let (_, _, w, h) = region;
-    if u64::from(w) * u64::from(h) > MAX_VECTOR_PIXELS {
-        return Err(bad(format!(
-            "a {w} x {h} region is more than the {MAX_VECTOR_PIXELS} pixels one request \
-             vectorizes"
-        )));
-    }
+    within_bound("the region", i64::from(w), i64::from(h))?;
     Ok(region)
+}
+
+/// `width` x `height` pixels (of `what`) as a region's size, when at most
+/// [`MAX_VECTOR_PIXELS`]; refused with what to do otherwise.
+fn within_bound(what: &str, width: i64, height: i64) -> crate::error::Result<(u32, u32)> {
+    let pixels = i128::from(width) * i128::from(height);
+    match (u32::try_from(width), u32::try_from(height)) {
+        (Ok(w), Ok(h)) if pixels <= i128::from(MAX_VECTOR_PIXELS) => Ok((w, h)),
+        _ => Err(ServerError::InvalidArgument(format!(
+            "{what} is {width} x {height} pixels, more than the {MAX_VECTOR_PIXELS} one \
+             request vectorizes: ask for smaller ones"
+        ))),
+    }
 }
 
 /// `GetVectors`'s reply for `region`: the region's version (its tiles' largest), and its
@@ -144,28 +146,22 @@ pub(crate) fn region_vectors(
 ) -> crate::error::Result<hrmap_proto::v1::GetVectorsResponse> {
     let region_version = cells.iter().map(|(_, c)| c.version()).max().unwrap_or(0);
     let (i0, j0, width, height) = region;
-    if known_version != 0 && known_version == region_version {
-        return Ok(hrmap_proto::v1::GetVectorsResponse {
-            region_version,
-            unchanged: true,
-            elements: Vec::new(),
-            i0,
-            j0,
-            width,
-            height,
-        });
-    }
-    let elements = vectorize_cells(map, cells, region)?
-        .into_iter()
-        .map(|e| hrmap_proto::v1::VectorElement {
-            class_id: e.class.channel() as u32,
-            points_map_m: e.points_map_m.iter().flatten().copied().collect(),
-            confidence: e.confidence,
-        })
-        .collect();
+    let unchanged = known_version != 0 && known_version == region_version;
+    let elements = if unchanged {
+        Vec::new()
+    } else {
+        vectorize_cells(map, cells, region)?
+            .into_iter()
+            .map(|e| hrmap_proto::v1::VectorElement {
+                class_id: e.class.channel() as u32,
+                points_map_m: e.points_map_m.iter().flatten().copied().collect(),
+                confidence: e.confidence,
+            })
+            .collect()
+    };
     Ok(hrmap_proto::v1::GetVectorsResponse {
         region_version,
-        unchanged: false,
+        unchanged,
         elements,
         i0,
         j0,
