@@ -4,6 +4,7 @@
 //! the allocator's retention included) stays within [`ALLOWED`] times the bound: on SQLite,
 //! after a `kill -9` and a restart that replays the log, and as a PostgreSQL cluster node.
 
+use std::sync::Mutex;
 use std::time::Duration;
 
 use hrmap_e2e::{bin_path, ServerProcess, TestDb};
@@ -13,6 +14,11 @@ const BOUND_MB: u64 = 192;
 
 /// RSS may exceed the bound by this factor (docs/operations.md, "Memory").
 const ALLOWED: f64 = 1.5;
+
+/// Held by each test for its whole run: the two measure one process's memory under a load
+/// sized for this 2-core machine, and run in parallel they starved each other's server into a
+/// backlog of queued uploads (and each other's load tool into unacknowledged uploads).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// `VmHWM` (peak RSS) and `VmRSS` of process `pid`, MiB.
 fn rss_mib(pid: u32) -> (f64, f64) {
@@ -68,7 +74,8 @@ fn check_bound(server: &ServerProcess, what: &str) {
     let (peak, now) = rss_mib(server.pid());
     eprintln!(
         "{what}: {tiles} tiles, {resident} in memory (bound {max_tiles}); RSS {now:.0} MiB, \
-         peak {peak:.0} MiB (bound {BOUND_MB} MiB)"
+         peak {peak:.0} MiB (bound {BOUND_MB} MiB); the server's warnings:\n{}",
+        server.stderr_lines().join("\n")
     );
     assert!(
         tiles > 1.5 * max_tiles as f64,
@@ -86,6 +93,7 @@ fn check_bound(server: &ServerProcess, what: &str) {
 
 #[test]
 fn rss_stays_within_the_bound_under_scattered_load_and_after_a_restart() {
+    let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let db = TestDb::sqlite("memory-bound");
     let bound = BOUND_MB.to_string();
     let args = ["--tile-memory-mb", bound.as_str()];
@@ -111,6 +119,7 @@ fn rss_stays_within_the_bound_under_scattered_load_and_after_a_restart() {
     ignore = "needs PostgreSQL: set HRMAP_TEST_POSTGRES_URL when building the tests"
 )]
 fn a_cluster_node_bounds_the_tiles_of_its_buckets() {
+    let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let db = TestDb::postgres("memory-bound-node");
     let bound = BOUND_MB.to_string();
     let node = ServerProcess::start_node(db.url(), "n1", &["--tile-memory-mb", bound.as_str()]);

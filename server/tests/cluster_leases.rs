@@ -152,7 +152,8 @@ async fn sqlite_refuses_the_cluster_calls() {
 
 /// A checkpoint of a bucket writes its tiles and watermark only while the lease is held: once
 /// another node took the bucket, the old holder's checkpoint writes nothing of it (and says
-/// which buckets it was fenced off), and it can no longer mark the bucket ready.
+/// which buckets it was fenced off), and it can no longer mark the bucket ready; a lease that
+/// lapses while the tiles are written rolls the whole checkpoint back.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[cfg_attr(
     not(hrmap_postgres_tests),
@@ -165,6 +166,7 @@ async fn a_checkpoint_writes_only_the_buckets_still_held() {
     let b = Store::open_as(db.url(), None, Some("b")).await.unwrap();
     let map = a.create_map("m", &Policy::paper()).await.unwrap();
     let lease = Duration::from_millis(600);
+    let rows = tokio::sync::Mutex::new(());
     a.heartbeat("a", "x:1", "x:2").await.unwrap();
     let held = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
     assert!(a.mark_ready("a", held[0]).await.unwrap());
@@ -176,7 +178,7 @@ async fn a_checkpoint_writes_only_the_buckets_still_held() {
     let tiles =
         std::collections::HashMap::from([(held[0].bucket, vec![(map.id, key, 5, tile(1))])]);
     let fenced = a
-        .checkpoint_buckets("a", &held[..1], &tiles, 7)
+        .checkpoint_buckets("a", &held[..1], &tiles, 7, &rows)
         .await
         .unwrap();
     assert!(fenced.is_empty());
@@ -190,7 +192,7 @@ async fn a_checkpoint_writes_only_the_buckets_still_held() {
     let stale =
         std::collections::HashMap::from([(held[0].bucket, vec![(map.id, key, 9, tile(2))])]);
     let fenced = a
-        .checkpoint_buckets("a", &held[..1], &stale, 11)
+        .checkpoint_buckets("a", &held[..1], &stale, 11, &rows)
         .await
         .unwrap();
     assert_eq!(fenced, vec![held[0].bucket]);
@@ -199,6 +201,36 @@ async fn a_checkpoint_writes_only_the_buckets_still_held() {
     assert_eq!(stored[0].1, 5, "the fenced checkpoint wrote its tile");
     assert_eq!(a.bucket_checkpoint(held[0].bucket).await.unwrap(), 7);
     assert!(!a.mark_ready("a", held[0]).await.unwrap());
+
+    // A bucket taken over while its holder's checkpoint writes the tiles (the lease rows'
+    // lock held meanwhile, as a lease round holds it): the checkpoint is rolled back whole.
+    let lease_b = taken
+        .iter()
+        .copied()
+        .find(|l| l.bucket == held[0].bucket)
+        .expect("b holds the bucket");
+    let rows = std::sync::Arc::new(tokio::sync::Mutex::new(()));
+    let guard = rows.clone().lock_owned().await;
+    let late =
+        std::collections::HashMap::from([(lease_b.bucket, vec![(map.id, key, 13, tile(3))])]);
+    let checkpoint = {
+        let (b, rows) = (b.clone(), rows.clone());
+        tokio::spawn(async move {
+            b.checkpoint_buckets("b", &[lease_b], &late, 20, &rows)
+                .await
+        })
+    };
+    tokio::time::sleep(lease + Duration::from_millis(300)).await;
+    a.heartbeat("a", "x:1", "x:2").await.unwrap();
+    let retaken = a.lease_round("a", lease, LEASE_BUCKETS).await.unwrap();
+    assert!(retaken.iter().any(|l| l.bucket == lease_b.bucket));
+    drop(guard);
+    let e = checkpoint.await.unwrap().unwrap_err().to_string();
+    assert!(e.contains("was lost during the checkpoint"), "{e}");
+    let stored = b.load_tiles_at(map.id, &[key]).await.unwrap();
+    assert_eq!(stored.len(), 1);
+    assert_eq!(stored[0].1, 5, "the rolled-back checkpoint wrote its tile");
+    assert_eq!(b.bucket_checkpoint(lease_b.bucket).await.unwrap(), 7);
     a.close().await;
     b.close().await;
 }

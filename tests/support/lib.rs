@@ -81,7 +81,11 @@ impl ServerProcess {
         let mut child = Command::new(bin_path("hrmap-server"))
             .args(args)
             .envs(env.iter().copied())
-            .env("RUST_LOG", "warn")
+            // HRMAP_TEST_SERVER_LOG (a RUST_LOG filter) shows more of the servers' logs.
+            .env(
+                "RUST_LOG",
+                std::env::var("HRMAP_TEST_SERVER_LOG").unwrap_or_else(|_| "warn".into()),
+            )
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()

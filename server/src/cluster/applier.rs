@@ -136,12 +136,9 @@ impl CheckpointJob {
                 .or_default()
                 .push((*map_id, *key, *version, zstd.clone()));
         }
-        let result = {
-            let _rows = lease_rows.lock().await;
-            store
-                .checkpoint_buckets(&node_id, &leases, &tiles, seq)
-                .await
-        };
+        let result = store
+            .checkpoint_buckets(&node_id, &leases, &tiles, seq, &lease_rows)
+            .await;
         match result {
             Ok(fenced) => {
                 for (b, _, _, version, _, cell) in &encoded {
@@ -251,6 +248,12 @@ impl Applier {
         let want: BTreeMap<u32, Lease> = if held.until > Instant::now() {
             held.leases.iter().map(|l| (l.bucket, *l)).collect()
         } else {
+            if !st.owned.is_empty() {
+                tracing::warn!(
+                    buckets = st.owned.len(),
+                    "the leases lapsed before a lease round renewed them; giving the buckets up"
+                );
+            }
             BTreeMap::new()
         };
         let gone: Vec<u32> = st

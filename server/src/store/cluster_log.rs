@@ -246,25 +246,47 @@ impl Store {
     }
 
     /// One fenced checkpoint of the buckets `node_id` holds, in one transaction: for each
-    /// lease still held (locked `FOR SHARE` until the commit), its tiles in `tiles` (each only
-    /// if newer than the stored version) and its watermark raised to `seq`. Returns the
-    /// buckets whose lease was no longer held: nothing of theirs was written.
+    /// lease still held, its tiles in `tiles` (each only if newer than the stored version) and
+    /// its watermark raised to `seq`. Returns the buckets whose lease was no longer held when
+    /// the checkpoint began: nothing of theirs was written.
+    ///
+    /// The lease rows are locked (`FOR SHARE`, until the commit) only after the tiles are
+    /// written, and only while `lease_rows` is held: a node's lease round, which updates those
+    /// rows and takes `lease_rows` too, then waits for the watermarks' last statements, not for
+    /// every tile write of a large checkpoint (a wait that had let a loaded node's own leases
+    /// lapse). A lease lost between the first check and the lock rolls the whole checkpoint
+    /// back: an error, and its tiles stay changed for the next one.
     pub async fn checkpoint_buckets(
         &self,
         node_id: &str,
         leases: &[Lease],
         tiles: &HashMap<u32, Vec<(i64, TileKey, u64, Bytes)>>,
         seq: u64,
+        lease_rows: &tokio::sync::Mutex<()>,
     ) -> Result<Vec<u32>> {
         let mut tx = self.write_tx(Writer::Checkpoint).await?;
         let mut fenced = Vec::new();
+        let mut held = Vec::new();
         for &lease in leases {
-            if !self.fence(&mut tx, node_id, lease).await? {
+            if self.holds(&mut tx, node_id, lease).await? {
+                held.push(lease);
+            } else {
                 fenced.push(lease.bucket);
-                continue;
             }
+        }
+        for lease in &held {
             for (map_id, key, version, data) in tiles.get(&lease.bucket).into_iter().flatten() {
                 write_tile(&mut tx, *map_id, *key, *version, data).await?;
+            }
+        }
+        let _rows = lease_rows.lock().await;
+        for lease in held {
+            if !self.fence(&mut tx, node_id, lease).await? {
+                drop(tx); // closes its connection: the database rolls it back
+                return Err(ServerError::CommitFailed(format!(
+                    "the lease of bucket {} was lost during the checkpoint; rolled back",
+                    lease.bucket
+                )));
             }
             sqlx::query(
                 "UPDATE cluster_leases SET checkpoint_seq = $2 WHERE bucket = $1 \

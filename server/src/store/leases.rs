@@ -189,11 +189,27 @@ impl Store {
     /// node can take the bucket before this transaction commits; a writer that gets `false`
     /// must roll back (it was fenced off).
     pub async fn fence(&self, tx: &mut WriteTx<'_>, node_id: &str, lease: Lease) -> Result<bool> {
+        self.lease_check(tx, node_id, lease, " FOR SHARE").await
+    }
+
+    /// [`Store::fence`] without the lock: whether `node_id` holds `lease` as of now (a first
+    /// check; only a fence makes it hold until the commit).
+    pub async fn holds(&self, tx: &mut WriteTx<'_>, node_id: &str, lease: Lease) -> Result<bool> {
+        self.lease_check(tx, node_id, lease, "").await
+    }
+
+    async fn lease_check(
+        &self,
+        tx: &mut WriteTx<'_>,
+        node_id: &str,
+        lease: Lease,
+        lock: &str,
+    ) -> Result<bool> {
         self.require_postgres()?;
-        let row = sqlx::query(
+        let row = sqlx::query(&format!(
             "SELECT 1 FROM cluster_leases WHERE bucket = $1 AND node_id = $2 AND epoch = $3 \
-             AND expires_at > now() FOR SHARE",
-        )
+             AND expires_at > now(){lock}"
+        ))
         .bind(i64::from(lease.bucket))
         .bind(node_id)
         .bind(lease.epoch as i64)
