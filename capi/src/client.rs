@@ -6,10 +6,11 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use ::hrmap_client::cache::{CacheConfig, TileCache};
-use ::hrmap_client::upload::{UploadQueue, UploadQueueConfig};
+use ::hrmap_client::upload::{UploadQueue, UploadQueueConfig, UploadStats};
 use ::hrmap_client::MapConnection;
 use hrmap_core::{
-    LocalRaster, Policy, Pose2, Priors, CHANNELS, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS,
+    footprint_tiles, LocalRaster, Policy, Pose2, Priors, CHANNELS, LOCAL_COLS, LOCAL_ROWS,
+    QUERY_CELLS,
 };
 
 use crate::codes::*;
@@ -94,6 +95,92 @@ impl Reads {
                 Ok(HRMAP_STALE)
             }
         }
+    }
+}
+
+impl hrmap_client {
+    /// Connects to the server at `url` with `options`: what `hrmap_connect_with` does, for
+    /// Rust callers (the ROS 2 bridge).
+    pub fn connect(url: &str, options: Options) -> Result<Self, Failure> {
+        connect(url, options)
+    }
+
+    /// The priors at `pose` in `map`, refreshed as `hrmap_local_map` refreshes them, handed to
+    /// `read`: [`HRMAP_OK`] or [`HRMAP_STALE`] (the refresh failed or timed out; the cached
+    /// tiles were used) with what `read` returned.
+    pub fn read_priors<R>(
+        &self,
+        map: &str,
+        pose: &Pose2,
+        read: impl FnOnce(&Priors) -> R,
+    ) -> Result<(i32, R), Failure> {
+        let mut reads = self.reads.lock().unwrap_or_else(|p| p.into_inner());
+        let code = reads.refresh(map, pose)?;
+        let Reads { cache, priors, .. } = &mut *reads;
+        cache.priors_into(map, pose, priors)?;
+        Ok((code, read(priors)))
+    }
+
+    /// The map version the priors at `pose` were read at: the newest version among the cached
+    /// tiles their window reaches (0 when none holds anything yet). It changes when, and only
+    /// when, one of those tiles did.
+    pub fn map_version(&self, map: &str, pose: &Pose2) -> u64 {
+        let reads = self.reads.lock().unwrap_or_else(|p| p.into_inner());
+        footprint_tiles(pose)
+            .into_iter()
+            .map(|k| reads.cache.version(map, k))
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Queues one frame's raster under the client's strategy: what `hrmap_upload_raster` does
+    /// once its arguments are read.
+    #[allow(clippy::too_many_arguments)] // the C call's arguments
+    pub fn upload_frame(
+        &self,
+        map: &str,
+        vehicle_id: &str,
+        upload_id: &str,
+        timestamp_ns: i64,
+        pose: Pose2,
+        raster: &LocalRaster,
+    ) -> Result<i32, Failure> {
+        self.uploads.frame(
+            &self.reads,
+            map,
+            vehicle_id,
+            upload_id,
+            timestamp_ns,
+            pose,
+            raster,
+        )
+    }
+
+    /// Queues what compact strategies have fused, then waits until every queued upload is
+    /// acknowledged ([`HRMAP_OK`]) or `timeout` passed ([`HRMAP_ERR_TIMEOUT`]).
+    pub fn flush(&self, timeout: Duration) -> Result<i32, Failure> {
+        self.uploads.send_all_fused(&self.reads)?;
+        if self.runtime.block_on(self.uploads.queue.flush(timeout)) {
+            return Ok(HRMAP_OK);
+        }
+        let why = self
+            .uploads
+            .queue
+            .last_error()
+            .map(|e| format!(": the last attempt failed: {e}"))
+            .unwrap_or_default();
+        Err(Failure::new(
+            HRMAP_ERR_TIMEOUT,
+            format!(
+                "uploads still unacknowledged after {} ms{why}",
+                timeout.as_millis()
+            ),
+        ))
+    }
+
+    /// The upload queue's counters.
+    pub fn upload_stats(&self) -> UploadStats {
+        self.uploads.queue.stats()
     }
 }
 
@@ -307,21 +394,19 @@ pub unsafe extern "C" fn hrmap_local_map(
             }
         }
         let pose = Pose2::new(x_m, y_m, yaw_rad).map_err(|e| Failure::invalid(e.to_string()))?;
-        let mut reads = client.reads.lock().unwrap_or_else(|p| p.into_inner());
-        let code = reads.refresh(map, &pose)?;
-        let Reads { cache, priors, .. } = &mut *reads;
-        cache.priors_into(map, &pose, priors)?;
-        // SAFETY: each buffer is valid for writing its length by the contract, and not NULL
-        // (checked above); they are the caller's, distinct from the library's memory.
-        let (local, pos, label, mask) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(local_map, HRMAP_LOCAL_MAP_LEN),
-                std::slice::from_raw_parts_mut(prior_pos, HRMAP_PRIOR_CELLS),
-                std::slice::from_raw_parts_mut(prior_label, HRMAP_PRIOR_CELLS * CHANNELS),
-                std::slice::from_raw_parts_mut(prior_mask, HRMAP_PRIOR_CELLS),
-            )
-        };
-        write_priors(priors, local, pos, label, mask);
+        let (code, ()) = client.read_priors(map, &pose, |priors| {
+            // SAFETY: each buffer is valid for writing its length by the contract, and not
+            // NULL (checked above); they are the caller's, distinct from the library's memory.
+            let (local, pos, label, mask) = unsafe {
+                (
+                    std::slice::from_raw_parts_mut(local_map, HRMAP_LOCAL_MAP_LEN),
+                    std::slice::from_raw_parts_mut(prior_pos, HRMAP_PRIOR_CELLS),
+                    std::slice::from_raw_parts_mut(prior_label, HRMAP_PRIOR_CELLS * CHANNELS),
+                    std::slice::from_raw_parts_mut(prior_mask, HRMAP_PRIOR_CELLS),
+                )
+            };
+            write_priors(priors, local, pos, label, mask);
+        })?;
         Ok(code)
     })
 }
@@ -415,15 +500,7 @@ pub unsafe extern "C" fn hrmap_upload_raster(
         let raster = LocalRaster::from_values(values.to_vec())
             .map_err(|e| Failure::invalid(format!("raster: {e}")))?;
         let pose = Pose2::new(x_m, y_m, yaw_rad).map_err(|e| Failure::invalid(e.to_string()))?;
-        client.uploads.frame(
-            &client.reads,
-            map,
-            vehicle_id,
-            upload_id,
-            timestamp_ns,
-            pose,
-            &raster,
-        )
+        client.upload_frame(map, vehicle_id, upload_id, timestamp_ns, pose, &raster)
     })
 }
 
@@ -438,21 +515,7 @@ pub unsafe extern "C" fn hrmap_flush(client: *mut hrmap_client, timeout_ms: u32)
     guard(|| {
         // SAFETY: a live client or NULL, by the contract.
         let client = unsafe { client.as_ref() }.ok_or_else(|| Failure::null("client"))?;
-        let timeout = Duration::from_millis(u64::from(timeout_ms));
-        client.uploads.send_all_fused(&client.reads)?;
-        if client.runtime.block_on(client.uploads.queue.flush(timeout)) {
-            return Ok(HRMAP_OK);
-        }
-        let why = client
-            .uploads
-            .queue
-            .last_error()
-            .map(|e| format!(": the last attempt failed: {e}"))
-            .unwrap_or_default();
-        Err(Failure::new(
-            HRMAP_ERR_TIMEOUT,
-            format!("uploads still unacknowledged after {timeout_ms} ms{why}"),
-        ))
+        client.flush(Duration::from_millis(u64::from(timeout_ms)))
     })
 }
 
@@ -494,7 +557,7 @@ pub unsafe extern "C" fn hrmap_upload_stats(
         if out.is_null() {
             return Err(Failure::null("out"));
         }
-        let s = client.uploads.queue.stats();
+        let s = client.upload_stats();
         let stats = hrmap_stats {
             accepted: s.accepted,
             applied: s.applied,

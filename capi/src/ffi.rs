@@ -9,12 +9,23 @@ use hrmap_client::ClientError;
 
 use crate::codes::*;
 
-/// A failed call: its code and message.
-#[derive(Debug)]
-pub(crate) struct Failure {
-    pub(crate) code: i32,
-    pub(crate) message: String,
+/// A failed call: its code (one of the `HRMAP_ERR_*` values) and message. The C functions
+/// return the code and keep the message for `hrmap_last_error`; the Rust calls return it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Failure {
+    /// The `HRMAP_ERR_*` code.
+    pub code: i32,
+    /// What failed.
+    pub message: String,
 }
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} (code {})", self.message, self.code)
+    }
+}
+
+impl std::error::Error for Failure {}
 
 impl Failure {
     pub(crate) fn new(code: i32, message: impl Into<String>) -> Self {

@@ -11,6 +11,10 @@
 //! becomes [`HRMAP_ERR_PANIC`]. A client may be shared by several threads; its calls
 //! serialize on the cache and the queue.
 //!
+//! Rust callers (the ROS 2 bridge, `hrmap-ros2`) use the same client through its safe methods
+//! ([`client::hrmap_client::connect`] and the calls beside it), which the C functions wrap, so
+//! that every language gets the same priors, strategies and queue.
+//!
 //! Ownership: a `hrmap_client *` is the caller's from `hrmap_connect` until
 //! `hrmap_client_free`; every other pointer argument is borrowed for the call only; the
 //! strings returned (`hrmap_last_error`, `hrmap_version`) belong to the library.
@@ -24,4 +28,4 @@ pub mod options;
 mod uploads;
 
 pub use codes::*;
-pub use ffi::{hrmap_last_error, hrmap_version};
+pub use ffi::{hrmap_last_error, hrmap_version, Failure};

@@ -77,19 +77,28 @@ pub unsafe extern "C" fn hrmap_options_init(options: *mut hrmap_options) -> c_in
     })
 }
 
-/// The options read into Rust values.
-pub(crate) struct Options {
-    pub(crate) token: Option<String>,
-    pub(crate) ca_cert_pem: Option<String>,
-    pub(crate) identity_pem: Option<(String, String)>,
-    pub(crate) strategy: UploadStrategy,
-    pub(crate) refresh_timeout: Duration,
-    pub(crate) lazy: bool,
+/// The options read into Rust values (what a Rust caller of the same client, the ROS 2 bridge,
+/// passes to [`hrmap_client::connect`](crate::client::hrmap_client::connect)).
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// A bearer token, or none.
+    pub token: Option<String>,
+    /// The CA certificate that signed the server's (PEM), or none: the system's roots.
+    pub ca_cert_pem: Option<String>,
+    /// The vehicle's TLS client certificate and key (PEM), for a server with `--auth mtls`.
+    pub identity_pem: Option<(String, String)>,
+    /// What uploads send.
+    pub strategy: UploadStrategy,
+    /// How long a read waits for its refresh before answering from the cached tiles.
+    pub refresh_timeout: Duration,
+    /// Connect on first use instead of now.
+    pub lazy: bool,
 }
 
 impl Options {
-    /// `hrmap_connect`'s: a token and a CA certificate, the rest the defaults.
-    pub(crate) fn basic(token: Option<&str>, ca: Option<&str>) -> Self {
+    /// `hrmap_connect`'s: a token and a CA certificate, the rest the defaults (every frame
+    /// uploaded, a 50 ms refresh deadline, connected now).
+    pub fn basic(token: Option<&str>, ca: Option<&str>) -> Self {
         Self {
             token: token.map(str::to_owned),
             ca_cert_pem: ca.map(str::to_owned),
