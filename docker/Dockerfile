@@ -20,13 +20,14 @@ COPY cli/Cargo.toml cli/
 COPY render/Cargo.toml render/
 COPY gis/Cargo.toml gis/
 COPY capi/Cargo.toml capi/
+COPY ros2/Cargo.toml ros2/
 COPY test-support/Cargo.toml test-support/
 COPY docker/stub-crates.sh docker/
 RUN sh docker/stub-crates.sh \
  && cargo build --release --locked -p hrmap-server -p hrmap-cli --bins
 # Then the sources (newer than the stand-ins' build, so every workspace crate rebuilds).
 COPY . .
-RUN find core proto server client cli render gis capi test-support build.rs -name '*.rs' -exec touch {} + \
+RUN find core proto server client cli render gis capi ros2 test-support build.rs -name '*.rs' -exec touch {} + \
  && cargo build --release --locked -p hrmap-server -p hrmap-cli --bins
 
 FROM debian:bookworm-slim
