@@ -8,8 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use hrmap_client::cache::{CacheConfig, TileCache};
-use hrmap_core::{Pose2, Priors, QUERY_CELLS};
+use hrmap_core::{Pose2, Priors};
 use hrmap_e2e::auth::{assert_ok, hrmap_as};
 use hrmap_e2e::{bin_path, ServerProcess, TestDb};
 
@@ -67,19 +66,9 @@ fn create_maps(url: &str, names: &[&str]) {
     });
 }
 
-/// The Rust client's priors at `pose` (a fresh cache, one refresh).
+/// The Rust client's priors at `pose`.
 fn rust_priors(url: &str, map: &str, pose: Pose2) -> Priors {
-    let rt = hrmap_e2e::runtime();
-    rt.block_on(async {
-        let mut conn = connect(url).await;
-        let info = conn.get_map(map).await.unwrap();
-        let mut cache = TileCache::new(CacheConfig::default()).unwrap();
-        cache.add_map(map, info.policy);
-        cache.refresh(&mut conn, map, &pose).await.unwrap();
-        let mut priors = Priors::new(QUERY_CELLS).unwrap();
-        cache.priors_into(map, &pose, &mut priors).unwrap();
-        priors
-    })
+    hrmap_e2e::rust_priors(url, map, pose).0
 }
 
 fn read_as<T: Copy, const N: usize>(path: &Path, from: impl Fn([u8; N]) -> T) -> Vec<T> {

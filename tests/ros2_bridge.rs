@@ -9,8 +9,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hrmap_client::cache::{CacheConfig, TileCache};
-use hrmap_core::{Pose2, Priors, CHANNEL_NAMES, LOCAL_COLS, LOCAL_ROWS, QUERY_CELLS};
+use hrmap_core::{Pose2, CHANNEL_NAMES, LOCAL_COLS, LOCAL_ROWS};
 use hrmap_e2e::{bin_path, ServerProcess, TestDb};
 
 fn dds_python() -> String {
@@ -27,20 +26,6 @@ async fn connect(url: &str) -> hrmap_client::MapConnection {
         .connect()
         .await
         .unwrap()
-}
-
-/// The Rust client's priors at `pose` (a fresh cache, one refresh), and the map's uploads.
-fn rust_side(url: &str, map: &str, pose: Pose2) -> (Priors, u64) {
-    hrmap_e2e::runtime().block_on(async {
-        let mut conn = connect(url).await;
-        let info = conn.get_map(map).await.unwrap();
-        let mut cache = TileCache::new(CacheConfig::default()).unwrap();
-        cache.add_map(map, info.policy);
-        cache.refresh(&mut conn, map, &pose).await.unwrap();
-        let mut priors = Priors::new(QUERY_CELLS).unwrap();
-        cache.priors_into(map, &pose, &mut priors).unwrap();
-        (priors, info.uploads)
-    })
 }
 
 fn bridge(url: &str, domain: u16, extra: &[&str]) -> Command {
@@ -149,7 +134,7 @@ fn round_trip(sends: &str, pose_type: &str) {
     let got: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(got["sent_image"], true);
     let pose = Pose2::new(x_m, y_m, yaw_rad).unwrap();
-    let (priors, uploads) = rust_side(&server.url(), "ros", pose);
+    let (priors, uploads) = hrmap_e2e::rust_priors(&server.url(), "ros", pose);
     assert_eq!(uploads, 1, "the server holds the bridge's upload");
     let versions = got["versions"].as_array().unwrap();
     assert!(!versions.is_empty());

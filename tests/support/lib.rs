@@ -261,6 +261,31 @@ pub fn runtime() -> tokio::runtime::Runtime {
         .expect("a tokio runtime")
 }
 
+/// The Rust client's priors at `pose` in `map` of the server at `url` (a fresh cache, one
+/// refresh), with the map's stored uploads: what the C ABI and the ROS 2 bridge are compared
+/// with.
+pub fn rust_priors(url: &str, map: &str, pose: Pose2) -> (hrmap_core::Priors, u64) {
+    use hrmap_client::cache::{CacheConfig, TileCache};
+    runtime().block_on(async {
+        let mut conn = hrmap_client::MapConnection::builder(url)
+            .connect()
+            .await
+            .expect("connect to the test server");
+        let info = conn.get_map(map).await.expect("the map");
+        let mut cache = TileCache::new(CacheConfig::default()).expect("a tile cache");
+        cache.add_map(map, info.policy);
+        cache
+            .refresh(&mut conn, map, &pose)
+            .await
+            .expect("refresh the tiles");
+        let mut priors = hrmap_core::Priors::new(hrmap_core::QUERY_CELLS).expect("priors");
+        cache
+            .priors_into(map, &pose, &mut priors)
+            .expect("priors at the pose");
+        (priors, info.uploads)
+    })
+}
+
 /// Runs the `hrmap` CLI.
 pub fn hrmap(args: &[&str]) -> Output {
     Command::new(bin_path("hrmap"))
