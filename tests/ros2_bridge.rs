@@ -28,6 +28,13 @@ async fn connect(url: &str) -> hrmap_client::MapConnection {
         .unwrap()
 }
 
+/// CycloneDDS's settings for the test: the loopback interface, no multicast, and discovery by
+/// unicast to 127.0.0.1.
+const CYCLONE_LOOPBACK: &str = "<CycloneDDS><Domain id=\"any\"><General><Interfaces>\
+    <NetworkInterface name=\"lo\"/></Interfaces><AllowMulticast>false</AllowMulticast>\
+    </General><Discovery><ParticipantIndex>auto</ParticipantIndex><Peers>\
+    <Peer address=\"127.0.0.1\"/></Peers></Discovery></Domain></CycloneDDS>";
+
 fn bridge(url: &str, domain: u16, extra: &[&str]) -> Command {
     let mut c = Command::new(bin_path("hrmap-ros2"));
     c.args(["--server", url, "--map", "ros", "--vehicle-id", "ros-car"])
@@ -99,6 +106,9 @@ fn round_trip(sends: &str, pose_type: &str) {
         .args([x_m, y_m, yaw_rad].map(|v| v.to_string()))
         .arg("60")
         .arg(sends)
+        // Loopback only, unicast discovery: no multicast needed on the host (RustDDS also
+        // announces itself to the localhost ports of the domain's participants).
+        .env("CYCLONEDDS_URI", CYCLONE_LOOPBACK)
         .output()
         .expect("run the CycloneDDS participant");
     let _ = Command::new("kill")
