@@ -368,6 +368,18 @@ fn a_changed_world_is_measured_pass_by_pass() {
             .position(|&c| c >= changed[0] - 0.02)
             .map(|p| p as u64 + 1);
         assert_eq!(r["recovery_passes"].as_u64(), first_ok, "{r}");
+        // Traversals of the changed road: none counted before the change, then the same
+        // number of vehicles (of the two) every pass, summed; recovery in traversals is the
+        // count at the recovery pass.
+        assert!(passes[0]["changed_traversals"].is_null(), "{r}");
+        let per_pass = passes[1]["changed_traversals"].as_u64().unwrap();
+        assert!((1..=2).contains(&per_pass), "{r}");
+        assert_eq!(passes[2]["changed_traversals"].as_u64(), Some(2 * per_pass));
+        assert_eq!(
+            r["recovery_traversals"].as_u64(),
+            first_ok.map(|n| n * per_pass),
+            "{r}"
+        );
         changed
     };
     // The paper rule: the old divider fades by 1 a miss, so a pass after the change the map
@@ -416,6 +428,8 @@ fn a_changed_world_is_measured_pass_by_pass() {
     );
     assert_eq!(plain["passes"].as_array().unwrap().len(), 3);
     assert!(plain["recovery_passes"].is_null() && plain["passes"][0]["changed_iou"].is_null());
+    assert!(plain["recovery_traversals"].is_null());
+    assert!(plain["passes"][2]["changed_traversals"].is_null());
 
     assert_refused(
         &url,

@@ -11,7 +11,9 @@
 
 use std::str::FromStr;
 
-use hrmap_core::{ElementClass, MapFrameElement, Pose2, CHANNELS};
+use hrmap_core::{
+    ElementClass, MapFrameElement, Pose2, CHANNELS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, RES_M,
+};
 
 use super::regions::Region;
 use crate::error::{CliError, Result};
@@ -153,6 +155,36 @@ pub fn changed_area(region: &Region, after: &[u8]) -> Vec<bool> {
     out
 }
 
+/// The map-frame centres of the changed area's pixels (`areas` by region, as
+/// [`changed_area`] makes them).
+pub fn changed_centres(regions: &[Region], areas: &[Vec<bool>]) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for (r, area) in regions.iter().zip(areas) {
+        let w = r.width as usize;
+        for (n, _) in area.iter().enumerate().filter(|(_, &c)| c) {
+            let (i, j) = (r.i0 + (n % w) as i64, r.j0 + (n / w) as i64);
+            out.push(((i as f64 + 0.5) * RES_M, (j as f64 + 0.5) * RES_M));
+        }
+    }
+    out
+}
+
+/// Whether a drive through `poses` sees the changed area: some pose's local window (60 m by
+/// 30 m about the ego, DESIGN.md) holds one of `centres`. A vehicle whose drive in a pass does
+/// is one traversal of the changed road.
+pub fn sees_change<'a>(poses: impl IntoIterator<Item = &'a Pose2>, centres: &[(f64, f64)]) -> bool {
+    let reach = LOCAL_HALF_LENGTH_M.hypot(LOCAL_HALF_WIDTH_M);
+    poses.into_iter().any(|p| {
+        centres.iter().any(|&(x, y)| {
+            if (x - p.x_m).abs() > reach || (y - p.y_m).abs() > reach {
+                return false;
+            }
+            let (ex, ey) = p.map_to_ego(x, y);
+            ex.abs() < LOCAL_HALF_LENGTH_M && ey.abs() < LOCAL_HALF_WIDTH_M
+        })
+    })
+}
+
 /// The passes after the change until the changed area's IoU is back within `tolerance` of
 /// its level before the change: the first `p >= 1` with `after[p - 1] >= before - tolerance`
 /// (None if never).
@@ -166,6 +198,40 @@ pub fn recovery_passes(before: f64, after: &[f64], tolerance: f64) -> Option<usi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_drive_sees_the_change_only_within_its_window() {
+        // One changed pixel at global (100, 0): centre (30.15, 0.15) m.
+        let region = Region {
+            i0: 90,
+            j0: -5,
+            width: 20,
+            height: 10,
+            gt: vec![0; 3 * 200],
+            covered: vec![true; 200],
+        };
+        let mut area = vec![false; 200];
+        area[5 * 20 + 10] = true;
+        let centres = changed_centres(&[region], &[area]);
+        assert_eq!(centres.len(), 1);
+        assert!((centres[0].0 - 30.15).abs() < 1e-9 && (centres[0].1 - 0.15).abs() < 1e-9);
+        let at = |x: f64, y: f64, yaw: f64| Pose2::new(x, y, yaw).unwrap();
+        // 29.85 m ahead: inside; behind by 31 m, or 20 m to the side: outside.
+        assert!(sees_change([&at(0.3, 0.0, 0.0)], &centres));
+        assert!(!sees_change([&at(61.15, 0.0, 0.0)], &centres));
+        assert!(!sees_change([&at(30.15, 20.0, 0.0)], &centres));
+        // Turned a quarter: the 20 m to the side is now ahead.
+        assert!(sees_change(
+            [&at(30.15, 20.0, -std::f64::consts::FRAC_PI_2)],
+            &centres
+        ));
+        // Any pose of the drive will do; none, none.
+        assert!(sees_change(
+            [&at(500.0, 0.0, 0.0), &at(10.0, 0.0, 0.0)],
+            &centres
+        ));
+        assert!(!sees_change(std::iter::empty::<&Pose2>(), &centres));
+    }
 
     #[test]
     fn specs_parse_and_bad_ones_say_why() {

@@ -94,6 +94,10 @@ pub struct ReplayReport {
     /// With a change: the passes after it until the changed area's IoU was back within 0.02
     /// of its level just before it (null: never, or no change).
     pub recovery_passes: Option<usize>,
+    /// With a change: the traversals of the changed road, all vehicles together, from the
+    /// change until that recovery (null: never, or no change). A vehicle traverses it once in
+    /// each pass in which a frame's window holds a pixel of the changed area.
+    pub recovery_traversals: Option<usize>,
     /// The map measured while the fleet drove, the final state last.
     pub timeline: Vec<Checkpoint>,
 }
@@ -109,6 +113,9 @@ pub struct PassMeasure {
     pub miou: f64,
     /// With a change: the IoU over the changed area, all classes pooled.
     pub changed_iou: Option<f64>,
+    /// After a change: the traversals of the changed road since it, this pass's included
+    /// (null before the change, or without one).
+    pub changed_traversals: Option<usize>,
     /// Chamfer AP of the frames scored during this pass (None: none scored).
     pub chamfer_ap: Option<ReplayAp>,
     /// Chamfer AP of the map's vectors after this pass in the windows of the frames scored

@@ -22,7 +22,7 @@ use crate::error::{CliError, Result};
 use crate::progress::Progress;
 use hrmap_client::ClientError;
 
-use super::change::{changed_area, changed_world, recovery_passes};
+use super::change::{changed_area, changed_centres, changed_world, recovery_passes, sees_change};
 use super::metrics::IouCounts;
 use super::options::PassPlan;
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
@@ -254,6 +254,10 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         let after: Vec<f64> = passes[k..].iter().filter_map(|p| p.changed_iou).collect();
         recovery_passes(before, &after, RECOVERY_TOLERANCE)
     });
+    let recovery_traversals = recovery_passes.and_then(|n| {
+        let k = options.passes.as_ref()?.change_after?;
+        passes.get(k + n - 1)?.changed_traversals
+    });
     let upload_bytes: u64 = per_vehicle.iter().map(|b| b.upload_bytes).sum();
     let km_driven: f64 = per_vehicle.iter().map(|b| b.km_driven).sum();
     let report = ReplayReport {
@@ -285,6 +289,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         vehicle_loop,
         passes,
         recovery_passes,
+        recovery_traversals,
         timeline,
     };
     // The picture: the largest region.
@@ -452,16 +457,32 @@ async fn drive_passes(
                     "--change changes nothing the vehicles see".into(),
                 ));
             }
-            Some((OraclePerception::new(Arc::new(world)), gts, areas))
+            // The vehicles whose drive sees the change: each is a traversal of the changed
+            // road in every pass after it.
+            let centres = changed_centres(regions, &areas);
+            let per_pass = fleet
+                .routes
+                .iter()
+                .filter(|route| {
+                    sees_change(
+                        route
+                            .iter()
+                            .flat_map(|(leg, _)| leg.iter().map(|p| &p.pose)),
+                        &centres,
+                    )
+                })
+                .count();
+            Some((OraclePerception::new(Arc::new(world)), gts, areas, per_pass))
         }
         None => None,
     };
+    let mut traversals = 0;
     let mut totals = FleetTotals::default();
     let mut out = Vec::with_capacity(plan.passes);
     for pass in 0..plan.passes {
         let stale = plan.change_after.is_some_and(|k| pass >= k);
         let oracle = match (&changed, stale) {
-            (Some((after, _, _)), true) => after,
+            (Some((after, _, _, _)), true) => after,
             _ => &before,
         };
         if stale && plan.change_after == Some(pass) {
@@ -480,11 +501,11 @@ async fn drive_passes(
                 crate::commands::region(conn, &fleet.options.map, r.i0, r.j0, r.width, r.height)
                     .await?;
             let gt = match (&changed, stale) {
-                (Some((_, gts, _)), true) => &gts[n],
+                (Some((_, gts, _, _)), true) => &gts[n],
                 _ => &r.gt,
             };
             all.add(&values, s_th, gt, &r.covered);
-            if let Some((_, _, areas)) = &changed {
+            if let Some((_, _, areas, _)) = &changed {
                 area.add(&values, s_th, gt, &areas[n]);
             }
             if !t.eval.is_empty() {
@@ -502,17 +523,25 @@ async fn drive_passes(
             )?
         };
         totals.add(t);
+        let changed_traversals = match (&changed, stale) {
+            (Some((_, _, _, per_pass)), true) => {
+                traversals += per_pass;
+                Some(traversals)
+            }
+            _ => None,
+        };
         out.push(PassMeasure {
             pass: pass + 1,
             world: if stale { "changed" } else { "original" }.to_owned(),
             miou: m.miou,
             changed_iou: changed.as_ref().map(|_| pooled_iou(&area)),
+            changed_traversals,
             chamfer_ap: pass_ap,
             vector_ap: pass_vector_ap,
         });
     }
     // The regions with the changed world's GT (what the final measurement compares with).
-    let changed_regions = changed.map(|(_, gts, _)| {
+    let changed_regions = changed.map(|(_, gts, _, _)| {
         regions
             .iter()
             .zip(gts)
