@@ -99,10 +99,68 @@ impl Reads {
 }
 
 impl hrmap_client {
-    /// Connects to the server at `url` with `options`: what `hrmap_connect_with` does, for
-    /// Rust callers (the ROS 2 bridge).
+    /// Connects to the server at `url` with `options`: what `hrmap_connect_with` does (and
+    /// `hrmap_connect` with its two options), and how Rust callers (the ROS 2 bridge) connect.
     pub fn connect(url: &str, options: Options) -> Result<Self, Failure> {
-        connect(url, options)
+        crate::ffi::ignore_sigpipe();
+        let no_runtime = |e: std::io::Error| {
+            Failure::new(HRMAP_ERR_INTERNAL, format!("cannot start a runtime: {e}"))
+        };
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("hrmap-c-uploads")
+            .enable_all()
+            .build()
+            .map_err(no_runtime)?;
+        let reads_runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(no_runtime)?;
+        let builder = || {
+            let mut b = MapConnection::builder(url);
+            if let Some(t) = &options.token {
+                b = b.token(t.clone());
+            }
+            if let Some(pem) = &options.ca_cert_pem {
+                b = b.ca_cert_pem(pem.as_bytes().to_vec());
+            }
+            if let Some((cert, key)) = &options.identity_pem {
+                b = b.client_identity_pem(cert.as_bytes().to_vec(), key.as_bytes().to_vec());
+            }
+            b
+        };
+        // A lazy connection fails only on what the caller passed (a malformed URL, certificates
+        // that do not parse): the uploads' one, made on first use. The reads' one is eager unless
+        // asked otherwise: it says whether the server answers.
+        let lazy = |rt: &tokio::runtime::Runtime| {
+            let _entered = rt.enter();
+            builder()
+                .lazy()
+                .map_err(|e| Failure::invalid(e.to_string()))
+        };
+        let upload_conn = lazy(&runtime)?;
+        let conn = if options.lazy {
+            lazy(&reads_runtime)?
+        } else {
+            reads_runtime.block_on(builder().connect())?
+        };
+        let queue = {
+            let _entered = runtime.enter();
+            UploadQueue::spawn(upload_conn, UploadQueueConfig::default())?
+        };
+        let cache = TileCache::new(CacheConfig::default())?;
+        let priors = Priors::new(QUERY_CELLS).map_err(::hrmap_client::ClientError::from)?;
+        Ok(hrmap_client {
+            runtime,
+            reads: Mutex::new(Reads {
+                runtime: reads_runtime,
+                conn,
+                cache,
+                priors,
+                refresh_timeout: options.refresh_timeout,
+            }),
+            uploads: Uploads::new(queue, options.strategy),
+        })
     }
 
     /// The priors at `pose` in `map`, refreshed as `hrmap_local_map` refreshes them, handed to
@@ -208,7 +266,7 @@ pub unsafe extern "C" fn hrmap_connect(
                 optional_str(ca_cert_pem, "ca_cert_pem")?,
             )
         };
-        connect(url, Options::basic(token, ca))
+        hrmap_client::connect(url, Options::basic(token, ca))
     };
     // SAFETY: `out` by the contract above.
     unsafe { connect_into(out, make) }
@@ -258,72 +316,10 @@ pub unsafe extern "C" fn hrmap_connect_with(
             Some(o) => unsafe { Options::read(o) }?,
             None => Options::basic(None, None),
         };
-        connect(url, options)
+        hrmap_client::connect(url, options)
     };
     // SAFETY: `out` by the contract above.
     unsafe { connect_into(out, make) }
-}
-
-fn connect(url: &str, options: Options) -> Result<hrmap_client, Failure> {
-    crate::ffi::ignore_sigpipe();
-    let no_runtime = |e: std::io::Error| {
-        Failure::new(HRMAP_ERR_INTERNAL, format!("cannot start a runtime: {e}"))
-    };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name("hrmap-c-uploads")
-        .enable_all()
-        .build()
-        .map_err(no_runtime)?;
-    let reads_runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(no_runtime)?;
-    let builder = || {
-        let mut b = MapConnection::builder(url);
-        if let Some(t) = &options.token {
-            b = b.token(t.clone());
-        }
-        if let Some(pem) = &options.ca_cert_pem {
-            b = b.ca_cert_pem(pem.as_bytes().to_vec());
-        }
-        if let Some((cert, key)) = &options.identity_pem {
-            b = b.client_identity_pem(cert.as_bytes().to_vec(), key.as_bytes().to_vec());
-        }
-        b
-    };
-    // A lazy connection fails only on what the caller passed (a malformed URL, certificates
-    // that do not parse): the uploads' one, made on first use. The reads' one is eager unless
-    // asked otherwise: it says whether the server answers.
-    let lazy = |rt: &tokio::runtime::Runtime| {
-        let _entered = rt.enter();
-        builder()
-            .lazy()
-            .map_err(|e| Failure::invalid(e.to_string()))
-    };
-    let upload_conn = lazy(&runtime)?;
-    let conn = if options.lazy {
-        lazy(&reads_runtime)?
-    } else {
-        reads_runtime.block_on(builder().connect())?
-    };
-    let queue = {
-        let _entered = runtime.enter();
-        UploadQueue::spawn(upload_conn, UploadQueueConfig::default())?
-    };
-    let cache = TileCache::new(CacheConfig::default())?;
-    let priors = Priors::new(QUERY_CELLS).map_err(::hrmap_client::ClientError::from)?;
-    Ok(hrmap_client {
-        runtime,
-        reads: Mutex::new(Reads {
-            runtime: reads_runtime,
-            conn,
-            cache,
-            priors,
-            refresh_timeout: options.refresh_timeout,
-        }),
-        uploads: Uploads::new(queue, options.strategy),
-    })
 }
 
 /// Frees a client made by `hrmap_connect`: uploads not yet acknowledged are given up (call

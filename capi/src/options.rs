@@ -132,28 +132,7 @@ impl Options {
                 ))
             }
         };
-        let compact = |fusion| {
-            let config = CompactConfig {
-                every_m: o.compact_every_m,
-                fusion,
-                ..CompactConfig::default()
-            };
-            config
-                .validate()
-                .map(|()| UploadStrategy::Compact(config))
-                .map_err(|e| Failure::invalid(e.to_string()))
-        };
-        let strategy = match o.upload_strategy {
-            HRMAP_UPLOAD_EVERY_FRAME => UploadStrategy::EveryFrame,
-            HRMAP_UPLOAD_COMPACT_VOTE => compact(Fusion::default())?,
-            HRMAP_UPLOAD_COMPACT_EXACT => compact(Fusion::Exact)?,
-            HRMAP_UPLOAD_READ_ONLY => UploadStrategy::ReadOnly,
-            other => {
-                return Err(Failure::invalid(format!(
-                    "upload_strategy {other}: not one of the HRMAP_UPLOAD_* values"
-                )))
-            }
-        };
+        let strategy = strategy(o.upload_strategy, o.compact_every_m)?;
         let refresh_timeout = refresh_timeout(o.refresh_timeout_ms)?;
         Ok(Self {
             token: token.map(str::to_owned),
@@ -166,9 +145,35 @@ impl Options {
     }
 }
 
+/// The upload strategy `code` (one of the `HRMAP_UPLOAD_*` values), compact ones every
+/// `every_m` metres driven ([1, 10,000]): `hrmap_options::upload_strategy` and
+/// `compact_every_m`, and the ROS 2 bridge's `--upload-strategy` and `--compact-every-m`.
+pub fn strategy(code: c_int, every_m: f64) -> Result<UploadStrategy, Failure> {
+    let compact = |fusion| {
+        let config = CompactConfig {
+            every_m,
+            fusion,
+            ..CompactConfig::default()
+        };
+        config
+            .validate()
+            .map(|()| UploadStrategy::Compact(config))
+            .map_err(|e| Failure::invalid(e.to_string()))
+    };
+    match code {
+        HRMAP_UPLOAD_EVERY_FRAME => Ok(UploadStrategy::EveryFrame),
+        HRMAP_UPLOAD_COMPACT_VOTE => compact(Fusion::default()),
+        HRMAP_UPLOAD_COMPACT_EXACT => compact(Fusion::Exact),
+        HRMAP_UPLOAD_READ_ONLY => Ok(UploadStrategy::ReadOnly),
+        other => Err(Failure::invalid(format!(
+            "upload_strategy {other}: not one of the HRMAP_UPLOAD_* values"
+        ))),
+    }
+}
+
 /// A refresh deadline of `ms` milliseconds, at least 1 (`hrmap_options::refresh_timeout_ms`,
-/// `hrmap_set_refresh_timeout`).
-pub(crate) fn refresh_timeout(ms: u32) -> Result<Duration, Failure> {
+/// `hrmap_set_refresh_timeout`, the ROS 2 bridge's `--refresh-timeout-ms`).
+pub fn refresh_timeout(ms: u32) -> Result<Duration, Failure> {
     if ms == 0 {
         return Err(Failure::invalid("a refresh timeout of 0 ms"));
     }

@@ -5,7 +5,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use hrmap_client::upload::{CompactConfig, Fusion, UploadStrategy};
+use hrmap_c::options::{
+    self, HRMAP_UPLOAD_COMPACT_EXACT, HRMAP_UPLOAD_COMPACT_VOTE, HRMAP_UPLOAD_EVERY_FRAME,
+    HRMAP_UPLOAD_READ_ONLY,
+};
 use hrmap_ros2::{BridgeConfig, PoseType};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -110,25 +113,17 @@ fn read(path: &Option<PathBuf>, what: &str) -> anyhow::Result<Option<String>> {
 }
 
 fn config(args: Args) -> anyhow::Result<BridgeConfig> {
-    if args.refresh_timeout_ms == 0 {
-        anyhow::bail!("--refresh-timeout-ms must be at least 1");
-    }
-    let compact = |fusion| -> anyhow::Result<UploadStrategy> {
-        let c = CompactConfig {
-            every_m: args.compact_every_m,
-            fusion,
-            ..CompactConfig::default()
-        };
-        c.validate()
-            .map_err(|e| anyhow::anyhow!("--compact-every-m: {e}"))?;
-        Ok(UploadStrategy::Compact(c))
+    // The C ABI's own readings of these options, so both refuse the same values.
+    let refresh_timeout = options::refresh_timeout(args.refresh_timeout_ms)
+        .map_err(|f| anyhow::anyhow!("--refresh-timeout-ms: {}", f.message))?;
+    let code = match args.upload_strategy {
+        Strategy::EveryFrame => HRMAP_UPLOAD_EVERY_FRAME,
+        Strategy::CompactVote => HRMAP_UPLOAD_COMPACT_VOTE,
+        Strategy::CompactExact => HRMAP_UPLOAD_COMPACT_EXACT,
+        Strategy::ReadOnly => HRMAP_UPLOAD_READ_ONLY,
     };
-    let strategy = match args.upload_strategy {
-        Strategy::EveryFrame => UploadStrategy::EveryFrame,
-        Strategy::CompactVote => compact(Fusion::default())?,
-        Strategy::CompactExact => compact(Fusion::Exact)?,
-        Strategy::ReadOnly => UploadStrategy::ReadOnly,
-    };
+    let strategy = options::strategy(code, args.compact_every_m)
+        .map_err(|f| anyhow::anyhow!("--compact-every-m: {}", f.message))?;
     let mut c = BridgeConfig::new(&args.server, &args.map, &args.vehicle_id);
     c.options.token = args.token.clone();
     c.options.ca_cert_pem = read(&args.ca_cert, "--ca-cert")?;
@@ -140,7 +135,7 @@ fn config(args: Args) -> anyhow::Result<BridgeConfig> {
         _ => None,
     };
     c.options.strategy = strategy;
-    c.options.refresh_timeout = Duration::from_millis(u64::from(args.refresh_timeout_ms));
+    c.options.refresh_timeout = refresh_timeout;
     c.options.lazy = args.lazy;
     c.domain_id = args.domain_id;
     c.node_name = args.node_name;

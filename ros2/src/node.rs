@@ -30,7 +30,7 @@ use ros2_client::{
 };
 
 use crate::convert::{grids_from, pose2_from, raster_from};
-use crate::msgs::{Header, Image, OccupancyGrid, Odometry, PoseStamped, Time, UInt64};
+use crate::msgs::{Header, Image, OccupancyGrid, Odometry, PoseStamped, UInt64};
 use crate::Error;
 
 /// Poses kept for matching rasters to them.
@@ -353,13 +353,5 @@ impl Bridge<'_> {
             Ok(_) => self.stats.uploaded += 1,
             Err(f) => self.drop_with(&format!("raster not queued: {f}")),
         }
-    }
-}
-
-/// A stamp as `builtin_interfaces/Time`.
-pub fn time_from_ns(ns: i64) -> Time {
-    Time {
-        sec: ns.div_euclid(1_000_000_000) as i32,
-        nanosec: ns.rem_euclid(1_000_000_000) as u32,
     }
 }
