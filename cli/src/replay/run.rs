@@ -420,6 +420,15 @@ impl Fleet<'_> {
     }
 }
 
+/// A pass plan's changed world: what the vehicles see after the change, its GT per region,
+/// the changed area per region, and the vehicles whose drive sees that area.
+struct Changed {
+    oracle: OraclePerception,
+    gts: Vec<Vec<u8>>,
+    areas: Vec<Vec<bool>>,
+    traversals_per_pass: usize,
+}
+
 /// A pass-by-pass replay: the fleet drives one traversal at a time, the map is measured after
 /// each, and with a change the world changes after pass `change_after` (see
 /// [`super::change`]).
@@ -472,7 +481,12 @@ async fn drive_passes(
                     )
                 })
                 .count();
-            Some((OraclePerception::new(Arc::new(world)), gts, areas, per_pass))
+            Some(Changed {
+                oracle: OraclePerception::new(Arc::new(world)),
+                gts,
+                areas,
+                traversals_per_pass: per_pass,
+            })
         }
         None => None,
     };
@@ -482,7 +496,7 @@ async fn drive_passes(
     for pass in 0..plan.passes {
         let stale = plan.change_after.is_some_and(|k| pass >= k);
         let oracle = match (&changed, stale) {
-            (Some((after, _, _, _)), true) => after,
+            (Some(c), true) => &c.oracle,
             _ => &before,
         };
         if stale && plan.change_after == Some(pass) {
@@ -501,12 +515,12 @@ async fn drive_passes(
                 crate::commands::region(conn, &fleet.options.map, r.i0, r.j0, r.width, r.height)
                     .await?;
             let gt = match (&changed, stale) {
-                (Some((_, gts, _, _)), true) => &gts[n],
+                (Some(c), true) => &c.gts[n],
                 _ => &r.gt,
             };
             all.add(&values, s_th, gt, &r.covered);
-            if let Some((_, _, areas, _)) = &changed {
-                area.add(&values, s_th, gt, &areas[n]);
+            if let Some(c) = &changed {
+                area.add(&values, s_th, gt, &c.areas[n]);
             }
             if !t.eval.is_empty() {
                 kept.push(values);
@@ -524,8 +538,8 @@ async fn drive_passes(
         };
         totals.add(t);
         let changed_traversals = match (&changed, stale) {
-            (Some((_, _, _, per_pass)), true) => {
-                traversals += per_pass;
+            (Some(c), true) => {
+                traversals += c.traversals_per_pass;
                 Some(traversals)
             }
             _ => None,
@@ -541,7 +555,7 @@ async fn drive_passes(
         });
     }
     // The regions with the changed world's GT (what the final measurement compares with).
-    let changed_regions = changed.map(|(_, gts, _, _)| {
+    let changed_regions = changed.map(|Changed { gts, .. }| {
         regions
             .iter()
             .zip(gts)
