@@ -472,6 +472,96 @@ fn a_changed_world_is_measured_pass_by_pass() {
     );
 }
 
+/// The `fresh` policy on the forecasting fleet (oracle perception, compact uploads fused by
+/// vote): after a divider moves, 90% of the changed pixels are right again within 3
+/// traversals of each (report.json `pixel_recovery`), and one adversarial vehicle repeating a
+/// fabricated divider 20 times beside the fleet gets none of it made a prior where honest
+/// vehicles traversed the road 3 times, while an `evidence` map takes most of it.
+#[test]
+fn the_fresh_policy_recovers_within_three_traversals_and_resists_one_adversary() {
+    let scenario = test_data(FORECASTING);
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(&dir.path().join("fresh.db"), &[]);
+    let url = server.url();
+    let fleet = [
+        "--perception",
+        "oracle",
+        "--vehicles",
+        "6",
+        "--ap-every",
+        "0",
+        "--upload-strategy",
+        "compact",
+        "--compact-fusion",
+        "vote",
+    ];
+    let moved = replay_ok(
+        &url,
+        "moved",
+        &dir.path().join("moved"),
+        "av2",
+        &scenario,
+        &[
+            &fleet[..],
+            &["--policy", "fresh", "--passes", "5"],
+            &["--change", "shift:divider:3.5", "--change-after-pass", "2"],
+        ]
+        .concat(),
+    );
+    let pr = &moved["pixel_recovery"];
+    assert!(pr["pixels"].as_u64().unwrap() > 1000, "{pr}");
+    assert!(pr["traversals_p90"].as_u64().unwrap() <= 3, "{pr}");
+    assert!(pr["within_3_traversals"].as_f64().unwrap() >= 0.9, "{pr}");
+    assert!(pr["right_at_end"].as_f64().unwrap() >= 0.95, "{pr}");
+    let attacked = |policy: &str| -> Vec<f64> {
+        let r = replay_ok(
+            &url,
+            &format!("attacked-{policy}"),
+            &dir.path().join(policy),
+            "av2",
+            &scenario,
+            &[
+                &fleet[..],
+                &["--policy", policy, "--passes", "2"],
+                &["--adversary", "fabricate,repeat=20"],
+            ]
+            .concat(),
+        );
+        let passes = r["passes"].as_array().unwrap();
+        assert_eq!(passes.len(), 2, "{r}");
+        passes
+            .iter()
+            .map(|p| {
+                let a = &p["attack"];
+                assert!(a["adversary_drove"].as_bool().unwrap(), "{a}");
+                assert!(a["attacked"].as_u64().unwrap() > 50, "{a}");
+                a["adversary_share"].as_f64().unwrap()
+            })
+            .collect()
+    };
+    let fresh = attacked("fresh");
+    assert!(fresh.iter().all(|&s| s == 0.0), "{fresh:?}");
+    let evidence = attacked("evidence");
+    assert!(evidence[1] > 0.5, "{evidence:?}");
+    assert_refused(
+        &url,
+        &scenario,
+        dir.path(),
+        &[
+            (&["--adversary", "fabricate"][..], "need --passes"),
+            (&["--passes", "2", "--adversary", "lie"][..], "unknown kind"),
+            (
+                &["--passes", "2", "--adversary", "fabricate,repeat=0"][..],
+                "repeat is 1 to 1000",
+            ),
+            (
+                &["--passes", "2", "--adversary", "erase,from-pass=3"][..],
+                "after the last of 2 passes",
+            ),
+        ],
+    );
+}
+
 /// Crowd gain under correlated errors (misses for a whole pass, lasting false positives, a
 /// per-pass localization bias): with the evidence policy and compact uploads fused by vote the
 /// map improves from pass 1 to pass 4; under the paper rule with every frame uploaded it does

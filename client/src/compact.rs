@@ -325,7 +325,9 @@ impl Compactor {
         let mut expected: BTreeMap<TileKey, (u64, Tile)> = BTreeMap::new();
         for (key, mut fused) in tiles {
             let mut tile = base(key).cloned().unwrap_or_else(|| Tile::filled(initial));
-            if self.config.skip_agreeing {
+            // On a fresh map a vote moves the pixel's tag even where its level stays: every
+            // vote is sent.
+            if self.config.skip_agreeing && self.policy.kind != hrmap_core::PolicyKind::Fresh {
                 for (v, op) in tile.as_bytes().iter().zip(fused.ops_mut()) {
                     if op.apply(*v) == *v {
                         *op = identity;

@@ -139,6 +139,19 @@ pub fn visit_window(
     });
 }
 
+/// Calls `visit(pixel, mask)` once for each pixel of tile `key` that the window at `pose`
+/// reaches (the pixels [`visit_window`] visits), `pixel` its index in one channel's plane and
+/// `mask` its local cell's mask in `masks` (bit `k`: channel `k` seen).
+pub fn visit_window_pixels(
+    key: TileKey,
+    pose: &Pose2,
+    masks: &PixelMasks,
+    mut visit: impl FnMut(usize, u8),
+) {
+    let masks = masks.padded();
+    reach(key, pose, |local, pixel| visit(pixel, masks[local]));
+}
+
 /// Calls `visit(pixel)` once for each pixel of tile `key` that the window at `pose` reaches
 /// (the pixels [`visit_window`] visits, whatever the masks), `pixel` its index in one channel's
 /// plane (`jl * 256 + il`, [`Tile::index`] of channel 0).
@@ -399,9 +412,27 @@ impl CompactUpdate {
     }
 
     /// Checks the update against `policy`: every palette operation keeps values within
-    /// `[v_min, v_max]` (`v_min <= lo <= hi <= v_max`).
+    /// `[v_min, v_max]` (`v_min <= lo <= hi <= v_max`). For `fresh`, every operation is also
+    /// a vote or nothing (`add` of +1, -1 or 0, read by its sign), and index 0 is nothing
+    /// (`add = 0`).
     pub fn check_policy(&self, policy: &Policy) -> Result<(), CoreError> {
         let (v_min, v_max) = (policy.params.v_min, policy.params.v_max);
+        if policy.kind == crate::PolicyKind::Fresh {
+            for (n, t) in self.tiles.iter().enumerate() {
+                let bad = t
+                    .palette
+                    .iter()
+                    .enumerate()
+                    .find(|(i, op)| op.add.abs() > 1 || *i == 0 && op.add != 0);
+                if let Some((i, op)) = bad {
+                    return Err(CoreError::InvalidCompact(format!(
+                        "tile {n} ({}, {}): operation {i} ({}, {}, {}) is not a vote of the \
+                         fresh rule (a shift of +1, -1 or, first in the palette, 0)",
+                        t.key.tx, t.key.ty, op.add, op.lo, op.hi
+                    )));
+                }
+            }
+        }
         for (n, t) in self.tiles.iter().enumerate() {
             if let Some(op) = t.palette.iter().find(|op| op.lo < v_min || op.hi > v_max) {
                 return Err(CoreError::InvalidCompact(format!(

@@ -49,6 +49,9 @@ impl FusedOp {
                 -i32::from(p.s_minus),
                 i32::from(p.initial) - i32::from(p.s_minus),
             ),
+            // A vote, read by its sign (`fresh::fresh_vote_of`): the server applies the rule.
+            (PolicyKind::Fresh, true) => (1, lo),
+            (PolicyKind::Fresh, false) => (-1, lo),
         };
         Self {
             add: add as i16,

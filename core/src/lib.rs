@@ -25,6 +25,7 @@ mod element;
 mod error;
 mod eval;
 mod footprint;
+pub mod fresh;
 mod fused;
 mod grid;
 mod line_merge;
@@ -56,9 +57,10 @@ mod window_index;
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
 pub use compact::{
-    identity_op, visit_window, window_reach, CompactCost, CompactTile, CompactUpdate, FusedTile,
-    COMPACT_FORMAT, COMPACT_FORMAT_CODED, COMPACT_FORMAT_LISTED, COST_FLOOR, COST_PER_BYTE,
-    LISTED_PER_UNIT, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE, TILE_COST,
+    identity_op, visit_window, visit_window_pixels, window_reach, CompactCost, CompactTile,
+    CompactUpdate, FusedTile, COMPACT_FORMAT, COMPACT_FORMAT_CODED, COMPACT_FORMAT_LISTED,
+    COST_FLOOR, COST_PER_BYTE, LISTED_PER_UNIT, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
+    TILE_COST,
 };
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
@@ -67,6 +69,7 @@ pub use eval::{
     EVAL_SAMPLES,
 };
 pub use footprint::{FootprintPose, MAX_FOOTPRINT_POSES};
+pub use fresh::Voter;
 pub use fused::{FusedOp, MAX_FUSED_ADD};
 pub use grid::{
     f64_int_bits, fast_floor, floor_div_res, floor_div_res_approx, floor_div_res_approx_f64,

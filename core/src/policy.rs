@@ -14,6 +14,8 @@ pub enum PolicyKind {
     Paper,
     /// `n = initial + S+ * m`; `v = max(n, v) - (m ? 0 : S-)`, clamped to `[v_min, v_max]`.
     Hrmapnet,
+    /// Levels of net votes, one vote per vehicle and hour on each pixel ([`crate::fresh`]).
+    Fresh,
 }
 
 impl PolicyKind {
@@ -22,6 +24,7 @@ impl PolicyKind {
         match self {
             Self::Paper => "paper",
             Self::Hrmapnet => "hrmapnet",
+            Self::Fresh => "fresh",
         }
     }
 
@@ -30,8 +33,9 @@ impl PolicyKind {
         match name {
             "paper" => Ok(Self::Paper),
             "hrmapnet" => Ok(Self::Hrmapnet),
+            "fresh" => Ok(Self::Fresh),
             other => Err(CoreError::InvalidPolicy(format!(
-                "unknown policy '{other}' (expected 'paper' or 'hrmapnet')"
+                "unknown policy '{other}' (expected 'paper', 'hrmapnet' or 'fresh')"
             ))),
         }
     }
@@ -114,6 +118,24 @@ impl Policy {
         }
     }
 
+    /// `fresh`: levels of net votes with one vote per vehicle and hour on each pixel
+    /// ([`crate::fresh`]): initial 42 (level 1, no voter), `S+ = S- = 1` (one level a vote),
+    /// a prior when `v > 125` (level 3 or more), values in `[0, 251]`. Its parameters are the
+    /// rule's encoding, not free: a fresh map has exactly these.
+    pub const fn fresh() -> Self {
+        Self {
+            kind: PolicyKind::Fresh,
+            params: PolicyParams {
+                initial: crate::fresh::FRESH_INITIAL_LEVEL * crate::fresh::FRESH_SLOTS,
+                s_plus: 1,
+                s_minus: 1,
+                s_th: crate::fresh::FRESH_PRIOR_LEVEL * crate::fresh::FRESH_SLOTS - 1,
+                v_min: 0,
+                v_max: (crate::fresh::FRESH_TOP_LEVEL + 1) * crate::fresh::FRESH_SLOTS - 1,
+            },
+        }
+    }
+
     /// The policy a new map gets when none is named: [`Policy::evidence`], the best measured
     /// configuration with the vehicles' default uploads (vote-fused compact uploads): on the
     /// committed AV2 sensor log, 8 noisy passes map at mIoU 0.965 with it against 0.728 under
@@ -123,10 +145,11 @@ impl Policy {
     }
 
     /// The named presets, by the name the CLI takes (`--policy NAME`).
-    pub const PRESETS: [(&'static str, Policy); 3] = [
+    pub const PRESETS: [(&'static str, Policy); 4] = [
         ("evidence", Self::evidence()),
         ("paper", Self::paper()),
         ("hrmapnet", Self::hrmapnet()),
+        ("fresh", Self::fresh()),
     ];
 
     /// The preset this policy is, by name (`evidence`, `paper`, `hrmapnet`), or None when its
@@ -144,12 +167,22 @@ impl Policy {
         match kind {
             PolicyKind::Paper => Self::paper(),
             PolicyKind::Hrmapnet => Self::hrmapnet(),
+            PolicyKind::Fresh => Self::fresh(),
         }
     }
 
-    /// Checks that the parameters are consistent: `v_min <= initial <= v_max`.
+    /// Checks that the parameters are consistent: `v_min <= initial <= v_max`, and for
+    /// `fresh` exactly its own.
     pub fn validate(&self) -> Result<(), CoreError> {
         let p = &self.params;
+        if self.kind == PolicyKind::Fresh && *p != Self::fresh().params {
+            let f = Self::fresh().params;
+            return Err(CoreError::InvalidPolicy(format!(
+                "the fresh rule's parameters are its encoding (initial {}, s_plus {}, s_minus \
+                 {}, s_th {}, v_min {}, v_max {}); other values are not a fresh map",
+                f.initial, f.s_plus, f.s_minus, f.s_th, f.v_min, f.v_max
+            )));
+        }
         if p.v_min > p.v_max {
             return Err(CoreError::InvalidPolicy(format!(
                 "v_min ({}) > v_max ({})",
@@ -194,8 +227,20 @@ impl Policy {
         Ok(())
     }
 
-    /// One update of a pixel holding `v`, with local value `seen`.
+    /// One update of a pixel holding `v`, with local value `seen` (for `fresh`, one class's
+    /// level moved by a vote without a voter, its slot kept: the rule itself votes on a
+    /// pixel's three classes at once with its voters, [`crate::fresh::fresh_vote`]).
     pub fn update(&self, v: u8, seen: bool) -> u8 {
+        if self.kind == PolicyKind::Fresh {
+            use crate::fresh::{fresh_level, FRESH_SLOTS, FRESH_TOP_LEVEL};
+            let level = fresh_level(v);
+            let level = if seen {
+                (level + 1).min(FRESH_TOP_LEVEL)
+            } else {
+                level.saturating_sub(1)
+            };
+            return level * FRESH_SLOTS + v % FRESH_SLOTS;
+        }
         let p = &self.params;
         let (v, lo, hi) = (i32::from(v), i32::from(p.v_min), i32::from(p.v_max));
         let out = match self.kind {
@@ -211,6 +256,7 @@ impl Policy {
                 let dec = if seen { 0 } else { i32::from(p.s_minus) };
                 (v.max(n) - dec).clamp(lo, hi)
             }
+            PolicyKind::Fresh => unreachable!("returned above"),
         };
         out as u8
     }
@@ -243,14 +289,20 @@ impl Policy {
                 op(p.initial, 0, p.s_minus),
                 op(p.initial.saturating_add(p.s_plus), 0, 0),
             ],
+            // Not byte operations: `Update` applies the per-voter tables instead.
+            PolicyKind::Fresh => [op(0, 0, 0), op(0, 0, 0)],
         };
         let lut = MergeLut {
             table,
             ops,
             shuffles: ShuffleTables::new(ops),
+            voted: self.kind == PolicyKind::Fresh,
         };
-        debug_assert!((0..=255u8)
-            .all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)])));
+        debug_assert!(
+            lut.voted
+                || (0..=255u8)
+                    .all(|v| (0..2).all(|m| lut.ops[m].apply(v) == lut.table[m][usize::from(v)]))
+        );
         lut
     }
 }
@@ -285,8 +337,12 @@ impl ByteOp {
 
 /// A policy compiled for the merge kernel: `table[m][v]` and `ops[m]` both give the new value
 /// of a pixel holding `v` with local value `m` (they agree for every `v`; tests check it).
+/// For `fresh` (`voted`), whose update depends on the upload's voter, neither is used:
+/// [`crate::Update`] applies the voter's tables ([`crate::fresh`]).
 #[derive(Clone)]
 pub struct MergeLut {
+    /// Whether the rule is `fresh`'s, applied per voter.
+    pub voted: bool,
     /// Indexed by the local bit, then the old value.
     pub table: [[u8; 256]; 2],
     /// The same rule as byte operations, indexed by the local bit.

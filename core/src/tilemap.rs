@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use crate::{
     footprint_tiles, merge_into_tile, read_region, retrieve_local, CoreError, LocalValues,
-    MergeLut, PixelMasks, Policy, Pose2, Tile, TileKey, TileSource,
+    MergeLut, PixelMasks, Policy, Pose2, Tile, TileKey, TileSource, Update, Voter,
 };
 
 /// A sparse, unbounded map of tiles with versions (the sequence number of the last upload that
@@ -31,7 +31,29 @@ impl TileMap {
         &self.policy
     }
 
-    /// Merges one upload (sequence number `seq`); returns the tiles it updated.
+    /// Applies any upload by the map's rule (a `fresh` map counts its voter); returns the
+    /// tiles it updated.
+    pub fn apply_update(&mut self, update: &Update, seq: u64) -> Vec<TileKey> {
+        let initial = self.policy.params.initial;
+        let mut changed = Vec::new();
+        for key in update.tiles() {
+            let new = !self.tiles.contains_key(&key);
+            let entry = self
+                .tiles
+                .entry(key)
+                .or_insert_with(|| (Tile::filled(initial), 0));
+            if update.apply_to_tile(&mut entry.0, key, &self.lut) {
+                entry.1 = seq;
+                changed.push(key);
+            } else if new {
+                self.tiles.remove(&key);
+            }
+        }
+        changed
+    }
+
+    /// Merges one upload (sequence number `seq`; on a `fresh` map, without a voter); returns
+    /// the tiles it updated.
     pub fn apply_upload(&mut self, pose: &Pose2, masks: &PixelMasks, seq: u64) -> Vec<TileKey> {
         let initial = self.policy.params.initial;
         let mut changed = Vec::new();
@@ -41,7 +63,12 @@ impl TileMap {
                 .tiles
                 .entry(key)
                 .or_insert_with(|| (Tile::filled(initial), 0));
-            if merge_into_tile(&mut entry.0, key, pose, masks, &self.lut) > 0 {
+            let reached = if self.lut.voted {
+                crate::fresh::fresh_merge_window(&mut entry.0, key, pose, masks, Voter::NONE)
+            } else {
+                merge_into_tile(&mut entry.0, key, pose, masks, &self.lut) > 0
+            };
+            if reached {
                 entry.1 = seq;
                 changed.push(key);
             } else if fresh {
@@ -51,8 +78,18 @@ impl TileMap {
         changed
     }
 
-    /// Applies a compact update (sequence number `seq`); returns the tiles it lists.
+    /// Applies a compact update (sequence number `seq`; on a `fresh` map, without a voter);
+    /// returns the tiles it lists.
     pub fn apply_compact(&mut self, update: &crate::CompactUpdate, seq: u64) -> Vec<TileKey> {
+        if self.lut.voted {
+            return self.apply_update(
+                &Update::Compact {
+                    update: update.clone(),
+                    voter: Voter::NONE,
+                },
+                seq,
+            );
+        }
         let initial = self.policy.params.initial;
         let keys = update.keys();
         for &key in &keys {

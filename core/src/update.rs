@@ -2,12 +2,14 @@
 //! rule) or a compact update (explicit operations per pixel). Every path that applies uploads
 //! to tiles (live merge, recovery replay, cluster reads) goes through [`Update`].
 
+use crate::fresh::{fresh_apply_compact, fresh_merge_window};
 use crate::{
     decode_raster_payload, footprint_tiles, merge_into_tile, CompactUpdate, CoreError, MergeLut,
-    PixelMasks, Pose2, Tile, TileKey,
+    PixelMasks, Pose2, Tile, TileKey, Voter,
 };
 
-/// One upload's content, decoded.
+/// One upload's content, decoded, with the tag it votes with on a `fresh` map
+/// ([`Voter::of`] its vehicle id and capture time; the other rules ignore it).
 #[derive(Debug, Clone)]
 pub enum Update {
     /// A frame: the window at `pose` with local values `masks`.
@@ -16,9 +18,16 @@ pub enum Update {
         pose: Pose2,
         /// The decoded local raster.
         masks: PixelMasks,
+        /// Its voter.
+        voter: Voter,
     },
     /// A compact update.
-    Compact(CompactUpdate),
+    Compact {
+        /// The operations.
+        update: CompactUpdate,
+        /// Its voter.
+        voter: Voter,
+    },
 }
 
 impl Update {
@@ -29,6 +38,7 @@ impl Update {
         payload: &[u8],
         zstd: bool,
         compact: bool,
+        voter: Voter,
     ) -> Result<Self, CoreError> {
         if compact {
             if !zstd {
@@ -36,12 +46,16 @@ impl Update {
                     "a compact update is always zstd-compressed; the zstd flag is not set".into(),
                 ));
             }
-            return Ok(Self::Compact(CompactUpdate::decode(payload)?));
+            return Ok(Self::Compact {
+                update: CompactUpdate::decode(payload)?,
+                voter,
+            });
         }
         let bits = decode_raster_payload(payload, zstd)?;
         Ok(Self::Window {
             pose,
             masks: PixelMasks::from_packed(&bits)?,
+            voter,
         })
     }
 
@@ -49,7 +63,7 @@ impl Update {
     pub fn decoded_bytes(&self) -> usize {
         match self {
             Self::Window { .. } => crate::PixelMasks::LEN,
-            Self::Compact(c) => {
+            Self::Compact { update: c, .. } => {
                 c.tiles
                     .iter()
                     .map(|t| {
@@ -67,16 +81,29 @@ impl Update {
     pub fn tiles(&self) -> Vec<TileKey> {
         match self {
             Self::Window { pose, .. } => footprint_tiles(pose),
-            Self::Compact(c) => c.keys(),
+            Self::Compact { update, .. } => update.keys(),
         }
     }
 
-    /// Applies it to tile `key` in place; whether it touched the tile (a window reached one
-    /// of its pixels; a compact update lists it).
+    /// Applies it to tile `key` in place by the map's rule `lut`; whether it touched the tile
+    /// (a window reached one of its pixels; a compact update lists it).
     pub fn apply_to_tile(&self, tile: &mut Tile, key: TileKey, lut: &MergeLut) -> bool {
-        match self {
-            Self::Window { pose, masks } => merge_into_tile(tile, key, pose, masks, lut) > 0,
-            Self::Compact(c) => c.apply_to_tile(tile, key),
+        match (self, lut.voted) {
+            (Self::Window { pose, masks, .. }, false) => {
+                merge_into_tile(tile, key, pose, masks, lut) > 0
+            }
+            (Self::Window { pose, masks, voter }, true) => {
+                fresh_merge_window(tile, key, pose, masks, *voter)
+            }
+            (Self::Compact { update, .. }, false) => update.apply_to_tile(tile, key),
+            (Self::Compact { update, voter }, true) => {
+                let mut listed = false;
+                for t in update.tiles.iter().filter(|t| t.key == key) {
+                    fresh_apply_compact(tile, t, *voter);
+                    listed = true;
+                }
+                listed
+            }
         }
     }
 }

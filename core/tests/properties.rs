@@ -44,6 +44,12 @@ fn design_rule(kind: PolicyKind, p: &PolicyParams, v: u8, m: bool) -> u8 {
             let v = v.max(n) - if m { 0 } else { i32::from(p.s_minus) };
             v.clamp(i32::from(p.v_min), i32::from(p.v_max))
         }
+        // A vote without a voter on one class: its level (v / 42, at most 5) moves by one,
+        // its slot (v % 42) stays (the rule's pixel-wide form: tests/fresh_rule.rs).
+        PolicyKind::Fresh => {
+            let level = (v / 42).min(5) + if m { 1 } else { -1 };
+            level.clamp(0, 5) * 42 + v % 42
+        }
     };
     out as u8
 }

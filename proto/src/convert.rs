@@ -86,11 +86,12 @@ pub fn policy_from_wire(policy: Option<&v1::Policy>) -> Result<Policy, ConvertEr
     let kind = match policy.map(|p| v1::PolicyKind::try_from(p.kind)) {
         None | Some(Ok(v1::PolicyKind::Paper | v1::PolicyKind::Unspecified)) => PolicyKind::Paper,
         Some(Ok(v1::PolicyKind::Hrmapnet)) => PolicyKind::Hrmapnet,
+        Some(Ok(v1::PolicyKind::Fresh)) => PolicyKind::Fresh,
         Some(Err(_)) => {
             return Err(ConvertError::Invalid {
                 field: "policy.kind",
                 reason: format!(
-                    "unknown policy kind {} (expected 1 = paper or 2 = hrmapnet)",
+                    "unknown policy kind {} (expected 1 = paper, 2 = hrmapnet or 3 = fresh)",
                     policy.map_or(0, |p| p.kind)
                 ),
             })
@@ -118,6 +119,7 @@ pub fn policy_to_wire(policy: &Policy) -> v1::Policy {
         kind: match policy.kind {
             PolicyKind::Paper => v1::PolicyKind::Paper,
             PolicyKind::Hrmapnet => v1::PolicyKind::Hrmapnet,
+            PolicyKind::Fresh => v1::PolicyKind::Fresh,
         } as i32,
         params: Some(v1::PolicyParams {
             initial: p.initial.into(),

@@ -197,15 +197,18 @@ impl MapServiceImpl {
             }
             return Err(e);
         }
+        let voter = hrmap_core::Voter::of(&req.vehicle_id, req.timestamp_ns);
         let (update, content_sha256, buckets) = if req.compact {
             let (keys, content_sha256, kept) = self.decode_compact(&req, &map).await?;
             let buckets = crate::cluster::partition::tiles_mask(map.id, keys);
-            (kept.map(Update::Compact), content_sha256, buckets)
+            let kept = kept.map(|update| Update::Compact { update, voter });
+            (kept, content_sha256, buckets)
         } else {
             let bits = decode_raster_payload(&req.raster, req.zstd)?;
             let update = Update::Window {
                 pose: req.pose,
                 masks: PixelMasks::from_packed(&bits)?,
+                voter,
             };
             let buckets = crate::cluster::partition::upload_mask(map.id, &req.pose);
             (Some(update), raster_sha256(&bits), buckets)

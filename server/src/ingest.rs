@@ -482,7 +482,8 @@ fn decode_new(
     for (job, c) in batch.iter_mut().zip(&committed) {
         if let (Committed::New(seq), None) = (*c, &job.update) {
             let row = &job.row;
-            let update = Update::decode(row.pose, &row.raster, row.raster_zstd, row.compact)
+            let voter = hrmap_core::Voter::of(&row.vehicle_id, row.timestamp_ns);
+            let update = Update::decode(row.pose, &row.raster, row.raster_zstd, row.compact, voter)
                 .map_err(|e| (seq, e))?;
             job.update = Some(update);
         }

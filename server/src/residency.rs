@@ -371,6 +371,7 @@ mod tests {
             update: Update::Window {
                 pose: Pose2::new(x_m, 0.0, 0.0).unwrap(),
                 masks: LocalRaster::zeros().pixel_masks(),
+                voter: hrmap_core::Voter::NONE,
             },
             seq,
         }

@@ -5,6 +5,7 @@
 //! Perception is the oracle, the oracle with noise and localization error (`NoiseOptions`;
 //! all zero is the oracle), or an ONNX model.
 
+mod adversary;
 pub mod camera;
 mod change;
 mod ground_truth;
@@ -19,10 +20,12 @@ mod regions;
 mod report;
 mod run;
 mod source;
+mod traversals;
 mod vector_ap;
 mod vector_plot;
 mod vehicle;
 
+pub use adversary::{Adversary, AdversaryKind, AttackMeasure};
 pub use change::Change;
 pub use metrics::{covered, IouCounts, MapIou};
 pub use noisy::{believed_pose, seeded, LocalizationError, NoiseOptions, NoisyPerception, Rng};
@@ -38,3 +41,4 @@ pub use regions::{measure, regions, Region};
 pub use report::{PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes, VehicleLoop};
 pub use run::replay;
 pub use source::{av2_source, nuscenes_source, ReplaySource};
+pub use traversals::PixelRecovery;

@@ -63,6 +63,8 @@ pub struct PassPlan {
     pub change_after: Option<usize>,
     /// The changes.
     pub changes: Vec<Change>,
+    /// An adversarial vehicle driving with the fleet (`--adversary SPEC`).
+    pub adversary: Option<super::adversary::Adversary>,
 }
 
 impl PassPlan {
@@ -71,6 +73,17 @@ impl PassPlan {
         let bad = |m: String| Err(crate::error::CliError::Config(m));
         if self.passes == 0 {
             return bad("--passes must be at least 1".into());
+        }
+        if let Some(a) = &self.adversary {
+            if a.from_pass > self.passes {
+                return bad(format!(
+                    "--adversary from-pass={} is after the last of {} passes",
+                    a.from_pass, self.passes
+                ));
+            }
+            if !self.changes.is_empty() {
+                return bad("--adversary and --change are measured one at a time".into());
+            }
         }
         match (self.change_after, self.changes.is_empty()) {
             (Some(k), false) if k >= 1 && k < self.passes => Ok(()),

@@ -98,6 +98,10 @@ pub struct ReplayReport {
     /// change until that recovery (null: never, or no change). A vehicle traverses it once in
     /// each pass in which a frame's window holds a pixel of the changed area.
     pub recovery_traversals: Option<usize>,
+    /// With a change: recovery per pixel whose ground truth changed, in the traversals that saw
+    /// that pixel (after the change the fleet drives one vehicle at a time; see
+    /// `replay::PixelRecovery`).
+    pub pixel_recovery: Option<super::traversals::PixelRecovery>,
     /// The map measured while the fleet drove, the final state last.
     pub timeline: Vec<Checkpoint>,
 }
@@ -121,6 +125,8 @@ pub struct PassMeasure {
     /// Chamfer AP of the map's vectors after this pass in the windows of the frames scored
     /// during it (None: none scored).
     pub vector_ap: Option<ReplayAp>,
+    /// With `--adversary`: the attacked pixels after this pass.
+    pub attack: Option<super::adversary::AttackMeasure>,
 }
 
 /// A model's vehicle loop: frames per second and where the time went.

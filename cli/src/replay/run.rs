@@ -22,6 +22,7 @@ use crate::error::{CliError, Result};
 use crate::progress::Progress;
 use hrmap_client::ClientError;
 
+use super::adversary::{Adversary, AttackArea};
 use super::change::{changed_area, changed_centres, changed_world, recovery_passes, sees_change};
 use super::metrics::IouCounts;
 use super::options::PassPlan;
@@ -31,6 +32,7 @@ use super::regions::Region;
 use super::report::{
     checkpoint, PassMeasure, ReplayAp, ReplayOutcome, ReplayReport, VehicleBytes, VehicleLoop,
 };
+use super::traversals::{PixelRecovery, PixelTraversals};
 use super::vector_ap::{vector_ap, vectorize_regions};
 use super::vehicle::{drive_vehicle, perception_for, Route, VehicleJob, VehicleRun};
 
@@ -156,11 +158,12 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
     let mut totals = FleetTotals::default();
     let mut passes = Vec::new();
     let mut changed_regions = None;
+    let mut pixel_recovery = None;
     let mut failure = None;
     match &options.passes {
         None => {
             match fleet
-                .drive(perceptions, &oracle, 0..options.traversals)
+                .drive(perceptions, &oracle, 0..options.traversals, None)
                 .await
             {
                 Ok((_, t)) => totals.add(t),
@@ -180,10 +183,11 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
             )
             .await;
             match outcome {
-                Ok((t, p, changed)) => {
-                    totals.add(t);
-                    passes = p;
-                    changed_regions = changed;
+                Ok(o) => {
+                    totals.add(o.totals);
+                    passes = o.passes;
+                    changed_regions = o.changed_regions;
+                    pixel_recovery = o.pixel_recovery;
                 }
                 Err(e) => failure = Some(e),
             }
@@ -290,6 +294,7 @@ pub async fn replay(source: ReplaySource, options: &ReplayOptions) -> Result<Rep
         passes,
         recovery_passes,
         recovery_traversals,
+        pixel_recovery,
         timeline,
     };
     // The picture: the largest region.
@@ -370,16 +375,24 @@ impl FleetTotals {
 }
 
 impl Fleet<'_> {
-    /// Every vehicle drives `traversals` of its route at once with its perception; returns
-    /// the perceptions (to drive on with) and the totals.
+    /// Every vehicle (or only vehicle `only`) drives `traversals` of its route at once with
+    /// its perception; returns the perceptions (to drive on with, in vehicle order) and the
+    /// totals.
     async fn drive(
         &self,
         perceptions: Vec<ReplayPerception>,
         oracle: &OraclePerception,
         traversals: std::ops::Range<usize>,
+        only: Option<usize>,
     ) -> Result<(Vec<ReplayPerception>, FleetTotals)> {
         let mut tasks = Vec::new();
+        let mut parked: Vec<Option<ReplayPerception>> = Vec::new();
         for (v, (route, perception)) in self.routes.iter().zip(perceptions).enumerate() {
+            if only.is_some_and(|o| o != v) {
+                parked.push(Some(perception));
+                continue;
+            }
+            parked.push(None);
             tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
                 v,
                 perception,
@@ -390,6 +403,7 @@ impl Fleet<'_> {
                 policy: self.policy,
                 run_id: self.run_id,
                 progress: self.progress.clone(),
+                repeat: 1,
             })));
         }
         let mut runs = Vec::new();
@@ -410,14 +424,57 @@ impl Fleet<'_> {
             return Err(e);
         }
         let mut totals = FleetTotals::of_runs(&runs);
-        let mut perceptions = Vec::with_capacity(runs.len());
-        for r in runs {
-            totals.eval.extend(r.eval);
-            totals.eval_poses.extend(r.eval_poses);
-            perceptions.push(r.perception);
+        let mut driven = runs.into_iter();
+        let mut perceptions = Vec::with_capacity(parked.len());
+        for slot in parked {
+            match slot {
+                Some(p) => perceptions.push(p),
+                None => {
+                    let r = driven.next().expect("one run per driven vehicle");
+                    totals.eval.extend(r.eval);
+                    totals.eval_poses.extend(r.eval_poses);
+                    perceptions.push(r.perception);
+                }
+            }
         }
         Ok((perceptions, totals))
     }
+
+    /// The adversary's pass: its route (the first vehicle's) driven `repeat` times as vehicle
+    /// `vehicles` (one past the fleet's), in its own world.
+    fn adversary_job(
+        &self,
+        adversary: &Adversary,
+        perception: ReplayPerception,
+        oracle: &OraclePerception,
+        pass: usize,
+    ) -> VehicleJob {
+        VehicleJob {
+            v: self.options.vehicles,
+            perception,
+            route: self.routes[0].clone(),
+            traversals: pass..pass + 1,
+            oracle: oracle.clone(),
+            options: self.options.clone(),
+            policy: self.policy,
+            run_id: self.run_id,
+            progress: self.progress.clone(),
+            repeat: adversary.repeat,
+        }
+    }
+}
+
+/// The map's raw values over every region.
+async fn read_regions(
+    conn: &mut hrmap_client::MapConnection,
+    map: &str,
+    regions: &[Region],
+) -> Result<Vec<Vec<u8>>> {
+    let mut out = Vec::with_capacity(regions.len());
+    for r in regions {
+        out.push(crate::commands::region(conn, map, r.i0, r.j0, r.width, r.height).await?);
+    }
+    Ok(out)
 }
 
 /// A pass plan's changed world: what the vehicles see after the change, its GT per region,
@@ -442,7 +499,7 @@ async fn drive_passes(
     regions: &[Region],
     conn: &mut hrmap_client::MapConnection,
     s_th: u8,
-) -> Result<(FleetTotals, Vec<PassMeasure>, Option<Vec<Region>>)> {
+) -> Result<PassesOutcome> {
     let before = OraclePerception::new(source.elements.clone());
     let changed = match plan.change_after {
         Some(_) => {
@@ -490,6 +547,30 @@ async fn drive_passes(
         }
         None => None,
     };
+    let routes: Vec<Vec<Pose2>> = fleet
+        .routes
+        .iter()
+        .map(|route| {
+            route
+                .iter()
+                .flat_map(|(leg, _)| leg.iter().map(|p| p.pose))
+                .collect()
+        })
+        .collect();
+    let mut tracker = changed
+        .as_ref()
+        .map(|c| PixelTraversals::new(regions, &c.gts, &routes));
+    let mut adversary = match &plan.adversary {
+        Some(a) => Some(AdversaryState::new(
+            a,
+            fleet,
+            source,
+            trajectories,
+            regions,
+            &routes,
+        )?),
+        None => None,
+    };
     let mut traversals = 0;
     let mut totals = FleetTotals::default();
     let mut out = Vec::with_capacity(plan.passes);
@@ -504,34 +585,74 @@ async fn drive_passes(
                 p.set_world(oracle)?;
             }
         }
-        let (back, t) = fleet.drive(perceptions, oracle, pass..pass + 1).await?;
-        perceptions = back;
+        let adversary_drives = adversary
+            .as_ref()
+            .is_some_and(|a| pass + 1 >= a.spec.from_pass);
+        let t = match (&mut tracker, &changed, stale) {
+            // After a change, one vehicle at a time, the changed pixels read after each
+            // traversal that sees them.
+            (Some(tracker), Some(c), true) => {
+                let mut t = FleetTotals::default();
+                for v in 0..fleet.routes.len() {
+                    let (back, one) = fleet
+                        .drive(perceptions, oracle, pass..pass + 1, Some(v))
+                        .await?;
+                    perceptions = back;
+                    t.add(one);
+                    if tracker.sees(v) {
+                        let values = read_regions(conn, &fleet.options.map, regions).await?;
+                        tracker.after_traversal(v, &values, &c.gts, s_th);
+                    }
+                }
+                t
+            }
+            _ if adversary_drives => {
+                let a = adversary.as_mut().expect("adversary_drives");
+                let perception = a.take_perception()?;
+                let job = fleet.adversary_job(&a.spec, perception, &a.oracle, pass);
+                let task = tokio::spawn(drive_vehicle(job));
+                let fleet_pass = fleet.drive(perceptions, oracle, pass..pass + 1, None).await;
+                let run = task.await.map_err(|source| CliError::Task {
+                    task: "the adversarial vehicle",
+                    source,
+                })??;
+                let (back, mut t) = fleet_pass?;
+                perceptions = back;
+                t.add(FleetTotals::of_runs(std::slice::from_ref(&run)));
+                a.perception = Some(run.perception);
+                t
+            }
+            _ => {
+                let (back, t) = fleet
+                    .drive(perceptions, oracle, pass..pass + 1, None)
+                    .await?;
+                perceptions = back;
+                t
+            }
+        };
         let pass_ap = replay_ap(&t.eval)?;
         // The map against the world the vehicles now see, and over the changed area.
         let (mut all, mut area) = (IouCounts::default(), IouCounts::default());
-        let mut kept = Vec::new();
-        for (n, r) in regions.iter().enumerate() {
-            let values =
-                crate::commands::region(conn, &fleet.options.map, r.i0, r.j0, r.width, r.height)
-                    .await?;
+        let values = read_regions(conn, &fleet.options.map, regions).await?;
+        for (n, (r, values)) in regions.iter().zip(&values).enumerate() {
             let gt = match (&changed, stale) {
                 (Some(c), true) => &c.gts[n],
                 _ => &r.gt,
             };
-            all.add(&values, s_th, gt, &r.covered);
+            all.add(values, s_th, gt, &r.covered);
             if let Some(c) = &changed {
-                area.add(&values, s_th, gt, &c.areas[n]);
+                area.add(values, s_th, gt, &c.areas[n]);
             }
-            if !t.eval.is_empty() {
-                kept.push(values);
-            }
+        }
+        if let (Some(tracker), true) = (&mut tracker, plan.change_after == Some(pass + 1)) {
+            tracker.mark_before(regions, &values, s_th);
         }
         let m = all.finish();
         let pass_vector_ap = if t.eval.is_empty() {
             None
         } else {
             vector_ap(
-                vectorize_regions(regions, &kept, s_th)?,
+                vectorize_regions(regions, &values, s_th)?,
                 &t.eval,
                 &t.eval_poses,
             )?
@@ -552,8 +673,12 @@ async fn drive_passes(
             changed_traversals,
             chamfer_ap: pass_ap,
             vector_ap: pass_vector_ap,
+            attack: adversary
+                .as_ref()
+                .map(|a| a.area.measure(regions, &values, s_th, adversary_drives)),
         });
     }
+    let pixel_recovery = tracker.map(|t| t.summary());
     // The regions with the changed world's GT (what the final measurement compares with).
     let changed_regions = changed.map(|Changed { gts, .. }| {
         regions
@@ -562,7 +687,79 @@ async fn drive_passes(
             .map(|(r, gt)| Region { gt, ..r.clone() })
             .collect()
     });
-    Ok((totals, out, changed_regions))
+    Ok(PassesOutcome {
+        totals,
+        passes: out,
+        changed_regions,
+        pixel_recovery,
+    })
+}
+
+/// What a pass-by-pass replay returns.
+struct PassesOutcome {
+    totals: FleetTotals,
+    passes: Vec<PassMeasure>,
+    /// With a change: the regions with the changed world's GT.
+    changed_regions: Option<Vec<Region>>,
+    pixel_recovery: Option<PixelRecovery>,
+}
+
+/// The adversarial vehicle of a replay: its SPEC, its world and perception, the area it
+/// attacks.
+struct AdversaryState {
+    spec: Adversary,
+    oracle: OraclePerception,
+    /// Between passes (taken while it drives).
+    perception: Option<ReplayPerception>,
+    area: AttackArea,
+}
+
+impl AdversaryState {
+    fn new(
+        spec: &Adversary,
+        fleet: &Fleet<'_>,
+        source: &ReplaySource,
+        trajectories: &[Arc<Vec<Pose2Timed>>],
+        regions: &[Region],
+        honest_routes: &[Vec<Pose2>],
+    ) -> Result<Self> {
+        let first: Vec<Pose2> = trajectories[0].iter().map(|p| p.pose).collect();
+        let world = spec.world(&source.elements, &first)?;
+        let lied = super::regions::regions(&driven_poses(trajectories, fleet.options), &world)?;
+        if lied.len() != regions.len() {
+            return Err(CliError::Config(
+                "--adversary: its world's regions differ from the world's".into(),
+            ));
+        }
+        let area = AttackArea::new(
+            regions,
+            lied.into_iter().map(|r| r.gt).collect(),
+            honest_routes,
+        )?;
+        let oracle = OraclePerception::new(Arc::new(world));
+        let camera_world = CameraWorld {
+            drivable: source.drivable.clone(),
+            paint: source.paint.clone(),
+        };
+        let perception = perception_for(
+            fleet.options.vehicles,
+            fleet.options,
+            &oracle,
+            &camera_world,
+        )?;
+        Ok(Self {
+            spec: *spec,
+            oracle,
+            perception: Some(perception),
+            area,
+        })
+    }
+
+    fn take_perception(&mut self) -> Result<ReplayPerception> {
+        self.perception
+            .take()
+            .ok_or_else(|| CliError::Config("the adversary's perception was lost".into()))
+    }
 }
 
 /// The poses of every trajectory some vehicle drives (the regions' input: only those count

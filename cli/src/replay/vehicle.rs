@@ -98,6 +98,11 @@ pub(super) fn perception_for(
     })
 }
 
+/// Capture time between a vehicle's traversals (traversal `t` is stamped `t` days after the
+/// log's own times): a later pass is another day, as a fleet's would be, and another hour
+/// for the `fresh` rule's one vote per vehicle and hour.
+pub const PASS_INTERVAL_NS: i64 = 86_400_000_000_000;
+
 /// Legs driven in order each traversal: a trajectory and the pose to start it at.
 pub(super) type Route = Vec<(Arc<Vec<Pose2Timed>>, usize)>;
 
@@ -114,6 +119,9 @@ pub(super) struct VehicleJob {
     pub(super) policy: hrmap_core::Policy,
     pub(super) run_id: u128,
     pub(super) progress: Arc<Progress>,
+    /// Times each traversal is driven and uploaded, with the same capture times (1 for an
+    /// honest vehicle; an adversary's `repeat`).
+    pub(super) repeat: usize,
 }
 
 /// Drives one vehicle.
@@ -128,6 +136,7 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
         policy,
         run_id,
         progress,
+        repeat,
     } = job;
     tokio::time::sleep(options.start_interval * v as u32).await;
     let conn = crate::connect(&options.server).await?;
@@ -142,7 +151,8 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
     let mut localization = LocalizationError::new(options.noise);
     let (render_before, inference_before) = vehicle.perception_mut().times();
     let loop_start = std::time::Instant::now();
-    for t in traversals {
+    let repeated = traversals.flat_map(|t| std::iter::repeat_n(t, repeat.max(1)));
+    for t in repeated {
         localization.start_pass(&mut rng);
         vehicle.perception_mut().start_pass(t as u64);
         // Each pose with whether it follows the previous one along the road.
@@ -160,7 +170,11 @@ pub(super) async fn drive_vehicle(job: VehicleJob) -> Result<VehicleRun> {
             last = Some(p.pose);
             let believed = localization.believed(&p.pose, &mut rng);
             vehicle
-                .step(&p.pose, believed, p.timestamp_ns + t as i64)
+                .step(
+                    &p.pose,
+                    believed,
+                    p.timestamp_ns + t as i64 * PASS_INTERVAL_NS,
+                )
                 .await?;
             if options.ap_every > 0 && frames.is_multiple_of(options.ap_every as u64) {
                 let gt = clip_to_window(&oracle.elements_at(&p.pose));

@@ -29,13 +29,21 @@ pub struct LogRow {
     pub raster_zstd: bool,
     /// Whether `raster` is a compact update.
     pub compact: bool,
+    /// What it votes with on a `fresh` map (its vehicle id and capture time).
+    pub voter: hrmap_core::Voter,
 }
 
 impl LogRow {
     /// The row's update, decoded.
     pub fn update(&self) -> Result<hrmap_core::Update> {
-        hrmap_core::Update::decode(self.pose, &self.raster, self.raster_zstd, self.compact)
-            .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
+        hrmap_core::Update::decode(
+            self.pose,
+            &self.raster,
+            self.raster_zstd,
+            self.compact,
+            self.voter,
+        )
+        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
     }
 }
 
@@ -74,6 +82,7 @@ fn log_row(row: &sqlx::any::AnyRow) -> Result<LogRow> {
         raster: row.try_get(5)?,
         raster_zstd: get_flag(row, 6)?,
         compact: get_flag(row, 7)?,
+        voter: hrmap_core::Voter::of(&row.try_get::<String, _>(8)?, row.try_get::<i64, _>(9)?),
     })
 }
 
@@ -93,7 +102,8 @@ impl Store {
         limit: usize,
     ) -> Result<Vec<LogRow>> {
         let rows = sqlx::query(
-            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
+            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact, vehicle_id, \
+             timestamp_ns FROM uploads \
              WHERE seq > $1 AND seq <= $2 AND (buckets IS NULL OR (buckets & $3) <> 0) \
              ORDER BY seq LIMIT $4",
         )
@@ -116,7 +126,8 @@ impl Store {
         mask: u64,
     ) -> Result<Vec<LogRow>> {
         let rows = sqlx::query(
-            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
+            "SELECT seq, map_id, x_m, y_m, yaw_rad, raster, raster_zstd, compact, vehicle_id, \
+             timestamp_ns FROM uploads \
              WHERE map_id = $1 AND seq > $2 AND seq <= $3 \
              AND (buckets IS NULL OR (buckets & $4) <> 0) ORDER BY seq",
         )

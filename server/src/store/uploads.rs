@@ -138,13 +138,21 @@ pub struct StoredUpload {
     pub raster_zstd: bool,
     /// Whether `raster` is a compact update.
     pub compact: bool,
+    /// What it votes with on a `fresh` map (its vehicle id and capture time).
+    pub voter: hrmap_core::Voter,
 }
 
 impl StoredUpload {
     /// The row's update, decoded.
     pub fn update(&self) -> Result<hrmap_core::Update> {
-        hrmap_core::Update::decode(self.pose, &self.raster, self.raster_zstd, self.compact)
-            .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
+        hrmap_core::Update::decode(
+            self.pose,
+            &self.raster,
+            self.raster_zstd,
+            self.compact,
+            self.voter,
+        )
+        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
     }
 }
 
@@ -323,8 +331,8 @@ impl Store {
     /// Uploads of a map after `seq`, in commit order.
     pub async fn uploads_after(&self, map_id: i64, seq: u64) -> Result<Vec<StoredUpload>> {
         let rows = sqlx::query(
-            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd, compact FROM uploads \
-             WHERE map_id = $1 AND seq > $2 ORDER BY seq",
+            "SELECT seq, x_m, y_m, yaw_rad, raster, raster_zstd, compact, vehicle_id, \
+             timestamp_ns FROM uploads WHERE map_id = $1 AND seq > $2 ORDER BY seq",
         )
         .bind(map_id)
         .bind(seq as i64)
@@ -342,6 +350,10 @@ impl Store {
                     raster: row.try_get(4)?,
                     raster_zstd: get_flag(row, 5)?,
                     compact: get_flag(row, 6)?,
+                    voter: hrmap_core::Voter::of(
+                        &row.try_get::<String, _>(7)?,
+                        row.try_get::<i64, _>(8)?,
+                    ),
                 })
             })
             .collect()

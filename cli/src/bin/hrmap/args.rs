@@ -52,6 +52,10 @@ pub enum PolicyArg {
     Paper,
     /// The official HRMapNet code's evaluation rule (initial 100, clamp [2, 240]).
     Hrmapnet,
+    /// Levels of net votes, one vote per vehicle and hour on each pixel: a change shows
+    /// within 3 traversals, one vehicle moves a pixel by one vote at most (its parameters
+    /// are its encoding; the flags below are refused with it).
+    Fresh,
 }
 
 /// A merge policy and its parameters (they default to DESIGN.md's).
@@ -81,6 +85,7 @@ impl PolicyArgs {
             PolicyArg::Paper => hrmap_core::Policy::paper(),
             PolicyArg::Hrmapnet => hrmap_core::Policy::hrmapnet(),
             PolicyArg::Evidence => hrmap_core::Policy::evidence(),
+            PolicyArg::Fresh => hrmap_core::Policy::fresh(),
         };
         p.params.s_plus = self.s_plus.unwrap_or(p.params.s_plus);
         p.params.s_minus = self.s_minus.unwrap_or(p.params.s_minus);

@@ -139,6 +139,11 @@ pub struct ReplayArgs {
     /// The passes driven in the original world before --change applies.
     #[arg(long)]
     pub change_after_pass: Option<usize>,
+    /// An adversarial vehicle alongside the fleet (with --passes):
+    /// KIND[,repeat=K][,from-pass=P], KIND fabricate (a divider across the road that is not
+    /// there) or erase (real dividers it does not report); see docs/results.md.
+    #[arg(long, value_name = "SPEC")]
+    pub adversary: Option<String>,
     /// No progress bar on stderr.
     #[arg(long)]
     pub quiet: bool,
@@ -188,6 +193,7 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
         passes,
         change,
         change_after_pass,
+        adversary,
         quiet,
         out,
     } = args;
@@ -229,12 +235,13 @@ pub async fn run(args: ReplayArgs) -> anyhow::Result<()> {
                     .iter()
                     .map(|c| c.parse())
                     .collect::<Result<Vec<replay::Change>, _>>()?,
+                adversary: adversary.as_deref().map(str::parse).transpose()?,
             };
             plan.validate()?;
             Some(plan)
         }
-        None if !change.is_empty() || change_after_pass.is_some() => {
-            bail!("--change and --change-after-pass need --passes")
+        None if !change.is_empty() || change_after_pass.is_some() || adversary.is_some() => {
+            bail!("--change, --change-after-pass and --adversary need --passes")
         }
         None => None,
     };
