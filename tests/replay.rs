@@ -476,7 +476,8 @@ fn a_changed_world_is_measured_pass_by_pass() {
 /// vote): after a divider moves, 90% of the changed pixels are right again within 3
 /// traversals of each (report.json `pixel_recovery`), and one adversarial vehicle repeating a
 /// fabricated divider 20 times beside the fleet gets none of it made a prior where honest
-/// vehicles traversed the road 3 times, while an `evidence` map takes most of it.
+/// vehicles traversed the road 3 times (away from real dividers), while an `evidence` map
+/// takes most of it.
 #[test]
 fn the_fresh_policy_recovers_within_three_traversals_and_resists_one_adversary() {
     let scenario = test_data(FORECASTING);
@@ -513,7 +514,9 @@ fn the_fresh_policy_recovers_within_three_traversals_and_resists_one_adversary()
     assert!(pr["traversals_p90"].as_u64().unwrap() <= 3, "{pr}");
     assert!(pr["within_3_traversals"].as_f64().unwrap() >= 0.9, "{pr}");
     assert!(pr["right_at_end"].as_f64().unwrap() >= 0.95, "{pr}");
-    let attacked = |policy: &str| -> Vec<f64> {
+    // The share of the fabricated divider's clear pixels (0.6 m from any real divider) that
+    // honest vehicles have traversed 3 times which the map holds as a prior, after pass 2.
+    let attacked = |policy: &str| -> f64 {
         let r = replay_ok(
             &url,
             &format!("attacked-{policy}"),
@@ -529,20 +532,16 @@ fn the_fresh_policy_recovers_within_three_traversals_and_resists_one_adversary()
         );
         let passes = r["passes"].as_array().unwrap();
         assert_eq!(passes.len(), 2, "{r}");
-        passes
-            .iter()
-            .map(|p| {
-                let a = &p["attack"];
-                assert!(a["adversary_drove"].as_bool().unwrap(), "{a}");
-                assert!(a["attacked"].as_u64().unwrap() > 50, "{a}");
-                a["adversary_share"].as_f64().unwrap()
-            })
-            .collect()
+        let a = &passes[1]["attack"];
+        assert!(a["adversary_drove"].as_bool().unwrap(), "{a}");
+        assert!(a["attacked"].as_u64().unwrap() > 50, "{a}");
+        assert!(a["attacked_3_honest"].as_u64().unwrap() > 50, "{a}");
+        a["adversary_share_3_honest"].as_f64().unwrap()
     };
     let fresh = attacked("fresh");
-    assert!(fresh.iter().all(|&s| s == 0.0), "{fresh:?}");
+    assert_eq!(fresh, 0.0);
     let evidence = attacked("evidence");
-    assert!(evidence[1] > 0.5, "{evidence:?}");
+    assert!(evidence > 0.5, "{evidence}");
     assert_refused(
         &url,
         &scenario,

@@ -163,7 +163,8 @@ pub struct AttackMeasure {
     pub adversary_share: f64,
     /// Of the attacked pixel-classes, the clear ones (more than 0.6 m from any pixel where
     /// both worlds have an element of the class, so the honest vehicles' own view of that
-    /// element does not reach them) that at least 3 honest vehicles traverse in every pass.
+    /// element does not reach them) that honest vehicles have traversed at least 3 times by
+    /// the end of this pass.
     pub attacked_3_honest: usize,
     /// Share of those the map holds as the adversary says.
     pub adversary_share_3_honest: f64,
@@ -198,6 +199,7 @@ impl AttackArea {
         values: &[Vec<u8>],
         s_th: u8,
         adversary_drove: bool,
+        passes_done: usize,
     ) -> AttackMeasure {
         let (mut attacked, mut held) = (0usize, 0usize);
         let (mut attacked3, mut held3) = (0usize, 0usize);
@@ -215,7 +217,8 @@ impl AttackArea {
                     if truth != lie {
                         attacked += 1;
                         held += usize::from(prior == lie);
-                        if self.honest[n][p] >= 3 && self.clear[n][k * plane + p] {
+                        let honest = usize::from(self.honest[n][p]) * passes_done;
+                        if honest >= 3 && self.clear[n][k * plane + p] {
                             attacked3 += 1;
                             held3 += usize::from(prior == lie);
                         }

@@ -673,9 +673,10 @@ async fn drive_passes(
             changed_traversals,
             chamfer_ap: pass_ap,
             vector_ap: pass_vector_ap,
-            attack: adversary
-                .as_ref()
-                .map(|a| a.area.measure(regions, &values, s_th, adversary_drives)),
+            attack: adversary.as_ref().map(|a| {
+                a.area
+                    .measure(regions, &values, s_th, adversary_drives, pass + 1)
+            }),
         });
     }
     let pixel_recovery = tracker.map(|t| t.summary());
