@@ -114,6 +114,26 @@ fn merge_hrmapnet_random_yaw(bencher: Bencher) {
     merge(bencher, Policy::hrmapnet());
 }
 
+/// The `fresh` rule's window votes (a scalar walk over the window's pixels, the three classes
+/// and the voters of each pixel at once), each upload from another voter so every vote lands
+/// (the measure includes copying the 20 KB of masks into the update).
+#[divan::bench]
+fn merge_fresh_random_yaw(bencher: Bencher) {
+    let (poses, masks) = (poses(), masks());
+    let mut map = populated(Policy::fresh(), &poses, &masks);
+    let mut n = 0u64;
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
+        let i = n as usize;
+        let update = hrmap_core::Update::Window {
+            pose: poses[i % poses.len()],
+            masks: masks[i % masks.len()].clone(),
+            voter: hrmap_core::Voter::of("bench", n as i64 * 3_600_000_000_000),
+        };
+        black_box(map.apply_update(&update, n))
+    });
+}
+
 #[divan::bench]
 fn unpack_upload_masks(bencher: Bencher) {
     let packed: Vec<Vec<u8>> = (0..16)
