@@ -17,12 +17,12 @@
 
 use std::str::FromStr;
 
-use hrmap_core::{ElementClass, MapFrameElement, Pose2, CHANNELS, RES_M};
+use hrmap_core::{ElementClass, MapFrameElement, Pose2, CHANNELS};
 use serde::Serialize;
 
-use super::change::changed_area;
+use super::change::changed_areas;
 use super::regions::Region;
-use super::traversals::covering;
+use super::traversals::{covering, differing_pixels};
 use crate::error::{CliError, Result};
 
 /// Distance from the attacked point within which `erase` hides a divider, metres.
@@ -251,30 +251,11 @@ impl AttackArea {
         gts: Vec<Vec<u8>>,
         honest_routes: &[Vec<Pose2>],
     ) -> Result<Self> {
-        let areas: Vec<Vec<bool>> = regions
-            .iter()
-            .zip(&gts)
-            .map(|(r, gt)| changed_area(r, gt))
-            .collect();
-        if !areas.iter().flatten().any(|&c| c) {
-            return Err(CliError::Config(
-                "--adversary: its lie is outside every vehicle's view".into(),
-            ));
-        }
+        let areas = changed_areas(regions, &gts).ok_or_else(|| {
+            CliError::Config("--adversary: its lie is outside every vehicle's view".into())
+        })?;
         // The attacked pixels' centres, and how many honest routes see each.
-        let mut at = Vec::new();
-        let mut centres = Vec::new();
-        for (n, (r, gt)) in regions.iter().zip(&gts).enumerate() {
-            let plane = r.covered.len();
-            let w = r.width as usize;
-            for p in (0..plane).filter(|&p| r.covered[p]) {
-                if (0..CHANNELS).any(|k| r.gt[k * plane + p] != gt[k * plane + p]) {
-                    at.push((n, p));
-                    let (i, j) = (r.i0 + (p % w) as i64, r.j0 + (p / w) as i64);
-                    centres.push(((i as f64 + 0.5) * RES_M, (j as f64 + 0.5) * RES_M));
-                }
-            }
-        }
+        let (at, centres) = differing_pixels(regions, &gts);
         let mut honest: Vec<Vec<u16>> = regions.iter().map(|r| vec![0; r.covered.len()]).collect();
         for sees in covering(&centres, honest_routes) {
             for t in sees {

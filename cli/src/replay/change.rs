@@ -155,6 +155,17 @@ pub fn changed_area(region: &Region, after: &[u8]) -> Vec<bool> {
     out
 }
 
+/// [`changed_area`] of each region against `after` (the other world's GT per region); None
+/// when every region's is empty (the other world differs nowhere the vehicles see).
+pub fn changed_areas(regions: &[Region], after: &[Vec<u8>]) -> Option<Vec<Vec<bool>>> {
+    let areas: Vec<Vec<bool>> = regions
+        .iter()
+        .zip(after)
+        .map(|(r, gt)| changed_area(r, gt))
+        .collect();
+    areas.iter().flatten().any(|&c| c).then_some(areas)
+}
+
 /// The map-frame centres of the changed area's pixels (`areas` by region, as
 /// [`changed_area`] makes them).
 pub fn changed_centres(regions: &[Region], areas: &[Vec<bool>]) -> Vec<(f64, f64)> {

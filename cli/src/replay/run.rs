@@ -23,7 +23,7 @@ use crate::progress::Progress;
 use hrmap_client::ClientError;
 
 use super::adversary::{Adversary, AttackArea};
-use super::change::{changed_area, changed_centres, changed_world, recovery_passes, sees_change};
+use super::change::{changed_areas, changed_centres, changed_world, recovery_passes, sees_change};
 use super::metrics::IouCounts;
 use super::options::PassPlan;
 use super::options::{ReplayOptions, AP_THRESHOLDS_M};
@@ -513,16 +513,9 @@ async fn drive_passes(
                 ));
             }
             let gts: Vec<Vec<u8>> = after.into_iter().map(|r| r.gt).collect();
-            let areas: Vec<Vec<bool>> = regions
-                .iter()
-                .zip(&gts)
-                .map(|(r, gt)| changed_area(r, gt))
-                .collect();
-            if !areas.iter().flatten().any(|&c| c) {
-                return Err(CliError::Config(
-                    "--change changes nothing the vehicles see".into(),
-                ));
-            }
+            let areas = changed_areas(regions, &gts).ok_or_else(|| {
+                CliError::Config("--change changes nothing the vehicles see".into())
+            })?;
             // The vehicles whose drive sees the change: each is a traversal of the changed
             // road in every pass after it.
             let centres = changed_centres(regions, &areas);

@@ -52,19 +52,7 @@ impl PixelTraversals {
     /// The pixels of `regions` whose GT differs in `after` (the changed world's GT per region),
     /// and which of them each vehicle's route (its poses) sees.
     pub fn new(regions: &[Region], after: &[Vec<u8>], routes: &[Vec<Pose2>]) -> Self {
-        let mut at = Vec::new();
-        let mut centres = Vec::new();
-        for (n, (r, gt)) in regions.iter().zip(after).enumerate() {
-            let plane = r.covered.len();
-            let w = r.width as usize;
-            for p in 0..plane {
-                if r.covered[p] && (0..CHANNELS).any(|k| r.gt[k * plane + p] != gt[k * plane + p]) {
-                    at.push((n, p));
-                    let (i, j) = (r.i0 + (p % w) as i64, r.j0 + (p / w) as i64);
-                    centres.push(((i as f64 + 0.5) * RES_M, (j as f64 + 0.5) * RES_M));
-                }
-            }
-        }
+        let (at, centres) = differing_pixels(regions, after);
         let covers = covering(&centres, routes);
         let n = at.len();
         Self {
@@ -128,6 +116,29 @@ impl PixelTraversals {
             traversals_max: done.last().copied(),
         }
     }
+}
+
+/// The covered pixels of `regions` whose GT differs from `other`'s (`[3, H, W]` per region) in
+/// some class: each as (region, offset in its plane), and their centres in the map frame.
+#[allow(clippy::type_complexity)]
+pub fn differing_pixels(
+    regions: &[Region],
+    other: &[Vec<u8>],
+) -> (Vec<(usize, usize)>, Vec<(f64, f64)>) {
+    let mut at = Vec::new();
+    let mut centres = Vec::new();
+    for (n, (r, gt)) in regions.iter().zip(other).enumerate() {
+        let plane = r.covered.len();
+        let w = r.width as usize;
+        for p in (0..plane).filter(|&p| r.covered[p]) {
+            if (0..CHANNELS).any(|k| r.gt[k * plane + p] != gt[k * plane + p]) {
+                at.push((n, p));
+                let (i, j) = (r.i0 + (p % w) as i64, r.j0 + (p / w) as i64);
+                centres.push(((i as f64 + 0.5) * RES_M, (j as f64 + 0.5) * RES_M));
+            }
+        }
+    }
+    (at, centres)
 }
 
 /// Per route (its poses), the indices of the `centres` (map frame) that some pose's window
