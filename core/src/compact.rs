@@ -139,19 +139,6 @@ pub fn visit_window(
     });
 }
 
-/// Calls `visit(pixel, mask)` once for each pixel of tile `key` that the window at `pose`
-/// reaches (the pixels [`visit_window`] visits), `pixel` its index in one channel's plane and
-/// `mask` its local cell's mask in `masks` (bit `k`: channel `k` seen).
-pub fn visit_window_pixels(
-    key: TileKey,
-    pose: &Pose2,
-    masks: &PixelMasks,
-    mut visit: impl FnMut(usize, u8),
-) {
-    let masks = masks.padded();
-    reach(key, pose, |local, pixel| visit(pixel, masks[local]));
-}
-
 /// Calls `visit(pixel)` once for each pixel of tile `key` that the window at `pose` reaches
 /// (the pixels [`visit_window`] visits, whatever the masks), `pixel` its index in one channel's
 /// plane (`jl * 256 + il`, [`Tile::index`] of channel 0).

@@ -17,10 +17,8 @@
 //! repeating its uploads, or alternating them with the honest ones, gets at most one vote for
 //! every two of theirs.
 
-use crate::{
-    visit_window_pixels, CompactTile, FusedOp, PixelMasks, Pose2, Tile, TileIndex, TileKey,
-};
-use crate::{CHANNELS, TILE_PLANE};
+use crate::{merge_into_tile, CompactTile, FusedOp, PixelMasks, Pose2, Tile, TileIndex, TileKey};
+use crate::{CHANNELS, TILE_PLANE, TILE_PX};
 
 /// Values per level (the slots).
 pub const FRESH_SLOTS: u8 = 42;
@@ -117,6 +115,74 @@ pub fn fresh_vote(pixel: [u8; 3], votes: [Option<bool>; 3], voter: Voter) -> [u8
     out
 }
 
+/// A voter's votes precomputed: the slots a pixel gets when `voter` becomes its last voter
+/// after `a` (by `a`), and each value's level and slot, so a vote costs no division.
+struct VoteTables {
+    tag: u16,
+    new_slots: [[u8; 3]; TAG_SPACE as usize],
+}
+
+/// Level and slot of every value (`fresh_level`, `v % 42`).
+const LEVEL_SLOT: [(u8, u8); 256] = {
+    let mut t = [(0u8, 0u8); 256];
+    let mut v = 0;
+    while v < 256 {
+        let level = (v / FRESH_SLOTS as usize) as u8;
+        t[v] = (
+            if level > FRESH_TOP_LEVEL {
+                FRESH_TOP_LEVEL
+            } else {
+                level
+            },
+            (v % FRESH_SLOTS as usize) as u8,
+        );
+        v += 1;
+    }
+    t
+};
+
+impl VoteTables {
+    fn new(voter: Voter) -> Self {
+        let mut new_slots = [[0u8; 3]; TAG_SPACE as usize];
+        for (a, slots) in new_slots.iter_mut().enumerate() {
+            let packed = u32::from(voter.0) + TAG_SPACE * a as u32;
+            *slots = [
+                (packed % 42) as u8,
+                (packed / 42 % 42) as u8,
+                (packed / 1764) as u8,
+            ];
+        }
+        Self {
+            tag: voter.0,
+            new_slots,
+        }
+    }
+
+    /// [`fresh_vote`] for a vehicle's tag (not [`Voter::NONE`]).
+    #[inline]
+    fn vote(&self, pixel: [u8; 3], votes: [Option<bool>; 3]) -> [u8; 3] {
+        let ls = pixel.map(|v| LEVEL_SLOT[usize::from(v)]);
+        let packed = u32::from(ls[0].1) + 42 * u32::from(ls[1].1) + 1764 * u32::from(ls[2].1);
+        let (a, b) = (packed % TAG_SPACE, (packed / TAG_SPACE).min(TAG_SPACE - 1));
+        let t = u32::from(self.tag);
+        if t == a || t == b || votes.iter().all(Option::is_none) {
+            return pixel;
+        }
+        let slots = self.new_slots[a as usize];
+        let mut out = [0u8; 3];
+        for k in 0..CHANNELS {
+            let level = ls[k].0;
+            let level = match votes[k] {
+                Some(true) => (level + 1).min(FRESH_TOP_LEVEL),
+                Some(false) => level.saturating_sub(1),
+                None => level,
+            };
+            out[k] = level * FRESH_SLOTS + slots[k];
+        }
+        out
+    }
+}
+
 /// The vote a compact update's operation casts on a `fresh` map: `Some(true)` for an
 /// operation that raises (`add > 0`), `Some(false)` for one that lowers (`add < 0`), None for
 /// one that does not shift (`add = 0`). (The vehicle library sends `+1` and `-1`,
@@ -138,6 +204,10 @@ fn set_pixel(data: &mut [u8], n: usize, v: [u8; 3]) {
 
 /// A window upload's votes on tile `key` (every class of each pixel DESIGN.md's inverse
 /// mapping reaches, as the other rules update them); whether it reached a pixel.
+///
+/// The pixels and their local values come from the other rules' vectorized kernel
+/// ([`merge_into_tile`]) run on a probe tile with a rule that writes 2 where a class is seen
+/// and 1 where it is not; the votes are then cast pixel by pixel.
 pub fn fresh_merge_window(
     tile: &mut Tile,
     key: TileKey,
@@ -145,14 +215,61 @@ pub fn fresh_merge_window(
     masks: &PixelMasks,
     voter: Voter,
 ) -> bool {
-    let data = tile.as_mut_bytes();
-    let mut reached = false;
-    visit_window_pixels(key, pose, masks, |n, m| {
-        let votes = [0, 1, 2].map(|k| Some(m >> k & 1 == 1));
-        set_pixel(data, n, fresh_vote(pixel_at(data, n), votes, voter));
-        reached = true;
-    });
-    reached
+    PROBE.with(|probe| {
+        let mut probe = probe.borrow_mut();
+        let (probe_tile, lut) = &mut *probe;
+        if merge_into_tile(probe_tile, key, pose, masks, lut) == 0 {
+            return false;
+        }
+        // Only the footprint's rows and columns can hold a mark.
+        let Some(win) = crate::merge::TileWindow::new(key, pose) else {
+            return false;
+        };
+        let marks = probe_tile.as_mut_bytes();
+        let data = tile.as_mut_bytes();
+        let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
+        let vote = |pixel, votes| match &tables {
+            Some(t) => t.vote(pixel, votes),
+            None => fresh_vote(pixel, votes, voter),
+        };
+        let (il, ih) = (
+            (win.i_lo - key.i0()) as usize,
+            (win.i_hi - key.i0()) as usize,
+        );
+        for jl in (win.j_lo - key.j0()) as usize..=(win.j_hi - key.j0()) as usize {
+            for n in jl * TILE_PX as usize + il..=jl * TILE_PX as usize + ih {
+                if marks[n] == 0 {
+                    continue;
+                }
+                let votes = [0, 1, 2].map(|k| Some(marks[k * TILE_PLANE + n] == 2));
+                set_pixel(data, n, vote(pixel_at(data, n), votes));
+                for k in 0..CHANNELS {
+                    marks[k * TILE_PLANE + n] = 0;
+                }
+            }
+        }
+        true
+    })
+}
+
+thread_local! {
+    /// A tile of zeros (between calls) and the probe rule: `hrmapnet` with initial 1, `S+` 1,
+    /// `S-` 0 writes `max(2, v)` where seen and `max(1, v)` where not.
+    static PROBE: std::cell::RefCell<(Tile, crate::MergeLut)> = std::cell::RefCell::new((
+        Tile::filled(0),
+        crate::Policy {
+            kind: crate::PolicyKind::Hrmapnet,
+            params: crate::PolicyParams {
+                initial: 1,
+                s_plus: 1,
+                s_minus: 0,
+                s_th: 0,
+                v_min: 0,
+                v_max: 255,
+            },
+        }
+        .lut(),
+    ));
 }
 
 /// A compact tile's votes: each pixel votes, per class, as its operation says
@@ -192,9 +309,15 @@ fn apply_pixels(
     pixels: impl Iterator<Item = usize>,
 ) {
     let data = tile.as_mut_bytes();
+    let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
     for n in pixels {
         let pixel_votes = [0, 1, 2].map(|k| votes[usize::from(index[k * TILE_PLANE + n])]);
-        set_pixel(data, n, fresh_vote(pixel_at(data, n), pixel_votes, voter));
+        let pixel = pixel_at(data, n);
+        let out = match &tables {
+            Some(t) => t.vote(pixel, pixel_votes),
+            None => fresh_vote(pixel, pixel_votes, voter),
+        };
+        set_pixel(data, n, out);
     }
 }
 
@@ -261,6 +384,31 @@ mod tests {
                 assert!(x <= 271 && y <= 271);
                 assert!(start.iter().all(|&v| v <= 251));
             }
+        }
+    }
+
+    #[test]
+    fn the_precomputed_vote_equals_the_rule() {
+        let mut x: u64 = 1;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) as u32
+        };
+        for _ in 0..20_000 {
+            let voter = Voter(1 + (next() % 271) as u16);
+            let pixel = [0, 1, 2].map(|_| (next() % 256) as u8);
+            let votes = [0, 1, 2].map(|_| match next() % 3 {
+                0 => None,
+                1 => Some(true),
+                _ => Some(false),
+            });
+            assert_eq!(
+                VoteTables::new(voter).vote(pixel, votes),
+                fresh_vote(pixel, votes, voter),
+                "{pixel:?} {votes:?} {voter:?}"
+            );
         }
     }
 

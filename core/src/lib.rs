@@ -57,10 +57,9 @@ mod window_index;
 pub use clip::{clip_polygon, clip_polyline, clip_to_window};
 pub use codec::{compress, decode_raster_payload, decompress_bounded, decompress_exact};
 pub use compact::{
-    identity_op, visit_window, visit_window_pixels, window_reach, CompactCost, CompactTile,
-    CompactUpdate, FusedTile, COMPACT_FORMAT, COMPACT_FORMAT_CODED, COMPACT_FORMAT_LISTED,
-    COST_FLOOR, COST_PER_BYTE, LISTED_PER_UNIT, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE,
-    TILE_COST,
+    identity_op, visit_window, window_reach, CompactCost, CompactTile, CompactUpdate, FusedTile,
+    COMPACT_FORMAT, COMPACT_FORMAT_CODED, COMPACT_FORMAT_LISTED, COST_FLOOR, COST_PER_BYTE,
+    LISTED_PER_UNIT, MAX_COMPACT_BODY, MAX_COMPACT_TILES, MAX_PALETTE, TILE_COST,
 };
 pub use element::{ElementClass, MapElement, MapFrameElement, MAX_EGO_COORD_M};
 pub use error::CoreError;
