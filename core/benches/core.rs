@@ -114,6 +114,42 @@ fn merge_hrmapnet_random_yaw(bencher: Bencher) {
     merge(bencher, Policy::hrmapnet());
 }
 
+/// The drive's compact update applied to a map that holds it already, per update: under
+/// `paper` (its exact fusion) and under `fresh` (the same drive fused, each operation reduced
+/// to its vote, as vote fusion sends it), from another voter each time.
+fn apply_drive(bencher: Bencher, policy: Policy) {
+    let mut update = drive_update_for(policy);
+    if policy == Policy::fresh() {
+        for t in &mut update.tiles {
+            for op in &mut t.palette {
+                op.add = op.add.signum();
+            }
+        }
+    }
+    let mut map = TileMap::new(policy);
+    let mut n = 0u64;
+    let mut next = |n: u64| hrmap_core::Update::Compact {
+        update: update.clone(),
+        voter: hrmap_core::Voter::of("bench", n as i64 * 3_600_000_000_000),
+    };
+    map.apply_update(&next(0), 1);
+    let updates: Vec<_> = (1..=16).map(&mut next).collect();
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        n += 1;
+        black_box(map.apply_update(&updates[n as usize % updates.len()], n + 1))
+    });
+}
+
+#[divan::bench(sample_count = 20)]
+fn apply_compact_drive_paper(bencher: Bencher) {
+    apply_drive(bencher, Policy::paper());
+}
+
+#[divan::bench(sample_count = 20)]
+fn apply_compact_drive_fresh(bencher: Bencher) {
+    apply_drive(bencher, Policy::fresh());
+}
+
 /// The `fresh` rule's window votes (a scalar walk over the window's pixels, the three classes
 /// and the voters of each pixel at once), each upload from another voter so every vote lands
 /// (the measure includes copying the 20 KB of masks into the update).
@@ -212,8 +248,12 @@ fn compact_decode_format_3_every_pixel_listed(bencher: Bencher) {
 /// frame seeing each line a pixel left or right at random (perception noise), with its
 /// footprint every 5 m.
 fn drive_update() -> CompactUpdate {
+    drive_update_for(Policy::paper())
+}
+
+/// [`drive_update`] fused under `policy`.
+fn drive_update_for(policy: Policy) -> CompactUpdate {
     let mut rng = Rng(0x5eed_1234);
-    let policy = Policy::paper();
     let mut tiles: std::collections::BTreeMap<TileKey, FusedTile> = Default::default();
     let mut footprint = Vec::new();
     for n in 0..370 {

@@ -275,50 +275,90 @@ thread_local! {
 /// A compact tile's votes: each pixel votes, per class, as its operation says
 /// ([`fresh_vote_of`]); a pixel whose three operations cast no vote is left as it is.
 pub fn fresh_apply_compact(tile: &mut Tile, compact: &CompactTile, voter: Voter) {
-    let votes: Vec<Option<bool>> = compact
+    // Per palette index its vote as a code: 0 none, 1 seen, 2 not seen.
+    let codes: Vec<u8> = compact
         .palette
         .iter()
-        .map(|&op| fresh_vote_of(op))
+        .map(|&op| match fresh_vote_of(op) {
+            None => 0,
+            Some(true) => 1,
+            Some(false) => 2,
+        })
         .collect();
-    let index = match &compact.index {
-        // Index 0 (every pixel outside the runs) casts no vote in an update that
-        // `check_policy` accepts for a fresh map, so only pixels in runs are visited.
-        TileIndex::Runs(runs) if votes[0].is_none() => {
-            let mut pixels: Vec<usize> = runs
-                .iter()
-                .flat_map(|r| {
-                    (r.start as usize..(r.start + r.len) as usize).map(|n| n % TILE_PLANE)
-                })
-                .collect();
-            pixels.sort_unstable();
-            pixels.dedup();
-            let dense = compact.index.to_dense();
-            apply_pixels(tile, &dense, &votes, voter, pixels.into_iter());
-            return;
+    const CHUNK: usize = 64;
+    SCRATCH.with(|scratch| {
+        let mut scratch = scratch.borrow_mut();
+        // Each listed pixel-class's code, the rest 0 (between calls every byte is 0), and
+        // which chunks of 64 pixels hold a code in some class.
+        let mut dirty = [false; TILE_PLANE / CHUNK];
+        match &compact.index {
+            // Index 0 (every pixel outside the runs) casts no vote in an update that
+            // `check_policy` accepts for a fresh map, so only the runs are written.
+            TileIndex::Runs(runs) if codes[0] == 0 => {
+                for r in runs {
+                    let code = codes[usize::from(r.index)];
+                    if code == 0 {
+                        continue;
+                    }
+                    let (start, end) = (r.start as usize, (r.start + r.len) as usize);
+                    scratch[start..end].fill(code);
+                    for c in start / CHUNK..=(end - 1) / CHUNK {
+                        dirty[c % dirty.len()] = true;
+                    }
+                }
+            }
+            index => {
+                let index = index.to_dense();
+                for (c, (out, index)) in scratch
+                    .chunks_mut(CHUNK)
+                    .zip(index.chunks(CHUNK))
+                    .enumerate()
+                {
+                    if index.iter().fold(0u8, |a, &b| a | b) == 0 && codes[0] == 0 {
+                        continue;
+                    }
+                    for (o, &i) in out.iter_mut().zip(index) {
+                        *o = codes[usize::from(i)];
+                    }
+                    dirty[c % dirty.len()] = true;
+                }
+            }
         }
-        index => index.to_dense(),
-    };
-    apply_pixels(tile, &index, &votes, voter, 0..TILE_PLANE);
+        let data = tile.as_mut_bytes();
+        let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
+        for (c, _) in dirty.iter().enumerate().filter(|(_, &d)| d) {
+            for n in c * CHUNK..(c + 1) * CHUNK {
+                let codes = [
+                    scratch[n],
+                    scratch[TILE_PLANE + n],
+                    scratch[2 * TILE_PLANE + n],
+                ];
+                if codes == [0; 3] {
+                    continue;
+                }
+                let votes = codes.map(|c| match c {
+                    1 => Some(true),
+                    2 => Some(false),
+                    _ => None,
+                });
+                let pixel = pixel_at(data, n);
+                let out = match &tables {
+                    Some(t) => t.vote(pixel, votes),
+                    None => fresh_vote(pixel, votes, voter),
+                };
+                set_pixel(data, n, out);
+                for k in 0..CHANNELS {
+                    scratch[k * TILE_PLANE + n] = 0;
+                }
+            }
+        }
+    });
 }
 
-fn apply_pixels(
-    tile: &mut Tile,
-    index: &[u8],
-    votes: &[Option<bool>],
-    voter: Voter,
-    pixels: impl Iterator<Item = usize>,
-) {
-    let data = tile.as_mut_bytes();
-    let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
-    for n in pixels {
-        let pixel_votes = [0, 1, 2].map(|k| votes[usize::from(index[k * TILE_PLANE + n])]);
-        let pixel = pixel_at(data, n);
-        let out = match &tables {
-            Some(t) => t.vote(pixel, pixel_votes),
-            None => fresh_vote(pixel, pixel_votes, voter),
-        };
-        set_pixel(data, n, out);
-    }
+thread_local! {
+    /// Per pixel-class vote codes of the compact tile being applied, all 0 between calls.
+    static SCRATCH: std::cell::RefCell<Box<[u8]>> =
+        std::cell::RefCell::new(vec![0u8; crate::TILE_BYTES].into_boxed_slice());
 }
 
 const _: () = assert!(
@@ -410,6 +450,79 @@ mod tests {
                 "{pixel:?} {votes:?} {voter:?}"
             );
         }
+    }
+
+    #[test]
+    fn runs_across_planes_vote_as_the_dense_index_does() {
+        use crate::{IndexRun, TileKey};
+        let key = TileKey::new(0, 0);
+        let palette = vec![
+            FusedOp::new(0, 0, 251).unwrap(),
+            FusedOp::new(1, 1, 251).unwrap(),
+            FusedOp::new(-1, 0, 250).unwrap(),
+            FusedOp::new(0, 0, 251).unwrap(),
+        ];
+        let runs = vec![
+            IndexRun {
+                start: 7,
+                len: 3,
+                index: 3,
+            },
+            IndexRun {
+                start: 300,
+                len: 2,
+                index: 1,
+            },
+            IndexRun {
+                start: TILE_PLANE as u32 - 5,
+                len: 10,
+                index: 1,
+            },
+            IndexRun {
+                start: 2 * TILE_PLANE as u32 + 301,
+                len: 4,
+                index: 2,
+            },
+            IndexRun {
+                start: 3 * TILE_PLANE as u32 - 1,
+                len: 1,
+                index: 2,
+            },
+        ];
+        let as_runs = CompactTile {
+            key,
+            palette: palette.clone(),
+            index: TileIndex::Runs(runs),
+        };
+        let dense = TileIndex::Dense(as_runs.index.to_dense().into_owned().into_boxed_slice());
+        let as_dense = CompactTile {
+            key,
+            palette,
+            index: dense,
+        };
+        let start: Vec<u8> = (0..crate::TILE_BYTES)
+            .map(|i| ((i * 31) % 252) as u8)
+            .collect();
+        let (mut a, mut b) = (
+            Tile::from_bytes(start.clone()).unwrap(),
+            Tile::from_bytes(start).unwrap(),
+        );
+        let voter = Voter(9);
+        fresh_apply_compact(&mut a, &as_runs, voter);
+        fresh_apply_compact(&mut b, &as_dense, voter);
+        assert!(a == b);
+        // Pixel 2 of plane 1 got a seen vote (its level up by one), pixel 7 none at all.
+        let before = [0, 1, 2].map(|k| (((k * TILE_PLANE + 2) * 31) % 252) as u8);
+        let after = pixel_at(a.as_bytes(), 2);
+        assert_eq!(fresh_level(after[1]), (fresh_level(before[1]) + 1).min(5));
+        let seven = [0, 1, 2].map(|k| (((k * TILE_PLANE + 7) * 31) % 252) as u8);
+        assert_eq!(pixel_at(a.as_bytes(), 7), seven);
+        // A second tile from the same thread sees clean scratch.
+        let mut c = Tile::filled(42);
+        fresh_apply_compact(&mut c, &as_dense, voter);
+        let mut d = Tile::filled(42);
+        fresh_apply_compact(&mut d, &as_runs, voter);
+        assert!(c == d);
     }
 
     #[test]
