@@ -125,3 +125,113 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
         "after the cluster restarted"
     );
 }
+
+/// The `fresh` policy on the same two-node cluster: three vehicles in turn, each run in its
+/// own hour, windows through node a and vote-fused compact updates through node b (each sent
+/// twice under new upload ids, as a vehicle repeating its uploads would); both nodes serve the
+/// map the rule defines (the core's reference applying every upload with its voter, in commit
+/// order), and so does the cluster after a restart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(hrmap_postgres_tests),
+    ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
+)]
+async fn fresh_maps_apply_exactly_on_a_cluster() {
+    use hrmap_core::{Update, Voter};
+    let db = TestDb::postgres("fresh_cluster");
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    let b = ServerProcess::start_node(db.url(), "b", &[]);
+    hrmap_ok(&[
+        "map",
+        "create",
+        "--server",
+        &a.url(),
+        "--name",
+        "c",
+        "--policy",
+        "fresh",
+    ]);
+    let policy = Policy::fresh();
+    let mut reference = TileMap::new(policy);
+    let mut via_a = MapConnection::builder(&a.url()).connect().await.unwrap();
+    let mut via_b = MapConnection::builder(&b.url()).connect().await.unwrap();
+    let config = CompactConfig {
+        every_m: 10_000.0,
+        fusion: hrmap_client::upload::Fusion::Vote { settle: 0 },
+        ..CompactConfig::default()
+    };
+    let (mut seq, mut compacts) = (0u64, 0);
+    for run in 0..6usize {
+        let vehicle = ["v1", "v2", "v3"][run % 3];
+        let ts = run as i64 * 3_600_000_000_000;
+        let voter = Voter::of(vehicle, ts);
+        let mut fused = Compactor::new(policy, config).unwrap();
+        let mut last = None;
+        for n in run * 30..(run + 1) * 30 {
+            let (pose, raster) = frame(n);
+            last = Some(pose);
+            if run % 2 == 0 {
+                fused.add_frame(&pose, &raster.pixel_masks(), ts);
+            } else {
+                let id = format!("w{n}");
+                let up = Upload {
+                    map: "c",
+                    vehicle_id: vehicle,
+                    upload_id: &id,
+                    timestamp_ns: ts,
+                    pose,
+                    raster: &raster,
+                };
+                via_a.upload(&up, true).await.unwrap();
+                seq += 1;
+                let update = Update::Window {
+                    pose,
+                    masks: raster.pixel_masks(),
+                    voter,
+                };
+                reference.apply_update(&update, seq);
+            }
+        }
+        if run % 2 == 0 {
+            let pending = fused.take(&reference);
+            assert!(!pending.is_empty());
+            for p in pending {
+                for _ in 0..2 {
+                    let req = UploadRequest {
+                        map: "c".into(),
+                        vehicle_id: vehicle.into(),
+                        upload_id: format!("c{compacts}"),
+                        timestamp_ns: ts,
+                        pose: last.unwrap(),
+                        raster: p.update.encode(3).into(),
+                        zstd: true,
+                        compact: true,
+                    };
+                    compacts += 1;
+                    via_b.send_upload(req).await.unwrap();
+                    seq += 1;
+                    let update = Update::Compact {
+                        update: p.update.clone(),
+                        voter,
+                    };
+                    reference.apply_update(&update, seq);
+                }
+            }
+        }
+    }
+    assert!(compacts >= 6);
+    let want = reference_regions(&reference);
+    // Priors and levels below the initial one, in both areas.
+    assert!(want
+        .iter()
+        .all(|r| r.iter().any(|&v| v > 125) && r.iter().any(|&v| v < 42)));
+    for (node, url) in [("a", a.url()), ("b", b.url())] {
+        assert!(regions(&url).await == want, "read through node {node}");
+    }
+    drop((a, b));
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    assert!(
+        regions(&a.url()).await == want,
+        "after the cluster restarted"
+    );
+}
