@@ -39,29 +39,72 @@ fn reference_regions(map: &TileMap) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// Two nodes on one fresh PostgreSQL database, map `c` created with `policy` through a, and a
+/// connection to each node.
+struct Cluster {
+    db: TestDb,
+    a: ServerProcess,
+    b: ServerProcess,
+    via_a: MapConnection,
+    via_b: MapConnection,
+}
+
+impl Cluster {
+    async fn start(db_name: &str, policy: &str) -> Self {
+        let db = TestDb::postgres(db_name);
+        let a = ServerProcess::start_node(db.url(), "a", &[]);
+        let b = ServerProcess::start_node(db.url(), "b", &[]);
+        let url = a.url();
+        hrmap_ok(&[
+            "map", "create", "--server", &url, "--name", "c", "--policy", policy,
+        ]);
+        let via_a = MapConnection::builder(&a.url()).connect().await.unwrap();
+        let via_b = MapConnection::builder(&b.url()).connect().await.unwrap();
+        Self {
+            db,
+            a,
+            b,
+            via_a,
+            via_b,
+        }
+    }
+}
+
+/// Compact upload `c{n}` of `vehicle` to map `c`.
+fn compact_request(
+    vehicle: &str,
+    n: usize,
+    timestamp_ns: i64,
+    pose: Pose2,
+    update: &hrmap_core::CompactUpdate,
+) -> UploadRequest {
+    UploadRequest {
+        map: "c".into(),
+        vehicle_id: vehicle.into(),
+        upload_id: format!("c{n}"),
+        timestamp_ns,
+        pose,
+        raster: update.encode(3).into(),
+        zstd: true,
+        compact: true,
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[cfg_attr(
     not(hrmap_postgres_tests),
     ignore = "HRMAP_TEST_POSTGRES_URL was not set when the tests were built"
 )]
 async fn compact_uploads_apply_exactly_on_a_cluster() {
-    let db = TestDb::postgres("compact_cluster");
-    let a = ServerProcess::start_node(db.url(), "a", &[]);
-    let b = ServerProcess::start_node(db.url(), "b", &[]);
-    hrmap_ok(&[
-        "map",
-        "create",
-        "--server",
-        &a.url(),
-        "--name",
-        "c",
-        "--policy",
-        "paper",
-    ]);
+    let Cluster {
+        db,
+        a,
+        b,
+        mut via_a,
+        mut via_b,
+    } = Cluster::start("compact_cluster", "paper").await;
     let policy = Policy::paper();
     let mut reference = TileMap::new(policy);
-    let mut via_a = MapConnection::builder(&a.url()).connect().await.unwrap();
-    let mut via_b = MapConnection::builder(&b.url()).connect().await.unwrap();
     let config = CompactConfig {
         skip_agreeing: false,
         every_m: 10_000.0,
@@ -97,16 +140,7 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
             let pending = fused.take(&TileMap::new(policy));
             assert!(!pending.is_empty());
             for p in pending {
-                let req = UploadRequest {
-                    map: "c".into(),
-                    vehicle_id: "veh".into(),
-                    upload_id: format!("c{compacts}"),
-                    timestamp_ns: 1,
-                    pose: last.unwrap(),
-                    raster: p.update.encode(3).into(),
-                    zstd: true,
-                    compact: true,
-                };
+                let req = compact_request("veh", compacts, 1, last.unwrap(), &p.update);
                 compacts += 1;
                 via_b.send_upload(req).await.unwrap();
             }
@@ -138,23 +172,15 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
 )]
 async fn fresh_maps_apply_exactly_on_a_cluster() {
     use hrmap_core::{Update, Voter};
-    let db = TestDb::postgres("fresh_cluster");
-    let a = ServerProcess::start_node(db.url(), "a", &[]);
-    let b = ServerProcess::start_node(db.url(), "b", &[]);
-    hrmap_ok(&[
-        "map",
-        "create",
-        "--server",
-        &a.url(),
-        "--name",
-        "c",
-        "--policy",
-        "fresh",
-    ]);
+    let Cluster {
+        db,
+        a,
+        b,
+        mut via_a,
+        mut via_b,
+    } = Cluster::start("fresh_cluster", "fresh").await;
     let policy = Policy::fresh();
     let mut reference = TileMap::new(policy);
-    let mut via_a = MapConnection::builder(&a.url()).connect().await.unwrap();
-    let mut via_b = MapConnection::builder(&b.url()).connect().await.unwrap();
     let config = CompactConfig {
         every_m: 10_000.0,
         fusion: hrmap_client::upload::Fusion::Vote { settle: 0 },
@@ -197,16 +223,7 @@ async fn fresh_maps_apply_exactly_on_a_cluster() {
             assert!(!pending.is_empty());
             for p in pending {
                 for _ in 0..2 {
-                    let req = UploadRequest {
-                        map: "c".into(),
-                        vehicle_id: vehicle.into(),
-                        upload_id: format!("c{compacts}"),
-                        timestamp_ns: ts,
-                        pose: last.unwrap(),
-                        raster: p.update.encode(3).into(),
-                        zstd: true,
-                        compact: true,
-                    };
+                    let req = compact_request(vehicle, compacts, ts, last.unwrap(), &p.update);
                     compacts += 1;
                     via_b.send_upload(req).await.unwrap();
                     seq += 1;

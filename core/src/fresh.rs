@@ -78,14 +78,35 @@ pub fn fresh_level(v: u8) -> u8 {
     (v / FRESH_SLOTS).min(FRESH_TOP_LEVEL)
 }
 
+/// One level moved by a class's vote: up for seen, down for not seen, within `[0, 5]`.
+pub fn fresh_step(level: u8, vote: Option<bool>) -> u8 {
+    match vote {
+        Some(true) => (level + 1).min(FRESH_TOP_LEVEL),
+        Some(false) => level.saturating_sub(1),
+        None => level,
+    }
+}
+
+/// The voters `(a, b)` the three slots hold.
+fn voters_of_slots(s: [u8; 3]) -> (u32, u32) {
+    let packed = u32::from(s[0]) + 42 * u32::from(s[1]) + 1764 * u32::from(s[2]);
+    (packed % TAG_SPACE, (packed / TAG_SPACE).min(TAG_SPACE - 1))
+}
+
+/// The three slots that hold the voters `(a, b)`.
+fn slots_of_voters(a: u32, b: u32) -> [u8; 3] {
+    let packed = a + TAG_SPACE * b;
+    [
+        (packed % 42) as u8,
+        (packed / 42 % 42) as u8,
+        (packed / 1764) as u8,
+    ]
+}
+
 /// The last two voters of a pixel from its three values: `(a, b)`.
 pub fn fresh_voters(pixel: [u8; 3]) -> (u16, u16) {
-    let s = pixel.map(|v| u32::from(v % FRESH_SLOTS));
-    let packed = s[0] + 42 * s[1] + 1764 * s[2];
-    (
-        (packed % TAG_SPACE) as u16,
-        (packed / TAG_SPACE).min(TAG_SPACE - 1) as u16,
-    )
+    let (a, b) = voters_of_slots(pixel.map(|v| v % FRESH_SLOTS));
+    (a as u16, b as u16)
 }
 
 /// One upload's votes on a pixel holding `pixel` (one value per class): `votes[k]` is
@@ -100,19 +121,8 @@ pub fn fresh_vote(pixel: [u8; 3], votes: [Option<bool>; 3], voter: Voter) -> [u8
         return pixel;
     }
     let (a, b) = if t == 0 { (a, b) } else { (t, a) };
-    let packed = u32::from(a) + TAG_SPACE * u32::from(b);
-    let slots = [packed % 42, packed / 42 % 42, packed / 1764];
-    let mut out = [0u8; 3];
-    for k in 0..CHANNELS {
-        let level = fresh_level(pixel[k]);
-        let level = match votes[k] {
-            Some(true) => (level + 1).min(FRESH_TOP_LEVEL),
-            Some(false) => level.saturating_sub(1),
-            None => level,
-        };
-        out[k] = level * FRESH_SLOTS + slots[k] as u8;
-    }
-    out
+    let slots = slots_of_voters(u32::from(a), u32::from(b));
+    [0, 1, 2].map(|k| fresh_step(fresh_level(pixel[k]), votes[k]) * FRESH_SLOTS + slots[k])
 }
 
 /// A voter's votes precomputed: the slots a pixel gets when `voter` becomes its last voter
@@ -162,24 +172,13 @@ impl VoteTables {
     #[inline]
     fn vote(&self, pixel: [u8; 3], votes: [Option<bool>; 3]) -> [u8; 3] {
         let ls = pixel.map(|v| LEVEL_SLOT[usize::from(v)]);
-        let packed = u32::from(ls[0].1) + 42 * u32::from(ls[1].1) + 1764 * u32::from(ls[2].1);
-        let (a, b) = (packed % TAG_SPACE, (packed / TAG_SPACE).min(TAG_SPACE - 1));
+        let (a, b) = voters_of_slots(ls.map(|(_, slot)| slot));
         let t = u32::from(self.tag);
         if t == a || t == b || votes.iter().all(Option::is_none) {
             return pixel;
         }
         let slots = self.new_slots[a as usize];
-        let mut out = [0u8; 3];
-        for k in 0..CHANNELS {
-            let level = ls[k].0;
-            let level = match votes[k] {
-                Some(true) => (level + 1).min(FRESH_TOP_LEVEL),
-                Some(false) => level.saturating_sub(1),
-                None => level,
-            };
-            out[k] = level * FRESH_SLOTS + slots[k];
-        }
-        out
+        [0, 1, 2].map(|k| fresh_step(ls[k].0, votes[k]) * FRESH_SLOTS + slots[k])
     }
 }
 
@@ -270,6 +269,22 @@ thread_local! {
         }
         .lut(),
     ));
+}
+
+/// A compact update's votes on tile `key` (each of its tiles listed there, in order); whether
+/// it lists the tile.
+pub fn fresh_apply_update(
+    tile: &mut Tile,
+    key: TileKey,
+    update: &crate::CompactUpdate,
+    voter: Voter,
+) -> bool {
+    let mut listed = false;
+    for t in update.tiles.iter().filter(|t| t.key == key) {
+        fresh_apply_compact(tile, t, voter);
+        listed = true;
+    }
+    listed
 }
 
 /// A compact tile's votes: each pixel votes, per class, as its operation says

@@ -232,14 +232,8 @@ impl Policy {
     /// pixel's three classes at once with its voters, [`crate::fresh::fresh_vote`]).
     pub fn update(&self, v: u8, seen: bool) -> u8 {
         if self.kind == PolicyKind::Fresh {
-            use crate::fresh::{fresh_level, FRESH_SLOTS, FRESH_TOP_LEVEL};
-            let level = fresh_level(v);
-            let level = if seen {
-                (level + 1).min(FRESH_TOP_LEVEL)
-            } else {
-                level.saturating_sub(1)
-            };
-            return level * FRESH_SLOTS + v % FRESH_SLOTS;
+            use crate::fresh::{fresh_level, fresh_step, FRESH_SLOTS};
+            return fresh_step(fresh_level(v), Some(seen)) * FRESH_SLOTS + v % FRESH_SLOTS;
         }
         let p = &self.params;
         let (v, lo, hi) = (i32::from(v), i32::from(p.v_min), i32::from(p.v_max));

@@ -81,15 +81,6 @@ impl TileMap {
     /// Applies a compact update (sequence number `seq`; on a `fresh` map, without a voter);
     /// returns the tiles it lists.
     pub fn apply_compact(&mut self, update: &crate::CompactUpdate, seq: u64) -> Vec<TileKey> {
-        if self.lut.voted {
-            return self.apply_update(
-                &Update::Compact {
-                    update: update.clone(),
-                    voter: Voter::NONE,
-                },
-                seq,
-            );
-        }
         let initial = self.policy.params.initial;
         let keys = update.keys();
         for &key in &keys {
@@ -97,7 +88,11 @@ impl TileMap {
                 .tiles
                 .entry(key)
                 .or_insert_with(|| (Tile::filled(initial), 0));
-            update.apply_to_tile(&mut entry.0, key);
+            if self.lut.voted {
+                crate::fresh::fresh_apply_update(&mut entry.0, key, update, Voter::NONE);
+            } else {
+                update.apply_to_tile(&mut entry.0, key);
+            }
             entry.1 = seq;
         }
         keys

@@ -2,7 +2,7 @@
 //! rule) or a compact update (explicit operations per pixel). Every path that applies uploads
 //! to tiles (live merge, recovery replay, cluster reads) goes through [`Update`].
 
-use crate::fresh::{fresh_apply_compact, fresh_merge_window};
+use crate::fresh::{fresh_apply_update, fresh_merge_window};
 use crate::{
     decode_raster_payload, footprint_tiles, merge_into_tile, CompactUpdate, CoreError, MergeLut,
     PixelMasks, Pose2, Tile, TileKey, Voter,
@@ -97,12 +97,7 @@ impl Update {
             }
             (Self::Compact { update, .. }, false) => update.apply_to_tile(tile, key),
             (Self::Compact { update, voter }, true) => {
-                let mut listed = false;
-                for t in update.tiles.iter().filter(|t| t.key == key) {
-                    fresh_apply_compact(tile, t, *voter);
-                    listed = true;
-                }
-                listed
+                fresh_apply_update(tile, key, update, *voter)
             }
         }
     }

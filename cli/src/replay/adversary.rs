@@ -131,22 +131,12 @@ impl Adversary {
 
 /// Distance from `(x, y)` to a polyline, metres.
 fn polyline_distance_m(points: &[[f64; 2]], x: f64, y: f64) -> f64 {
-    let seg = |a: [f64; 2], b: [f64; 2]| {
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len2 = dx * dx + dy * dy;
-        let t = if len2 > 0.0 {
-            (((x - a[0]) * dx + (y - a[1]) * dy) / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        (a[0] + t * dx - x).hypot(a[1] + t * dy - y)
-    };
     match points {
         [] => f64::INFINITY,
         [p] => (p[0] - x).hypot(p[1] - y),
         _ => points
             .windows(2)
-            .map(|w| seg(w[0], w[1]))
+            .map(|w| hrmap_core::testing::point_segment_distance([x, y], w[0], w[1]))
             .fold(f64::INFINITY, f64::min),
     }
 }

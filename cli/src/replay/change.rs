@@ -184,16 +184,20 @@ pub fn changed_centres(regions: &[Region], areas: &[Vec<bool>]) -> Vec<(f64, f64
 /// 30 m about the ego, DESIGN.md) holds one of `centres`. A vehicle whose drive in a pass does
 /// is one traversal of the changed road.
 pub fn sees_change<'a>(poses: impl IntoIterator<Item = &'a Pose2>, centres: &[(f64, f64)]) -> bool {
+    poses
+        .into_iter()
+        .any(|p| centres.iter().any(|&(x, y)| window_holds(p, x, y)))
+}
+
+/// Whether the local window at `p` (60 m by 30 m about the ego, DESIGN.md) holds the map-frame
+/// point `(x, y)`.
+pub fn window_holds(p: &Pose2, x: f64, y: f64) -> bool {
     let reach = LOCAL_HALF_LENGTH_M.hypot(LOCAL_HALF_WIDTH_M);
-    poses.into_iter().any(|p| {
-        centres.iter().any(|&(x, y)| {
-            if (x - p.x_m).abs() > reach || (y - p.y_m).abs() > reach {
-                return false;
-            }
-            let (ex, ey) = p.map_to_ego(x, y);
-            ex.abs() < LOCAL_HALF_LENGTH_M && ey.abs() < LOCAL_HALF_WIDTH_M
-        })
-    })
+    if (x - p.x_m).abs() > reach || (y - p.y_m).abs() > reach {
+        return false;
+    }
+    let (ex, ey) = p.map_to_ego(x, y);
+    ex.abs() < LOCAL_HALF_LENGTH_M && ey.abs() < LOCAL_HALF_WIDTH_M
 }
 
 /// The passes after the change until the changed area's IoU is back within `tolerance` of

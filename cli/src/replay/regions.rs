@@ -139,16 +139,25 @@ pub async fn measure(
     s_th: u8,
     keep: bool,
 ) -> Result<(MapIou, Vec<Vec<u8>>)> {
+    let values = read_regions(conn, map, regions).await?;
     let mut counts = IouCounts::default();
-    let mut kept = Vec::new();
-    for r in regions {
-        let values = crate::commands::region(conn, map, r.i0, r.j0, r.width, r.height).await?;
-        counts.add(&values, s_th, &r.gt, &r.covered);
-        if keep {
-            kept.push(values);
-        }
+    for (r, v) in regions.iter().zip(&values) {
+        counts.add(v, s_th, &r.gt, &r.covered);
     }
-    Ok((counts.finish(), kept))
+    Ok((counts.finish(), if keep { values } else { Vec::new() }))
+}
+
+/// The map's raw values over every region, `[3, H, W]` each.
+pub async fn read_regions(
+    conn: &mut MapConnection,
+    map: &str,
+    regions: &[Region],
+) -> Result<Vec<Vec<u8>>> {
+    let mut out = Vec::with_capacity(regions.len());
+    for r in regions {
+        out.push(crate::commands::region(conn, map, r.i0, r.j0, r.width, r.height).await?);
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use hrmap_core::{chamfer_ap, EvalFrame, Pose2, CHANNEL_NAMES};
 
 use super::camera::CameraWorld;
 use super::oracle::OraclePerception;
-use super::regions::{measure, regions};
+use super::regions::{measure, read_regions, regions};
 use super::source::ReplaySource;
 use crate::datasets::av2_poses::TimedPose as Pose2Timed;
 use crate::error::{CliError, Result};
@@ -393,18 +393,8 @@ impl Fleet<'_> {
                 continue;
             }
             parked.push(None);
-            tasks.push(tokio::spawn(drive_vehicle(VehicleJob {
-                v,
-                perception,
-                route: route.clone(),
-                traversals: traversals.clone(),
-                oracle: oracle.clone(),
-                options: self.options.clone(),
-                policy: self.policy,
-                run_id: self.run_id,
-                progress: self.progress.clone(),
-                repeat: 1,
-            })));
+            let job = self.job(v, perception, route, oracle, traversals.clone(), 1);
+            tasks.push(tokio::spawn(drive_vehicle(job)));
         }
         let mut runs = Vec::new();
         let mut failure = None;
@@ -449,32 +439,40 @@ impl Fleet<'_> {
         oracle: &OraclePerception,
         pass: usize,
     ) -> VehicleJob {
-        VehicleJob {
-            v: self.options.vehicles,
+        let v = self.options.vehicles;
+        self.job(
+            v,
             perception,
-            route: self.routes[0].clone(),
-            traversals: pass..pass + 1,
+            &self.routes[0],
+            oracle,
+            pass..pass + 1,
+            adversary.repeat,
+        )
+    }
+
+    /// Vehicle `v`'s job: `route`'s `traversals`, each driven `repeat` times.
+    fn job(
+        &self,
+        v: usize,
+        perception: ReplayPerception,
+        route: &Route,
+        oracle: &OraclePerception,
+        traversals: std::ops::Range<usize>,
+        repeat: usize,
+    ) -> VehicleJob {
+        VehicleJob {
+            v,
+            perception,
+            route: route.clone(),
+            traversals,
             oracle: oracle.clone(),
             options: self.options.clone(),
             policy: self.policy,
             run_id: self.run_id,
             progress: self.progress.clone(),
-            repeat: adversary.repeat,
+            repeat,
         }
     }
-}
-
-/// The map's raw values over every region.
-async fn read_regions(
-    conn: &mut hrmap_client::MapConnection,
-    map: &str,
-    regions: &[Region],
-) -> Result<Vec<Vec<u8>>> {
-    let mut out = Vec::with_capacity(regions.len());
-    for r in regions {
-        out.push(crate::commands::region(conn, map, r.i0, r.j0, r.width, r.height).await?);
-    }
-    Ok(out)
 }
 
 /// A pass plan's changed world: what the vehicles see after the change, its GT per region,

@@ -8,9 +8,10 @@
 //! traversals it took to be right (prior exactly where the changed world has an element, in
 //! all three classes) for good.
 
-use hrmap_core::{Pose2, CHANNELS, LOCAL_HALF_LENGTH_M, LOCAL_HALF_WIDTH_M, RES_M};
+use hrmap_core::{Pose2, CHANNELS, RES_M};
 use serde::Serialize;
 
+use super::change::window_holds;
 use super::regions::Region;
 
 /// The per-pixel recovery of a replay with a change (`report.json` `pixel_recovery`).
@@ -144,20 +145,13 @@ pub fn differing_pixels(
 /// Per route (its poses), the indices of the `centres` (map frame) that some pose's window
 /// (60 m by 30 m about the ego) holds: the pixels a traversal of the route sees.
 pub fn covering(centres: &[(f64, f64)], routes: &[Vec<Pose2>]) -> Vec<Vec<u32>> {
-    let reach = LOCAL_HALF_LENGTH_M.hypot(LOCAL_HALF_WIDTH_M);
     routes
         .iter()
         .map(|poses| {
             (0..centres.len() as u32)
                 .filter(|&t| {
                     let (x, y) = centres[t as usize];
-                    poses.iter().any(|p| {
-                        if (x - p.x_m).abs() > reach || (y - p.y_m).abs() > reach {
-                            return false;
-                        }
-                        let (ex, ey) = p.map_to_ego(x, y);
-                        ex.abs() < LOCAL_HALF_LENGTH_M && ey.abs() < LOCAL_HALF_WIDTH_M
-                    })
+                    poses.iter().any(|p| window_holds(p, x, y))
                 })
                 .collect()
         })

@@ -36,14 +36,14 @@ pub struct LogRow {
 impl LogRow {
     /// The row's update, decoded.
     pub fn update(&self) -> Result<hrmap_core::Update> {
-        hrmap_core::Update::decode(
+        super::uploads::decode_stored(
+            self.seq,
             self.pose,
             &self.raster,
             self.raster_zstd,
             self.compact,
             self.voter,
         )
-        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
     }
 }
 
@@ -82,7 +82,7 @@ fn log_row(row: &sqlx::any::AnyRow) -> Result<LogRow> {
         raster: row.try_get(5)?,
         raster_zstd: get_flag(row, 6)?,
         compact: get_flag(row, 7)?,
-        voter: hrmap_core::Voter::of(&row.try_get::<String, _>(8)?, row.try_get::<i64, _>(9)?),
+        voter: super::uploads::row_voter(row, 8)?,
     })
 }
 

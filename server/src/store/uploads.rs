@@ -145,15 +145,35 @@ pub struct StoredUpload {
 impl StoredUpload {
     /// The row's update, decoded.
     pub fn update(&self) -> Result<hrmap_core::Update> {
-        hrmap_core::Update::decode(
+        decode_stored(
+            self.seq,
             self.pose,
             &self.raster,
             self.raster_zstd,
             self.compact,
             self.voter,
         )
-        .map_err(|e| ServerError::Corrupt(format!("upload {}: {e}", self.seq)))
     }
+}
+
+/// A stored row's update, decoded (a row that does not decode is corrupt).
+pub(crate) fn decode_stored(
+    seq: u64,
+    pose: Pose2,
+    raster: &[u8],
+    zstd: bool,
+    compact: bool,
+    voter: hrmap_core::Voter,
+) -> Result<hrmap_core::Update> {
+    hrmap_core::Update::decode(pose, raster, zstd, compact, voter)
+        .map_err(|e| ServerError::Corrupt(format!("upload {seq}: {e}")))
+}
+
+/// The voter of a row whose columns `first` and `first + 1` are `vehicle_id` and
+/// `timestamp_ns`.
+pub(crate) fn row_voter(row: &sqlx::any::AnyRow, first: usize) -> Result<hrmap_core::Voter> {
+    let vehicle: String = row.try_get(first)?;
+    Ok(hrmap_core::Voter::of(&vehicle, row.try_get(first + 1)?))
 }
 
 /// Counters of one map.
@@ -350,10 +370,7 @@ impl Store {
                     raster: row.try_get(4)?,
                     raster_zstd: get_flag(row, 5)?,
                     compact: get_flag(row, 6)?,
-                    voter: hrmap_core::Voter::of(
-                        &row.try_get::<String, _>(7)?,
-                        row.try_get::<i64, _>(8)?,
-                    ),
+                    voter: row_voter(row, 7)?,
                 })
             })
             .collect()
