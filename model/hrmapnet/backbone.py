@@ -1,5 +1,5 @@
 """Image backbone (ResNet-18 / ResNet-50 topology, torchvision's parameter names so its
-checkpoints load) and a light FPN neck that returns one stride-8 feature map.
+checkpoints load) and a light FPN neck that returns one feature map, at stride 8 or 4.
 
 No weights are downloaded: ``load_backbone_weights`` reads a local file (e.g. torchvision's
 ImageNet checkpoint, saved with ``torch.save(model.state_dict(), path)``)."""
@@ -70,7 +70,7 @@ _LAYOUTS = {"resnet18": (BasicBlock, (2, 2, 2, 2)), "resnet50": (Bottleneck, (3,
 
 
 class ResNet(nn.Module):
-    """ResNet returning the stride-8, 16 and 32 stages (C3, C4, C5)."""
+    """ResNet returning the stride-4, 8, 16 and 32 stages (C2, C3, C4, C5)."""
 
     def __init__(self, depth: str, width: int = 64):
         super().__init__()
@@ -100,21 +100,29 @@ class ResNet(nn.Module):
         c3 = self.layer2(c2)
         c4 = self.layer3(c3)
         c5 = self.layer4(c4)
-        return [c3, c4, c5]
+        return [c2, c3, c4, c5]
 
 
 class FPN(nn.Module):
     """Lateral 1x1 convolutions, top-down nearest upsampling and addition, one 3x3 output
-    convolution on the finest level (stride 8)."""
+    convolution on the finest level used: C3 (stride 8) or, with ``stride=4``, C2.
 
-    def __init__(self, in_channels: List[int], out_channels: int):
+    There is a lateral for every stage whatever the stride, so the state dict's names do not
+    depend on it (at stride 8 the C2 lateral is unused, as it always was)."""
+
+    def __init__(self, in_channels: List[int], out_channels: int, stride: int = 8):
         super().__init__()
+        if stride not in (4, 8):
+            raise ValueError(f"FPN stride {stride}: expected 4 or 8")
         self.lateral = nn.ModuleList(nn.Conv2d(c, out_channels, 1) for c in in_channels)
         self.output = nn.Conv2d(out_channels, out_channels, 3, padding=1)
+        self.first = 0 if stride == 4 else 1
 
     def forward(self, feats):
-        x = self.lateral[-1](feats[-1])
-        for lat, f in zip(reversed(self.lateral[:-1]), reversed(feats[:-1])):
+        feats = feats[self.first :]
+        lateral = list(self.lateral)[self.first :]
+        x = lateral[-1](feats[-1])
+        for lat, f in zip(reversed(lateral[:-1]), reversed(feats[:-1])):
             x = lat(f) + F.interpolate(x, size=f.shape[-2:], mode="nearest")
         return self.output(x)
 

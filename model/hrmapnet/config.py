@@ -1,5 +1,6 @@
-"""Model configurations: ``tiny`` (tests, the committed reference ONNX file) and
-``nuscenes-r50`` (the paper's nuScenes setting on MapTRv2 with ResNet-50)."""
+"""Model configurations: ``tiny`` (tests, the committed reference ONNX file), ``tiny-ground``
+(the same contract with the view transform on the ground plane: the committed trained weights)
+and ``nuscenes-r50`` (the paper's nuScenes setting on MapTRv2 with ResNet-50)."""
 
 from dataclasses import dataclass, replace
 
@@ -33,6 +34,8 @@ class ModelConfig:
     # Max prior cells (the contract's K).
     prior_cells: int = 5000
     num_classes: int = 3
+    # Stride of the image features the view transform samples: 8 (FPN on C3) or 4 (on C2).
+    feature_stride: int = 8
 
 
 CONFIGS = {
@@ -53,6 +56,28 @@ CONFIGS = {
         ffn_dim=64,
         prior_heads=8,
     ),
+    # The tiny contract (2 cameras of 64 x 128, 10 instance queries) with the view transform
+    # fixed to where the markings are: the ground plane z = 0 only (the tiny config's -1.0 and
+    # 0.5 m never meet the ground, so each BEV cell averaged the ground at 0.6x and 1.5x its
+    # range), sampled from stride-4 features. The committed trained weights' config.
+    "tiny-ground": ModelConfig(
+        name="tiny-ground",
+        num_cams=2,
+        image_h=64,
+        image_w=128,
+        backbone="resnet18",
+        backbone_width=16,
+        embed_dim=32,
+        bev_heights_m=(0.0,),
+        num_instances=10,
+        num_points=20,
+        decoder_layers=6,
+        decoder_heads=8,
+        deform_points=4,
+        ffn_dim=64,
+        prior_heads=8,
+        feature_stride=4,
+    ),
     "nuscenes-r50": ModelConfig(
         name="nuscenes-r50",
         num_cams=6,
@@ -61,7 +86,9 @@ CONFIGS = {
         backbone="resnet50",
         backbone_width=64,
         embed_dim=256,
-        bev_heights_m=(-1.5, -0.5, 0.5, 1.5),
+        # The ground plane, where the map elements are (averaging four heights from -1.5 to
+        # 1.5 m, as this config did, never samples the ground and smears it along the range).
+        bev_heights_m=(0.0,),
         num_instances=50,
         num_points=20,
         decoder_layers=6,

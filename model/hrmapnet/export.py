@@ -1,7 +1,7 @@
 """ONNX export of HRMapNet (the dynamo exporter, opset 18) with the contract's names, and a
 parity check of the file in ONNX Runtime against PyTorch.
 
-    python -m hrmapnet.export --config tiny|nuscenes-r50 --out FILE.onnx [--seed 0]
+    python -m hrmapnet.export --config tiny|tiny-ground|nuscenes-r50 --out FILE.onnx [--seed 0]
         [--weights STATE_DICT.pt] [--image-size H,W] [--ablate aggregation-only|query-init-only]
         [--no-check]
 
@@ -19,7 +19,7 @@ import sys
 import numpy as np
 import torch
 
-from .config import get_config
+from .config import CONFIGS, get_config
 from .model import INPUT_NAMES, OUTPUT_NAMES, HRMapNet, example_inputs
 
 OPSET = 18
@@ -95,7 +95,7 @@ def parity(model: HRMapNet, path: str, seeds=(1, 2), valid_cells=(600, 0)):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", required=True, choices=["tiny", "nuscenes-r50"])
+    ap.add_argument("--config", required=True, choices=sorted(CONFIGS))
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--weights", help="a state dict saved by hrmapnet.train")

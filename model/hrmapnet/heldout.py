@@ -6,7 +6,9 @@ in the bird's-eye view.
 
     python -m hrmapnet.heldout --model FILE.onnx DIR [DIR ...] [--figure OUT.png --frame I]
 
-Prints ``{"frames": N, "empty": mAP, "oracle": mAP}``. The predictions kept and the scoring are
+Prints ``{"frames": N, "empty": mAP, "oracle": mAP, "black_images": mAP}`` (the last: no map
+and every image black, so the model has no evidence; near ``empty`` means the cameras barely
+inform it). The predictions kept and the scoring are
 the replays' (``metrics.frame_record``, ``metrics.chamfer_ap``).
 """
 
@@ -45,20 +47,27 @@ class OnnxModel:
         opts.intra_op_num_threads = threads
         self.session = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
 
-    def __call__(self, frame, prior):
-        scores, points = self.session.run(["scores", "points"], _feeds(frame, prior))
+    def __call__(self, frame, prior, black_images: bool = False):
+        feeds = _feeds(frame, prior)
+        if black_images:
+            feeds["images"] = np.zeros_like(feeds["images"])
+        scores, points = self.session.run(["scores", "points"], feeds)
         return scores[0], points[0]
 
 
 def evaluate(model_path: str, data: RenderedDataset):
-    """``{"frames", "empty", "oracle"}``: Chamfer mAP without and with the oracle's map."""
+    """``{"frames", "empty", "oracle", "black_images"}``: Chamfer mAP without and with the
+    oracle's map, and without the map with every camera image black (what the model predicts
+    from no evidence at all: the closer to ``empty``, the less the cameras inform it)."""
     model = OnnxModel(model_path)
     result = {"frames": len(data)}
-    for name, prior_of in (("empty", lambda f: np.zeros((3, 200, 100), np.uint8)), ("oracle", lambda f: gt_raster(f["gt"]))):
+    empty = lambda f: np.zeros((3, 200, 100), np.uint8)  # noqa: E731
+    runs = (("empty", empty, False), ("oracle", lambda f: gt_raster(f["gt"]), False), ("black_images", empty, True))
+    for name, prior_of, black in runs:
         records = []
         for i in range(len(data)):
             frame = data[i]
-            scores, points = model(frame, prior_of(frame))
+            scores, points = model(frame, prior_of(frame), black)
             records.append(frame_record(frame["gt"], scores, points))
         result[name] = chamfer_ap(records)[1]
     return result

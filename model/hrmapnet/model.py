@@ -28,7 +28,7 @@ class HRMapNet(nn.Module):
         self.cfg = cfg
         c = cfg.embed_dim
         self.backbone = ResNet(cfg.backbone, cfg.backbone_width)
-        self.neck = FPN(self.backbone.out_channels, c)
+        self.neck = FPN(self.backbone.out_channels, c, cfg.feature_stride)
         self.view = SamplingViewTransform(c, cfg.bev_heights_m, cfg.image_h, cfg.image_w)
         self.aggregation = MapFeatureAggregation(c, cfg.num_classes)
         self.query_init = QueryInitialization(c, cfg.prior_heads, cfg.prior_cells, cfg.num_classes)

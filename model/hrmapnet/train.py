@@ -104,6 +104,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lr", type=float, default=6e-4)
     ap.add_argument("--warmup-steps", type=int, default=500)
+    ap.add_argument("--backbone-lr-mult", type=float, default=0.1, help="the backbone's learning rate over --lr (MapTRv2's 0.1 assumes a pretrained backbone)")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule ends there)")
     ap.add_argument("--threads", type=int, help="torch threads per worker (default: the cores over the workers)")
     ap.add_argument("--log-csv", metavar="CSV", help="rank 0's loss (and validation mAP) per logged step")
@@ -133,6 +134,7 @@ def main(argv=None):
         resume=args.resume,
         warmup_steps=args.warmup_steps,
         max_steps=args.max_steps,
+        backbone_lr_mult=args.backbone_lr_mult,
     )
     overrides = {}
     if args.image_size:

@@ -203,6 +203,7 @@ def train_with_map(
     val_every=0,
     warmup_steps=500,
     max_steps=None,
+    backbone_lr_mult=0.1,
 ):
     """Trains a fresh model (or resumes ``checkpoint``) on ``data``; returns ``(model, maps)``.
 
@@ -211,6 +212,8 @@ def train_with_map(
     ``trace``: a JSON-lines file each worker appends its steps to (the priors it read and the
     uploads it sent, bit-packed), for tests. ``val_frames``/``val_every``: rank 0 appends the
     Chamfer mAP with an empty and with the oracle's prior to ``log_csv`` every so many steps.
+    ``backbone_lr_mult``: the backbone's learning rate over ``lr`` (MapTRv2's 0.1 is meant for
+    a pretrained backbone).
     """
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and map_server is None:
         raise ValueError("several workers share one map only through a server: give --map-server")
@@ -220,15 +223,16 @@ def train_with_map(
     model = HRMapNet(cfg).to(device)
     step_model = _Layers(model)
     if world > 1:
-        # The FPN's first lateral convolution (for C2, which the backbone does not return) never
-        # gets a gradient.
+        # Some parameters get no gradient in some steps: the FPN's lateral convolution for C2 at
+        # stride 8 (always), and the map's modules when a step has no prior (so even at stride 4;
+        # without this the workers deadlock in the first such step).
         step_model = torch.nn.parallel.DistributedDataParallel(step_model, find_unused_parameters=True)
     order = epoch_order(data)
     per_worker = len(order) // world
     if per_worker == 0:
         raise ValueError(f"{len(order)} frames for {world} workers")
     total_steps = epochs * per_worker if max_steps is None else min(max_steps, epochs * per_worker)
-    opt = make_optimizer(model, lr=lr)
+    opt = make_optimizer(model, lr=lr, backbone_mult=backbone_lr_mult)
     sched = make_schedule(opt, total_steps, warmup_steps=min(warmup_steps, max(total_steps // 10, 1)))
     start = 0
     if resume and checkpoint and os.path.exists(checkpoint):
