@@ -56,28 +56,6 @@ CONFIGS = {
         ffn_dim=64,
         prior_heads=8,
     ),
-    # The tiny contract (2 cameras of 64 x 128, 10 instance queries) with the view transform
-    # fixed to where the markings are: the ground plane z = 0 only (the tiny config's -1.0 and
-    # 0.5 m never meet the ground, so each BEV cell averaged the ground at 0.6x and 1.5x its
-    # range), sampled from stride-4 features. The committed trained weights' config.
-    "tiny-ground": ModelConfig(
-        name="tiny-ground",
-        num_cams=2,
-        image_h=64,
-        image_w=128,
-        backbone="resnet18",
-        backbone_width=16,
-        embed_dim=32,
-        bev_heights_m=(0.0,),
-        num_instances=10,
-        num_points=20,
-        decoder_layers=6,
-        decoder_heads=8,
-        deform_points=4,
-        ffn_dim=64,
-        prior_heads=8,
-        feature_stride=4,
-    ),
     "nuscenes-r50": ModelConfig(
         name="nuscenes-r50",
         num_cams=6,
@@ -98,6 +76,13 @@ CONFIGS = {
         prior_heads=8,
     ),
 }
+
+
+# The tiny contract (2 cameras of 64 x 128, 10 instance queries) with the view transform on
+# the ground plane z = 0, where the markings are (the tiny config's -1.0 and 0.5 m never meet
+# the ground, so each BEV cell averages the ground at 0.6x and 1.5x its range), sampled from
+# stride-4 features.
+CONFIGS["tiny-ground"] = replace(CONFIGS["tiny"], name="tiny-ground", bev_heights_m=(0.0,), feature_stride=4)
 
 
 def get_config(name: str, **overrides) -> ModelConfig:
