@@ -120,6 +120,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if not 0.0 <= args.gt_map_prob <= 1.0:
         ap.error(f"--gt-map-prob {args.gt_map_prob} is not a probability")
+    if not args.backbone_lr_mult >= 0.0:
+        ap.error(f"--backbone-lr-mult {args.backbone_lr_mult}: expected 0 (a frozen backbone) or more")
     if args.threads or args.rendered or args.nuscenes:
         world = int(os.environ.get("WORLD_SIZE", "1"))
         torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // world))

@@ -1,8 +1,10 @@
 """Training demonstrably learns: a synthetic batch (random images, a road's elements, the
 local map prior from them) is overfitted on CPU; the loss drops by at least 90% and the
-Chamfer AP at 1.0 m reaches at least 0.9 on that batch."""
+Chamfer AP at 1.0 m reaches at least 0.9 on that batch. Bad settings are refused before any
+work."""
 
 import numpy as np
+import pytest
 import torch
 
 from hrmapnet.metrics import chamfer_ap
@@ -37,3 +39,16 @@ def test_overfitting_a_synthetic_batch():
     aps, _ = chamfer_ap(frames_of(model, inputs, gts), thresholds=(1.0,))
     mean_ap = float(np.mean(aps[1.0]))
     assert mean_ap >= 0.9, aps
+
+
+def test_bad_training_settings_are_refused_before_any_work(capsys):
+    from hrmapnet.train import main
+
+    for argv, message in (
+        (["--gt-map-prob", "1.5"], "not a probability"),
+        (["--backbone-lr-mult", "-1"], "expected 0 (a frozen backbone) or more"),
+        (["--backbone-lr-mult", "nan"], "expected 0 (a frozen backbone) or more"),
+    ):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert message in capsys.readouterr().err, argv
