@@ -19,11 +19,16 @@ fn frame(n: usize) -> (Pose2, LocalRaster) {
     (pose, random_raster(n as u64 + 77, 40))
 }
 
+/// The global pixel `(i0, j0)` of the 800 x 800 region read around an area.
+fn region_origin((x0, y0): (f64, f64)) -> (i64, i64) {
+    ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400)
+}
+
 async fn regions(url: &str) -> Vec<Vec<u8>> {
     let mut conn = MapConnection::builder(url).connect().await.unwrap();
     let mut out = Vec::new();
-    for (x0, y0) in AREAS {
-        let (i0, j0) = ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400);
+    for area in AREAS {
+        let (i0, j0) = region_origin(area);
         out.push(conn.get_region("c", i0, j0, 800, 800).await.unwrap());
     }
     out
@@ -32,11 +37,32 @@ async fn regions(url: &str) -> Vec<Vec<u8>> {
 fn reference_regions(map: &TileMap) -> Vec<Vec<u8>> {
     AREAS
         .iter()
-        .map(|&(x0, y0)| {
-            let (i0, j0) = ((x0 / 0.3) as i64 - 400, (y0 / 0.3) as i64 - 400);
+        .map(|&area| {
+            let (i0, j0) = region_origin(area);
             map.region(i0, j0, 800, 800).unwrap()
         })
         .collect()
+}
+
+/// Window upload `w{n}` of `vehicle` to map `c`.
+async fn send_window(
+    conn: &mut MapConnection,
+    vehicle: &str,
+    n: usize,
+    timestamp_ns: i64,
+    pose: Pose2,
+    raster: &LocalRaster,
+) {
+    let id = format!("w{n}");
+    let up = Upload {
+        map: "c",
+        vehicle_id: vehicle,
+        upload_id: &id,
+        timestamp_ns,
+        pose,
+        raster,
+    };
+    conn.upload(&up, true).await.unwrap();
 }
 
 /// Two nodes on one fresh PostgreSQL database, map `c` created with `policy` through a, and a
@@ -68,6 +94,19 @@ impl Cluster {
             via_b,
         }
     }
+}
+
+/// Both nodes serve `want`, and so does the cluster restarted (one node, on the same database).
+async fn assert_served(db: &TestDb, a: ServerProcess, b: ServerProcess, want: &[Vec<u8>]) {
+    for (node, url) in [("a", a.url()), ("b", b.url())] {
+        assert!(regions(&url).await == want, "read through node {node}");
+    }
+    drop((a, b));
+    let a = ServerProcess::start_node(db.url(), "a", &[]);
+    assert!(
+        regions(&a.url()).await == want,
+        "after the cluster restarted"
+    );
 }
 
 /// Compact upload `c{n}` of `vehicle` to map `c`.
@@ -124,16 +163,7 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
             if run % 2 == 0 {
                 fused.add_frame(&pose, &raster.pixel_masks(), n as i64);
             } else {
-                let id = format!("w{n}");
-                let up = Upload {
-                    map: "c",
-                    vehicle_id: "veh",
-                    upload_id: &id,
-                    timestamp_ns: 1,
-                    pose,
-                    raster: &raster,
-                };
-                via_a.upload(&up, true).await.unwrap();
+                send_window(&mut via_a, "veh", n, 1, pose, &raster).await;
             }
         }
         if run % 2 == 0 {
@@ -149,15 +179,7 @@ async fn compact_uploads_apply_exactly_on_a_cluster() {
     assert!(compacts >= 3);
     let want = reference_regions(&reference);
     assert!(want.iter().all(|r| r.iter().any(|&v| v != 0)));
-    for (node, url) in [("a", a.url()), ("b", b.url())] {
-        assert!(regions(&url).await == want, "read through node {node}");
-    }
-    drop((a, b));
-    let a = ServerProcess::start_node(db.url(), "a", &[]);
-    assert!(
-        regions(&a.url()).await == want,
-        "after the cluster restarted"
-    );
+    assert_served(&db, a, b, &want).await;
 }
 
 /// The `fresh` policy on the same two-node cluster: three vehicles in turn, each run in its
@@ -199,16 +221,7 @@ async fn fresh_maps_apply_exactly_on_a_cluster() {
             if run % 2 == 0 {
                 fused.add_frame(&pose, &raster.pixel_masks(), ts);
             } else {
-                let id = format!("w{n}");
-                let up = Upload {
-                    map: "c",
-                    vehicle_id: vehicle,
-                    upload_id: &id,
-                    timestamp_ns: ts,
-                    pose,
-                    raster: &raster,
-                };
-                via_a.upload(&up, true).await.unwrap();
+                send_window(&mut via_a, vehicle, n, ts, pose, &raster).await;
                 seq += 1;
                 let update = Update::Window {
                     pose,
@@ -242,13 +255,5 @@ async fn fresh_maps_apply_exactly_on_a_cluster() {
     assert!(want
         .iter()
         .all(|r| r.iter().any(|&v| v > 125) && r.iter().any(|&v| v < 42)));
-    for (node, url) in [("a", a.url()), ("b", b.url())] {
-        assert!(regions(&url).await == want, "read through node {node}");
-    }
-    drop((a, b));
-    let a = ServerProcess::start_node(db.url(), "a", &[]);
-    assert!(
-        regions(&a.url()).await == want,
-        "after the cluster restarted"
-    );
+    assert_served(&db, a, b, &want).await;
 }
