@@ -155,12 +155,7 @@ impl VoteTables {
     fn new(voter: Voter) -> Self {
         let mut new_slots = [[0u8; 3]; TAG_SPACE as usize];
         for (a, slots) in new_slots.iter_mut().enumerate() {
-            let packed = u32::from(voter.0) + TAG_SPACE * a as u32;
-            *slots = [
-                (packed % 42) as u8,
-                (packed / 42 % 42) as u8,
-                (packed / 1764) as u8,
-            ];
+            *slots = slots_of_voters(u32::from(voter.0), a as u32);
         }
         Self {
             tag: voter.0,
