@@ -177,6 +177,15 @@ impl VoteTables {
     }
 }
 
+/// [`fresh_vote`] for `voter`, through its precomputed tables when it is a vehicle's.
+fn caster(voter: Voter) -> impl Fn([u8; 3], [Option<bool>; 3]) -> [u8; 3] {
+    let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
+    move |pixel, votes| match &tables {
+        Some(t) => t.vote(pixel, votes),
+        None => fresh_vote(pixel, votes, voter),
+    }
+}
+
 /// The vote a compact update's operation casts on a `fresh` map: `Some(true)` for an
 /// operation that raises (`add > 0`), `Some(false)` for one that lowers (`add < 0`), None for
 /// one that does not shift (`add = 0`). (The vehicle library sends `+1` and `-1`,
@@ -221,11 +230,7 @@ pub fn fresh_merge_window(
         };
         let marks = probe_tile.as_mut_bytes();
         let data = tile.as_mut_bytes();
-        let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
-        let vote = |pixel, votes| match &tables {
-            Some(t) => t.vote(pixel, votes),
-            None => fresh_vote(pixel, votes, voter),
-        };
+        let vote = caster(voter);
         let (il, ih) = (
             (win.i_lo - key.i0()) as usize,
             (win.i_hi - key.i0()) as usize,
@@ -335,7 +340,7 @@ pub fn fresh_apply_compact(tile: &mut Tile, compact: &CompactTile, voter: Voter)
             }
         }
         let data = tile.as_mut_bytes();
-        let tables = (voter != Voter::NONE).then(|| VoteTables::new(voter));
+        let vote = caster(voter);
         for (c, _) in dirty.iter().enumerate().filter(|(_, &d)| d) {
             for n in c * CHUNK..(c + 1) * CHUNK {
                 let codes = [
@@ -352,11 +357,7 @@ pub fn fresh_apply_compact(tile: &mut Tile, compact: &CompactTile, voter: Voter)
                     _ => None,
                 });
                 let pixel = pixel_at(data, n);
-                let out = match &tables {
-                    Some(t) => t.vote(pixel, votes),
-                    None => fresh_vote(pixel, votes, voter),
-                };
-                set_pixel(data, n, out);
+                set_pixel(data, n, vote(pixel, votes));
                 for k in 0..CHANNELS {
                     scratch[k * TILE_PLANE + n] = 0;
                 }
